@@ -1,0 +1,33 @@
+//! vla-lab: a browser lab in which a small vision-language-action policy drives a simulated arm on a
+//! rapier3d tabletop, and test-time reasoning methods can be switched, tuned and measured.
+//!
+//! The same crate builds natively (CLI: scenes, benchmarks, later training and evaluation) and to
+//! wasm (the page, headless tests). `web` is the only module that knows about JavaScript.
+//!
+//! Modules, in the order of one control tick (`../shared/DESIGN.md`):
+//! - [`scene`]: the rapier3d world (table, 7-joint arm with a parallel-jaw gripper, objects), the
+//!   7-D action interface and its inverse kinematics, snapshots and trajectory hashes;
+//! - [`observe`]: what the policy sees: a deterministic CPU renderer and proprioception;
+//! - [`bench`]: figures for the physics benchmark, shared by the CLI and the wasm build.
+
+#[cfg(not(any(feature = "determinism", feature = "allow-nondeterminism")))]
+compile_error!(
+    "vla-lab needs rapier's enhanced-determinism (the default feature `determinism`): the same seed \
+     must give the same trajectory natively and in wasm. Only the benchmark that measures its cost \
+     may build without it, with `--no-default-features --features allow-nondeterminism`."
+);
+
+pub mod bench;
+pub mod clock;
+pub mod error;
+pub mod mathx;
+pub mod observe;
+pub mod rng;
+pub mod scene;
+
+#[cfg(target_arch = "wasm32")]
+mod viewer;
+#[cfg(target_arch = "wasm32")]
+mod web;
+
+pub use error::{Error, Result};

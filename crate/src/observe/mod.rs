@@ -1,0 +1,249 @@
+//! What the policy sees (its only view of the world: no privileged poses): an agent-view RGB image
+//! from a small deterministic CPU rasteriser, and proprioception (TCP pose, gripper width).
+//!
+//! The rasteriser draws the same triangles as the page ([`crate::scene::visual`]) with flat
+//! Lambert shading and a z-buffer, in `f32` with no platform maths, so the bytes are identical
+//! natively and in wasm.
+
+use crate::mathx::tan;
+use crate::scene::Scene;
+use crate::scene::visual::{MeshLibrary, Triangle};
+use glam::{Mat4, Vec3, Vec4};
+
+/// Default image side, pixels (the policy's input resolution).
+pub const DEFAULT_SIZE: u32 = 64;
+
+/// A pinhole camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    /// Eye position, metres.
+    pub eye: Vec3,
+    /// Point looked at, metres.
+    pub target: Vec3,
+    /// Vertical field of view, radians.
+    pub fov_y: f32,
+}
+
+impl Camera {
+    /// LIBERO-style agent view: in front of the table, looking back at the robot and the objects.
+    pub fn agent_view() -> Self {
+        Self { eye: Vec3::new(1.2, 0.0, 0.62), target: Vec3::new(0.42, 0.0, 0.04), fov_y: 50f32.to_radians() }
+    }
+
+    /// World → clip transform for an image of aspect `aspect` (width / height); near 5 cm.
+    pub fn view_proj(&self, aspect: f32) -> Mat4 {
+        // Right-handed look-at: camera looks down its −z, world z up.
+        let f = (self.target - self.eye).normalize();
+        let s = f.cross(Vec3::Z).normalize();
+        let u = s.cross(f);
+        let view = Mat4::from_cols(
+            Vec4::new(s.x, u.x, -f.x, 0.0),
+            Vec4::new(s.y, u.y, -f.y, 0.0),
+            Vec4::new(s.z, u.z, -f.z, 0.0),
+            Vec4::new(-s.dot(self.eye), -u.dot(self.eye), f.dot(self.eye), 1.0),
+        );
+        let f = 1.0 / tan(0.5 * self.fov_y);
+        let (near, far) = (0.05, 10.0);
+        // Right-handed perspective with depth in [0, 1] (wgpu's convention), written out so that
+        // no platform `tan` is involved.
+        let proj = Mat4::from_cols(
+            Vec4::new(f / aspect, 0.0, 0.0, 0.0),
+            Vec4::new(0.0, f, 0.0, 0.0),
+            Vec4::new(0.0, 0.0, far / (near - far), -1.0),
+            Vec4::new(0.0, 0.0, near * far / (near - far), 0.0),
+        );
+        proj * view
+    }
+}
+
+/// Direction toward the key light (unit), and the ambient share of the shading.
+pub const LIGHT_DIR: Vec3 = Vec3::new(0.3464, 0.2, 0.9165);
+/// Ambient share of the shading.
+pub const AMBIENT: f32 = 0.38;
+/// Background colour, RGB.
+pub const BACKGROUND: [u8; 3] = [196, 210, 224];
+
+/// An RGB image, rows top to bottom.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Image {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// `width × height × 3` bytes.
+    pub rgb: Vec<u8>,
+}
+
+impl Image {
+    /// The same pixels with an opaque alpha channel, for a canvas `ImageData`.
+    pub fn to_rgba(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(self.rgb.len() / 3 * 4);
+        for px in self.rgb.chunks_exact(3) {
+            out.extend_from_slice(&[px[0], px[1], px[2], 255]);
+        }
+        out
+    }
+}
+
+/// The flat-shaded colour of a triangle, shared by both renderers.
+pub fn shade(t: &Triangle) -> [f32; 3] {
+    let n = Vec3::new(t.n.x, t.n.y, t.n.z);
+    let k = AMBIENT + (1.0 - AMBIENT) * n.dot(LIGHT_DIR).abs();
+    [f32::from(t.colour[0]) * k, f32::from(t.colour[1]) * k, f32::from(t.colour[2]) * k]
+}
+
+/// The CPU rasteriser, with its scratch buffers kept between frames.
+#[derive(Debug, Clone)]
+pub struct Renderer {
+    width: u32,
+    height: u32,
+    camera: Camera,
+    meshes: MeshLibrary,
+    tris: Vec<Triangle>,
+    depth: Vec<f32>,
+}
+
+impl Renderer {
+    /// A `width × height` agent-view renderer.
+    pub fn new(width: u32, height: u32) -> Self {
+        Self { width, height, camera: Camera::agent_view(), meshes: MeshLibrary::new(12), tris: Vec::new(), depth: Vec::new() }
+    }
+
+    /// The camera, to move it (camera-shift perturbations).
+    pub fn camera_mut(&mut self) -> &mut Camera {
+        &mut self.camera
+    }
+
+    /// Renders `scene`.
+    pub fn render(&mut self, scene: &Scene) -> Image {
+        self.tris.clear();
+        self.meshes.scene_triangles(scene, &mut self.tris);
+        let (w, h) = (self.width as usize, self.height as usize);
+        let mut rgb = Vec::with_capacity(w * h * 3);
+        for _ in 0..w * h {
+            rgb.extend_from_slice(&BACKGROUND);
+        }
+        self.depth.clear();
+        self.depth.resize(w * h, f32::INFINITY);
+        let vp = self.camera.view_proj(w as f32 / h as f32);
+        for t in &self.tris {
+            let clip = t.p.map(|p| vp * Vec4::new(p.x, p.y, p.z, 1.0));
+            let c = shade(t).map(|v| v.round().clamp(0.0, 255.0) as u8);
+            for poly in clip_near(&clip).windows_fan() {
+                raster(&poly, w, h, c, &mut rgb, &mut self.depth);
+            }
+        }
+        Image { width: self.width, height: self.height, rgb }
+    }
+}
+
+/// A convex polygon (≤ 4 vertices after clipping a triangle against one plane).
+struct Poly {
+    v: [Vec4; 4],
+    n: usize,
+}
+
+impl Poly {
+    /// The polygon as a fan of triangles.
+    fn windows_fan(&self) -> impl Iterator<Item = [Vec4; 3]> + '_ {
+        (1..self.n.saturating_sub(1)).map(|i| [self.v[0], self.v[i], self.v[i + 1]])
+    }
+}
+
+/// Clips a clip-space triangle against the near plane `z ≥ 0` (wgpu depth convention).
+fn clip_near(tri: &[Vec4; 3]) -> Poly {
+    let mut out = Poly { v: [Vec4::ZERO; 4], n: 0 };
+    for i in 0..3 {
+        let (a, b) = (tri[i], tri[(i + 1) % 3]);
+        let (da, db) = (a.z, b.z);
+        if da >= 0.0 {
+            out.v[out.n] = a;
+            out.n += 1;
+        }
+        if (da >= 0.0) != (db >= 0.0) {
+            let t = da / (da - db);
+            out.v[out.n] = a + (b - a) * t;
+            out.n += 1;
+        }
+    }
+    out
+}
+
+/// Fills one clip-space triangle into `rgb` with depth test (depth = z/w, smaller is nearer).
+fn raster(tri: &[Vec4; 3], w: usize, h: usize, c: [u8; 3], rgb: &mut [u8], depth: &mut [f32]) {
+    let mut sx = [0.0f32; 3];
+    let mut sy = [0.0f32; 3];
+    let mut sz = [0.0f32; 3];
+    for i in 0..3 {
+        let v = tri[i];
+        if v.w <= 1e-6 {
+            return;
+        }
+        sx[i] = (v.x / v.w * 0.5 + 0.5) * w as f32;
+        sy[i] = (0.5 - v.y / v.w * 0.5) * h as f32;
+        sz[i] = v.z / v.w;
+    }
+    let area = (sx[1] - sx[0]) * (sy[2] - sy[0]) - (sx[2] - sx[0]) * (sy[1] - sy[0]);
+    if area.abs() < 1e-12 {
+        return;
+    }
+    let x0 = sx.iter().fold(f32::INFINITY, |m, &v| m.min(v)).floor().max(0.0) as usize;
+    let x1 = (sx.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)).ceil() as i64).clamp(0, w as i64) as usize;
+    let y0 = sy.iter().fold(f32::INFINITY, |m, &v| m.min(v)).floor().max(0.0) as usize;
+    let y1 = (sy.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)).ceil() as i64).clamp(0, h as i64) as usize;
+    let inv = 1.0 / area;
+    for y in y0..y1 {
+        let py = y as f32 + 0.5;
+        for x in x0..x1 {
+            let px = x as f32 + 0.5;
+            let w0 = ((sx[1] - px) * (sy[2] - py) - (sx[2] - px) * (sy[1] - py)) * inv;
+            let w1 = ((sx[2] - px) * (sy[0] - py) - (sx[0] - px) * (sy[2] - py)) * inv;
+            let w2 = 1.0 - w0 - w1;
+            if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
+                continue;
+            }
+            let z = w0 * sz[0] + w1 * sz[1] + w2 * sz[2];
+            let i = y * w + x;
+            if z < depth[i] && z >= 0.0 {
+                depth[i] = z;
+                rgb[i * 3..i * 3 + 3].copy_from_slice(&c);
+            }
+        }
+    }
+}
+
+/// The robot's own state, measured (joint encoders through forward kinematics), not privileged.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Proprio {
+    /// TCP position, metres.
+    pub ee_pos: [f32; 3],
+    /// TCP orientation, quaternion `[x, y, z, w]`.
+    pub ee_quat: [f32; 4],
+    /// Distance between the finger pads, metres.
+    pub gripper_width: f32,
+}
+
+impl Proprio {
+    /// Reads the proprioception of `scene`.
+    pub fn of(scene: &Scene) -> Self {
+        let tcp = scene.tcp_pose();
+        let f = scene.finger_positions();
+        let r = tcp.rotation;
+        Self { ee_pos: tcp.translation.to_array(), ee_quat: [r.x, r.y, r.z, r.w], gripper_width: f[0] + f[1] }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clipping_keeps_front_triangles_and_drops_back_ones() {
+        let front = [Vec4::new(0.0, 0.0, 0.5, 1.0), Vec4::new(1.0, 0.0, 0.5, 1.0), Vec4::new(0.0, 1.0, 0.5, 1.0)];
+        assert_eq!(clip_near(&front).n, 3);
+        let back = front.map(|v| Vec4::new(v.x, v.y, -0.5, 1.0));
+        assert_eq!(clip_near(&back).n, 0);
+        let straddle = [front[0], front[1], back[2]];
+        assert_eq!(clip_near(&straddle).n, 4);
+    }
+}

@@ -1,0 +1,339 @@
+//! The tabletop world: rapier3d bodies for a table, a 7-joint arm with a parallel-jaw gripper, and
+//! the task objects; the 7-D action interface and the controller that turns it into joint targets.
+//!
+//! Conventions: z up, metres, seconds, radians; the table top is the plane z = 0 and the arm's base
+//! sits on it at the origin, facing +x. One control tick is 1/20 s ([`CONTROL_HZ`]) and is
+//! integrated as [`SUBSTEPS`] physics steps.
+//!
+//! Nothing here moves a body by setting its pose after construction: the arm moves by joint motors
+//! toward IK targets, and a grasped object is held only by finger contact and friction.
+
+pub mod arm;
+pub mod hash;
+pub mod kinematics;
+pub mod layout;
+pub mod scripted;
+pub mod visual;
+
+use crate::{Error, Result};
+use arm::{Arm, Controller};
+use hash::TrajectoryHash;
+use layout::{Layout, ObjectKind};
+use rapier3d::prelude::*;
+
+/// Control rate, Hz (LIBERO's 20 Hz).
+pub const CONTROL_HZ: f32 = 20.0;
+/// Physics steps per control tick: 10 steps of 5 ms. Measured: fewer sub-steps let a squeezed cube
+/// creep out of the fingers when lifted quickly (see `tests/scene.rs`, the slip test).
+pub const SUBSTEPS: usize = 10;
+/// Action dimension: `[dx, dy, dz, droll, dpitch, dyaw, grip]`.
+pub const ACTION_DIM: usize = 7;
+
+/// Gravity, m/s².
+const GRAVITY: Vector = Vector::new(0.0, 0.0, -9.81);
+/// Any body farther than this from the origin, or not finite, means the simulation blew up, metres.
+const DIVERGED_AT: f32 = 5.0;
+
+/// One rigid body of the scene with a name for messages, hashing and the task predicates.
+#[derive(Debug, Clone)]
+pub struct Body {
+    /// Human-readable name, e.g. `red_cube`, `link3`, `drawer`.
+    pub name: String,
+    /// The body's handle in the scene's [`RigidBodySet`].
+    pub handle: RigidBodyHandle,
+    /// What it is, for objects; `None` for the table and the arm.
+    pub kind: Option<ObjectKind>,
+}
+
+/// Everything needed to put the world back exactly as it was (see [`Scene::snapshot`]).
+#[derive(Clone)]
+pub struct Snapshot {
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    impulse_joints: ImpulseJointSet,
+    multibody_joints: MultibodyJointSet,
+    islands: IslandManager,
+    broad_phase: BroadPhaseBvh,
+    narrow_phase: NarrowPhase,
+    ccd: CCDSolver,
+    controller: Controller,
+    tick: u64,
+    hash: TrajectoryHash,
+}
+
+impl std::fmt::Debug for Snapshot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Snapshot").field("tick", &self.tick).field("hash", &self.hash).finish()
+    }
+}
+
+/// The simulated tabletop.
+pub struct Scene {
+    params: IntegrationParameters,
+    pipeline: PhysicsPipeline,
+    islands: IslandManager,
+    broad_phase: BroadPhaseBvh,
+    narrow_phase: NarrowPhase,
+    /// All rigid bodies (read-only access through [`Scene::bodies`]).
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    impulse_joints: ImpulseJointSet,
+    multibody_joints: MultibodyJointSet,
+    soft_bodies: SoftBodySet,
+    ccd: CCDSolver,
+    arm: Arm,
+    controller: Controller,
+    named: Vec<Body>,
+    layout: Layout,
+    tick: u64,
+    hash: TrajectoryHash,
+    /// Wall time of the last [`Scene::step`]'s physics, milliseconds.
+    last_physics_ms: f64,
+    /// Set once the physics diverged: further steps are refused until [`Scene::new`].
+    diverged: Option<String>,
+}
+
+impl std::fmt::Debug for Scene {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Scene").field("seed", &self.layout.seed).field("tick", &self.tick).finish()
+    }
+}
+
+impl Scene {
+    /// Builds the default scene with the object layout drawn from `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self::with_layout(Layout::sample(seed))
+    }
+
+    /// Builds the scene for a given layout.
+    pub fn with_layout(layout: Layout) -> Self {
+        let mut params = IntegrationParameters::default();
+        params.dt = 1.0 / (CONTROL_HZ * SUBSTEPS as f32);
+        let mut bodies = RigidBodySet::new();
+        let mut colliders = ColliderSet::new();
+        let mut impulse_joints = ImpulseJointSet::new();
+        let mut multibody_joints = MultibodyJointSet::new();
+        let mut named = Vec::new();
+
+        let table = bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.3, 0.0, -0.025)));
+        colliders.insert_with_parent(
+            ColliderBuilder::cuboid(0.62, 0.55, 0.025).friction(0.6).user_data(visual::colour_tag(layout::WOOD)),
+            table,
+            &mut bodies,
+        );
+        named.push(Body { name: "table".into(), handle: table, kind: None });
+
+        let arm = Arm::build(&mut bodies, &mut colliders, &mut multibody_joints, &mut named);
+        layout.build(&mut bodies, &mut colliders, &mut impulse_joints, &mut named);
+        let controller = Controller::new(&arm);
+
+        let mut scene = Self {
+            params,
+            pipeline: PhysicsPipeline::new(),
+            islands: IslandManager::new(),
+            broad_phase: BroadPhaseBvh::new(),
+            narrow_phase: NarrowPhase::new(),
+            bodies,
+            colliders,
+            impulse_joints,
+            multibody_joints,
+            soft_bodies: SoftBodySet::new(),
+            ccd: CCDSolver::new(),
+            arm,
+            controller,
+            named,
+            layout,
+            tick: 0,
+            hash: TrajectoryHash::new(),
+            last_physics_ms: 0.0,
+            diverged: None,
+        };
+        scene.arm.apply_targets(&mut scene.multibody_joints, &scene.controller);
+        scene
+    }
+
+    /// One control tick.
+    ///
+    /// 1. Check the action: 7 finite numbers; each is clamped to [-1, 1].
+    /// 2. Integrate it into the commanded TCP pose (metres and radians per tick: [`arm::LIN_STEP`],
+    ///    [`arm::ROT_STEP`]) and the gripper command (grip < 0 opens, ≥ 0 closes).
+    /// 3. Solve IK for joint targets and hand them to the joint motors.
+    /// 4. Step the physics [`SUBSTEPS`] times.
+    /// 5. Check for divergence, and fold the body poses into the trajectory hash.
+    pub fn step(&mut self, action: &[f32]) -> Result<()> {
+        if let Some(why) = &self.diverged {
+            return Err(Error::invalid("scene step", format!("tick {}", self.tick), format!("the scene stopped ({why}); reset it")));
+        }
+        let action = check_action(action)?;
+        let q = self.arm.joint_positions(&self.multibody_joints);
+        self.controller.command(&action, &q);
+        self.arm.apply_targets(&mut self.multibody_joints, &self.controller);
+        let t0 = crate::clock::now_ms();
+        for _ in 0..SUBSTEPS {
+            self.pipeline.step(
+                GRAVITY,
+                &self.params,
+                &mut self.islands,
+                &mut self.broad_phase,
+                &mut self.narrow_phase,
+                &mut self.bodies,
+                &mut self.colliders,
+                &mut self.impulse_joints,
+                &mut self.multibody_joints,
+                &mut self.soft_bodies,
+                &mut self.ccd,
+                &(),
+                &(),
+            );
+        }
+        self.last_physics_ms = crate::clock::now_ms() - t0;
+        self.tick += 1;
+        self.check_divergence()?;
+        for b in &self.named {
+            self.hash.add_pose(self.bodies[b.handle].position());
+        }
+        Ok(())
+    }
+
+    fn check_divergence(&mut self) -> Result<()> {
+        for b in &self.named {
+            let p = self.bodies[b.handle].translation();
+            if !p.is_finite() || p.length() > DIVERGED_AT {
+                let err = Error::PhysicsDiverged { tick: self.tick, body: b.name.clone(), position: p.to_array() };
+                self.diverged = Some(err.to_string());
+                return Err(err);
+            }
+        }
+        Ok(())
+    }
+
+    /// Everything needed to come back to this exact state with [`Scene::restore`].
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            bodies: self.bodies.clone(),
+            colliders: self.colliders.clone(),
+            impulse_joints: self.impulse_joints.clone(),
+            multibody_joints: self.multibody_joints.clone(),
+            islands: self.islands.clone(),
+            broad_phase: self.broad_phase.clone(),
+            narrow_phase: self.narrow_phase.clone(),
+            ccd: self.ccd.clone(),
+            controller: self.controller.clone(),
+            tick: self.tick,
+            hash: self.hash.clone(),
+        }
+    }
+
+    /// Puts the world back to `snap`: the following steps give the same trajectory, bit for bit, as
+    /// the ones that followed the snapshot.
+    pub fn restore(&mut self, snap: &Snapshot) {
+        let s = snap.clone();
+        self.bodies = s.bodies;
+        self.colliders = s.colliders;
+        self.impulse_joints = s.impulse_joints;
+        self.multibody_joints = s.multibody_joints;
+        self.islands = s.islands;
+        self.broad_phase = s.broad_phase;
+        self.narrow_phase = s.narrow_phase;
+        self.ccd = s.ccd;
+        self.controller = s.controller;
+        self.tick = s.tick;
+        self.hash = s.hash;
+        // The pipeline holds only per-step scratch space; a fresh one makes that explicit.
+        self.pipeline = PhysicsPipeline::new();
+        self.diverged = None;
+    }
+
+    /// The trajectory hash so far: every named body's pose after every tick.
+    pub fn trajectory_hash(&self) -> u64 {
+        self.hash.value()
+    }
+
+    /// Control ticks stepped since construction.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// Wall time of the last tick's physics (all sub-steps), milliseconds.
+    pub fn last_physics_ms(&self) -> f64 {
+        self.last_physics_ms
+    }
+
+    /// The layout this scene was built from (object kinds, colours, initial poses; privileged).
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    /// All named bodies: the table, the arm's links and fingers, the objects.
+    pub fn named_bodies(&self) -> &[Body] {
+        &self.named
+    }
+
+    /// The body named `name`, if any.
+    pub fn body(&self, name: &str) -> Option<&RigidBody> {
+        self.named.iter().find(|b| b.name == name).map(|b| &self.bodies[b.handle])
+    }
+
+    /// Read access to the rigid bodies and colliders, for rendering and task predicates.
+    pub fn bodies(&self) -> &RigidBodySet {
+        &self.bodies
+    }
+
+    /// Read access to the colliders (shapes and colours), for rendering.
+    pub fn colliders(&self) -> &ColliderSet {
+        &self.colliders
+    }
+
+    /// Measured joint angles of the arm, radians.
+    pub fn joint_positions(&self) -> [f32; kinematics::N_JOINTS] {
+        self.arm.joint_positions(&self.multibody_joints)
+    }
+
+    /// Measured finger positions (each finger's opening from the centre), metres.
+    pub fn finger_positions(&self) -> [f32; 2] {
+        self.arm.finger_positions(&self.multibody_joints)
+    }
+
+    /// The TCP pose computed from the measured joint angles (proprioception, not privileged).
+    pub fn tcp_pose(&self) -> Pose {
+        kinematics::forward(&self.arm.base, &self.joint_positions()).1
+    }
+
+    /// The pose the controller is currently commanding for the TCP.
+    pub fn commanded_tcp(&self) -> Pose {
+        self.controller.target
+    }
+
+    /// Whether the two fingers both touch the collider(s) of `body` (a grasp by contact).
+    pub fn fingers_touch(&self, name: &str) -> bool {
+        let Some(obj) = self.named.iter().find(|b| b.name == name) else { return false };
+        self.arm.fingers.iter().all(|&f| self.bodies_in_contact(f, obj.handle))
+    }
+
+    /// Whether any collider of body `a` is in active contact with any collider of body `b`.
+    pub fn bodies_in_contact(&self, a: RigidBodyHandle, b: RigidBodyHandle) -> bool {
+        self.bodies[a].colliders().iter().any(|&ca| {
+            self.bodies[b].colliders().iter().any(|&cb| {
+                self.narrow_phase.contact_pair(ca, cb).is_some_and(|p| p.has_any_active_contact())
+            })
+        })
+    }
+}
+
+/// Validates an action: exactly 7 finite numbers, then clamped to [-1, 1].
+pub fn check_action(action: &[f32]) -> Result<[f32; ACTION_DIM]> {
+    if action.len() != ACTION_DIM {
+        return Err(Error::InvalidAction {
+            values: action.to_vec(),
+            reason: format!("expected {ACTION_DIM} numbers [dx, dy, dz, droll, dpitch, dyaw, grip], got {}", action.len()),
+        });
+    }
+    if let Some(i) = action.iter().position(|v| !v.is_finite()) {
+        return Err(Error::InvalidAction { values: action.to_vec(), reason: format!("element {i} is not a finite number") });
+    }
+    let mut a = [0.0; ACTION_DIM];
+    for (o, v) in a.iter_mut().zip(action) {
+        *o = v.clamp(-1.0, 1.0);
+    }
+    Ok(a)
+}
