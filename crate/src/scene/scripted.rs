@@ -84,6 +84,11 @@ impl PickScript {
         Ok(Self { target: Vector::from_array(o.position), yaw, phase: Phase::Approach, ticks_in_phase: 0, settled: 0 })
     }
 
+    /// Ticks spent in the current phase.
+    pub fn ticks_in_phase(&self) -> u32 {
+        self.ticks_in_phase
+    }
+
     /// The next action, from the measured TCP pose.
     pub fn action(&mut self, tcp: &Pose) -> [f32; ACTION_DIM] {
         let above = self.target + Vector::new(0.0, 0.0, 0.12);

@@ -1,0 +1,270 @@
+//! The page's 3D view on wgpu: WebGPU where the browser has an adapter, WebGL2 otherwise. It draws
+//! the scene's collider triangles ([`crate::scene::visual`]) shaded as the policy's image is, plus
+//! planar shadows cast by the key light onto the table so depth reads, from an orbit camera.
+//!
+//! Set-up (instance, adapter, device, pipeline) happens once in [`Viewer::create`]; each frame only
+//! rewrites the vertex buffer and one uniform.
+
+use crate::observe::{Camera, LIGHT_DIR, shade};
+use crate::scene::Scene;
+use crate::scene::visual::{MeshLibrary, Triangle};
+use crate::{Error, Result};
+use glam::Vec3;
+use wgpu::util::DeviceExt;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Vertex {
+    position: [f32; 3],
+    colour: [f32; 3],
+}
+
+/// Shadow colour as a share of the table's lit colour.
+const SHADOW: f32 = 0.55;
+/// Height of the shadow plane above the table top, metres (keeps shadows in front in depth).
+const SHADOW_LIFT: f32 = 0.0015;
+
+/// The GPU state of the page's 3D view.
+pub struct Viewer {
+    /// Kept alive for the surface's sake: on WebGPU a dropped instance invalidates its surfaces.
+    _instance: wgpu::Instance,
+    /// Likewise kept: Chromium releases the device's instance once the adapter is collected
+    /// ("A valid external Instance reference no longer exists", and nothing is drawn).
+    _adapter: wgpu::Adapter,
+    surface: wgpu::Surface<'static>,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    config: wgpu::SurfaceConfiguration,
+    pipeline: wgpu::RenderPipeline,
+    uniforms: wgpu::Buffer,
+    bind_group: wgpu::BindGroup,
+    depth: wgpu::TextureView,
+    vertices: Option<(wgpu::Buffer, u64)>,
+    backend: &'static str,
+    meshes: MeshLibrary,
+    tris: Vec<Triangle>,
+    verts: Vec<Vertex>,
+}
+
+impl std::fmt::Debug for Viewer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Viewer").field("backend", &self.backend).finish()
+    }
+}
+
+fn gfx(what: &str, e: impl std::fmt::Display) -> Error {
+    Error::Graphics(format!("{what}: {e}"))
+}
+
+impl Viewer {
+    /// Sets up the view on `canvas`: tries WebGPU first (the adapter is requested before the canvas
+    /// is touched, so a failure leaves it free for WebGL2), then WebGL2.
+    pub async fn create(canvas: web_sys::HtmlCanvasElement) -> Result<Self> {
+        let (w, h) = (canvas.width().max(1), canvas.height().max(1));
+        let mut reasons = Vec::new();
+        let webgpu = wgpu::Instance::new(wgpu::InstanceDescriptor { backends: wgpu::Backends::BROWSER_WEBGPU, ..wgpu::InstanceDescriptor::new_without_display_handle() });
+        let gpu_adapter = webgpu
+            .request_adapter(&wgpu::RequestAdapterOptions { power_preference: wgpu::PowerPreference::LowPower, force_fallback_adapter: false, compatible_surface: None, apply_limit_buckets: false })
+            .await;
+        let (instance, surface, adapter, backend) = match gpu_adapter {
+            Ok(adapter) => {
+                let surface = webgpu.create_surface(wgpu::SurfaceTarget::Canvas(canvas)).map_err(|e| gfx("WebGPU surface", e))?;
+                (webgpu, surface, adapter, "WebGPU")
+            }
+            Err(e) => {
+                reasons.push(format!("WebGPU: {e}"));
+                let gl = wgpu::Instance::new(wgpu::InstanceDescriptor { backends: wgpu::Backends::GL, ..wgpu::InstanceDescriptor::new_without_display_handle() });
+                let surface = gl.create_surface(wgpu::SurfaceTarget::Canvas(canvas)).map_err(|e| gfx("WebGL2 surface", e))?;
+                let adapter = gl
+                    .request_adapter(&wgpu::RequestAdapterOptions { power_preference: wgpu::PowerPreference::LowPower, force_fallback_adapter: false, compatible_surface: Some(&surface), apply_limit_buckets: false })
+                    .await
+                    .map_err(|e| gfx(&format!("no graphics adapter ({}; WebGL2", reasons.join("; ")), format!("{e})")))?;
+                (gl, surface, adapter, "WebGL2")
+            }
+        };
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("vla-lab viewer"),
+                required_limits: wgpu::Limits::downlevel_webgl2_defaults().using_resolution(adapter.limits()),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| gfx("request device", e))?;
+        // GPU validation errors would otherwise vanish (no logger in the page): send them to the
+        // console, where the page's tests look for errors.
+        device.on_uncaptured_error(std::sync::Arc::new(|e: wgpu::Error| {
+            web_sys::console::error_1(&format!("vla-lab viewer: GPU error: {e}").into());
+        }));
+        let mut config = surface.get_default_config(&adapter, w, h).ok_or_else(|| Error::Graphics("the surface is not supported by the adapter".into()))?;
+        // Prefer a non-sRGB format: vertex colours are already display-referred bytes / 255.
+        let caps = surface.get_capabilities(&adapter);
+        if let Some(f) = caps.formats.iter().find(|f| !f.is_srgb()) {
+            config.format = *f;
+        }
+        surface.configure(&device, &config);
+
+        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("viewer.wgsl"), source: wgpu::ShaderSource::Wgsl(include_str!("viewer.wgsl").into()) });
+        let uniforms = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("viewer uniforms"),
+            contents: bytemuck::cast_slice(&glam::Mat4::IDENTITY.to_cols_array()),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("viewer bind group layout"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX,
+                ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+                count: None,
+            }],
+        });
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("viewer bind group"),
+            layout: &layout,
+            entries: &[wgpu::BindGroupEntry { binding: 0, resource: uniforms.as_entire_binding() }],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("viewer pipeline layout"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
+        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("viewer pipeline"),
+            layout: Some(&pipeline_layout),
+            vertex: wgpu::VertexState {
+                module: &shader,
+                entry_point: Some("vs_main"),
+                compilation_options: Default::default(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<Vertex>() as u64,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3],
+                })],
+            },
+            primitive: wgpu::PrimitiveState { cull_mode: None, ..Default::default() },
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: wgpu::TextureFormat::Depth24Plus,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
+                stencil: Default::default(),
+                bias: Default::default(),
+            }),
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &shader,
+                entry_point: Some("fs_main"),
+                compilation_options: Default::default(),
+                targets: &[Some(config.format.into())],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let depth = depth_view(&device, w, h);
+        Ok(Self { _instance: instance, _adapter: adapter, surface, device, queue, config, pipeline, uniforms, bind_group, depth, vertices: None, backend, meshes: MeshLibrary::new(20), tris: Vec::new(), verts: Vec::new() })
+    }
+
+    /// `"WebGPU"` or `"WebGL2"`.
+    pub fn backend(&self) -> &'static str {
+        self.backend
+    }
+
+    /// Follows a canvas resize, pixels.
+    pub fn resize(&mut self, width: u32, height: u32) {
+        let (w, h) = (width.max(1), height.max(1));
+        if (w, h) != (self.config.width, self.config.height) {
+            self.config.width = w;
+            self.config.height = h;
+            self.surface.configure(&self.device, &self.config);
+            self.depth = depth_view(&self.device, w, h);
+        }
+    }
+
+    /// Draws `scene` from an orbit camera around the workspace: `yaw` and `pitch` in radians,
+    /// `distance` in metres.
+    pub fn render(&mut self, scene: &Scene, yaw: f32, pitch: f32, distance: f32) -> Result<()> {
+        self.tris.clear();
+        self.meshes.scene_triangles(scene, &mut self.tris);
+        self.verts.clear();
+        let table_lit = shade(&Triangle { p: [rapier3d::prelude::Vector::ZERO; 3], n: rapier3d::prelude::Vector::Z, colour: crate::scene::layout::WOOD });
+        let shadow = table_lit.map(|c| c * SHADOW / 255.0);
+        for t in &self.tris {
+            // Planar shadow: project along the light onto the table (only what stands above it).
+            if t.p.iter().all(|p| p.z > 0.002) {
+                for p in t.p {
+                    let s = p.z / LIGHT_DIR.z;
+                    self.verts.push(Vertex { position: [p.x - LIGHT_DIR.x * s, p.y - LIGHT_DIR.y * s, SHADOW_LIFT], colour: shadow });
+                }
+            }
+        }
+        for t in &self.tris {
+            let c = shade(t).map(|v| v / 255.0);
+            for p in t.p {
+                self.verts.push(Vertex { position: [p.x, p.y, p.z], colour: c });
+            }
+        }
+        let bytes: &[u8] = bytemuck::cast_slice(&self.verts);
+        let need = bytes.len() as u64;
+        if self.vertices.as_ref().is_none_or(|(_, cap)| *cap < need) {
+            let cap = need.next_power_of_two().max(1024);
+            let buf = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("viewer vertices"), size: cap, usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+            self.vertices = Some((buf, cap));
+        }
+        let (vbuf, _) = self.vertices.as_ref().expect("the vertex buffer should exist after allocation");
+        self.queue.write_buffer(vbuf, 0, bytes);
+        let target = Vec3::new(0.38, 0.0, 0.16);
+        let (cp, sp) = (crate::mathx::cos(pitch), crate::mathx::sin(pitch));
+        let eye = target + Vec3::new(cp * crate::mathx::cos(yaw), cp * crate::mathx::sin(yaw), sp) * distance;
+        let camera = Camera { eye, target, fov_y: 45f32.to_radians() };
+        let vp = camera.view_proj(self.config.width as f32 / self.config.height as f32);
+        self.queue.write_buffer(&self.uniforms, 0, bytemuck::cast_slice(&vp.to_cols_array()));
+
+        let frame = match self.surface.get_current_texture() {
+            wgpu::CurrentSurfaceTexture::Success(f) | wgpu::CurrentSurfaceTexture::Suboptimal(f) => f,
+            wgpu::CurrentSurfaceTexture::Outdated | wgpu::CurrentSurfaceTexture::Lost => {
+                self.surface.configure(&self.device, &self.config);
+                return Ok(());
+            }
+            _ => return Ok(()), // timeout or occluded: skip this frame
+        };
+        let view = frame.texture.create_view(&Default::default());
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("viewer frame") });
+        {
+            let bg = crate::observe::BACKGROUND.map(|c| f64::from(c) / 255.0);
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("viewer pass"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r: bg[0], g: bg[1], b: bg[2], a: 1.0 }), store: wgpu::StoreOp::Store },
+                })],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &self.depth,
+                    depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Store }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            pass.set_vertex_buffer(0, vbuf.slice(..need));
+            pass.draw(0..self.verts.len() as u32, 0..1);
+        }
+        self.queue.submit([enc.finish()]);
+        self.queue.present(frame);
+        Ok(())
+    }
+}
+
+fn depth_view(device: &wgpu::Device, w: u32, h: u32) -> wgpu::TextureView {
+    device
+        .create_texture(&wgpu::TextureDescriptor {
+            label: Some("viewer depth"),
+            size: wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Depth24Plus,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+            view_formats: &[],
+        })
+        .create_view(&Default::default())
+}

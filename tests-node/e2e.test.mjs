@@ -1,0 +1,120 @@
+// The page end to end in Debian's headless Chromium (playwright-core drives /usr/bin/chromium; no
+// browser is downloaded): it loads, the 3D canvas is not blank, teleop keys move the arm, the
+// scripted pick lifts the cube, and the console stays free of errors. Needs `trunk build` first
+// (.ci/test does it); set VLA_SCREENSHOT=path.png to keep a screenshot.
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { existsSync } from 'node:fs';
+import { fileURLToPath } from 'node:url';
+import { chromium } from 'playwright-core';
+import { serveDir } from './static-server.mjs';
+
+const DIST = fileURLToPath(new URL('../dist/', import.meta.url));
+const ARGS = ['--no-sandbox', '--disable-dev-shm-usage', '--disable-quic', '--no-first-run', '--disable-background-networking',
+  '--disable-component-update', '--disable-sync'];
+// With this flag headless Chromium offers WebGPU (SwiftShader); without it, only WebGL2. Headless
+// screenshots do not capture WebGPU canvases (measured: a canvas cleared to red reads back blank),
+// so pixels are checked on the WebGL2 path and the WebGPU path is checked for start-up and errors
+// here, and for its pixels by the browser wasm test (an offscreen render read back).
+const WEBGPU = '--enable-unsafe-webgpu';
+
+async function openPage(query = '', extraArgs = []) {
+  assert.ok(existsSync(`${DIST}index.html`), 'dist/index.html is missing: run `trunk build --release` first');
+  const { server, url } = await serveDir(DIST);
+  const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: [...ARGS, ...extraArgs] });
+  const page = await browser.newPage({ viewport: { width: 1100, height: 760 } });
+  const problems = [];
+  page.on('console', (m) => { if (m.type() === 'error') problems.push(`console error: ${m.text()}`); });
+  page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
+  await page.goto(url + query);
+  await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: 60000 });
+  const close = async () => { await browser.close(); server.close(); };
+  return { page, problems, close };
+}
+
+test('the page loads, draws, obeys teleop keys, and logs no errors', async () => {
+  const { page, problems, close } = await openPage('?seed=3');
+  try {
+    assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
+    const backend = await page.textContent('#backend');
+    assert.equal(backend, 'WebGL2', `no 3D view: ${await page.textContent('#errors')}`);
+    await page.waitForTimeout(500);
+    if (process.env.VLA_SCREENSHOT) await page.screenshot({ path: process.env.VLA_SCREENSHOT });
+    // The 3D canvas is not blank: many distinct colours.
+    const png = await page.locator('#view').screenshot();
+    const viewColours = await page.evaluate(async (b64) => {
+      const img = await createImageBitmap(await (await fetch(`data:image/png;base64,${b64}`)).blob());
+      const c = new OffscreenCanvas(img.width, img.height).getContext('2d');
+      c.drawImage(img, 0, 0);
+      const d = c.getImageData(0, 0, img.width, img.height).data;
+      const s = new Set();
+      for (let i = 0; i < d.length; i += 4) s.add((d[i] << 16) | (d[i + 1] << 8) | d[i + 2]);
+      return s.size;
+    }, png.toString('base64'));
+    assert.ok(viewColours > 30, `the 3D view shows only ${viewColours} colours: blank?`);
+    const obsColours = await page.evaluate(() => {
+      const c = document.getElementById('obs').getContext('2d').getImageData(0, 0, 64, 64).data;
+      const s = new Set();
+      for (let i = 0; i < c.length; i += 4) s.add((c[i] << 16) | (c[i + 1] << 8) | c[i + 2]);
+      return s.size;
+    });
+    assert.ok(obsColours > 8, `the policy image has only ${obsColours} colours`);
+
+    // Hold W (forward, +x) and R (up, +z) for a second: the TCP moves that way.
+    const before = await page.evaluate(() => Array.from(window.vlaLab.lab.proprio()));
+    await page.focus('#view');
+    await page.keyboard.down('KeyW');
+    await page.keyboard.down('KeyR');
+    await page.waitForTimeout(1000);
+    await page.keyboard.up('KeyW');
+    await page.keyboard.up('KeyR');
+    const after = await page.evaluate(() => Array.from(window.vlaLab.lab.proprio()));
+    assert.ok(after[0] - before[0] > 0.05, `x moved only ${after[0] - before[0]} m`);
+    assert.ok(after[2] - before[2] > 0.05, `z moved only ${after[2] - before[2]} m`);
+    assert.deepEqual(problems, []);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+  } finally {
+    await close();
+  }
+});
+
+test('with WebGPU the page draws through WebGPU, steps, and logs no errors', async () => {
+  const { page, problems, close } = await openPage('', [WEBGPU]);
+  try {
+    assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
+    assert.equal(await page.textContent('#backend'), 'WebGPU');
+    const t0 = await page.evaluate(() => window.vlaLab.lab.tick);
+    await page.waitForTimeout(600);
+    assert.ok(await page.evaluate(() => window.vlaLab.lab.tick) > t0, 'the scene stopped stepping');
+    assert.deepEqual(problems, []);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+  } finally {
+    await close();
+  }
+});
+
+test('the scripted pick button lifts the red cube in the page', async () => {
+  const { page, problems, close } = await openPage('?seed=2');
+  try {
+    await page.click('#pick');
+    await page.waitForFunction(() => window.vlaLab.lab.objectHeight('red_cube') > 0.12, null, { timeout: 30000 });
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('a bad URL parameter is reported in the page, which keeps running', async () => {
+  const { page, problems, close } = await openPage('?seed=banana');
+  try {
+    assert.equal(await page.evaluate(() => document.body.dataset.ready), '1');
+    const msg = await page.textContent('#errors');
+    assert.match(msg, /seed="banana" is not a whole number/);
+    const t0 = await page.evaluate(() => window.vlaLab.lab.tick);
+    await page.waitForTimeout(400);
+    assert.ok(await page.evaluate(() => window.vlaLab.lab.tick) > t0, 'the scene stopped stepping');
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});

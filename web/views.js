@@ -1,0 +1,50 @@
+// What the page shows besides the 3D view: the policy's image, the readout, error messages.
+// The formatting functions are pure and tested by tests-node/; the drawing ones take a context.
+
+/** A readable message from anything thrown (JsError, Error, string). */
+export function errorMessage(e) {
+  if (e == null) return 'unknown error';
+  if (typeof e === 'string') return e;
+  if (e.message) return e.message;
+  return String(e);
+}
+
+/** Readout rows `[label, value]` for the scene's live figures. */
+export function readoutRows({ tick, physicsMs, proprio, hash, cubeHeight, grip, mode }) {
+  const [x, y, z] = proprio;
+  const width = proprio[7];
+  const t = (tick / 20).toFixed(2);
+  return [
+    ['tick', `${tick} (${t} s)`],
+    ['physics / tick', `${physicsMs.toFixed(2)} ms`],
+    ['TCP', `${x.toFixed(3)}, ${y.toFixed(3)}, ${z.toFixed(3)} m`],
+    ['gripper', `${(width * 100).toFixed(1)} cm (${grip ? 'closing' : 'open'})`],
+    ['red cube height', `${(cubeHeight * 100).toFixed(1)} cm`],
+    ['mode', mode],
+    ['trajectory hash', hash],
+  ];
+}
+
+/** Fills a `<dl>` with readout rows. */
+export function renderReadout(dl, rows) {
+  const doc = dl.ownerDocument;
+  dl.replaceChildren(...rows.flatMap(([k, v]) => {
+    const dt = doc.createElement('dt');
+    dt.textContent = k;
+    const dd = doc.createElement('dd');
+    dd.textContent = v;
+    return [dt, dd];
+  }));
+}
+
+/** Draws an RGBA byte array of `w × h` pixels into a 2D canvas context. */
+export function drawImage(ctx, rgba, w, h) {
+  ctx.putImageData(new ImageData(new Uint8ClampedArray(rgba), w, h), 0, 0);
+}
+
+/** Shows messages in the error panel (hidden when there are none); keeps the last 5. */
+export function showErrors(el, messages) {
+  const last = messages.slice(-5);
+  el.hidden = last.length === 0;
+  el.textContent = last.join('\n');
+}
