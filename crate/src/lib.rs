@@ -26,7 +26,7 @@ pub mod rng;
 pub mod scene;
 
 #[cfg(target_arch = "wasm32")]
-mod viewer;
+pub mod viewer;
 #[cfg(target_arch = "wasm32")]
 mod web;
 

@@ -9,6 +9,8 @@ const USAGE: &str = "\
 usage:
   vla-lab scene --scenario pick [--seed S] [--ticks N] [--hash]
       run a scripted scenario; with --hash the last line is `hash=<hex> lifted=<true|false>`
+  vla-lab golden [--out FILE]
+      the cross-platform golden file (pick hashes, image hashes) the native and wasm tests check
   vla-lab bench physics [--ticks N]
       milliseconds per control tick of the default scene; last line `ms_per_tick=<x> ticks_per_s=<y>`";
 
@@ -35,11 +37,20 @@ fn run(args: &[String]) -> Result<()> {
                 other => Err(Error::invalid("bench target", other, "expected: physics")),
             }
         }
+        "golden" => {
+            let flags = Flags::parse(rest, &["--out"], &[])?;
+            let text = scripted::golden_text()?;
+            match flags.value("--out") {
+                Some(path) => std::fs::write(path, &text).map_err(|e| Error::invalid("--out", path, format!("cannot write: {e}")))?,
+                None => print!("{text}"),
+            }
+            Ok(())
+        }
         "help" | "--help" | "-h" => {
             println!("{USAGE}");
             Ok(())
         }
-        other => Err(Error::invalid("command", other, "expected one of: scene, bench, help")),
+        other => Err(Error::invalid("command", other, "expected one of: scene, bench, golden, help")),
     }
 }
 

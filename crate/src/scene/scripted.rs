@@ -179,3 +179,30 @@ pub fn cube_lifted(scene: &Scene, object: &str) -> bool {
     let (Some(o), Some(b)) = (scene.layout().object(object), scene.body(object)) else { return false };
     b.translation().z - o.position[2] >= LIFT_MIN && scene.fingers_touch(object)
 }
+
+/// The (seed, ticks) pairs of the cross-platform golden file.
+pub const GOLDEN_RUNS: [(u64, u32); 3] = [(0, 200), (1, 200), (7, 120)];
+
+/// The text of `crate/tests/golden/pick_hashes.txt`: the pick rollout's line for each of
+/// [`GOLDEN_RUNS`] and a hash of the policy's first image for each seed, after a versioned header.
+/// Native and wasm tests compare against it bit for bit; `vla-lab golden --out FILE` regenerates it.
+pub fn golden_text() -> Result<String> {
+    let mut out = String::from(
+        "# vla-lab golden v1: scripted pick rollouts and policy images, bit-exact (no tolerance)\n\
+         # regenerate: cargo run -p vla-lab -- golden --out crate/tests/golden/pick_hashes.txt\n",
+    );
+    for (seed, ticks) in GOLDEN_RUNS {
+        out.push_str(&format!("pick seed={seed} ticks={ticks} {}\n", rollout(Scenario::Pick, seed, ticks)?.line()));
+    }
+    for (seed, _) in GOLDEN_RUNS {
+        let img = crate::observe::Renderer::new(64, 64).render(&Scene::new(seed));
+        let mut h = super::hash::TrajectoryHash::new();
+        for chunk in img.rgb.chunks(4) {
+            let mut b = [0u8; 4];
+            b[..chunk.len()].copy_from_slice(chunk);
+            h.add_u32(u32::from_le_bytes(b));
+        }
+        out.push_str(&format!("image seed={seed} size=64 fnv={:016x}\n", h.value()));
+    }
+    Ok(out)
+}
