@@ -1,0 +1,56 @@
+// The `--target nodejs` build of the crate (tests-node/pkg, made by .ci/test): its exports give the
+// native CLI's lines, refuse bad input with messages that name it, and never lose state.
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { readFileSync } from 'node:fs';
+import { createRequire } from 'node:module';
+
+const require = createRequire(import.meta.url);
+const wasm = require('./pkg/vla_lab.js');
+const golden = readFileSync(new URL('../crate/tests/golden/pick_hashes.txt', import.meta.url), 'utf8')
+  .split('\n').filter((l) => l.startsWith('pick '));
+
+test('scene_rollout returns the native CLI line for the golden seeds', () => {
+  assert.ok(golden.length >= 2);
+  for (const line of golden) {
+    const [, seed, ticks, ...rest] = line.split(' ');
+    const got = wasm.scene_rollout('pick', Number(seed.split('=')[1]), Number(ticks.split('=')[1]));
+    assert.equal(got, rest.join(' '), line);
+  }
+});
+
+test('scene_rollout refuses bad input with a clear message', () => {
+  assert.throws(() => wasm.scene_rollout('juggle', 0, 10), /invalid scenario `juggle`: expected one of: pick/);
+  assert.throws(() => wasm.scene_rollout('pick', -1, 10), /invalid seed `-1`/);
+  assert.throws(() => wasm.scene_rollout('pick', 1.5, 10), /invalid seed `1.5`/);
+  assert.throws(() => wasm.scene_rollout('pick', 0, NaN), /invalid ticks `NaN`/);
+});
+
+test('a Lab steps, renders 64×64 RGBA, and keeps its state through a refused action', () => {
+  const lab = new wasm.Lab(3);
+  lab.step(Float32Array.from([0, 0, 1, 0, 0, 0, -1]));
+  assert.equal(lab.tick, 1);
+  const hash = lab.hash();
+  assert.throws(() => lab.step(Float32Array.from([0, 0, 0])), /expected 7 numbers/);
+  assert.throws(() => lab.step(Float32Array.from([0, NaN, 0, 0, 0, 0, 0])), /element 1 is not a finite number/);
+  assert.equal(lab.tick, 1);
+  assert.equal(lab.hash(), hash);
+  const img = lab.observation();
+  assert.equal(img.length, 64 * 64 * 4);
+  assert.equal(lab.proprio().length, 8);
+  assert.throws(() => lab.objectHeight('unicorn'), /invalid object `unicorn`/);
+  assert.throws(() => new wasm.Lab(-2), /invalid seed `-2`/);
+  lab.free();
+});
+
+test('the scripted pick driven through Lab lifts the cube', () => {
+  const lab = new wasm.Lab(1);
+  lab.startPick();
+  for (let i = 0; i < 200; i++) {
+    const a = lab.scriptedAction();
+    if (!a) break;
+    lab.step(a);
+  }
+  assert.ok(lab.objectHeight('red_cube') > 0.12, `cube at ${lab.objectHeight('red_cube')} m`);
+  lab.free();
+});

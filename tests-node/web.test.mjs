@@ -1,0 +1,68 @@
+// The pure JS modules of web/, imported directly (no browser).
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { parseParams, formatParams, parseSeed, DEFAULTS } from '../web/params.js';
+import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
+import { errorMessage, readoutRows } from '../web/views.js';
+
+test('URL parameters: good values are taken, bad ones reported and replaced by defaults', () => {
+  assert.deepEqual(parseParams('?seed=42&paused=1'), { params: { seed: 42, paused: true }, errors: [] });
+  assert.deepEqual(parseParams('').params, DEFAULTS);
+  for (const bad of ['-1', '1.5', 'abc', '', '1e3', '99999999999999999999']) {
+    const { params, errors } = parseParams(`?seed=${encodeURIComponent(bad)}`);
+    assert.equal(params.seed, 0, `seed=${bad}`);
+    assert.equal(errors.length, 1);
+    assert.match(errors[0], /seed=".*" is not a whole number/);
+  }
+  const { errors } = parseParams('?paused=maybe&colour=red');
+  assert.equal(errors.length, 2);
+  assert.match(errors[0], /paused="maybe"/);
+  assert.match(errors[1], /"colour" is not known/);
+});
+
+test('URL parameters round-trip and omit defaults', () => {
+  assert.equal(formatParams(DEFAULTS), '');
+  const p = { seed: 7, paused: true };
+  assert.deepEqual(parseParams(formatParams(p)).params, p);
+});
+
+test('the seed box accepts whole numbers only, with a message otherwise', () => {
+  assert.deepEqual(parseSeed(' 12 '), { seed: 12 });
+  assert.match(parseSeed('twelve').error, /"twelve" is not a whole number/);
+  assert.match(parseSeed('-3').error, /not a whole number/);
+});
+
+test('keys map to the 7-D action; opposite keys cancel; grip follows the toggle', () => {
+  assert.deepEqual(actionFromKeys(new Set(), false), [0, 0, 0, 0, 0, 0, -1]);
+  assert.deepEqual(actionFromKeys(new Set(['KeyW', 'KeyR']), true), [1, 0, 1, 0, 0, 0, 1]);
+  assert.deepEqual(actionFromKeys(new Set(['KeyA', 'KeyD', 'KeyQ']), false), [0, 0, 0, 0, 0, 1, -1]);
+  assert.deepEqual(actionFromKeys(new Set(['KeyJ', 'KeyK', 'Digit1']), false), [0, 0, 0, -1, -1, 0, -1]);
+});
+
+test('the orbit camera stays within its pitch and distance limits', () => {
+  let cam = { ...DEFAULT_CAMERA };
+  cam = orbit(cam, 0, 10000);
+  assert.ok(cam.pitch <= 1.48);
+  cam = orbit(cam, 0, -10000);
+  assert.ok(cam.pitch >= 0.09);
+  assert.ok(orbit(DEFAULT_CAMERA, 100, 0).yaw < DEFAULT_CAMERA.yaw);
+  assert.equal(zoom(DEFAULT_CAMERA, 1e6).distance, 4);
+  assert.equal(zoom(DEFAULT_CAMERA, -1e6).distance, 0.5);
+});
+
+test('fixed-rate stepping: 20 Hz ticks, carry the remainder, cap a long stall', () => {
+  assert.deepEqual(dueTicks(0, 49), { ticks: 0, accumulatorMs: 49 });
+  assert.deepEqual(dueTicks(49, 2), { ticks: 1, accumulatorMs: 1 });
+  assert.equal(dueTicks(0, 10000).ticks, 4, 'a stalled tab must not run hundreds of ticks at once');
+});
+
+test('readout rows and error messages are readable', () => {
+  const rows = readoutRows({ tick: 40, physicsMs: 1.234, proprio: [0.45, 0, 0.3, 0, 0, 0, 1, 0.08], hash: 'ab', cubeHeight: 0.0225, grip: false, mode: 'teleop' });
+  const m = Object.fromEntries(rows);
+  assert.equal(m.tick, '40 (2.00 s)');
+  assert.equal(m['physics / tick'], '1.23 ms');
+  assert.equal(m.gripper, '8.0 cm (open)');
+  assert.equal(errorMessage(new Error('boom')), 'boom');
+  assert.equal(errorMessage('plain'), 'plain');
+  assert.equal(errorMessage(undefined), 'unknown error');
+});
