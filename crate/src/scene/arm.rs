@@ -21,19 +21,27 @@ pub const FINGER_MAX: f32 = 0.04;
 /// How far the commanded TCP may run ahead of the measured one, metres: when the arm is blocked
 /// (pressing the table, a drawer at its end stop) the command does not wind up.
 pub const MAX_LEAD: f32 = 0.03;
-/// Reachable box for the commanded TCP, metres (x, y, z in the base frame).
-pub const WORKSPACE: [[f32; 2]; 3] = [[0.2, 0.8], [-0.45, 0.45], [0.02, 0.6]];
+/// Reachable box for the commanded TCP, metres (x, y, z in the base frame). The lowest TCP height
+/// keeps the pads of an upright hand (they reach 2.2 cm below the TCP) 3 mm above the table.
+pub const WORKSPACE: [[f32; 2]; 3] = [[0.2, 0.8], [-0.45, 0.45], [0.025, 0.6]];
 
 /// Joint motor: acceleration-based spring (ω = 80 rad/s), critically damped (2ω); tracks a tick's
 /// target within about 12 ms, so the TCP lags a full-speed command by about 5 mm.
 const JOINT_STIFFNESS: f32 = 6400.0;
 const JOINT_DAMPING: f32 = 160.0;
-const JOINT_MAX_FORCE: f32 = 1000.0;
+/// Joint torque limits, N·m (Franka Panda datasheet): a blocked arm presses with the force a real
+/// one could, not with whatever the solver would need to win.
+const JOINT_MAX_TORQUE: [f32; N_JOINTS] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
 /// Finger motor: force-based spring, N/m and N·s/m, capped at `FINGER_MAX_FORCE` newtons per
-/// finger (Franka's hand: 70 N continuous for both; ours squeezes a cube with about 20 N a side).
+/// finger (Franka's hand: 70 N continuous for both). 14 N a side holds a 100 g cube with a safety
+/// factor of 30 at μ = 1.2, and sinks into rapier's soft contacts little enough that the cube is
+/// not squeezed out (see `SUBSTEPS`; measured: 20 N lets it creep out, 10 N lets it slip 1.2 cm
+/// in 2 s).
 const FINGER_STIFFNESS: f32 = 1000.0;
 const FINGER_DAMPING: f32 = 12.0;
-const FINGER_MAX_FORCE: f32 = 20.0;
+const FINGER_MAX_FORCE: f32 = 14.0;
+/// Joint speed limits, rad/s (Franka Panda datasheet).
+const JOINT_SPEED: [f32; N_JOINTS] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
 /// Reflected rotor inertia of the shoulder and elbow joints, kg·m² (wrist joints: 40 % of it).
 const ARMATURE: f32 = 0.3;
 /// Friction coefficient of the finger pads (rubber on plastic).
@@ -108,7 +116,7 @@ impl Arm {
                 .local_frame2(x_to_z())
                 .limits(JointAxis::AngX, LIMITS[i])
                 .motor_position(JointAxis::AngX, 0.0, JOINT_STIFFNESS, JOINT_DAMPING)
-                .motor_max_force(JointAxis::AngX, JOINT_MAX_FORCE)
+                .motor_max_force(JointAxis::AngX, JOINT_MAX_TORQUE[i])
                 .build();
             let h = joints.insert(parent, body, joint, true).expect("each link should join the chain once");
             handles.push(h);
@@ -283,7 +291,11 @@ impl Controller {
         };
         self.target = Pose::from_parts(p, (delta * self.target.rotation).normalize());
         let (qt, _) = kinematics::solve(&self.base, &self.target, &self.q_target, &self.ik);
-        self.q_target = qt;
+        // Joint speed limits: the motors then never chase a jump, and never slam into a limit.
+        for j in 0..N_JOINTS {
+            let max = JOINT_SPEED[j] / super::CONTROL_HZ;
+            self.q_target[j] += (qt[j] - self.q_target[j]).clamp(-max, max);
+        }
         // Hysteresis at zero: a zero grip (the no-op action) keeps the gripper as it is.
         if a[6] > 0.0 {
             self.closed = true;
