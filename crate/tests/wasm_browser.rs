@@ -5,7 +5,7 @@
 
 use vla_lab::observe::{Camera, Renderer};
 use vla_lab::scene::Scene;
-use wasm_bindgen_test::{wasm_bindgen_test, wasm_bindgen_test_configure};
+use wasm_bindgen_test::{console_log, wasm_bindgen_test, wasm_bindgen_test_configure};
 
 wasm_bindgen_test_configure!(run_in_browser);
 
@@ -37,6 +37,7 @@ async fn webgpu_render_equals_the_cpu_render_within_tolerance() {
             }
         }
         let share = differing as f32 / (64.0 * 64.0);
+        console_log!("seed {seed}: {differing} of 4096 pixels ({:.2}%) differ by more than {CHANNEL_TOLERANCE}/255 between WebGPU and CPU", share * 100.0);
         assert!(share <= MAX_DIFFERING, "seed {seed}: {differing} pixels ({:.1}%) differ; first (x, y, gpu, cpu): {first:?}", share * 100.0);
         let colours: std::collections::BTreeSet<&[u8]> = gpu.chunks_exact(4).collect();
         assert!(colours.len() > 8, "seed {seed}: the GPU image has only {} colours", colours.len());
