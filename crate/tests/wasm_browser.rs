@@ -13,8 +13,9 @@ wasm_bindgen_test_configure!(run_in_browser);
 /// construction (same shading function); only coverage of edge pixels differs between the two
 /// rasterisers, so differing pixels must be few.
 const CHANNEL_TOLERANCE: i32 = 16;
-/// Largest share of differing pixels: triangle edges at 64×64, rasterised with different rules.
-const MAX_DIFFERING: f32 = 0.06;
+/// Largest share of differing pixels: triangle edges at 64×64, rasterised with different rules
+/// (measured: 0.17 % and 0.15 % for seeds 0 and 3).
+const MAX_DIFFERING: f32 = 0.01;
 
 #[wasm_bindgen_test]
 async fn webgpu_render_equals_the_cpu_render_within_tolerance() {
