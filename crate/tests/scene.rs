@@ -27,7 +27,7 @@ fn restore_then_the_same_steps_gives_the_same_hash() {
     }
     let snap = scene.snapshot();
     let saved_script = script.clone();
-    let mut run = |scene: &mut Scene, mut script: PickScript| {
+    let run = |scene: &mut Scene, mut script: PickScript| {
         for _ in 0..60 {
             let a = script.action(&scene.tcp_pose());
             scene.step(&a).unwrap();

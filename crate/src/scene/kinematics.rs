@@ -6,6 +6,9 @@
 //! null-space pull toward a comfortable posture and joint-limit clamping; all in `f32` with `libm`
 //! trigonometry so it gives the same bits natively and in wasm.
 
+// Matrix code below indexes rows and columns as the equations do.
+#![allow(clippy::needless_range_loop)]
+
 use crate::mathx::{cos, sin};
 use rapier3d::prelude::{Pose, Rotation, Vector};
 

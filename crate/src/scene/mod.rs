@@ -109,8 +109,7 @@ impl Scene {
 
     /// Builds the scene for a given layout.
     pub fn with_layout(layout: Layout) -> Self {
-        let mut params = IntegrationParameters::default();
-        params.dt = 1.0 / (CONTROL_HZ * SUBSTEPS as f32);
+        let params = IntegrationParameters { dt: 1.0 / (CONTROL_HZ * SUBSTEPS as f32), ..Default::default() };
         let mut bodies = RigidBodySet::new();
         let mut colliders = ColliderSet::new();
         let mut impulse_joints = ImpulseJointSet::new();

@@ -17,7 +17,7 @@ pub fn colour_tag(rgb: [u8; 3]) -> u128 {
 }
 
 fn tag_colour(tag: u128) -> Option<[u8; 3]> {
-    (tag & VISIBLE != 0).then(|| [(tag >> 16) as u8, (tag >> 8) as u8, tag as u8])
+    (tag & VISIBLE != 0).then_some([(tag >> 16) as u8, (tag >> 8) as u8, tag as u8])
 }
 
 /// One world-space triangle with a flat normal and a colour.
