@@ -23,6 +23,15 @@ function wasmBindings() {
   });
 }
 
+// A Rust panic reaches JS as a bare `unreachable`; its message goes to console.error through the
+// panic hook. Show that message in the page too (the console still gets it).
+const consoleError = console.error.bind(console);
+console.error = (...args) => {
+  consoleError(...args);
+  const text = args.map(String).join(' ');
+  if (text.includes('panicked at')) report(`internal error: ${text.split('\n').slice(0, 2).join(' ')}`);
+};
+
 async function main() {
   for (const e of window.__vlaEarlyErrors) report(e);
   addEventListener('error', (e) => report(errorMessage(e.error || e.message)));
