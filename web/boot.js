@@ -41,7 +41,7 @@ async function main() {
   errors.forEach(report);
   const wasm = await wasmBindings();
 
-  let lab = new wasm.Lab(params.seed);
+  const lab = new wasm.Lab(params.seed);
   $('seed').value = String(params.seed);
   let paused = params.paused;
   let grip = false;
@@ -84,8 +84,7 @@ async function main() {
   }
 
   function reset(seed) {
-    lab.free();
-    lab = new wasm.Lab(seed);
+    lab.reset(seed);
     stopped = null;
     script = false;
     grip = false;
@@ -155,7 +154,7 @@ async function main() {
     requestAnimationFrame(frame);
   }
   requestAnimationFrame(frame);
-  window.vlaLab = { get lab() { return lab; }, get view() { return view; } };
+  window.vlaLab = { lab, get view() { return view; } };
   document.body.dataset.ready = '1';
 }
 

@@ -70,6 +70,8 @@ pub struct Arm {
     pub links: [RigidBodyHandle; N_JOINTS],
     /// Left and right finger bodies.
     pub fingers: [RigidBodyHandle; 2],
+    /// Joint angles of the start configuration (IK of [`start_tcp`]), radians.
+    pub start_q: [f32; N_JOINTS],
     joints: [MultibodyJointHandle; N_JOINTS],
     finger_joints: [MultibodyJointHandle; 2],
 }
@@ -169,6 +171,7 @@ impl Arm {
         }
 
         let arm = Self {
+            start_q: q0,
             joints: handles.try_into().expect("seven joints"),
             base,
             links,
@@ -264,9 +267,7 @@ pub struct Controller {
 impl Controller {
     /// A controller holding the arm at its start configuration.
     pub fn new(arm: &Arm) -> Self {
-        let ik = IkConfig::default();
-        let (q, _) = kinematics::solve(&arm.base, &start_tcp(), &kinematics::REST, &IkConfig { iterations: 200, ..ik });
-        Self { target: start_tcp(), q_target: q, closed: false, base: arm.base, ik }
+        Self { target: start_tcp(), q_target: arm.start_q, closed: false, base: arm.base, ik: IkConfig::default() }
     }
 
     /// Integrates one (already checked) action, given the measured joint angles `q`.
