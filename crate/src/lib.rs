@@ -20,10 +20,13 @@ compile_error!(
 pub mod bench;
 pub mod clock;
 pub mod error;
+pub mod eval;
+pub mod expert;
 pub mod mathx;
 pub mod observe;
 pub mod rng;
 pub mod scene;
+pub mod tasks;
 
 #[cfg(target_arch = "wasm32")]
 pub mod viewer;

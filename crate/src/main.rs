@@ -12,7 +12,17 @@ usage:
   vla-lab golden [--out FILE]
       the cross-platform golden file (pick hashes, image hashes) the native and wasm tests check
   vla-lab bench physics [--ticks N]
-      milliseconds per control tick of the default scene; last line `ms_per_tick=<x> ticks_per_s=<y>`";
+      milliseconds per control tick of the default scene; last line `ms_per_tick=<x> ticks_per_s=<y>`
+  vla-lab bench expert [--episodes N]
+      expert episodes per second natively (the cost later policies are stated against)
+  vla-lab episode --policy P --suite S --task I --init J [--seed S] [--trace]
+      one episode; the last line is `success=<bool> steps=<n> hash=<hex>`; --trace prints every tick
+  vla-lab tasks [--json]
+      the suites, tasks, instructions and step limits
+  vla-lab eval --policy expert|random|noop [--suite spatial|object|goal|long|all] [--task I,J]
+               [--episodes-per-task K] [--seed S] [--threads N] [--json OUT]
+               [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
+      run episodes on the fixed initial states; prints the per-task table, writes the JSON report";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -30,13 +40,16 @@ fn run(args: &[String]) -> Result<()> {
     match cmd.as_str() {
         "scene" => scene(&Flags::parse(rest, &["--scenario", "--seed", "--ticks"], &["--hash"])?),
         "bench" => {
-            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics"))?;
-            let flags = Flags::parse(rest, &["--ticks"], &[])?;
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert"))?;
             match what.as_str() {
-                "physics" => bench_physics(&flags),
-                other => Err(Error::invalid("bench target", other, "expected: physics")),
+                "physics" => bench_physics(&Flags::parse(rest, &["--ticks"], &[])?),
+                "expert" => bench_expert(&Flags::parse(rest, &["--episodes"], &[])?),
+                other => Err(Error::invalid("bench target", other, "expected: physics, expert")),
             }
         }
+        "tasks" => tasks(&Flags::parse(rest, &[], &["--json"])?),
+        "eval" => eval(&Flags::parse(rest, EVAL_FLAGS, &[])?),
+        "episode" => episode(&Flags::parse(rest, &["--policy", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
         "golden" => {
             let flags = Flags::parse(rest, &["--out"], &[])?;
             let text = scripted::golden_text()?;
@@ -50,7 +63,7 @@ fn run(args: &[String]) -> Result<()> {
             println!("{USAGE}");
             Ok(())
         }
-        other => Err(Error::invalid("command", other, "expected one of: scene, bench, golden, help")),
+        other => Err(Error::invalid("command", other, "expected one of: scene, bench, golden, tasks, eval, help")),
     }
 }
 
@@ -77,6 +90,230 @@ fn bench_physics(flags: &Flags) -> Result<()> {
     println!("real-time factor: {:.1}x", b.ticks_per_s / f64::from(vla_lab::scene::CONTROL_HZ));
     println!("{}", b.line());
     Ok(())
+}
+
+const EVAL_FLAGS: &[&str] = &[
+    "--policy",
+    "--suite",
+    "--task",
+    "--episodes-per-task",
+    "--seed",
+    "--threads",
+    "--json",
+    "--joint-limit-scale",
+    "--mass-scale",
+    "--friction-scale",
+    "--action-noise",
+    "--camera-shift",
+];
+
+fn tasks(flags: &Flags) -> Result<()> {
+    let all = vla_lab::tasks::all_tasks();
+    if flags.has("--json") {
+        let rows: Vec<serde_json::Value> = all
+            .iter()
+            .map(|t| serde_json::json!({"suite": t.suite.name(), "task": t.index, "instruction": t.instruction, "max_steps": t.suite.max_steps()}))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "tasks": rows })).expect("plain JSON values serialise"));
+    } else {
+        println!("{:<8} {:>4} {:>9}  instruction", "suite", "task", "max_steps");
+        for t in &all {
+            println!("{:<8} {:>4} {:>9}  {}", t.suite.name(), t.index, t.suite.max_steps(), t.instruction);
+        }
+        println!("{} tasks, {} fixed initial states each", all.len(), vla_lab::tasks::INIT_STATES);
+    }
+    Ok(())
+}
+
+fn perturbation(flags: &Flags) -> Result<vla_lab::scene::Perturbation> {
+    let d = vla_lab::scene::Perturbation::default();
+    let p = vla_lab::scene::Perturbation {
+        joint_limit_scale: flags.float("--joint-limit-scale", d.joint_limit_scale)?,
+        mass_scale: flags.float("--mass-scale", d.mass_scale)?,
+        friction_scale: flags.float("--friction-scale", d.friction_scale)?,
+        action_noise: flags.float("--action-noise", d.action_noise)?,
+        camera_shift: flags.float("--camera-shift", d.camera_shift)?,
+    };
+    p.check().map_err(|e| match e {
+        Error::InvalidArgument { what, value, reason } => Error::invalid(format!("--{}", what.replace('_', "-")), value, reason),
+        other => other,
+    })?;
+    Ok(p)
+}
+
+fn threads(flags: &Flags) -> Result<usize> {
+    let default = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let n = flags.number::<usize>("--threads", default)?;
+    if n == 0 {
+        return Err(Error::invalid("--threads", 0, "must be at least 1"));
+    }
+    Ok(n)
+}
+
+fn eval(flags: &Flags) -> Result<()> {
+    use vla_lab::eval;
+    let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", format!("missing; expected one of: {}", eval::policy::POLICIES.join(", "))))?;
+    let probe = eval::make_policy(policy)?;
+    let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
+    let task_filter = match flags.value("--task") {
+        None => None,
+        Some(v) => Some(
+            v.split(',')
+                .map(|t| {
+                    t.trim().parse::<usize>().ok().filter(|&i| i < vla_lab::tasks::TASKS_PER_SUITE).ok_or_else(|| Error::invalid("--task", v, "expected task indices 0–9, comma-separated"))
+                })
+                .collect::<Result<Vec<usize>>>()?,
+        ),
+    };
+    let k = flags.number::<usize>("--episodes-per-task", vla_lab::tasks::INIT_STATES)?;
+    if k == 0 || k > vla_lab::tasks::INIT_STATES {
+        return Err(Error::invalid("--episodes-per-task", k, format!("expected 1–{}", vla_lab::tasks::INIT_STATES)));
+    }
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    let perturbation = perturbation(flags)?;
+    // Check the output paths before spending minutes on episodes.
+    if let Some(out) = flags.value("--json") {
+        check_writable(out, "--json")?;
+    }
+    let plan = eval::plan(&suites, task_filter.as_deref(), k, seed);
+    let bar = Progress::new("eval", plan.len());
+    let t0 = std::time::Instant::now();
+    let name = policy.to_string();
+    let results = eval::run_all(&plan, &|| eval::make_policy(&name), perturbation, threads, &|n| bar.set(n))?;
+    bar.finish();
+    let settings = eval::Settings {
+        policy: policy.to_string(),
+        privileged: probe.privileged(),
+        suites,
+        episodes_per_task: k,
+        seed,
+        perturbation,
+        threads,
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        extra: Default::default(),
+    };
+    let report = eval::Report::new(results, settings, t0.elapsed().as_secs_f64());
+    for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
+    }
+    print!("{}", report.table());
+    if let Some(out) = flags.value("--json") {
+        let text = serde_json::to_string_pretty(&report).expect("the report serialises");
+        std::fs::write(out, text).map_err(|e| Error::invalid("--json", out, format!("cannot write: {e}")))?;
+        println!("report: {out}");
+    }
+    Ok(())
+}
+
+fn episode(flags: &Flags) -> Result<()> {
+    use vla_lab::eval;
+    let policy = flags.value("--policy").unwrap_or("expert");
+    let mut p = eval::make_policy(policy)?;
+    let suite = vla_lab::tasks::Suite::parse(flags.value("--suite").ok_or_else(|| Error::invalid("--suite", "", "missing"))?)?;
+    let task = vla_lab::tasks::find(suite, flags.number::<usize>("--task", 0)?)?;
+    let init = flags.number::<usize>("--init", 0)?;
+    let instance = task.instance(init)?;
+    let seed = eval::episode_seed(flags.number::<u64>("--seed", 0)?, suite, task.index, init);
+    let trace = flags.has("--trace");
+    println!("{} / task {} / init {}: {}", suite.name(), task.index, init, instance.instruction);
+    let r = eval::run_episode(&instance, p.as_mut(), Default::default(), seed, &mut |v| {
+        if trace {
+            let t = v.scene.tcp_pose().translation;
+            let a = v.action;
+            let named = v.scene.named_bodies();
+            let mut touching = Vec::new();
+            for x in named.iter().filter(|b| b.name.starts_with("link") || b.name.starts_with("finger")) {
+                for y in named.iter().filter(|b| b.kind.is_some() || b.name == "table") {
+                    if v.scene.bodies_in_contact(x.handle, y.handle) {
+                        let pts = v.scene.contact_points(x.handle, y.handle);
+                        let p = pts.first().map_or(String::new(), |p| format!("@({:.3},{:.3},{:.3})x{}", p[0], p[1], p[2], pts.len()));
+                        touching.push(format!("{}-{}{p}", x.name, y.name));
+                    }
+                }
+            }
+            if !touching.is_empty() {
+                println!("     contacts: {}", touching.join(" "));
+            }
+            println!(
+                "{:>4} cmd=({:.3},{:.3},{:.3}) tcp=({:.3},{:.3},{:.3}) a=({:+.2},{:+.2},{:+.2},{:+.0}) w={:.3} drawer={:.3} button={:.4} ok={} {}",
+                v.scene.tick(), v.scene.commanded_tcp().translation.x, v.scene.commanded_tcp().translation.y, v.scene.commanded_tcp().translation.z, t.x, t.y, t.z, a[0], a[1], a[2], a[6],
+                v.scene.finger_positions().iter().sum::<f32>(),
+                vla_lab::tasks::predicate::drawer_extension(v.scene),
+                vla_lab::tasks::predicate::button_depth(v.scene),
+                v.success, v.cot.and_then(|c| c.split("<subtask>").nth(1)).unwrap_or("")
+            );
+        }
+    });
+    if let Some(e) = &r.error {
+        println!("error: {e}");
+    }
+    println!("success={} steps={} hash={}", r.success, r.steps, r.hash);
+    Ok(())
+}
+
+fn check_writable(path: &str, flag: &str) -> Result<()> {
+    let p = std::path::Path::new(path);
+    let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    if !dir.is_dir() {
+        return Err(Error::invalid(flag, path, format!("directory `{}` does not exist", dir.display())));
+    }
+    Ok(())
+}
+
+fn bench_expert(flags: &Flags) -> Result<()> {
+    use vla_lab::eval;
+    let n = flags.number::<usize>("--episodes", 40)?;
+    if n == 0 {
+        return Err(Error::invalid("--episodes", 0, "must be at least 1"));
+    }
+    // One episode per task in turn (initial states 0, 1, ...), on one thread: the cost of one
+    // decision stream, comparable with a learned policy's.
+    let all = eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, 0);
+    let per_task: Vec<Vec<eval::EpisodeSpec>> = (0..40).map(|t| all.iter().filter(|e| e.suite as usize * 10 + e.task == t).copied().collect()).collect();
+    let plan: Vec<eval::EpisodeSpec> = (0..n).map(|i| per_task[i % 40][(i / 40) % vla_lab::tasks::INIT_STATES]).collect();
+    let t0 = std::time::Instant::now();
+    let results = eval::run_all(&plan, &|| eval::make_policy("expert"), Default::default(), 1, &|_| {})?;
+    let s = t0.elapsed().as_secs_f64();
+    let ticks: u64 = results.iter().map(|r| u64::from(r.steps)).sum();
+    let ok = results.iter().filter(|r| r.success).count();
+    println!("bench expert: {n} episodes on one thread, {ticks} ticks, {ok} successes");
+    println!("episodes_per_s={:.3} ticks_per_s={:.0} ms_per_episode={:.1}", n as f64 / s, ticks as f64 / s, 1000.0 * s / n as f64);
+    Ok(())
+}
+
+/// A one-line progress bar on stderr (only when stderr is a terminal or `VLA_PROGRESS=1`).
+struct Progress {
+    label: &'static str,
+    total: usize,
+    t0: std::time::Instant,
+    on: bool,
+}
+
+impl Progress {
+    fn new(label: &'static str, total: usize) -> Self {
+        use std::io::IsTerminal;
+        let on = std::io::stderr().is_terminal() || std::env::var_os("VLA_PROGRESS").is_some();
+        Self { label, total, t0: std::time::Instant::now(), on }
+    }
+
+    fn set(&self, n: usize) {
+        if !self.on {
+            return;
+        }
+        let frac = n as f64 / self.total.max(1) as f64;
+        let width = 30;
+        let filled = (frac * width as f64) as usize;
+        let el = self.t0.elapsed().as_secs_f64();
+        let eta = if n > 0 { el / n as f64 * (self.total - n) as f64 } else { 0.0 };
+        eprint!("\r{} [{}{}] {n}/{} {:.0}s elapsed, ~{:.0}s left ", self.label, "#".repeat(filled), ".".repeat(width - filled), self.total, el, eta);
+    }
+
+    fn finish(&self) {
+        if self.on {
+            eprintln!();
+        }
+    }
 }
 
 /// Parsed `--flag value` pairs and bare switches; unknown flags are errors.
@@ -117,6 +354,13 @@ impl Flags {
 
     fn has(&self, name: &str) -> bool {
         self.switches.iter().any(|s| s == name)
+    }
+
+    fn float(&self, name: &str, default: f32) -> Result<f32> {
+        match self.value(name) {
+            None => Ok(default),
+            Some(v) => v.parse::<f32>().ok().filter(|x| x.is_finite()).ok_or_else(|| Error::invalid(name, v, "expected a number")),
+        }
     }
 
     fn number<T: std::str::FromStr>(&self, name: &str, default: T) -> Result<T> {

@@ -43,6 +43,14 @@ impl Rng {
         lo + (hi - lo) * self.unit()
     }
 
+    /// Standard normal (Box–Muller with libm, so bit-identical natively and in wasm).
+    pub fn normal(&mut self) -> f32 {
+        let u1 = (self.unit() + 1.0 / (1u64 << 25) as f32).min(1.0);
+        let u2 = self.unit();
+        let r = libm::sqrtf(-2.0 * libm::logf(u1));
+        r * crate::mathx::cos(core::f32::consts::TAU * u2)
+    }
+
     /// Uniform integer in `0..n` (`n > 0`).
     pub fn below(&mut self, n: u64) -> u64 {
         self.next_u64() % n
@@ -77,5 +85,17 @@ mod tests {
         }
         let mean = sum / f64::from(n);
         assert!((mean - 0.5).abs() < 0.01, "mean {mean} far from 0.5");
+    }
+
+    #[test]
+    fn normal_has_zero_mean_and_unit_variance() {
+        let mut r = Rng::new(3);
+        let n = 20_000;
+        let xs: Vec<f64> = (0..n).map(|_| f64::from(r.normal())).collect();
+        assert!(xs.iter().all(|x| x.is_finite()));
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n as f64;
+        assert!(mean.abs() < 0.03, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.05, "variance {var}");
     }
 }

@@ -5,7 +5,7 @@
 //! The arm's links have gravity scale 0: perfect gravity compensation, as a torque-controlled Panda
 //! has. Objects feel gravity as usual, so a held object's weight loads the fingers' friction.
 
-use super::kinematics::{self, IkConfig, LIMITS, N_JOINTS};
+use super::kinematics::{self, IkConfig, N_JOINTS};
 use super::layout::{ARM_GREY, FINGER_GREY, HAND_WHITE};
 use super::visual::colour_tag;
 use super::{ACTION_DIM, Body};
@@ -72,6 +72,8 @@ pub struct Arm {
     pub fingers: [RigidBodyHandle; 2],
     /// Joint angles of the start configuration (IK of [`start_tcp`]), radians.
     pub start_q: [f32; N_JOINTS],
+    /// The joint limits this arm was built with, radians.
+    pub limits: [[f32; 2]; N_JOINTS],
     joints: [MultibodyJointHandle; N_JOINTS],
     finger_joints: [MultibodyJointHandle; 2],
 }
@@ -83,10 +85,11 @@ impl Arm {
         colliders: &mut ColliderSet,
         joints: &mut MultibodyJointSet,
         named: &mut Vec<Body>,
+        limits: [[f32; 2]; N_JOINTS],
     ) -> Self {
         let base = Pose::identity();
-        let (q0, err) = kinematics::solve(&base, &start_tcp(), &kinematics::REST, &IkConfig { iterations: 200, ..IkConfig::default() });
-        debug_assert!(err < 1e-3, "the start pose should be reachable (err {err})");
+        let (q0, err) = kinematics::solve(&base, &start_tcp(), &kinematics::REST, &IkConfig { iterations: 200, limits, ..IkConfig::default() });
+        debug_assert!(err < 1e-3 || limits != kinematics::LIMITS, "the start pose should be reachable (err {err})");
         let (frames, _) = kinematics::forward(&base, &[0.0; N_JOINTS]);
 
         let grey = colour_tag(ARM_GREY);
@@ -116,7 +119,7 @@ impl Arm {
             let joint = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
                 .local_frame1(kinematics::joint_offset(i) * x_to_z())
                 .local_frame2(x_to_z())
-                .limits(JointAxis::AngX, LIMITS[i])
+                .limits(JointAxis::AngX, limits[i])
                 .motor_position(JointAxis::AngX, 0.0, JOINT_STIFFNESS, JOINT_DAMPING)
                 .motor_max_force(JointAxis::AngX, JOINT_MAX_TORQUE[i])
                 .build();
@@ -172,6 +175,7 @@ impl Arm {
 
         let arm = Self {
             start_q: q0,
+            limits,
             joints: handles.try_into().expect("seven joints"),
             base,
             links,
@@ -267,7 +271,7 @@ pub struct Controller {
 impl Controller {
     /// A controller holding the arm at its start configuration.
     pub fn new(arm: &Arm) -> Self {
-        Self { target: start_tcp(), q_target: arm.start_q, closed: false, base: arm.base, ik: IkConfig::default() }
+        Self { target: start_tcp(), q_target: arm.start_q, closed: false, base: arm.base, ik: IkConfig { limits: arm.limits, ..IkConfig::default() } }
     }
 
     /// Integrates one (already checked) action, given the measured joint angles `q`.

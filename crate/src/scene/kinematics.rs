@@ -100,6 +100,19 @@ pub fn rotation_error(target: Rotation, current: Rotation) -> Vector {
     v * (angle / s)
 }
 
+/// Joint limits narrowed toward [`REST`]: each bound moves to `rest + scale · (bound − rest)`, so
+/// `scale` 1 is Panda's range and 0.7 keeps 70 % of it (the joint-limit robustness test of
+/// DeepThinkVLA, Table 3). `scale` is clamped to [0.2, 1].
+pub fn narrowed_limits(scale: f32) -> [[f32; 2]; N_JOINTS] {
+    let s = scale.clamp(0.2, 1.0);
+    let mut out = LIMITS;
+    for j in 0..N_JOINTS {
+        let r = REST[j];
+        out[j] = [r + s * (LIMITS[j][0] - r), r + s * (LIMITS[j][1] - r)];
+    }
+    out
+}
+
 /// Settings of the damped-least-squares solver.
 #[derive(Debug, Clone, Copy)]
 pub struct IkConfig {
@@ -115,20 +128,23 @@ pub struct IkConfig {
     pub rot_weight: f32,
     /// Largest joint step per iteration, radians (keeps far targets from whipping the arm).
     pub max_step: f32,
+    /// Joint limits the solution must respect, radians ([`LIMITS`], or narrower under the
+    /// joint-limit perturbation).
+    pub limits: [[f32; 2]; N_JOINTS],
 }
 
 impl Default for IkConfig {
     fn default() -> Self {
-        Self { damping: 0.02, iterations: 12, rest_gain: 0.05, rot_weight: 0.1, max_step: 0.2 }
+        Self { damping: 0.02, iterations: 12, rest_gain: 0.05, rot_weight: 0.1, max_step: 0.2, limits: LIMITS }
     }
 }
 
 /// Solves for joint angles that put the TCP at `target`, starting from `q0`. Returns the solution
-/// (inside [`LIMITS`] shrunk by [`LIMIT_MARGIN`]) and the remaining position error in metres.
+/// (inside `cfg.limits` shrunk by [`LIMIT_MARGIN`]) and the remaining position error in metres.
 pub fn solve(base: &Pose, target: &Pose, q0: &[f32; N_JOINTS], cfg: &IkConfig) -> ([f32; N_JOINTS], f32) {
     let mut q = *q0;
     for j in 0..N_JOINTS {
-        q[j] = q[j].clamp(LIMITS[j][0] + LIMIT_MARGIN, LIMITS[j][1] - LIMIT_MARGIN);
+        q[j] = q[j].clamp(cfg.limits[j][0] + LIMIT_MARGIN, cfg.limits[j][1] - LIMIT_MARGIN);
     }
     for _ in 0..cfg.iterations {
         let (frames, tcp) = forward(base, &q);
@@ -186,7 +202,7 @@ pub fn solve(base: &Pose, target: &Pose, q0: &[f32; N_JOINTS], cfg: &IkConfig) -
         let largest = dq.iter().fold(0.0f32, |m, d| m.max(d.abs()));
         let scale = if largest > cfg.max_step { cfg.max_step / largest } else { 1.0 };
         for k in 0..N_JOINTS {
-            q[k] = (q[k] + dq[k] * scale).clamp(LIMITS[k][0] + LIMIT_MARGIN, LIMITS[k][1] - LIMIT_MARGIN);
+            q[k] = (q[k] + dq[k] * scale).clamp(cfg.limits[k][0] + LIMIT_MARGIN, cfg.limits[k][1] - LIMIT_MARGIN);
         }
     }
     let (_, tcp) = forward(base, &q);

@@ -26,6 +26,8 @@ pub const FINGER_GREY: [u8; 3] = [70, 70, 76];
 pub enum ObjectKind {
     /// A 4.5 cm cube, 100 g.
     Cube,
+    /// An upright can: a cylinder 8 cm tall, 4.4 cm across, 73 g.
+    Can,
     /// An open bowl, walls as a compound collider.
     Bowl,
     /// A flat plate.
@@ -66,37 +68,76 @@ pub struct Layout {
 
 /// Half side of a cube, metres.
 pub const CUBE_HALF: f32 = 0.0225;
+/// Half height and radius of a can, metres.
+pub const CAN_HALF_HEIGHT: f32 = 0.04;
+/// Radius of a can, metres.
+pub const CAN_RADIUS: f32 = 0.022;
 /// Movable objects are placed in this region of the table, metres: x (away from the base), y.
-const REGION: [[f32; 2]; 2] = [[0.32, 0.60], [-0.30, 0.20]];
+pub const REGION: [[f32; 2]; 2] = [[0.32, 0.60], [-0.30, 0.20]];
 /// Cabinet carcass centre and half extents, metres (x depth, y width, z height).
-const CABINET_AT: [f32; 3] = [0.74, 0.32, 0.11];
+pub const CABINET_AT: [f32; 3] = [0.74, 0.32, 0.11];
 const CABINET_HALF: [f32; 3] = [0.10, 0.12, 0.11];
 /// Drawer travel, metres.
 pub const DRAWER_TRAVEL: f32 = 0.14;
+/// The drawer's body origin when closed, metres.
+pub const DRAWER_CLOSED: [f32; 3] = [CABINET_AT[0] - 0.01, CABINET_AT[1], 0.075];
+/// The drawer's handle: a post standing up in front of the drawer (drawer frame), metres: its
+/// centre. The gripper closes on it from above, hand down, fingers across y; 7 cm in front of
+/// the drawer keeps the wrist clear of the cabinet.
+pub const HANDLE_AT: [f32; 3] = [-0.085 - 0.07, 0.0, 0.025];
+/// Half extents of the handle post, metres.
+pub const HANDLE_HALF: [f32; 3] = [0.008, 0.008, 0.04];
 /// Button position, metres, and its travel (pressed when the cap is this far down).
 const BUTTON_AT: [f32; 2] = [0.66, -0.32];
+/// The button cap's body origin at rest, metres.
+pub const BUTTON_CAP: [f32; 3] = [BUTTON_AT[0], BUTTON_AT[1], 0.035];
 /// Button cap travel, metres.
 pub const BUTTON_TRAVEL: f32 = 0.012;
+
+/// One movable object for [`Layout::sample_with`]: what it is and the room it needs.
+#[derive(Debug, Clone, Copy)]
+pub struct Movable {
+    /// Unique name, e.g. `red_cube`.
+    pub name: &'static str,
+    /// What it is.
+    pub kind: ObjectKind,
+    /// Colour, RGB.
+    pub colour: [u8; 3],
+    /// Footprint radius, metres; a graspable's includes room for the open gripper (8 cm across
+    /// the pads) at any yaw.
+    pub radius: f32,
+    /// Height of the body origin above the table, metres.
+    pub z: f32,
+}
+
+/// The red cube (every suite uses one).
+pub const RED: [u8; 3] = [205, 40, 40];
+/// The default scene's movable objects (the goal and long suites).
+pub const DEFAULT_MOVABLES: [Movable; 6] = [
+    Movable { name: "basket", kind: ObjectKind::Basket, colour: [128, 86, 46], radius: 0.105, z: 0.0 },
+    Movable { name: "plate", kind: ObjectKind::Plate, colour: [176, 200, 226], radius: 0.075, z: 0.006 },
+    Movable { name: "bowl", kind: ObjectKind::Bowl, colour: [232, 222, 192], radius: 0.07, z: 0.0 },
+    Movable { name: "red_cube", kind: ObjectKind::Cube, colour: RED, radius: 0.055, z: CUBE_HALF },
+    Movable { name: "green_cube", kind: ObjectKind::Cube, colour: [40, 165, 65], radius: 0.055, z: CUBE_HALF },
+    Movable { name: "blue_cube", kind: ObjectKind::Cube, colour: [40, 85, 205], radius: 0.055, z: CUBE_HALF },
+];
 
 impl Layout {
     /// The default scene's layout for `seed`: three cubes, a bowl, a plate and a basket at seeded,
     /// non-overlapping positions and yaws; the cabinet and button at fixed places.
     pub fn sample(seed: u64) -> Self {
+        Self::sample_with(seed, &DEFAULT_MOVABLES)
+    }
+
+    /// A layout of `movables` at seeded, non-overlapping positions and yaws in the objects' region,
+    /// plus the cabinet, its drawer and the button at their fixed places. Deterministic in `seed`.
+    pub fn sample_with(seed: u64, movables: &[Movable]) -> Self {
         let mut rng = Rng::new(seed).split(0x1A70);
-        // (name, kind, colour, footprint radius in metres, centre height in metres); a cube's
-        // footprint includes room for the open gripper (8 cm across the pads) at any yaw.
-        let movable: [(&str, ObjectKind, [u8; 3], f32, f32); 6] = [
-            ("basket", ObjectKind::Basket, [128, 86, 46], 0.105, 0.0),
-            ("plate", ObjectKind::Plate, [176, 200, 226], 0.075, 0.006),
-            ("bowl", ObjectKind::Bowl, [232, 222, 192], 0.07, 0.0),
-            ("red_cube", ObjectKind::Cube, [205, 40, 40], 0.055, CUBE_HALF),
-            ("green_cube", ObjectKind::Cube, [40, 165, 65], 0.055, CUBE_HALF),
-            ("blue_cube", ObjectKind::Cube, [40, 85, 205], 0.055, CUBE_HALF),
-        ];
         'attempt: loop {
             let mut placed: Vec<(f32, f32, f32)> = Vec::new();
             let mut objects = Vec::new();
-            for (name, kind, colour, r, z) in movable {
+            for m in movables {
+                let r = m.radius;
                 let mut tries = 0;
                 let (x, y) = loop {
                     tries += 1;
@@ -111,11 +152,11 @@ impl Layout {
                 };
                 placed.push((x, y, r));
                 let yaw = rng.range(-core::f32::consts::FRAC_PI_4, core::f32::consts::FRAC_PI_4);
-                objects.push(ObjectSpec { name: name.into(), kind, colour, position: [x, y, z], yaw });
+                objects.push(ObjectSpec { name: m.name.into(), kind: m.kind, colour: m.colour, position: [x, y, m.z], yaw });
             }
             objects.push(ObjectSpec { name: "cabinet".into(), kind: ObjectKind::Cabinet, colour: [168, 170, 160], position: CABINET_AT, yaw: 0.0 });
-            objects.push(ObjectSpec { name: "drawer".into(), kind: ObjectKind::Drawer, colour: [206, 192, 160], position: [CABINET_AT[0] - 0.01, CABINET_AT[1], 0.075], yaw: 0.0 });
-            objects.push(ObjectSpec { name: "button".into(), kind: ObjectKind::Button, colour: [230, 110, 30], position: [BUTTON_AT[0], BUTTON_AT[1], 0.035], yaw: 0.0 });
+            objects.push(ObjectSpec { name: "drawer".into(), kind: ObjectKind::Drawer, colour: [206, 192, 160], position: DRAWER_CLOSED, yaw: 0.0 });
+            objects.push(ObjectSpec { name: "button".into(), kind: ObjectKind::Button, colour: [230, 110, 30], position: BUTTON_CAP, yaw: 0.0 });
             return Self { seed, objects };
         }
     }
@@ -136,6 +177,15 @@ impl Layout {
                     let b = bodies.insert(RigidBodyBuilder::dynamic().pose(pose));
                     colliders.insert_with_parent(
                         ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).density(1100.0).friction(0.8).user_data(tag),
+                        b,
+                        bodies,
+                    );
+                    b
+                }
+                ObjectKind::Can => {
+                    let b = bodies.insert(RigidBodyBuilder::dynamic().pose(pose));
+                    colliders.insert_with_parent(
+                        ColliderBuilder::cylinder(CAN_HALF_HEIGHT, CAN_RADIUS).position(z_up()).density(600.0).friction(0.8).user_data(tag),
                         b,
                         bodies,
                     );
@@ -202,10 +252,10 @@ impl Layout {
                         (Pose::translation(hx - t, 0.0, 0.0), SharedShape::cuboid(t, hy, hz * 0.8)),
                         (Pose::translation(0.0, hy - t, 0.0), SharedShape::cuboid(hx, t, hz * 0.8)),
                         (Pose::translation(0.0, -hy + t, 0.0), SharedShape::cuboid(hx, t, hz * 0.8)),
-                        // The handle: a bar standing off the front.
-                        (Pose::translation(-hx - 0.035, 0.0, 0.0), SharedShape::cuboid(0.008, 0.05, 0.008)),
-                        (Pose::translation(-hx - 0.02, 0.04, 0.0), SharedShape::cuboid(0.012, 0.006, 0.006)),
-                        (Pose::translation(-hx - 0.02, -0.04, 0.0), SharedShape::cuboid(0.012, 0.006, 0.006)),
+                        // The handle: a post standing up in front of the drawer on an arm, so that
+                        // the hand can close on it from above clear of the cabinet.
+                        (Pose::translation(HANDLE_AT[0], HANDLE_AT[1], HANDLE_AT[2]), SharedShape::cuboid(HANDLE_HALF[0], HANDLE_HALF[1], HANDLE_HALF[2])),
+                        (Pose::translation(0.5 * (HANDLE_AT[0] - hx - 0.011), 0.0, 0.0), SharedShape::cuboid(0.5 * (-hx - 0.011 - HANDLE_AT[0]), 0.008, 0.008)),
                     ];
                     colliders.insert_with_parent(ColliderBuilder::compound(parts).density(400.0).friction(0.6).user_data(tag), b, bodies);
                     let anchor = pose.translation - Vector::from_array(CABINET_AT);

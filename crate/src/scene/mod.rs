@@ -36,6 +36,59 @@ const GRAVITY: Vector = Vector::new(0.0, 0.0, -9.81);
 /// Any body farther than this from the origin, or not finite, means the simulation blew up, metres.
 const DIVERGED_AT: f32 = 5.0;
 
+/// Robustness perturbations (all off by default): the scene is built and stepped with them, the
+/// policy is not told. Each is a plain number so that a CLI flag, a URL parameter or a JSON report
+/// can carry it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct Perturbation {
+    /// Share of each joint's range kept, around the rest pose (1 = Panda's limits; DeepThinkVLA's
+    /// OOD joint-limit test narrows them). See [`kinematics::narrowed_limits`].
+    pub joint_limit_scale: f32,
+    /// Factor on every movable object's mass (1 = as built).
+    pub mass_scale: f32,
+    /// Factor on every object's friction coefficient (1 = as built).
+    pub friction_scale: f32,
+    /// Standard deviation of Gaussian noise added to each action element before it is clamped,
+    /// in action units (0 = none); drawn from the scene's seeded noise stream.
+    pub action_noise: f32,
+    /// Sideways shift of the agent-view camera, metres (0 = none); the renderer applies it.
+    pub camera_shift: f32,
+}
+
+impl Default for Perturbation {
+    fn default() -> Self {
+        Self { joint_limit_scale: 1.0, mass_scale: 1.0, friction_scale: 1.0, action_noise: 0.0, camera_shift: 0.0 }
+    }
+}
+
+impl Perturbation {
+    /// Whether every switch is off.
+    pub fn is_none(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Checks the values: scales positive and finite, noise and shift finite and not negative.
+    pub fn check(&self) -> Result<()> {
+        let scales = [("joint_limit_scale", self.joint_limit_scale), ("mass_scale", self.mass_scale), ("friction_scale", self.friction_scale)];
+        for (name, v) in scales {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::invalid(name, v, "expected a positive number (1 = unperturbed)"));
+            }
+        }
+        if !(0.2..=1.0).contains(&self.joint_limit_scale) {
+            return Err(Error::invalid("joint_limit_scale", self.joint_limit_scale, "expected a share of the range in [0.2, 1]"));
+        }
+        if !(self.action_noise.is_finite() && self.action_noise >= 0.0) {
+            return Err(Error::invalid("action_noise", self.action_noise, "expected a standard deviation ≥ 0"));
+        }
+        if !(self.camera_shift.is_finite() && self.camera_shift.abs() <= 0.3) {
+            return Err(Error::invalid("camera_shift", self.camera_shift, "expected metres in [-0.3, 0.3]"));
+        }
+        Ok(())
+    }
+}
+
 /// One rigid body of the scene with a name for messages, hashing and the task predicates.
 #[derive(Debug, Clone)]
 pub struct Body {
@@ -59,6 +112,7 @@ pub struct Snapshot {
     narrow_phase: NarrowPhase,
     ccd: CCDSolver,
     controller: Controller,
+    noise: crate::rng::Rng,
     tick: u64,
     hash: TrajectoryHash,
 }
@@ -87,6 +141,9 @@ pub struct Scene {
     controller: Controller,
     named: Vec<Body>,
     layout: Layout,
+    perturbation: Perturbation,
+    /// The action-noise stream (seeded from the layout's seed; used only when action noise is on).
+    noise: crate::rng::Rng,
     tick: u64,
     hash: TrajectoryHash,
     /// Wall time of the last [`Scene::step`]'s physics, milliseconds.
@@ -109,6 +166,12 @@ impl Scene {
 
     /// Builds the scene for a given layout.
     pub fn with_layout(layout: Layout) -> Self {
+        Self::with_perturbation(layout, Perturbation::default())
+    }
+
+    /// Builds the scene for a given layout under `perturbation` (checked by the caller with
+    /// [`Perturbation::check`]; out-of-range values are clamped here).
+    pub fn with_perturbation(layout: Layout, perturbation: Perturbation) -> Self {
         let params = IntegrationParameters { dt: 1.0 / (CONTROL_HZ * SUBSTEPS as f32), ..Default::default() };
         let mut bodies = RigidBodySet::new();
         let mut colliders = ColliderSet::new();
@@ -124,8 +187,19 @@ impl Scene {
         );
         named.push(Body { name: "table".into(), handle: table, kind: None });
 
-        let arm = Arm::build(&mut bodies, &mut colliders, &mut multibody_joints, &mut named);
+        let limits = kinematics::narrowed_limits(perturbation.joint_limit_scale);
+        let arm = Arm::build(&mut bodies, &mut colliders, &mut multibody_joints, &mut named, limits);
         layout.build(&mut bodies, &mut colliders, &mut impulse_joints, &mut named);
+        if perturbation.mass_scale != 1.0 || perturbation.friction_scale != 1.0 {
+            for b in named.iter().filter(|b| b.kind.is_some()) {
+                for &c in bodies[b.handle].colliders() {
+                    let col = &mut colliders[c];
+                    col.set_density(col.density() * perturbation.mass_scale.max(1e-3));
+                    col.set_friction(col.friction() * perturbation.friction_scale.max(1e-3));
+                }
+            }
+        }
+        let noise = crate::rng::Rng::new(layout.seed).split(0xAC71_0A0E);
         let controller = Controller::new(&arm);
 
         let mut scene = Self {
@@ -144,6 +218,8 @@ impl Scene {
             controller,
             named,
             layout,
+            perturbation,
+            noise,
             tick: 0,
             hash: TrajectoryHash::new(),
             last_physics_ms: 0.0,
@@ -165,7 +241,12 @@ impl Scene {
         if let Some(why) = &self.diverged {
             return Err(Error::invalid("scene step", format!("tick {}", self.tick), format!("the scene stopped ({why}); reset it")));
         }
-        let action = check_action(action)?;
+        let mut action = check_action(action)?;
+        if self.perturbation.action_noise > 0.0 {
+            for v in &mut action {
+                *v = (*v + self.perturbation.action_noise * self.noise.normal()).clamp(-1.0, 1.0);
+            }
+        }
         let q = self.arm.joint_positions(&self.multibody_joints);
         self.controller.command(&action, &q);
         self.arm.apply_targets(&mut self.multibody_joints, &self.controller);
@@ -220,6 +301,7 @@ impl Scene {
             narrow_phase: self.narrow_phase.clone(),
             ccd: self.ccd.clone(),
             controller: self.controller.clone(),
+            noise: self.noise.clone(),
             tick: self.tick,
             hash: self.hash.clone(),
         }
@@ -238,6 +320,7 @@ impl Scene {
         self.narrow_phase = s.narrow_phase;
         self.ccd = s.ccd;
         self.controller = s.controller;
+        self.noise = s.noise;
         self.tick = s.tick;
         self.hash = s.hash;
         // The pipeline holds only per-step scratch space; a fresh one makes that explicit.
@@ -263,6 +346,27 @@ impl Scene {
     /// The layout this scene was built from (object kinds, colours, initial poses; privileged).
     pub fn layout(&self) -> &Layout {
         &self.layout
+    }
+
+    /// The perturbation this scene was built with.
+    pub fn perturbation(&self) -> &Perturbation {
+        &self.perturbation
+    }
+
+    /// Whether the gripper is commanded closed.
+    pub fn gripper_closed(&self) -> bool {
+        self.controller.closed
+    }
+
+    /// The named body's handle, if any.
+    pub fn handle(&self, name: &str) -> Option<RigidBodyHandle> {
+        self.named.iter().find(|b| b.name == name).map(|b| b.handle)
+    }
+
+    /// Whether either finger touches `name` (held or brushed).
+    pub fn any_finger_touches(&self, name: &str) -> bool {
+        let Some(h) = self.handle(name) else { return false };
+        self.arm.fingers.iter().any(|&f| self.bodies_in_contact(f, h))
     }
 
     /// All named bodies: the table, the arm's links and fingers, the objects.
@@ -309,6 +413,24 @@ impl Scene {
     pub fn fingers_touch(&self, name: &str) -> bool {
         let Some(obj) = self.named.iter().find(|b| b.name == name) else { return false };
         self.arm.fingers.iter().all(|&f| self.bodies_in_contact(f, obj.handle))
+    }
+
+    /// World contact points (penetrating or touching) between bodies `a` and `b`, for diagnostics.
+    pub fn contact_points(&self, a: RigidBodyHandle, b: RigidBodyHandle) -> Vec<[f32; 3]> {
+        let mut out = Vec::new();
+        for &ca in self.bodies[a].colliders() {
+            for &cb in self.bodies[b].colliders() {
+                let Some(pair) = self.narrow_phase.contact_pair(ca, cb) else { continue };
+                let c1 = &self.colliders[pair.collider1];
+                for m in pair.manifolds() {
+                    let sub = m.subshape_pos1().copied().unwrap_or(Pose::IDENTITY);
+                    for p in m.points.iter().filter(|p| p.dist <= 0.001) {
+                        out.push((*c1.position() * sub).transform_point(p.local_p1).to_array());
+                    }
+                }
+            }
+        }
+        out
     }
 
     /// Whether any collider of body `a` is in active contact with any collider of body `b`.

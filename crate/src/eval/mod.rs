@@ -1,0 +1,184 @@
+//! The evaluation harness: a [`Policy`] (observation + instruction → action chunk) runs episodes on
+//! the tasks' fixed initial states, in parallel across cores, and the results go into one JSON
+//! shape close to LeRobot's `eval_info.json` ([`Report`]).
+//!
+//! Results do not depend on the number of threads: every episode's scene, policy and noise are
+//! seeded from (eval seed, suite, task, initial state) alone, and the report lists episodes in a
+//! fixed order.
+
+pub mod policy;
+pub mod report;
+
+pub use policy::{Chunk, Observation, Policy, make_policy};
+pub use report::{EpisodeResult, Report, Settings};
+
+use crate::observe::{Proprio, Renderer};
+use crate::rng::Rng;
+use crate::scene::hash::TrajectoryHash;
+use crate::scene::{Perturbation, Scene};
+use crate::tasks::{self, INIT_STATES, Instance, Monitor, Suite};
+use crate::{Error, Result};
+
+/// One episode to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeSpec {
+    /// Suite.
+    pub suite: Suite,
+    /// Task index.
+    pub task: usize,
+    /// Initial state, 0–49.
+    pub init: usize,
+    /// The episode's seed (policy sampling, expert noise, action noise).
+    pub seed: u64,
+}
+
+/// The seed of one episode, from the evaluation seed and where the episode is.
+pub fn episode_seed(seed: u64, suite: Suite, task: usize, init: usize) -> u64 {
+    let mut h = TrajectoryHash::new();
+    for v in [(seed & 0xFFFF_FFFF) as u32, (seed >> 32) as u32, suite as u32, task as u32, init as u32] {
+        h.add_u32(v);
+    }
+    h.value()
+}
+
+/// Which `k` of the 50 initial states of a task an evaluation with `seed` uses: a seeded
+/// permutation's first `k`, sorted. The same seed gives the same states.
+pub fn choose_inits(seed: u64, suite: Suite, task: usize, k: usize) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..INIT_STATES).collect();
+    let mut rng = Rng::new(seed).split(0x1417 + (suite as u64) * 16 + task as u64);
+    for i in (1..idx.len()).rev() {
+        let j = rng.below(i as u64 + 1) as usize;
+        idx.swap(i, j);
+    }
+    let mut out: Vec<usize> = idx.into_iter().take(k.min(INIT_STATES)).collect();
+    out.sort_unstable();
+    out
+}
+
+/// The episodes of an evaluation: for each suite and task, `k` initial states chosen by `seed`.
+pub fn plan(suites: &[Suite], tasks_filter: Option<&[usize]>, k: usize, seed: u64) -> Vec<EpisodeSpec> {
+    let mut out = Vec::new();
+    for &suite in suites {
+        for task in 0..tasks::TASKS_PER_SUITE {
+            if tasks_filter.is_some_and(|f| !f.contains(&task)) {
+                continue;
+            }
+            for init in choose_inits(seed, suite, task, k) {
+                out.push(EpisodeSpec { suite, task, init, seed: episode_seed(seed, suite, task, init) });
+            }
+        }
+    }
+    out
+}
+
+/// What one tick of an episode looked like, for videos and the page.
+#[derive(Debug)]
+pub struct TickView<'a> {
+    /// The scene after the tick.
+    pub scene: &'a Scene,
+    /// The action executed.
+    pub action: [f32; 7],
+    /// The policy's chain of thought, if it writes one.
+    pub cot: Option<&'a str>,
+    /// Whether the task's goals all hold.
+    pub success: bool,
+}
+
+/// Runs one episode of `policy` on `instance` under `perturbation`; `on_tick` sees every tick.
+/// A physics divergence ends the episode as a failure with its message, not the evaluation.
+pub fn run_episode(
+    instance: &Instance,
+    policy: &mut dyn Policy,
+    perturbation: Perturbation,
+    seed: u64,
+    on_tick: &mut dyn FnMut(&TickView<'_>),
+) -> EpisodeResult {
+    let t0 = crate::clock::now_ms();
+    let mut scene = Scene::with_perturbation(instance.layout.clone(), perturbation);
+    let mut renderer = Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE);
+    renderer.camera_mut().eye.y += perturbation.camera_shift;
+    let mut monitor = Monitor::new(instance.goals.clone());
+    policy.reset(instance, Rng::new(seed).split(0x9011C7));
+    let mut queue: std::collections::VecDeque<[f32; 7]> = std::collections::VecDeque::new();
+    let mut success = false;
+    let mut error = None;
+    let mut steps = 0;
+    while steps < instance.max_steps {
+        if queue.is_empty() {
+            let image = policy.needs_image().then(|| renderer.render(&scene));
+            let obs = Observation { image: image.as_ref(), proprio: Proprio::of(&scene), instruction: &instance.instruction, tick: steps };
+            let chunk = policy.act(&obs, policy.privileged().then_some(&scene));
+            if chunk.actions.is_empty() {
+                error = Some(format!("policy `{}` returned an empty action chunk at tick {steps}", policy.name()));
+                break;
+            }
+            queue.extend(chunk.actions);
+        }
+        let action = queue.pop_front().expect("the queue was just filled");
+        if let Err(e) = scene.step(&action) {
+            error = Some(e.to_string());
+            break;
+        }
+        steps += 1;
+        success = monitor.update(&scene);
+        let cot = policy.cot();
+        on_tick(&TickView { scene: &scene, action, cot: cot.as_deref(), success });
+        if success {
+            break;
+        }
+    }
+    EpisodeResult {
+        suite: instance.suite,
+        task: instance.task,
+        init: instance.init,
+        seed,
+        success,
+        steps,
+        seconds: (crate::clock::now_ms() - t0) / 1000.0,
+        hash: format!("{:016x}", scene.trajectory_hash()),
+        error,
+    }
+}
+
+/// Runs `episodes` with policies from `make` on `threads` threads (natively; one in wasm).
+/// Results come back in the order of `episodes` whatever the thread count. `progress` is called
+/// with the number finished after each episode.
+pub fn run_all(
+    episodes: &[EpisodeSpec],
+    make: &(dyn Fn() -> Result<Box<dyn Policy>> + Sync),
+    perturbation: Perturbation,
+    threads: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<EpisodeResult>> {
+    // Resolve every instance first, so a bad task fails before any work.
+    let instances: Vec<Instance> = episodes.iter().map(|e| tasks::find(e.suite, e.task)?.instance(e.init)).collect::<Result<_>>()?;
+    let threads = threads.clamp(1, episodes.len().max(1));
+    let results: Vec<std::sync::Mutex<Option<EpisodeResult>>> = episodes.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let worker = || -> Result<()> {
+        let mut policy = make()?;
+        loop {
+            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if i >= episodes.len() {
+                return Ok(());
+            }
+            let r = run_episode(&instances[i], policy.as_mut(), perturbation, episodes[i].seed, &mut |_| {});
+            *results[i].lock().expect("no worker should panic holding a result") = Some(r);
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+        }
+    };
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = (0..threads).map(|_| s.spawn(worker)).collect();
+            handles.into_iter().try_for_each(|h| h.join().map_err(|_| Error::invalid("evaluation", "worker", "a worker thread panicked"))?)
+        })?;
+    }
+    #[cfg(target_arch = "wasm32")]
+    {
+        let _ = threads;
+        worker()?;
+    }
+    Ok(results.into_iter().map(|m| m.into_inner().expect("no worker should panic holding a result").expect("every episode should have run")).collect())
+}

@@ -1,0 +1,204 @@
+//! The evaluation report: one JSON shape for every run, close to LeRobot's `eval_info.json`:
+//! `per_episode`, `per_task`, `per_suite`, `aggregated` (success in percent with a 95 % Wilson
+//! interval) and the `settings` that produced it.
+
+use crate::scene::Perturbation;
+use crate::tasks::{self, Suite};
+
+/// One episode's outcome.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeResult {
+    /// Suite.
+    pub suite: Suite,
+    /// Task index.
+    pub task: usize,
+    /// Initial state.
+    pub init: usize,
+    /// Episode seed.
+    pub seed: u64,
+    /// Whether all goals held before the step limit.
+    pub success: bool,
+    /// Ticks run.
+    pub steps: u32,
+    /// Wall time, seconds.
+    pub seconds: f64,
+    /// Trajectory hash at the end (determinism checks).
+    pub hash: String,
+    /// Why the episode stopped early (physics diverged, bad policy output), if it did.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub error: Option<String>,
+}
+
+/// Everything that produced a report.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Settings {
+    /// Policy name.
+    pub policy: String,
+    /// Whether the policy read privileged state (the expert).
+    pub privileged: bool,
+    /// Suites run.
+    pub suites: Vec<Suite>,
+    /// Initial states per task.
+    pub episodes_per_task: usize,
+    /// Evaluation seed (chooses initial states and seeds every episode).
+    pub seed: u64,
+    /// Perturbations.
+    pub perturbation: Perturbation,
+    /// Worker threads (results do not depend on it).
+    pub threads: usize,
+    /// Crate version.
+    pub version: String,
+    /// Further policy settings (CoT mode, reasoner, weights), as later issues add them.
+    #[serde(default)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Success of one task.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TaskRow {
+    /// Suite.
+    pub suite: Suite,
+    /// Task index.
+    pub task: usize,
+    /// Instruction.
+    pub instruction: String,
+    /// Success, percent.
+    pub pc_success: f64,
+    /// Episodes.
+    pub n_episodes: usize,
+    /// Mean ticks of the successful episodes.
+    pub mean_steps_success: Option<f64>,
+}
+
+/// Success of one suite.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SuiteRow {
+    /// Suite.
+    pub suite: Suite,
+    /// Success, percent.
+    pub pc_success: f64,
+    /// Episodes.
+    pub n_episodes: usize,
+}
+
+/// Over all episodes.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Aggregated {
+    /// Success, percent.
+    pub pc_success: f64,
+    /// 95 % Wilson score interval of the success rate, percent `[low, high]`.
+    pub ci95: [f64; 2],
+    /// Episodes.
+    pub n_episodes: usize,
+    /// Wall time of the whole evaluation, seconds.
+    pub eval_s: f64,
+    /// Episodes per second of wall time.
+    pub episodes_per_s: f64,
+}
+
+/// The report.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Report {
+    /// Every episode, in plan order.
+    pub per_episode: Vec<EpisodeResult>,
+    /// Per task.
+    pub per_task: Vec<TaskRow>,
+    /// Per suite.
+    pub per_suite: Vec<SuiteRow>,
+    /// Overall.
+    pub aggregated: Aggregated,
+    /// What produced it.
+    pub settings: Settings,
+}
+
+/// 95 % Wilson score interval for `k` successes of `n`, percent.
+pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 100.0];
+    }
+    let z = 1.959_964f64;
+    let (k, n) = (k as f64, n as f64);
+    let p = k / n;
+    let denom = 1.0 + z * z / n;
+    let centre = (p + z * z / (2.0 * n)) / denom;
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
+    [100.0 * (centre - half).max(0.0), 100.0 * (centre + half).min(1.0)]
+}
+
+fn pc(k: usize, n: usize) -> f64 {
+    if n == 0 { 0.0 } else { 100.0 * k as f64 / n as f64 }
+}
+
+impl Report {
+    /// Builds the report from episodes in plan order.
+    pub fn new(per_episode: Vec<EpisodeResult>, settings: Settings, eval_s: f64) -> Self {
+        let mut per_task = Vec::new();
+        let mut per_suite = Vec::new();
+        for &suite in &settings.suites {
+            let in_suite: Vec<&EpisodeResult> = per_episode.iter().filter(|e| e.suite == suite).collect();
+            if in_suite.is_empty() {
+                continue;
+            }
+            for t in tasks::suite_tasks(suite) {
+                let eps: Vec<&&EpisodeResult> = in_suite.iter().filter(|e| e.task == t.index).collect();
+                if eps.is_empty() {
+                    continue;
+                }
+                let ok: Vec<&&&EpisodeResult> = eps.iter().filter(|e| e.success).collect();
+                let mean_steps_success = (!ok.is_empty()).then(|| ok.iter().map(|e| f64::from(e.steps)).sum::<f64>() / ok.len() as f64);
+                per_task.push(TaskRow {
+                    suite,
+                    task: t.index,
+                    instruction: t.instruction.clone(),
+                    pc_success: pc(ok.len(), eps.len()),
+                    n_episodes: eps.len(),
+                    mean_steps_success,
+                });
+            }
+            let k = in_suite.iter().filter(|e| e.success).count();
+            per_suite.push(SuiteRow { suite, pc_success: pc(k, in_suite.len()), n_episodes: in_suite.len() });
+        }
+        let k = per_episode.iter().filter(|e| e.success).count();
+        let n = per_episode.len();
+        let aggregated = Aggregated {
+            pc_success: pc(k, n),
+            ci95: wilson95(k, n),
+            n_episodes: n,
+            eval_s,
+            episodes_per_s: if eval_s > 0.0 { n as f64 / eval_s } else { 0.0 },
+        };
+        Self { per_episode, per_task, per_suite, aggregated, settings }
+    }
+
+    /// The per-task table, then one line per suite and the average, as printed by `vla-lab eval`.
+    pub fn table(&self) -> String {
+        let mut out = format!("{:<8} {:>4} {:>8} {:>5} {:>7}  instruction\n", "suite", "task", "success", "n", "steps");
+        for r in &self.per_task {
+            let steps = r.mean_steps_success.map_or("-".to_string(), |s| format!("{s:.0}"));
+            out.push_str(&format!("{:<8} {:>4} {:>7.1}% {:>5} {:>7}  {}\n", r.suite.name(), r.task, r.pc_success, r.n_episodes, steps, r.instruction));
+        }
+        for s in &self.per_suite {
+            out.push_str(&format!("suite {:<8} {:>6.1}% of {}\n", s.suite.name(), s.pc_success, s.n_episodes));
+        }
+        let a = &self.aggregated;
+        out.push_str(&format!(
+            "average {:.1}% (95% CI {:.1}–{:.1}) over {} episodes in {:.1} s ({:.2} episodes/s)\n",
+            a.pc_success, a.ci95[0], a.ci95[1], a.n_episodes, a.eval_s, a.episodes_per_s
+        ));
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_matches_reference_values() {
+        // 8/10: Wilson 95 % is [49.0, 94.3] (e.g. statsmodels proportion_confint method="wilson").
+        let [lo, hi] = wilson95(8, 10);
+        assert!((lo - 49.02).abs() < 0.05 && (hi - 94.33).abs() < 0.05, "{lo} {hi}");
+        let [lo, hi] = wilson95(0, 20);
+        assert!(lo == 0.0 && (hi - 16.11).abs() < 0.05, "{lo} {hi}");
+    }
+}

@@ -1,0 +1,539 @@
+//! The scripted demonstrator: reads privileged state (object poses) and drives the arm through the
+//! same 7-D action interface as every policy, by waypoints, a proportional follower on the
+//! measured TCP, and the controller's IK. Seeded noise makes demonstrations vary; failure modes
+//! (heavy noise, an early release, the wrong object) give the world model failures to learn from
+//! (VLA-Reasoner trains its world model with failure demonstrations).
+//!
+//! A task's steps become skills (pick-and-place, push, open the drawer, press the button); each
+//! skill is a list of phases, each phase one waypoint or one wait, computed from the scene when
+//! the phase starts. Every phase names its subtask, which the chain of thought ([`cot`]) states.
+
+pub mod cot;
+
+use crate::mathx::atan2;
+use crate::rng::Rng;
+use crate::scene::arm::{LIN_STEP, ROT_STEP, hand_down};
+use crate::scene::kinematics::rotation_error;
+use crate::scene::layout::{CAN_HALF_HEIGHT, CUBE_HALF, HANDLE_AT, HANDLE_HALF, ObjectKind};
+use crate::scene::{ACTION_DIM, Scene};
+use crate::tasks::predicate::{BUTTON_PRESS_MIN, PUSH_MIN, button_depth};
+use crate::tasks::{Goal, Instance, display_name};
+use rapier3d::prelude::*;
+
+/// Height the TCP carries objects at, metres: a held cube's bottom clears the basket's 8 cm rim by
+/// 6 cm.
+const CARRY_Z: f32 = 0.165;
+/// Feedback gain of the waypoint follower, per tick: the command integrates the steps while the
+/// arm lags it by about a tick, and a full-gain loop around that lag rings.
+const GAIN: f32 = 0.5;
+
+/// How the demonstrator behaves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// The demonstrator: small seeded noise on waypoints and actions.
+    Nominal,
+    /// Heavy action noise and grasp offsets (mostly fails).
+    Perturbed,
+    /// Opens the gripper partway through the first carry (fails unless the drop lands).
+    EarlyRelease,
+    /// Moves a different object than the instruction says (fails).
+    WrongTarget,
+}
+
+impl Mode {
+    /// All modes; the failure modes follow [`Mode::Nominal`].
+    pub const ALL: [Mode; 4] = [Mode::Nominal, Mode::Perturbed, Mode::EarlyRelease, Mode::WrongTarget];
+
+    /// The mode's name in datasets.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Nominal => "nominal",
+            Mode::Perturbed => "perturbed",
+            Mode::EarlyRelease => "early_release",
+            Mode::WrongTarget => "wrong_target",
+        }
+    }
+}
+
+/// One skill of a plan.
+#[derive(Debug, Clone, PartialEq)]
+enum Skill {
+    /// Pick `obj` up and release it on or in `dest`.
+    PickPlace { obj: String, dest: String, into: bool },
+    /// Push `obj` toward the front until it is [`PUSH_MIN`] past `from_x`.
+    Push { obj: String, from_x: f32 },
+    /// Pull the drawer open by its handle.
+    OpenDrawer,
+    /// Press the button down.
+    PressButton,
+}
+
+/// What a phase does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Action {
+    /// Go to a waypoint.
+    Move,
+    /// Stay, for `ticks`.
+    Wait(u32),
+}
+
+/// One phase: a waypoint (or a wait) with its gripper command and subtask.
+#[derive(Debug, Clone)]
+struct Phase {
+    action: Action,
+    goal: Vector,
+    yaw: f32,
+    /// Gripper command, −1 open, +1 closed.
+    grip: f32,
+    /// Share of full speed.
+    speed: f32,
+    /// Position tolerance, metres.
+    tol: f32,
+    /// Ticks within tolerance needed (1 for pass-through waypoints).
+    settle: u32,
+    /// The subtask this phase works on (no numerals).
+    subtask: String,
+    /// What the chain of thought says motivates it.
+    reason: String,
+}
+
+/// The demonstrator for one episode.
+#[derive(Debug, Clone)]
+pub struct Expert {
+    skills: Vec<Skill>,
+    skill: usize,
+    phase_index: usize,
+    phase: Option<Phase>,
+    ticks: u32,
+    settled: u32,
+    mode: Mode,
+    rng: Rng,
+    /// Hand yaw of the current grasp, radians.
+    yaw: f32,
+    speed: f32,
+    /// Tick of the first carry at which an early release opens the gripper.
+    drop_at: Option<u32>,
+    carry_ticks: u32,
+    /// The object currently meant to be held, for the chain of thought.
+    held: Option<String>,
+    goals: Vec<Goal>,
+    done: bool,
+}
+
+/// Yaw of a rotation about world z, radians.
+pub fn yaw_of(r: Rotation) -> f32 {
+    atan2(2.0 * (r.w * r.z + r.x * r.y), 1.0 - 2.0 * (r.y * r.y + r.z * r.z))
+}
+
+/// `yaw` folded into (−π/4, π/4]: a cube looks the same every quarter turn.
+fn quarter(mut yaw: f32) -> f32 {
+    let q = core::f32::consts::FRAC_PI_2;
+    while yaw > q * 0.5 {
+        yaw -= q;
+    }
+    while yaw <= -q * 0.5 {
+        yaw += q;
+    }
+    yaw
+}
+
+impl Expert {
+    /// The demonstrator for `instance` in `mode`, its noise drawn from `rng`.
+    pub fn new(instance: &Instance, mode: Mode, rng: Rng) -> Self {
+        let mut rng = rng;
+        let mut skills: Vec<Skill> = instance
+            .goals
+            .iter()
+            .map(|g| match g {
+                Goal::On { obj, support } => Skill::PickPlace { obj: obj.clone(), dest: support.clone(), into: false },
+                Goal::In { obj, container } => Skill::PickPlace { obj: obj.clone(), dest: container.clone(), into: true },
+                Goal::PushedFront { obj, from_x } => Skill::Push { obj: obj.clone(), from_x: *from_x },
+                Goal::DrawerOpen => Skill::OpenDrawer,
+                Goal::ButtonPressed => Skill::PressButton,
+            })
+            .collect();
+        if mode == Mode::WrongTarget {
+            // Move another graspable of the layout than the instruction names; a task with nothing
+            // to pick (drawer, button) works the other fixture instead.
+            let graspable: Vec<(String, f32)> = instance
+                .layout
+                .objects
+                .iter()
+                .filter(|o| matches!(o.kind, ObjectKind::Cube | ObjectKind::Can))
+                .map(|o| (o.name.clone(), o.position[0]))
+                .collect();
+            match skills.iter_mut().find(|s| matches!(s, Skill::PickPlace { .. } | Skill::Push { .. })) {
+                Some(Skill::PickPlace { obj, dest, .. }) => {
+                    let others: Vec<&(String, f32)> = graspable.iter().filter(|(n, _)| n != obj && n != dest).collect();
+                    if !others.is_empty() {
+                        *obj = others[rng.below(others.len() as u64) as usize].0.clone();
+                    }
+                }
+                Some(Skill::Push { obj, from_x }) => {
+                    let others: Vec<&(String, f32)> = graspable.iter().filter(|(n, _)| n != obj).collect();
+                    if !others.is_empty() {
+                        let (n, x) = others[rng.below(others.len() as u64) as usize].clone();
+                        *obj = n;
+                        *from_x = x;
+                    }
+                }
+                _ => {
+                    let other = if skills.first() == Some(&Skill::OpenDrawer) { Skill::PressButton } else { Skill::OpenDrawer };
+                    skills = vec![other];
+                }
+            }
+        }
+        let speed = match mode {
+            Mode::Nominal => rng.range(0.85, 1.0),
+            _ => rng.range(0.7, 1.0),
+        };
+        let drop_at = (mode == Mode::EarlyRelease).then(|| 2 + rng.below(6) as u32);
+        Self {
+            skills,
+            skill: 0,
+            phase_index: 0,
+            phase: None,
+            ticks: 0,
+            settled: 0,
+            mode,
+            rng,
+            yaw: 0.0,
+            speed,
+            drop_at,
+            carry_ticks: 0,
+            held: None,
+            goals: instance.goals.clone(),
+            done: false,
+        }
+    }
+
+    /// The subtask being worked on (`finish` once the plan is through).
+    pub fn subtask(&self) -> &str {
+        self.phase.as_ref().map_or("finish", |p| p.subtask.as_str())
+    }
+
+    /// The reason the chain of thought gives for the current subtask.
+    pub fn reason(&self) -> &str {
+        self.phase.as_ref().map_or("every step of the instruction is done, so the arm can stay still.", |p| p.reason.as_str())
+    }
+
+    /// The object the expert means to be holding, if any.
+    pub fn held(&self) -> Option<&str> {
+        self.held.as_deref()
+    }
+
+    /// The episode's goals (the objects the chain of thought tags).
+    pub fn goals(&self) -> &[Goal] {
+        &self.goals
+    }
+
+    /// The mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Whether every skill has finished.
+    pub fn done(&self) -> bool {
+        self.done
+    }
+
+    /// The chain of thought for this tick: `<think>…</think><subtask>…</subtask>`.
+    pub fn cot(&self, scene: &Scene) -> String {
+        cot::write(self, scene)
+    }
+
+    /// Grasp noise: xy offset of precise waypoints, metres.
+    fn jitter(&mut self, precise: bool) -> Vector {
+        let r = match (self.mode, precise) {
+            (Mode::Perturbed, _) => 0.012,
+            (_, true) => 0.002,
+            (_, false) => 0.008,
+        };
+        Vector::new(self.rng.range(-r, r), self.rng.range(-r, r), 0.0)
+    }
+
+    /// The phase `index` of the current skill from the scene now, or `None` when the skill is done.
+    fn plan(&mut self, scene: &Scene, index: usize) -> Option<Phase> {
+        let skill = self.skills.get(self.skill)?.clone();
+        let mv = |goal: Vector, yaw: f32, grip: f32, speed: f32, tol: f32, settle: u32, subtask: String, reason: String| Phase {
+            action: Action::Move,
+            goal,
+            yaw,
+            grip,
+            speed,
+            tol,
+            settle,
+            subtask,
+            reason,
+        };
+        let wait = |ticks: u32, goal: Vector, yaw: f32, grip: f32, subtask: String, reason: String| Phase {
+            action: Action::Wait(ticks),
+            goal,
+            yaw,
+            grip,
+            speed: 1.0,
+            tol: 1.0,
+            settle: 1,
+            subtask,
+            reason,
+        };
+        let here = scene.commanded_tcp().translation;
+        match skill {
+            Skill::PickPlace { obj, dest, into } => {
+                let o = scene.body(&obj)?;
+                let kind = scene.named_bodies().iter().find(|b| b.name == obj).and_then(|b| b.kind);
+                let half = if kind == Some(ObjectKind::Can) { CAN_HALF_HEIGHT } else { CUBE_HALF };
+                // TCP below the object's centre by this much at the grasp (a can is grasped above
+                // its middle, so the pads clear the table).
+                let grasp_dz = if kind == Some(ObjectKind::Can) { 0.012 } else { -0.003 };
+                let p = o.translation();
+                let (n, d) = (display_name(&obj), display_name(&dest));
+                let verb = if into { "in" } else { "on" };
+                match index {
+                    0 => {
+                        self.yaw = if kind == Some(ObjectKind::Can) { 0.0 } else { quarter(yaw_of(*o.rotation())) };
+                        self.held = None;
+                        let g = Vector::new(p.x, p.y, (p.z + half + 0.08).max(0.12)) + self.jitter(false);
+                        Some(mv(g, self.yaw, -1.0, 1.0, 0.012, 1, format!("reach the {n}"), format!("the {n} stands free on the table, so the open gripper moves above it.")))
+                    }
+                    1 => {
+                        let g = Vector::new(p.x, p.y, p.z + grasp_dz) + self.jitter(true);
+                        Some(mv(g, self.yaw, -1.0, 0.5, 0.004, 2, format!("grasp the {n}"), format!("the gripper is above the {n} and lowers around it.")))
+                    }
+                    2 => Some(wait(8, here, self.yaw, 1.0, format!("grasp the {n}"), format!("the fingers straddle the {n} and close on it."))),
+                    3 => {
+                        self.held = Some(obj.clone());
+                        let g = Vector::new(here.x, here.y, CARRY_Z);
+                        Some(mv(g, self.yaw, 1.0, 1.0, 0.02, 1, format!("lift the {n}"), format!("the {n} is held and is lifted clear of the table.")))
+                    }
+                    4 => {
+                        let spot = self.drop_spot(scene, &obj, &dest)?;
+                        let g = Vector::new(spot.x, spot.y, CARRY_Z) + self.jitter(false) * 0.5;
+                        Some(mv(g, self.yaw, 1.0, 1.0, 0.008, 1, format!("move the {n} to the {d}"), format!("the {d} is the destination, so the {n} is carried over it.")))
+                    }
+                    5 => {
+                        let spot = self.drop_spot(scene, &obj, &dest)?;
+                        let floor = self.release_floor(scene, &dest)?;
+                        // TCP height that leaves the object's bottom 8 mm above the surface.
+                        let z = floor + 0.008 + half + grasp_dz;
+                        let g = Vector::new(spot.x, spot.y, z) + self.jitter(true);
+                        let what = if dest.ends_with("cube") { format!("stack the {n} on the {d}") } else { format!("place the {n} {verb} the {d}") };
+                        Some(mv(g, self.yaw, 1.0, 0.5, 0.005, 2, what, format!("the {n} is over the {d} and is lowered {verb} it.")))
+                    }
+                    6 => {
+                        self.held = None;
+                        Some(wait(6, here, self.yaw, -1.0, format!("release the {n}"), format!("the {n} rests {verb} the {d}, so the fingers open.")))
+                    }
+                    7 => {
+                        let g = Vector::new(here.x, here.y, CARRY_Z);
+                        Some(mv(g, self.yaw, -1.0, 1.0, 0.03, 1, "move the gripper away".into(), format!("the {n} is {verb} the {d} and the gripper rises clear of it.")))
+                    }
+                    _ => None,
+                }
+            }
+            Skill::Push { obj, from_x } => {
+                let p = scene.body(&obj)?.translation();
+                let n = display_name(&obj);
+                match index {
+                    0 => {
+                        self.held = None;
+                        let g = Vector::new(p.x - CUBE_HALF - 0.045, p.y, 0.10) + self.jitter(false) * 0.3;
+                        Some(mv(g, 0.0, 1.0, 1.0, 0.01, 1, format!("move behind the {n}"), format!("the {n} must go toward the front, so the closed gripper moves behind it.")))
+                    }
+                    1 => {
+                        let g = Vector::new(p.x - CUBE_HALF - 0.03, p.y, 0.028);
+                        Some(mv(g, 0.0, 1.0, 0.6, 0.005, 1, format!("move behind the {n}"), format!("the gripper lowers to the table behind the {n}.")))
+                    }
+                    2 => {
+                        let g = Vector::new(from_x + PUSH_MIN + 0.025 - CUBE_HALF - 0.01, p.y, 0.028);
+                        Some(mv(g, 0.0, 1.0, 0.4, 0.005, 1, format!("push the {n} to the front"), format!("the gripper is behind the {n} and pushes it toward the front.")))
+                    }
+                    3 => {
+                        let g = Vector::new(here.x - 0.04, here.y, 0.12);
+                        Some(mv(g, 0.0, 1.0, 1.0, 0.03, 1, "move the gripper away".into(), format!("the {n} is at the front and the gripper backs away from it.")))
+                    }
+                    _ => None,
+                }
+            }
+            Skill::OpenDrawer => {
+                let drawer = *scene.body("drawer")?.position();
+                let h = drawer.transform_point(Vector::from_array(HANDLE_AT));
+                let top = h.z + HANDLE_HALF[2];
+                match index {
+                    0 => {
+                        self.held = None;
+                        let g = Vector::new(h.x, h.y, top + 0.05) + self.jitter(false) * 0.3;
+                        Some(mv(g, 0.0, -1.0, 1.0, 0.01, 1, "reach the drawer handle".into(), "the drawer is closed and its handle stands in front of it, so the open gripper moves above the handle.".into()))
+                    }
+                    1 => {
+                        // The post rises between the pads up to the palm, which sits 3.3 cm above
+                        // the TCP: stop with the palm 6 mm above the post's top.
+                        let g = Vector::new(h.x, h.y, top - 0.0334 + 0.006) + self.jitter(true);
+                        Some(mv(g, 0.0, -1.0, 0.5, 0.004, 2, "grasp the drawer handle".into(), "the gripper is above the handle and lowers around it.".into()))
+                    }
+                    2 => Some(wait(8, here, 0.0, 1.0, "grasp the drawer handle".into(), "the fingers straddle the handle and close on it.".into())),
+                    3 => {
+                        self.held = Some("drawer".into());
+                        let g = Vector::new(here.x - 0.125, here.y, here.z);
+                        Some(mv(g, 0.0, 1.0, 0.5, 0.008, 1, "pull the drawer open".into(), "the handle is held, so pulling it toward the robot opens the drawer.".into()))
+                    }
+                    4 => {
+                        self.held = None;
+                        Some(wait(6, here, 0.0, -1.0, "release the drawer handle".into(), "the drawer is out, so the fingers let go of the handle.".into()))
+                    }
+                    5 => {
+                        let g = Vector::new(here.x - 0.03, here.y, top + 0.06);
+                        Some(mv(g, 0.0, -1.0, 1.0, 0.03, 1, "move the gripper away".into(), "the drawer is open and the gripper rises clear of the handle.".into()))
+                    }
+                    _ => None,
+                }
+            }
+            Skill::PressButton => {
+                let b = scene.body("button")?.translation();
+                match index {
+                    0 => {
+                        self.held = None;
+                        let g = Vector::new(b.x, b.y, 0.12) + self.jitter(false) * 0.3;
+                        Some(mv(g, 0.0, 1.0, 1.0, 0.01, 1, "reach the button".into(), "the button is up, so the closed gripper moves above it.".into()))
+                    }
+                    1 => {
+                        // Pads' tips 2.2 cm below the TCP; the cap's top 1 cm above its centre.
+                        let g = Vector::new(b.x, b.y, 0.045 + 0.022 - 0.012);
+                        Some(mv(g, 0.0, 1.0, 0.4, 0.003, 2, "press the button".into(), "the gripper is over the button and pushes its cap down.".into()))
+                    }
+                    2 => {
+                        let g = Vector::new(here.x, here.y, 0.12);
+                        Some(mv(g, 0.0, 1.0, 1.0, 0.03, 1, "move the gripper away".into(), "the button was pressed and the gripper rises off it.".into()))
+                    }
+                    _ => None,
+                }
+            }
+        }
+    }
+
+    /// Where over `dest` to release `obj`, world xy: the centre, or for a basket holding another
+    /// object, the free end of its long axis.
+    fn drop_spot(&self, scene: &Scene, obj: &str, dest: &str) -> Option<Vector> {
+        let d = *scene.body(dest)?.position();
+        let kind = scene.named_bodies().iter().find(|b| b.name == dest).and_then(|b| b.kind);
+        match kind {
+            Some(ObjectKind::Basket) => {
+                let candidates = [-0.04f32, 0.04, 0.0].map(|x| d.transform_point(Vector::new(x, 0.0, 0.0)));
+                let others: Vec<Vector> = scene
+                    .named_bodies()
+                    .iter()
+                    .filter(|b| matches!(b.kind, Some(ObjectKind::Cube | ObjectKind::Can)) && b.name != obj)
+                    .map(|b| scene.bodies()[b.handle].translation())
+                    .collect();
+                let clearance = |c: &Vector| others.iter().map(|o| crate::mathx::hypot(o.x - c.x, o.y - c.y)).fold(f32::MAX, f32::min);
+                candidates.into_iter().max_by(|a, b| clearance(a).total_cmp(&clearance(b)))
+            }
+            Some(ObjectKind::Drawer) => Some(d.transform_point(Vector::new(-0.03, 0.0, 0.0))),
+            _ => Some(d.translation),
+        }
+    }
+
+    /// The height of the surface an object is released onto, metres.
+    fn release_floor(&self, scene: &Scene, dest: &str) -> Option<f32> {
+        let d = scene.body(dest)?.translation();
+        let kind = scene.named_bodies().iter().find(|b| b.name == dest).and_then(|b| b.kind)?;
+        Some(match kind {
+            ObjectKind::Plate => d.z + 0.006,
+            ObjectKind::Cube => d.z + CUBE_HALF,
+            ObjectKind::Can => d.z + CAN_HALF_HEIGHT,
+            ObjectKind::Basket => d.z + 0.01,
+            // Released above the rim: the open pads would not fit inside the bowl.
+            ObjectKind::Bowl => d.z + 0.055,
+            ObjectKind::Drawer => d.z - 0.028,
+            ObjectKind::Cabinet | ObjectKind::Button => return None,
+        })
+    }
+
+    /// The next action, from the measured TCP and the privileged scene state.
+    ///
+    /// 1. Start the next phase (or skill) if the current one is done.
+    /// 2. Step toward its waypoint: proportional, at most full scale, with its gripper command.
+    /// 3. Add the mode's noise.
+    pub fn act(&mut self, scene: &Scene) -> [f32; ACTION_DIM] {
+        if self.phase.is_none() && !self.done {
+            self.advance(scene);
+        }
+        let tcp = scene.tcp_pose();
+        let Some(ph) = self.phase.clone() else {
+            let g = if scene.gripper_closed() { 1.0 } else { -1.0 };
+            return [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g];
+        };
+        let err = ph.goal - tcp.translation;
+        let rot = rotation_error(hand_down(ph.yaw), tcp.rotation);
+        if err.length() < ph.tol && rot.length() < 0.03 {
+            self.settled += 1;
+        } else {
+            self.settled = 0;
+        }
+        let mut a = [0.0; ACTION_DIM];
+        let speed = ph.speed * self.speed;
+        let lin = err * GAIN / (LIN_STEP * speed);
+        let scale = if lin.length() > 1.0 { 1.0 / lin.length() } else { 1.0 };
+        let w = rot * GAIN / ROT_STEP;
+        let wscale = if w.length() > 1.0 { 1.0 / w.length() } else { 1.0 };
+        for k in 0..3 {
+            a[k] = lin[k] * scale * speed;
+            a[3 + k] = w[k] * wscale;
+        }
+        a[6] = ph.grip;
+        self.ticks += 1;
+        if ph.subtask.starts_with("move the") && ph.grip > 0.0 && self.held.is_some() {
+            self.carry_ticks += 1;
+            if self.drop_at.is_some_and(|t| self.carry_ticks >= t) {
+                a[6] = -1.0;
+                self.held = None;
+                if let Some(p) = self.phase.as_mut() {
+                    p.grip = -1.0;
+                }
+            }
+        }
+        let noise = match self.mode {
+            Mode::Nominal => 0.03,
+            Mode::Perturbed => 0.35,
+            _ => 0.03,
+        };
+        for v in a.iter_mut().take(3) {
+            *v = (*v + noise * self.rng.normal()).clamp(-1.0, 1.0);
+        }
+        let finished = match ph.action {
+            Action::Wait(n) => self.ticks >= n,
+            Action::Move => {
+                let pressed = ph.subtask == "press the button" && button_depth(scene) >= BUTTON_PRESS_MIN + 0.001;
+                self.settled >= ph.settle || pressed || self.ticks > 120
+            }
+        };
+        if finished {
+            self.phase = None;
+            self.phase_index += 1;
+            self.advance(scene);
+        }
+        a
+    }
+
+    fn advance(&mut self, scene: &Scene) {
+        loop {
+            if self.skill >= self.skills.len() {
+                self.done = true;
+                return;
+            }
+            match self.plan(scene, self.phase_index) {
+                Some(p) => {
+                    self.phase = Some(p);
+                    self.ticks = 0;
+                    self.settled = 0;
+                    return;
+                }
+                None => {
+                    self.skill += 1;
+                    self.phase_index = 0;
+                }
+            }
+        }
+    }
+}
