@@ -225,16 +225,25 @@ fn episode(flags: &Flags) -> Result<()> {
             let mut touching = Vec::new();
             for x in named.iter().filter(|b| b.name.starts_with("link") || b.name.starts_with("finger")) {
                 for y in named.iter().filter(|b| b.kind.is_some() || b.name == "table") {
-                    if v.scene.bodies_in_contact(x.handle, y.handle) {
-                        let pts = v.scene.contact_points(x.handle, y.handle);
-                        let p = pts.first().map_or(String::new(), |p| format!("@({:.3},{:.3},{:.3})x{}", p[0], p[1], p[2], pts.len()));
-                        touching.push(format!("{}-{}{p}", x.name, y.name));
+                    if v.scene.touching(x.handle, y.handle) {
+                        touching.push(format!("{}-{}", x.name, y.name));
                     }
                 }
             }
             if !touching.is_empty() {
                 println!("     contacts: {}", touching.join(" "));
             }
+            let objs: Vec<String> = named
+                .iter()
+                .filter(|b| matches!(b.kind, Some(vla_lab::scene::layout::ObjectKind::Cube | vla_lab::scene::layout::ObjectKind::Can)))
+                .map(|b| {
+                    let p = v.scene.bodies()[b.handle].translation();
+                    format!("{}=({:.3},{:.3},{:.3})", b.name, p.x, p.y, p.z)
+                })
+                .collect();
+            println!("     objects: {}", objs.join(" "));
+            let goals: Vec<String> = instance.goals.iter().map(|g| format!("{}={}", g.describe(), g.holds(v.scene))).collect();
+            println!("     goals: {}", goals.join(", "));
             println!(
                 "{:>4} cmd=({:.3},{:.3},{:.3}) tcp=({:.3},{:.3},{:.3}) a=({:+.2},{:+.2},{:+.2},{:+.0}) w={:.3} drawer={:.3} button={:.4} ok={} {}",
                 v.scene.tick(), v.scene.commanded_tcp().translation.x, v.scene.commanded_tcp().translation.y, v.scene.commanded_tcp().translation.z, t.x, t.y, t.z, a[0], a[1], a[2], a[6],
@@ -248,6 +257,7 @@ fn episode(flags: &Flags) -> Result<()> {
     if let Some(e) = &r.error {
         println!("error: {e}");
     }
+
     println!("success={} steps={} hash={}", r.success, r.steps, r.hash);
     Ok(())
 }

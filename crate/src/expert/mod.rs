@@ -126,6 +126,60 @@ pub fn yaw_of(r: Rotation) -> f32 {
     atan2(2.0 * (r.w * r.z + r.x * r.y), 1.0 - 2.0 * (r.y * r.y + r.z * r.z))
 }
 
+/// Half length of the palm along the finger axis, metres, plus a margin (see `arm.rs`).
+const PALM_REACH: f32 = 0.105;
+
+/// The hand yaw for grasping `obj`: of the yaws the object allows (a cube's two, a can's four
+/// tried), the one whose palm (20 cm along the finger axis) keeps farthest from the other objects'
+/// footprints; `preferred` wins ties.
+fn grasp_yaw(scene: &Scene, obj: &str, kind: Option<ObjectKind>, preferred: f32) -> f32 {
+    let h = core::f32::consts::FRAC_PI_2;
+    let candidates: Vec<f32> = if kind == Some(ObjectKind::Can) {
+        vec![0.0, h * 0.5, -h * 0.5, h]
+    } else {
+        let other = if preferred > 0.0 { preferred - h } else { preferred + h };
+        vec![preferred, other]
+    };
+    let Some(p) = scene.body(obj).map(|b| b.translation()) else { return preferred };
+    let obstacles: Vec<(Vector, f32)> = scene
+        .named_bodies()
+        .iter()
+        .filter(|b| b.name != obj)
+        .filter_map(|b| {
+            let r = match b.kind? {
+                ObjectKind::Basket => 0.09,
+                ObjectKind::Bowl => 0.065,
+                ObjectKind::Cube => 0.03,
+                ObjectKind::Can => 0.025,
+                _ => return None,
+            };
+            Some((scene.bodies()[b.handle].translation(), r))
+        })
+        .collect();
+    let clearance = |yaw: f32| {
+        // The finger axis is hand y, which `hand_down(yaw)` turns to world (−sin, cos)·(−1).
+        let axis = Vector::new(-crate::mathx::sin(yaw), crate::mathx::cos(yaw), 0.0);
+        obstacles
+            .iter()
+            .map(|(c, r)| {
+                let d = Vector::new(c.x - p.x, c.y - p.y, 0.0);
+                let t = d.dot(axis).clamp(-PALM_REACH, PALM_REACH);
+                (d - axis * t).length() - r
+            })
+            .fold(f32::MAX, f32::min)
+    };
+    let mut best = preferred;
+    let mut best_c = clearance(preferred) + 0.01;
+    for &y in &candidates[1..] {
+        let c = clearance(y);
+        if c > best_c {
+            best = y;
+            best_c = c;
+        }
+    }
+    best
+}
+
 /// `yaw` folded into (−π/4, π/4]: a cube looks the same every quarter turn.
 fn quarter(mut yaw: f32) -> f32 {
     let q = core::f32::consts::FRAC_PI_2;
@@ -284,15 +338,15 @@ impl Expert {
                 let o = scene.body(&obj)?;
                 let kind = scene.named_bodies().iter().find(|b| b.name == obj).and_then(|b| b.kind);
                 let half = if kind == Some(ObjectKind::Can) { CAN_HALF_HEIGHT } else { CUBE_HALF };
-                // TCP below the object's centre by this much at the grasp (a can is grasped above
-                // its middle, so the pads clear the table).
-                let grasp_dz = if kind == Some(ObjectKind::Can) { 0.012 } else { -0.003 };
+                // TCP above the object's centre by this much at the grasp: a cube just above its
+                // middle (the pads' tips then clear the table by 3 mm), a can 1.2 cm above.
+                let grasp_dz = if kind == Some(ObjectKind::Can) { 0.012 } else { 0.003 };
                 let p = o.translation();
                 let (n, d) = (display_name(&obj), display_name(&dest));
                 let verb = if into { "in" } else { "on" };
                 match index {
                     0 => {
-                        self.yaw = if kind == Some(ObjectKind::Can) { 0.0 } else { quarter(yaw_of(*o.rotation())) };
+                        self.yaw = grasp_yaw(scene, &obj, kind, quarter(yaw_of(*o.rotation())));
                         self.held = None;
                         let g = Vector::new(p.x, p.y, (p.z + half + 0.08).max(0.12)) + self.jitter(false);
                         Some(mv(g, self.yaw, -1.0, 1.0, 0.012, 1, format!("reach the {n}"), format!("the {n} stands free on the table, so the open gripper moves above it.")))
@@ -442,10 +496,12 @@ impl Expert {
             ObjectKind::Plate => d.z + 0.006,
             ObjectKind::Cube => d.z + CUBE_HALF,
             ObjectKind::Can => d.z + CAN_HALF_HEIGHT,
-            ObjectKind::Basket => d.z + 0.01,
             // Released above the rim: the open pads would not fit inside the bowl.
             ObjectKind::Bowl => d.z + 0.055,
-            ObjectKind::Drawer => d.z - 0.028,
+            // Dropped from 2 cm above the floor: the palm (3.3 cm above the TCP, 20 cm long) then
+            // clears the rims of the basket and of the drawer.
+            ObjectKind::Basket => d.z + 0.03,
+            ObjectKind::Drawer => d.z - 0.028 + 0.012,
             ObjectKind::Cabinet | ObjectKind::Button => return None,
         })
     }

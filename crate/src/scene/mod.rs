@@ -31,6 +31,8 @@ pub const SUBSTEPS: usize = 5;
 /// Action dimension: `[dx, dy, dz, droll, dpitch, dyaw, grip]`.
 pub const ACTION_DIM: usize = 7;
 
+/// Two bodies closer than this touch, metres (rapier's contacts rest within about 1 mm).
+pub const TOUCH_TOL: f32 = 0.002;
 /// Gravity, m/s².
 const GRAVITY: Vector = Vector::new(0.0, 0.0, -9.81);
 /// Any body farther than this from the origin, or not finite, means the simulation blew up, metres.
@@ -366,7 +368,7 @@ impl Scene {
     /// Whether either finger touches `name` (held or brushed).
     pub fn any_finger_touches(&self, name: &str) -> bool {
         let Some(h) = self.handle(name) else { return false };
-        self.arm.fingers.iter().any(|&f| self.bodies_in_contact(f, h))
+        self.arm.fingers.iter().any(|&f| self.touching(f, h))
     }
 
     /// All named bodies: the table, the arm's links and fingers, the objects.
@@ -412,25 +414,19 @@ impl Scene {
     /// Whether the two fingers both touch the collider(s) of `body` (a grasp by contact).
     pub fn fingers_touch(&self, name: &str) -> bool {
         let Some(obj) = self.named.iter().find(|b| b.name == name) else { return false };
-        self.arm.fingers.iter().all(|&f| self.bodies_in_contact(f, obj.handle))
+        self.arm.fingers.iter().all(|&f| self.touching(f, obj.handle))
     }
 
-    /// World contact points (penetrating or touching) between bodies `a` and `b`, for diagnostics.
-    pub fn contact_points(&self, a: RigidBodyHandle, b: RigidBodyHandle) -> Vec<[f32; 3]> {
-        let mut out = Vec::new();
-        for &ca in self.bodies[a].colliders() {
-            for &cb in self.bodies[b].colliders() {
-                let Some(pair) = self.narrow_phase.contact_pair(ca, cb) else { continue };
-                let c1 = &self.colliders[pair.collider1];
-                for m in pair.manifolds() {
-                    let sub = m.subshape_pos1().copied().unwrap_or(Pose::IDENTITY);
-                    for p in m.points.iter().filter(|p| p.dist <= 0.001) {
-                        out.push((*c1.position() * sub).transform_point(p.local_p1).to_array());
-                    }
-                }
-            }
-        }
-        out
+    /// Whether bodies `a` and `b` touch: some collider of one within [`TOUCH_TOL`] of one of the
+    /// other, by an exact distance query. (rapier's contact pairs stay "active" while the bounding
+    /// boxes overlap and the manifold is stale, so they cannot say this.)
+    pub fn touching(&self, a: RigidBodyHandle, b: RigidBodyHandle) -> bool {
+        self.bodies[a].colliders().iter().any(|&ca| {
+            self.bodies[b].colliders().iter().any(|&cb| {
+                let (c1, c2) = (&self.colliders[ca], &self.colliders[cb]);
+                rapier3d::parry::query::distance(c1.position(), c1.shape(), c2.position(), c2.shape()).is_ok_and(|d| d.distance <= TOUCH_TOL)
+            })
+        })
     }
 
     /// Whether any collider of body `a` is in active contact with any collider of body `b`.

@@ -113,7 +113,7 @@ fn on(scene: &Scene, obj: &str, support: &str) -> bool {
     let kind = scene.named_bodies().iter().find(|b| b.name == support).and_then(|b| b.kind);
     let xy_max = if kind == Some(ObjectKind::Plate) { ON_PLATE_XY } else { ON_CUBE_XY };
     let d = a.translation - s.translation;
-    d.z > 0.0 && crate::mathx::hypot(d.x, d.y) < xy_max && scene.bodies_in_contact(ha, hs) && !scene.any_finger_touches(obj)
+    d.z > 0.0 && crate::mathx::hypot(d.x, d.y) < xy_max && scene.touching(ha, hs) && !scene.any_finger_touches(obj)
 }
 
 fn inside(scene: &Scene, obj: &str, container: &str) -> bool {
