@@ -32,6 +32,15 @@ pub enum Error {
         /// Its position, metres.
         position: [f32; 3],
     },
+    /// A dataset, weight or report file that cannot be used: missing, truncated, corrupted, of
+    /// another version, or not matching what refers to it.
+    #[error("file `{file}`: {reason}")]
+    Data {
+        /// The file at fault.
+        file: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A graphics set-up or drawing failure (no adapter, surface lost, ...).
     #[error("graphics: {0}")]
     Graphics(String),

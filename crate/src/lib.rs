@@ -19,6 +19,7 @@ compile_error!(
 
 pub mod bench;
 pub mod clock;
+pub mod dataset;
 pub mod error;
 pub mod eval;
 pub mod expert;

@@ -17,6 +17,10 @@ usage:
       expert episodes per second natively (the cost later policies are stated against)
   vla-lab episode --policy P --suite S --task I --init J [--seed S] [--trace]
       one episode; the last line is `success=<bool> steps=<n> hash=<hex>`; --trace prints every tick
+  vla-lab demos [--suite all] [--per-task 50] [--failures-per-task 6] --out DIR [--seed S] [--threads N]
+      write the demonstration dataset (expert episodes with images, CoT, labels; failure rollouts)
+  vla-lab data check DIR
+      validate a dataset (every file, checksum and CoT schema) and print its counts
   vla-lab tasks [--json]
       the suites, tasks, instructions and step limits
   vla-lab eval --policy expert|random|noop [--suite spatial|object|goal|long|all] [--task I,J]
@@ -49,6 +53,14 @@ fn run(args: &[String]) -> Result<()> {
         }
         "tasks" => tasks(&Flags::parse(rest, &[], &["--json"])?),
         "eval" => eval(&Flags::parse(rest, EVAL_FLAGS, &[])?),
+        "demos" => demos(&Flags::parse(rest, &["--suite", "--per-task", "--failures-per-task", "--out", "--seed", "--threads"], &[])?, args),
+        "data" => {
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("data command", "", "missing; expected: check DIR"))?;
+            match what.as_str() {
+                "check" => data_check(rest),
+                other => Err(Error::invalid("data command", other, "expected: check DIR")),
+            }
+        }
         "episode" => episode(&Flags::parse(rest, &["--policy", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
         "golden" => {
             let flags = Flags::parse(rest, &["--out"], &[])?;
@@ -259,6 +271,78 @@ fn episode(flags: &Flags) -> Result<()> {
     }
 
     println!("success={} steps={} hash={}", r.success, r.steps, r.hash);
+    Ok(())
+}
+
+fn demos(flags: &Flags, args: &[String]) -> Result<()> {
+    let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
+    let per_task = flags.number::<usize>("--per-task", vla_lab::tasks::INIT_STATES)?;
+    if per_task > vla_lab::tasks::INIT_STATES {
+        return Err(Error::invalid("--per-task", per_task, format!("at most {} (the fixed initial states)", vla_lab::tasks::INIT_STATES)));
+    }
+    let failures = flags.number::<usize>("--failures-per-task", 6)?;
+    if per_task + failures == 0 {
+        return Err(Error::invalid("--per-task", 0, "nothing to record (and --failures-per-task is 0)"));
+    }
+    let out = flags.value("--out").ok_or_else(|| Error::invalid("--out", "", "missing; the directory to write the dataset to"))?;
+    let dir = std::path::Path::new(out);
+    if dir.join("dataset.json").exists() {
+        return Err(Error::invalid("--out", out, "already holds a dataset (dataset.json); choose an empty directory"));
+    }
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    let jobs = vla_lab::dataset::plan(&suites, per_task, failures, seed);
+    let bar = Progress::new("demos", jobs.len());
+    let t0 = std::time::Instant::now();
+    let generator = format!("vla-lab {} ({})", args.join(" "), env!("CARGO_PKG_VERSION"));
+    let meta = vla_lab::dataset::write(dir, &jobs, threads, &generator, &|n| bar.set(n))?;
+    bar.finish();
+    let ok = meta.episodes.iter().filter(|e| e.success).count();
+    let nominal = meta.episodes.iter().filter(|e| e.mode == vla_lab::expert::Mode::Nominal).count();
+    let nominal_ok = meta.episodes.iter().filter(|e| e.mode == vla_lab::expert::Mode::Nominal && e.success).count();
+    let ticks: usize = meta.episodes.iter().map(|e| e.ticks).sum();
+    let bytes = dir_bytes(dir);
+    println!(
+        "demos: {} episodes ({nominal_ok}/{nominal} demonstrations succeeded, {} failure rollouts), {ticks} frames, {:.1} MB, {:.0} s",
+        meta.episodes.len(),
+        meta.episodes.len() - nominal,
+        bytes as f64 / 1e6,
+        t0.elapsed().as_secs_f64()
+    );
+    println!("dataset: {out} ({ok} successful episodes)");
+    Ok(())
+}
+
+fn dir_bytes(dir: &std::path::Path) -> u64 {
+    let mut n = std::fs::metadata(dir.join("dataset.json")).map(|m| m.len()).unwrap_or(0);
+    if let Ok(rd) = std::fs::read_dir(dir.join("episodes")) {
+        for e in rd.flatten() {
+            n += e.metadata().map(|m| m.len()).unwrap_or(0);
+        }
+    }
+    n
+}
+
+fn data_check(rest: &[String]) -> Result<()> {
+    let [dir] = rest else {
+        return Err(Error::invalid("data check", rest.join(" "), "expected exactly one directory"));
+    };
+    let ds = vla_lab::dataset::Dataset::open(std::path::Path::new(dir))?;
+    let bar = Progress::new("check", ds.meta.episodes.len());
+    let c = ds.check()?;
+    bar.finish();
+    println!("dataset {dir}: format {} v{}, {}x{} images", ds.meta.format, ds.meta.version, ds.meta.image[0], ds.meta.image[1]);
+    for suite in vla_lab::tasks::Suite::ALL {
+        let eps: Vec<_> = ds.meta.episodes.iter().filter(|e| e.suite == suite).collect();
+        if !eps.is_empty() {
+            let ok = eps.iter().filter(|e| e.success).count();
+            println!("  {:<8} {} episodes, {ok} successful", suite.name(), eps.len());
+        }
+    }
+    println!(
+        "episodes={} successes={} failures={} failure_rollouts={} frames={} keyframes={} bytes={}",
+        c.episodes, c.successes, c.failures, c.failure_rollouts, c.ticks, c.keyframes, c.bytes
+    );
     Ok(())
 }
 

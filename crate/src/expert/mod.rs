@@ -20,9 +20,9 @@ use crate::tasks::predicate::{BUTTON_PRESS_MIN, PUSH_MIN, button_depth};
 use crate::tasks::{Goal, Instance, display_name};
 use rapier3d::prelude::*;
 
-/// Height the TCP carries objects at, metres: a held cube's bottom clears the basket's 8 cm rim by
-/// 6 cm.
-const CARRY_Z: f32 = 0.165;
+/// Height the TCP carries objects at, metres: a held cube's bottom (4.8 cm below the TCP) clears
+/// the drawer handle's top (14 cm) by 1 cm and the basket's rim by 6 cm.
+const CARRY_Z: f32 = 0.19;
 /// Feedback gain of the waypoint follower, per tick: the command integrates the steps while the
 /// arm lags it by about a tick, and a full-gain loop around that lag rings.
 const GAIN: f32 = 0.5;
@@ -363,14 +363,27 @@ impl Expert {
                     }
                     4 => {
                         let spot = self.drop_spot(scene, &obj, &dest)?;
+                        // Turn the hand on the way: over a cube, so that the held cube's faces
+                        // line up with the one below (a square stack stands); over the drawer,
+                        // so that the palm's long axis runs along the drawer's front, clear of
+                        // the cabinet.
+                        let dest_body = scene.body(&dest)?;
+                        let dest_kind = scene.named_bodies().iter().find(|b| b.name == dest).and_then(|b| b.kind);
+                        match dest_kind {
+                            Some(ObjectKind::Cube) => self.yaw += quarter(yaw_of(*dest_body.rotation()) - self.yaw),
+                            Some(ObjectKind::Drawer) => self.yaw = 0.0,
+                            _ => {}
+                        }
                         let g = Vector::new(spot.x, spot.y, CARRY_Z) + self.jitter(false) * 0.5;
                         Some(mv(g, self.yaw, 1.0, 1.0, 0.008, 1, format!("move the {n} to the {d}"), format!("the {d} is the destination, so the {n} is carried over it.")))
                     }
                     5 => {
                         let spot = self.drop_spot(scene, &obj, &dest)?;
                         let floor = self.release_floor(scene, &dest)?;
-                        // TCP height that leaves the object's bottom 8 mm above the surface.
-                        let z = floor + 0.008 + half + grasp_dz;
+                        // TCP height that leaves the object's bottom 8 mm above the surface (5 mm
+                        // above a cube, for a stack that lands square).
+                        let gap = if dest.ends_with("cube") { 0.005 } else { 0.008 };
+                        let z = floor + gap + half + grasp_dz;
                         let g = Vector::new(spot.x, spot.y, z) + self.jitter(true);
                         let what = if dest.ends_with("cube") { format!("stack the {n} on the {d}") } else { format!("place the {n} {verb} the {d}") };
                         Some(mv(g, self.yaw, 1.0, 0.5, 0.005, 2, what, format!("the {n} is over the {d} and is lowered {verb} it.")))

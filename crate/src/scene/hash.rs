@@ -31,6 +31,14 @@ impl TrajectoryHash {
         }
     }
 
+    /// Folds in bytes.
+    pub fn add_bytes(&mut self, bytes: &[u8]) {
+        for &byte in bytes {
+            self.0 ^= u64::from(byte);
+            self.0 = self.0.wrapping_mul(FNV_PRIME);
+        }
+    }
+
     /// Folds in one pose: translation x, y, z, then rotation x, y, z, w.
     pub fn add_pose(&mut self, p: &Pose) {
         let t = p.translation;

@@ -72,8 +72,10 @@ pub const CUBE_HALF: f32 = 0.0225;
 pub const CAN_HALF_HEIGHT: f32 = 0.04;
 /// Radius of a can, metres.
 pub const CAN_RADIUS: f32 = 0.022;
-/// Movable objects are placed in this region of the table, metres: x (away from the base), y.
-pub const REGION: [[f32; 2]; 2] = [[0.32, 0.60], [-0.30, 0.20]];
+/// Movable objects are placed in this region of the table, metres: x (away from the base), y. It
+/// keeps 6 cm from the cabinet's front and 4 cm from its side, so that the hand, whose palm is
+/// 20 cm long, can reach every object from above without touching the cabinet.
+pub const REGION: [[f32; 2]; 2] = [[0.32, 0.58], [-0.30, 0.16]];
 /// Cabinet carcass centre and half extents, metres (x depth, y width, z height).
 pub const CABINET_AT: [f32; 3] = [0.74, 0.32, 0.11];
 const CABINET_HALF: [f32; 3] = [0.10, 0.12, 0.11];

@@ -1,0 +1,608 @@
+//! The demonstration dataset: expert episodes (and labelled failure rollouts) with, per tick, the
+//! policy's image, proprio, the action taken, the chain of thought, a keyframe flag, a progress
+//! label, a success flag, and every named body's pose (to re-render or check a replay).
+//!
+//! # On-disk format, version 1
+//!
+//! A directory:
+//! - `dataset.json`: [`Meta`]: format name and version, image size, dimensions, the list of
+//!   episodes (file, suite, task, initial state, seed, mode, instruction, success, ticks,
+//!   keyframes, subtasks, payload checksum), normalisation statistics, and the command that made it.
+//! - `episodes/NNNNNN.bin`, one per episode: a 48-byte little-endian header, then the payload.
+//!   Header: magic `VLAEPIS\0`, version `u32`, ticks `u32`, width `u16`, height `u16`,
+//!   proprio dim `u16`, action dim `u16`, bodies `u16`, CoT strings `u16`, payload length `u64`,
+//!   image block length `u64` (compressed), FNV-1a 64 of the payload `u64`.
+//!   Payload, in order: the CoT string table (`u16` length + UTF-8 each); per tick, as arrays:
+//!   proprio `f32[T][P]`, action `f32[T][7]`, CoT index `u16[T]`, flags `u8[T]` (bit 0 keyframe,
+//!   bit 1 goals hold), progress `f32[T]`, body poses `f32[T][B][7]` (x, y, z, qx, qy, qz, qw in
+//!   the order of `Meta::episodes[i].bodies`); then the images, RGB `u8[T][H][W][3]`, as one zlib
+//!   (deflate) block: consecutive frames sit inside deflate's 32 KiB window, so the block is
+//!   small.
+//!
+//! Reading checks everything (magic, version, sizes, checksum, UTF-8, indices) and fails with the
+//! file and what is wrong; nothing is skipped.
+
+use crate::expert::{Expert, Mode};
+use crate::observe::{DEFAULT_SIZE, Proprio, Renderer};
+use crate::rng::Rng;
+use crate::scene::hash::TrajectoryHash;
+use crate::scene::{ACTION_DIM, Scene};
+use crate::tasks::{self, Monitor, Suite};
+use crate::{Error, Result};
+use std::path::{Path, PathBuf};
+
+/// The dataset format version this build writes and reads.
+pub const VERSION: u32 = 1;
+/// The format name in `dataset.json`.
+pub const FORMAT: &str = "vla-lab-dataset";
+/// Episode file magic.
+pub const MAGIC: [u8; 8] = *b"VLAEPIS\0";
+/// Proprio dimension: TCP position (3), TCP quaternion (4), gripper width (1).
+pub const PROPRIO_DIM: usize = 8;
+const HEADER_LEN: usize = 48;
+
+/// Per-tick flag: a keyframe (the first tick, and every change of the gripper command).
+pub const FLAG_KEYFRAME: u8 = 1;
+/// Per-tick flag: all of the task's goals hold after this tick's action.
+pub const FLAG_SUCCESS: u8 = 2;
+
+/// Per-dimension statistics for normalisation.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Stats {
+    /// Mean.
+    pub mean: Vec<f32>,
+    /// Standard deviation.
+    pub std: Vec<f32>,
+    /// Minimum.
+    pub min: Vec<f32>,
+    /// Maximum.
+    pub max: Vec<f32>,
+    /// 1st percentile (OpenVLA normalises actions between q01 and q99).
+    pub q01: Vec<f32>,
+    /// 99th percentile.
+    pub q99: Vec<f32>,
+}
+
+impl Stats {
+    fn of(rows: &[f32], dim: usize) -> Self {
+        let n = rows.len() / dim.max(1);
+        let mut s = Stats { mean: vec![0.0; dim], std: vec![0.0; dim], min: vec![0.0; dim], max: vec![0.0; dim], q01: vec![0.0; dim], q99: vec![0.0; dim] };
+        if n == 0 {
+            return s;
+        }
+        for d in 0..dim {
+            let mut col: Vec<f32> = rows.iter().skip(d).step_by(dim).copied().collect();
+            let mean = col.iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64;
+            let var = col.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n as f64;
+            col.sort_by(f32::total_cmp);
+            s.mean[d] = mean as f32;
+            s.std[d] = var.sqrt() as f32;
+            s.min[d] = col[0];
+            s.max[d] = col[n - 1];
+            s.q01[d] = col[((n - 1) as f64 * 0.01).round() as usize];
+            s.q99[d] = col[((n - 1) as f64 * 0.99).round() as usize];
+        }
+        s
+    }
+}
+
+/// One episode's entry in `dataset.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeMeta {
+    /// File name under `episodes/`.
+    pub file: String,
+    /// Suite.
+    pub suite: Suite,
+    /// Task index.
+    pub task: usize,
+    /// Initial state.
+    pub init: usize,
+    /// Episode seed (expert noise).
+    pub seed: u64,
+    /// How the expert behaved (`nominal`, or a failure mode).
+    pub mode: Mode,
+    /// The instruction.
+    pub instruction: String,
+    /// Whether all goals held before the step limit.
+    pub success: bool,
+    /// Ticks recorded.
+    pub ticks: usize,
+    /// Ticks that are keyframes.
+    pub keyframes: Vec<usize>,
+    /// The subtasks in the order worked on.
+    pub subtasks: Vec<String>,
+    /// Names of the bodies whose poses are stored, in order.
+    pub bodies: Vec<String>,
+    /// Trajectory hash at the end (replay check).
+    pub hash: String,
+    /// FNV-1a 64 of the file's payload, hex.
+    pub checksum: String,
+}
+
+/// `dataset.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Meta {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Always [`VERSION`] for files this build reads.
+    pub version: u32,
+    /// Image width and height, pixels (RGB).
+    pub image: [usize; 2],
+    /// Proprio dimension.
+    pub proprio_dim: usize,
+    /// Action dimension.
+    pub action_dim: usize,
+    /// Control rate, Hz.
+    pub control_hz: f32,
+    /// The episodes.
+    pub episodes: Vec<EpisodeMeta>,
+    /// Action statistics over the successful episodes.
+    pub action_stats: Stats,
+    /// Proprio statistics over the successful episodes.
+    pub proprio_stats: Stats,
+    /// The command line that generated it, and the crate version.
+    pub generator: String,
+}
+
+/// One episode in memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// Ticks.
+    pub ticks: usize,
+    /// Image width, height.
+    pub size: [usize; 2],
+    /// Proprio, `[T][PROPRIO_DIM]` flattened.
+    pub proprio: Vec<f32>,
+    /// Actions, `[T][7]` flattened.
+    pub actions: Vec<f32>,
+    /// The distinct chains of thought.
+    pub cot_table: Vec<String>,
+    /// Per tick, an index into `cot_table`.
+    pub cot: Vec<u16>,
+    /// Per tick, [`FLAG_KEYFRAME`] | [`FLAG_SUCCESS`].
+    pub flags: Vec<u8>,
+    /// Per tick, progress in [0, 1] (linear in time over the episode; see the README).
+    pub progress: Vec<f32>,
+    /// Per tick, the poses of the stored bodies, `[T][B][7]` flattened.
+    pub poses: Vec<f32>,
+    /// Bodies per tick in `poses`.
+    pub n_bodies: usize,
+    /// Images, `[T][H][W][3]` flattened.
+    pub images: Vec<u8>,
+}
+
+impl Episode {
+    /// The chain of thought of tick `t`.
+    pub fn cot_text(&self, t: usize) -> &str {
+        &self.cot_table[self.cot[t] as usize]
+    }
+
+    /// The RGB image of tick `t`.
+    pub fn image(&self, t: usize) -> &[u8] {
+        let n = self.size[0] * self.size[1] * 3;
+        &self.images[t * n..(t + 1) * n]
+    }
+
+    /// Serialises to the episode file's bytes (header + payload).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut payload = Vec::new();
+        for s in &self.cot_table {
+            payload.extend_from_slice(&(s.len() as u16).to_le_bytes());
+            payload.extend_from_slice(s.as_bytes());
+        }
+        for v in self.proprio.iter().chain(&self.actions) {
+            payload.extend_from_slice(&v.to_le_bytes());
+        }
+        for i in &self.cot {
+            payload.extend_from_slice(&i.to_le_bytes());
+        }
+        payload.extend_from_slice(&self.flags);
+        for v in self.progress.iter().chain(&self.poses) {
+            payload.extend_from_slice(&v.to_le_bytes());
+        }
+        let images = miniz_oxide::deflate::compress_to_vec_zlib(&self.images, 6);
+        let image_len = images.len();
+        payload.extend_from_slice(&images);
+        let mut h = TrajectoryHash::new();
+        h.add_bytes(&payload);
+        let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+        out.extend_from_slice(&MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(self.ticks as u32).to_le_bytes());
+        for v in [self.size[0], self.size[1], PROPRIO_DIM, ACTION_DIM, self.n_bodies, self.cot_table.len()] {
+            out.extend_from_slice(&(v as u16).to_le_bytes());
+        }
+        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        out.extend_from_slice(&(image_len as u64).to_le_bytes());
+        out.extend_from_slice(&h.value().to_le_bytes());
+        out.extend_from_slice(&payload);
+        out
+    }
+
+    /// Parses an episode file's bytes; `file` names it in errors.
+    pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self> {
+        let bad = |reason: String| Error::Data { file: file.to_string(), reason };
+        if bytes.len() < HEADER_LEN {
+            return Err(bad(format!("truncated: {} bytes, shorter than the {HEADER_LEN}-byte header", bytes.len())));
+        }
+        if bytes[..8] != MAGIC {
+            return Err(bad(format!("not a vla-lab episode file (magic {:?}, expected {:?})", &bytes[..8], MAGIC)));
+        }
+        let u16_at = |o: usize| u16::from_le_bytes([bytes[o], bytes[o + 1]]) as usize;
+        let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().expect("4 bytes"));
+        let u64_at = |o: usize| u64::from_le_bytes(bytes[o..o + 8].try_into().expect("8 bytes"));
+        let version = u32_at(8);
+        if version != VERSION {
+            return Err(bad(format!("format version {version}, this build reads version {VERSION}; regenerate the dataset with `vla-lab demos`")));
+        }
+        let ticks = u32_at(12) as usize;
+        let (w, hgt, pd, ad, nb, nc) = (u16_at(16), u16_at(18), u16_at(20), u16_at(22), u16_at(24), u16_at(26));
+        if pd != PROPRIO_DIM || ad != ACTION_DIM {
+            return Err(bad(format!("proprio/action dims {pd}/{ad}, expected {PROPRIO_DIM}/{ACTION_DIM}")));
+        }
+        let payload_len = u64_at(28) as usize;
+        let image_len = u64_at(36) as usize;
+        let checksum = u64_at(40);
+        let payload = &bytes[HEADER_LEN..];
+        if payload.len() != payload_len {
+            return Err(bad(format!("truncated or padded: payload is {} bytes, the header says {payload_len}", payload.len())));
+        }
+        let mut h = TrajectoryHash::new();
+        h.add_bytes(payload);
+        if h.value() != checksum {
+            return Err(bad(format!("corrupted: payload checksum {:016x}, the header says {checksum:016x}", h.value())));
+        }
+        let mut r = Reader { b: payload, o: 0, file };
+        let mut cot_table = Vec::with_capacity(nc);
+        for _ in 0..nc {
+            let n = r.u16()? as usize;
+            let s = r.take(n)?;
+            cot_table.push(std::str::from_utf8(s).map_err(|e| bad(format!("a CoT string is not UTF-8: {e}")))?.to_string());
+        }
+        let proprio = r.f32s(ticks * PROPRIO_DIM)?;
+        let actions = r.f32s(ticks * ACTION_DIM)?;
+        let mut cot = Vec::with_capacity(ticks);
+        for _ in 0..ticks {
+            let i = r.u16()?;
+            if i as usize >= nc {
+                return Err(bad(format!("CoT index {i} out of the table of {nc}")));
+            }
+            cot.push(i);
+        }
+        let flags = r.take(ticks)?.to_vec();
+        let progress = r.f32s(ticks)?;
+        let poses = r.f32s(ticks * nb * 7)?;
+        let block = r.take(image_len)?;
+        if r.o != payload.len() {
+            return Err(bad(format!("{} unexpected bytes after the image block", payload.len() - r.o)));
+        }
+        let images = miniz_oxide::inflate::decompress_to_vec_zlib(block).map_err(|e| bad(format!("the image block does not inflate: {e:?}")))?;
+        if images.len() != ticks * w * hgt * 3 {
+            return Err(bad(format!("image block holds {} bytes, expected {ticks}×{w}×{hgt}×3", images.len())));
+        }
+        Ok(Self { ticks, size: [w, hgt], proprio, actions, cot_table, cot, flags, progress, poses, n_bodies: nb, images })
+    }
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    o: usize,
+    file: &'a str,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+        if self.o + n > self.b.len() {
+            return Err(Error::Data { file: self.file.to_string(), reason: format!("payload ends at byte {} but a field needs {n} bytes from {}", self.b.len(), self.o) });
+        }
+        let b: &'a [u8] = self.b;
+        let s = &b[self.o..self.o + n];
+        self.o += n;
+        Ok(s)
+    }
+    fn u16(&mut self) -> Result<u16> {
+        let s = self.take(2)?;
+        Ok(u16::from_le_bytes([s[0], s[1]]))
+    }
+    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
+        let s = self.take(n * 4)?;
+        Ok(s.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    }
+}
+
+/// The names of the bodies whose poses an episode stores: every named body but the table.
+fn stored_bodies(scene: &Scene) -> Vec<String> {
+    scene.named_bodies().iter().filter(|b| b.name != "table").map(|b| b.name.clone()).collect()
+}
+
+/// What to record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeJob {
+    /// Suite.
+    pub suite: Suite,
+    /// Task.
+    pub task: usize,
+    /// Initial state.
+    pub init: usize,
+    /// The expert's mode.
+    pub mode: Mode,
+    /// Seed of the expert's noise.
+    pub seed: u64,
+}
+
+/// Records one expert episode.
+pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
+    let task = tasks::find(job.suite, job.task)?;
+    let instance = task.instance(job.init)?;
+    let mut scene = Scene::with_layout(instance.layout.clone());
+    let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
+    let mut expert = Expert::new(&instance, job.mode, Rng::new(job.seed).split(0x9011C7));
+    let mut monitor = Monitor::new(instance.goals.clone());
+    let bodies = stored_bodies(&scene);
+    let handles: Vec<_> = bodies.iter().map(|n| scene.handle(n).expect("stored bodies are named")).collect();
+    let (w, h) = (DEFAULT_SIZE as usize, DEFAULT_SIZE as usize);
+    let mut ep = Episode {
+        ticks: 0,
+        size: [w, h],
+        proprio: Vec::new(),
+        actions: Vec::new(),
+        cot_table: Vec::new(),
+        cot: Vec::new(),
+        flags: Vec::new(),
+        progress: Vec::new(),
+        poses: Vec::new(),
+        n_bodies: bodies.len(),
+        images: Vec::new(),
+    };
+    let mut subtasks: Vec<String> = Vec::new();
+    let mut keyframes = Vec::new();
+    let mut last_grip: Option<bool> = None;
+    let mut success = false;
+    for t in 0..instance.max_steps as usize {
+        let image = renderer.render(&scene);
+        let p = Proprio::of(&scene);
+        let action = expert.act(&scene);
+        let cot = expert.cot(&scene);
+        crate::expert::cot::check(&cot).map_err(|e| Error::invalid("chain of thought", &cot, e))?;
+        if subtasks.last().map(String::as_str) != Some(expert.subtask()) {
+            subtasks.push(expert.subtask().to_string());
+        }
+        let grip = action[6] > 0.0;
+        let key = last_grip != Some(grip);
+        last_grip = Some(grip);
+        for body in &handles {
+            let pose = scene.bodies()[*body].position();
+            let (tr, r) = (pose.translation, pose.rotation);
+            ep.poses.extend_from_slice(&[tr.x, tr.y, tr.z, r.x, r.y, r.z, r.w]);
+        }
+        scene.step(&action)?;
+        success = monitor.update(&scene);
+        ep.images.extend_from_slice(&image.rgb);
+        ep.proprio.extend_from_slice(&p.ee_pos);
+        ep.proprio.extend_from_slice(&p.ee_quat);
+        ep.proprio.push(p.gripper_width);
+        ep.actions.extend_from_slice(&action);
+        let idx = match ep.cot_table.iter().position(|c| *c == cot) {
+            Some(i) => i,
+            None => {
+                ep.cot_table.push(cot);
+                ep.cot_table.len() - 1
+            }
+        };
+        ep.cot.push(u16::try_from(idx).map_err(|_| Error::invalid("chain of thought table", idx, "more than 65535 distinct strings in one episode"))?);
+        if key {
+            keyframes.push(t);
+        }
+        ep.flags.push(if key { FLAG_KEYFRAME } else { 0 } | if success { FLAG_SUCCESS } else { 0 });
+        ep.ticks += 1;
+        if success {
+            break;
+        }
+    }
+    let n = ep.ticks.max(2) - 1;
+    ep.progress = (0..ep.ticks).map(|t| t as f32 / n as f32).collect();
+    let meta = EpisodeMeta {
+        file: String::new(),
+        suite: job.suite,
+        task: job.task,
+        init: job.init,
+        seed: job.seed,
+        mode: job.mode,
+        instruction: instance.instruction.clone(),
+        success,
+        ticks: ep.ticks,
+        keyframes,
+        subtasks,
+        bodies,
+        hash: format!("{:016x}", scene.trajectory_hash()),
+        checksum: String::new(),
+    };
+    Ok((ep, meta))
+}
+
+/// The jobs of a default dataset: for each task, `per_task` nominal demonstrations on initial
+/// states 0.. and `failures` failure rollouts cycling through the failure modes.
+pub fn plan(suites: &[Suite], per_task: usize, failures: usize, seed: u64) -> Vec<EpisodeJob> {
+    let mut out = Vec::new();
+    for &suite in suites {
+        for task in 0..tasks::TASKS_PER_SUITE {
+            for init in 0..per_task.min(tasks::INIT_STATES) {
+                out.push(EpisodeJob { suite, task, init, mode: Mode::Nominal, seed: crate::eval::episode_seed(seed, suite, task, init) });
+            }
+            for k in 0..failures {
+                let init = k % tasks::INIT_STATES;
+                let mode = Mode::ALL[1 + k % 3];
+                out.push(EpisodeJob { suite, task, init, mode, seed: crate::eval::episode_seed(seed ^ 0xFA11, suite, task, init) ^ k as u64 });
+            }
+        }
+    }
+    out
+}
+
+/// Writes the dataset of `jobs` to `dir` with `threads` workers; `progress` sees the count done.
+/// The files and `dataset.json` do not depend on the thread count.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, progress: &(dyn Fn(usize) + Sync)) -> Result<Meta> {
+    let ep_dir = dir.join("episodes");
+    std::fs::create_dir_all(&ep_dir).map_err(|e| Error::Data { file: ep_dir.display().to_string(), reason: format!("cannot create: {e}") })?;
+    let metas: Vec<std::sync::Mutex<Option<(EpisodeMeta, Vec<f32>, Vec<f32>)>>> = jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let worker = || -> Result<()> {
+        loop {
+            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if i >= jobs.len() {
+                return Ok(());
+            }
+            let (ep, mut meta) = record(&jobs[i])?;
+            let bytes = ep.to_bytes();
+            meta.file = format!("{i:06}.bin");
+            meta.checksum = format!("{:016x}", u64::from_le_bytes(bytes[40..48].try_into().expect("8 bytes")));
+            let path = ep_dir.join(&meta.file);
+            std::fs::write(&path, &bytes).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })?;
+            *metas[i].lock().expect("no worker should panic holding a slot") = Some((meta, ep.actions, ep.proprio));
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+        }
+    };
+    std::thread::scope(|s| {
+        let hs: Vec<_> = (0..threads.max(1)).map(|_| s.spawn(worker)).collect();
+        hs.into_iter().try_for_each(|h| h.join().map_err(|_| Error::invalid("dataset", "worker", "a worker thread panicked"))?)
+    })?;
+    let mut episodes = Vec::new();
+    let (mut actions, mut proprio) = (Vec::new(), Vec::new());
+    for m in metas {
+        let (meta, a, p) = m.into_inner().expect("no worker should panic holding a slot").expect("every job should have run");
+        if meta.success {
+            actions.extend(a);
+            proprio.extend(p);
+        }
+        episodes.push(meta);
+    }
+    let meta = Meta {
+        format: FORMAT.into(),
+        version: VERSION,
+        image: [DEFAULT_SIZE as usize; 2],
+        proprio_dim: PROPRIO_DIM,
+        action_dim: ACTION_DIM,
+        control_hz: crate::scene::CONTROL_HZ,
+        episodes,
+        action_stats: Stats::of(&actions, ACTION_DIM),
+        proprio_stats: Stats::of(&proprio, PROPRIO_DIM),
+        generator: generator.to_string(),
+    };
+    let path = dir.join("dataset.json");
+    let text = serde_json::to_string_pretty(&meta).expect("the metadata serialises");
+    std::fs::write(&path, text).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })?;
+    Ok(meta)
+}
+
+/// An opened dataset: the metadata, checked; episodes are read on demand.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// Its directory.
+    pub dir: PathBuf,
+    /// `dataset.json`.
+    pub meta: Meta,
+}
+
+impl Dataset {
+    /// Opens `dir`: reads and checks `dataset.json` (format, version, dimensions, that every
+    /// episode file exists).
+    pub fn open(dir: &Path) -> Result<Self> {
+        let path = dir.join("dataset.json");
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::Data { file: file.clone(), reason: format!("cannot read: {e}") })?;
+        let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Data { file: file.clone(), reason: format!("not valid JSON: {e}") })?;
+        let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
+        if format != FORMAT {
+            return Err(Error::Data { file, reason: format!("format `{format}`, expected `{FORMAT}`") });
+        }
+        let version = value.get("version").and_then(serde_json::Value::as_u64).unwrap_or(0);
+        if version != u64::from(VERSION) {
+            return Err(Error::Data { file, reason: format!("format version {version}, this build reads version {VERSION}; regenerate with `vla-lab demos`") });
+        }
+        let meta: Meta = serde_json::from_value(value).map_err(|e| Error::Data { file: file.clone(), reason: format!("does not match the version {VERSION} schema: {e}") })?;
+        if meta.proprio_dim != PROPRIO_DIM || meta.action_dim != ACTION_DIM {
+            return Err(Error::Data { file, reason: format!("proprio/action dims {}/{}, expected {PROPRIO_DIM}/{ACTION_DIM}", meta.proprio_dim, meta.action_dim) });
+        }
+        for e in &meta.episodes {
+            let p = dir.join("episodes").join(&e.file);
+            if !p.is_file() {
+                return Err(Error::Data { file: p.display().to_string(), reason: format!("missing (listed in {file})") });
+            }
+        }
+        Ok(Self { dir: dir.to_path_buf(), meta })
+    }
+
+    /// Reads episode `i` and checks it against its metadata.
+    pub fn episode(&self, i: usize) -> Result<Episode> {
+        let m = self.meta.episodes.get(i).ok_or_else(|| Error::invalid("episode", i, format!("the dataset has {}", self.meta.episodes.len())))?;
+        let path = self.dir.join("episodes").join(&m.file);
+        let file = path.display().to_string();
+        let bytes = std::fs::read(&path).map_err(|e| Error::Data { file: file.clone(), reason: format!("cannot read: {e}") })?;
+        let ep = Episode::from_bytes(&bytes, &file)?;
+        let sum = format!("{:016x}", u64::from_le_bytes(bytes[40..48].try_into().expect("8 bytes")));
+        if sum != m.checksum {
+            return Err(Error::Data { file, reason: format!("checksum {sum} differs from dataset.json's {}", m.checksum) });
+        }
+        if ep.ticks != m.ticks || ep.n_bodies != m.bodies.len() || ep.size != self.meta.image {
+            return Err(Error::Data {
+                file,
+                reason: format!(
+                    "holds {} ticks, {} bodies, {:?} images; dataset.json says {} ticks, {} bodies, {:?}",
+                    ep.ticks,
+                    ep.n_bodies,
+                    ep.size,
+                    m.ticks,
+                    m.bodies.len(),
+                    self.meta.image
+                ),
+            });
+        }
+        for (t, c) in ep.cot_table.iter().enumerate() {
+            crate::expert::cot::check(c).map_err(|e| Error::Data { file: file.clone(), reason: format!("CoT string {t} fails the schema ({e}): {c}") })?;
+        }
+        Ok(ep)
+    }
+
+    /// Reads every episode; returns the counts `vla-lab data check` prints.
+    pub fn check(&self) -> Result<Counts> {
+        let mut c = Counts::default();
+        for (i, m) in self.meta.episodes.iter().enumerate() {
+            let ep = self.episode(i)?;
+            c.episodes += 1;
+            c.ticks += ep.ticks;
+            c.keyframes += m.keyframes.len();
+            if m.success {
+                c.successes += 1;
+            } else {
+                c.failures += 1;
+            }
+            if m.mode != Mode::Nominal {
+                c.failure_rollouts += 1;
+            }
+            let f = self.dir.join("episodes").join(&m.file);
+            c.bytes += std::fs::metadata(&f).map(|x| x.len()).unwrap_or(0);
+        }
+        Ok(c)
+    }
+}
+
+/// What `vla-lab data check` counts.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Episodes.
+    pub episodes: usize,
+    /// Successful episodes.
+    pub successes: usize,
+    /// Failed episodes (failure rollouts and failed demonstrations).
+    pub failures: usize,
+    /// Episodes recorded in a failure mode.
+    pub failure_rollouts: usize,
+    /// Ticks (frames).
+    pub ticks: usize,
+    /// Keyframes.
+    pub keyframes: usize,
+    /// Bytes of episode files.
+    pub bytes: u64,
+}
