@@ -32,9 +32,13 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
+        Err(e @ Error::InvalidArgument { .. }) => {
             eprintln!("vla-lab: {e}\n\n{USAGE}");
             ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("vla-lab: {e}");
+            ExitCode::from(1)
         }
     }
 }

@@ -38,3 +38,86 @@ fn bad_input_exits_2_with_a_message_that_names_it() {
         assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
     }
 }
+
+#[test]
+fn tasks_json_lists_forty_tasks_with_their_limits() {
+    let (code, stdout, _) = run(&["tasks", "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("tasks --json should print JSON");
+    let tasks = v["tasks"].as_array().expect("a `tasks` array");
+    assert_eq!(tasks.len(), 40);
+    for (suite, steps) in [("spatial", 220), ("object", 280), ("goal", 300), ("long", 520)] {
+        let in_suite: Vec<_> = tasks.iter().filter(|t| t["suite"] == suite).collect();
+        assert_eq!(in_suite.len(), 10, "{suite}");
+        for (i, t) in in_suite.iter().enumerate() {
+            assert_eq!(t["task"], i);
+            assert_eq!(t["max_steps"], steps);
+            assert!(t["instruction"].as_str().is_some_and(|s| !s.is_empty()));
+        }
+    }
+}
+
+#[test]
+fn eval_writes_the_report_and_prints_the_table() {
+    let out = std::env::temp_dir().join(format!("vla-lab-cli-eval-{}.json", std::process::id()));
+    let out_s = out.to_str().unwrap();
+    let (code, stdout, stderr) =
+        run(&["eval", "--policy", "expert", "--suite", "goal", "--task", "1", "--episodes-per-task", "2", "--seed", "4", "--json", out_s]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("press the button") && stdout.contains("average "), "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(v["aggregated"]["n_episodes"], 2);
+    assert_eq!(v["settings"]["seed"], 4);
+    // The same seed chooses the same initial states.
+    let inits: Vec<_> = v["per_episode"].as_array().unwrap().iter().map(|e| e["init"].clone()).collect();
+    run(&["eval", "--policy", "noop", "--suite", "goal", "--task", "1", "--episodes-per-task", "2", "--seed", "4", "--json", out_s]);
+    let w: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let inits_noop: Vec<_> = w["per_episode"].as_array().unwrap().iter().map(|e| e["init"].clone()).collect();
+    assert_eq!(inits, inits_noop);
+    assert_eq!(w["aggregated"]["pc_success"], 0.0);
+    let _ = std::fs::remove_file(&out);
+}
+
+#[test]
+fn eval_demos_and_data_refuse_bad_input_by_name() {
+    for (args, needle) in [
+        (&["eval"][..], "invalid --policy"),
+        (&["eval", "--policy", "oracle"][..], "invalid --policy `oracle`"),
+        (&["eval", "--policy", "expert", "--suite", "kitchen"][..], "invalid suite `kitchen`"),
+        (&["eval", "--policy", "expert", "--episodes-per-task", "51"][..], "invalid --episodes-per-task `51`"),
+        (&["eval", "--policy", "expert", "--task", "12"][..], "invalid --task `12`"),
+        (&["eval", "--policy", "expert", "--threads", "0"][..], "invalid --threads `0`"),
+        (&["eval", "--policy", "expert", "--mass-scale", "-1"][..], "invalid --mass-scale `-1`"),
+        (&["eval", "--policy", "expert", "--joint-limit-scale", "x"][..], "invalid --joint-limit-scale `x`"),
+        (&["eval", "--policy", "expert", "--json", "/no/such/dir/r.json"][..], "does not exist"),
+        (&["demos", "--per-task", "3"][..], "invalid --out"),
+        (&["demos", "--per-task", "60", "--out", "/tmp/x"][..], "invalid --per-task `60`"),
+        (&["data"][..], "invalid data command"),
+        (&["data", "check"][..], "expected exactly one directory"),
+    ] {
+        let (code, _, stderr) = run(args);
+        assert_eq!(code, 2, "{args:?} exited {code}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: `{needle}` not in: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
+    }
+    let (code, _, stderr) = run(&["data", "check", "/no/such/dataset"]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("/no/such/dataset/dataset.json") && stderr.contains("cannot read"), "{stderr}");
+}
+
+#[test]
+fn demos_then_data_check_counts_what_was_written() {
+    let dir = std::env::temp_dir().join(format!("vla-lab-cli-demos-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let (code, stdout, stderr) = run(&["demos", "--suite", "goal", "--per-task", "1", "--failures-per-task", "1", "--out", d]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("demos: 20 episodes"), "{stdout}");
+    let (code, stdout, stderr) = run(&["data", "check", d]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("episodes=20 ") && stdout.contains("failure_rollouts=10"), "{stdout}");
+    let (code, _, stderr) = run(&["demos", "--suite", "goal", "--per-task", "1", "--out", d]);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("already holds a dataset"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -8,7 +8,7 @@
 //! - `dataset.json`: [`Meta`]: format name and version, image size, dimensions, the list of
 //!   episodes (file, suite, task, initial state, seed, mode, instruction, success, ticks,
 //!   keyframes, subtasks, payload checksum), normalisation statistics, and the command that made it.
-//! - `episodes/NNNNNN.bin`, one per episode: a 48-byte little-endian header, then the payload.
+//! - `episodes/NNNNNN.bin`, one per episode: a 52-byte little-endian header, then the payload.
 //!   Header: magic `VLAEPIS\0`, version `u32`, ticks `u32`, width `u16`, height `u16`,
 //!   proprio dim `u16`, action dim `u16`, bodies `u16`, CoT strings `u16`, payload length `u64`,
 //!   image block length `u64` (compressed), FNV-1a 64 of the payload `u64`.
@@ -39,7 +39,7 @@ pub const FORMAT: &str = "vla-lab-dataset";
 pub const MAGIC: [u8; 8] = *b"VLAEPIS\0";
 /// Proprio dimension: TCP position (3), TCP quaternion (4), gripper width (1).
 pub const PROPRIO_DIM: usize = 8;
-const HEADER_LEN: usize = 48;
+const HEADER_LEN: usize = 52;
 
 /// Per-tick flag: a keyframe (the first tick, and every change of the gripper command).
 pub const FLAG_KEYFRAME: u8 = 1;
@@ -242,7 +242,7 @@ impl Episode {
         }
         let payload_len = u64_at(28) as usize;
         let image_len = u64_at(36) as usize;
-        let checksum = u64_at(40);
+        let checksum = u64_at(44);
         let payload = &bytes[HEADER_LEN..];
         if payload.len() != payload_len {
             return Err(bad(format!("truncated or padded: payload is {} bytes, the header says {payload_len}", payload.len())));
@@ -439,13 +439,17 @@ pub fn plan(suites: &[Suite], per_task: usize, failures: usize, seed: u64) -> Ve
     out
 }
 
+/// One recorded episode's metadata with its actions and proprio (for the statistics).
+#[cfg(not(target_arch = "wasm32"))]
+type Recorded = (EpisodeMeta, Vec<f32>, Vec<f32>);
+
 /// Writes the dataset of `jobs` to `dir` with `threads` workers; `progress` sees the count done.
 /// The files and `dataset.json` do not depend on the thread count.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, progress: &(dyn Fn(usize) + Sync)) -> Result<Meta> {
     let ep_dir = dir.join("episodes");
     std::fs::create_dir_all(&ep_dir).map_err(|e| Error::Data { file: ep_dir.display().to_string(), reason: format!("cannot create: {e}") })?;
-    let metas: Vec<std::sync::Mutex<Option<(EpisodeMeta, Vec<f32>, Vec<f32>)>>> = jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    let metas: Vec<std::sync::Mutex<Option<Recorded>>> = jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let worker = || -> Result<()> {
@@ -457,7 +461,7 @@ pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, p
             let (ep, mut meta) = record(&jobs[i])?;
             let bytes = ep.to_bytes();
             meta.file = format!("{i:06}.bin");
-            meta.checksum = format!("{:016x}", u64::from_le_bytes(bytes[40..48].try_into().expect("8 bytes")));
+            meta.checksum = format!("{:016x}", u64::from_le_bytes(bytes[44..52].try_into().expect("8 bytes")));
             let path = ep_dir.join(&meta.file);
             std::fs::write(&path, &bytes).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })?;
             *metas[i].lock().expect("no worker should panic holding a slot") = Some((meta, ep.actions, ep.proprio));
@@ -541,7 +545,7 @@ impl Dataset {
         let file = path.display().to_string();
         let bytes = std::fs::read(&path).map_err(|e| Error::Data { file: file.clone(), reason: format!("cannot read: {e}") })?;
         let ep = Episode::from_bytes(&bytes, &file)?;
-        let sum = format!("{:016x}", u64::from_le_bytes(bytes[40..48].try_into().expect("8 bytes")));
+        let sum = format!("{:016x}", u64::from_le_bytes(bytes[44..52].try_into().expect("8 bytes")));
         if sum != m.checksum {
             return Err(Error::Data { file, reason: format!("checksum {sum} differs from dataset.json's {}", m.checksum) });
         }

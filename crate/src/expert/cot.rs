@@ -54,7 +54,7 @@ pub fn write(expert: &Expert, scene: &Scene) -> String {
         "initial frame.".to_string()
     } else {
         match expert.held() {
-            Some(h) if h == "drawer" => "the gripper holds the drawer handle.".to_string(),
+            Some("drawer") => "the gripper holds the drawer handle.".to_string(),
             Some(h) => format!("the gripper holds the {}.", display_name(h)),
             None if scene.gripper_closed() => "the gripper is closed.".to_string(),
             None => "the gripper is open.".to_string(),

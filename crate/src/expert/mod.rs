@@ -300,7 +300,7 @@ impl Expert {
     /// Grasp noise: xy offset of precise waypoints, metres.
     fn jitter(&mut self, precise: bool) -> Vector {
         let r = match (self.mode, precise) {
-            (Mode::Perturbed, _) => 0.012,
+            (Mode::Perturbed, _) => 0.02,
             (_, true) => 0.002,
             (_, false) => 0.008,
         };
@@ -564,7 +564,7 @@ impl Expert {
         }
         let noise = match self.mode {
             Mode::Nominal => 0.03,
-            Mode::Perturbed => 0.35,
+            Mode::Perturbed => 0.6,
             _ => 0.03,
         };
         for v in a.iter_mut().take(3) {

@@ -188,7 +188,7 @@ pub const GOLDEN_RUNS: [(u64, u32); 3] = [(0, 200), (1, 200), (7, 120)];
 /// Native and wasm tests compare against it bit for bit; `vla-lab golden --out FILE` regenerates it.
 pub fn golden_text() -> Result<String> {
     let mut out = String::from(
-        "# vla-lab golden v1: scripted pick rollouts and policy images, bit-exact (no tolerance)\n\
+        "# vla-lab golden v2: scripted pick rollouts, policy images, the tasks' initial states and expert episodes, bit-exact (no tolerance)\n\
          # regenerate: cargo run -p vla-lab -- golden --out crate/tests/golden/pick_hashes.txt\n",
     );
     for (seed, ticks) in GOLDEN_RUNS {
@@ -204,5 +204,6 @@ pub fn golden_text() -> Result<String> {
         }
         out.push_str(&format!("image seed={seed} size=64 fnv={:016x}\n", h.value()));
     }
+    out.push_str(&crate::tasks::golden_lines()?);
     Ok(out)
 }

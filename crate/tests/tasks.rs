@@ -1,0 +1,313 @@
+//! The benchmark's contracts: success predicates on hand-built states (each goal true and false),
+//! the fixed initial states, the expert's success on a sample, results independent of the thread
+//! count, the report's JSON schema, and the dataset's round trip and its refusals.
+#![cfg(not(target_arch = "wasm32"))]
+
+use vla_lab::dataset::{self, Dataset, Episode, EpisodeJob};
+use vla_lab::eval::{self, Report, Settings};
+use vla_lab::expert::Mode;
+use vla_lab::scene::layout::{CUBE_HALF, Layout};
+use vla_lab::scene::{Perturbation, Scene};
+use vla_lab::tasks::{self, Goal, Monitor, Suite};
+
+/// The default layout of seed 0 with `name` moved to `pos` (metres; z is its centre's height).
+fn layout_with(moves: &[(&str, [f32; 3])]) -> Layout {
+    let mut l = Layout::sample(0);
+    for (name, pos) in moves {
+        let o = l.objects.iter_mut().find(|o| o.name == *name).expect("the object should exist");
+        o.position = *pos;
+        o.yaw = 0.0;
+    }
+    l
+}
+
+fn pos(l: &Layout, name: &str) -> [f32; 3] {
+    l.object(name).expect("the object should exist").position
+}
+
+/// Builds the scene, lets it settle with the gripper open and still for 20 ticks, and evaluates.
+fn settle_and_check(l: Layout, goal: &Goal) -> bool {
+    let mut scene = Scene::with_layout(l);
+    for _ in 0..20 {
+        scene.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]).unwrap();
+    }
+    goal.holds(&scene)
+}
+
+#[test]
+fn on_holds_for_a_cube_resting_on_the_plate_or_a_cube_and_not_beside_them() {
+    let base = Layout::sample(0);
+    let plate = pos(&base, "plate");
+    let green = pos(&base, "green_cube");
+    let on_plate = Goal::On { obj: "red_cube".into(), support: "plate".into() };
+    let on_green = Goal::On { obj: "red_cube".into(), support: "green_cube".into() };
+    assert!(settle_and_check(layout_with(&[("red_cube", [plate[0] + 0.02, plate[1], 0.012 + CUBE_HALF + 0.001])]), &on_plate));
+    assert!(!settle_and_check(Layout::sample(0), &on_plate), "the cube starts beside the plate");
+    // On the plate's rim, 6.5 cm from its centre: resting on it, but not centred enough.
+    assert!(!settle_and_check(layout_with(&[("red_cube", [plate[0] + 0.065, plate[1], 0.012 + CUBE_HALF + 0.001])]), &on_plate));
+    let stacked = [green[0], green[1], 3.0 * CUBE_HALF + 0.001];
+    assert!(settle_and_check(layout_with(&[("red_cube", stacked)]), &on_green));
+    assert!(!settle_and_check(layout_with(&[("red_cube", [green[0] + 0.06, green[1], CUBE_HALF])]), &on_green), "beside is not on");
+}
+
+#[test]
+fn in_holds_inside_the_bowl_and_basket_and_not_next_to_them() {
+    let base = Layout::sample(0);
+    let (bowl, basket) = (pos(&base, "bowl"), pos(&base, "basket"));
+    let in_bowl = Goal::In { obj: "red_cube".into(), container: "bowl".into() };
+    let in_basket = Goal::In { obj: "red_cube".into(), container: "basket".into() };
+    assert!(settle_and_check(layout_with(&[("red_cube", [bowl[0], bowl[1], 0.01 + CUBE_HALF + 0.002])]), &in_bowl));
+    assert!(!settle_and_check(Layout::sample(0), &in_bowl));
+    assert!(settle_and_check(layout_with(&[("red_cube", [basket[0], basket[1], 0.01 + CUBE_HALF + 0.002])]), &in_basket));
+    assert!(!settle_and_check(Layout::sample(0), &in_basket));
+    // Dropped in the basket, the cube is not in the bowl.
+    assert!(!settle_and_check(layout_with(&[("red_cube", [basket[0], basket[1], 0.01 + CUBE_HALF + 0.002])]), &in_bowl));
+}
+
+#[test]
+fn pushed_front_needs_the_distance() {
+    let base = Layout::sample(0);
+    let g = pos(&base, "green_cube");
+    let goal = Goal::PushedFront { obj: "green_cube".into(), from_x: g[0] };
+    assert!(!settle_and_check(Layout::sample(0), &goal));
+    assert!(!settle_and_check(layout_with(&[("green_cube", [g[0] + 0.05, g[1], CUBE_HALF])]), &goal), "5 cm is not enough");
+    assert!(settle_and_check(layout_with(&[("green_cube", [g[0] + 0.09, g[1], CUBE_HALF])]), &goal));
+}
+
+#[test]
+fn drawer_and_button_goals_are_false_at_rest_and_true_after_the_expert_acts() {
+    for (task, goal) in [(0, Goal::DrawerOpen), (1, Goal::ButtonPressed)] {
+        let inst = tasks::find(Suite::Goal, task).unwrap().instance(4).unwrap();
+        let mut scene = Scene::with_layout(inst.layout.clone());
+        let mut monitor = Monitor::new(vec![goal.clone()]);
+        assert!(!monitor.update(&scene), "{goal:?} should not hold at the start");
+        let mut expert = vla_lab::expert::Expert::new(&inst, Mode::Nominal, vla_lab::rng::Rng::new(1));
+        let mut ever = false;
+        for _ in 0..inst.max_steps {
+            let a = expert.act(&scene);
+            scene.step(&a).unwrap();
+            ever |= monitor.update(&scene);
+            if ever {
+                break;
+            }
+        }
+        assert!(ever, "{goal:?} should hold once the expert has acted");
+    }
+    // The button springs back; the monitor latches it.
+    let inst = tasks::find(Suite::Goal, 1).unwrap().instance(4).unwrap();
+    let mut scene = Scene::with_layout(inst.layout.clone());
+    let mut monitor = Monitor::new(vec![Goal::ButtonPressed]);
+    let mut expert = vla_lab::expert::Expert::new(&inst, Mode::Nominal, vla_lab::rng::Rng::new(1));
+    let mut pressed_at = None;
+    for t in 0..200 {
+        let a = expert.act(&scene);
+        scene.step(&a).unwrap();
+        if monitor.update(&scene) && pressed_at.is_none() {
+            pressed_at = Some(t);
+        }
+    }
+    assert!(pressed_at.is_some());
+    assert!(!Goal::ButtonPressed.holds(&scene), "the cap should have sprung back up once the gripper left");
+    assert!(monitor.success(), "the monitor should keep the press latched");
+}
+
+#[test]
+fn the_fifty_initial_states_are_fixed_distinct_and_inside_the_region() {
+    let a = tasks::initial_states_hash().unwrap();
+    let b = tasks::initial_states_hash().unwrap();
+    assert_eq!(a, b);
+    let golden = include_str!("golden/pick_hashes.txt");
+    assert!(golden.contains(&format!("fnv={a:016x}")), "the initial states changed: regenerate the golden file if intended");
+    for t in tasks::all_tasks() {
+        let mut seen = std::collections::HashSet::new();
+        for init in 0..tasks::INIT_STATES {
+            let inst = t.instance(init).unwrap();
+            assert!(seen.insert(format!("{:?}", inst.layout.objects)), "{:?} task {}: init {init} repeats", t.suite, t.index);
+        }
+    }
+}
+
+#[test]
+fn the_expert_succeeds_on_at_least_95_percent_of_a_sample() {
+    // Two seeded initial states of every one of the 40 tasks (the full table: `vla-lab eval
+    // --policy expert --suite all --episodes-per-task 50`).
+    let plan = eval::plan(&Suite::ALL, None, 2, 7);
+    assert_eq!(plan.len(), 80);
+    let results = eval::run_all(&plan, &|| eval::make_policy("expert"), Perturbation::default(), 2, &|_| {}).unwrap();
+    let ok = results.iter().filter(|r| r.success).count();
+    let failed: Vec<String> = results.iter().filter(|r| !r.success).map(|r| format!("{:?}/{}/{}", r.suite, r.task, r.init)).collect();
+    assert!(ok * 100 >= 95 * results.len(), "expert {ok}/{} (failed: {failed:?})", results.len());
+}
+
+#[test]
+fn floors_stay_low_and_results_do_not_depend_on_threads() {
+    let plan = eval::plan(&[Suite::Goal], Some(&[2, 3, 8]), 2, 3);
+    let one = eval::run_all(&plan, &|| eval::make_policy("random"), Perturbation::default(), 1, &|_| {}).unwrap();
+    let two = eval::run_all(&plan, &|| eval::make_policy("random"), Perturbation::default(), 2, &|_| {}).unwrap();
+    let key = |r: &eval::EpisodeResult| (r.task, r.init, r.success, r.steps, r.hash.clone());
+    assert_eq!(one.iter().map(key).collect::<Vec<_>>(), two.iter().map(key).collect::<Vec<_>>());
+    assert!(one.iter().all(|r| !r.success), "random actions should not place cubes");
+    let noop = eval::run_all(&plan, &|| eval::make_policy("noop"), Perturbation::default(), 2, &|_| {}).unwrap();
+    assert!(noop.iter().all(|r| !r.success && r.steps == 300));
+}
+
+#[test]
+fn the_report_has_the_documented_json_shape() {
+    let plan = eval::plan(&[Suite::Spatial, Suite::Goal], Some(&[1]), 1, 0);
+    let results = eval::run_all(&plan, &|| eval::make_policy("expert"), Perturbation::default(), 2, &|_| {}).unwrap();
+    let settings = Settings {
+        policy: "expert".into(),
+        privileged: true,
+        suites: vec![Suite::Spatial, Suite::Goal],
+        episodes_per_task: 1,
+        seed: 0,
+        perturbation: Perturbation::default(),
+        threads: 2,
+        version: "test".into(),
+        extra: Default::default(),
+    };
+    let report = Report::new(results, settings, 1.5);
+    let v: serde_json::Value = serde_json::to_value(&report).unwrap();
+    let ep = &v["per_episode"][0];
+    for k in ["suite", "task", "init", "seed", "success", "steps", "seconds"] {
+        assert!(!ep[k].is_null(), "per_episode lacks {k}: {ep}");
+    }
+    assert_eq!(ep["suite"], "spatial");
+    for k in ["suite", "task", "pc_success", "n_episodes"] {
+        assert!(!v["per_task"][0][k].is_null(), "per_task lacks {k}");
+    }
+    assert_eq!(v["per_suite"].as_array().unwrap().len(), 2);
+    assert!(v["per_suite"][1]["pc_success"].is_number());
+    let agg = &v["aggregated"];
+    assert_eq!(agg["n_episodes"], 2);
+    assert!(agg["pc_success"].as_f64().unwrap() <= 100.0);
+    assert_eq!(agg["ci95"].as_array().unwrap().len(), 2);
+    assert_eq!(agg["eval_s"], 1.5);
+    assert_eq!(v["settings"]["policy"], "expert");
+    assert_eq!(v["settings"]["perturbation"]["joint_limit_scale"], 1.0);
+    let back: Report = serde_json::from_value(v).unwrap();
+    assert_eq!(back, report);
+}
+
+#[test]
+fn perturbations_change_the_run_and_bad_values_are_refused() {
+    let inst = tasks::find(Suite::Goal, 3).unwrap().instance(0).unwrap();
+    let run = |p: Perturbation| {
+        let mut pol = eval::make_policy("expert").unwrap();
+        eval::run_episode(&inst, pol.as_mut(), p, 1, &mut |_| {})
+    };
+    let base = run(Perturbation::default());
+    assert_eq!(base.hash, run(Perturbation::default()).hash);
+    for p in [
+        Perturbation { joint_limit_scale: 0.3, ..Default::default() },
+        Perturbation { mass_scale: 3.0, ..Default::default() },
+        Perturbation { friction_scale: 0.5, ..Default::default() },
+        Perturbation { action_noise: 0.2, ..Default::default() },
+    ] {
+        p.check().unwrap();
+        let r = run(p);
+        assert_ne!(r.hash, base.hash, "{p:?} should change the trajectory");
+        assert_eq!(r.hash, run(p).hash, "{p:?} should be deterministic");
+    }
+    for (p, needle) in [
+        (Perturbation { mass_scale: 0.0, ..Default::default() }, "mass_scale"),
+        (Perturbation { joint_limit_scale: 1.5, ..Default::default() }, "joint_limit_scale"),
+        (Perturbation { action_noise: f32::NAN, ..Default::default() }, "action_noise"),
+        (Perturbation { camera_shift: 2.0, ..Default::default() }, "camera_shift"),
+    ] {
+        let e = p.check().unwrap_err().to_string();
+        assert!(e.contains(needle), "{e}");
+    }
+}
+
+fn small_dataset(dir: &std::path::Path) -> dataset::Meta {
+    let jobs = [
+        EpisodeJob { suite: Suite::Goal, task: 1, init: 0, mode: Mode::Nominal, seed: 5 },
+        EpisodeJob { suite: Suite::Spatial, task: 0, init: 1, mode: Mode::EarlyRelease, seed: 6 },
+    ];
+    dataset::write(dir, &jobs, 2, "test", &|_| {}).unwrap()
+}
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("vla-lab-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn a_dataset_round_trips_and_every_frame_carries_its_labels() {
+    let dir = temp_dir("roundtrip");
+    let meta = small_dataset(&dir);
+    let ds = Dataset::open(&dir).unwrap();
+    assert_eq!(ds.meta, meta);
+    let counts = ds.check().unwrap();
+    assert_eq!(counts.episodes, 2);
+    for (i, m) in meta.episodes.iter().enumerate() {
+        let ep = ds.episode(i).unwrap();
+        // Bytes → episode → bytes is the identity, and recording again gives the same episode.
+        let again = Episode::from_bytes(&ep.to_bytes(), "memory").unwrap();
+        assert_eq!(again, ep);
+        let job = EpisodeJob { suite: m.suite, task: m.task, init: m.init, mode: m.mode, seed: m.seed };
+        assert_eq!(dataset::record(&job).unwrap().0, ep, "recording is deterministic");
+        assert_eq!(ep.image(0).len(), 64 * 64 * 3);
+        assert_eq!(ep.flags[0] & dataset::FLAG_KEYFRAME, dataset::FLAG_KEYFRAME, "the first tick is a keyframe");
+        assert_eq!(ep.progress[0], 0.0);
+        assert!((ep.progress[ep.ticks - 1] - 1.0).abs() < 1e-6);
+        assert!(ep.cot_text(0).starts_with("<think>initial frame."));
+        for t in 0..ep.ticks {
+            vla_lab::expert::cot::check(ep.cot_text(t)).unwrap();
+        }
+        if m.success {
+            assert_ne!(ep.flags[ep.ticks - 1] & dataset::FLAG_SUCCESS, 0);
+        }
+    }
+    assert!(meta.episodes[0].success, "the nominal demonstration should succeed");
+    assert_eq!(meta.episodes[1].mode, Mode::EarlyRelease);
+    assert_eq!(meta.action_stats.mean.len(), 7);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn damaged_datasets_fail_with_the_file_and_what_is_wrong() {
+    let dir = temp_dir("damaged");
+    small_dataset(&dir);
+    let file = dir.join("episodes").join("000000.bin");
+    let good = std::fs::read(&file).unwrap();
+    let expect_err = |needle: &str| {
+        let e = Dataset::open(&dir).and_then(|d| d.check()).unwrap_err().to_string();
+        assert!(e.contains(needle), "`{needle}` not in: {e}");
+        e
+    };
+    // Truncated.
+    std::fs::write(&file, &good[..good.len() - 100]).unwrap();
+    let e = expect_err("truncated");
+    assert!(e.contains("000000.bin"), "{e}");
+    // One byte flipped in the payload.
+    let mut bad = good.clone();
+    let n = bad.len();
+    bad[n / 2] ^= 0x40;
+    std::fs::write(&file, &bad).unwrap();
+    expect_err("checksum");
+    // Another version.
+    let mut v2 = good.clone();
+    v2[8] = 2;
+    std::fs::write(&file, &v2).unwrap();
+    expect_err("version 2");
+    // Not an episode file at all.
+    std::fs::write(&file, b"hello").unwrap();
+    expect_err("truncated");
+    // Missing.
+    std::fs::remove_file(&file).unwrap();
+    expect_err("missing");
+    std::fs::write(&file, &good).unwrap();
+    Dataset::open(&dir).unwrap().check().unwrap();
+    // dataset.json of another version, or not JSON.
+    let json = dir.join("dataset.json");
+    let text = std::fs::read_to_string(&json).unwrap();
+    std::fs::write(&json, text.replacen("\"version\": 1", "\"version\": 9", 1)).unwrap();
+    expect_err("version 9");
+    std::fs::write(&json, "{ not json").unwrap();
+    let e = expect_err("not valid JSON");
+    assert!(e.contains("dataset.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
