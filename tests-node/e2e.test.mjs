@@ -104,6 +104,25 @@ test('the scripted pick button lifts the red cube in the page', async () => {
   }
 });
 
+test('a task from the URL loads, the expert plays it with its chain of thought, and succeeds', async () => {
+  const { page, problems, close } = await openPage('?suite=goal&task=1&init=2');
+  try {
+    assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
+    assert.equal(await page.textContent('#instruction'), 'press the button');
+    await page.click('#expert');
+    await page.waitForFunction(() => document.getElementById('subtask').textContent.length > 0, null, { timeout: 10000 });
+    assert.match(await page.textContent('#think'), /button \(left-front\)/);
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState()).success, null, { timeout: 30000 });
+    assert.match(await page.textContent('#verdict'), /success at tick \d+/);
+    assert.match(await page.textContent('#goals'), /✓ button pressed/);
+    assert.match(page.url(), /suite=goal&task=1&init=2/);
+    assert.deepEqual(problems, []);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+  } finally {
+    await close();
+  }
+});
+
 test('a bad URL parameter is reported in the page, which keeps running', async () => {
   const { page, problems, close } = await openPage('?seed=banana');
   try {

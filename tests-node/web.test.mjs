@@ -1,12 +1,12 @@
 // The pure JS modules of web/, imported directly (no browser).
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { parseParams, formatParams, parseSeed, DEFAULTS } from '../web/params.js';
+import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS } from '../web/params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
-import { errorMessage, readoutRows } from '../web/views.js';
+import { errorMessage, readoutRows, taskOptions, cotParts, goalLines } from '../web/views.js';
 
 test('URL parameters: good values are taken, bad ones reported and replaced by defaults', () => {
-  assert.deepEqual(parseParams('?seed=42&paused=1'), { params: { seed: 42, paused: true }, errors: [] });
+  assert.deepEqual(parseParams('?seed=42&paused=1'), { params: { ...DEFAULTS, seed: 42, paused: true }, errors: [] });
   assert.deepEqual(parseParams('').params, DEFAULTS);
   for (const bad of ['-1', '1.5', 'abc', '', '1e3', '99999999999999999999']) {
     const { params, errors } = parseParams(`?seed=${encodeURIComponent(bad)}`);
@@ -22,8 +22,40 @@ test('URL parameters: good values are taken, bad ones reported and replaced by d
 
 test('URL parameters round-trip and omit defaults', () => {
   assert.equal(formatParams(DEFAULTS), '');
-  const p = { seed: 7, paused: true };
+  const p = { ...DEFAULTS, seed: 7, paused: true };
   assert.deepEqual(parseParams(formatParams(p)).params, p);
+  const t = { ...DEFAULTS, suite: 'long', task: 9, init: 49 };
+  assert.equal(formatParams(t), '?suite=long&task=9&init=49');
+  assert.deepEqual(parseParams(formatParams(t)).params, t);
+});
+
+test('task URL parameters: a bad suite, task or initial state is reported and not used', () => {
+  const { params, errors } = parseParams('?suite=kitchen&task=10&init=-1');
+  assert.equal(params.suite, null);
+  assert.equal(params.task, 0);
+  assert.equal(params.init, 0);
+  assert.equal(errors.length, 3);
+  assert.match(errors[0], /suite="kitchen" is not one of spatial, object, goal, long/);
+  assert.match(errors[1], /task="10" is not a whole number from 0 to 9/);
+  assert.match(errors[2], /init="-1" is not a whole number from 0 to 49/);
+  assert.deepEqual(parseInit('7'), { init: 7 });
+  assert.match(parseInit('50').error, /"50" is not a whole number from 0 to 49/);
+});
+
+test('the task picker, the chain of thought and the goal list are formatted for display', () => {
+  const tasks = [
+    { suite: 'goal', task: 0, instruction: 'open the drawer', max_steps: 300 },
+    { suite: 'long', task: 0, instruction: 'open the drawer and press the button', max_steps: 520 },
+  ];
+  assert.deepEqual(taskOptions(tasks, 'goal'), [{ value: '0', label: '0: open the drawer' }]);
+  assert.deepEqual(cotParts('<think>initial frame. drawer (right-front).</think><subtask>reach the drawer handle</subtask>'),
+    { think: 'initial frame. drawer (right-front).', subtask: 'reach the drawer handle' });
+  assert.deepEqual(cotParts(undefined), { think: '', subtask: '' });
+  const state = { task: 'long 0 init 0', max_steps: 520, goals: [{ goal: 'drawer open', holds: true }, { goal: 'button pressed', holds: false }], success: false, success_at: null };
+  assert.deepEqual(goalLines(state, 40), { lines: ['✓ drawer open', '✗ button pressed'], verdict: 'tick 40 of 520' });
+  assert.equal(goalLines({ ...state, success: true, success_at: 140 }, 141).verdict, 'success at tick 140 (7.0 s)');
+  assert.equal(goalLines(state, 520).verdict, 'not done within the 520-tick limit');
+  assert.deepEqual(goalLines(null, 0), { lines: [], verdict: '' });
 });
 
 test('the seed box accepts whole numbers only, with a message otherwise', () => {

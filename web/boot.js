@@ -2,9 +2,9 @@
 // WebGL2, else none: the page still runs and shows the policy's image), wires keys and buttons,
 // and steps at 20 Hz. Every failure lands in the error panel; the page never goes blank.
 
-import { parseParams, parseSeed, formatParams } from './params.js';
+import { parseParams, parseSeed, parseInit, formatParams } from './params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
-import { errorMessage, readoutRows, renderReadout, drawImage, showErrors } from './views.js';
+import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines } from './views.js';
 
 const $ = (id) => document.getElementById(id);
 const messages = [];
@@ -43,6 +43,8 @@ async function main() {
 
   const lab = new wasm.Lab(params.seed);
   $('seed').value = String(params.seed);
+  const tasks = JSON.parse(wasm.tasksJson()).tasks;
+  let taskParams = null;
   let paused = params.paused;
   let grip = false;
   let script = false;
@@ -63,14 +65,53 @@ async function main() {
   function setPaused(p) {
     paused = p;
     $('pause').textContent = paused ? 'Play' : 'Pause';
-    history.replaceState(null, '', formatParams({ seed: lab.seed, paused }) || location.pathname);
+    history.replaceState(null, '', formatParams({ seed: lab.seed, paused, ...(taskParams || {}) }) || location.pathname);
   }
+
+  function fillTasks(suite, selected) {
+    const sel = $('task');
+    sel.replaceChildren(...taskOptions(tasks, suite).map((o) => {
+      const el = document.createElement('option');
+      el.value = o.value;
+      el.textContent = o.label;
+      return el;
+    }));
+    sel.value = String(selected);
+  }
+
+  function loadTask(suite, task, init) {
+    try {
+      lab.loadTask(suite, task, init);
+    } catch (e) {
+      report(errorMessage(e));
+      return false;
+    }
+    taskParams = { suite, task, init };
+    $('suite').value = suite;
+    fillTasks(suite, task);
+    $('init').value = String(init);
+    $('instruction').textContent = lab.instruction;
+    $('seed').value = String(lab.seed);
+    $('think').textContent = '';
+    $('subtask').textContent = '';
+    stopped = null;
+    script = false;
+    setPaused(paused);
+    return true;
+  }
+
+  $('suite').onchange = () => fillTasks($('suite').value, 0);
+  fillTasks(params.suite || 'goal', params.task);
+  if (params.suite) loadTask(params.suite, params.task, params.init);
   setPaused(paused);
 
   function tick() {
     if (stopped) return;
     let action = actionFromKeys(pressed, grip);
-    if (script) {
+    if (lab.expertPlaying) {
+      const a = lab.expertAction();
+      if (a) action = Array.from(a);
+    } else if (script) {
       const a = lab.scriptedAction();
       if (a) action = Array.from(a);
       else script = false;
@@ -85,6 +126,8 @@ async function main() {
 
   function reset(seed) {
     lab.reset(seed);
+    taskParams = null;
+    $('instruction').textContent = '';
     stopped = null;
     script = false;
     grip = false;
@@ -93,10 +136,22 @@ async function main() {
 
   $('pause').onclick = () => setPaused(!paused);
   $('step').onclick = () => { setPaused(true); tick(); };
+  // Reset: a loaded task goes back to its initial state; a new seed in the box gives that free
+  // layout (and leaves the task).
   $('reset').onclick = () => {
     const s = parseSeed($('seed').value);
-    if (s.error) report(s.error);
+    if (s.error) { report(s.error); return; }
+    if (taskParams && s.seed === lab.seed) loadTask(taskParams.suite, taskParams.task, taskParams.init);
     else reset(s.seed);
+  };
+  $('load').onclick = () => {
+    const i = parseInit($('init').value);
+    if (i.error) report(i.error);
+    else loadTask($('suite').value, Number($('task').value), i.init);
+  };
+  $('expert').onclick = () => {
+    if (!taskParams && !loadTask($('suite').value, Number($('task').value), 0)) return;
+    try { lab.playExpert(); setPaused(false); } catch (e) { report(errorMessage(e)); }
   };
   $('pick').onclick = () => {
     try { lab.startPick(); script = true; setPaused(false); } catch (e) { report(errorMessage(e)); }
@@ -107,7 +162,7 @@ async function main() {
     if (e.code === GRIP_KEY) { grip = !grip; e.preventDefault(); return; }
     if (e.code === PAUSE_KEY) { setPaused(!paused); return; }
     if (e.code === STEP_KEY) { setPaused(true); tick(); return; }
-    if (KEYMAP[e.code]) { pressed.add(e.code); script = false; e.preventDefault(); }
+    if (KEYMAP[e.code]) { pressed.add(e.code); script = false; lab.stopExpert(); e.preventDefault(); }
   });
   addEventListener('keyup', (e) => pressed.delete(e.code));
   addEventListener('blur', () => pressed.clear());
@@ -144,9 +199,18 @@ async function main() {
       drawImage(obs, lab.observation(), 64, 64);
       renderReadout($('readout'), readoutRows({
         tick: lab.tick, physicsMs: lab.physicsMs, proprio: lab.proprio(), hash: lab.hash(),
-        cubeHeight: lab.objectHeight('red_cube'), grip, mode: stopped ? 'stopped' : script ? 'scripted pick' : paused ? 'paused' : 'teleop',
+        cubeHeight: lab.objectHeight(taskParams && taskParams.suite === 'spatial' ? 'red_cube_a' : 'red_cube'), grip, mode: stopped ? 'stopped' : lab.expertPlaying ? 'expert' : script ? 'scripted pick' : paused ? 'paused' : 'teleop',
       }));
-      $('status').textContent = `seed ${lab.seed} · ${paused ? 'paused' : 'running'}`;
+      $('status').textContent = `${taskParams ? `${taskParams.suite} ${taskParams.task} · init ${taskParams.init}` : `seed ${lab.seed}`} · ${paused ? 'paused' : 'running'}`;
+      const cot = cotParts(lab.cot());
+      $('think').textContent = cot.think;
+      $('subtask').textContent = cot.subtask;
+      const g = goalLines(JSON.parse(lab.taskState()), lab.tick);
+      const ul = $('goals');
+      if (ul.childElementCount !== g.lines.length || ul.textContent !== g.lines.join('')) {
+        ul.replaceChildren(...g.lines.map((l) => { const li = document.createElement('li'); li.textContent = l; li.className = l.startsWith('✓') ? 'ok' : 'no'; return li; }));
+      }
+      $('verdict').textContent = g.verdict;
     } catch (e) {
       report(`drawing failed: ${errorMessage(e)}`);
       view = null;

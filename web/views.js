@@ -48,3 +48,25 @@ export function showErrors(el, messages) {
   el.hidden = last.length === 0;
   el.textContent = last.join('\n');
 }
+
+/** The `<option>`s of the task picker for `suite`: `[{ value, label }]` from `tasksJson()`. */
+export function taskOptions(tasks, suite) {
+  return tasks.filter((t) => t.suite === suite).map((t) => ({ value: String(t.task), label: `${t.task}: ${t.instruction}` }));
+}
+
+/** Splits a chain of thought into its think and subtask texts (empty strings if malformed). */
+export function cotParts(cot) {
+  const m = /^<think>(.*)<\/think><subtask>(.*)<\/subtask>$/s.exec(cot || '');
+  return m ? { think: m[1], subtask: m[2] } : { think: '', subtask: '' };
+}
+
+/** Lines for the goal list: `['✓ red cube on plate', '✗ drawer open']`, and the verdict. */
+export function goalLines(state, tick) {
+  if (!state) return { lines: [], verdict: '' };
+  const lines = state.goals.map((g) => `${g.holds ? '✓' : '✗'} ${g.goal}`);
+  let verdict;
+  if (state.success_at != null) verdict = `success at tick ${state.success_at} (${(state.success_at / 20).toFixed(1)} s)`;
+  else if (tick >= state.max_steps) verdict = `not done within the ${state.max_steps}-tick limit`;
+  else verdict = `tick ${tick} of ${state.max_steps}`;
+  return { lines, verdict };
+}

@@ -8,6 +8,11 @@
 //! - [`scene`]: the rapier3d world (table, 7-joint arm with a parallel-jaw gripper, objects), the
 //!   7-D action interface and its inverse kinematics, snapshots and trajectory hashes;
 //! - [`observe`]: what the policy sees: a deterministic CPU renderer and proprioception;
+//! - [`tasks`]: the four LIBERO-like suites, their success predicates and fixed initial states;
+//! - [`expert`]: the scripted demonstrator and its chain of thought;
+//! - [`eval`]: the `Policy` trait, the evaluation harness and its JSON report;
+//! - [`dataset`]: the demonstration dataset's on-disk format;
+//! - [`video`]: rollout frames as PNG with the instruction and the chain of thought;
 //! - [`bench`]: figures for the physics benchmark, shared by the CLI and the wasm build.
 
 #[cfg(not(any(feature = "determinism", feature = "allow-nondeterminism")))]
@@ -28,6 +33,7 @@ pub mod observe;
 pub mod rng;
 pub mod scene;
 pub mod tasks;
+pub mod video;
 
 #[cfg(target_arch = "wasm32")]
 pub mod viewer;

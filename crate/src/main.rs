@@ -25,6 +25,7 @@ usage:
       the suites, tasks, instructions and step limits
   vla-lab eval --policy expert|random|noop [--suite spatial|object|goal|long|all] [--task I,J]
                [--episodes-per-task K] [--seed S] [--threads N] [--json OUT]
+               [--video DIR [--video-episodes N]]
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
       run episodes on the fixed initial states; prints the per-task table, writes the JSON report";
 
@@ -116,6 +117,8 @@ const EVAL_FLAGS: &[&str] = &[
     "--seed",
     "--threads",
     "--json",
+    "--video",
+    "--video-episodes",
     "--joint-limit-scale",
     "--mass-scale",
     "--friction-scale",
@@ -212,6 +215,11 @@ fn eval(flags: &Flags) -> Result<()> {
     let report = eval::Report::new(results, settings, t0.elapsed().as_secs_f64());
     for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
         eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
+    }
+    if let Some(dir) = flags.value("--video") {
+        let per_task = flags.number::<usize>("--video-episodes", 1)?;
+        let n = vla_lab::video::write_report_videos(&report, &|| eval::make_policy(&name), perturbation, per_task, std::path::Path::new(dir))?;
+        eprintln!("video: {n} episodes as PNG frames under {dir}");
     }
     print!("{}", report.table());
     if let Some(out) = flags.value("--json") {

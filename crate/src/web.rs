@@ -53,13 +53,35 @@ pub fn scenarios() -> Vec<String> {
     scripted::SCENARIOS.iter().map(|s| s.to_string()).collect()
 }
 
-/// One live scene for the page: physics, the policy's view, proprioception.
+/// Every task as JSON, the shape of `vla-lab tasks --json`:
+/// `{"tasks": [{"suite", "task", "instruction", "max_steps"}]}`.
+#[wasm_bindgen(js_name = tasksJson)]
+pub fn tasks_json() -> String {
+    let rows: Vec<serde_json::Value> = crate::tasks::all_tasks()
+        .iter()
+        .map(|t| serde_json::json!({"suite": t.suite.name(), "task": t.index, "instruction": t.instruction, "max_steps": t.suite.max_steps()}))
+        .collect();
+    serde_json::json!({ "tasks": rows }).to_string()
+}
+
+/// A task loaded into the page: its instance, the goal monitor, and the expert if it plays.
+struct LoadedTask {
+    instance: crate::tasks::Instance,
+    monitor: crate::tasks::Monitor,
+    expert: Option<crate::expert::Expert>,
+    cot: Option<String>,
+    /// Tick at which all goals first held.
+    success_at: Option<u64>,
+}
+
+/// One live scene for the page: physics, the policy's view, proprioception, and a loaded task.
 #[wasm_bindgen]
 pub struct Lab {
     scene: Scene,
     seed: u64,
     renderer: Renderer,
     pick: Option<scripted::PickScript>,
+    task: Option<LoadedTask>,
 }
 
 impl std::fmt::Debug for Lab {
@@ -74,20 +96,124 @@ impl Lab {
     #[wasm_bindgen(constructor)]
     pub fn new(seed: f64) -> Result<Lab, JsError> {
         let seed = whole("seed", seed, 9_007_199_254_740_991.0).map_err(js)? as u64;
-        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), pick: None })
+        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), pick: None, task: None })
     }
 
-    /// Rebuilds the scene with the layout of `seed`.
+    /// Resets the scene to initial state `init` (0–49) of task `task` (0–9) of `suite`
+    /// (`spatial`, `object`, `goal`, `long`). Bad values throw with a message; the scene is then
+    /// unchanged.
+    #[wasm_bindgen(js_name = loadTask)]
+    pub fn load_task(&mut self, suite: &str, task: f64, init: f64) -> Result<(), JsError> {
+        let suite = crate::tasks::Suite::parse(suite).map_err(js)?;
+        let task = whole("task", task, 9.0).map_err(js)? as usize;
+        let init = whole("initial state", init, (crate::tasks::INIT_STATES - 1) as f64).map_err(js)? as usize;
+        let instance = crate::tasks::find(suite, task).and_then(|t| t.instance(init)).map_err(js)?;
+        self.scene = Scene::with_layout(instance.layout.clone());
+        self.seed = instance.layout.seed;
+        self.pick = None;
+        let monitor = crate::tasks::Monitor::new(instance.goals.clone());
+        self.task = Some(LoadedTask { instance, monitor, expert: None, cot: None, success_at: None });
+        Ok(())
+    }
+
+    /// Starts the scripted expert on the loaded task, from the current state (its noise seeded
+    /// as `vla-lab eval` seeds it with evaluation seed 0).
+    #[wasm_bindgen(js_name = playExpert)]
+    pub fn play_expert(&mut self) -> Result<(), JsError> {
+        let t = self.task.as_mut().ok_or_else(|| js(Error::invalid("expert", "", "load a task first")))?;
+        let (suite, task, init) = (t.instance.suite, t.instance.task, t.instance.init);
+        let seed = crate::eval::episode_seed(0, suite, task, init);
+        t.expert = Some(crate::expert::Expert::new(&t.instance, crate::expert::Mode::Nominal, crate::rng::Rng::new(seed).split(0x9011C7)));
+        self.pick = None;
+        Ok(())
+    }
+
+    /// Stops the expert (teleop takes over).
+    #[wasm_bindgen(js_name = stopExpert)]
+    pub fn stop_expert(&mut self) {
+        if let Some(t) = self.task.as_mut() {
+            t.expert = None;
+        }
+    }
+
+    /// The expert's next action (and its chain of thought, see [`Lab::cot`]), or `undefined`
+    /// when it does not play or has finished.
+    #[wasm_bindgen(js_name = expertAction)]
+    pub fn expert_action(&mut self) -> Option<Vec<f32>> {
+        let t = self.task.as_mut()?;
+        let e = t.expert.as_mut()?;
+        if e.done() {
+            t.expert = None;
+            return None;
+        }
+        let a = e.act(&self.scene);
+        t.cot = Some(e.cot(&self.scene));
+        Some(a.to_vec())
+    }
+
+    /// The loaded task's instruction, or `undefined`.
+    #[wasm_bindgen(getter)]
+    pub fn instruction(&self) -> Option<String> {
+        self.task.as_ref().map(|t| t.instance.instruction.clone())
+    }
+
+    /// The expert's last chain of thought, `<think>…</think><subtask>…</subtask>`, or `undefined`.
+    pub fn cot(&self) -> Option<String> {
+        self.task.as_ref().and_then(|t| t.cot.clone())
+    }
+
+    /// Whether the expert is playing.
+    #[wasm_bindgen(getter, js_name = expertPlaying)]
+    pub fn expert_playing(&self) -> bool {
+        self.task.as_ref().is_some_and(|t| t.expert.is_some())
+    }
+
+    /// The success predicate's state as JSON: `{"task": "goal 3 init 0", "max_steps", "goals":
+    /// [{"goal", "holds"}], "success", "success_at"}`, or `null` with no task loaded.
+    #[wasm_bindgen(js_name = taskState)]
+    pub fn task_state(&self) -> String {
+        let Some(t) = &self.task else { return "null".into() };
+        let goals: Vec<serde_json::Value> = t.monitor.state().map(|(g, ok)| serde_json::json!({"goal": g.describe(), "holds": ok})).collect();
+        serde_json::json!({
+            "task": format!("{} {} init {}", t.instance.suite.name(), t.instance.task, t.instance.init),
+            "max_steps": t.instance.max_steps,
+            "goals": goals,
+            "success": t.monitor.success(),
+            "success_at": t.success_at,
+        })
+        .to_string()
+    }
+
+    /// Rebuilds the scene with the layout of `seed` (no task).
     pub fn reset(&mut self, seed: f64) -> Result<(), JsError> {
         *self = Self::new(seed)?;
         Ok(())
+    }
+
+    /// Puts the loaded task back to its initial state (the expert stops); without a task, the
+    /// seed's layout.
+    #[wasm_bindgen(js_name = restart)]
+    pub fn restart(&mut self) -> Result<(), JsError> {
+        match &self.task {
+            Some(t) => {
+                let (s, k, i) = (t.instance.suite.name(), t.instance.task as f64, t.instance.init as f64);
+                self.load_task(s, k, i)
+            }
+            None => self.reset(self.seed as f64),
+        }
     }
 
     /// One control tick with a 7-D action `[dx, dy, dz, droll, dpitch, dyaw, grip]` in [-1, 1].
     /// A bad action, or physics that blew up, throws with a message; the scene is unchanged by a
     /// refused action.
     pub fn step(&mut self, action: &[f32]) -> Result<(), JsError> {
-        self.scene.step(action).map_err(js)
+        self.scene.step(action).map_err(js)?;
+        if let Some(t) = self.task.as_mut() {
+            if t.monitor.update(&self.scene) && t.success_at.is_none() {
+                t.success_at = Some(self.scene.tick());
+            }
+        }
+        Ok(())
     }
 
     /// The seed of the current layout.

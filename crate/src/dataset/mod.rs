@@ -64,7 +64,8 @@ pub struct Stats {
 }
 
 impl Stats {
-    fn of(rows: &[f32], dim: usize) -> Self {
+    /// Statistics of `rows`, `dim` numbers per row, flattened.
+    pub fn of(rows: &[f32], dim: usize) -> Self {
         let n = rows.len() / dim.max(1);
         let mut s = Stats { mean: vec![0.0; dim], std: vec![0.0; dim], min: vec![0.0; dim], max: vec![0.0; dim], q01: vec![0.0; dim], q99: vec![0.0; dim] };
         if n == 0 {

@@ -17,7 +17,7 @@ use crate::rng::Rng;
 use crate::scene::hash::TrajectoryHash;
 use crate::scene::{Perturbation, Scene};
 use crate::tasks::{self, INIT_STATES, Instance, Monitor, Suite};
-use crate::{Error, Result};
+use crate::Result;
 
 /// One episode to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -172,7 +172,7 @@ pub fn run_all(
     {
         std::thread::scope(|s| {
             let handles: Vec<_> = (0..threads).map(|_| s.spawn(worker)).collect();
-            handles.into_iter().try_for_each(|h| h.join().map_err(|_| Error::invalid("evaluation", "worker", "a worker thread panicked"))?)
+            handles.into_iter().try_for_each(|h| h.join().map_err(|_| crate::Error::invalid("evaluation", "worker", "a worker thread panicked"))?)
         })?;
     }
     #[cfg(target_arch = "wasm32")]
