@@ -192,11 +192,9 @@ pub fn compose(renderer: &mut Renderer, scene: &Scene, instruction: &str, cot: O
     let cols = WIDTH / 6 - 1;
     let mut lines = vec![(caption.to_string(), [150, 160, 175])];
     lines.extend(wrap(instruction, cols).into_iter().map(|l| (l, [255, 255, 255])));
-    if let Some(c) = cot {
-        if let Ok((think, subtask)) = crate::expert::cot::check(c) {
-            lines.extend(wrap(&format!("subtask: {subtask}"), cols).into_iter().map(|l| (l, [250, 204, 21])));
-            lines.extend(wrap(&format!("think: {think}"), cols).into_iter().map(|l| (l, [190, 200, 215])));
-        }
+    if let Some(Ok((think, subtask))) = cot.map(crate::expert::cot::check) {
+        lines.extend(wrap(&format!("subtask: {subtask}"), cols).into_iter().map(|l| (l, [250, 204, 21])));
+        lines.extend(wrap(&format!("think: {think}"), cols).into_iter().map(|l| (l, [190, 200, 215])));
     }
     for (i, (l, colour)) in lines.iter().take(TEXT_LINES).enumerate() {
         f.text(3, VIEW_HEIGHT + 3 + i * LINE_H, l, *colour);
