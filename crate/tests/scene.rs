@@ -65,7 +65,14 @@ fn the_scripted_pick_lifts_the_cube_and_holds_it_without_slipping() {
         assert!(scene.tick() - t0 >= 40, "seed {seed}: held only {} ticks", scene.tick() - t0);
         let z = scene.body("red_cube").unwrap().translation().z;
         assert!(z - start_z >= 0.10, "seed {seed}: cube rose only {:.3} m", z - start_z);
-        assert!(scene.fingers_touch("red_cube"), "seed {seed}: the fingers lost contact");
+        // Held by the gripper and by nothing else: a finger touches it (by exact distance; often
+        // both, but with rapier's soft contacts a squeezed cube can sit pressed into one pad with
+        // the other a few millimetres off), and it touches no other body.
+        assert!(scene.any_finger_touches("red_cube"), "seed {seed}: no finger touches the cube");
+        let cube = scene.handle("red_cube").unwrap();
+        for b in scene.named_bodies().iter().filter(|b| !b.name.starts_with("finger") && b.name != "red_cube") {
+            assert!(!scene.touching(cube, b.handle), "seed {seed}: the held cube rests on `{}`", b.name);
+        }
         let slip = (rel_end - rel_start).length();
         assert!(slip < 0.01, "seed {seed}: the cube slipped {slip:.4} m in the fingers over 2 s");
     }

@@ -118,20 +118,33 @@ pub struct Expert {
     /// The object currently meant to be held, for the chain of thought.
     held: Option<String>,
     goals: Vec<Goal>,
+    /// The goal each skill achieves (checked after the skill; `None` in the wrong-target mode).
+    skill_goals: Vec<Option<Goal>>,
+    /// Attempts of the current skill that failed its check so far.
+    retries: u32,
+    /// Deepest the button went during the current press, metres.
+    pressed: f32,
     done: bool,
 }
+
+/// Attempts of one skill after the first, when a check finds it failed (nominal mode only): a
+/// dropped cube is picked up again, a drawer that slipped is pulled again. The demonstrations
+/// then hold recoveries too, which DeepThinkVLA's case study shows a policy can learn from.
+pub const MAX_RETRIES: u32 = 2;
 
 /// Yaw of a rotation about world z, radians.
 pub fn yaw_of(r: Rotation) -> f32 {
     atan2(2.0 * (r.w * r.z + r.x * r.y), 1.0 - 2.0 * (r.y * r.y + r.z * r.z))
 }
 
-/// Half length of the palm along the finger axis, metres, plus a margin (see `arm.rs`).
-const PALM_REACH: f32 = 0.105;
+/// Half length of the palm along the finger axis, metres, plus a margin.
+const PALM_REACH: f32 = crate::scene::arm::PALM_HALF_LENGTH + 0.005;
+/// Half width of the palm across the finger axis, metres, plus a margin.
+const PALM_HALF_WIDTH: f32 = 0.035;
 
 /// The hand yaw for grasping `obj`: of the yaws the object allows (a cube's two, a can's four
-/// tried), the one whose palm (20 cm along the finger axis) keeps farthest from the other objects'
-/// footprints; `preferred` wins ties.
+/// tried), the one whose palm keeps farthest from the objects taller than the palm's height at a
+/// grasp (the basket's walls, the cans); `preferred` wins ties.
 fn grasp_yaw(scene: &Scene, obj: &str, kind: Option<ObjectKind>, preferred: f32) -> f32 {
     let h = core::f32::consts::FRAC_PI_2;
     let candidates: Vec<f32> = if kind == Some(ObjectKind::Can) {
@@ -141,35 +154,41 @@ fn grasp_yaw(scene: &Scene, obj: &str, kind: Option<ObjectKind>, preferred: f32)
         vec![preferred, other]
     };
     let Some(p) = scene.body(obj).map(|b| b.translation()) else { return preferred };
-    let obstacles: Vec<(Vector, f32)> = scene
+    // Obstacles: (pose, half extents) of rectangles; a can is a square around its circle.
+    let obstacles: Vec<(Pose, [f32; 2])> = scene
         .named_bodies()
         .iter()
         .filter(|b| b.name != obj)
         .filter_map(|b| {
-            let r = match b.kind? {
-                ObjectKind::Basket => 0.09,
-                ObjectKind::Bowl => 0.065,
-                ObjectKind::Cube => 0.03,
-                ObjectKind::Can => 0.025,
+            let half = match b.kind? {
+                ObjectKind::Basket => [0.085, 0.065],
+                ObjectKind::Can => [crate::scene::layout::CAN_RADIUS; 2],
                 _ => return None,
             };
-            Some((scene.bodies()[b.handle].translation(), r))
+            Some((*scene.bodies()[b.handle].position(), half))
         })
         .collect();
     let clearance = |yaw: f32| {
-        // The finger axis is hand y, which `hand_down(yaw)` turns to world (−sin, cos)·(−1).
+        // The finger axis is hand y, which `hand_down(yaw)` turns to world (−sin, cos).
         let axis = Vector::new(-crate::mathx::sin(yaw), crate::mathx::cos(yaw), 0.0);
-        obstacles
-            .iter()
-            .map(|(c, r)| {
-                let d = Vector::new(c.x - p.x, c.y - p.y, 0.0);
-                let t = d.dot(axis).clamp(-PALM_REACH, PALM_REACH);
-                (d - axis * t).length() - r
-            })
-            .fold(f32::MAX, f32::min)
+        let across = Vector::new(axis.y, -axis.x, 0.0);
+        let mut best = f32::MAX;
+        for i in 0..=8 {
+            let t = -PALM_REACH + 2.0 * PALM_REACH * i as f32 / 8.0;
+            for w in [-PALM_HALF_WIDTH, 0.0, PALM_HALF_WIDTH] {
+                let q = p + axis * t + across * w;
+                for (pose, half) in &obstacles {
+                    let l = pose.inverse_transform_point(Vector::new(q.x, q.y, pose.translation.z));
+                    let dx = (l.x.abs() - half[0]).max(0.0);
+                    let dy = (l.y.abs() - half[1]).max(0.0);
+                    best = best.min(crate::mathx::hypot(dx, dy));
+                }
+            }
+        }
+        best
     };
     let mut best = preferred;
-    let mut best_c = clearance(preferred) + 0.01;
+    let mut best_c = clearance(preferred) + 0.005;
     for &y in &candidates[1..] {
         let c = clearance(y);
         if c > best_c {
@@ -238,6 +257,8 @@ impl Expert {
                 }
             }
         }
+        let skill_goals: Vec<Option<Goal>> =
+            if mode == Mode::WrongTarget { vec![None; skills.len()] } else { instance.goals.iter().cloned().map(Some).collect() };
         let speed = match mode {
             Mode::Nominal => rng.range(0.85, 1.0),
             _ => rng.range(0.7, 1.0),
@@ -258,6 +279,9 @@ impl Expert {
             carry_ticks: 0,
             held: None,
             goals: instance.goals.clone(),
+            skill_goals,
+            retries: 0,
+            pressed: 0.0,
             done: false,
         }
     }
@@ -349,7 +373,12 @@ impl Expert {
                         self.yaw = grasp_yaw(scene, &obj, kind, quarter(yaw_of(*o.rotation())));
                         self.held = None;
                         let g = Vector::new(p.x, p.y, (p.z + half + 0.08).max(0.12)) + self.jitter(false);
-                        Some(mv(g, self.yaw, -1.0, 1.0, 0.012, 1, format!("reach the {n}"), format!("the {n} stands free on the table, so the open gripper moves above it.")))
+                        let why = if self.retries > 0 {
+                            format!("the {n} is not {verb} the {d} yet, so the open gripper goes back above it.")
+                        } else {
+                            format!("the {n} stands free on the table, so the open gripper moves above it.")
+                        };
+                        Some(mv(g, self.yaw, -1.0, 1.0, 0.012, 1, format!("reach the {n}"), why))
                     }
                     1 => {
                         let g = Vector::new(p.x, p.y, p.z + grasp_dz) + self.jitter(true);
@@ -570,6 +599,9 @@ impl Expert {
         for v in a.iter_mut().take(3) {
             *v = (*v + noise * self.rng.normal()).clamp(-1.0, 1.0);
         }
+        if ph.subtask == "press the button" {
+            self.pressed = self.pressed.max(button_depth(scene));
+        }
         let finished = match ph.action {
             Action::Wait(n) => self.ticks >= n,
             Action::Move => {
@@ -577,10 +609,16 @@ impl Expert {
                 self.settled >= ph.settle || pressed || self.ticks > 120
             }
         };
-        if finished {
-            self.phase = None;
-            self.phase_index += 1;
-            self.advance(scene);
+        if self.dropped(scene) {
+            self.retry(scene);
+        } else if finished {
+            if self.check_failed(scene) {
+                self.retry(scene);
+            } else {
+                self.phase = None;
+                self.phase_index += 1;
+                self.advance(scene);
+            }
         }
         a
     }
@@ -601,8 +639,58 @@ impl Expert {
                 None => {
                     self.skill += 1;
                     self.phase_index = 0;
+                    self.retries = 0;
+                    self.pressed = 0.0;
                 }
             }
+        }
+    }
+
+    /// Whether retries are allowed now (nominal mode, attempts left).
+    fn may_retry(&self) -> bool {
+        self.mode == Mode::Nominal && self.retries < MAX_RETRIES
+    }
+
+    /// Starts the current skill over.
+    fn retry(&mut self, scene: &Scene) {
+        self.retries += 1;
+        self.held = None;
+        self.pressed = 0.0;
+        self.phase = None;
+        self.phase_index = 0;
+        self.advance(scene);
+    }
+
+    /// During a carry or a lowering: the object fell out of the gripper.
+    fn dropped(&self, scene: &Scene) -> bool {
+        if !self.may_retry() {
+            return false;
+        }
+        let Some(Skill::PickPlace { obj, .. }) = self.skills.get(self.skill) else { return false };
+        if !(self.phase_index == 4 || self.phase_index == 5) {
+            return false;
+        }
+        let low = scene.body(obj).is_some_and(|b| b.translation().z < CARRY_Z - 0.1);
+        self.phase_index == 4 && low && !scene.any_finger_touches(obj)
+    }
+
+    /// At a checkpoint (the phase that just finished): whether the skill failed and may be retried.
+    fn check_failed(&self, scene: &Scene) -> bool {
+        if !self.may_retry() {
+            return false;
+        }
+        let goal_fails = || self.skill_goals.get(self.skill).cloned().flatten().is_some_and(|g| !g.holds(scene));
+        match self.skills.get(self.skill) {
+            // After the lift: is the object in the gripper and off the table?
+            Some(Skill::PickPlace { obj, .. }) if self.phase_index == 3 => {
+                let up = scene.body(obj).is_some_and(|b| b.translation().z > CARRY_Z - 0.1);
+                !(up && scene.any_finger_touches(obj))
+            }
+            Some(Skill::PickPlace { .. }) if self.phase_index == 7 => goal_fails(),
+            Some(Skill::Push { .. }) if self.phase_index == 3 => goal_fails(),
+            Some(Skill::OpenDrawer) if self.phase_index == 5 => goal_fails(),
+            Some(Skill::PressButton) if self.phase_index == 1 => self.pressed < BUTTON_PRESS_MIN,
+            _ => false,
         }
     }
 }

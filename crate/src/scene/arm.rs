@@ -16,6 +16,8 @@ use rapier3d::prelude::*;
 pub const LIN_STEP: f32 = 0.015;
 /// Full-scale rotation per tick, radians (1.6 rad/s at 20 Hz).
 pub const ROT_STEP: f32 = 0.08;
+/// Half length of the palm along the finger axis, metres.
+pub const PALM_HALF_LENGTH: f32 = 0.08;
 /// Widest finger opening from the centre, metres (gripper width 8 cm, Panda's).
 pub const FINGER_MAX: f32 = 0.04;
 /// How far the commanded TCP may run ahead of the measured one, metres: when the arm is blocked
@@ -130,11 +132,12 @@ impl Arm {
             parent = body;
         }
 
-        // The hand: a palm on link 7, in the hand frame.
+        // The hand: a palm on link 7, in the hand frame: 16 cm along the finger axis (room for the
+        // fingers' 8 cm stroke and their pads), 6 cm across, 5 cm tall.
         let hand = kinematics::hand_offset();
         let l7 = links[N_JOINTS - 1];
         colliders.insert_with_parent(
-            ColliderBuilder::cuboid(0.03, 0.1, 0.025)
+            ColliderBuilder::cuboid(0.03, PALM_HALF_LENGTH, 0.025)
                 .position(hand * Pose::from_translation(Vector::new(0.0, 0.0, 0.045)))
                 .density(400.0)
                 .user_data(colour_tag(HAND_WHITE)),

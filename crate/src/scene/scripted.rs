@@ -174,10 +174,10 @@ pub fn rollout(scenario: Scenario, seed: u64, ticks: u32) -> Result<Rollout> {
     }
 }
 
-/// Whether `object` is at least [`LIFT_MIN`] above its initial height and touched by both fingers.
+/// Whether `object` is at least [`LIFT_MIN`] above its initial height and touched by a finger.
 pub fn cube_lifted(scene: &Scene, object: &str) -> bool {
     let (Some(o), Some(b)) = (scene.layout().object(object), scene.body(object)) else { return false };
-    b.translation().z - o.position[2] >= LIFT_MIN && scene.fingers_touch(object)
+    b.translation().z - o.position[2] >= LIFT_MIN && scene.any_finger_touches(object)
 }
 
 /// The (seed, ticks) pairs of the cross-platform golden file.
