@@ -24,6 +24,8 @@ compile_error!(
 
 pub mod bench;
 pub mod clock;
+// Native only: files on disk (the page neither writes datasets nor videos).
+#[cfg(not(target_arch = "wasm32"))]
 pub mod dataset;
 pub mod error;
 pub mod eval;
@@ -33,6 +35,7 @@ pub mod observe;
 pub mod rng;
 pub mod scene;
 pub mod tasks;
+#[cfg(not(target_arch = "wasm32"))]
 pub mod video;
 
 #[cfg(target_arch = "wasm32")]

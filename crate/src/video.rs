@@ -206,7 +206,6 @@ pub fn compose(renderer: &mut Renderer, scene: &Scene, instruction: &str, cot: O
 /// and writes their frames under `dir/<suite>_<task>_init<k>/frame_NNNN.png`. Each replay must end
 /// with the report's trajectory hash (the run is deterministic), else an error says so.
 /// Returns the number of episodes written.
-#[cfg(not(target_arch = "wasm32"))]
 pub fn write_report_videos(
     report: &Report,
     make: &dyn Fn() -> Result<Box<dyn Policy>>,

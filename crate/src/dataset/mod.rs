@@ -441,12 +441,10 @@ pub fn plan(suites: &[Suite], per_task: usize, failures: usize, seed: u64) -> Ve
 }
 
 /// One recorded episode's metadata with its actions and proprio (for the statistics).
-#[cfg(not(target_arch = "wasm32"))]
 type Recorded = (EpisodeMeta, Vec<f32>, Vec<f32>);
 
 /// Writes the dataset of `jobs` to `dir` with `threads` workers; `progress` sees the count done.
 /// The files and `dataset.json` do not depend on the thread count.
-#[cfg(not(target_arch = "wasm32"))]
 pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, progress: &(dyn Fn(usize) + Sync)) -> Result<Meta> {
     let ep_dir = dir.join("episodes");
     std::fs::create_dir_all(&ep_dir).map_err(|e| Error::Data { file: ep_dir.display().to_string(), reason: format!("cannot create: {e}") })?;
