@@ -321,6 +321,9 @@ fn demos(flags: &Flags, args: &[String]) -> Result<()> {
         bytes as f64 / 1e6,
         t0.elapsed().as_secs_f64()
     );
+    for e in meta.episodes.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} ({} task {} init {}, {}): {}", e.file, e.suite.name(), e.task, e.init, e.mode.name(), e.error.as_deref().unwrap_or(""));
+    }
     println!("dataset: {out} ({ok} successful episodes)");
     Ok(())
 }

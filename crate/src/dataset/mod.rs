@@ -118,6 +118,9 @@ pub struct EpisodeMeta {
     pub hash: String,
     /// FNV-1a 64 of the file's payload, hex.
     pub checksum: String,
+    /// Why the episode ended before its step limit without success (physics diverged), if so.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
 }
 
 /// `dataset.json`.
@@ -359,6 +362,7 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
     let mut keyframes = Vec::new();
     let mut last_grip: Option<bool> = None;
     let mut success = false;
+    let mut error = None;
     for t in 0..instance.max_steps as usize {
         let image = renderer.render(&scene);
         let p = Proprio::of(&scene);
@@ -376,7 +380,13 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
             let (tr, r) = (pose.translation, pose.rotation);
             ep.poses.extend_from_slice(&[tr.x, tr.y, tr.z, r.x, r.y, r.z, r.w]);
         }
-        scene.step(&action)?;
+        if let Err(e) = scene.step(&action) {
+            // Physics blew up (rare: an object forced through the table by a perturbed rollout).
+            // The episode ends here as a failure that says why; the ticks before are kept.
+            ep.poses.truncate(ep.ticks * ep.n_bodies * 7);
+            error = Some(e.to_string());
+            break;
+        }
         success = monitor.update(&scene);
         ep.images.extend_from_slice(&image.rgb);
         ep.proprio.extend_from_slice(&p.ee_pos);
@@ -417,6 +427,7 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
         bodies,
         hash: format!("{:016x}", scene.trajectory_hash()),
         checksum: String::new(),
+        error,
     };
     Ok((ep, meta))
 }

@@ -181,9 +181,12 @@ impl Scene {
         let mut multibody_joints = MultibodyJointSet::new();
         let mut named = Vec::new();
 
-        let table = bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.3, 0.0, -0.025)));
+        // The table top is 20 cm thick: an object the arm forces into it is pushed back up, where a
+        // thin slab would let it pass its mid-plane and be pushed out below (seen in perturbed
+        // rollouts with a 5 cm slab).
+        let table = bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.3, 0.0, -0.1)));
         colliders.insert_with_parent(
-            ColliderBuilder::cuboid(0.62, 0.55, 0.025).friction(0.6).user_data(visual::colour_tag(layout::WOOD)),
+            ColliderBuilder::cuboid(0.62, 0.55, 0.1).friction(0.6).user_data(visual::colour_tag(layout::WOOD)),
             table,
             &mut bodies,
         );
