@@ -121,3 +121,21 @@ fn demos_then_data_check_counts_what_was_written() {
     assert!(stderr.contains("already holds a dataset"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn eval_video_writes_png_frames_with_the_replayed_episode() {
+    let dir = std::env::temp_dir().join(format!("vla-lab-cli-video-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let (code, _, stderr) = run(&["eval", "--policy", "expert", "--suite", "goal", "--task", "1", "--episodes-per-task", "1", "--video", d]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stderr.contains("video: 1 episodes"), "{stderr}");
+    let sub: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().collect();
+    assert_eq!(sub.len(), 1);
+    let frames: Vec<_> = std::fs::read_dir(sub[0].path()).unwrap().flatten().collect();
+    assert!(frames.len() > 20, "only {} frames", frames.len());
+    let png = std::fs::read(sub[0].path().join("frame_0000.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert_eq!(u32::from_be_bytes(png[16..20].try_into().unwrap()), 320);
+    let _ = std::fs::remove_dir_all(&dir);
+}
