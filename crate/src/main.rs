@@ -195,6 +195,13 @@ fn eval(flags: &Flags) -> Result<()> {
     if let Some(out) = flags.value("--json") {
         check_writable(out, "--json")?;
     }
+    let video_episodes = flags.number::<usize>("--video-episodes", 1)?;
+    if flags.value("--video-episodes").is_some() && flags.value("--video").is_none() {
+        return Err(Error::invalid("--video-episodes", video_episodes, "needs --video DIR"));
+    }
+    if video_episodes == 0 {
+        return Err(Error::invalid("--video-episodes", 0, "must be at least 1"));
+    }
     let plan = eval::plan(&suites, task_filter.as_deref(), k, seed);
     let bar = Progress::new("eval", plan.len());
     let t0 = std::time::Instant::now();
@@ -217,8 +224,7 @@ fn eval(flags: &Flags) -> Result<()> {
         eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
     }
     if let Some(dir) = flags.value("--video") {
-        let per_task = flags.number::<usize>("--video-episodes", 1)?;
-        let n = vla_lab::video::write_report_videos(&report, &|| eval::make_policy(&name), perturbation, per_task, std::path::Path::new(dir))?;
+        let n = vla_lab::video::write_report_videos(&report, &|| eval::make_policy(&name), perturbation, video_episodes, std::path::Path::new(dir))?;
         eprintln!("video: {n} episodes as PNG frames under {dir}");
     }
     print!("{}", report.table());

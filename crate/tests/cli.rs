@@ -90,6 +90,8 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["eval", "--policy", "expert", "--mass-scale", "-1"][..], "invalid --mass-scale `-1`"),
         (&["eval", "--policy", "expert", "--joint-limit-scale", "x"][..], "invalid --joint-limit-scale `x`"),
         (&["eval", "--policy", "expert", "--json", "/no/such/dir/r.json"][..], "does not exist"),
+        (&["eval", "--policy", "expert", "--video-episodes", "2"][..], "needs --video DIR"),
+        (&["eval", "--policy", "expert", "--video", "/tmp/v", "--video-episodes", "0"][..], "invalid --video-episodes `0`"),
         (&["demos", "--per-task", "3"][..], "invalid --out"),
         (&["demos", "--per-task", "60", "--out", "/tmp/x"][..], "invalid --per-task `60`"),
         (&["data"][..], "invalid data command"),
