@@ -32,6 +32,7 @@ pub mod eval;
 pub mod expert;
 pub mod mathx;
 pub mod observe;
+pub mod par;
 pub mod policy;
 pub mod rng;
 pub mod scene;

@@ -190,19 +190,6 @@ impl Lab {
         Ok(())
     }
 
-    /// Puts the loaded task back to its initial state (the expert stops); without a task, the
-    /// seed's layout.
-    #[wasm_bindgen(js_name = restart)]
-    pub fn restart(&mut self) -> Result<(), JsError> {
-        match &self.task {
-            Some(t) => {
-                let (s, k, i) = (t.instance.suite.name(), t.instance.task as f64, t.instance.init as f64);
-                self.load_task(s, k, i)
-            }
-            None => self.reset(self.seed as f64),
-        }
-    }
-
     /// One control tick with a 7-D action `[dx, dy, dz, droll, dpitch, dyaw, grip]` in [-1, 1].
     /// A bad action, or physics that blew up, throws with a message; the scene is unchanged by a
     /// refused action.

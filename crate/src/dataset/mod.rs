@@ -246,7 +246,7 @@ impl Episode {
         }
         let payload_len = u64_at(28) as usize;
         let image_len = u64_at(36) as usize;
-        let checksum = u64_at(44);
+        let checksum = header_checksum(bytes);
         let payload = &bytes[HEADER_LEN..];
         if payload.len() != payload_len {
             return Err(bad(format!("truncated or padded: payload is {} bytes, the header says {payload_len}", payload.len())));
@@ -286,6 +286,11 @@ impl Episode {
         }
         Ok(Self { ticks, size: [w, hgt], proprio, actions, cot_table, cot, flags, progress, poses, n_bodies: nb, images })
     }
+}
+
+/// The payload checksum in an episode file's header (`bytes` already checked to hold a header).
+fn header_checksum(bytes: &[u8]) -> u64 {
+    u64::from_le_bytes(bytes[44..52].try_into().expect("the header holds 8 checksum bytes at 44"))
 }
 
 struct Reader<'a> {
@@ -451,41 +456,29 @@ pub fn plan(suites: &[Suite], per_task: usize, failures: usize, seed: u64) -> Ve
     out
 }
 
-/// One recorded episode's metadata with its actions and proprio (for the statistics).
-type Recorded = (EpisodeMeta, Vec<f32>, Vec<f32>);
-
 /// Writes the dataset of `jobs` to `dir` with `threads` workers; `progress` sees the count done.
 /// The files and `dataset.json` do not depend on the thread count.
 pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, progress: &(dyn Fn(usize) + Sync)) -> Result<Meta> {
     let ep_dir = dir.join("episodes");
     std::fs::create_dir_all(&ep_dir).map_err(|e| Error::Data { file: ep_dir.display().to_string(), reason: format!("cannot create: {e}") })?;
-    let metas: Vec<std::sync::Mutex<Option<Recorded>>> = jobs.iter().map(|_| std::sync::Mutex::new(None)).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let worker = || -> Result<()> {
-        loop {
-            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            if i >= jobs.len() {
-                return Ok(());
-            }
+    let recorded = crate::par::map_indexed(
+        jobs.len(),
+        threads,
+        &|| Ok(()),
+        &|_, i| {
             let (ep, mut meta) = record(&jobs[i])?;
             let bytes = ep.to_bytes();
             meta.file = format!("{i:06}.bin");
-            meta.checksum = format!("{:016x}", u64::from_le_bytes(bytes[44..52].try_into().expect("8 bytes")));
+            meta.checksum = format!("{:016x}", header_checksum(&bytes));
             let path = ep_dir.join(&meta.file);
             std::fs::write(&path, &bytes).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })?;
-            *metas[i].lock().expect("no worker should panic holding a slot") = Some((meta, ep.actions, ep.proprio));
-            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-        }
-    };
-    std::thread::scope(|s| {
-        let hs: Vec<_> = (0..threads.max(1)).map(|_| s.spawn(worker)).collect();
-        hs.into_iter().try_for_each(|h| h.join().map_err(|_| Error::invalid("dataset", "worker", "a worker thread panicked"))?)
-    })?;
+            Ok((meta, ep.actions, ep.proprio))
+        },
+        progress,
+    )?;
     let mut episodes = Vec::new();
     let (mut actions, mut proprio) = (Vec::new(), Vec::new());
-    for m in metas {
-        let (meta, a, p) = m.into_inner().expect("no worker should panic holding a slot").expect("every job should have run");
+    for (meta, a, p) in recorded {
         if meta.success {
             actions.extend(a);
             proprio.extend(p);
@@ -555,7 +548,7 @@ impl Dataset {
         let file = path.display().to_string();
         let bytes = std::fs::read(&path).map_err(|e| Error::Data { file: file.clone(), reason: format!("cannot read: {e}") })?;
         let ep = Episode::from_bytes(&bytes, &file)?;
-        let sum = format!("{:016x}", u64::from_le_bytes(bytes[44..52].try_into().expect("8 bytes")));
+        let sum = format!("{:016x}", header_checksum(&bytes));
         if sum != m.checksum {
             return Err(Error::Data { file, reason: format!("checksum {sum} differs from dataset.json's {}", m.checksum) });
         }

@@ -152,33 +152,11 @@ pub fn run_all(
 ) -> Result<Vec<EpisodeResult>> {
     // Resolve every instance first, so a bad task fails before any work.
     let instances: Vec<Instance> = episodes.iter().map(|e| tasks::find(e.suite, e.task)?.instance(e.init)).collect::<Result<_>>()?;
-    let threads = threads.clamp(1, episodes.len().max(1));
-    let results: Vec<std::sync::Mutex<Option<EpisodeResult>>> = episodes.iter().map(|_| std::sync::Mutex::new(None)).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let worker = || -> Result<()> {
-        let mut policy = make()?;
-        loop {
-            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            if i >= episodes.len() {
-                return Ok(());
-            }
-            let r = run_episode(&instances[i], policy.as_mut(), perturbation, episodes[i].seed, &mut |_| {});
-            *results[i].lock().expect("no worker should panic holding a result") = Some(r);
-            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-        }
-    };
-    #[cfg(not(target_arch = "wasm32"))]
-    {
-        std::thread::scope(|s| {
-            let handles: Vec<_> = (0..threads).map(|_| s.spawn(worker)).collect();
-            handles.into_iter().try_for_each(|h| h.join().map_err(|_| crate::Error::invalid("evaluation", "worker", "a worker thread panicked"))?)
-        })?;
-    }
-    #[cfg(target_arch = "wasm32")]
-    {
-        let _ = threads;
-        worker()?;
-    }
-    Ok(results.into_iter().map(|m| m.into_inner().expect("no worker should panic holding a result").expect("every episode should have run")).collect())
+    crate::par::map_indexed(
+        episodes.len(),
+        threads,
+        make,
+        &|policy, i| Ok(run_episode(&instances[i], policy.as_mut(), perturbation, episodes[i].seed, &mut |_| {})),
+        progress,
+    )
 }

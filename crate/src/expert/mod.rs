@@ -12,7 +12,8 @@ pub mod cot;
 
 use crate::mathx::atan2;
 use crate::rng::Rng;
-use crate::scene::arm::{LIN_STEP, ROT_STEP, hand_down};
+use crate::scene::arm::hand_down;
+use crate::scene::scripted::{proportional_step, quarter_turn};
 use crate::scene::kinematics::rotation_error;
 use crate::scene::layout::{CAN_HALF_HEIGHT, CUBE_HALF, HANDLE_AT, HANDLE_HALF, ObjectKind};
 use crate::scene::{ACTION_DIM, Scene};
@@ -23,9 +24,6 @@ use rapier3d::prelude::*;
 /// Height the TCP carries objects at, metres: a held cube's bottom (4.8 cm below the TCP) clears
 /// the drawer handle's top (14 cm) by 1 cm and the basket's rim by 6 cm.
 const CARRY_Z: f32 = 0.19;
-/// Feedback gain of the waypoint follower, per tick: the command integrates the steps while the
-/// arm lags it by about a tick, and a full-gain loop around that lag rings.
-const GAIN: f32 = 0.5;
 
 /// How the demonstrator behaves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -199,18 +197,6 @@ fn grasp_yaw(scene: &Scene, obj: &str, kind: Option<ObjectKind>, preferred: f32)
     best
 }
 
-/// `yaw` folded into (−π/4, π/4]: a cube looks the same every quarter turn.
-fn quarter(mut yaw: f32) -> f32 {
-    let q = core::f32::consts::FRAC_PI_2;
-    while yaw > q * 0.5 {
-        yaw -= q;
-    }
-    while yaw <= -q * 0.5 {
-        yaw += q;
-    }
-    yaw
-}
-
 impl Expert {
     /// The demonstrator for `instance` in `mode`, its noise drawn from `rng`.
     pub fn new(instance: &Instance, mode: Mode, rng: Rng) -> Self {
@@ -360,7 +346,7 @@ impl Expert {
         match skill {
             Skill::PickPlace { obj, dest, into } => {
                 let o = scene.body(&obj)?;
-                let kind = scene.named_bodies().iter().find(|b| b.name == obj).and_then(|b| b.kind);
+                let kind = scene.kind(&obj);
                 let half = if kind == Some(ObjectKind::Can) { CAN_HALF_HEIGHT } else { CUBE_HALF };
                 // TCP above the object's centre by this much at the grasp: a cube just above its
                 // middle (the pads' tips then clear the table by 3 mm), a can 1.2 cm above.
@@ -370,7 +356,7 @@ impl Expert {
                 let verb = if into { "in" } else { "on" };
                 match index {
                     0 => {
-                        self.yaw = grasp_yaw(scene, &obj, kind, quarter(yaw_of(*o.rotation())));
+                        self.yaw = grasp_yaw(scene, &obj, kind, quarter_turn(yaw_of(*o.rotation())));
                         self.held = None;
                         let g = Vector::new(p.x, p.y, (p.z + half + 0.08).max(0.12)) + self.jitter(false);
                         let why = if self.retries > 0 {
@@ -397,9 +383,9 @@ impl Expert {
                         // so that the palm's long axis runs along the drawer's front, clear of
                         // the cabinet.
                         let dest_body = scene.body(&dest)?;
-                        let dest_kind = scene.named_bodies().iter().find(|b| b.name == dest).and_then(|b| b.kind);
+                        let dest_kind = scene.kind(&dest);
                         match dest_kind {
-                            Some(ObjectKind::Cube) => self.yaw += quarter(yaw_of(*dest_body.rotation()) - self.yaw),
+                            Some(ObjectKind::Cube) => self.yaw += quarter_turn(yaw_of(*dest_body.rotation()) - self.yaw),
                             Some(ObjectKind::Drawer) => self.yaw = 0.0,
                             _ => {}
                         }
@@ -512,7 +498,7 @@ impl Expert {
     /// object, the free end of its long axis.
     fn drop_spot(&self, scene: &Scene, obj: &str, dest: &str) -> Option<Vector> {
         let d = *scene.body(dest)?.position();
-        let kind = scene.named_bodies().iter().find(|b| b.name == dest).and_then(|b| b.kind);
+        let kind = scene.kind(dest);
         match kind {
             Some(ObjectKind::Basket) => {
                 let candidates = [-0.04f32, 0.04, 0.0].map(|x| d.transform_point(Vector::new(x, 0.0, 0.0)));
@@ -533,7 +519,7 @@ impl Expert {
     /// The height of the surface an object is released onto, metres.
     fn release_floor(&self, scene: &Scene, dest: &str) -> Option<f32> {
         let d = scene.body(dest)?.translation();
-        let kind = scene.named_bodies().iter().find(|b| b.name == dest).and_then(|b| b.kind)?;
+        let kind = scene.kind(dest)?;
         Some(match kind {
             ObjectKind::Plate => d.z + 0.006,
             ObjectKind::Cube => d.z + CUBE_HALF,
@@ -569,17 +555,7 @@ impl Expert {
         } else {
             self.settled = 0;
         }
-        let mut a = [0.0; ACTION_DIM];
-        let speed = ph.speed * self.speed;
-        let lin = err * GAIN / (LIN_STEP * speed);
-        let scale = if lin.length() > 1.0 { 1.0 / lin.length() } else { 1.0 };
-        let w = rot * GAIN / ROT_STEP;
-        let wscale = if w.length() > 1.0 { 1.0 / w.length() } else { 1.0 };
-        for k in 0..3 {
-            a[k] = lin[k] * scale * speed;
-            a[3 + k] = w[k] * wscale;
-        }
-        a[6] = ph.grip;
+        let mut a = proportional_step(err, rot, ph.speed * self.speed, ph.grip);
         self.ticks += 1;
         if ph.subtask.starts_with("move the") && ph.grip > 0.0 && self.held.is_some() {
             self.carry_ticks += 1;

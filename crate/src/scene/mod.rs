@@ -363,6 +363,11 @@ impl Scene {
         self.controller.closed
     }
 
+    /// What the named object is (`None` for the table, the arm, or an unknown name).
+    pub fn kind(&self, name: &str) -> Option<ObjectKind> {
+        self.named.iter().find(|b| b.name == name).and_then(|b| b.kind)
+    }
+
     /// The named body's handle, if any.
     pub fn handle(&self, name: &str) -> Option<RigidBodyHandle> {
         self.named.iter().find(|b| b.name == name).map(|b| b.handle)

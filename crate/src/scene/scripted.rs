@@ -20,7 +20,7 @@ pub const PICK_TICKS: u32 = 200;
 /// Height the cube's centre must rise to count as lifted, metres.
 pub const LIFT_MIN: f32 = 0.10;
 
-/// Feedback gain of the waypoint follower, per tick.
+/// Feedback gain of the waypoint follower, per tick (see [`proportional_step`]).
 const GAIN: f32 = 0.5;
 
 /// A named, checked scenario.
@@ -73,14 +73,7 @@ impl PickScript {
     pub fn new(scene: &Scene, object: &str) -> Result<Self> {
         let o = scene.layout().object(object).ok_or_else(|| Error::invalid("object", object, "not in this layout"))?;
         // A cube looks the same every quarter turn: grasp at the yaw nearest the hand's.
-        let mut yaw = o.yaw;
-        let q = core::f32::consts::FRAC_PI_2;
-        while yaw > q * 0.5 {
-            yaw -= q;
-        }
-        while yaw < -q * 0.5 {
-            yaw += q;
-        }
+        let yaw = quarter_turn(o.yaw);
         Ok(Self { target: Vector::from_array(o.position), yaw, phase: Phase::Approach, ticks_in_phase: 0, settled: 0 })
     }
 
@@ -109,21 +102,9 @@ impl PickScript {
             self.settled = 0;
         }
         let reached = self.settled >= 3;
-        let mut a = [0.0; ACTION_DIM];
-        // Proportional steps, at most full scale; slow down over the last 3 cm for precision.
         // Descend at half speed: the last centimetres decide whether the pads straddle the cube.
         let speed = if self.phase == Phase::Descend { 0.5 } else { 1.0 };
-        // Gain 0.5 per tick: the command integrates these steps while the arm lags it by about a
-        // tick, and a full-gain loop around that lag rings (measured: ±2 cm at 5 Hz when holding).
-        let lin = err * GAIN / (LIN_STEP * speed);
-        let scale = if lin.length() > 1.0 { 1.0 / lin.length() } else { 1.0 };
-        let w = rot * GAIN / ROT_STEP;
-        let wscale = if w.length() > 1.0 { 1.0 / w.length() } else { 1.0 };
-        for k in 0..3 {
-            a[k] = lin[k] * scale * speed;
-            a[3 + k] = w[k] * wscale;
-        }
-        a[6] = grip;
+        let a = proportional_step(err, rot, speed, grip);
         self.ticks_in_phase += 1;
         let next = match self.phase {
             Phase::Approach if done && reached => Some(Phase::Descend),
@@ -139,6 +120,37 @@ impl PickScript {
         }
         a
     }
+}
+
+/// One proportional step toward a waypoint: the position error `err` (metres) and rotation error
+/// `rot` (axis-angle, radians) scaled by [`GAIN`] into action units, each part capped at full
+/// scale, the translation at the share `speed` of full speed; `grip` as the gripper command.
+/// Gain 0.5 per tick: the command integrates these steps while the arm lags it by about a tick,
+/// and a full-gain loop around that lag rings (measured: ±2 cm at 5 Hz when holding).
+pub fn proportional_step(err: Vector, rot: Vector, speed: f32, grip: f32) -> [f32; ACTION_DIM] {
+    let mut a = [0.0; ACTION_DIM];
+    let lin = err * GAIN / (LIN_STEP * speed);
+    let scale = if lin.length() > 1.0 { 1.0 / lin.length() } else { 1.0 };
+    let w = rot * GAIN / ROT_STEP;
+    let wscale = if w.length() > 1.0 { 1.0 / w.length() } else { 1.0 };
+    for k in 0..3 {
+        a[k] = lin[k] * scale * speed;
+        a[3 + k] = w[k] * wscale;
+    }
+    a[6] = grip;
+    a
+}
+
+/// `yaw` folded into (−π/4, π/4]: a cube looks the same every quarter turn.
+pub fn quarter_turn(mut yaw: f32) -> f32 {
+    let q = core::f32::consts::FRAC_PI_2;
+    while yaw > q * 0.5 {
+        yaw -= q;
+    }
+    while yaw <= -q * 0.5 {
+        yaw += q;
+    }
+    yaw
 }
 
 /// What a scenario rollout ends with.

@@ -110,7 +110,7 @@ fn on(scene: &Scene, obj: &str, support: &str) -> bool {
     let (Some(a), Some(s), Some(ha), Some(hs)) = (pose(scene, obj), pose(scene, support), scene.handle(obj), scene.handle(support)) else {
         return false;
     };
-    let kind = scene.named_bodies().iter().find(|b| b.name == support).and_then(|b| b.kind);
+    let kind = scene.kind(support);
     let xy_max = if kind == Some(ObjectKind::Plate) { ON_PLATE_XY } else { ON_CUBE_XY };
     let d = a.translation - s.translation;
     d.z > 0.0 && crate::mathx::hypot(d.x, d.y) < xy_max && scene.touching(ha, hs) && !scene.any_finger_touches(obj)
@@ -119,7 +119,7 @@ fn on(scene: &Scene, obj: &str, support: &str) -> bool {
 fn inside(scene: &Scene, obj: &str, container: &str) -> bool {
     let (Some(a), Some(c)) = (pose(scene, obj), pose(scene, container)) else { return false };
     let local = c.inverse_transform_point(a.translation);
-    let kind = scene.named_bodies().iter().find(|b| b.name == container).and_then(|b| b.kind);
+    let kind = scene.kind(container);
     let within = match kind {
         Some(ObjectKind::Basket) => local.x.abs() < BASKET_INNER[0] && local.y.abs() < BASKET_INNER[1] && local.z > 0.0 && local.z < BASKET_INNER[2],
         Some(ObjectKind::Bowl) => crate::mathx::hypot(local.x, local.y) < BOWL_INNER[0] && local.z > 0.0 && local.z < BOWL_INNER[1],
