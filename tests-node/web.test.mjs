@@ -3,7 +3,7 @@ import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS } from '../web/params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
-import { errorMessage, readoutRows, taskOptions, cotParts, goalLines } from '../web/views.js';
+import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine } from '../web/views.js';
 
 test('URL parameters: good values are taken, bad ones reported and replaced by defaults', () => {
   assert.deepEqual(parseParams('?seed=42&paused=1'), { params: { ...DEFAULTS, seed: 42, paused: true }, errors: [] });
@@ -51,6 +51,12 @@ test('the task picker, the chain of thought and the goal list are formatted for 
   assert.deepEqual(cotParts('<think>initial frame. drawer (right-front).</think><subtask>reach the drawer handle</subtask>'),
     { think: 'initial frame. drawer (right-front).', subtask: 'reach the drawer handle' });
   assert.deepEqual(cotParts(undefined), { think: '', subtask: '' });
+  assert.deepEqual(cotParts('<think></think>'), { think: '', subtask: '' }, 'Mask CoT');
+  assert.deepEqual(cotParts('<think>red cube (left'), { think: 'red cube (left', subtask: '' }, 'a partial CoT');
+  const ps = { decoder: 'hybrid', cot_mode: 'mask', playing: true, decisions: 3, decision_ms: 2.25, backend: 'cpu' };
+  assert.equal(policyLine(ps, 3), 'hybrid · mask CoT · playing · 2.3 ms per decision (cpu), 3 decisions');
+  assert.equal(policyLine({ ...ps, decoder: 'ar', playing: false, decisions: 0 }, 3), 'AR');
+  assert.equal(policyLine(ps, 0), 'no policy weights loaded');
   const state = { task: 'long 0 init 0', max_steps: 520, goals: [{ goal: 'drawer open', holds: true }, { goal: 'button pressed', holds: false }], success: false, success_at: null };
   assert.deepEqual(goalLines(state, 40), { lines: ['✓ drawer open', '✗ button pressed'], verdict: 'tick 40 of 520' });
   assert.equal(goalLines({ ...state, success: true, success_at: 140 }, 141).verdict, 'success at tick 140 (7.0 s)');

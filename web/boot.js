@@ -4,7 +4,7 @@
 
 import { parseParams, parseSeed, parseInit, formatParams } from './params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
-import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines } from './views.js';
+import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines, policyLine } from './views.js';
 
 const $ = (id) => document.getElementById(id);
 const messages = [];
@@ -100,6 +100,38 @@ async function main() {
     return true;
   }
 
+  // The trained decoders: committed weights, served beside the page (Trunk copies assets/policy).
+  const loaded = new Set();
+  async function loadPolicies() {
+    for (const name of ['hybrid', 'ar', 'ar-cot']) {
+      try {
+        const res = await fetch(`policy/${name}/weights.bin`);
+        if (!res.ok) throw new Error(`HTTP ${res.status}`);
+        lab.loadPolicy(name, new Uint8Array(await res.arrayBuffer()));
+        loaded.add(name);
+      } catch (e) {
+        report(`The ${name} weights could not be loaded (${errorMessage(e)}); that decoder is unavailable.`);
+      }
+    }
+    for (const o of $('decoder').options) o.disabled = !loaded.has(o.value);
+    if (!loaded.has($('decoder').value) && loaded.size) $('decoder').value = [...loaded][0];
+    applyPolicy();
+  }
+  function applyPolicy() {
+    const dec = $('decoder').value;
+    $('cotmode').disabled = dec === 'ar';
+    if (!loaded.has(dec)) return;
+    try { lab.setPolicy(dec, $('cotmode').value); } catch (e) { report(errorMessage(e)); }
+  }
+  $('decoder').onchange = applyPolicy;
+  $('cotmode').onchange = applyPolicy;
+  $('play-policy').onclick = () => {
+    if (!taskParams && !loadTask($('suite').value, Number($('task').value), 0)) return;
+    try { lab.playPolicy(); setPaused(false); } catch (e) { report(errorMessage(e)); }
+  };
+  $('stop-policy').onclick = () => lab.stopPolicy();
+  loadPolicies();
+
   $('suite').onchange = () => fillTasks($('suite').value, 0);
   fillTasks(params.suite || 'goal', params.task);
   if (params.suite) loadTask(params.suite, params.task, params.init);
@@ -111,6 +143,14 @@ async function main() {
     if (lab.expertPlaying) {
       const a = lab.expertAction();
       if (a) action = Array.from(a);
+    } else if (lab.policyPlaying) {
+      try {
+        const a = lab.policyAction();
+        if (a) action = Array.from(a);
+      } catch (e) {
+        lab.stopPolicy();
+        report(`the policy stopped: ${errorMessage(e)}`);
+      }
     } else if (script) {
       const a = lab.scriptedAction();
       if (a) action = Array.from(a);
@@ -199,10 +239,12 @@ async function main() {
       drawImage(obs, lab.observation(), 64, 64);
       renderReadout($('readout'), readoutRows({
         tick: lab.tick, physicsMs: lab.physicsMs, proprio: lab.proprio(), hash: lab.hash(),
-        cubeHeight: lab.objectHeight(taskParams && taskParams.suite === 'spatial' ? 'red_cube_a' : 'red_cube'), grip, mode: stopped ? 'stopped' : lab.expertPlaying ? 'expert' : script ? 'scripted pick' : paused ? 'paused' : 'teleop',
+        cubeHeight: lab.objectHeight(taskParams && taskParams.suite === 'spatial' ? 'red_cube_a' : 'red_cube'), grip, mode: stopped ? 'stopped' : lab.expertPlaying ? 'expert' : lab.policyPlaying ? 'policy' : script ? 'scripted pick' : paused ? 'paused' : 'teleop',
       }));
       $('status').textContent = `${taskParams ? `${taskParams.suite} ${taskParams.task} · init ${taskParams.init}` : `seed ${lab.seed}`} · ${paused ? 'paused' : 'running'}`;
-      const cot = cotParts(lab.cot());
+      const ps = JSON.parse(lab.policyState());
+      $('policy-info').textContent = policyLine(ps, loaded.size);
+      const cot = cotParts(ps.playing || ps.cot ? ps.cot : lab.cot());
       $('think').textContent = cot.think;
       $('subtask').textContent = cot.subtask;
       const g = goalLines(JSON.parse(lab.taskState()), lab.tick);

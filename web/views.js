@@ -54,10 +54,20 @@ export function taskOptions(tasks, suite) {
   return tasks.filter((t) => t.suite === suite).map((t) => ({ value: String(t.task), label: `${t.task}: ${t.instruction}` }));
 }
 
-/** Splits a chain of thought into its think and subtask texts (empty strings if malformed). */
+/**
+ * Splits a chain of thought into its think and subtask texts. A policy's CoT may be partial or
+ * malformed (Mask CoT is `<think></think>`, Random CoT is noise): each part is what lies between
+ * its tags, or an empty string.
+ */
 export function cotParts(cot) {
-  const m = /^<think>(.*)<\/think><subtask>(.*)<\/subtask>$/s.exec(cot || '');
-  return m ? { think: m[1], subtask: m[2] } : { think: '', subtask: '' };
+  const text = cot || '';
+  const part = (open, close) => {
+    const i = text.indexOf(open);
+    if (i < 0) return '';
+    const j = text.indexOf(close, i + open.length);
+    return text.slice(i + open.length, j < 0 ? undefined : j).replace(/<\/?(think|subtask)>/g, ' ').trim();
+  };
+  return { think: part('<think>', '</think>'), subtask: part('<subtask>', '</subtask>') };
 }
 
 /** Lines for the goal list: `['✓ red cube on plate', '✗ drawer open']`, and the verdict. */
@@ -69,4 +79,12 @@ export function goalLines(state, tick) {
   else if (tick >= state.max_steps) verdict = `not done within the ${state.max_steps}-tick limit`;
   else verdict = `tick ${tick} of ${state.max_steps}`;
   return { lines, verdict };
+}
+
+// One line about the policy: what runs, on what, and how long a decision took.
+export function policyLine(state, loadedCount) {
+  if (!loadedCount) return 'no policy weights loaded';
+  const what = state.decoder === 'ar' ? 'AR' : `${state.decoder} · ${state.cot_mode} CoT`;
+  const timing = state.decisions ? ` · ${state.decision_ms.toFixed(1)} ms per decision (${state.backend}), ${state.decisions} decisions` : '';
+  return `${what}${state.playing ? ' · playing' : ''}${timing}`;
 }

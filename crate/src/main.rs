@@ -15,7 +15,7 @@ usage:
       milliseconds per control tick of the default scene; last line `ms_per_tick=<x> ticks_per_s=<y>`
   vla-lab bench expert [--episodes N]
       expert episodes per second natively (the cost later policies are stated against)
-  vla-lab episode --policy P --suite S --task I --init J [--seed S] [--trace]
+  vla-lab episode --policy P [--cot C] [--weights FILE] --suite S --task I --init J [--seed S] [--trace]
       one episode; the last line is `success=<bool> steps=<n> hash=<hex>`; --trace prints every tick
   vla-lab demos [--suite all] [--per-task 50] [--failures-per-task 6] --out DIR [--seed S] [--threads N]
       write the demonstration dataset (expert episodes with images, CoT, labels; failure rollouts)
@@ -23,7 +23,15 @@ usage:
       validate a dataset (every file, checksum and CoT schema) and print its counts
   vla-lab tasks [--json]
       the suites, tasks, instructions and step limits
-  vla-lab eval --policy expert|random|noop [--suite spatial|object|goal|long|all] [--task I,J]
+  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default]
+                    [--seed S] [--threads N]
+      supervised fine-tuning on a demonstration dataset; writes DIR/weights.bin, DIR/config.json,
+      DIR/train_log.csv and a checkpoint each epoch (a rerun resumes)
+  vla-lab bench decode [--decisions N]
+      latency of one decision: hybrid Mask/Full CoT, AR, AR-CoT (committed weights); last line
+      `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
+  vla-lab eval --policy expert|random|noop|hybrid|ar|ar-cot [--cot full|mask|random] [--weights FILE]
+               [--suite spatial|object|goal|long|all] [--task I,J]
                [--episodes-per-task K] [--seed S] [--threads N] [--json OUT]
                [--video DIR [--video-episodes N]]
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
@@ -49,11 +57,19 @@ fn run(args: &[String]) -> Result<()> {
     match cmd.as_str() {
         "scene" => scene(&Flags::parse(rest, &["--scenario", "--seed", "--ticks"], &["--hash"])?),
         "bench" => {
-            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert"))?;
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert, decode"))?;
             match what.as_str() {
                 "physics" => bench_physics(&Flags::parse(rest, &["--ticks"], &[])?),
                 "expert" => bench_expert(&Flags::parse(rest, &["--episodes"], &[])?),
-                other => Err(Error::invalid("bench target", other, "expected: physics, expert")),
+                "decode" => bench_decode(&Flags::parse(rest, &["--decisions"], &[])?),
+                other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode")),
+            }
+        }
+        "train" => {
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft"))?;
+            match what.as_str() {
+                "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--seed", "--threads"], &[])?, args),
+                other => Err(Error::invalid("train stage", other, "expected: sft")),
             }
         }
         "tasks" => tasks(&Flags::parse(rest, &[], &["--json"])?),
@@ -66,7 +82,7 @@ fn run(args: &[String]) -> Result<()> {
                 other => Err(Error::invalid("data command", other, "expected: check DIR")),
             }
         }
-        "episode" => episode(&Flags::parse(rest, &["--policy", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
+        "episode" => episode(&Flags::parse(rest, &["--policy", "--cot", "--weights", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
         "golden" => {
             let flags = Flags::parse(rest, &["--out"], &[])?;
             let text = scripted::golden_text()?;
@@ -111,6 +127,8 @@ fn bench_physics(flags: &Flags) -> Result<()> {
 
 const EVAL_FLAGS: &[&str] = &[
     "--policy",
+    "--cot",
+    "--weights",
     "--suite",
     "--task",
     "--episodes-per-task",
@@ -171,8 +189,9 @@ fn threads(flags: &Flags) -> Result<usize> {
 
 fn eval(flags: &Flags) -> Result<()> {
     use vla_lab::eval;
-    let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", format!("missing; expected one of: {}", eval::policy::POLICIES.join(", "))))?;
-    let probe = eval::make_policy(policy)?;
+    let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", "missing; expected one of: expert, random, noop, hybrid, ar, ar-cot"))?;
+    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
+    let probe = choice.make()?;
     let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
     let task_filter = match flags.value("--task") {
         None => None,
@@ -205,11 +224,10 @@ fn eval(flags: &Flags) -> Result<()> {
     let plan = eval::plan(&suites, task_filter.as_deref(), k, seed);
     let bar = Progress::new("eval", plan.len());
     let t0 = std::time::Instant::now();
-    let name = policy.to_string();
-    let results = eval::run_all(&plan, &|| eval::make_policy(&name), perturbation, threads, &|n| bar.set(n))?;
+    let results = eval::run_all(&plan, &|| choice.make(), perturbation, threads, &|n| bar.set(n))?;
     bar.finish();
     let settings = eval::Settings {
-        policy: policy.to_string(),
+        policy: probe.name(),
         privileged: probe.privileged(),
         suites,
         episodes_per_task: k,
@@ -217,14 +235,14 @@ fn eval(flags: &Flags) -> Result<()> {
         perturbation,
         threads,
         version: env!("CARGO_PKG_VERSION").to_string(),
-        extra: Default::default(),
+        extra: choice.settings().into_iter().map(|(k, v)| (k, serde_json::Value::String(v))).collect(),
     };
     let report = eval::Report::new(results, settings, t0.elapsed().as_secs_f64());
     for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
         eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
     }
     if let Some(dir) = flags.value("--video") {
-        let n = vla_lab::video::write_report_videos(&report, &|| eval::make_policy(&name), perturbation, video_episodes, std::path::Path::new(dir))?;
+        let n = vla_lab::video::write_report_videos(&report, &|| choice.make(), perturbation, video_episodes, std::path::Path::new(dir))?;
         eprintln!("video: {n} episodes as PNG frames under {dir}");
     }
     print!("{}", report.table());
@@ -239,7 +257,7 @@ fn eval(flags: &Flags) -> Result<()> {
 fn episode(flags: &Flags) -> Result<()> {
     use vla_lab::eval;
     let policy = flags.value("--policy").unwrap_or("expert");
-    let mut p = eval::make_policy(policy)?;
+    let mut p = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?.make()?;
     let suite = vla_lab::tasks::Suite::parse(flags.value("--suite").ok_or_else(|| Error::invalid("--suite", "", "missing"))?)?;
     let task = vla_lab::tasks::find(suite, flags.number::<usize>("--task", 0)?)?;
     let init = flags.number::<usize>("--init", 0)?;
@@ -397,6 +415,100 @@ fn bench_expert(flags: &Flags) -> Result<()> {
     Ok(())
 }
 
+fn train_sft(flags: &Flags, args: &[String]) -> Result<()> {
+    use vla_lab::policy::{layout::Decoder, train};
+    let data = flags.value("--data").ok_or_else(|| Error::invalid("--data", "", "missing: the dataset directory (vla-lab demos --out DIR)"))?;
+    let out = flags.value("--out").ok_or_else(|| Error::invalid("--out", "", "missing: the output directory, e.g. assets/policy/hybrid"))?;
+    let decoder_name = flags.value("--decoder").unwrap_or("hybrid");
+    let decoder = Decoder::parse(decoder_name).ok_or_else(|| Error::invalid("--decoder", decoder_name, "expected hybrid, ar or ar-cot"))?;
+    let preset = train::Preset::named(flags.value("--preset").unwrap_or("default"))?;
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    if !std::path::Path::new(data).join("dataset.json").exists() {
+        return Err(Error::invalid("--data", data, "no dataset.json there (make one with `vla-lab demos --out DIR`)"));
+    }
+    std::fs::create_dir_all(out).map_err(|e| Error::invalid("--out", out, format!("cannot create: {e}")))?;
+    let command = format!("vla-lab {}", args.join(" "));
+    let t0 = std::time::Instant::now();
+    let mut bar: Option<Progress> = None;
+    let mut last_print = std::time::Instant::now();
+    let trained = train::train(std::path::Path::new(data), std::path::Path::new(out), decoder, &preset, seed, threads, &command, &mut |s| {
+        let b = bar.get_or_insert_with(|| Progress::new("train", s.total));
+        b.set_with(s.step, &format!("loss {:.3} (cot {:.3}, action {:.3}) epoch {}", s.loss, s.cot, s.act, s.epoch + 1));
+        if !b.on && last_print.elapsed().as_secs() >= 30 {
+            eprintln!("step {}/{} epoch {} loss {:.4} (cot {:.4}, action {:.4})", s.step, s.total, s.epoch + 1, s.loss, s.cot, s.act);
+            last_print = std::time::Instant::now();
+        }
+    })?;
+    if let Some(b) = bar {
+        b.finish();
+    }
+    println!(
+        "trained {} ({} parameters, {} samples per epoch, {} steps run) in {:.0} s: epoch loss {:.4} -> {:.4}",
+        decoder.name(),
+        trained.weights.parameters(),
+        trained.samples,
+        trained.steps_run,
+        t0.elapsed().as_secs_f64(),
+        trained.first_epoch_loss,
+        trained.last_epoch_loss
+    );
+    println!("weights: {out}/weights.bin");
+    Ok(())
+}
+
+fn bench_decode(flags: &Flags) -> Result<()> {
+    use vla_lab::policy::{infer::{CotMode, Engine, Inputs}, layout::Decoder, vla};
+    let n = flags.number::<usize>("--decisions", 20)?;
+    if n == 0 {
+        return Err(Error::invalid("--decisions", 0, "must be at least 1"));
+    }
+    // Real observations: the first frame of one task per suite, rendered as the policy sees it.
+    let mut obs = Vec::new();
+    for suite in vla_lab::tasks::Suite::ALL {
+        let inst = vla_lab::tasks::find(suite, 0)?.instance(0)?;
+        let scene = vla_lab::scene::Scene::with_layout(inst.layout.clone());
+        let img = vla_lab::observe::Renderer::new(64, 64).render(&scene);
+        let p = vla_lab::observe::Proprio::of(&scene);
+        let mut proprio = [0.0; 8];
+        proprio[..3].copy_from_slice(&p.ee_pos);
+        proprio[3..7].copy_from_slice(&p.ee_quat);
+        proprio[7] = p.gripper_width;
+        obs.push((img, inst.instruction.clone(), proprio));
+    }
+    let time = |decoder: Decoder, mode: CotMode| -> Result<(f64, f64, Engine)> {
+        let e = Engine::new(vla::load_weights(decoder, None)?);
+        let mut rng = vla_lab::rng::Rng::new(0);
+        let mut cot_tokens = 0usize;
+        let t0 = std::time::Instant::now();
+        for i in 0..n {
+            let (img, instr, proprio) = &obs[i % obs.len()];
+            let ids = e.weights().config.instr_vocab.encode(instr);
+            let d = e.decide(&Inputs { image: &img.rgb, instr: &ids, proprio: *proprio }, mode, 0.0, &mut rng, &mut |_| {})?;
+            cot_tokens += d.cot.len();
+        }
+        Ok((1000.0 * t0.elapsed().as_secs_f64() / n as f64, cot_tokens as f64 / n as f64, e))
+    };
+    let (mask, _, h) = time(Decoder::Hybrid, CotMode::Mask)?;
+    let (full, full_cot, _) = time(Decoder::Hybrid, CotMode::Full)?;
+    let (ar, _, _) = time(Decoder::Ar, CotMode::Mask)?;
+    let (ar_cot, ar_cot_len, _) = time(Decoder::ArCot, CotMode::Full)?;
+    let a = &h.weights().config.arch;
+    println!(
+        "bench decode: {n} decisions each, one thread, chunk {} x 7 action tokens, d_model {}, {} layers, {} parameters (hybrid)",
+        a.chunk,
+        a.d_model,
+        a.n_layers,
+        h.weights().parameters()
+    );
+    println!("hybrid mask-cot: {mask:.2} ms/decision ({:.1} MFLOP)", h.flops(2) as f64 / 1e6);
+    println!("hybrid full-cot: {full:.2} ms/decision ({full_cot:.1} CoT tokens, {:.1} MFLOP)", h.flops(full_cot as usize) as f64 / 1e6);
+    println!("ar:              {ar:.2} ms/decision");
+    println!("ar-cot:          {ar_cot:.2} ms/decision ({ar_cot_len:.1} CoT tokens)");
+    println!("mask_cot_over_ar={:.3} full_cot_over_ar_cot={:.3}", mask / ar, full / ar_cot);
+    Ok(())
+}
+
 /// A one-line progress bar on stderr (only when stderr is a terminal or `VLA_PROGRESS=1`).
 struct Progress {
     label: &'static str,
@@ -413,6 +525,10 @@ impl Progress {
     }
 
     fn set(&self, n: usize) {
+        self.set_with(n, "");
+    }
+
+    fn set_with(&self, n: usize, note: &str) {
         if !self.on {
             return;
         }
@@ -421,7 +537,7 @@ impl Progress {
         let filled = (frac * width as f64) as usize;
         let el = self.t0.elapsed().as_secs_f64();
         let eta = if n > 0 { el / n as f64 * (self.total - n) as f64 } else { 0.0 };
-        eprint!("\r{} [{}{}] {n}/{} {:.0}s elapsed, ~{:.0}s left ", self.label, "#".repeat(filled), ".".repeat(width - filled), self.total, el, eta);
+        eprint!("\r{} [{}{}] {n}/{} {:.0}s elapsed, ~{:.0}s left {note} ", self.label, "#".repeat(filled), ".".repeat(width - filled), self.total, el, eta);
     }
 
     fn finish(&self) {

@@ -74,6 +74,41 @@ struct LoadedTask {
     success_at: Option<u64>,
 }
 
+/// The trained decoders loaded into the page and the one driving the arm.
+struct PolicyState {
+    engines: Vec<std::sync::Arc<crate::policy::infer::Engine>>,
+    decoder: crate::policy::layout::Decoder,
+    mode: crate::policy::infer::CotMode,
+    playing: bool,
+    queue: std::collections::VecDeque<Vec<f32>>,
+    cot: Option<String>,
+    last_ms: f64,
+    decisions: u64,
+    rng: crate::rng::Rng,
+}
+
+impl Default for PolicyState {
+    fn default() -> Self {
+        Self {
+            engines: Vec::new(),
+            decoder: crate::policy::layout::Decoder::Hybrid,
+            mode: crate::policy::infer::CotMode::Full,
+            playing: false,
+            queue: Default::default(),
+            cot: None,
+            last_ms: 0.0,
+            decisions: 0,
+            rng: crate::rng::Rng::new(0),
+        }
+    }
+}
+
+impl PolicyState {
+    fn engine(&self) -> Option<&std::sync::Arc<crate::policy::infer::Engine>> {
+        self.engines.iter().find(|e| e.decoder() == self.decoder)
+    }
+}
+
 /// One live scene for the page: physics, the policy's view, proprioception, and a loaded task.
 #[wasm_bindgen]
 pub struct Lab {
@@ -82,6 +117,7 @@ pub struct Lab {
     renderer: Renderer,
     pick: Option<scripted::PickScript>,
     task: Option<LoadedTask>,
+    policy: PolicyState,
 }
 
 impl std::fmt::Debug for Lab {
@@ -96,7 +132,7 @@ impl Lab {
     #[wasm_bindgen(constructor)]
     pub fn new(seed: f64) -> Result<Lab, JsError> {
         let seed = whole("seed", seed, 9_007_199_254_740_991.0).map_err(js)? as u64;
-        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), pick: None, task: None })
+        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), pick: None, task: None, policy: PolicyState::default() })
     }
 
     /// Resets the scene to initial state `init` (0–49) of task `task` (0–9) of `suite`
@@ -111,6 +147,9 @@ impl Lab {
         self.scene = Scene::with_layout(instance.layout.clone());
         self.seed = instance.layout.seed;
         self.pick = None;
+        self.policy.playing = false;
+        self.policy.queue.clear();
+        self.policy.cot = None;
         let monitor = crate::tasks::Monitor::new(instance.goals.clone());
         self.task = Some(LoadedTask { instance, monitor, expert: None, cot: None, success_at: None });
         Ok(())
@@ -184,10 +223,131 @@ impl Lab {
         .to_string()
     }
 
-    /// Rebuilds the scene with the layout of `seed` (no task).
+    /// Rebuilds the scene with the layout of `seed` (no task); loaded policies stay loaded.
     pub fn reset(&mut self, seed: f64) -> Result<(), JsError> {
+        let policy = std::mem::take(&mut self.policy);
         *self = Self::new(seed)?;
+        self.policy = PolicyState { engines: policy.engines, decoder: policy.decoder, mode: policy.mode, ..Default::default() };
         Ok(())
+    }
+
+    /// Loads trained weights (the bytes of a `weights.bin`) for decoder `name` (`hybrid`, `ar`,
+    /// `ar-cot`). A bad file throws with what is wrong and changes nothing. Returns a JSON summary:
+    /// `{"decoder", "parameters", "d_model", "layers", "chunk", "bins"}`.
+    #[wasm_bindgen(js_name = loadPolicy)]
+    pub fn load_policy(&mut self, name: &str, bytes: &[u8]) -> Result<String, JsError> {
+        use crate::policy::{infer::Engine, layout::Decoder, weights::Weights};
+        let decoder = Decoder::parse(name).ok_or_else(|| js(Error::invalid("decoder", name, "expected hybrid, ar or ar-cot")))?;
+        let w = Weights::from_bytes(bytes, &format!("{name} weights")).map_err(js)?;
+        if w.config.arch.decoder != decoder {
+            return Err(js(Error::Data { file: format!("{name} weights"), reason: format!("holds a `{}` model", w.config.arch.decoder.name()) }));
+        }
+        let a = w.config.arch.clone();
+        let summary = serde_json::json!({"decoder": name, "parameters": w.parameters(), "d_model": a.d_model, "layers": a.n_layers, "chunk": a.chunk, "bins": a.bins}).to_string();
+        self.policy.engines.retain(|e| e.decoder() != decoder);
+        self.policy.engines.push(std::sync::Arc::new(Engine::new(w)));
+        Ok(summary)
+    }
+
+    /// Chooses the decoder (`hybrid`, `ar`, `ar-cot`) and CoT mode (`full`, `mask`, `random`);
+    /// live: it takes effect at the next tick, mid-episode. Throws on an unknown or unloaded
+    /// decoder or mode, changing nothing.
+    #[wasm_bindgen(js_name = setPolicy)]
+    pub fn set_policy(&mut self, decoder: &str, cot: &str) -> Result<(), JsError> {
+        use crate::policy::{infer::CotMode, layout::Decoder};
+        let d = Decoder::parse(decoder).ok_or_else(|| js(Error::invalid("decoder", decoder, "expected hybrid, ar or ar-cot")))?;
+        let m = CotMode::parse(cot).ok_or_else(|| js(Error::invalid("CoT mode", cot, "expected full, mask or random")))?;
+        if !self.policy.engines.iter().any(|e| e.decoder() == d) {
+            return Err(js(Error::invalid("decoder", decoder, "its weights are not loaded")));
+        }
+        self.policy.decoder = d;
+        self.policy.mode = m;
+        self.policy.queue.clear();
+        Ok(())
+    }
+
+    /// Starts the chosen decoder on the loaded task, from the current state (seeded as `vla-lab
+    /// eval` seeds episodes with evaluation seed 0). Stops the expert.
+    #[wasm_bindgen(js_name = playPolicy)]
+    pub fn play_policy(&mut self) -> Result<(), JsError> {
+        let t = self.task.as_mut().ok_or_else(|| js(Error::invalid("policy", "", "load a task first")))?;
+        if self.policy.engine().is_none() {
+            return Err(js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")));
+        }
+        t.expert = None;
+        self.pick = None;
+        let seed = crate::eval::episode_seed(0, t.instance.suite, t.instance.task, t.instance.init);
+        self.policy.rng = crate::rng::Rng::new(seed).split(0x9011C7);
+        self.policy.queue.clear();
+        self.policy.playing = true;
+        Ok(())
+    }
+
+    /// Stops the policy.
+    #[wasm_bindgen(js_name = stopPolicy)]
+    pub fn stop_policy(&mut self) {
+        self.policy.playing = false;
+        self.policy.queue.clear();
+    }
+
+    /// Whether a policy is playing.
+    #[wasm_bindgen(getter, js_name = policyPlaying)]
+    pub fn policy_playing(&self) -> bool {
+        self.policy.playing
+    }
+
+    /// The policy's next action: from the current chunk, or from a new decision (image, proprio,
+    /// instruction → CoT → chunk) when the chunk is used up. `undefined` when no policy plays or
+    /// the task's step limit is reached.
+    #[wasm_bindgen(js_name = policyAction)]
+    pub fn policy_action(&mut self) -> Result<Option<Vec<f32>>, JsError> {
+        use crate::policy::infer::Inputs;
+        if !self.policy.playing {
+            return Ok(None);
+        }
+        let Some(t) = self.task.as_ref() else { return Ok(None) };
+        if self.scene.tick() >= u64::from(t.instance.max_steps) {
+            self.policy.playing = false;
+            return Ok(None);
+        }
+        if self.policy.queue.is_empty() {
+            let engine = self.policy.engine().cloned().ok_or_else(|| js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")))?;
+            let cfg = &engine.weights().config;
+            let instr = cfg.instr_vocab.encode(&t.instance.instruction);
+            let image = self.renderer.render(&self.scene);
+            let p = Proprio::of(&self.scene);
+            let mut proprio = [0.0; 8];
+            proprio[..3].copy_from_slice(&p.ee_pos);
+            proprio[3..7].copy_from_slice(&p.ee_quat);
+            proprio[7] = p.gripper_width;
+            let t0 = crate::clock::now_ms();
+            let dec = engine.decide(&Inputs { image: &image.rgb, instr: &instr, proprio }, self.policy.mode, 0.0, &mut self.policy.rng, &mut |_| {}).map_err(js)?;
+            self.policy.last_ms = crate::clock::now_ms() - t0;
+            self.policy.decisions += 1;
+            self.policy.cot = (!dec.cot.is_empty()).then(|| cfg.cot_vocab.decode_cot(&dec.cot));
+            for b in dec.bins.chunks_exact(crate::scene::ACTION_DIM) {
+                self.policy.queue.push_back(cfg.action_bins.decode(b));
+            }
+        }
+        Ok(self.policy.queue.pop_front())
+    }
+
+    /// The policy's state as JSON: `{"decoder", "cot_mode", "playing", "cot", "decision_ms",
+    /// "decisions", "backend", "loaded": [names]}`.
+    #[wasm_bindgen(js_name = policyState)]
+    pub fn policy_state(&self) -> String {
+        let p = &self.policy;
+        serde_json::json!({
+            "decoder": p.decoder.name(),
+            "cot_mode": p.mode.name(),
+            "playing": p.playing,
+            "cot": p.cot,
+            "decision_ms": p.last_ms,
+            "decisions": p.decisions,
+            "backend": "cpu",
+            "loaded": p.engines.iter().map(|e| e.decoder().name()).collect::<Vec<_>>(),
+        })
+        .to_string()
     }
 
     /// One control tick with a 7-D action `[dx, dy, dz, droll, dpitch, dyaw, grip]` in [-1, 1].

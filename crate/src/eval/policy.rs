@@ -23,11 +23,15 @@ pub struct Observation<'a> {
 }
 
 /// A distribution over quantised actions: for each step of the chunk and each action dimension,
-/// probabilities over `bins` equal-width bins spanning [-1, 1].
+/// probabilities over `bins` equal-width bins spanning `[low[d], high[d]]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActionDistribution {
     /// Bins per dimension.
     pub bins: usize,
+    /// Lower edge of the bins, per dimension.
+    pub low: Vec<f32>,
+    /// Upper edge of the bins, per dimension.
+    pub high: Vec<f32>,
     /// Probabilities, `[steps][ACTION_DIM][bins]` flattened.
     pub probs: Vec<f32>,
 }

@@ -1,5 +1,18 @@
-//! The VLA policy (the policy issue builds the model here). For now: its discrete inputs and
-//! outputs, which need no network: the word vocabularies of the instructions and the chains of
-//! thought, and the quantisation of actions into bins ([`tokens`]).
+//! The VLA policy: DeepThinkVLA's hybrid-attention decoder and its autoregressive baselines.
+//!
+//! - [`tokens`]: word vocabularies (instructions, CoT) and action bins.
+//! - [`layout`]: the token sequence and the attention mask of each decoder.
+//! - [`weights`]: the configuration and the weight file (all targets).
+//! - [`infer`]: the CPU inference engine with a KV cache (natively and in the page).
+//! - `model` and `train` (native only): the same network in burn, and supervised fine-tuning.
+//! - [`vla`]: the evaluation harness's `Policy` for the trained models.
 
+pub mod infer;
+pub mod layout;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod model;
 pub mod tokens;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod train;
+pub mod vla;
+pub mod weights;

@@ -20,6 +20,8 @@ pub const BOS: u32 = 2;
 /// End of sequence.
 pub const EOS: u32 = 3;
 const SPECIALS: [&str; 4] = ["<pad>", "<unk>", "<bos>", "<eos>"];
+/// The CoT format's tags, each one token in the CoT vocabulary.
+pub const COT_TAGS: [&str; 4] = ["<think>", "</think>", "<subtask>", "</subtask>"];
 
 /// Splits `text` into word and punctuation tokens.
 pub fn split(text: &str) -> Vec<&str> {
@@ -66,6 +68,58 @@ impl Vocab {
     pub fn instructions() -> Self {
         let tasks = crate::tasks::all_tasks();
         Self::from_texts(tasks.iter().map(|t| t.instruction.as_str()))
+    }
+
+    /// The CoT vocabulary: every word of the think and subtask `texts` plus the four tags
+    /// [`COT_TAGS`] as tokens of their own.
+    pub fn cot<'a>(texts: impl IntoIterator<Item = &'a str>) -> Self {
+        let mut v = Self::from_texts(texts);
+        v.tokens.extend(COT_TAGS.iter().map(|t| t.to_string()));
+        v.tokens[SPECIALS.len()..].sort_unstable();
+        v.tokens.dedup();
+        v
+    }
+
+    /// The id of tag `tag` (one of [`COT_TAGS`]).
+    ///
+    /// # Panics
+    /// If this vocabulary was not made by [`Vocab::cot`].
+    pub fn tag(&self, tag: &str) -> u32 {
+        let id = self.id(tag);
+        assert!(id != UNK && COT_TAGS.contains(&tag), "`{tag}` is not a CoT tag of this vocabulary");
+        id
+    }
+
+    /// Token ids of a whole chain of thought `<think>T</think><subtask>S</subtask>`: the four tags
+    /// as single tokens around the words of T and S. Unknown words are an error naming them.
+    pub fn encode_cot(&self, text: &str) -> Result<Vec<u32>> {
+        let (think, subtask) = crate::expert::cot::check(text).map_err(|r| Error::invalid("chain of thought", text, r))?;
+        let mut ids = vec![self.tag(COT_TAGS[0])];
+        ids.extend(self.encode_strict(think)?);
+        ids.push(self.tag(COT_TAGS[1]));
+        ids.push(self.tag(COT_TAGS[2]));
+        ids.extend(self.encode_strict(subtask)?);
+        ids.push(self.tag(COT_TAGS[3]));
+        Ok(ids)
+    }
+
+    /// The text of CoT ids (possibly partial, as it streams): tags written as tags, the words
+    /// between them as [`Vocab::decode`] writes them.
+    pub fn decode_cot(&self, ids: &[u32]) -> String {
+        let mut out = String::new();
+        let mut run: Vec<u32> = Vec::new();
+        for &id in ids {
+            match self.tokens.get(id as usize).map(String::as_str) {
+                Some(t) if COT_TAGS.contains(&t) => {
+                    out.push_str(&self.decode(&run));
+                    run.clear();
+                    out.push_str(t);
+                }
+                _ => run.push(id),
+            }
+        }
+        out.push_str(&self.decode(&run));
+        out
     }
 
     /// Number of tokens, specials included.
@@ -233,6 +287,21 @@ mod tests {
             assert_eq!(v.decode(&v.encode_strict(t).unwrap()), *t);
             assert_eq!(v.decode(&v.encode_strict(s).unwrap()), *s);
         }
+    }
+
+    #[test]
+    fn a_whole_cot_encodes_with_single_token_tags_and_decodes_back() {
+        let text = "<think>initial frame. red cube (left-front), plate (centre).</think><subtask>pick up the red cube</subtask>";
+        let (t, s) = crate::expert::cot::check(text).unwrap();
+        let v = Vocab::cot([t, s]);
+        let ids = v.encode_cot(text).unwrap();
+        assert_eq!(ids[0], v.tag("<think>"));
+        assert_eq!(*ids.last().unwrap(), v.tag("</subtask>"));
+        assert_eq!(ids.iter().filter(|&&i| COT_TAGS.iter().any(|t| v.tag(t) == i)).count(), 4);
+        assert_eq!(v.decode_cot(&ids), text);
+        assert_eq!(v.decode_cot(&ids[..3]), "<think>initial frame");
+        assert!(v.encode_cot("<think>a banana</think><subtask>b</subtask>").unwrap_err().to_string().contains("banana"));
+        assert!(v.encode_cot("no tags").is_err());
     }
 
     #[test]

@@ -1,0 +1,664 @@
+//! The CPU inference engine: the network of [`super::weights`] in plain Rust, with a KV cache.
+//! It runs the evaluation natively and is the page's CPU path; the burn model (training) and the
+//! page's WebGPU kernels are tested against it.
+//!
+//! A decision is: the prefix (image patches, instruction, proprio) in one pass; then the chain of
+//! thought one token at a time over the cache (Full CoT), or the two tags of an empty one (Mask
+//! CoT), or random CoT words (Random CoT); then the action block: the hybrid decoder's whole
+//! chunk in one pass, the AR decoders' tokens one at a time.
+
+use super::layout::{Decoder, Role, allowed};
+use super::tokens::{COT_TAGS, Vocab};
+use super::weights::{PROPRIO_DIM, Weights};
+use crate::rng::Rng;
+use crate::{Error, Result};
+
+/// Layer-norm epsilon (the burn model uses the same).
+pub const LN_EPS: f32 = 1e-5;
+
+/// How the chain of thought is produced at inference (DeepThinkVLA's three modes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CotMode {
+    /// Generate the CoT greedily, then the action pass.
+    Full,
+    /// An empty CoT (`<think></think>`) straight to the action pass.
+    Mask,
+    /// The CoT replaced by uniformly random CoT words of the usual length.
+    Random,
+}
+
+impl CotMode {
+    /// Every mode.
+    pub const ALL: [CotMode; 3] = [CotMode::Full, CotMode::Mask, CotMode::Random];
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            CotMode::Full => "full",
+            CotMode::Mask => "mask",
+            CotMode::Random => "random",
+        }
+    }
+    /// Parses a name.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == s)
+    }
+}
+
+/// What one decision reads.
+#[derive(Debug, Clone, Copy)]
+pub struct Inputs<'a> {
+    /// RGB bytes, `image × image × 3`.
+    pub image: &'a [u8],
+    /// Instruction token ids (longer ones are cut to the model's slots).
+    pub instr: &'a [u32],
+    /// Raw proprio (normalised here with the model's statistics).
+    pub proprio: [f32; PROPRIO_DIM],
+}
+
+/// One decision's output.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// The CoT token ids the action block attended to (tags included; empty for AR).
+    pub cot: Vec<u32>,
+    /// The chosen bin of each action token, `[chunk][7]` flattened.
+    pub bins: Vec<u32>,
+    /// Probabilities over bins of each action token at temperature 1, `[chunk][7][bins]`.
+    pub probs: Vec<f32>,
+}
+
+/// Keys and values of every token fed so far, per layer.
+#[derive(Debug, Clone, Default)]
+pub struct Cache {
+    roles: Vec<Role>,
+    k: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
+}
+
+impl Cache {
+    /// Tokens cached.
+    pub fn len(&self) -> usize {
+        self.roles.len()
+    }
+    /// Whether nothing is cached.
+    pub fn is_empty(&self) -> bool {
+        self.roles.is_empty()
+    }
+    /// Drops every token after the first `n`.
+    pub fn truncate(&mut self, n: usize, d: usize) {
+        self.roles.truncate(n);
+        for l in self.k.iter_mut().chain(self.v.iter_mut()) {
+            l.truncate(n * d);
+        }
+    }
+}
+
+/// `out[n×m] = x[n×k] · w[k×m] + b[m]`.
+pub fn matmul(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: Option<&[f32]>) -> Vec<f32> {
+    let mut out = vec![0.0f32; n * m];
+    for i in 0..n {
+        let o = &mut out[i * m..(i + 1) * m];
+        if let Some(b) = b {
+            o.copy_from_slice(b);
+        }
+        for (kk, &a) in x[i * k..(i + 1) * k].iter().enumerate() {
+            if a != 0.0 {
+                for (oj, wj) in o.iter_mut().zip(&w[kk * m..(kk + 1) * m]) {
+                    *oj += a * wj;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Layer norm of each `d`-row of `x` with gain `g` and bias `b` (population variance).
+pub fn layer_norm(x: &[f32], d: usize, g: &[f32], b: &[f32]) -> Vec<f32> {
+    let mut out = vec![0.0; x.len()];
+    for (row, o) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+        let mean = row.iter().sum::<f32>() / d as f32;
+        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+        let inv = 1.0 / (var + LN_EPS).sqrt();
+        for j in 0..d {
+            o[j] = (row[j] - mean) * inv * g[j] + b[j];
+        }
+    }
+    out
+}
+
+/// SiLU, `x·σ(x)`.
+pub fn silu(x: f32) -> f32 {
+    x / (1.0 + (-x).exp())
+}
+
+/// Softmax of `v` in place.
+pub fn softmax(v: &mut [f32]) {
+    let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0.0;
+    for x in v.iter_mut() {
+        *x = (*x - max).exp();
+        sum += *x;
+    }
+    for x in v.iter_mut() {
+        *x /= sum;
+    }
+}
+
+/// Index of the largest value (the first of ties).
+pub fn argmax(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > v[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// Draws from softmax(`logits` / `temperature`); the argmax at temperature 0.
+pub fn sample(logits: &[f32], temperature: f32, rng: &mut Rng) -> usize {
+    if temperature <= 0.0 {
+        return argmax(logits);
+    }
+    let mut p: Vec<f32> = logits.iter().map(|l| l / temperature).collect();
+    softmax(&mut p);
+    let u = rng.unit();
+    let mut acc = 0.0;
+    for (i, &pi) in p.iter().enumerate() {
+        acc += pi;
+        if u < acc {
+            return i;
+        }
+    }
+    p.len() - 1
+}
+
+struct Layer {
+    ln1_g: usize,
+    ln1_b: usize,
+    qkv_w: usize,
+    qkv_b: usize,
+    o_w: usize,
+    o_b: usize,
+    ln2_g: usize,
+    ln2_b: usize,
+    ff1_w: usize,
+    ff1_b: usize,
+    ff2_w: usize,
+    ff2_b: usize,
+}
+
+/// A loaded model, ready to decide.
+pub struct Engine {
+    w: Weights,
+    layers: Vec<Layer>,
+    /// Tag ids: `<think>`, `</think>`, `<subtask>`, `</subtask>` (0 for AR).
+    tags: [u32; 4],
+}
+
+impl std::fmt::Debug for Engine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Engine").field("arch", &self.w.config.arch).field("parameters", &self.w.parameters()).finish()
+    }
+}
+
+impl Engine {
+    /// An engine over `weights`.
+    pub fn new(weights: Weights) -> Self {
+        let idx = |n: &str| weights.specs().iter().position(|s| s.name == n).unwrap_or_else(|| panic!("no tensor `{n}`"));
+        let layers = (0..weights.config.arch.n_layers)
+            .map(|l| {
+                let i = |s: &str| idx(&format!("l{l}.{s}"));
+                Layer {
+                    ln1_g: i("ln1.g"),
+                    ln1_b: i("ln1.b"),
+                    qkv_w: i("qkv.w"),
+                    qkv_b: i("qkv.b"),
+                    o_w: i("o.w"),
+                    o_b: i("o.b"),
+                    ln2_g: i("ln2.g"),
+                    ln2_b: i("ln2.b"),
+                    ff1_w: i("ff1.w"),
+                    ff1_b: i("ff1.b"),
+                    ff2_w: i("ff2.w"),
+                    ff2_b: i("ff2.b"),
+                }
+            })
+            .collect();
+        let tags = if weights.config.arch.decoder.has_cot() { COT_TAGS.map(|t| weights.config.cot_vocab.tag(t)) } else { [0; 4] };
+        Self { w: weights, layers, tags }
+    }
+
+    /// The weights.
+    pub fn weights(&self) -> &Weights {
+        &self.w
+    }
+
+    /// The decoder.
+    pub fn decoder(&self) -> Decoder {
+        self.w.config.arch.decoder
+    }
+
+    fn t(&self, i: usize) -> &[f32] {
+        &self.w.tensors[i]
+    }
+
+    /// The prefix's input embeddings and roles: patches, instruction words, proprio.
+    pub fn embed_prefix(&self, x: &Inputs<'_>) -> Result<(Vec<f32>, Vec<Role>)> {
+        let a = &self.w.config.arch;
+        let d = a.d_model;
+        if x.image.len() != a.image * a.image * 3 {
+            return Err(Error::invalid("image", x.image.len(), format!("expected {}×{}×3 bytes", a.image, a.image)));
+        }
+        let patches = patchify(x.image, a.image, a.patch);
+        let mut e = matmul(&patches, a.patches(), a.patch_dim(), self.w.get("patch.w"), d, Some(self.w.get("patch.b")));
+        add_rows(&mut e, self.w.get("patch.pos"));
+        let (emb, pos) = (self.w.get("instr.emb"), self.w.get("instr.pos"));
+        let vocab = self.w.config.instr_vocab.len();
+        for (i, &id) in x.instr.iter().take(a.instr_len).enumerate() {
+            let id = if (id as usize) < vocab { id as usize } else { super::tokens::UNK as usize };
+            e.extend((0..d).map(|j| emb[id * d + j] + pos[i * d + j]));
+        }
+        let p = self.normalise_proprio(&x.proprio);
+        e.extend(matmul(&p, 1, PROPRIO_DIM, self.w.get("proprio.w"), d, Some(self.w.get("proprio.b"))));
+        let n = a.patches() + x.instr.len().min(a.instr_len) + 1;
+        Ok((e, vec![Role::Prefix; n]))
+    }
+
+    /// Proprio normalised by the model's statistics.
+    pub fn normalise_proprio(&self, p: &[f32; PROPRIO_DIM]) -> Vec<f32> {
+        let c = &self.w.config;
+        (0..PROPRIO_DIM).map(|i| (p[i] - c.proprio_mean[i]) / c.proprio_std[i].max(1e-6)).collect()
+    }
+
+    /// The input embedding of CoT token `id` at CoT index `i`.
+    pub fn embed_cot(&self, i: usize, id: u32) -> Vec<f32> {
+        let d = self.w.config.arch.d_model;
+        let (emb, pos) = (self.w.get("cot.emb"), self.w.get("cot.pos"));
+        let id = (id as usize).min(self.w.config.cot_vocab.len() - 1);
+        (0..d).map(|j| emb[id * d + j] + pos[i * d + j]).collect()
+    }
+
+    /// The input embedding of action token `j`; for the AR decoders `prev` is the bin of token
+    /// `j − 1` (`None` for the first: the start token).
+    pub fn embed_action(&self, j: usize, prev: Option<u32>) -> Vec<f32> {
+        let a = &self.w.config.arch;
+        let d = a.d_model;
+        let pos = &self.w.get("act.pos")[j * d..(j + 1) * d];
+        if a.decoder.parallel_actions() {
+            return pos.to_vec();
+        }
+        let row = prev.map_or(a.bins, |b| (b as usize).min(a.bins - 1));
+        let inp = &self.w.get("act.in")[row * d..(row + 1) * d];
+        pos.iter().zip(inp).map(|(p, q)| p + q).collect()
+    }
+
+    /// Runs the network over `n` new tokens (`x`: their input embeddings, `n × d`) after what
+    /// `cache` holds, appends their keys and values to it, and returns their final hidden states
+    /// (after the last layer norm), `n × d`.
+    pub fn forward(&self, cache: &mut Cache, x: &[f32], roles: &[Role]) -> Vec<f32> {
+        let a = &self.w.config.arch;
+        let d = a.d_model;
+        let n = roles.len();
+        debug_assert_eq!(x.len(), n * d);
+        let heads = a.n_heads;
+        let dh = d / heads;
+        let scale = 1.0 / (dh as f32).sqrt();
+        if cache.k.len() != self.layers.len() {
+            cache.k = vec![Vec::new(); self.layers.len()];
+            cache.v = vec![Vec::new(); self.layers.len()];
+        }
+        let base = cache.roles.len();
+        cache.roles.extend_from_slice(roles);
+        let total = cache.roles.len();
+        let mut h = x.to_vec();
+        let mut scores = vec![0.0f32; total];
+        for (l, ly) in self.layers.iter().enumerate() {
+            let hn = layer_norm(&h, d, self.t(ly.ln1_g), self.t(ly.ln1_b));
+            let qkv = matmul(&hn, n, d, self.t(ly.qkv_w), 3 * d, Some(self.t(ly.qkv_b)));
+            for i in 0..n {
+                cache.k[l].extend_from_slice(&qkv[i * 3 * d + d..i * 3 * d + 2 * d]);
+                cache.v[l].extend_from_slice(&qkv[i * 3 * d + 2 * d..i * 3 * d + 3 * d]);
+            }
+            let (ks, vs) = (&cache.k[l], &cache.v[l]);
+            let mut att = vec![0.0f32; n * d];
+            for i in 0..n {
+                let qrole = roles[i];
+                for hd in 0..heads {
+                    let q = &qkv[i * 3 * d + hd * dh..i * 3 * d + (hd + 1) * dh];
+                    let mut max = f32::NEG_INFINITY;
+                    for t in 0..total {
+                        scores[t] = if allowed(a.decoder, qrole, cache.roles[t]) {
+                            let k = &ks[t * d + hd * dh..t * d + (hd + 1) * dh];
+                            let s = q.iter().zip(k).map(|(x, y)| x * y).sum::<f32>() * scale;
+                            max = max.max(s);
+                            s
+                        } else {
+                            f32::NEG_INFINITY
+                        };
+                    }
+                    let mut sum = 0.0;
+                    for s in scores[..total].iter_mut() {
+                        *s = if *s == f32::NEG_INFINITY { 0.0 } else { (*s - max).exp() };
+                        sum += *s;
+                    }
+                    let o = &mut att[i * d + hd * dh..i * d + (hd + 1) * dh];
+                    for t in 0..total {
+                        let p = scores[t] / sum;
+                        if p != 0.0 {
+                            for (oj, vj) in o.iter_mut().zip(&vs[t * d + hd * dh..t * d + (hd + 1) * dh]) {
+                                *oj += p * vj;
+                            }
+                        }
+                    }
+                }
+            }
+            let proj = matmul(&att, n, d, self.t(ly.o_w), d, Some(self.t(ly.o_b)));
+            for (hv, p) in h.iter_mut().zip(&proj) {
+                *hv += p;
+            }
+            let hn = layer_norm(&h, d, self.t(ly.ln2_g), self.t(ly.ln2_b));
+            let mut f = matmul(&hn, n, d, self.t(ly.ff1_w), a.d_ff, Some(self.t(ly.ff1_b)));
+            for v in f.iter_mut() {
+                *v = silu(*v);
+            }
+            let f2 = matmul(&f, n, a.d_ff, self.t(ly.ff2_w), d, Some(self.t(ly.ff2_b)));
+            for (hv, p) in h.iter_mut().zip(&f2) {
+                *hv += p;
+            }
+        }
+        debug_assert_eq!(base + n, total);
+        layer_norm(&h, d, self.w.get("lnf.g"), self.w.get("lnf.b"))
+    }
+
+    /// CoT logits of hidden states (`n × d` → `n × vocab`).
+    pub fn cot_logits(&self, hidden: &[f32]) -> Vec<f32> {
+        let d = self.w.config.arch.d_model;
+        let v = self.w.config.cot_vocab.len();
+        matmul(hidden, hidden.len() / d, d, self.w.get("cot.head.w"), v, Some(self.w.get("cot.head.b")))
+    }
+
+    /// Action logits of hidden states (`n × d` → `n × bins`).
+    pub fn action_logits(&self, hidden: &[f32]) -> Vec<f32> {
+        let d = self.w.config.arch.d_model;
+        let b = self.w.config.arch.bins;
+        matmul(hidden, hidden.len() / d, d, self.w.get("act.head.w"), b, Some(self.w.get("act.head.b")))
+    }
+
+    /// The CoT ids of Random CoT: `<think>`, uniformly drawn words, `</subtask>`, of the model's
+    /// mean CoT length.
+    pub fn random_cot(&self, rng: &mut Rng) -> Vec<u32> {
+        let vocab: &Vocab = &self.w.config.cot_vocab;
+        let words: Vec<u32> = (4..vocab.len() as u32).filter(|id| !self.tags.contains(id)).collect();
+        let n = self.w.config.mean_cot_len.clamp(2, self.w.config.arch.cot_len);
+        let mut ids = vec![self.tags[0]];
+        ids.extend((0..n - 2).map(|_| words[rng.below(words.len() as u64) as usize]));
+        ids.push(self.tags[3]);
+        ids
+    }
+
+    /// One decision: prefix, CoT per `mode`, action block. `temperature` 0 is greedy decoding of
+    /// CoT and actions alike; `on_cot` sees each CoT token as it is produced.
+    pub fn decide(&self, x: &Inputs<'_>, mode: CotMode, temperature: f32, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Result<Decision> {
+        let a = self.w.config.arch.clone();
+        let d = a.d_model;
+        let mut cache = Cache::default();
+        let (e, roles) = self.embed_prefix(x)?;
+        self.forward(&mut cache, &e, &roles);
+        let mut cot = Vec::new();
+        if a.decoder.has_cot() {
+            match mode {
+                CotMode::Full => {
+                    let mut id = self.tags[0];
+                    loop {
+                        cot.push(id);
+                        on_cot(id);
+                        let hidden = self.forward(&mut cache, &self.embed_cot(cot.len() - 1, id), &[Role::Cot(cot.len() as u16 - 1)]);
+                        if id == self.tags[3] {
+                            break;
+                        }
+                        id = if cot.len() + 1 >= a.cot_len { self.tags[3] } else { sample(&self.cot_logits(&hidden), temperature, rng) as u32 };
+                    }
+                }
+                CotMode::Mask | CotMode::Random => {
+                    cot = if mode == CotMode::Mask { vec![self.tags[0], self.tags[1]] } else { self.random_cot(rng) };
+                    let mut e = Vec::with_capacity(cot.len() * d);
+                    for (i, &id) in cot.iter().enumerate() {
+                        on_cot(id);
+                        e.extend(self.embed_cot(i, id));
+                    }
+                    let roles: Vec<Role> = (0..cot.len()).map(|i| Role::Cot(i as u16)).collect();
+                    self.forward(&mut cache, &e, &roles);
+                }
+            }
+        }
+        let n_act = a.action_tokens();
+        let mut bins = Vec::with_capacity(n_act);
+        let mut probs = Vec::with_capacity(n_act * a.bins);
+        if a.decoder.parallel_actions() {
+            let mut e = Vec::with_capacity(n_act * d);
+            for j in 0..n_act {
+                e.extend(self.embed_action(j, None));
+            }
+            let roles: Vec<Role> = (0..n_act).map(|j| Role::Action(j as u16)).collect();
+            let hidden = self.forward(&mut cache, &e, &roles);
+            let logits = self.action_logits(&hidden);
+            for row in logits.chunks_exact(a.bins) {
+                bins.push(sample(row, temperature, rng) as u32);
+                let mut p = row.to_vec();
+                softmax(&mut p);
+                probs.extend(p);
+            }
+        } else {
+            let mut prev = None;
+            for j in 0..n_act {
+                let hidden = self.forward(&mut cache, &self.embed_action(j, prev), &[Role::Action(j as u16)]);
+                let row = self.action_logits(&hidden);
+                let b = sample(&row, temperature, rng) as u32;
+                bins.push(b);
+                let mut p = row;
+                softmax(&mut p);
+                probs.extend(p);
+                prev = Some(b);
+            }
+        }
+        Ok(Decision { cot, bins, probs })
+    }
+
+    /// Multiply–adds of one decision with `cot` CoT tokens (matmuls and attention; embeddings
+    /// and norms left out), as FLOPs (2 per multiply–add).
+    pub fn flops(&self, cot: usize) -> u64 {
+        let a = &self.w.config.arch;
+        let (d, ff) = (a.d_model as u64, a.d_ff as u64);
+        let per_token = (3 * d * d + d * d + 2 * d * ff) * a.n_layers as u64;
+        let prefix = a.prefix_len() as u64;
+        let total = prefix + cot as u64 + a.action_tokens() as u64;
+        // Attention: each token against those before it (roughly half of all pairs), q·k and p·v.
+        let attn = total * total * d * 2 * a.n_layers as u64 / 2;
+        let heads = cot as u64 * (a.cot_len.max(1) as u64).min(self.w.config.cot_vocab.len() as u64) + a.action_tokens() as u64 * a.bins as u64;
+        2 * (per_token * total + attn + heads * d)
+    }
+}
+
+/// The image's patches, row-major over the patch grid, each `patch × patch × 3` values
+/// `pixel / 255 − 0.5` in (row, column, channel) order.
+pub fn patchify(rgb: &[u8], image: usize, patch: usize) -> Vec<f32> {
+    let g = image / patch;
+    let mut out = Vec::with_capacity(rgb.len());
+    for py in 0..g {
+        for px in 0..g {
+            for y in 0..patch {
+                let row = (py * patch + y) * image + px * patch;
+                for &v in &rgb[row * 3..(row + patch) * 3] {
+                    out.push(f32::from(v) / 255.0 - 0.5);
+                }
+            }
+        }
+    }
+    out
+}
+
+fn add_rows(x: &mut [f32], pos: &[f32]) {
+    for (v, p) in x.iter_mut().zip(pos) {
+        *v += p;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::weights::tests::test_config;
+    use super::*;
+
+    fn engine(decoder: Decoder, seed: u64) -> Engine {
+        Engine::new(Weights::init(test_config(decoder), &mut Rng::new(seed)).unwrap())
+    }
+
+    fn inputs(seed: u64) -> (Vec<u8>, Vec<u32>, [f32; PROPRIO_DIM]) {
+        let mut r = Rng::new(seed);
+        let img: Vec<u8> = (0..16 * 16 * 3).map(|_| r.below(256) as u8).collect();
+        let instr = Vocab::instructions().encode("pick up the red cube and place it on the plate");
+        let mut p = [0.0; PROPRIO_DIM];
+        for v in &mut p {
+            *v = r.normal();
+        }
+        (img, instr, p)
+    }
+
+    /// The whole sequence in one uncached pass.
+    fn full_pass(e: &Engine, x: &Inputs<'_>, cot: &[u32], actions: &[Option<u32>]) -> Vec<f32> {
+        let (mut emb, mut roles) = e.embed_prefix(x).unwrap();
+        for (i, &id) in cot.iter().enumerate() {
+            emb.extend(e.embed_cot(i, id));
+            roles.push(Role::Cot(i as u16));
+        }
+        for (j, &p) in actions.iter().enumerate() {
+            emb.extend(e.embed_action(j, p));
+            roles.push(Role::Action(j as u16));
+        }
+        e.forward(&mut Cache::default(), &emb, &roles)
+    }
+
+    fn close(a: &[f32], b: &[f32], tol: f32) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= tol * (1.0 + x.abs().max(y.abs())))
+    }
+
+    #[test]
+    fn cached_decoding_equals_one_uncached_pass() {
+        for decoder in Decoder::ALL {
+            let e = engine(decoder, 3);
+            let (img, instr, p) = inputs(4);
+            let x = Inputs { image: &img, instr: &instr, proprio: p };
+            let dec = e.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+            let prev: Vec<Option<u32>> = if decoder.parallel_actions() {
+                vec![None; dec.bins.len()]
+            } else {
+                std::iter::once(None).chain(dec.bins[..dec.bins.len() - 1].iter().map(|&b| Some(b))).collect()
+            };
+            let hidden = full_pass(&e, &x, &dec.cot, &prev);
+            let d = e.w.config.arch.d_model;
+            let n_act = dec.bins.len();
+            let act_hidden = &hidden[hidden.len() - n_act * d..];
+            let mut probs = e.action_logits(act_hidden);
+            for row in probs.chunks_exact_mut(e.w.config.arch.bins) {
+                softmax(row);
+            }
+            assert!(close(&probs, &dec.probs, 1e-4), "{decoder:?}: action distributions differ between the cached and the one-pass forward");
+            if decoder.has_cot() {
+                // Greedy CoT from the cache equals the argmax of the one-pass CoT logits.
+                let prefix = e.w.config.arch.patches() + instr.len().min(e.w.config.arch.instr_len) + 1;
+                let cot_hidden = &hidden[prefix * d..(prefix + dec.cot.len()) * d];
+                let logits = e.cot_logits(cot_hidden);
+                let v = e.w.config.cot_vocab.len();
+                for i in 0..dec.cot.len() - 1 {
+                    let next = argmax(&logits[i * v..(i + 1) * v]) as u32;
+                    if i + 2 < e.w.config.arch.cot_len {
+                        assert_eq!(next, dec.cot[i + 1], "{decoder:?}: CoT token {}", i + 1);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_later_cot_token_never_changes_an_earlier_tokens_output() {
+        let e = engine(Decoder::Hybrid, 5);
+        let (img, instr, p) = inputs(6);
+        let x = Inputs { image: &img, instr: &instr, proprio: p };
+        let d = e.w.config.arch.d_model;
+        let prefix = e.w.config.arch.patches() + instr.len() + 1;
+        let a = full_pass(&e, &x, &[4, 5, 6, 7], &[]);
+        let b = full_pass(&e, &x, &[4, 5, 9, 7], &[]);
+        assert_eq!(a[..(prefix + 2) * d], b[..(prefix + 2) * d], "the prefix and CoT tokens 0–1 are unchanged");
+        assert!(!close(&a[(prefix + 2) * d..], &b[(prefix + 2) * d..], 1e-6), "CoT token 2 and later do change");
+    }
+
+    #[test]
+    fn the_hybrid_action_block_is_bidirectional_and_never_leaks_backwards() {
+        let (img, instr, p) = inputs(8);
+        let x = Inputs { image: &img, instr: &instr, proprio: p };
+        for decoder in [Decoder::Hybrid, Decoder::ArCot] {
+            let e = engine(decoder, 7);
+            let d = e.w.config.arch.d_model;
+            let cot = [e.tags[0], 5, e.tags[3]];
+            let n_act = e.w.config.arch.action_tokens();
+            let (mut emb, mut roles) = e.embed_prefix(&x).unwrap();
+            let before = emb.len() / d + cot.len();
+            for (i, &id) in cot.iter().enumerate() {
+                emb.extend(e.embed_cot(i, id));
+                roles.push(Role::Cot(i as u16));
+            }
+            for j in 0..n_act {
+                emb.extend(e.embed_action(j, if decoder.parallel_actions() || j == 0 { None } else { Some(3) }));
+                roles.push(Role::Action(j as u16));
+            }
+            let base = e.forward(&mut Cache::default(), &emb, &roles);
+            // Perturb the input of the last action token.
+            let last = before + n_act - 1;
+            let mut pert = emb.clone();
+            for v in &mut pert[last * d..(last + 1) * d] {
+                *v += 0.5;
+            }
+            let moved = e.forward(&mut Cache::default(), &pert, &roles);
+            assert_eq!(base[..before * d], moved[..before * d], "{decoder:?}: prefix and CoT never see the actions");
+            // Any change at all: at initialisation the weights are small, so the effect is too.
+            let others_changed = (before..last).all(|t| base[t * d..(t + 1) * d] != moved[t * d..(t + 1) * d]);
+            if decoder.parallel_actions() {
+                assert!(others_changed, "hybrid: every other action token sees the perturbed one");
+            } else {
+                assert_eq!(base[..last * d], moved[..last * d], "AR-CoT: earlier action tokens do not see a later one");
+            }
+        }
+    }
+
+    #[test]
+    fn mask_and_random_cot_have_their_shapes_and_ar_has_none() {
+        let e = engine(Decoder::Hybrid, 9);
+        let (img, instr, p) = inputs(10);
+        let x = Inputs { image: &img, instr: &instr, proprio: p };
+        let m = e.decide(&x, CotMode::Mask, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+        assert_eq!(m.cot, vec![e.tags[0], e.tags[1]]);
+        let r = e.decide(&x, CotMode::Random, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+        assert_eq!(r.cot.len(), e.w.config.mean_cot_len);
+        assert_eq!((r.cot[0], *r.cot.last().unwrap()), (e.tags[0], e.tags[3]));
+        let r2 = e.decide(&x, CotMode::Random, 0.0, &mut Rng::new(1), &mut |_| {}).unwrap();
+        assert_ne!(r.cot, r2.cot, "random CoT depends on the seed");
+        assert_eq!(m.probs.len(), 14 * 16);
+        for row in m.probs.chunks_exact(16) {
+            assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        }
+        let ar = engine(Decoder::Ar, 9).decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+        assert!(ar.cot.is_empty());
+        let bad = Inputs { image: &img[..10], ..x };
+        assert!(e.decide(&bad, CotMode::Mask, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap_err().to_string().contains("image"));
+    }
+
+    #[test]
+    fn patches_are_row_major_blocks() {
+        let img: Vec<u8> = (0..4 * 4 * 3).map(|i| i as u8).collect();
+        let p = patchify(&img, 4, 2);
+        // Patch 1 (top-right) starts at pixel (0, 2): byte 6.
+        assert!((p[12] - (6.0 / 255.0 - 0.5)).abs() < 1e-7);
+        // Its second row starts at pixel (1, 2): byte 18.
+        assert!((p[12 + 6] - (18.0 / 255.0 - 0.5)).abs() < 1e-7);
+    }
+}

@@ -1,0 +1,277 @@
+//! The network of [`super::weights`] in burn, for training (native only). One forward over a
+//! padded batch with the hybrid (or AR) mask of [`super::layout`] gives the CoT and action logits
+//! of every position at once: the paper's SFT supervises CoT tokens causally and action tokens
+//! bidirectionally in a single pass. It computes exactly what [`super::infer::Engine`] computes
+//! (tested), which is how the page's kernels and the evaluation can use the trained weights.
+
+use super::infer::LN_EPS;
+use super::layout::{Role, allowed};
+use super::weights::{ModelConfig, PROPRIO_DIM, Weights};
+use crate::Result;
+use burn::module::{Module, Param};
+use burn::tensor::{Device, Int, Tensor, TensorData, activation};
+
+/// The trainable tensors, in [`super::weights::specs`] order.
+#[derive(Module, Debug)]
+pub struct Net {
+    params: Vec<Param<Tensor<2>>>,
+}
+
+/// One padded training batch, built on the CPU.
+#[derive(Debug, Clone, Default)]
+pub struct Batch {
+    /// Samples.
+    pub b: usize,
+    /// Patches, `[b][patches][patch_dim]`.
+    pub patches: Vec<f32>,
+    /// Instruction ids, `[b][instr_len]`, 0 in padding.
+    pub instr: Vec<i64>,
+    /// Normalised proprio, `[b][8]`.
+    pub proprio: Vec<f32>,
+    /// CoT ids, `[b][cot_len]`, 0 in padding.
+    pub cot: Vec<i64>,
+    /// Action inputs for the AR decoders (previous bin, `bins` for the start), `[b][A]`.
+    pub act_in: Vec<i64>,
+    /// The roles of every slot, `[b][T]`.
+    pub roles: Vec<Vec<Role>>,
+    /// Next-token CoT targets at each CoT slot, `[b][cot_len]`.
+    pub cot_target: Vec<i64>,
+    /// 1 where a CoT slot has a target.
+    pub cot_weight: Vec<f32>,
+    /// Action bin targets, `[b][A]`.
+    pub act_target: Vec<i64>,
+}
+
+/// Logits of one forward.
+#[derive(Debug)]
+pub struct Logits {
+    /// `[b × cot_len, cot vocab]` (absent for AR).
+    pub cot: Option<Tensor<2>>,
+    /// `[b × A, bins]`.
+    pub act: Tensor<2>,
+}
+
+/// The model: its tensors and what they mean.
+#[derive(Debug)]
+pub struct Model {
+    /// The trainable module.
+    pub net: Net,
+    /// Its configuration.
+    pub config: ModelConfig,
+    names: Vec<String>,
+}
+
+fn ids(v: &[i64], device: &Device) -> Tensor<1, Int> {
+    Tensor::from_data(TensorData::new(v.to_vec(), [v.len()]), device)
+}
+
+impl Model {
+    /// The model holding `w`'s tensors, on `device`.
+    pub fn from_weights(w: &Weights, device: &Device) -> Self {
+        let params = w
+            .specs()
+            .iter()
+            .zip(&w.tensors)
+            .map(|(s, t)| Param::from_tensor(Tensor::from_data(TensorData::new(t.clone(), s.shape), device)))
+            .collect();
+        Self { net: Net { params }, config: w.config.clone(), names: w.specs().iter().map(|s| s.name.clone()).collect() }
+    }
+
+    /// The current tensors as [`Weights`].
+    pub fn to_weights(&self) -> Result<Weights> {
+        let tensors = self.net.params.iter().map(|p| p.val().into_data().as_slice::<f32>().expect("f32 tensors").to_vec()).collect();
+        Weights::from_tensors(self.config.clone(), tensors)
+    }
+
+    /// This model with its module replaced by `f(module)` (an optimiser step).
+    pub fn map_net(self, f: impl FnOnce(Net) -> Net) -> Self {
+        Self { net: f(self.net), config: self.config, names: self.names }
+    }
+
+    fn p(&self, name: &str) -> Tensor<2> {
+        let i = self.names.iter().position(|n| n == name).unwrap_or_else(|| panic!("no tensor `{name}`"));
+        self.net.params[i].val()
+    }
+
+    fn linear(&self, x: Tensor<2>, w: &str, b: &str) -> Tensor<2> {
+        x.matmul(self.p(w)) + self.p(b)
+    }
+
+    fn layer_norm(&self, x: Tensor<3>, g: &str, b: &str) -> Tensor<3> {
+        let mean = x.clone().mean_dim(2);
+        let var = x.clone().var_bias(2);
+        (x - mean) / var.add_scalar(LN_EPS).sqrt() * self.p(g).unsqueeze::<3>() + self.p(b).unsqueeze::<3>()
+    }
+
+    /// The forward pass over `batch` (with `net` in place of this model's own module, so the
+    /// training loop can pass the module it is optimising).
+    pub fn forward(&self, batch: &Batch, device: &Device) -> Logits {
+        let a = &self.config.arch;
+        let (b, d) = (batch.b, a.d_model);
+        let (np, ni, nc, na) = (a.patches(), a.instr_len, a.cot_len, a.action_tokens());
+        let t_len = np + ni + 1 + nc + na;
+        let patches = Tensor::<2>::from_data(TensorData::new(batch.patches.clone(), [b * np, a.patch_dim()]), device);
+        let pe = self.linear(patches, "patch.w", "patch.b").reshape([b, np, d]) + self.p("patch.pos").unsqueeze::<3>();
+        let ie = self.p("instr.emb").select(0, ids(&batch.instr, device)).reshape([b, ni, d]) + self.p("instr.pos").unsqueeze::<3>();
+        let proprio = Tensor::<2>::from_data(TensorData::new(batch.proprio.clone(), [b, PROPRIO_DIM]), device);
+        let pr = self.linear(proprio, "proprio.w", "proprio.b").reshape([b, 1, d]);
+        let mut parts = vec![pe, ie, pr];
+        if nc > 0 {
+            parts.push(self.p("cot.emb").select(0, ids(&batch.cot, device)).reshape([b, nc, d]) + self.p("cot.pos").unsqueeze::<3>());
+        }
+        let mut ae = self.p("act.pos").unsqueeze::<3>().repeat_dim(0, b);
+        if !a.decoder.parallel_actions() {
+            ae = ae + self.p("act.in").select(0, ids(&batch.act_in, device)).reshape([b, na, d]);
+        }
+        parts.push(ae);
+        let mut x = Tensor::cat(parts, 1);
+
+        let mut mask = Vec::with_capacity(b * t_len * t_len);
+        for roles in &batch.roles {
+            debug_assert_eq!(roles.len(), t_len);
+            for &q in roles {
+                for &k in roles {
+                    mask.push(if allowed(a.decoder, q, k) { 0.0f32 } else { -1e9 });
+                }
+            }
+        }
+        let mask = Tensor::<3>::from_data(TensorData::new(mask, [b, t_len, t_len]), device).unsqueeze_dim::<4>(1);
+        let heads = a.n_heads;
+        let dh = d / heads;
+        let scale = 1.0 / (dh as f32).sqrt();
+        for l in 0..a.n_layers {
+            let n = |s: &str| format!("l{l}.{s}");
+            let h = self.layer_norm(x.clone(), &n("ln1.g"), &n("ln1.b")).reshape([b * t_len, d]);
+            let qkv = self.linear(h, &n("qkv.w"), &n("qkv.b")).reshape([b, t_len, 3 * d]);
+            let split = |i: usize| qkv.clone().slice([0..b, 0..t_len, i * d..(i + 1) * d]).reshape([b, t_len, heads, dh]).swap_dims(1, 2);
+            let (q, k, v) = (split(0), split(1), split(2));
+            let scores = q.matmul(k.swap_dims(2, 3)).mul_scalar(scale) + mask.clone();
+            let att = activation::softmax(scores, 3).matmul(v).swap_dims(1, 2).reshape([b * t_len, d]);
+            x = x + self.linear(att, &n("o.w"), &n("o.b")).reshape([b, t_len, d]);
+            let h = self.layer_norm(x.clone(), &n("ln2.g"), &n("ln2.b")).reshape([b * t_len, d]);
+            let f = activation::silu(self.linear(h, &n("ff1.w"), &n("ff1.b")));
+            x = x + self.linear(f, &n("ff2.w"), &n("ff2.b")).reshape([b, t_len, d]);
+        }
+        let x = self.layer_norm(x, "lnf.g", "lnf.b");
+        let pre = np + ni + 1;
+        let cot = (nc > 0).then(|| {
+            let h = x.clone().slice([0..b, pre..pre + nc, 0..d]).reshape([b * nc, d]);
+            self.linear(h, "cot.head.w", "cot.head.b")
+        });
+        let h = x.slice([0..b, pre + nc..t_len, 0..d]).reshape([b * na, d]);
+        Logits { cot, act: self.linear(h, "act.head.w", "act.head.b") }
+    }
+
+    /// Token-level cross-entropy: the mean over CoT targets plus the mean over action tokens.
+    /// Returns (total, CoT part, action part); the parts are for logging.
+    pub fn loss(&self, batch: &Batch, device: &Device) -> (Tensor<1>, f32, f32) {
+        let logits = self.forward(batch, device);
+        let na = batch.act_target.len();
+        let act_t = Tensor::<2, Int>::from_data(TensorData::new(batch.act_target.clone(), [na, 1]), device);
+        let act = -activation::log_softmax(logits.act, 1).gather(1, act_t).mean();
+        let mut total = act.clone();
+        let mut cot_part = 0.0;
+        if let Some(c) = logits.cot {
+            let nc = batch.cot_target.len();
+            let weight_sum: f32 = batch.cot_weight.iter().sum();
+            if weight_sum > 0.0 {
+                let t = Tensor::<2, Int>::from_data(TensorData::new(batch.cot_target.clone(), [nc, 1]), device);
+                let w = Tensor::<2>::from_data(TensorData::new(batch.cot_weight.clone(), [nc, 1]), device);
+                let cl = -(activation::log_softmax(c, 1).gather(1, t) * w).sum() / weight_sum;
+                cot_part = scalar(&cl);
+                total = total + cl;
+            }
+        }
+        let act_part = scalar(&act);
+        (total, cot_part, act_part)
+    }
+}
+
+/// The value of a one-element tensor.
+pub fn scalar(t: &Tensor<1>) -> f32 {
+    t.clone().into_data().as_slice::<f32>().expect("f32")[0]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::infer::{Cache, CotMode, Engine, Inputs, patchify, softmax};
+    use super::super::layout::{Decoder, roles};
+    use super::super::weights::tests::test_config;
+    use super::*;
+    use crate::rng::Rng;
+
+    /// A batch of one sample from the engine's own decision, laid out with padding.
+    fn batch_of(e: &Engine, img: &[u8], instr: &[u32], proprio: &[f32; 8], cot: &[u32], bins: &[u32]) -> Batch {
+        let a = &e.weights().config.arch;
+        let mut instr_ids: Vec<i64> = instr.iter().map(|&i| i64::from(i)).collect();
+        let pad: Vec<bool> = (0..a.prefix_len()).map(|i| i >= a.patches() + instr.len() && i < a.patches() + a.instr_len).collect();
+        instr_ids.resize(a.instr_len, 0);
+        let mut cot_ids: Vec<i64> = cot.iter().map(|&i| i64::from(i)).collect();
+        cot_ids.resize(a.cot_len, 0);
+        let act_in: Vec<i64> = if a.decoder.parallel_actions() {
+            vec![0; bins.len()]
+        } else {
+            std::iter::once(a.bins as i64).chain(bins[..bins.len() - 1].iter().map(|&b| i64::from(b))).collect()
+        };
+        Batch {
+            b: 1,
+            patches: patchify(img, a.image, a.patch),
+            instr: instr_ids,
+            proprio: e.normalise_proprio(proprio),
+            cot: cot_ids,
+            act_in,
+            roles: vec![roles(a.prefix_len(), &pad, cot.len(), a.cot_len - cot.len(), a.action_tokens())],
+            cot_target: vec![0; a.cot_len],
+            cot_weight: vec![0.0; a.cot_len],
+            act_target: bins.iter().map(|&b| i64::from(b)).collect(),
+        }
+    }
+
+    #[test]
+    fn the_burn_forward_with_padding_equals_the_engines_cached_decoding() {
+        let device = Device::flex();
+        for decoder in Decoder::ALL {
+            let w = Weights::init(test_config(decoder), &mut Rng::new(11)).unwrap();
+            let e = Engine::new(w.clone());
+            let m = Model::from_weights(&w, &device);
+            let mut r = Rng::new(12);
+            let img: Vec<u8> = (0..16 * 16 * 3).map(|_| r.below(256) as u8).collect();
+            let instr = super::super::tokens::Vocab::instructions().encode("open the drawer");
+            let p = [0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 1.0, 0.04];
+            let x = Inputs { image: &img, instr: &instr, proprio: p };
+            let dec = e.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+            let batch = batch_of(&e, &img, &instr, &p, &dec.cot, &dec.bins);
+            let logits = m.forward(&batch, &device);
+            let bins = w.config.arch.bins;
+            let mut probs = logits.act.into_data().as_slice::<f32>().unwrap().to_vec();
+            for row in probs.chunks_exact_mut(bins) {
+                softmax(row);
+            }
+            let worst = probs.iter().zip(&dec.probs).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{decoder:?}: burn vs engine action probabilities differ by {worst}");
+            if let Some(c) = logits.cot {
+                // CoT logits at the CoT slots equal the engine's from one uncached pass.
+                let v = w.config.cot_vocab.len();
+                let c = c.into_data().as_slice::<f32>().unwrap().to_vec();
+                let (mut emb, mut rl) = e.embed_prefix(&x).unwrap();
+                for (i, &id) in dec.cot.iter().enumerate() {
+                    emb.extend(e.embed_cot(i, id));
+                    rl.push(Role::Cot(i as u16));
+                }
+                let hidden = e.forward(&mut Cache::default(), &emb, &rl);
+                let d = w.config.arch.d_model;
+                let pre = w.config.arch.patches() + instr.len() + 1;
+                let ec = e.cot_logits(&hidden[pre * d..]);
+                let worst = ec.iter().zip(&c[..dec.cot.len() * v]).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+                assert!(worst < 1e-4, "{decoder:?}: CoT logits differ by {worst}");
+            }
+        }
+    }
+
+    #[test]
+    fn weights_survive_the_trip_through_burn() {
+        let device = Device::flex();
+        let w = Weights::init(test_config(Decoder::ArCot), &mut Rng::new(2)).unwrap();
+        assert_eq!(Model::from_weights(&w, &device).to_weights().unwrap(), w);
+    }
+}

@@ -1,0 +1,416 @@
+//! The policy's configuration and its weight file, shared by training (burn), the CPU engine and
+//! the page's kernels.
+//!
+//! Format v1 (little-endian):
+//! ```text
+//! magic "VLAWGT\0\0" | version u32 | config length u32 | config JSON (ModelConfig)
+//! tensor count u32 | per tensor: name length u16, name, rows u32, cols u32, f32[rows × cols]
+//! FNV-1a 64 of every byte before it
+//! ```
+//! Every tensor is 2-D (a bias is `[1, n]`). Loading checks the magic, version, checksum, the JSON,
+//! and every tensor's name and shape against what the config implies, and names the file and the
+//! mismatch (`expected [64, 192], found [64, 128]`).
+
+use super::layout::Decoder;
+use super::tokens::{ActionBins, Vocab};
+use crate::rng::Rng;
+use crate::scene::hash::TrajectoryHash;
+use crate::scene::ACTION_DIM;
+use crate::{Error, Result};
+
+/// The file's first bytes.
+pub const MAGIC: [u8; 8] = *b"VLAWGT\0\0";
+/// The format version this build reads and writes.
+pub const VERSION: u32 = 1;
+/// Proprio inputs: TCP position (3), quaternion (4), gripper width (1).
+pub const PROPRIO_DIM: usize = 8;
+
+/// The network's shape.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Arch {
+    /// Which decoder (mask and action inputs).
+    pub decoder: Decoder,
+    /// Width of the residual stream.
+    pub d_model: usize,
+    /// Transformer blocks.
+    pub n_layers: usize,
+    /// Attention heads (`d_model` must be a multiple).
+    pub n_heads: usize,
+    /// Hidden width of each block's MLP.
+    pub d_ff: usize,
+    /// Image side, pixels (square RGB).
+    pub image: usize,
+    /// Patch side, pixels.
+    pub patch: usize,
+    /// Instruction slots (words).
+    pub instr_len: usize,
+    /// CoT slots, tags included (0 for the AR decoder).
+    pub cot_len: usize,
+    /// Actions per chunk (h).
+    pub chunk: usize,
+    /// Bins per action dimension.
+    pub bins: usize,
+}
+
+impl Arch {
+    /// Image patches per observation.
+    pub fn patches(&self) -> usize {
+        (self.image / self.patch).pow(2)
+    }
+    /// Numbers per patch.
+    pub fn patch_dim(&self) -> usize {
+        self.patch * self.patch * 3
+    }
+    /// Prefix slots: patches, instruction, proprio.
+    pub fn prefix_len(&self) -> usize {
+        self.patches() + self.instr_len + 1
+    }
+    /// Action tokens per chunk.
+    pub fn action_tokens(&self) -> usize {
+        self.chunk * ACTION_DIM
+    }
+    /// Checks that the numbers make a network.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if self.d_model == 0 || self.n_heads == 0 || self.d_model % self.n_heads != 0 {
+            return Err(format!("d_model {} is not a positive multiple of n_heads {}", self.d_model, self.n_heads));
+        }
+        if self.patch == 0 || self.image % self.patch != 0 {
+            return Err(format!("patch {} does not divide image {}", self.patch, self.image));
+        }
+        if self.n_layers == 0 || self.d_ff == 0 || self.chunk == 0 || self.bins < 2 || self.instr_len == 0 {
+            return Err("n_layers, d_ff, chunk, instr_len must be positive and bins at least 2".into());
+        }
+        if self.decoder.has_cot() != (self.cot_len > 0) {
+            return Err(format!("decoder {} with cot_len {}", self.decoder.name(), self.cot_len));
+        }
+        Ok(())
+    }
+}
+
+/// Everything needed to run a trained model besides its tensors.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelConfig {
+    /// The network.
+    pub arch: Arch,
+    /// Instruction words.
+    pub instr_vocab: Vocab,
+    /// CoT words and tags.
+    pub cot_vocab: Vocab,
+    /// Action quantisation.
+    pub action_bins: ActionBins,
+    /// Proprio normalisation: mean per dimension.
+    pub proprio_mean: Vec<f32>,
+    /// Proprio normalisation: standard deviation per dimension.
+    pub proprio_std: Vec<f32>,
+    /// Mean CoT length in tokens, tags included (Random CoT's length).
+    pub mean_cot_len: usize,
+    /// How the weights were made (command, steps, final loss); free-form.
+    #[serde(default)]
+    pub training: serde_json::Value,
+}
+
+/// One tensor's name and shape.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Spec {
+    /// Name, e.g. `l0.qkv.w`.
+    pub name: String,
+    /// `[rows, cols]`.
+    pub shape: [usize; 2],
+}
+
+/// How a tensor starts before training.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Init {
+    Normal(f32),
+    Zeros,
+    Ones,
+}
+
+fn specs_with_init(c: &ModelConfig) -> Vec<(Spec, Init)> {
+    let a = &c.arch;
+    let d = a.d_model;
+    let std = 0.02;
+    let out_std = 0.02 / (2.0 * a.n_layers as f32).sqrt();
+    let mut v = Vec::new();
+    let mut add = |name: &str, r: usize, cl: usize, init: Init| v.push((Spec { name: name.to_string(), shape: [r, cl] }, init));
+    add("patch.w", a.patch_dim(), d, Init::Normal(std));
+    add("patch.b", 1, d, Init::Zeros);
+    add("patch.pos", a.patches(), d, Init::Normal(std));
+    add("instr.emb", c.instr_vocab.len(), d, Init::Normal(std));
+    add("instr.pos", a.instr_len, d, Init::Normal(std));
+    add("proprio.w", PROPRIO_DIM, d, Init::Normal(std));
+    add("proprio.b", 1, d, Init::Zeros);
+    if a.decoder.has_cot() {
+        add("cot.emb", c.cot_vocab.len(), d, Init::Normal(std));
+        add("cot.pos", a.cot_len, d, Init::Normal(std));
+    }
+    add("act.pos", a.action_tokens(), d, Init::Normal(std));
+    if !a.decoder.parallel_actions() {
+        // The previous action token's bin, and one start token.
+        add("act.in", a.bins + 1, d, Init::Normal(std));
+    }
+    for l in 0..a.n_layers {
+        let p = |s: &str| format!("l{l}.{s}");
+        add(&p("ln1.g"), 1, d, Init::Ones);
+        add(&p("ln1.b"), 1, d, Init::Zeros);
+        add(&p("qkv.w"), d, 3 * d, Init::Normal(std));
+        add(&p("qkv.b"), 1, 3 * d, Init::Zeros);
+        add(&p("o.w"), d, d, Init::Normal(out_std));
+        add(&p("o.b"), 1, d, Init::Zeros);
+        add(&p("ln2.g"), 1, d, Init::Ones);
+        add(&p("ln2.b"), 1, d, Init::Zeros);
+        add(&p("ff1.w"), d, a.d_ff, Init::Normal(std));
+        add(&p("ff1.b"), 1, a.d_ff, Init::Zeros);
+        add(&p("ff2.w"), a.d_ff, d, Init::Normal(out_std));
+        add(&p("ff2.b"), 1, d, Init::Zeros);
+    }
+    add("lnf.g", 1, d, Init::Ones);
+    add("lnf.b", 1, d, Init::Zeros);
+    if a.decoder.has_cot() {
+        add("cot.head.w", d, c.cot_vocab.len(), Init::Normal(std));
+        add("cot.head.b", 1, c.cot_vocab.len(), Init::Zeros);
+    }
+    add("act.head.w", d, a.bins, Init::Normal(std));
+    add("act.head.b", 1, a.bins, Init::Zeros);
+    v
+}
+
+/// The tensors `config` implies, in file order.
+pub fn specs(config: &ModelConfig) -> Vec<Spec> {
+    specs_with_init(config).into_iter().map(|(s, _)| s).collect()
+}
+
+/// A model's configuration and tensors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Weights {
+    /// The configuration.
+    pub config: ModelConfig,
+    /// Tensors in [`specs`] order, each row-major.
+    pub tensors: Vec<Vec<f32>>,
+    names: Vec<Spec>,
+}
+
+impl Weights {
+    /// Fresh weights for `config`, drawn from `rng` (normal(0, 0.02) matrices and embeddings, output
+    /// projections scaled by 1/√(2·layers), zero biases, unit layer-norm gains).
+    pub fn init(config: ModelConfig, rng: &mut Rng) -> Result<Self> {
+        config.arch.check().map_err(|r| Error::invalid("model config", format!("{:?}", config.arch), r))?;
+        let mut tensors = Vec::new();
+        let mut names = Vec::new();
+        for (s, init) in specs_with_init(&config) {
+            let n = s.shape[0] * s.shape[1];
+            tensors.push(match init {
+                Init::Normal(std) => (0..n).map(|_| rng.normal() * std).collect(),
+                Init::Zeros => vec![0.0; n],
+                Init::Ones => vec![1.0; n],
+            });
+            names.push(s);
+        }
+        Ok(Self { config, tensors, names })
+    }
+
+    /// Weights from tensors in [`specs`] order; their sizes are checked.
+    pub fn from_tensors(config: ModelConfig, tensors: Vec<Vec<f32>>) -> Result<Self> {
+        let names = specs(&config);
+        if names.len() != tensors.len() {
+            return Err(Error::invalid("weights", tensors.len(), format!("expected {} tensors", names.len())));
+        }
+        for (s, t) in names.iter().zip(&tensors) {
+            if t.len() != s.shape[0] * s.shape[1] {
+                return Err(Error::invalid("weights", &s.name, format!("{} numbers, expected {:?}", t.len(), s.shape)));
+            }
+        }
+        Ok(Self { config, tensors, names })
+    }
+
+    /// The tensor specs, in order.
+    pub fn specs(&self) -> &[Spec] {
+        &self.names
+    }
+
+    /// The tensor called `name`.
+    ///
+    /// # Panics
+    /// If there is none: names come from [`specs`], so this is a programming error.
+    pub fn get(&self, name: &str) -> &[f32] {
+        let i = self.names.iter().position(|s| s.name == name).unwrap_or_else(|| panic!("no tensor `{name}`"));
+        &self.tensors[i]
+    }
+
+    /// Number of parameters.
+    pub fn parameters(&self) -> usize {
+        self.tensors.iter().map(Vec::len).sum()
+    }
+
+    /// The file's bytes.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let json = serde_json::to_vec(&self.config).expect("a config serialises");
+        let mut b = Vec::with_capacity(self.parameters() * 4 + json.len() + 1024);
+        b.extend_from_slice(&MAGIC);
+        b.extend_from_slice(&VERSION.to_le_bytes());
+        b.extend_from_slice(&(json.len() as u32).to_le_bytes());
+        b.extend_from_slice(&json);
+        b.extend_from_slice(&(self.tensors.len() as u32).to_le_bytes());
+        for (s, t) in self.names.iter().zip(&self.tensors) {
+            b.extend_from_slice(&(s.name.len() as u16).to_le_bytes());
+            b.extend_from_slice(s.name.as_bytes());
+            b.extend_from_slice(&(s.shape[0] as u32).to_le_bytes());
+            b.extend_from_slice(&(s.shape[1] as u32).to_le_bytes());
+            for v in t {
+                b.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        let mut h = TrajectoryHash::new();
+        h.add_bytes(&b);
+        b.extend_from_slice(&h.value().to_le_bytes());
+        b
+    }
+
+    /// Reads a weight file's bytes; `file` names it in errors.
+    pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self> {
+        let bad = |reason: String| Error::Data { file: file.to_string(), reason };
+        if bytes.len() < 8 + 4 + 4 + 8 || bytes[..8] != MAGIC {
+            return Err(bad("not a vla-lab weight file (bad magic or too short)".into()));
+        }
+        let body = &bytes[..bytes.len() - 8];
+        let stored = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().expect("8 bytes"));
+        let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+        if version != VERSION {
+            return Err(bad(format!("format version {version}, this build reads version {VERSION}")));
+        }
+        let mut h = TrajectoryHash::new();
+        h.add_bytes(body);
+        if h.value() != stored {
+            return Err(bad(format!("corrupted or truncated: checksum {:016x}, the file says {stored:016x}", h.value())));
+        }
+        let mut r = Reader { b: body, at: 12 };
+        let json_len = r.u32().ok_or_else(|| bad("truncated config".into()))? as usize;
+        let json = r.take(json_len).ok_or_else(|| bad("truncated config".into()))?;
+        let config: ModelConfig = serde_json::from_slice(json).map_err(|e| bad(format!("config: {e}")))?;
+        config.arch.check().map_err(|e| bad(format!("config: {e}")))?;
+        let expected = specs(&config);
+        let count = r.u32().ok_or_else(|| bad("truncated".into()))? as usize;
+        if count != expected.len() {
+            return Err(bad(format!("{count} tensors, the config implies {}", expected.len())));
+        }
+        let mut tensors = Vec::with_capacity(count);
+        for s in &expected {
+            let name_len = r.u16().ok_or_else(|| bad("truncated".into()))? as usize;
+            let name = r.take(name_len).and_then(|n| std::str::from_utf8(n).ok()).ok_or_else(|| bad("truncated tensor name".into()))?;
+            if name != s.name {
+                return Err(bad(format!("tensor `{name}` where `{}` was expected", s.name)));
+            }
+            let shape = [r.u32().ok_or_else(|| bad("truncated".into()))? as usize, r.u32().ok_or_else(|| bad("truncated".into()))? as usize];
+            if shape != s.shape {
+                return Err(bad(format!("tensor `{name}`: expected shape {:?}, found {shape:?}", s.shape)));
+            }
+            let raw = r.take(shape[0] * shape[1] * 4).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?;
+            tensors.push(raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect::<Vec<f32>>());
+        }
+        if r.at != body.len() {
+            return Err(bad(format!("{} bytes after the last tensor", body.len() - r.at)));
+        }
+        if let Some((s, _)) = expected.iter().zip(&tensors).find(|(_, t)| t.iter().any(|v| !v.is_finite())) {
+            return Err(bad(format!("tensor `{}` holds a NaN or infinity", s.name)));
+        }
+        Ok(Self { config, tensors, names: expected })
+    }
+
+    /// Writes the file.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, self.to_bytes()).and_then(|()| std::fs::rename(&tmp, path)).map_err(|e| Error::Data { file: path.display().to_string(), reason: e.to_string() })
+    }
+
+    /// Reads the file.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn load(path: &std::path::Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| Error::Data { file: path.display().to_string(), reason: e.to_string() })?;
+        Self::from_bytes(&bytes, &path.display().to_string())
+    }
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let s = self.b.get(self.at..self.at.checked_add(n)?)?;
+        self.at += n;
+        Some(s)
+    }
+    fn u32(&mut self) -> Option<u32> {
+        self.take(4).map(|s| u32::from_le_bytes(s.try_into().expect("4 bytes")))
+    }
+    fn u16(&mut self) -> Option<u16> {
+        self.take(2).map(|s| u16::from_le_bytes(s.try_into().expect("2 bytes")))
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A small config for tests.
+    pub(crate) fn test_config(decoder: Decoder) -> ModelConfig {
+        let cot_vocab = super::super::tokens::Vocab::cot(["red cube (left). pick it", "place it on the plate"]);
+        ModelConfig {
+            arch: Arch {
+                decoder,
+                d_model: 16,
+                n_layers: 2,
+                n_heads: 2,
+                d_ff: 24,
+                image: 16,
+                patch: 8,
+                instr_len: 12,
+                cot_len: if decoder.has_cot() { 10 } else { 0 },
+                chunk: 2,
+                bins: 16,
+            },
+            instr_vocab: Vocab::instructions(),
+            cot_vocab,
+            action_bins: ActionBins::new(vec![-1.0; 7], vec![1.0; 7], 16).unwrap(),
+            proprio_mean: vec![0.0; PROPRIO_DIM],
+            proprio_std: vec![1.0; PROPRIO_DIM],
+            mean_cot_len: 6,
+            training: serde_json::Value::Null,
+        }
+    }
+
+    #[test]
+    fn weights_round_trip_and_bad_files_name_what_is_wrong() {
+        let w = Weights::init(test_config(Decoder::Hybrid), &mut Rng::new(1)).unwrap();
+        let bytes = w.to_bytes();
+        assert_eq!(Weights::from_bytes(&bytes, "w.bin").unwrap(), w);
+        let e = Weights::from_bytes(&bytes[..bytes.len() - 100], "w.bin").unwrap_err().to_string();
+        assert!(e.contains("w.bin") && e.contains("corrupted or truncated"), "{e}");
+        let mut flipped = bytes.clone();
+        flipped[bytes.len() / 2] ^= 0x40;
+        assert!(Weights::from_bytes(&flipped, "w.bin").unwrap_err().to_string().contains("checksum"));
+        let e = Weights::from_bytes(b"PK\x03\x04 not weights at all, a zip", "x.zip").unwrap_err().to_string();
+        assert!(e.contains("x.zip") && e.contains("magic"), "{e}");
+        let mut v2 = bytes.clone();
+        v2[8] = 2;
+        assert!(Weights::from_bytes(&v2, "w.bin").unwrap_err().to_string().contains("version 2"));
+
+        // A file whose config says d_model 16 but whose patch tensor is 8 wide: a shape mismatch,
+        // reported with both shapes (the checksum is recomputed so that the shape check is reached).
+        let mut other = test_config(Decoder::Hybrid);
+        other.arch.d_model = 8;
+        other.arch.n_heads = 2;
+        let small = Weights::init(other, &mut Rng::new(1)).unwrap();
+        let mut forged = Weights { config: w.config.clone(), tensors: small.tensors.clone(), names: small.names.clone() }.to_bytes();
+        // Re-seal: to_bytes wrote `small`'s shapes under `w`'s config.
+        let n = forged.len() - 8;
+        let mut h = TrajectoryHash::new();
+        h.add_bytes(&forged[..n]);
+        forged[n..].copy_from_slice(&h.value().to_le_bytes());
+        let e = Weights::from_bytes(&forged, "forged.bin").unwrap_err().to_string();
+        assert!(e.contains("forged.bin") && e.contains("expected shape [192, 16], found [192, 8]"), "{e}");
+        assert!(Weights::from_tensors(w.config.clone(), vec![vec![0.0; 3]]).is_err());
+    }
+}
