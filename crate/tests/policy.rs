@@ -1,0 +1,104 @@
+//! The policy end to end on a tiny dataset: SFT lowers the loss, overfits its few episodes, resumes
+//! from its checkpoint, and the weights it writes drive the evaluation harness; bad weight files
+//! are refused by name.
+
+use vla_lab::dataset::{self, Dataset, EpisodeJob};
+use vla_lab::expert::Mode;
+use vla_lab::policy::infer::{CotMode, Engine, Inputs};
+use vla_lab::policy::layout::Decoder;
+use vla_lab::policy::train::{Preset, train};
+use vla_lab::policy::vla::PolicyChoice;
+use vla_lab::policy::weights::Weights;
+use vla_lab::rng::Rng;
+use vla_lab::scene::ACTION_DIM;
+use vla_lab::tasks::Suite;
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("vla-lab-policy-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
+    let data = temp_dir("data");
+    let jobs = [
+        EpisodeJob { suite: Suite::Goal, task: 1, init: 0, mode: Mode::Nominal, seed: 1 },
+        EpisodeJob { suite: Suite::Object, task: 0, init: 0, mode: Mode::Nominal, seed: 2 },
+        EpisodeJob { suite: Suite::Spatial, task: 0, init: 0, mode: Mode::Nominal, seed: 3 },
+    ];
+    dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
+    let out = temp_dir("out");
+    let preset = Preset::named("tiny").unwrap();
+    let t = train(&data, &out, Decoder::Hybrid, &preset, 0, 2, "test", &mut |_| {}).unwrap();
+    assert!(t.last_epoch_loss < 0.5 * t.first_epoch_loss, "loss {} -> {}", t.first_epoch_loss, t.last_epoch_loss);
+    assert!(out.join("weights.bin").exists() && out.join("config.json").exists() && out.join("train_log.csv").exists());
+
+    // Overfitting: on its own training frames the greedy chunk is mostly the demonstrated one.
+    let engine = Engine::new(Weights::load(&out.join("weights.bin")).unwrap());
+    let cfg = &engine.weights().config;
+    let ds = Dataset::open(&data).unwrap();
+    let (mut near, mut total) = (0usize, 0usize);
+    for (i, m) in ds.meta.episodes.iter().enumerate().filter(|(_, m)| m.success) {
+        let ep = ds.episode(i).unwrap();
+        let instr = cfg.instr_vocab.encode(&m.instruction);
+        for t in (0..ep.ticks).step_by(preset.frame_stride) {
+            let mut p = [0.0; 8];
+            p.copy_from_slice(&ep.proprio[t * 8..(t + 1) * 8]);
+            let d = engine.decide(&Inputs { image: ep.image(t), instr: &instr, proprio: p }, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+            for (j, &b) in d.bins.iter().enumerate() {
+                let tt = (t + j / ACTION_DIM).min(ep.ticks - 1);
+                let target = cfg.action_bins.bin(j % ACTION_DIM, ep.actions[tt * ACTION_DIM + j % ACTION_DIM]);
+                near += usize::from(b.abs_diff(target) <= 8);
+                total += 1;
+            }
+        }
+    }
+    let frac = near as f64 / total as f64;
+    eprintln!("overfit: {:.0}%, loss {} -> {}", 100.0 * frac, t.first_epoch_loss, t.last_epoch_loss);
+    assert!(frac > 0.6, "only {:.0}% of the training frames' action tokens within 8 of 256 bins", 100.0 * frac);
+
+    // A rerun of the same command resumes from the last checkpoint: nothing left to do, same weights.
+    let again = train(&data, &out, Decoder::Hybrid, &preset, 0, 2, "test", &mut |_| {}).unwrap();
+    assert_eq!(again.steps_run, 0);
+    assert_eq!(again.weights.tensors, t.weights.tensors);
+
+    // The weights drive the evaluation harness through --policy/--weights.
+    let w = out.join("weights.bin");
+    let choice = PolicyChoice::parse("hybrid", Some("mask"), w.to_str()).unwrap();
+    let inst = vla_lab::tasks::find(Suite::Goal, 1).unwrap().instance(0).unwrap();
+    let mut p = choice.make().unwrap();
+    let r = vla_lab::eval::run_episode(&inst, p.as_mut(), Default::default(), 7, &mut |_| {});
+    assert!(r.error.is_none() && r.steps > 0, "{r:?}");
+    assert_eq!(p.name(), "hybrid-mask");
+
+    // Bad weight files are refused with the file named.
+    let bytes = std::fs::read(&w).unwrap();
+    let cut = out.join("cut.bin");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = PolicyChoice::parse("hybrid", None, cut.to_str()).unwrap_err().to_string();
+    assert!(e.contains("cut.bin") && e.contains("truncated"), "{e}");
+    let e = PolicyChoice::parse("ar", None, w.to_str()).unwrap_err().to_string();
+    assert!(e.contains("holds a `hybrid` model"), "{e}");
+    let e = PolicyChoice::parse("hybrid", Some("sometimes"), w.to_str()).unwrap_err().to_string();
+    assert!(e.contains("--cot") && e.contains("sometimes"), "{e}");
+    let e = PolicyChoice::parse("expert", None, w.to_str()).unwrap_err().to_string();
+    assert!(e.contains("--weights"), "{e}");
+    let _ = std::fs::remove_dir_all(&data);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_committed_weights_load_and_decide() {
+    for d in Decoder::ALL {
+        let w = vla_lab::policy::vla::load_weights(d, None).unwrap_or_else(|e| panic!("{}: {e}", d.name()));
+        assert!(w.to_bytes().len() <= 4 << 20, "{}: weights over 4 MB", d.name());
+        let e = Engine::new(w);
+        let a = &e.weights().config.arch;
+        let img = vec![128u8; a.image * a.image * 3];
+        let instr = e.weights().config.instr_vocab.encode("open the top drawer of the cabinet");
+        let dec = e.decide(&Inputs { image: &img, instr: &instr, proprio: [0.5, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0, 0.08] }, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+        assert_eq!(dec.bins.len(), a.chunk * ACTION_DIM);
+        assert_eq!(d.has_cot(), !dec.cot.is_empty());
+    }
+}
