@@ -40,11 +40,11 @@ struct Gpu {
     backend: &'static str,
 }
 
-fn webgpu_instance() -> wgpu::Instance {
+pub(crate) fn webgpu_instance() -> wgpu::Instance {
     wgpu::Instance::new(wgpu::InstanceDescriptor { backends: wgpu::Backends::BROWSER_WEBGPU, ..wgpu::InstanceDescriptor::new_without_display_handle() })
 }
 
-fn adapter_options<'a, 'w>(surface: Option<&'a wgpu::Surface<'w>>) -> wgpu::RequestAdapterOptions<'a, 'w> {
+pub(crate) fn adapter_options<'a, 'w>(surface: Option<&'a wgpu::Surface<'w>>) -> wgpu::RequestAdapterOptions<'a, 'w> {
     wgpu::RequestAdapterOptions { power_preference: wgpu::PowerPreference::LowPower, force_fallback_adapter: false, compatible_surface: surface, apply_limit_buckets: false }
 }
 
@@ -154,7 +154,7 @@ impl Gpu {
     }
 }
 
-fn gfx(what: &str, e: impl std::fmt::Display) -> Error {
+pub(crate) fn gfx(what: &str, e: impl std::fmt::Display) -> Error {
     Error::Graphics(format!("{what}: {e}"))
 }
 
@@ -326,7 +326,7 @@ pub async fn render_offscreen_webgpu(scene: &Scene, camera: &Camera, size: u32, 
 }
 
 /// Yields to the JS event loop for about `ms` milliseconds (browser or Node).
-async fn sleep_ms(ms: i32) {
+pub(crate) async fn sleep_ms(ms: i32) {
     let promise = js_sys::Promise::new(&mut |resolve, _| {
         let global = js_sys::global();
         let set_timeout: js_sys::Function = js_sys::Reflect::get(&global, &"setTimeout".into()).expect("setTimeout should exist").into();

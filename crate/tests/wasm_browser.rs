@@ -1,5 +1,7 @@
 //! wasm in headless Chromium with its real WebGPU adapter (SwiftShader): the GPU renderer draws the
-//! policy's view equal to the CPU renderer within a stated tolerance. Runs with
+//! policy's view equal to the CPU renderer within a stated tolerance, and the policy's WebGPU
+//! kernels decide as the CPU engine does (same CoT and action tokens, probabilities within
+//! [`PROB_TOLERANCE`]). Runs with
 //! `--features browser-tests` through chromedriver (see .ci/test); not skipped in CI.
 #![cfg(all(target_arch = "wasm32", feature = "browser-tests"))]
 
@@ -8,6 +10,44 @@ use vla_lab::scene::Scene;
 use wasm_bindgen_test::{console_log, wasm_bindgen_test, wasm_bindgen_test_configure};
 
 wasm_bindgen_test_configure!(run_in_browser);
+
+/// Largest difference between a GPU and a CPU action probability. Both sum in the same order
+/// except the softmax's reductions (a tree on the GPU); measured differences are about 1e-7.
+const PROB_TOLERANCE: f32 = 1e-4;
+
+#[wasm_bindgen_test]
+async fn webgpu_policy_kernels_decide_as_the_cpu_engine_does() {
+    use std::sync::Arc;
+    use vla_lab::policy::{gpu::GpuEngine, infer::{CotMode, Engine, Inputs}, weights::Weights};
+    let files: [(&str, &[u8]); 3] = [
+        ("hybrid", include_bytes!("../../assets/policy/hybrid/weights.bin")),
+        ("ar", include_bytes!("../../assets/policy/ar/weights.bin")),
+        ("ar-cot", include_bytes!("../../assets/policy/ar-cot/weights.bin")),
+    ];
+    for (name, bytes) in files {
+        let engine = Arc::new(Engine::new(Weights::from_bytes(bytes, name).unwrap()));
+        let mut gpu = GpuEngine::new(engine.clone()).await.expect("headless Chromium with --enable-unsafe-webgpu should offer a WebGPU adapter");
+        for (suite, mode) in [(vla_lab::tasks::Suite::Goal, CotMode::Full), (vla_lab::tasks::Suite::Long, CotMode::Mask), (vla_lab::tasks::Suite::Spatial, CotMode::Random)] {
+            let inst = vla_lab::tasks::find(suite, 3).unwrap().instance(1).unwrap();
+            let scene = Scene::with_layout(inst.layout.clone());
+            let img = Renderer::new(64, 64).render(&scene);
+            let p = vla_lab::observe::Proprio::of(&scene);
+            let mut proprio = [0.0; 8];
+            proprio[..3].copy_from_slice(&p.ee_pos);
+            proprio[3..7].copy_from_slice(&p.ee_quat);
+            proprio[7] = p.gripper_width;
+            let instr = engine.weights().config.instr_vocab.encode(&inst.instruction);
+            let x = Inputs { image: &img.rgb, instr: &instr, proprio };
+            let cpu = engine.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| {}).unwrap();
+            let g = gpu.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5)).await.unwrap();
+            let worst = cpu.probs.iter().zip(&g.probs).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            console_log!("{name} {mode:?} on {}: {} CoT tokens, {} action tokens, largest probability difference {worst:.2e}", gpu.adapter(), g.cot.len(), g.bins.len());
+            assert_eq!(g.cot, cpu.cot, "{name} {mode:?}: the GPU wrote another chain of thought");
+            assert_eq!(g.bins, cpu.bins, "{name} {mode:?}: the GPU chose other action tokens");
+            assert!(worst <= PROB_TOLERANCE, "{name} {mode:?}: probabilities differ by {worst}");
+        }
+    }
+}
 
 /// Per-channel difference above which a pixel counts as different. Colours are identical by
 /// construction (same shading function); only coverage of edge pixels differs between the two

@@ -400,69 +400,20 @@ impl Engine {
     /// One decision: prefix, CoT per `mode`, action block. `temperature` 0 is greedy decoding of
     /// CoT and actions alike; `on_cot` sees each CoT token as it is produced.
     pub fn decide(&self, x: &Inputs<'_>, mode: CotMode, temperature: f32, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Result<Decision> {
-        let a = self.w.config.arch.clone();
-        let d = a.d_model;
         let mut cache = Cache::default();
-        let (e, roles) = self.embed_prefix(x)?;
-        self.forward(&mut cache, &e, &roles);
-        let mut cot = Vec::new();
-        if a.decoder.has_cot() {
-            match mode {
-                CotMode::Full => {
-                    let mut id = self.tags[0];
-                    loop {
-                        cot.push(id);
-                        on_cot(id);
-                        let hidden = self.forward(&mut cache, &self.embed_cot(cot.len() - 1, id), &[Role::Cot(cot.len() as u16 - 1)]);
-                        if id == self.tags[3] {
-                            break;
-                        }
-                        id = if cot.len() + 1 >= a.cot_len { self.tags[3] } else { sample(&self.cot_logits(&hidden), temperature, rng) as u32 };
-                    }
-                }
-                CotMode::Mask | CotMode::Random => {
-                    cot = if mode == CotMode::Mask { vec![self.tags[0], self.tags[1]] } else { self.random_cot(rng) };
-                    let mut e = Vec::with_capacity(cot.len() * d);
-                    for (i, &id) in cot.iter().enumerate() {
-                        on_cot(id);
-                        e.extend(self.embed_cot(i, id));
-                    }
-                    let roles: Vec<Role> = (0..cot.len()).map(|i| Role::Cot(i as u16)).collect();
-                    self.forward(&mut cache, &e, &roles);
-                }
+        let (mut stepper, mut req) = Stepper::new(self, x, mode, temperature, rng)?;
+        loop {
+            let hidden = self.forward(&mut cache, &req.x, &req.roles);
+            let logits = match req.head {
+                Head::None => Vec::new(),
+                Head::Cot => self.cot_logits(&hidden[hidden.len() - self.w.config.arch.d_model..]),
+                Head::Action => self.action_logits(&hidden),
+            };
+            match stepper.feed(self, &logits, rng, on_cot) {
+                Some(next) => req = next,
+                None => return Ok(stepper.finish()),
             }
         }
-        let n_act = a.action_tokens();
-        let mut bins = Vec::with_capacity(n_act);
-        let mut probs = Vec::with_capacity(n_act * a.bins);
-        if a.decoder.parallel_actions() {
-            let mut e = Vec::with_capacity(n_act * d);
-            for j in 0..n_act {
-                e.extend(self.embed_action(j, None));
-            }
-            let roles: Vec<Role> = (0..n_act).map(|j| Role::Action(j as u16)).collect();
-            let hidden = self.forward(&mut cache, &e, &roles);
-            let logits = self.action_logits(&hidden);
-            for row in logits.chunks_exact(a.bins) {
-                bins.push(sample(row, temperature, rng) as u32);
-                let mut p = row.to_vec();
-                softmax(&mut p);
-                probs.extend(p);
-            }
-        } else {
-            let mut prev = None;
-            for j in 0..n_act {
-                let hidden = self.forward(&mut cache, &self.embed_action(j, prev), &[Role::Action(j as u16)]);
-                let row = self.action_logits(&hidden);
-                let b = sample(&row, temperature, rng) as u32;
-                bins.push(b);
-                let mut p = row;
-                softmax(&mut p);
-                probs.extend(p);
-                prev = Some(b);
-            }
-        }
-        Ok(Decision { cot, bins, probs })
     }
 
     /// Multiply–adds of one decision with `cot` CoT tokens (matmuls and attention; embeddings
@@ -477,6 +428,136 @@ impl Engine {
         let attn = total * total * d * 2 * a.n_layers as u64 / 2;
         let heads = cot as u64 * (a.cot_len.max(1) as u64).min(self.w.config.cot_vocab.len() as u64) + a.action_tokens() as u64 * a.bins as u64;
         2 * (per_token * total + attn + heads * d)
+    }
+}
+
+/// Which logits a forward request needs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Head {
+    /// None (the prefix pass only fills the cache).
+    None,
+    /// CoT logits of the last new token.
+    Cot,
+    /// Action logits of every new token.
+    Action,
+}
+
+/// One forward the decision needs next: input embeddings and roles of the new tokens, and the
+/// logits wanted back.
+#[derive(Debug, Clone)]
+pub struct Request {
+    /// Input embeddings, `n × d`.
+    pub x: Vec<f32>,
+    /// Roles of the new tokens.
+    pub roles: Vec<Role>,
+    /// The logits wanted.
+    pub head: Head,
+}
+
+/// The control flow of one decision, independent of where the forward passes run: the CPU
+/// engine and the page's WebGPU kernels drive the same stepper, so they decode the same way.
+#[derive(Debug)]
+pub struct Stepper {
+    mode: CotMode,
+    temperature: f32,
+    phase: Phase,
+    cot: Vec<u32>,
+    bins: Vec<u32>,
+    probs: Vec<f32>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Prefix,
+    Cot,
+    FixedCot,
+    Actions,
+    Done,
+}
+
+impl Stepper {
+    /// Starts a decision; returns the prefix pass to run first.
+    pub fn new(e: &Engine, x: &Inputs<'_>, mode: CotMode, temperature: f32, _rng: &mut Rng) -> Result<(Self, Request)> {
+        let (emb, roles) = e.embed_prefix(x)?;
+        Ok((Self { mode, temperature, phase: Phase::Prefix, cot: Vec::new(), bins: Vec::new(), probs: Vec::new() }, Request { x: emb, roles, head: Head::None }))
+    }
+
+    fn action_request(&mut self, e: &Engine) -> Request {
+        let a = &e.w.config.arch;
+        self.phase = Phase::Actions;
+        if a.decoder.parallel_actions() {
+            let n = a.action_tokens();
+            let mut x = Vec::with_capacity(n * a.d_model);
+            for j in 0..n {
+                x.extend(e.embed_action(j, None));
+            }
+            Request { x, roles: (0..n).map(|j| Role::Action(j as u16)).collect(), head: Head::Action }
+        } else {
+            let j = self.bins.len();
+            Request { x: e.embed_action(j, self.bins.last().copied()), roles: vec![Role::Action(j as u16)], head: Head::Action }
+        }
+    }
+
+    fn cot_request(&self, e: &Engine) -> Request {
+        let i = self.cot.len() - 1;
+        Request { x: e.embed_cot(i, self.cot[i]), roles: vec![Role::Cot(i as u16)], head: Head::Cot }
+    }
+
+    /// Takes the logits of the last request; returns the next request, or `None` when the
+    /// decision is complete.
+    pub fn feed(&mut self, e: &Engine, logits: &[f32], rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Option<Request> {
+        let a = &e.w.config.arch;
+        match self.phase {
+            Phase::Prefix if !a.decoder.has_cot() => Some(self.action_request(e)),
+            Phase::Prefix => match self.mode {
+                CotMode::Full => {
+                    self.phase = Phase::Cot;
+                    self.cot.push(e.tags[0]);
+                    on_cot(e.tags[0]);
+                    Some(self.cot_request(e))
+                }
+                CotMode::Mask | CotMode::Random => {
+                    self.phase = Phase::FixedCot;
+                    self.cot = if self.mode == CotMode::Mask { vec![e.tags[0], e.tags[1]] } else { e.random_cot(rng) };
+                    let mut x = Vec::with_capacity(self.cot.len() * a.d_model);
+                    for (i, &id) in self.cot.iter().enumerate() {
+                        on_cot(id);
+                        x.extend(e.embed_cot(i, id));
+                    }
+                    Some(Request { x, roles: (0..self.cot.len()).map(|i| Role::Cot(i as u16)).collect(), head: Head::None })
+                }
+            },
+            Phase::Cot => {
+                if self.cot.last() == Some(&e.tags[3]) {
+                    return Some(self.action_request(e));
+                }
+                let id = if self.cot.len() + 1 >= a.cot_len { e.tags[3] } else { sample(logits, self.temperature, rng) as u32 };
+                self.cot.push(id);
+                on_cot(id);
+                Some(self.cot_request(e))
+            }
+            Phase::FixedCot => Some(self.action_request(e)),
+            Phase::Actions => {
+                for row in logits.chunks_exact(a.bins) {
+                    self.bins.push(sample(row, self.temperature, rng) as u32);
+                    let mut p = row.to_vec();
+                    softmax(&mut p);
+                    self.probs.extend(p);
+                }
+                if self.bins.len() >= a.action_tokens() {
+                    self.phase = Phase::Done;
+                    None
+                } else {
+                    Some(self.action_request(e))
+                }
+            }
+            Phase::Done => None,
+        }
+    }
+
+    /// The finished decision.
+    pub fn finish(self) -> Decision {
+        Decision { cot: self.cot, bins: self.bins, probs: self.probs }
     }
 }
 

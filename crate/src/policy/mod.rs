@@ -3,10 +3,13 @@
 //! - [`tokens`]: word vocabularies (instructions, CoT) and action bins.
 //! - [`layout`]: the token sequence and the attention mask of each decoder.
 //! - [`weights`]: the configuration and the weight file (all targets).
+//! - `gpu` (wasm only): the same forward pass on WebGPU compute kernels of our own, in the page.
 //! - [`infer`]: the CPU inference engine with a KV cache (natively and in the page).
 //! - `model` and `train` (native only): the same network in burn, and supervised fine-tuning.
 //! - [`vla`]: the evaluation harness's `Policy` for the trained models.
 
+#[cfg(target_arch = "wasm32")]
+pub mod gpu;
 pub mod infer;
 pub mod layout;
 #[cfg(not(target_arch = "wasm32"))]

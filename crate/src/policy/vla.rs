@@ -2,11 +2,14 @@
 
 use super::infer::{CotMode, Engine, Inputs};
 use super::layout::Decoder;
-use super::weights::{PROPRIO_DIM, Weights};
+use super::weights::PROPRIO_DIM;
+#[cfg(not(target_arch = "wasm32"))]
+use super::weights::Weights;
 use crate::eval::policy::{ActionDistribution, Chunk, Observation, Policy};
 use crate::rng::Rng;
 use crate::scene::{ACTION_DIM, Scene};
 use crate::tasks::Instance;
+#[cfg(not(target_arch = "wasm32"))]
 use crate::{Error, Result};
 use std::sync::Arc;
 

@@ -1,0 +1,321 @@
+//! The policy's forward pass on WebGPU compute kernels of our own (`kernels.wgsl`), in the page.
+//! burn's wgpu backend was measured too heavy for the page (about 10 MB gzipped) and its matmul
+//! asks for `subgroups`, which Chromium's SwiftShader adapter rejects (../shared/TOOLCHAIN.md); these
+//! four kernels (matmul with bias/SiLU/residual fused, layer norm, KV store, masked attention) need
+//! no optional feature and add a few kilobytes. The decision's control flow is the CPU engine's
+//! [`Stepper`], so both paths decode identically up to float rounding (tested in headless
+//! Chromium against [`Engine`]).
+
+use super::infer::{CotMode, Decision, Engine, Head, Inputs, Request, Stepper};
+use super::layout::Role;
+use crate::rng::Rng;
+use crate::viewer::{adapter_options, gfx, sleep_ms, webgpu_instance};
+use crate::{Error, Result};
+use std::sync::Arc;
+use wgpu::util::DeviceExt;
+
+/// Bytes between parameter blocks in the uniform buffer (WebGPU's minimum dynamic-offset alignment).
+const PARAM_STRIDE: u64 = 256;
+/// Most dispatches one forward records.
+const MAX_DISPATCHES: usize = 128;
+/// Tokens the attention kernel's workgroup array holds (`MAX_TOKENS` in kernels.wgsl).
+const MAX_TOKENS: usize = 512;
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    n: u32,
+    k: u32,
+    m: u32,
+    flags: u32,
+    x: u32,
+    w: u32,
+    b: u32,
+    out: u32,
+    heads: u32,
+    dh: u32,
+    total: u32,
+    base: u32,
+    parallel: u32,
+    kv: u32,
+    pad0: u32,
+    pad1: u32,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Kernel {
+    Matmul,
+    LayerNorm,
+    KvStore,
+    Attention,
+}
+
+/// Offsets (f32 elements) of the activation buffer's regions.
+#[derive(Debug, Clone, Copy)]
+struct Regions {
+    x: u32,
+    hn: u32,
+    qkv: u32,
+    att: u32,
+    ff: u32,
+    logits: u32,
+    len: usize,
+}
+
+/// A model on a WebGPU device, with its KV cache.
+pub struct GpuEngine {
+    cpu: Arc<Engine>,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipelines: [wgpu::ComputePipeline; 4],
+    bind: wgpu::BindGroup,
+    params: wgpu::Buffer,
+    act: wgpu::Buffer,
+    roles: wgpu::Buffer,
+    readback: wgpu::Buffer,
+    offsets: Vec<u32>,
+    regions: Regions,
+    max_new: usize,
+    t_max: usize,
+    cache_len: usize,
+    adapter: String,
+}
+
+impl std::fmt::Debug for GpuEngine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuEngine").field("adapter", &self.adapter).field("cache_len", &self.cache_len).finish()
+    }
+}
+
+fn role_code(r: Role) -> u32 {
+    match r {
+        Role::Prefix => 0,
+        Role::Cot(i) => 1 << 16 | u32::from(i),
+        Role::Action(j) => 2 << 16 | u32::from(j),
+        Role::Pad => 3 << 16,
+    }
+}
+
+impl GpuEngine {
+    /// Uploads `engine`'s weights to a WebGPU device (an error if the browser has no adapter).
+    pub async fn new(engine: Arc<Engine>) -> Result<Self> {
+        let instance = webgpu_instance();
+        let adapter = instance.request_adapter(&adapter_options(None)).await.map_err(|e| gfx("no WebGPU adapter", e))?;
+        let info = adapter.get_info();
+        let adapter_name = format!("{} ({:?})", info.name, info.device_type);
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor { label: Some("vla-lab policy"), required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()), ..Default::default() })
+            .await
+            .map_err(|e| gfx("request a compute device", e))?;
+        device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
+            web_sys::console::error_1(&format!("vla-lab policy kernels: GPU error: {e}").into());
+        }));
+        let w = engine.weights();
+        let a = w.config.arch.clone();
+        let t_max = a.prefix_len() + a.cot_len + a.action_tokens();
+        if t_max > MAX_TOKENS {
+            return Err(Error::invalid("model", t_max, format!("a sequence of more than {MAX_TOKENS} tokens does not fit the attention kernel")));
+        }
+        let mut flat = Vec::with_capacity(w.parameters());
+        let mut offsets = Vec::new();
+        for t in &w.tensors {
+            offsets.push(flat.len() as u32);
+            flat.extend_from_slice(t);
+        }
+        let d = a.d_model;
+        let max_new = t_max;
+        let vocab = w.config.cot_vocab.len().max(a.bins);
+        let mut at = 0usize;
+        let mut region = |n: usize| {
+            let o = at as u32;
+            at += n;
+            o
+        };
+        let regions = Regions {
+            x: region(max_new * d),
+            hn: region(max_new * d),
+            qkv: region(max_new * 3 * d),
+            att: region(max_new * d),
+            ff: region(max_new * a.d_ff),
+            logits: region(max_new * vocab),
+            len: 0,
+        };
+        let regions = Regions { len: at, ..regions };
+        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let wts = device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("policy weights"), contents: bytemuck::cast_slice(&flat), usage: storage });
+        let act = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy activations"), size: (regions.len * 4) as u64, usage: storage | wgpu::BufferUsages::COPY_SRC, mapped_at_creation: false });
+        let cache = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy KV cache"), size: (a.n_layers * 2 * t_max * d * 4) as u64, usage: storage, mapped_at_creation: false });
+        let roles = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy roles"), size: (t_max * 4) as u64, usage: storage, mapped_at_creation: false });
+        let params = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy params"), size: PARAM_STRIDE * MAX_DISPATCHES as u64, usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let readback = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy readback"), size: (max_new * vocab * 4) as u64, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let storage_entry = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("policy layout"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: true, min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<Params>() as u64) },
+                    count: None,
+                },
+                storage_entry(1, true),
+                storage_entry(2, false),
+                storage_entry(3, false),
+                storage_entry(4, true),
+            ],
+        });
+        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("policy bind group"),
+            layout: &layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: &params, offset: 0, size: wgpu::BufferSize::new(std::mem::size_of::<Params>() as u64) }),
+                },
+                wgpu::BindGroupEntry { binding: 1, resource: wts.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: act.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: cache.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 4, resource: roles.as_entire_binding() },
+            ],
+        });
+        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("kernels.wgsl"), source: wgpu::ShaderSource::Wgsl(include_str!("kernels.wgsl").into()) });
+        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("policy pipeline layout"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
+        let pipeline = |entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor { label: Some(entry), layout: Some(&pl), module: &shader, entry_point: Some(entry), compilation_options: Default::default(), cache: None })
+        };
+        let pipelines = [pipeline("matmul"), pipeline("layer_norm"), pipeline("kv_store"), pipeline("attention")];
+        Ok(Self { cpu: engine, device, queue, pipelines, bind, params, act, roles, readback, offsets, regions, max_new, t_max, cache_len: 0, adapter: adapter_name })
+    }
+
+    /// The adapter's name and type (SwiftShader is a CPU device).
+    pub fn adapter(&self) -> &str {
+        &self.adapter
+    }
+
+    /// The CPU engine whose weights this holds.
+    pub fn engine(&self) -> &Arc<Engine> {
+        &self.cpu
+    }
+
+    fn w(&self, name: &str) -> u32 {
+        let i = self.cpu.weights().specs().iter().position(|s| s.name == name).unwrap_or_else(|| panic!("no tensor `{name}`"));
+        self.offsets[i]
+    }
+
+    /// Runs one request over the cache and returns the logits it asks for (empty for
+    /// [`Head::None`]).
+    pub async fn forward(&mut self, req: &Request) -> Result<Vec<f32>> {
+        let a = self.cpu.weights().config.arch.clone();
+        let d = a.d_model as u32;
+        let n = req.roles.len();
+        if n == 0 || n > self.max_new || self.cache_len + n > self.t_max {
+            return Err(Error::invalid("forward", n, format!("{} tokens cached, at most {} in all", self.cache_len, self.t_max)));
+        }
+        let base = self.cache_len as u32;
+        let total = base + n as u32;
+        let codes: Vec<u32> = req.roles.iter().map(|&r| role_code(r)).collect();
+        self.queue.write_buffer(&self.roles, u64::from(base) * 4, bytemuck::cast_slice(&codes));
+        self.queue.write_buffer(&self.act, u64::from(self.regions.x) * 4, bytemuck::cast_slice(&req.x));
+        let r = self.regions;
+        let nn = n as u32;
+        let (heads, dh) = (a.n_heads as u32, d / a.n_heads as u32);
+        let ff = a.d_ff as u32;
+        let kv_half = (self.t_max as u32) * d;
+        let mut list: Vec<(Kernel, Params, [u32; 3])> = Vec::new();
+        let mm = |x: u32, k: u32, m: u32, w: u32, b: u32, out: u32, flags: u32, rows: u32| {
+            (Kernel::Matmul, Params { n: rows, k, m, flags, x, w, b, out, ..Default::default() }, [m.div_ceil(64), rows, 1])
+        };
+        let ln = |x: u32, g: u32, b: u32, out: u32, rows: u32| (Kernel::LayerNorm, Params { n: rows, k: d, x, w: g, b, out, ..Default::default() }, [rows, 1, 1]);
+        for l in 0..a.n_layers {
+            let p = |s: &str| self.w(&format!("l{l}.{s}"));
+            let kv = (l as u32) * 2 * kv_half;
+            list.push(ln(r.x, p("ln1.g"), p("ln1.b"), r.hn, nn));
+            list.push(mm(r.hn, d, 3 * d, p("qkv.w"), p("qkv.b"), r.qkv, 1, nn));
+            list.push((Kernel::KvStore, Params { n: nn, m: kv_half, x: r.qkv, heads, dh, base, kv, ..Default::default() }, [d.div_ceil(64), nn, 1]));
+            list.push((
+                Kernel::Attention,
+                Params { n: nn, m: kv_half, x: r.qkv, out: r.att, heads, dh, total, base, parallel: u32::from(a.decoder.parallel_actions()), kv, ..Default::default() },
+                [nn, heads, 1],
+            ));
+            list.push(mm(r.att, d, d, p("o.w"), p("o.b"), r.x, 1 | 4, nn));
+            list.push(ln(r.x, p("ln2.g"), p("ln2.b"), r.hn, nn));
+            list.push(mm(r.hn, d, ff, p("ff1.w"), p("ff1.b"), r.ff, 1 | 2, nn));
+            list.push(mm(r.ff, ff, d, p("ff2.w"), p("ff2.b"), r.x, 1 | 4, nn));
+        }
+        list.push(ln(r.x, self.w("lnf.g"), self.w("lnf.b"), r.hn, nn));
+        let (rows, cols) = match req.head {
+            Head::None => (0, 0),
+            Head::Cot => {
+                let v = self.cpu.weights().config.cot_vocab.len() as u32;
+                list.push(mm(r.hn + (nn - 1) * d, d, v, self.w("cot.head.w"), self.w("cot.head.b"), r.logits, 1, 1));
+                (1, v)
+            }
+            Head::Action => {
+                let b = a.bins as u32;
+                list.push(mm(r.hn, d, b, self.w("act.head.w"), self.w("act.head.b"), r.logits, 1, nn));
+                (nn, b)
+            }
+        };
+        let mut blocks = vec![0u8; list.len() * PARAM_STRIDE as usize];
+        for (i, (_, p, _)) in list.iter().enumerate() {
+            let at = i * PARAM_STRIDE as usize;
+            blocks[at..at + std::mem::size_of::<Params>()].copy_from_slice(bytemuck::bytes_of(p));
+        }
+        self.queue.write_buffer(&self.params, 0, &blocks);
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("policy forward") });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("policy forward"), timestamp_writes: None });
+            for (i, (k, _, groups)) in list.iter().enumerate() {
+                pass.set_pipeline(&self.pipelines[*k as usize]);
+                pass.set_bind_group(0, &self.bind, &[(i as u64 * PARAM_STRIDE) as u32]);
+                pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+            }
+        }
+        let bytes = u64::from(rows * cols) * 4;
+        if bytes > 0 {
+            enc.copy_buffer_to_buffer(&self.act, u64::from(r.logits) * 4, &self.readback, 0, bytes);
+        }
+        self.queue.submit([enc.finish()]);
+        self.cache_len += n;
+        if bytes == 0 {
+            return Ok(Vec::new());
+        }
+        let done = std::rc::Rc::new(std::cell::Cell::new(None));
+        let flag = done.clone();
+        self.readback.slice(..bytes).map_async(wgpu::MapMode::Read, move |res| flag.set(Some(res.is_ok())));
+        for _ in 0..20_000 {
+            if done.get().is_some() {
+                break;
+            }
+            sleep_ms(0).await;
+        }
+        if done.get() != Some(true) {
+            return Err(Error::Graphics("mapping the policy's logits failed or timed out".into()));
+        }
+        let out = {
+            let view = self.readback.slice(..bytes).get_mapped_range().map_err(|e| gfx("read back the logits", e))?;
+            bytemuck::cast_slice::<u8, f32>(&view).to_vec()
+        };
+        self.readback.unmap();
+        Ok(out)
+    }
+
+    /// One decision on the GPU, with the CPU engine's control flow.
+    pub async fn decide(&mut self, x: &Inputs<'_>, mode: CotMode, temperature: f32, rng: &mut Rng) -> Result<Decision> {
+        self.cache_len = 0;
+        let engine = self.cpu.clone();
+        let (mut stepper, mut req) = Stepper::new(&engine, x, mode, temperature, rng)?;
+        loop {
+            let logits = self.forward(&req).await?;
+            match stepper.feed(&engine, &logits, rng, &mut |_| {}) {
+                Some(next) => req = next,
+                None => return Ok(stepper.finish()),
+            }
+        }
+    }
+}
