@@ -24,7 +24,10 @@ async function openPage(query = '', extraArgs = []) {
   const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: [...ARGS, ...extraArgs] });
   const page = await browser.newPage({ viewport: { width: 1100, height: 760 } });
   const problems = [];
-  page.on('console', (m) => { if (m.type() === 'error') problems.push(`console error: ${m.text()}`); });
+  page.on('console', (m) => {
+    if (m.type() === 'error') problems.push(`console error: ${m.text()}`);
+    if (m.type() === 'warning' && process.env.VLA_E2E_WARNINGS) console.log(`console warning: ${m.text()}`);
+  });
   page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
   await page.goto(url + query);
   await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: 60000 });
@@ -122,6 +125,39 @@ test('a task from the URL loads, the expert plays it with its chain of thought, 
     await close();
   }
 });
+
+for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
+  test(`the trained policy plays a task in the page on the ${kernels} kernels, switchable live, with no errors`, async () => {
+    const { page, problems, close } = await openPage('?suite=goal&task=8&init=0', args);
+    try {
+      assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
+      // The weights load asynchronously; the decoder options enable once they have.
+      await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: 60000 });
+      assert.deepEqual(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).loaded, ['hybrid', 'ar', 'ar-cot']);
+      if (kernels === 'cpu') assert.equal(await page.inputValue('#kernels'), 'cpu', 'without an adapter the page falls back to the CPU kernels');
+      await page.click('#play-policy');
+      await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decisions >= 2, null, { timeout: 30000 });
+      let state = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
+      assert.equal(state.backend, kernels, `${await page.textContent('#policy-info')} ${await page.textContent('#errors')} gpus=${await page.evaluate(() => [...window.vlaLab.gpus.keys()].join())} kernels=${await page.inputValue('#kernels')}`);
+      assert.match(state.cot, /^<think>/);
+      assert.ok((await page.textContent('#think')).length > 0, 'the CoT is shown');
+      assert.match(await page.textContent('#policy-info'), /ms per decision/);
+      // Live switch mid-episode: Mask CoT, then the AR decoder.
+      await page.selectOption('#cotmode', 'mask');
+      const d0 = state.decisions;
+      await page.waitForFunction((n) => JSON.parse(window.vlaLab.lab.policyState()).decisions > n + 1, d0, { timeout: 30000 });
+      state = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
+      assert.equal(state.cot, '<think></think>');
+      await page.selectOption('#decoder', 'ar');
+      await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).cot === null, null, { timeout: 30000 });
+      assert.equal(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).decoder, 'ar');
+      assert.deepEqual(problems, []);
+      assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    } finally {
+      await close();
+    }
+  });
+}
 
 test('a bad URL parameter is reported in the page, which keeps running', async () => {
   const { page, problems, close } = await openPage('?seed=banana');

@@ -101,18 +101,35 @@ async function main() {
   }
 
   // The trained decoders: committed weights, served beside the page (Trunk copies assets/policy).
+  // Each decoder runs on WebGPU compute kernels where the browser has an adapter, else on the CPU
+  // engine (the same decisions, tested); the kernels select says which.
   const loaded = new Set();
+  const gpus = new Map();
+  let gpuNote = '';
+  let pending = null;
   async function loadPolicies() {
     for (const name of ['hybrid', 'ar', 'ar-cot']) {
+      let bytes;
       try {
         const res = await fetch(`policy/${name}/weights.bin`);
         if (!res.ok) throw new Error(`HTTP ${res.status}`);
-        lab.loadPolicy(name, new Uint8Array(await res.arrayBuffer()));
+        bytes = new Uint8Array(await res.arrayBuffer());
+        lab.loadPolicy(name, bytes);
         loaded.add(name);
       } catch (e) {
         report(`The ${name} weights could not be loaded (${errorMessage(e)}); that decoder is unavailable.`);
+        continue;
+      }
+      if (!navigator.gpu) { gpuNote = 'no WebGPU in this browser: CPU kernels'; continue; }
+      try {
+        gpus.set(name, await wasm.createPolicyGpu(name, bytes));
+      } catch (e) {
+        gpuNote = `WebGPU kernels unavailable for ${name} (${errorMessage(e)}): CPU kernels`;
+        console.warn(`vla-lab: ${gpuNote}`);
       }
     }
+    if (!gpus.size) { $('kernels').value = 'cpu'; $('kernels').options[0].disabled = true; }
+    document.body.dataset.policy = 'ready';
     for (const o of $('decoder').options) o.disabled = !loaded.has(o.value);
     if (!loaded.has($('decoder').value) && loaded.size) $('decoder').value = [...loaded][0];
     applyPolicy();
@@ -144,6 +161,17 @@ async function main() {
       const a = lab.expertAction();
       if (a) action = Array.from(a);
     } else if (lab.policyPlaying) {
+      const gpu = $('kernels').value === 'webgpu' ? gpus.get($('decoder').value) : null;
+      if (pending) return; // the scene waits while the GPU decides
+      if (gpu && lab.policyNeedsDecision) {
+        const t0 = performance.now();
+        const req = lab.policyRequest();
+        pending = gpu.decide(req)
+          .then((d) => lab.policyApply(d, performance.now() - t0))
+          .catch((e) => { report(`WebGPU decision failed (${errorMessage(e)}); switching to the CPU kernels`); $('kernels').value = 'cpu'; })
+          .finally(() => { pending = null; });
+        return;
+      }
       try {
         const a = lab.policyAction();
         if (a) action = Array.from(a);
@@ -243,7 +271,7 @@ async function main() {
       }));
       $('status').textContent = `${taskParams ? `${taskParams.suite} ${taskParams.task} · init ${taskParams.init}` : `seed ${lab.seed}`} · ${paused ? 'paused' : 'running'}`;
       const ps = JSON.parse(lab.policyState());
-      $('policy-info').textContent = policyLine(ps, loaded.size);
+      $('policy-info').textContent = policyLine(ps, loaded.size) + (gpuNote && $('kernels').value === 'cpu' ? ` · ${gpuNote}` : '');
       const cot = cotParts(ps.playing || ps.cot ? ps.cot : lab.cot());
       $('think').textContent = cot.think;
       $('subtask').textContent = cot.subtask;
@@ -260,7 +288,7 @@ async function main() {
     requestAnimationFrame(frame);
   }
   requestAnimationFrame(frame);
-  window.vlaLab = { lab, get view() { return view; } };
+  window.vlaLab = { lab, gpus, get view() { return view; } };
   document.body.dataset.ready = '1';
 }
 

@@ -85,6 +85,7 @@ struct PolicyState {
     last_ms: f64,
     decisions: u64,
     rng: crate::rng::Rng,
+    backend: &'static str,
 }
 
 impl Default for PolicyState {
@@ -99,6 +100,7 @@ impl Default for PolicyState {
             last_ms: 0.0,
             decisions: 0,
             rng: crate::rng::Rng::new(0),
+            backend: "cpu",
         }
     }
 }
@@ -123,6 +125,107 @@ pub struct Lab {
 impl std::fmt::Debug for Lab {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Lab").field("seed", &self.seed).finish()
+    }
+}
+
+impl Lab {
+    fn policy_request_inner(&mut self, engine: &crate::policy::infer::Engine) -> PolicyRequest {
+        let cfg = &engine.weights().config;
+        let instruction = self.task.as_ref().map(|t| t.instance.instruction.clone()).unwrap_or_default();
+        let p = Proprio::of(&self.scene);
+        let mut proprio = [0.0; 8];
+        proprio[..3].copy_from_slice(&p.ee_pos);
+        proprio[3..7].copy_from_slice(&p.ee_quat);
+        proprio[7] = p.gripper_width;
+        PolicyRequest {
+            decoder: engine.decoder(),
+            image: self.renderer.render(&self.scene).rgb,
+            instr: cfg.instr_vocab.encode(&instruction),
+            proprio,
+            mode: self.policy.mode,
+            seed: self.policy.rng.next_u64(),
+        }
+    }
+
+    fn apply(&mut self, engine: &crate::policy::infer::Engine, dec: &crate::policy::infer::Decision, ms: f64, backend: &'static str) {
+        let cfg = &engine.weights().config;
+        self.policy.last_ms = ms;
+        self.policy.backend = backend;
+        self.policy.decisions += 1;
+        self.policy.cot = (!dec.cot.is_empty()).then(|| cfg.cot_vocab.decode_cot(&dec.cot));
+        self.policy.queue.clear();
+        for b in dec.bins.chunks_exact(crate::scene::ACTION_DIM) {
+            self.policy.queue.push_back(cfg.action_bins.decode(b));
+        }
+    }
+}
+
+/// The inputs of one decision, captured from the scene for the GPU path.
+#[wasm_bindgen]
+#[derive(Debug, Clone)]
+pub struct PolicyRequest {
+    decoder: crate::policy::layout::Decoder,
+    image: Vec<u8>,
+    instr: Vec<u32>,
+    proprio: [f32; 8],
+    mode: crate::policy::infer::CotMode,
+    seed: u64,
+}
+
+impl PolicyRequest {
+    fn inputs(&self) -> crate::policy::infer::Inputs<'_> {
+        crate::policy::infer::Inputs { image: &self.image, instr: &self.instr, proprio: self.proprio }
+    }
+}
+
+/// A decision made on the GPU.
+#[wasm_bindgen]
+#[derive(Debug, Clone)]
+pub struct PolicyDecision {
+    decoder: crate::policy::layout::Decoder,
+    decision: crate::policy::infer::Decision,
+}
+
+/// A decoder's weights on a WebGPU device: the page's GPU path.
+#[wasm_bindgen]
+#[derive(Debug, Clone)]
+pub struct PolicyGpu {
+    gpu: std::rc::Rc<std::cell::RefCell<crate::policy::gpu::GpuEngine>>,
+    adapter: String,
+}
+
+/// Uploads the weights (the bytes of a `weights.bin`) of decoder `name` to a WebGPU device.
+/// Rejects with a message when the file is bad or the browser has no WebGPU adapter.
+#[wasm_bindgen(js_name = createPolicyGpu)]
+pub async fn create_policy_gpu(name: String, bytes: Vec<u8>) -> Result<PolicyGpu, JsError> {
+    use crate::policy::{infer::Engine, weights::Weights};
+    let w = Weights::from_bytes(&bytes, &format!("{name} weights")).map_err(js)?;
+    let gpu = crate::policy::gpu::GpuEngine::new(std::sync::Arc::new(Engine::new(w))).await.map_err(js)?;
+    let adapter = gpu.adapter().to_string();
+    Ok(PolicyGpu { gpu: std::rc::Rc::new(std::cell::RefCell::new(gpu)), adapter })
+}
+
+#[wasm_bindgen]
+impl PolicyGpu {
+    /// The adapter the kernels run on.
+    #[wasm_bindgen(getter)]
+    pub fn adapter(&self) -> String {
+        self.adapter.clone()
+    }
+
+    /// Decides on the GPU: a promise of a [`PolicyDecision`]. One decision at a time per decoder;
+    /// a second call while one runs rejects.
+    pub fn decide(&self, req: &PolicyRequest) -> js_sys::Promise {
+        let gpu = self.gpu.clone();
+        let req = req.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let mut g = gpu.try_borrow_mut().map_err(|_| JsValue::from_str("a GPU decision is already running"))?;
+            if g.engine().decoder() != req.decoder {
+                return Err(JsValue::from_str("the request is for another decoder"));
+            }
+            let d = g.decide(&req.inputs(), req.mode, 0.0, &mut crate::rng::Rng::new(req.seed)).await.map_err(|e| JsValue::from_str(&e.to_string()))?;
+            Ok(PolicyDecision { decoder: req.decoder, decision: d }.into())
+        })
     }
 }
 
@@ -301,7 +404,6 @@ impl Lab {
     /// the task's step limit is reached.
     #[wasm_bindgen(js_name = policyAction)]
     pub fn policy_action(&mut self) -> Result<Option<Vec<f32>>, JsError> {
-        use crate::policy::infer::Inputs;
         if !self.policy.playing {
             return Ok(None);
         }
@@ -312,24 +414,44 @@ impl Lab {
         }
         if self.policy.queue.is_empty() {
             let engine = self.policy.engine().cloned().ok_or_else(|| js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")))?;
-            let cfg = &engine.weights().config;
-            let instr = cfg.instr_vocab.encode(&t.instance.instruction);
-            let image = self.renderer.render(&self.scene);
-            let p = Proprio::of(&self.scene);
-            let mut proprio = [0.0; 8];
-            proprio[..3].copy_from_slice(&p.ee_pos);
-            proprio[3..7].copy_from_slice(&p.ee_quat);
-            proprio[7] = p.gripper_width;
+            let req = self.policy_request_inner(&engine);
             let t0 = crate::clock::now_ms();
-            let dec = engine.decide(&Inputs { image: &image.rgb, instr: &instr, proprio }, self.policy.mode, 0.0, &mut self.policy.rng, &mut |_| {}).map_err(js)?;
-            self.policy.last_ms = crate::clock::now_ms() - t0;
-            self.policy.decisions += 1;
-            self.policy.cot = (!dec.cot.is_empty()).then(|| cfg.cot_vocab.decode_cot(&dec.cot));
-            for b in dec.bins.chunks_exact(crate::scene::ACTION_DIM) {
-                self.policy.queue.push_back(cfg.action_bins.decode(b));
-            }
+            let dec = engine.decide(&req.inputs(), req.mode, 0.0, &mut crate::rng::Rng::new(req.seed), &mut |_| {}).map_err(js)?;
+            self.apply(&engine, &dec, crate::clock::now_ms() - t0, "cpu");
         }
         Ok(self.policy.queue.pop_front())
+    }
+
+    /// Whether the playing policy needs a new decision before its next action (its chunk is used
+    /// up): the page then runs [`PolicyGpu::decide`] on [`Lab::policy_request`] and hands the
+    /// result to [`Lab::policy_apply`]; without a GPU, [`Lab::policy_action`] decides on the CPU.
+    #[wasm_bindgen(getter, js_name = policyNeedsDecision)]
+    pub fn policy_needs_decision(&self) -> bool {
+        self.policy.playing && self.policy.queue.is_empty() && self.task.as_ref().is_some_and(|t| self.scene.tick() < u64::from(t.instance.max_steps))
+    }
+
+    /// What the next decision reads (image, proprio, instruction, CoT mode, seed), for the GPU
+    /// path. Throws when no policy plays.
+    #[wasm_bindgen(js_name = policyRequest)]
+    pub fn policy_request(&mut self) -> Result<PolicyRequest, JsError> {
+        if !self.policy.playing {
+            return Err(js(Error::invalid("policy", "", "no policy plays")));
+        }
+        let engine = self.policy.engine().cloned().ok_or_else(|| js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")))?;
+        Ok(self.policy_request_inner(&engine))
+    }
+
+    /// Takes a decision made on the GPU (for the request of [`Lab::policy_request`]) and the time
+    /// it took; the next ticks execute its chunk.
+    #[wasm_bindgen(js_name = policyApply)]
+    pub fn policy_apply(&mut self, decision: &PolicyDecision, ms: f64) -> Result<(), JsError> {
+        let engine = self.policy.engine().cloned().ok_or_else(|| js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")))?;
+        if decision.decoder != engine.decoder() {
+            // The decoder was switched while the GPU decided: drop the stale decision.
+            return Ok(());
+        }
+        self.apply(&engine, &decision.decision, ms, "webgpu");
+        Ok(())
     }
 
     /// The policy's state as JSON: `{"decoder", "cot_mode", "playing", "cot", "decision_ms",
@@ -344,7 +466,7 @@ impl Lab {
             "cot": p.cot,
             "decision_ms": p.last_ms,
             "decisions": p.decisions,
-            "backend": "cpu",
+            "backend": p.backend,
             "loaded": p.engines.iter().map(|e| e.decoder().name()).collect::<Vec<_>>(),
         })
         .to_string()

@@ -62,6 +62,7 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     let again = train(&data, &out, Decoder::Hybrid, &preset, 0, 2, "test", &mut |_| {}).unwrap();
     assert_eq!(again.steps_run, 0);
     assert_eq!(again.weights.tensors, t.weights.tensors);
+    assert_eq!(Weights::load(&out.join("weights.bin")).unwrap().tensors, t.weights.tensors, "the file holds the returned weights");
 
     // The weights drive the evaluation harness through --policy/--weights.
     let w = out.join("weights.bin");

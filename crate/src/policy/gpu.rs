@@ -62,9 +62,58 @@ struct Regions {
     len: usize,
 }
 
+/// The page's one compute device, shared by every loaded decoder. The instance is kept alive with
+/// it (Chromium warns when a device outlives its instance).
+struct Context {
+    _instance: wgpu::Instance,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    adapter: String,
+}
+
+thread_local! {
+    static CONTEXT: std::cell::RefCell<Option<std::rc::Rc<Context>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// The shared device, created on first use. An adapter request can fail transiently while
+/// another one (the 3D view's) is in flight, so it is tried three times.
+async fn context() -> Result<std::rc::Rc<Context>> {
+    if let Some(c) = CONTEXT.with(|c| c.borrow().clone()) {
+        return Ok(c);
+    }
+    let instance = webgpu_instance();
+    let mut last = None;
+    let mut adapter = None;
+    for attempt in 0..3 {
+        match instance.request_adapter(&adapter_options(None)).await {
+            Ok(a) => {
+                adapter = Some(a);
+                break;
+            }
+            Err(e) => {
+                last = Some(e);
+                sleep_ms(50 * (attempt + 1)).await;
+            }
+        }
+    }
+    let adapter = adapter.ok_or_else(|| gfx("no WebGPU adapter", last.map_or_else(String::new, |e| e.to_string())))?;
+    let info = adapter.get_info();
+    let (device, queue) = adapter
+        .request_device(&wgpu::DeviceDescriptor { label: Some("vla-lab policy"), required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()), ..Default::default() })
+        .await
+        .map_err(|e| gfx("request a compute device", e))?;
+    device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
+        web_sys::console::error_1(&format!("vla-lab policy kernels: GPU error: {e}").into());
+    }));
+    let c = std::rc::Rc::new(Context { _instance: instance, device, queue, adapter: format!("{} ({:?})", info.name, info.device_type) });
+    CONTEXT.with(|slot| *slot.borrow_mut() = Some(c.clone()));
+    Ok(c)
+}
+
 /// A model on a WebGPU device, with its KV cache.
 pub struct GpuEngine {
     cpu: Arc<Engine>,
+    _ctx: std::rc::Rc<Context>,
     device: wgpu::Device,
     queue: wgpu::Queue,
     pipelines: [wgpu::ComputePipeline; 4],
@@ -99,17 +148,9 @@ fn role_code(r: Role) -> u32 {
 impl GpuEngine {
     /// Uploads `engine`'s weights to a WebGPU device (an error if the browser has no adapter).
     pub async fn new(engine: Arc<Engine>) -> Result<Self> {
-        let instance = webgpu_instance();
-        let adapter = instance.request_adapter(&adapter_options(None)).await.map_err(|e| gfx("no WebGPU adapter", e))?;
-        let info = adapter.get_info();
-        let adapter_name = format!("{} ({:?})", info.name, info.device_type);
-        let (device, queue) = adapter
-            .request_device(&wgpu::DeviceDescriptor { label: Some("vla-lab policy"), required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()), ..Default::default() })
-            .await
-            .map_err(|e| gfx("request a compute device", e))?;
-        device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
-            web_sys::console::error_1(&format!("vla-lab policy kernels: GPU error: {e}").into());
-        }));
+        let ctx = context().await?;
+        let (device, queue) = (ctx.device.clone(), ctx.queue.clone());
+        let adapter_name = ctx.adapter.clone();
         let w = engine.weights();
         let a = w.config.arch.clone();
         let t_max = a.prefix_len() + a.cot_len + a.action_tokens();
@@ -189,7 +230,7 @@ impl GpuEngine {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor { label: Some(entry), layout: Some(&pl), module: &shader, entry_point: Some(entry), compilation_options: Default::default(), cache: None })
         };
         let pipelines = [pipeline("matmul"), pipeline("layer_norm"), pipeline("kv_store"), pipeline("attention")];
-        Ok(Self { cpu: engine, device, queue, pipelines, bind, params, act, roles, readback, offsets, regions, max_new, t_max, cache_len: 0, adapter: adapter_name })
+        Ok(Self { cpu: engine, _ctx: ctx, device, queue, pipelines, bind, params, act, roles, readback, offsets, regions, max_new, t_max, cache_len: 0, adapter: adapter_name })
     }
 
     /// The adapter's name and type (SwiftShader is a CPU device).

@@ -95,10 +95,10 @@ impl Preset {
                 chunk: 8,
                 bins: 256,
                 batch: 32,
-                epochs: 2,
+                epochs: 3,
                 frame_stride: 8,
                 max_episodes: 0,
-                lr: 1e-3,
+                lr: 2e-3,
                 warmup: 100,
                 weight_decay: 0.01,
                 cot_dropout: 0.3,
@@ -285,7 +285,7 @@ pub struct StepInfo {
 /// A finished (or resumed and finished) run.
 #[derive(Debug)]
 pub struct Trained {
-    /// The final weights (also written to `OUT/weights.bin`).
+    /// The final weights, rounded to f16 as `OUT/weights.bin` stores them.
     pub weights: Weights,
     /// Mean loss of the first and the last epoch.
     pub first_epoch_loss: f32,
@@ -392,7 +392,9 @@ pub fn train(data: &Path, out: &Path, decoder: Decoder, preset: &Preset, seed: u
         "epoch_losses": ckpt.epoch_losses,
         "crate_version": env!("CARGO_PKG_VERSION"),
     });
-    w.save(&out.join("weights.bin"))?;
+    // The committed file is f16; round here so the returned weights are exactly what it holds.
+    w.round_to_f16();
+    w.save_as(&out.join("weights.bin"), super::weights::Dtype::F16)?;
     let cfg_path = out.join("config.json");
     let mut shown = serde_json::to_value(&w.config).expect("serialises");
     shown["parameters"] = serde_json::json!(w.parameters());

@@ -3,10 +3,13 @@
 //!
 //! Format v1 (little-endian):
 //! ```text
-//! magic "VLAWGT\0\0" | version u32 | config length u32 | config JSON (ModelConfig)
-//! tensor count u32 | per tensor: name length u16, name, rows u32, cols u32, f32[rows × cols]
+//! magic "VLAWGT\0\0" | version u32 | dtype u32 (0 f32, 1 f16) | config length u32 | config JSON
+//! tensor count u32 | per tensor: name length u16, name, rows u32, cols u32, values[rows × cols]
 //! FNV-1a 64 of every byte before it
 //! ```
+//! Final weights are stored as f16 (round to nearest even; half the page's download), checkpoints
+//! as f32 (training resumes exactly). Loading converts to f32, so every consumer sees the same
+//! numbers: what is committed is what is evaluated.
 //! Every tensor is 2-D (a bias is `[1, n]`). Loading checks the magic, version, checksum, the JSON,
 //! and every tensor's name and shape against what the config implies, and names the file and the
 //! mismatch (`expected [64, 192], found [64, 128]`).
@@ -22,6 +25,65 @@ use crate::{Error, Result};
 pub const MAGIC: [u8; 8] = *b"VLAWGT\0\0";
 /// The format version this build reads and writes.
 pub const VERSION: u32 = 1;
+/// How a file stores its values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dtype {
+    /// 4 bytes per value (checkpoints).
+    F32,
+    /// 2 bytes per value, IEEE half precision (the committed weights).
+    F16,
+}
+
+/// The nearest IEEE half-precision value of `x` (ties to even; overflow to infinity).
+pub fn f32_to_f16(x: f32) -> u16 {
+    let b = x.to_bits();
+    let sign = ((b >> 16) & 0x8000) as u16;
+    let exp = ((b >> 23) & 0xff) as i32;
+    let mant = b & 0x7f_ffff;
+    if exp == 255 {
+        return sign | 0x7c00 | if mant != 0 { 0x200 } else { 0 };
+    }
+    let e = exp - 127 + 15;
+    if e >= 31 {
+        return sign | 0x7c00;
+    }
+    let round = |m: u32, shift: u32| {
+        let q = m >> shift;
+        let r = m & ((1 << shift) - 1);
+        let half = 1 << (shift - 1);
+        if r > half || (r == half && q & 1 == 1) { q + 1 } else { q }
+    };
+    if e <= 0 {
+        if e < -10 {
+            return sign;
+        }
+        return sign | round(mant | 0x80_0000, (14 - e) as u32) as u16;
+    }
+    // A carry out of the mantissa correctly bumps the exponent (up to infinity).
+    sign | round(((e as u32) << 23) | mant, 13) as u16
+}
+
+/// The f32 value of half-precision bits `h` (exact).
+pub fn f16_to_f32(h: u16) -> f32 {
+    let sign = u32::from(h & 0x8000) << 16;
+    let exp = u32::from((h >> 10) & 0x1f);
+    let mant = u32::from(h & 0x3ff);
+    let bits = match exp {
+        0 if mant == 0 => sign,
+        0 => {
+            let (mut e, mut m) = (127 - 15 + 1, mant);
+            while m & 0x400 == 0 {
+                m <<= 1;
+                e -= 1;
+            }
+            sign | (e << 23) | ((m & 0x3ff) << 13)
+        }
+        31 => sign | 0x7f80_0000 | (mant << 13),
+        _ => sign | ((exp + 127 - 15) << 23) | (mant << 13),
+    };
+    f32::from_bits(bits)
+}
+
 /// Proprio inputs: TCP position (3), quaternion (4), gripper width (1).
 pub const PROPRIO_DIM: usize = 8;
 
@@ -242,12 +304,27 @@ impl Weights {
         self.tensors.iter().map(Vec::len).sum()
     }
 
-    /// The file's bytes.
+    /// Rounds every value to half precision in place (what an f16 file stores).
+    pub fn round_to_f16(&mut self) {
+        for t in &mut self.tensors {
+            for v in t.iter_mut() {
+                *v = f16_to_f32(f32_to_f16(*v));
+            }
+        }
+    }
+
+    /// The file's bytes, values as f32.
     pub fn to_bytes(&self) -> Vec<u8> {
+        self.to_bytes_as(Dtype::F32)
+    }
+
+    /// The file's bytes, values as `dtype`.
+    pub fn to_bytes_as(&self, dtype: Dtype) -> Vec<u8> {
         let json = serde_json::to_vec(&self.config).expect("a config serialises");
         let mut b = Vec::with_capacity(self.parameters() * 4 + json.len() + 1024);
         b.extend_from_slice(&MAGIC);
         b.extend_from_slice(&VERSION.to_le_bytes());
+        b.extend_from_slice(&(dtype as u32).to_le_bytes());
         b.extend_from_slice(&(json.len() as u32).to_le_bytes());
         b.extend_from_slice(&json);
         b.extend_from_slice(&(self.tensors.len() as u32).to_le_bytes());
@@ -256,8 +333,11 @@ impl Weights {
             b.extend_from_slice(s.name.as_bytes());
             b.extend_from_slice(&(s.shape[0] as u32).to_le_bytes());
             b.extend_from_slice(&(s.shape[1] as u32).to_le_bytes());
-            for v in t {
-                b.extend_from_slice(&v.to_le_bytes());
+            for &v in t {
+                match dtype {
+                    Dtype::F32 => b.extend_from_slice(&v.to_le_bytes()),
+                    Dtype::F16 => b.extend_from_slice(&f32_to_f16(v).to_le_bytes()),
+                }
             }
         }
         let mut h = TrajectoryHash::new();
@@ -269,7 +349,7 @@ impl Weights {
     /// Reads a weight file's bytes; `file` names it in errors.
     pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self> {
         let bad = |reason: String| Error::Data { file: file.to_string(), reason };
-        if bytes.len() < 8 + 4 + 4 + 8 || bytes[..8] != MAGIC {
+        if bytes.len() < 8 + 4 + 4 + 4 + 8 || bytes[..8] != MAGIC {
             return Err(bad("not a vla-lab weight file (bad magic or too short)".into()));
         }
         let body = &bytes[..bytes.len() - 8];
@@ -284,6 +364,12 @@ impl Weights {
             return Err(bad(format!("corrupted or truncated: checksum {:016x}, the file says {stored:016x}", h.value())));
         }
         let mut r = Reader { b: body, at: 12 };
+        let dtype = match r.u32() {
+            Some(0) => Dtype::F32,
+            Some(1) => Dtype::F16,
+            other => return Err(bad(format!("unknown value type {other:?} (0 is f32, 1 is f16)"))),
+        };
+        let width = if dtype == Dtype::F32 { 4 } else { 2 };
         let json_len = r.u32().ok_or_else(|| bad("truncated config".into()))? as usize;
         let json = r.take(json_len).ok_or_else(|| bad("truncated config".into()))?;
         let config: ModelConfig = serde_json::from_slice(json).map_err(|e| bad(format!("config: {e}")))?;
@@ -304,8 +390,11 @@ impl Weights {
             if shape != s.shape {
                 return Err(bad(format!("tensor `{name}`: expected shape {:?}, found {shape:?}", s.shape)));
             }
-            let raw = r.take(shape[0] * shape[1] * 4).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?;
-            tensors.push(raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect::<Vec<f32>>());
+            let raw = r.take(shape[0] * shape[1] * width).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?;
+            tensors.push(match dtype {
+                Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect::<Vec<f32>>(),
+                Dtype::F16 => raw.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes(c.try_into().expect("2 bytes")))).collect(),
+            });
         }
         if r.at != body.len() {
             return Err(bad(format!("{} bytes after the last tensor", body.len() - r.at)));
@@ -316,11 +405,17 @@ impl Weights {
         Ok(Self { config, tensors, names: expected })
     }
 
-    /// Writes the file.
+    /// Writes the file with f32 values (a checkpoint).
     #[cfg(not(target_arch = "wasm32"))]
     pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        self.save_as(path, Dtype::F32)
+    }
+
+    /// Writes the file with `dtype` values.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn save_as(&self, path: &std::path::Path, dtype: Dtype) -> Result<()> {
         let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, self.to_bytes()).and_then(|()| std::fs::rename(&tmp, path)).map_err(|e| Error::Data { file: path.display().to_string(), reason: e.to_string() })
+        std::fs::write(&tmp, self.to_bytes_as(dtype)).and_then(|()| std::fs::rename(&tmp, path)).map_err(|e| Error::Data { file: path.display().to_string(), reason: e.to_string() })
     }
 
     /// Reads the file.
@@ -382,6 +477,31 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn half_precision_round_trips_and_rounds_to_nearest() {
+        for h in 0..=u16::MAX {
+            let f = f16_to_f32(h);
+            if !f.is_nan() {
+                assert_eq!(f32_to_f16(f), h, "{h:#06x} -> {f}");
+            }
+        }
+        let mut r = Rng::new(3);
+        for _ in 0..20000 {
+            let x = r.normal() * 10f32.powi(r.below(9) as i32 - 6);
+            let h = f32_to_f16(x);
+            let err = (f16_to_f32(h) - x).abs();
+            for n in [h.wrapping_sub(1), h.wrapping_add(1)] {
+                let alt = f16_to_f32(n);
+                if alt.is_finite() && (alt > 0.0) == (f16_to_f32(h) > 0.0) {
+                    assert!(err <= (alt - x).abs(), "{x}: {h:#06x} is not the nearest half");
+                }
+            }
+        }
+        assert_eq!(f32_to_f16(1e6), 0x7c00);
+        assert_eq!(f32_to_f16(-0.0), 0x8000);
+        assert!(f16_to_f32(f32_to_f16(f32::NAN)).is_nan());
+    }
+
+    #[test]
     fn weights_round_trip_and_bad_files_name_what_is_wrong() {
         let w = Weights::init(test_config(Decoder::Hybrid), &mut Rng::new(1)).unwrap();
         let bytes = w.to_bytes();
@@ -393,6 +513,11 @@ pub(crate) mod tests {
         assert!(Weights::from_bytes(&flipped, "w.bin").unwrap_err().to_string().contains("checksum"));
         let e = Weights::from_bytes(b"PK\x03\x04 not weights at all, a zip", "x.zip").unwrap_err().to_string();
         assert!(e.contains("x.zip") && e.contains("magic"), "{e}");
+        let mut half = w.clone();
+        half.round_to_f16();
+        let hb = w.to_bytes_as(Dtype::F16);
+        assert!(hb.len() < bytes.len() * 6 / 10, "f16 files are about half the size");
+        assert_eq!(Weights::from_bytes(&hb, "h.bin").unwrap(), half, "an f16 file loads as the rounded weights");
         let mut v2 = bytes.clone();
         v2[8] = 2;
         assert!(Weights::from_bytes(&v2, "w.bin").unwrap_err().to_string().contains("version 2"));
