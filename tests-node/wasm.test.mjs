@@ -54,3 +54,12 @@ test('the scripted pick driven through Lab lifts the cube', () => {
   assert.ok(lab.objectHeight('red_cube') > 0.12, `cube at ${lab.objectHeight('red_cube')} m`);
   lab.free();
 });
+
+test('benchDecode runs the committed decoders in wasm and prints the native line format', () => {
+  const w = (name) => readFileSync(new URL(`../assets/policy/${name}/weights.bin`, import.meta.url));
+  const lines = wasm.benchDecode(w('hybrid'), w('ar'), w('ar-cot'), 2);
+  assert.match(lines[0], /^bench decode \(wasm, CPU engine, one thread\): 2 decisions each/);
+  assert.match(lines.at(-1), /^mask_cot_over_ar=\d+\.\d{3} full_cot_over_ar_cot=\d+\.\d{3}$/);
+  assert.throws(() => wasm.benchDecode(w('ar'), w('ar'), w('ar-cot'), 2), /hybrid|order/);
+  assert.throws(() => wasm.benchDecode(new Uint8Array([1, 2, 3]), w('ar'), w('ar-cot'), 2), /hybrid weights.*magic/);
+});

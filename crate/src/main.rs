@@ -432,7 +432,8 @@ fn train_sft(flags: &Flags, args: &[String]) -> Result<()> {
     let t0 = std::time::Instant::now();
     let mut bar: Option<Progress> = None;
     let mut last_print = std::time::Instant::now();
-    let trained = train::train(std::path::Path::new(data), std::path::Path::new(out), decoder, &preset, seed, threads, &command, &mut |s| {
+    let job = train::Job { data: std::path::Path::new(data), out: std::path::Path::new(out), decoder, preset: &preset, seed, threads, command: &command };
+    let trained = train::train(&job, &mut |s| {
         let b = bar.get_or_insert_with(|| Progress::new("train", s.total));
         b.set_with(s.step, &format!("loss {:.3} (cot {:.3}, action {:.3}) epoch {}", s.loss, s.cot, s.act, s.epoch + 1));
         if !b.on && last_print.elapsed().as_secs() >= 30 {
@@ -458,54 +459,16 @@ fn train_sft(flags: &Flags, args: &[String]) -> Result<()> {
 }
 
 fn bench_decode(flags: &Flags) -> Result<()> {
-    use vla_lab::policy::{infer::{CotMode, Engine, Inputs}, layout::Decoder, vla};
+    use vla_lab::policy::{infer::Engine, layout::Decoder, vla};
     let n = flags.number::<usize>("--decisions", 20)?;
     if n == 0 {
         return Err(Error::invalid("--decisions", 0, "must be at least 1"));
     }
-    // Real observations: the first frame of one task per suite, rendered as the policy sees it.
-    let mut obs = Vec::new();
-    for suite in vla_lab::tasks::Suite::ALL {
-        let inst = vla_lab::tasks::find(suite, 0)?.instance(0)?;
-        let scene = vla_lab::scene::Scene::with_layout(inst.layout.clone());
-        let img = vla_lab::observe::Renderer::new(64, 64).render(&scene);
-        let p = vla_lab::observe::Proprio::of(&scene);
-        let mut proprio = [0.0; 8];
-        proprio[..3].copy_from_slice(&p.ee_pos);
-        proprio[3..7].copy_from_slice(&p.ee_quat);
-        proprio[7] = p.gripper_width;
-        obs.push((img, inst.instruction.clone(), proprio));
+    let load = |d: Decoder| vla::load_weights(d, None).map(Engine::new);
+    let (h, ar, ar_cot) = (load(Decoder::Hybrid)?, load(Decoder::Ar)?, load(Decoder::ArCot)?);
+    for line in vla_lab::policy::bench::run(&h, &ar, &ar_cot, n, "native")? {
+        println!("{line}");
     }
-    let time = |decoder: Decoder, mode: CotMode| -> Result<(f64, f64, Engine)> {
-        let e = Engine::new(vla::load_weights(decoder, None)?);
-        let mut rng = vla_lab::rng::Rng::new(0);
-        let mut cot_tokens = 0usize;
-        let t0 = std::time::Instant::now();
-        for i in 0..n {
-            let (img, instr, proprio) = &obs[i % obs.len()];
-            let ids = e.weights().config.instr_vocab.encode(instr);
-            let d = e.decide(&Inputs { image: &img.rgb, instr: &ids, proprio: *proprio }, mode, 0.0, &mut rng, &mut |_| {})?;
-            cot_tokens += d.cot.len();
-        }
-        Ok((1000.0 * t0.elapsed().as_secs_f64() / n as f64, cot_tokens as f64 / n as f64, e))
-    };
-    let (mask, _, h) = time(Decoder::Hybrid, CotMode::Mask)?;
-    let (full, full_cot, _) = time(Decoder::Hybrid, CotMode::Full)?;
-    let (ar, _, _) = time(Decoder::Ar, CotMode::Mask)?;
-    let (ar_cot, ar_cot_len, _) = time(Decoder::ArCot, CotMode::Full)?;
-    let a = &h.weights().config.arch;
-    println!(
-        "bench decode: {n} decisions each, one thread, chunk {} x 7 action tokens, d_model {}, {} layers, {} parameters (hybrid)",
-        a.chunk,
-        a.d_model,
-        a.n_layers,
-        h.weights().parameters()
-    );
-    println!("hybrid mask-cot: {mask:.2} ms/decision ({:.1} MFLOP)", h.flops(2) as f64 / 1e6);
-    println!("hybrid full-cot: {full:.2} ms/decision ({full_cot:.1} CoT tokens, {:.1} MFLOP)", h.flops(full_cot as usize) as f64 / 1e6);
-    println!("ar:              {ar:.2} ms/decision");
-    println!("ar-cot:          {ar_cot:.2} ms/decision ({ar_cot_len:.1} CoT tokens)");
-    println!("mask_cot_over_ar={:.3} full_cot_over_ar_cot={:.3}", mask / ar, full / ar_cot);
     Ok(())
 }
 

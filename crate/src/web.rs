@@ -55,6 +55,16 @@ pub fn scenarios() -> Vec<String> {
 
 /// Every task as JSON, the shape of `vla-lab tasks --json`:
 /// `{"tasks": [{"suite", "task", "instruction", "max_steps"}]}`.
+/// The decoding benchmark in wasm (the CPU engine): the weights of hybrid, ar and ar-cot, and
+/// decisions per mode; returns the lines `vla-lab bench decode` prints natively.
+#[wasm_bindgen(js_name = benchDecode)]
+pub fn bench_decode(hybrid: &[u8], ar: &[u8], ar_cot: &[u8], decisions: f64) -> Result<Vec<String>, JsError> {
+    use crate::policy::{infer::Engine, weights::Weights};
+    let n = whole("decisions", decisions, 10_000.0).map_err(js)?.max(1.0) as usize;
+    let load = |b: &[u8], name: &str| Weights::from_bytes(b, &format!("{name} weights")).map(Engine::new).map_err(js);
+    crate::policy::bench::run(&load(hybrid, "hybrid")?, &load(ar, "ar")?, &load(ar_cot, "ar-cot")?, n, "wasm").map_err(js)
+}
+
 #[wasm_bindgen(js_name = tasksJson)]
 pub fn tasks_json() -> String {
     let rows: Vec<serde_json::Value> = crate::tasks::all_tasks()

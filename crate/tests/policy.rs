@@ -6,7 +6,7 @@ use vla_lab::dataset::{self, Dataset, EpisodeJob};
 use vla_lab::expert::Mode;
 use vla_lab::policy::infer::{CotMode, Engine, Inputs};
 use vla_lab::policy::layout::Decoder;
-use vla_lab::policy::train::{Preset, train};
+use vla_lab::policy::train::{Job, Preset, train};
 use vla_lab::policy::vla::PolicyChoice;
 use vla_lab::policy::weights::Weights;
 use vla_lab::rng::Rng;
@@ -30,7 +30,8 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");
     let preset = Preset::named("tiny").unwrap();
-    let t = train(&data, &out, Decoder::Hybrid, &preset, 0, 2, "test", &mut |_| {}).unwrap();
+    let job = Job { data: &data, out: &out, decoder: Decoder::Hybrid, preset: &preset, seed: 0, threads: 2, command: "test" };
+    let t = train(&job, &mut |_| {}).unwrap();
     assert!(t.last_epoch_loss < 0.5 * t.first_epoch_loss, "loss {} -> {}", t.first_epoch_loss, t.last_epoch_loss);
     assert!(out.join("weights.bin").exists() && out.join("config.json").exists() && out.join("train_log.csv").exists());
 
@@ -59,7 +60,7 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     assert!(frac > 0.6, "only {:.0}% of the training frames' action tokens within 8 of 256 bins", 100.0 * frac);
 
     // A rerun of the same command resumes from the last checkpoint: nothing left to do, same weights.
-    let again = train(&data, &out, Decoder::Hybrid, &preset, 0, 2, "test", &mut |_| {}).unwrap();
+    let again = train(&job, &mut |_| {}).unwrap();
     assert_eq!(again.steps_run, 0);
     assert_eq!(again.weights.tensors, t.weights.tensors);
     assert_eq!(Weights::load(&out.join("weights.bin")).unwrap().tensors, t.weights.tensors, "the file holds the returned weights");

@@ -7,7 +7,9 @@
 //! - [`infer`]: the CPU inference engine with a KV cache (natively and in the page).
 //! - `model` and `train` (native only): the same network in burn, and supervised fine-tuning.
 //! - [`vla`]: the evaluation harness's `Policy` for the trained models.
+//! - [`bench`]: the decoding benchmark, natively and in wasm.
 
+pub mod bench;
 #[cfg(target_arch = "wasm32")]
 pub mod gpu;
 pub mod infer;

@@ -308,9 +308,29 @@ struct Checkpoint {
     epoch_losses: Vec<f32>,
 }
 
-/// Trains `decoder` with `preset` on `data`, writing to `out`; `command` is recorded in the
-/// weights. Resumes from `out/checkpoint/` when it holds a run of the same settings.
-pub fn train(data: &Path, out: &Path, decoder: Decoder, preset: &Preset, seed: u64, threads: usize, command: &str, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Trained> {
+/// One training run's settings.
+#[derive(Debug, Clone, Copy)]
+pub struct Job<'a> {
+    /// The dataset directory.
+    pub data: &'a Path,
+    /// Where the weights, config, log and checkpoint go.
+    pub out: &'a Path,
+    /// The decoder to train.
+    pub decoder: Decoder,
+    /// The recipe.
+    pub preset: &'a Preset,
+    /// Seeds initialisation, shuffling and CoT dropout.
+    pub seed: u64,
+    /// Threads for loading the dataset.
+    pub threads: usize,
+    /// The command line, recorded in the weights.
+    pub command: &'a str,
+}
+
+/// Trains `job.decoder` with `job.preset` on `job.data`, writing to `job.out`. Resumes from
+/// `out/checkpoint/` when it holds a run of the same settings.
+pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Trained> {
+    let Job { data, out, decoder, preset, seed, threads, command } = *job;
     let io = |p: &Path, e: std::io::Error| Error::Data { file: p.display().to_string(), reason: e.to_string() };
     let samples = load_samples(data, decoder, preset, threads)?;
     let ckpt_dir = out.join("checkpoint");

@@ -133,10 +133,10 @@ impl Arch {
     }
     /// Checks that the numbers make a network.
     pub fn check(&self) -> std::result::Result<(), String> {
-        if self.d_model == 0 || self.n_heads == 0 || self.d_model % self.n_heads != 0 {
+        if self.d_model == 0 || self.n_heads == 0 || !self.d_model.is_multiple_of(self.n_heads) {
             return Err(format!("d_model {} is not a positive multiple of n_heads {}", self.d_model, self.n_heads));
         }
-        if self.patch == 0 || self.image % self.patch != 0 {
+        if self.patch == 0 || !self.image.is_multiple_of(self.patch) {
             return Err(format!("patch {} does not divide image {}", self.patch, self.image));
         }
         if self.n_layers == 0 || self.d_ff == 0 || self.chunk == 0 || self.bins < 2 || self.instr_len == 0 {

@@ -1,0 +1,75 @@
+//! The decoding benchmark (`vla-lab bench decode`, and the same in wasm): the latency of one
+//! decision for hybrid Mask CoT, hybrid Full CoT, AR and AR-CoT on the same observations, one
+//! thread, and the ratios the paper's Table 4 reports (0.175× and 1.4/4.0 there).
+
+use super::infer::{CotMode, Engine, Inputs};
+use super::layout::Decoder;
+use crate::Result;
+
+/// One observation: RGB image, instruction, raw proprio.
+pub type Obs = (Vec<u8>, String, [f32; 8]);
+
+/// The first frame of task 0 of every suite, rendered as the policy sees it.
+pub fn observations() -> Result<Vec<Obs>> {
+    let mut out = Vec::new();
+    for suite in crate::tasks::Suite::ALL {
+        let inst = crate::tasks::find(suite, 0)?.instance(0)?;
+        let scene = crate::scene::Scene::with_layout(inst.layout.clone());
+        let img = crate::observe::Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE).render(&scene);
+        let p = crate::observe::Proprio::of(&scene);
+        let mut proprio = [0.0; 8];
+        proprio[..3].copy_from_slice(&p.ee_pos);
+        proprio[3..7].copy_from_slice(&p.ee_quat);
+        proprio[7] = p.gripper_width;
+        out.push((img.rgb, inst.instruction.clone(), proprio));
+    }
+    Ok(out)
+}
+
+/// Milliseconds per decision and CoT tokens per decision of `e` in `mode` over `n` decisions.
+pub fn time(e: &Engine, mode: CotMode, obs: &[Obs], n: usize) -> Result<(f64, f64)> {
+    let mut rng = crate::rng::Rng::new(0);
+    let mut cot = 0usize;
+    let t0 = crate::clock::now_ms();
+    for i in 0..n {
+        let (img, instr, proprio) = &obs[i % obs.len()];
+        let ids = e.weights().config.instr_vocab.encode(instr);
+        cot += e.decide(&Inputs { image: img, instr: &ids, proprio: *proprio }, mode, 0.0, &mut rng, &mut |_| {})?.cot.len();
+    }
+    Ok(((crate::clock::now_ms() - t0) / n as f64, cot as f64 / n as f64))
+}
+
+/// The benchmark's printed lines for the three decoders' engines; the last line is
+/// `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`. `where_` names the platform.
+pub fn run(hybrid: &Engine, ar: &Engine, ar_cot: &Engine, n: usize, where_: &str) -> Result<Vec<String>> {
+    let got = [hybrid.decoder(), ar.decoder(), ar_cot.decoder()];
+    if got != Decoder::ALL {
+        return Err(crate::Error::invalid("decoders", got.map(Decoder::name).join(", "), "expected the order hybrid, ar, ar-cot"));
+    }
+    let obs = observations()?;
+    // One warm-up decision each (allocator, caches).
+    for e in [hybrid, ar, ar_cot] {
+        time(e, CotMode::Mask, &obs, 1)?;
+    }
+    let (mask, _) = time(hybrid, CotMode::Mask, &obs, n)?;
+    let (full, full_cot) = time(hybrid, CotMode::Full, &obs, n)?;
+    let (ar_ms, _) = time(ar, CotMode::Mask, &obs, n)?;
+    let (ar_cot_ms, ar_cot_len) = time(ar_cot, CotMode::Full, &obs, n)?;
+    let a = &hybrid.weights().config.arch;
+    Ok(vec![
+        format!(
+            "bench decode ({where_}, CPU engine, one thread): {n} decisions each; chunk {} x 7 action tokens, d_model {}, {} layers, {} parameters (hybrid), {} (ar), {} (ar-cot)",
+            a.chunk,
+            a.d_model,
+            a.n_layers,
+            hybrid.weights().parameters(),
+            ar.weights().parameters(),
+            ar_cot.weights().parameters()
+        ),
+        format!("hybrid mask-cot: {mask:.2} ms/decision ({:.1} MFLOP)", hybrid.flops(2) as f64 / 1e6),
+        format!("hybrid full-cot: {full:.2} ms/decision ({full_cot:.1} CoT tokens, {:.1} MFLOP)", hybrid.flops(full_cot.round() as usize) as f64 / 1e6),
+        format!("ar:              {ar_ms:.2} ms/decision ({:.1} MFLOP)", ar.flops(0) as f64 / 1e6),
+        format!("ar-cot:          {ar_cot_ms:.2} ms/decision ({ar_cot_len:.1} CoT tokens, {:.1} MFLOP)", ar_cot.flops(ar_cot_len.round() as usize) as f64 / 1e6),
+        format!("mask_cot_over_ar={:.3} full_cot_over_ar_cot={:.3}", mask / ar_ms, full / ar_cot_ms),
+    ])
+}
