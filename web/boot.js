@@ -107,6 +107,7 @@ async function main() {
   const gpus = new Map();
   let gpuNote = '';
   let pending = null;
+  let streaming = null; // the CoT so far while the GPU decides
   async function loadPolicies() {
     for (const name of ['hybrid', 'ar', 'ar-cot']) {
       let bytes;
@@ -166,10 +167,10 @@ async function main() {
       if (gpu && lab.policyNeedsDecision) {
         const t0 = performance.now();
         const req = lab.policyRequest();
-        pending = gpu.decide(req)
+        pending = gpu.decide(req, (text) => { streaming = text; })
           .then((d) => lab.policyApply(d, performance.now() - t0))
           .catch((e) => { report(`WebGPU decision failed (${errorMessage(e)}); switching to the CPU kernels`); $('kernels').value = 'cpu'; })
-          .finally(() => { pending = null; });
+          .finally(() => { pending = null; streaming = null; });
         return;
       }
       try {
@@ -272,7 +273,7 @@ async function main() {
       $('status').textContent = `${taskParams ? `${taskParams.suite} ${taskParams.task} · init ${taskParams.init}` : `seed ${lab.seed}`} · ${paused ? 'paused' : 'running'}`;
       const ps = JSON.parse(lab.policyState());
       $('policy-info').textContent = policyLine(ps, loaded.size) + (gpuNote && $('kernels').value === 'cpu' ? ` · ${gpuNote}` : '');
-      const cot = cotParts(ps.playing || ps.cot ? ps.cot : lab.cot());
+      const cot = cotParts(streaming ?? (ps.playing || ps.cot ? ps.cot : lab.cot()));
       $('think').textContent = cot.think;
       $('subtask').textContent = cot.subtask;
       const g = goalLines(JSON.parse(lab.taskState()), lab.tick);

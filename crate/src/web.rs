@@ -223,17 +223,27 @@ impl PolicyGpu {
         self.adapter.clone()
     }
 
-    /// Decides on the GPU: a promise of a [`PolicyDecision`]. One decision at a time per decoder;
-    /// a second call while one runs rejects.
-    pub fn decide(&self, req: &PolicyRequest) -> js_sys::Promise {
+    /// Decides on the GPU: a promise of a [`PolicyDecision`]. `on_cot`, if a function, is called
+    /// with the chain of thought so far after each token (the page streams it). One decision at a
+    /// time per decoder; a second call while one runs rejects.
+    pub fn decide(&self, req: &PolicyRequest, on_cot: JsValue) -> js_sys::Promise {
         let gpu = self.gpu.clone();
         let req = req.clone();
+        let on_cot: Option<js_sys::Function> = on_cot.dyn_into().ok();
         wasm_bindgen_futures::future_to_promise(async move {
             let mut g = gpu.try_borrow_mut().map_err(|_| JsValue::from_str("a GPU decision is already running"))?;
             if g.engine().decoder() != req.decoder {
                 return Err(JsValue::from_str("the request is for another decoder"));
             }
-            let d = g.decide(&req.inputs(), req.mode, 0.0, &mut crate::rng::Rng::new(req.seed)).await.map_err(|e| JsValue::from_str(&e.to_string()))?;
+            let engine = g.engine().clone();
+            let mut ids = Vec::new();
+            let mut stream = |id: u32| {
+                ids.push(id);
+                if let Some(f) = &on_cot {
+                    let _ = f.call1(&JsValue::NULL, &JsValue::from_str(&engine.weights().config.cot_vocab.decode_cot(&ids)));
+                }
+            };
+            let d = g.decide(&req.inputs(), req.mode, 0.0, &mut crate::rng::Rng::new(req.seed), &mut stream).await.map_err(|e| JsValue::from_str(&e.to_string()))?;
             Ok(PolicyDecision { decoder: req.decoder, decision: d }.into())
         })
     }

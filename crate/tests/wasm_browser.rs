@@ -39,7 +39,9 @@ async fn webgpu_policy_kernels_decide_as_the_cpu_engine_does() {
             let instr = engine.weights().config.instr_vocab.encode(&inst.instruction);
             let x = Inputs { image: &img.rgb, instr: &instr, proprio };
             let cpu = engine.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| {}).unwrap();
-            let g = gpu.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5)).await.unwrap();
+            let mut streamed = 0;
+            let g = gpu.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| streamed += 1).await.unwrap();
+            assert_eq!(streamed, g.cot.len(), "every CoT token is streamed");
             let worst = cpu.probs.iter().zip(&g.probs).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
             console_log!("{name} {mode:?} on {}: {} CoT tokens, {} action tokens, largest probability difference {worst:.2e}", gpu.adapter(), g.cot.len(), g.bins.len());
             assert_eq!(g.cot, cpu.cot, "{name} {mode:?}: the GPU wrote another chain of thought");

@@ -346,14 +346,15 @@ impl GpuEngine {
         Ok(out)
     }
 
-    /// One decision on the GPU, with the CPU engine's control flow.
-    pub async fn decide(&mut self, x: &Inputs<'_>, mode: CotMode, temperature: f32, rng: &mut Rng) -> Result<Decision> {
+    /// One decision on the GPU, with the CPU engine's control flow; `on_cot` sees each CoT token
+    /// as it is produced (the page streams the text).
+    pub async fn decide(&mut self, x: &Inputs<'_>, mode: CotMode, temperature: f32, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Result<Decision> {
         self.cache_len = 0;
         let engine = self.cpu.clone();
         let (mut stepper, mut req) = Stepper::new(&engine, x, mode, temperature, rng)?;
         loop {
             let logits = self.forward(&req).await?;
-            match stepper.feed(&engine, &logits, rng, &mut |_| {}) {
+            match stepper.feed(&engine, &logits, rng, on_cot) {
                 Some(next) => req = next,
                 None => return Ok(stepper.finish()),
             }

@@ -306,6 +306,11 @@ struct Checkpoint {
     seed: u64,
     data: String,
     epoch_losses: Vec<f32>,
+    /// Samples per epoch and episodes used (for the final record when a finished run is rerun).
+    #[serde(default)]
+    samples: usize,
+    #[serde(default)]
+    episodes: usize,
 }
 
 /// One training run's settings.
@@ -332,34 +337,46 @@ pub struct Job<'a> {
 pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Trained> {
     let Job { data, out, decoder, preset, seed, threads, command } = *job;
     let io = |p: &Path, e: std::io::Error| Error::Data { file: p.display().to_string(), reason: e.to_string() };
-    let samples = load_samples(data, decoder, preset, threads)?;
     let ckpt_dir = out.join("checkpoint");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| io(&ckpt_dir, e))?;
+    let state_path = ckpt_dir.join("state.json");
+    let data_name = data.display().to_string();
+    let resumed = match std::fs::read_to_string(&state_path) {
+        Err(_) => None,
+        Ok(text) => {
+            let old: Checkpoint = serde_json::from_str(&text).map_err(|e| Error::Data { file: state_path.display().to_string(), reason: e.to_string() })?;
+            if old.preset == *preset && old.decoder == decoder && old.seed == seed && old.data == data_name {
+                Some(old)
+            } else {
+                eprintln!("ignoring {}: it is from a run with other settings", ckpt_dir.display());
+                None
+            }
+        }
+    };
+    // A finished run rerun: nothing to train, so the dataset is not even read.
+    if let Some(done) = resumed.as_ref().filter(|c| c.epoch >= preset.epochs) {
+        let w = Weights::load(&ckpt_dir.join("weights.bin"))?;
+        eprintln!("{} holds a finished run; writing its final weights", ckpt_dir.display());
+        return finish(w, done, command, out, 0);
+    }
+    let samples = load_samples(data, decoder, preset, threads)?;
     let device = Device::flex().autodiff();
     device.seed(seed);
     let n = samples.len();
     let steps_per_epoch = n.div_ceil(preset.batch);
     let total = steps_per_epoch * preset.epochs;
     let mut optim = AdamWConfig::new().with_weight_decay(preset.weight_decay).with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init();
-
-    let state_path = ckpt_dir.join("state.json");
-    let data_name = data.display().to_string();
-    let mut ckpt = Checkpoint { epoch: 0, step: 0, preset: preset.clone(), decoder, seed, data: data_name.clone(), epoch_losses: Vec::new() };
+    let mut ckpt = Checkpoint { epoch: 0, step: 0, preset: preset.clone(), decoder, seed, data: data_name.clone(), epoch_losses: Vec::new(), samples: n, episodes: samples.episodes };
     let mut weights = Weights::init(samples.config.clone(), &mut Rng::new(seed))?;
-    if let Ok(text) = std::fs::read_to_string(&state_path) {
-        let old: Checkpoint = serde_json::from_str(&text).map_err(|e| Error::Data { file: state_path.display().to_string(), reason: e.to_string() })?;
-        if old.preset == *preset && old.decoder == decoder && old.seed == seed && old.data == data_name {
-            let w = Weights::load(&ckpt_dir.join("weights.bin"))?;
-            if w.config.arch != samples.config.arch {
-                return Err(Error::Data { file: ckpt_dir.join("weights.bin").display().to_string(), reason: "the checkpoint's architecture differs from this run's".into() });
-            }
-            weights = w;
-            optim = optim.load(ckpt_dir.join("optim.bin")).map_err(|e| Error::Data { file: ckpt_dir.join("optim.bin").display().to_string(), reason: format!("{e:?}") })?;
-            eprintln!("resuming from {} (epoch {} of {})", ckpt_dir.display(), old.epoch, preset.epochs);
-            ckpt = old;
-        } else {
-            eprintln!("ignoring {}: it is from a run with other settings", ckpt_dir.display());
+    if let Some(old) = resumed {
+        let w = Weights::load(&ckpt_dir.join("weights.bin"))?;
+        if w.config.arch != samples.config.arch {
+            return Err(Error::Data { file: ckpt_dir.join("weights.bin").display().to_string(), reason: "the checkpoint's architecture differs from this run's".into() });
         }
+        weights = w;
+        optim = optim.load(ckpt_dir.join("optim.bin")).map_err(|e| Error::Data { file: ckpt_dir.join("optim.bin").display().to_string(), reason: format!("{e:?}") })?;
+        eprintln!("resuming from {} (epoch {} of {})", ckpt_dir.display(), old.epoch, preset.epochs);
+        ckpt = Checkpoint { samples: n, episodes: samples.episodes, ..old };
     }
     let mut model = Model::from_weights(&weights, &device);
     let mut steps_run = 0;
@@ -401,14 +418,21 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         log.clear();
         std::fs::write(&log_path, prev).map_err(|e| io(&log_path, e))?;
     }
-    let mut w = model.to_weights()?;
+    finish(model.to_weights()?, &ckpt, command, out, steps_run)
+}
+
+/// Writes the final files of a run whose last checkpoint is `ckpt`: `weights.bin` (f16, with the
+/// training record), `config.json`.
+fn finish(mut w: Weights, ckpt: &Checkpoint, command: &str, out: &Path, steps_run: usize) -> Result<Trained> {
+    let io = |p: &Path, e: std::io::Error| Error::Data { file: p.display().to_string(), reason: e.to_string() };
+    let steps = ckpt.samples.div_ceil(ckpt.preset.batch) * ckpt.preset.epochs;
     w.config.training = serde_json::json!({
         "command": command,
-        "preset": preset,
-        "seed": seed,
-        "episodes": samples.episodes,
-        "samples": n,
-        "steps": total,
+        "preset": ckpt.preset,
+        "seed": ckpt.seed,
+        "episodes": ckpt.episodes,
+        "samples": ckpt.samples,
+        "steps": steps,
         "epoch_losses": ckpt.epoch_losses,
         "crate_version": env!("CARGO_PKG_VERSION"),
     });
@@ -423,7 +447,7 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         first_epoch_loss: ckpt.epoch_losses.first().copied().unwrap_or(f32::NAN),
         last_epoch_loss: ckpt.epoch_losses.last().copied().unwrap_or(f32::NAN),
         weights: w,
-        samples: n,
+        samples: ckpt.samples,
         steps_run,
     })
 }
