@@ -40,10 +40,12 @@ async fn webgpu_policy_kernels_decide_as_the_cpu_engine_does() {
             let x = Inputs { image: &img.rgb, instr: &instr, proprio };
             let cpu = engine.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| {}).unwrap();
             let mut streamed = 0;
+            let t0 = vla_lab::clock::now_ms();
             let g = gpu.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| streamed += 1).await.unwrap();
+            let ms = vla_lab::clock::now_ms() - t0;
             assert_eq!(streamed, g.cot.len(), "every CoT token is streamed");
             let worst = cpu.probs.iter().zip(&g.probs).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-            console_log!("{name} {mode:?} on {}: {} CoT tokens, {} action tokens, largest probability difference {worst:.2e}", gpu.adapter(), g.cot.len(), g.bins.len());
+            console_log!("{name} {mode:?} on {}: {ms:.1} ms, {} CoT tokens, {} action tokens, largest probability difference {worst:.2e}", gpu.adapter(), g.cot.len(), g.bins.len());
             assert_eq!(g.cot, cpu.cot, "{name} {mode:?}: the GPU wrote another chain of thought");
             assert_eq!(g.bins, cpu.bins, "{name} {mode:?}: the GPU chose other action tokens");
             assert!(worst <= PROB_TOLERANCE, "{name} {mode:?}: probabilities differ by {worst}");
