@@ -34,6 +34,7 @@ pub mod mathx;
 pub mod observe;
 pub mod par;
 pub mod policy;
+pub mod reasoner;
 pub mod rng;
 pub mod scene;
 pub mod tasks;
