@@ -304,24 +304,32 @@ pub async fn render_offscreen_webgpu(scene: &Scene, camera: &Camera, size: u32, 
         wgpu::Extent3d { width: size, height: size, depth_or_array_layers: 1 },
     );
     gpu.queue.submit([enc.finish()]);
-    let done = std::rc::Rc::new(std::cell::Cell::new(None));
-    let flag = done.clone();
-    readback.slice(..).map_async(wgpu::MapMode::Read, move |r| flag.set(Some(r.is_ok())));
-    for _ in 0..10_000 {
-        if done.get().is_some() {
-            break;
-        }
-        sleep_ms(2).await;
-    }
-    if done.get() != Some(true) {
-        return Err(Error::Graphics("mapping the offscreen readback buffer failed or timed out".into()));
-    }
-    let data = readback.slice(..).get_mapped_range().map_err(|e| gfx("read back the offscreen image", e))?;
+    let data = read_mapped(&readback, u64::from(row * size), "the offscreen image").await?;
     let mut out = Vec::with_capacity((size * size * 4) as usize);
     for y in 0..size {
         let start = (y * row) as usize;
         out.extend_from_slice(&data[start..start + (size * 4) as usize]);
     }
+    Ok(out)
+}
+
+/// Maps the first `bytes` of a `MAP_READ` buffer (after the commands writing it were submitted),
+/// copies them out and unmaps it; `what` names the data in errors. Waits up to about 20 s.
+pub(crate) async fn read_mapped(buffer: &wgpu::Buffer, bytes: u64, what: &str) -> Result<Vec<u8>> {
+    let done = std::rc::Rc::new(std::cell::Cell::new(None));
+    let flag = done.clone();
+    buffer.slice(..bytes).map_async(wgpu::MapMode::Read, move |r| flag.set(Some(r.is_ok())));
+    for _ in 0..20_000 {
+        if done.get().is_some() {
+            break;
+        }
+        sleep_ms(1).await;
+    }
+    if done.get() != Some(true) {
+        return Err(Error::Graphics(format!("mapping the buffer of {what} failed or timed out")));
+    }
+    let out = buffer.slice(..bytes).get_mapped_range().map_err(|e| gfx(&format!("read back {what}"), e))?.to_vec();
+    buffer.unmap();
     Ok(out)
 }
 

@@ -143,10 +143,7 @@ impl Lab {
         let cfg = &engine.weights().config;
         let instruction = self.task.as_ref().map(|t| t.instance.instruction.clone()).unwrap_or_default();
         let p = Proprio::of(&self.scene);
-        let mut proprio = [0.0; 8];
-        proprio[..3].copy_from_slice(&p.ee_pos);
-        proprio[3..7].copy_from_slice(&p.ee_quat);
-        proprio[7] = p.gripper_width;
+        let proprio = p.to_array();
         PolicyRequest {
             decoder: engine.decoder(),
             image: self.renderer.render(&self.scene).rgb,
@@ -535,11 +532,7 @@ impl Lab {
 
     /// Proprioception: `[x, y, z, qx, qy, qz, qw, gripper_width]`, metres.
     pub fn proprio(&self) -> Vec<f32> {
-        let p = Proprio::of(&self.scene);
-        let mut v = p.ee_pos.to_vec();
-        v.extend_from_slice(&p.ee_quat);
-        v.push(p.gripper_width);
-        v
+        Proprio::of(&self.scene).to_array().to_vec()
     }
 
     /// Starts the scripted pick-and-lift of the red cube from the current state.

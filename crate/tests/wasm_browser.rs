@@ -32,10 +32,7 @@ async fn webgpu_policy_kernels_decide_as_the_cpu_engine_does() {
             let scene = Scene::with_layout(inst.layout.clone());
             let img = Renderer::new(64, 64).render(&scene);
             let p = vla_lab::observe::Proprio::of(&scene);
-            let mut proprio = [0.0; 8];
-            proprio[..3].copy_from_slice(&p.ee_pos);
-            proprio[3..7].copy_from_slice(&p.ee_quat);
-            proprio[7] = p.gripper_width;
+            let proprio = p.to_array();
             let instr = engine.weights().config.instr_vocab.encode(&inst.instruction);
             let x = Inputs { image: &img.rgb, instr: &instr, proprio };
             let cpu = engine.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| {}).unwrap();

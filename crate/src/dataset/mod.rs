@@ -394,9 +394,7 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
         }
         success = monitor.update(&scene);
         ep.images.extend_from_slice(&image.rgb);
-        ep.proprio.extend_from_slice(&p.ee_pos);
-        ep.proprio.extend_from_slice(&p.ee_quat);
-        ep.proprio.push(p.gripper_width);
+        ep.proprio.extend_from_slice(&p.to_array());
         ep.actions.extend_from_slice(&action);
         let idx = match ep.cot_table.iter().position(|c| *c == cot) {
             Some(i) => i,

@@ -224,6 +224,15 @@ pub struct Proprio {
 }
 
 impl Proprio {
+    /// `[x, y, z, qx, qy, qz, qw, gripper_width]`: the order the dataset stores and the policy reads.
+    pub fn to_array(&self) -> [f32; 8] {
+        let mut a = [0.0; 8];
+        a[..3].copy_from_slice(&self.ee_pos);
+        a[3..7].copy_from_slice(&self.ee_quat);
+        a[7] = self.gripper_width;
+        a
+    }
+
     /// Reads the proprioception of `scene`.
     pub fn of(scene: &Scene) -> Self {
         let tcp = scene.tcp_pose();

@@ -17,10 +17,7 @@ pub fn observations() -> Result<Vec<Obs>> {
         let scene = crate::scene::Scene::with_layout(inst.layout.clone());
         let img = crate::observe::Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE).render(&scene);
         let p = crate::observe::Proprio::of(&scene);
-        let mut proprio = [0.0; 8];
-        proprio[..3].copy_from_slice(&p.ee_pos);
-        proprio[3..7].copy_from_slice(&p.ee_quat);
-        proprio[7] = p.gripper_width;
+        let proprio = p.to_array();
         out.push((img.rgb, inst.instruction.clone(), proprio));
     }
     Ok(out)

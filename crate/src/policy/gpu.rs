@@ -9,7 +9,7 @@
 use super::infer::{CotMode, Decision, Engine, Head, Inputs, Request, Stepper};
 use super::layout::Role;
 use crate::rng::Rng;
-use crate::viewer::{adapter_options, gfx, sleep_ms, webgpu_instance};
+use crate::viewer::{adapter_options, gfx, read_mapped, sleep_ms, webgpu_instance};
 use crate::{Error, Result};
 use std::sync::Arc;
 use wgpu::util::DeviceExt;
@@ -326,24 +326,8 @@ impl GpuEngine {
         if bytes == 0 {
             return Ok(Vec::new());
         }
-        let done = std::rc::Rc::new(std::cell::Cell::new(None));
-        let flag = done.clone();
-        self.readback.slice(..bytes).map_async(wgpu::MapMode::Read, move |res| flag.set(Some(res.is_ok())));
-        for _ in 0..20_000 {
-            if done.get().is_some() {
-                break;
-            }
-            sleep_ms(0).await;
-        }
-        if done.get() != Some(true) {
-            return Err(Error::Graphics("mapping the policy's logits failed or timed out".into()));
-        }
-        let out = {
-            let view = self.readback.slice(..bytes).get_mapped_range().map_err(|e| gfx("read back the logits", e))?;
-            bytemuck::cast_slice::<u8, f32>(&view).to_vec()
-        };
-        self.readback.unmap();
-        Ok(out)
+        let raw = read_mapped(&self.readback, bytes, "the policy's logits").await?;
+        Ok(raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect())
     }
 
     /// One decision on the GPU, with the CPU engine's control flow; `on_cot` sees each CoT token

@@ -313,6 +313,11 @@ struct Checkpoint {
     episodes: usize,
 }
 
+/// An I/O failure on `p`, named.
+fn io(p: &Path, e: std::io::Error) -> Error {
+    Error::Data { file: p.display().to_string(), reason: e.to_string() }
+}
+
 /// One training run's settings.
 #[derive(Debug, Clone, Copy)]
 pub struct Job<'a> {
@@ -336,7 +341,6 @@ pub struct Job<'a> {
 /// `out/checkpoint/` when it holds a run of the same settings.
 pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Trained> {
     let Job { data, out, decoder, preset, seed, threads, command } = *job;
-    let io = |p: &Path, e: std::io::Error| Error::Data { file: p.display().to_string(), reason: e.to_string() };
     let ckpt_dir = out.join("checkpoint");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| io(&ckpt_dir, e))?;
     let state_path = ckpt_dir.join("state.json");
@@ -424,7 +428,6 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
 /// Writes the final files of a run whose last checkpoint is `ckpt`: `weights.bin` (f16, with the
 /// training record), `config.json`.
 fn finish(mut w: Weights, ckpt: &Checkpoint, command: &str, out: &Path, steps_run: usize) -> Result<Trained> {
-    let io = |p: &Path, e: std::io::Error| Error::Data { file: p.display().to_string(), reason: e.to_string() };
     let steps = ckpt.samples.div_ceil(ckpt.preset.batch) * ckpt.preset.epochs;
     w.config.training = serde_json::json!({
         "command": command,

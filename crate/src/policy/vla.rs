@@ -2,7 +2,6 @@
 
 use super::infer::{CotMode, Engine, Inputs};
 use super::layout::Decoder;
-use super::weights::PROPRIO_DIM;
 #[cfg(not(target_arch = "wasm32"))]
 use super::weights::Weights;
 use crate::eval::policy::{ActionDistribution, Chunk, Observation, Policy};
@@ -84,10 +83,7 @@ impl Policy for VlaPolicy {
             return Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None };
         };
         let p = obs.proprio;
-        let mut proprio = [0.0; PROPRIO_DIM];
-        proprio[..3].copy_from_slice(&p.ee_pos);
-        proprio[3..7].copy_from_slice(&p.ee_quat);
-        proprio[7] = p.gripper_width;
+        let proprio = p.to_array();
         let x = Inputs { image: &image.rgb, instr: &self.instr, proprio };
         let dec = match self.engine.decide(&x, self.mode, self.temperature, &mut self.rng, &mut |_| {}) {
             Ok(d) => d,
