@@ -27,6 +27,20 @@ usage:
                     [--seed S] [--threads N]
       supervised fine-tuning on a demonstration dataset; writes DIR/weights.bin, DIR/config.json,
       DIR/train_log.csv and a checkpoint each epoch (a rerun resumes)
+  vla-lab train world-model --data DIR [--out assets/reasoner] [--preset tiny|default] [--seed S] [--threads N]
+      the reasoner's learned world model (all episodes, failure rollouts included) and its KDE
+      action prior; writes DIR/world_model.bin and DIR/kde.bin
+  vla-lab train value --data DIR [--out assets/reasoner] [--encoder FILE] [--preset tiny|default] [--seed S]
+      the reasoner's progress value (image head and token head) over the hybrid policy's frozen
+      patch encoder; writes DIR/value.bin
+  vla-lab bench reasoner [--decisions N]
+      reasoner decision latency vs the policy's, batched vs one-at-a-time leaf evaluation,
+      simulations per second; last line `reasoner_over_policy=<r> batched_speedup=<s> sims_per_s=<n>`
+  vla-lab sweep alpha --values 1.0,0.8,0.6,0.4,0.2 [eval and reasoner flags] [--json OUT]
+      the policy alone and the reasoner at each α on the same episodes (Fig. 5): a table per suite
+  vla-lab sweep ablation [eval and reasoner flags] [--json OUT]
+      the policy alone, the reasoner, and the reasoner with noise expansion, the token value head,
+      the oracle world model (Fig. 6) on the same episodes
   vla-lab bench decode [--decisions N]
       latency of one decision: hybrid Mask/Full CoT, AR, AR-CoT (committed weights); last line
       `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
@@ -35,7 +49,12 @@ usage:
                [--episodes-per-task K] [--seed S] [--threads N] [--json OUT]
                [--video DIR [--video-episodes N]]
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
-      run episodes on the fixed initial states; prints the per-task table, writes the JSON report";
+               [--reasoner on|off] [--alpha A] [--depth D] [--k K] [--n N] [--every M] [--c C]
+               [--world-model learned|oracle] [--expansion kde|noise] [--value image|token] [--bandwidth B]
+               [--world-weights FILE] [--value-weights FILE] [--kde FILE]
+      run episodes on the fixed initial states; prints the per-task table, writes the JSON report;
+      --reasoner on wraps a trained decoder in VLA-Reasoner's search (defaults: α 0.6, depth 2,
+      k 4, N 64, every 8 ticks, c 1/√2, learned world model, KDE expansion, image value)";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -57,23 +76,39 @@ fn run(args: &[String]) -> Result<()> {
     match cmd.as_str() {
         "scene" => scene(&Flags::parse(rest, &["--scenario", "--seed", "--ticks"], &["--hash"])?),
         "bench" => {
-            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert, decode"))?;
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert, decode, reasoner"))?;
             match what.as_str() {
                 "physics" => bench_physics(&Flags::parse(rest, &["--ticks"], &[])?),
                 "expert" => bench_expert(&Flags::parse(rest, &["--episodes"], &[])?),
                 "decode" => bench_decode(&Flags::parse(rest, &["--decisions"], &[])?),
-                other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode")),
+                "reasoner" => bench_reasoner(&Flags::parse(rest, &["--decisions"], &[])?),
+                other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode, reasoner")),
             }
         }
         "train" => {
-            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft"))?;
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft, world-model, value"))?;
             match what.as_str() {
                 "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--seed", "--threads"], &[])?, args),
-                other => Err(Error::invalid("train stage", other, "expected: sft")),
+                "world-model" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--preset", "--seed", "--threads"], &[])?, args, true),
+                "value" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--encoder", "--preset", "--seed", "--threads"], &[])?, args, false),
+                other => Err(Error::invalid("train stage", other, "expected: sft, world-model, value")),
             }
         }
         "tasks" => tasks(&Flags::parse(rest, &[], &["--json"])?),
-        "eval" => eval(&Flags::parse(rest, EVAL_FLAGS, &[])?),
+        "eval" => eval(&Flags::parse(rest, &[EVAL_FLAGS, REASONER_FLAGS].concat(), &[])?),
+        "sweep" => {
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("sweep", "", "missing; expected: alpha, ablation"))?;
+            let mut allowed = [EVAL_FLAGS, REASONER_FLAGS].concat();
+            allowed.retain(|f| !matches!(*f, "--video" | "--video-episodes" | "--reasoner"));
+            match what.as_str() {
+                "alpha" => {
+                    allowed.push("--values");
+                    sweep(&Flags::parse(rest, &allowed, &[])?, true)
+                }
+                "ablation" => sweep(&Flags::parse(rest, &allowed, &[])?, false),
+                other => Err(Error::invalid("sweep", other, "expected: alpha, ablation")),
+            }
+        }
         "demos" => demos(&Flags::parse(rest, &["--suite", "--per-task", "--failures-per-task", "--out", "--seed", "--threads"], &[])?, args),
         "data" => {
             let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("data command", "", "missing; expected: check DIR"))?;
@@ -96,7 +131,7 @@ fn run(args: &[String]) -> Result<()> {
             println!("{USAGE}");
             Ok(())
         }
-        other => Err(Error::invalid("command", other, "expected one of: scene, bench, golden, tasks, eval, help")),
+        other => Err(Error::invalid("command", other, "expected one of: scene, bench, golden, tasks, eval, sweep, episode, demos, data, train, help")),
     }
 }
 
@@ -187,29 +222,150 @@ fn threads(flags: &Flags) -> Result<usize> {
     Ok(n)
 }
 
-fn eval(flags: &Flags) -> Result<()> {
-    use vla_lab::eval;
-    let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", "missing; expected one of: expert, random, noop, hybrid, ar, ar-cot"))?;
-    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
-    let probe = choice.make()?;
-    let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
-    let task_filter = match flags.value("--task") {
-        None => None,
-        Some(v) => Some(
-            v.split(',')
-                .map(|t| {
-                    t.trim().parse::<usize>().ok().filter(|&i| i < vla_lab::tasks::TASKS_PER_SUITE).ok_or_else(|| Error::invalid("--task", v, "expected task indices 0–9, comma-separated"))
-                })
-                .collect::<Result<Vec<usize>>>()?,
-        ),
+const REASONER_FLAGS: &[&str] = &[
+    "--reasoner",
+    "--alpha",
+    "--depth",
+    "--k",
+    "--n",
+    "--every",
+    "--c",
+    "--world-model",
+    "--expansion",
+    "--value",
+    "--bandwidth",
+    "--world-weights",
+    "--value-weights",
+    "--kde",
+];
+
+/// The reasoner's settings from the flags (defaults where absent); `None` when `--reasoner` is
+/// off (then no other reasoner flag may be given) unless `force`.
+fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reasoner::Settings, vla_lab::reasoner::Parts)>> {
+    use vla_lab::reasoner::{Parts, Settings, WorldKind, search::Expansion, value::ValueHead};
+    let on = match flags.value("--reasoner") {
+        None => force,
+        Some("on") => true,
+        Some("off") => false,
+        Some(v) => return Err(Error::invalid("--reasoner", v, "expected on or off")),
     };
-    let k = flags.number::<usize>("--episodes-per-task", vla_lab::tasks::INIT_STATES)?;
-    if k == 0 || k > vla_lab::tasks::INIT_STATES {
-        return Err(Error::invalid("--episodes-per-task", k, format!("expected 1–{}", vla_lab::tasks::INIT_STATES)));
+    if !on {
+        if let Some(f) = REASONER_FLAGS.iter().skip(1).find(|f| flags.value(f).is_some()) {
+            return Err(Error::invalid(*f, flags.value(f).unwrap_or(""), "needs --reasoner on"));
+        }
+        return Ok(None);
     }
-    let seed = flags.number::<u64>("--seed", 0)?;
-    let threads = threads(flags)?;
-    let perturbation = perturbation(flags)?;
+    let d = Settings::default();
+    let mut s = d;
+    s.search.alpha = flags.float("--alpha", d.search.alpha)?;
+    s.search.depth = flags.number("--depth", d.search.depth)?;
+    s.search.k = flags.number("--k", d.search.k)?;
+    s.search.n = flags.number("--n", d.search.n)?;
+    s.search.every = flags.number("--every", d.search.every)?;
+    s.search.c = flags.float("--c", d.search.c)?;
+    s.search.bandwidth = flags.float("--bandwidth", d.search.bandwidth)?;
+    if let Some(v) = flags.value("--expansion") {
+        s.search.expansion = Expansion::parse(v)?;
+    }
+    if let Some(v) = flags.value("--world-model") {
+        s.world = WorldKind::parse(v)?;
+    }
+    if let Some(v) = flags.value("--value") {
+        s.value = ValueHead::parse(v)?;
+    }
+    s.search.check().map_err(|e| match e {
+        Error::InvalidArgument { what, value, reason } => Error::invalid(format!("--{what}"), value, reason),
+        other => other,
+    })?;
+    let parts = Parts::load(flags.value("--world-weights"), flags.value("--value-weights"), flags.value("--kde"))?;
+    Ok(Some((s, parts)))
+}
+
+/// What an evaluation runs: the policy, the episodes, the perturbation.
+struct EvalPlan {
+    choice: vla_lab::policy::vla::PolicyChoice,
+    suites: Vec<vla_lab::tasks::Suite>,
+    plan: Vec<vla_lab::eval::EpisodeSpec>,
+    k: usize,
+    seed: u64,
+    threads: usize,
+    perturbation: vla_lab::scene::Perturbation,
+}
+
+impl EvalPlan {
+    fn parse(flags: &Flags) -> Result<Self> {
+        let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", "missing; expected one of: expert, random, noop, hybrid, ar, ar-cot"))?;
+        let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
+        let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
+        let task_filter = match flags.value("--task") {
+            None => None,
+            Some(v) => Some(
+                v.split(',')
+                    .map(|t| {
+                        t.trim().parse::<usize>().ok().filter(|&i| i < vla_lab::tasks::TASKS_PER_SUITE).ok_or_else(|| Error::invalid("--task", v, "expected task indices 0–9, comma-separated"))
+                    })
+                    .collect::<Result<Vec<usize>>>()?,
+            ),
+        };
+        let k = flags.number::<usize>("--episodes-per-task", vla_lab::tasks::INIT_STATES)?;
+        if k == 0 || k > vla_lab::tasks::INIT_STATES {
+            return Err(Error::invalid("--episodes-per-task", k, format!("expected 1–{}", vla_lab::tasks::INIT_STATES)));
+        }
+        let seed = flags.number::<u64>("--seed", 0)?;
+        let threads = threads(flags)?;
+        let perturbation = perturbation(flags)?;
+        let plan = vla_lab::eval::plan(&suites, task_filter.as_deref(), k, seed);
+        Ok(Self { choice, suites, plan, k, seed, threads, perturbation })
+    }
+
+    /// A fresh policy, wrapped in the reasoner when `reasoner` is given.
+    fn make(&self, reasoner: Option<&(vla_lab::reasoner::Settings, vla_lab::reasoner::Parts)>) -> Result<Box<dyn vla_lab::eval::Policy>> {
+        let base = self.choice.make()?;
+        match reasoner {
+            None => Ok(base),
+            Some((s, parts)) => {
+                if self.choice.engine().is_none() {
+                    return Err(Error::invalid("--reasoner", "on", format!("needs a trained decoder (hybrid, ar, ar-cot) proposing action chunks, not `{}`", base.name())));
+                }
+                Ok(Box::new(vla_lab::reasoner::ReasonerPolicy::new(base, parts.clone(), *s)?))
+            }
+        }
+    }
+
+    fn run(&self, reasoner: Option<&(vla_lab::reasoner::Settings, vla_lab::reasoner::Parts)>, label: &'static str) -> Result<vla_lab::eval::Report> {
+        use vla_lab::eval;
+        let probe = self.make(reasoner)?;
+        let bar = Progress::new(label, self.plan.len());
+        let t0 = std::time::Instant::now();
+        let results = eval::run_all(&self.plan, &|| self.make(reasoner), self.perturbation, self.threads, &|n| bar.set(n))?;
+        bar.finish();
+        let mut extra: Vec<(String, String)> = self.choice.settings();
+        if let Some((s, _)) = reasoner {
+            extra.extend(s.report());
+        }
+        let settings = eval::Settings {
+            policy: probe.name(),
+            privileged: probe.privileged(),
+            suites: self.suites.clone(),
+            episodes_per_task: self.k,
+            seed: self.seed,
+            perturbation: self.perturbation,
+            threads: self.threads,
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            extra: extra.into_iter().map(|(k, v)| (k, serde_json::Value::String(v))).collect(),
+        };
+        let report = eval::Report::new(results, settings, t0.elapsed().as_secs_f64());
+        for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
+            eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
+        }
+        Ok(report)
+    }
+}
+
+fn eval(flags: &Flags) -> Result<()> {
+    let plan = EvalPlan::parse(flags)?;
+    let reasoner = reasoner_settings(flags, false)?;
+    plan.make(reasoner.as_ref())?;
     // Check the output paths before spending minutes on episodes.
     if let Some(out) = flags.value("--json") {
         check_writable(out, "--json")?;
@@ -221,28 +377,9 @@ fn eval(flags: &Flags) -> Result<()> {
     if video_episodes == 0 {
         return Err(Error::invalid("--video-episodes", 0, "must be at least 1"));
     }
-    let plan = eval::plan(&suites, task_filter.as_deref(), k, seed);
-    let bar = Progress::new("eval", plan.len());
-    let t0 = std::time::Instant::now();
-    let results = eval::run_all(&plan, &|| choice.make(), perturbation, threads, &|n| bar.set(n))?;
-    bar.finish();
-    let settings = eval::Settings {
-        policy: probe.name(),
-        privileged: probe.privileged(),
-        suites,
-        episodes_per_task: k,
-        seed,
-        perturbation,
-        threads,
-        version: env!("CARGO_PKG_VERSION").to_string(),
-        extra: choice.settings().into_iter().map(|(k, v)| (k, serde_json::Value::String(v))).collect(),
-    };
-    let report = eval::Report::new(results, settings, t0.elapsed().as_secs_f64());
-    for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
-        eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
-    }
+    let report = plan.run(reasoner.as_ref(), "eval")?;
     if let Some(dir) = flags.value("--video") {
-        let n = vla_lab::video::write_report_videos(&report, &|| choice.make(), perturbation, video_episodes, std::path::Path::new(dir))?;
+        let n = vla_lab::video::write_report_videos(&report, &|| plan.make(reasoner.as_ref()), plan.perturbation, video_episodes, std::path::Path::new(dir))?;
         eprintln!("video: {n} episodes as PNG frames under {dir}");
     }
     print!("{}", report.table());
@@ -250,6 +387,148 @@ fn eval(flags: &Flags) -> Result<()> {
         let text = serde_json::to_string_pretty(&report).expect("the report serialises");
         std::fs::write(out, text).map_err(|e| Error::invalid("--json", out, format!("cannot write: {e}")))?;
         println!("report: {out}");
+    }
+    Ok(())
+}
+
+/// `vla-lab sweep alpha|ablation`: the policy alone and reasoner variants on the same episodes
+/// (same initial states, same episode seeds), so the differences are paired.
+fn sweep(flags: &Flags, alpha: bool) -> Result<()> {
+    use vla_lab::eval::report::{paired_diff95, wilson95};
+    use vla_lab::reasoner::{WorldKind, search::Expansion, value::ValueHead};
+    let plan = EvalPlan::parse(flags)?;
+    let (base, parts) = reasoner_settings(flags, true)?.expect("forced on");
+    plan.make(Some(&(base, parts.clone())))?;
+    if let Some(out) = flags.value("--json") {
+        check_writable(out, "--json")?;
+    }
+    let mut variants: Vec<(String, vla_lab::reasoner::Settings)> = Vec::new();
+    if alpha {
+        if flags.value("--alpha").is_some() {
+            return Err(Error::invalid("--alpha", flags.value("--alpha").unwrap_or(""), "sweep alpha takes --values instead"));
+        }
+        let values = flags.value("--values").unwrap_or("1.0,0.8,0.6,0.4,0.2");
+        for v in values.split(',') {
+            let a = v.trim().parse::<f32>().ok().filter(|a| (0.0..=1.0).contains(a)).ok_or_else(|| Error::invalid("--values", values, "expected α values in [0, 1], comma-separated"))?;
+            let mut s = base;
+            s.search.alpha = a;
+            variants.push((format!("α={a}"), s));
+        }
+    } else {
+        variants.push(("reasoner".into(), base));
+        let mut s = base;
+        s.search.expansion = if base.search.expansion == Expansion::Kde { Expansion::Noise } else { Expansion::Kde };
+        variants.push((format!("expansion={}", s.search.expansion.name()), s));
+        let mut s = base;
+        s.value = if base.value == ValueHead::Image { ValueHead::Token } else { ValueHead::Image };
+        variants.push((format!("value={}", s.value.name()), s));
+        let mut s = base;
+        s.world = if base.world == WorldKind::Learned { WorldKind::Oracle } else { WorldKind::Learned };
+        variants.push((format!("world={}", s.world.name()), s));
+    }
+    eprintln!("sweep: {} episodes per run, {} runs", plan.plan.len(), variants.len() + 1);
+    let alone = plan.run(None, "policy")?;
+    let mut runs = vec![("policy".to_string(), None, alone)];
+    for (name, s) in variants {
+        let r = plan.run(Some(&(s, parts.clone())), "reasoner")?;
+        runs.push((name, Some(s), r));
+    }
+    let wins = |r: &vla_lab::eval::Report| r.per_episode.iter().map(|e| e.success).collect::<Vec<bool>>();
+    let base_wins = wins(&runs[0].2);
+    let mut table = format!("{:<10}", "suite");
+    for (name, _, _) in &runs {
+        table.push_str(&format!(" {name:>16}"));
+    }
+    table.push('\n');
+    for (i, suite) in plan.suites.iter().enumerate() {
+        table.push_str(&format!("{:<10}", suite.name()));
+        for (_, _, r) in &runs {
+            table.push_str(&format!(" {:>15.1}%", r.per_suite.get(i).map_or(0.0, |s| s.pc_success)));
+        }
+        table.push('\n');
+    }
+    table.push_str(&format!("{:<10}", "average"));
+    for (_, _, r) in &runs {
+        let a = &r.aggregated;
+        table.push_str(&format!(" {:>16}", format!("{:.1} ({:.1}–{:.1})", a.pc_success, a.ci95[0], a.ci95[1])));
+    }
+    table.push('\n');
+    table.push_str(&format!("{:<10}", "Δ paired"));
+    let mut json_runs = Vec::new();
+    for (name, s, r) in &runs {
+        let (d, ci) = paired_diff95(&base_wins, &wins(r));
+        table.push_str(&format!(" {:>16}", if s.is_none() { "-".to_string() } else { format!("{d:+.1} ({:+.1}–{:+.1})", ci[0], ci[1]) }));
+        let k = r.per_episode.iter().filter(|e| e.success).count();
+        json_runs.push(serde_json::json!({
+            "name": name,
+            "settings": s,
+            "per_suite": r.per_suite,
+            "aggregated": r.aggregated,
+            "ci95": wilson95(k, r.per_episode.len()),
+            "paired_diff_pp": d,
+            "paired_diff_ci95": ci,
+            "successes": wins(r),
+            "hashes": r.per_episode.iter().map(|e| e.hash.clone()).collect::<Vec<_>>(),
+            "searches_failed": r.per_episode.iter().filter(|e| e.error.is_some()).count(),
+        }));
+    }
+    table.push('\n');
+    println!("sweep {} on {} ({} episodes per run, seed {}; Δ is each run minus the policy alone on the same episodes, percentage points, 95% CI)", if alpha { "alpha" } else { "ablation" }, plan.choice.make()?.name(), plan.plan.len(), plan.seed);
+    print!("{table}");
+    if let Some(out) = flags.value("--json") {
+        let doc = serde_json::json!({ "sweep": if alpha { "alpha" } else { "ablation" }, "policy": plan.choice.make()?.name(), "episodes": plan.plan.len(), "seed": plan.seed, "episodes_per_task": plan.k, "runs": json_runs });
+        std::fs::write(out, serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|e| Error::invalid("--json", out, format!("cannot write: {e}")))?;
+        println!("report: {out}");
+    }
+    Ok(())
+}
+
+fn train_reasoner(flags: &Flags, args: &[String], world: bool) -> Result<()> {
+    use vla_lab::reasoner::train;
+    let data = flags.value("--data").ok_or_else(|| Error::invalid("--data", "", "missing: the dataset directory (vla-lab demos --out DIR)"))?;
+    let out = flags.value("--out").unwrap_or("assets/reasoner");
+    let preset = flags.value("--preset").unwrap_or("default");
+    let recipe = if world { train::Recipe::world(preset)? } else { train::Recipe::value(preset)? };
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    if !std::path::Path::new(data).join("dataset.json").exists() {
+        return Err(Error::invalid("--data", data, "no dataset.json there (make one with `vla-lab demos --out DIR`)"));
+    }
+    std::fs::create_dir_all(out).map_err(|e| Error::invalid("--out", out, format!("cannot create: {e}")))?;
+    let command = format!("vla-lab {}", args.join(" "));
+    let t0 = std::time::Instant::now();
+    let mut on_epoch = |e: usize, l: f32| eprintln!("epoch {} of {}: loss {l:.5} ({:.0} s)", e + 1, recipe.epochs, t0.elapsed().as_secs_f64());
+    let (dp, op) = (std::path::Path::new(data), std::path::Path::new(out));
+    let t = if world {
+        train::train_world(dp, op, &recipe, 8, seed, threads, &command, &mut on_epoch)?
+    } else {
+        let enc = flags.value("--encoder");
+        let w = vla_lab::policy::vla::load_weights(vla_lab::policy::layout::Decoder::Hybrid, enc)?;
+        train::train_value(dp, op, &w, &recipe, seed, threads, &command, &mut on_epoch)?
+    };
+    for (name, f) in &t.fits {
+        println!("{name} head: loss {:.5} -> {:.5} over {} epochs", f.initial, f.last, f.epochs.len());
+    }
+    if world {
+        println!("held out: hand position error after one chunk {:.4} m (no-motion baseline {:.4} m)", t.held_out, t.baseline);
+        println!("trained world model ({} parameters) on {} episodes, {} rows, in {:.0} s: {out}/world_model.bin, {out}/kde.bin", t.parameters, t.episodes, t.rows, t0.elapsed().as_secs_f64());
+    } else {
+        println!("held out: mean absolute progress error {:.4} (constant-0.5 baseline {:.4})", t.held_out, t.baseline);
+        println!("trained value ({} values, frozen encoder included) on {} episodes, {} frames, in {:.0} s: {out}/value.bin", t.parameters, t.episodes, t.rows, t0.elapsed().as_secs_f64());
+    }
+    Ok(())
+}
+
+fn bench_reasoner(flags: &Flags) -> Result<()> {
+    use vla_lab::policy::{infer::Engine, layout::Decoder, vla};
+    let n = flags.number::<usize>("--decisions", 20)?;
+    if n == 0 {
+        return Err(Error::invalid("--decisions", 0, "must be at least 1"));
+    }
+    let policy = Engine::new(vla::load_weights(Decoder::Hybrid, None)?);
+    let parts = vla_lab::reasoner::Parts::load(None, None, None)?;
+    for line in vla_lab::reasoner::bench::run(&policy, &parts, n, "native")? {
+        println!("{line}");
     }
     Ok(())
 }

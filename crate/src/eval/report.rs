@@ -125,6 +125,20 @@ pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
     [100.0 * (centre - half).max(0.0), 100.0 * (centre + half).min(1.0)]
 }
 
+/// The paired difference `b − a` of two success lists over the same episodes, percentage points,
+/// with a 95 % normal-approximation interval of the mean of the per-episode differences.
+pub fn paired_diff95(a: &[bool], b: &[bool]) -> (f64, [f64; 2]) {
+    let n = a.len().min(b.len());
+    if n == 0 {
+        return (0.0, [-100.0, 100.0]);
+    }
+    let d: Vec<f64> = a.iter().zip(b).map(|(&x, &y)| f64::from(u8::from(y)) - f64::from(u8::from(x))).collect();
+    let mean = d.iter().sum::<f64>() / n as f64;
+    let var = if n > 1 { d.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
+    let half = 1.959_964 * (var / n as f64).sqrt();
+    (100.0 * mean, [100.0 * (mean - half), 100.0 * (mean + half)])
+}
+
 fn pc(k: usize, n: usize) -> f64 {
     if n == 0 { 0.0 } else { 100.0 * k as f64 / n as f64 }
 }
@@ -200,5 +214,12 @@ mod tests {
         assert!((lo - 49.02).abs() < 0.05 && (hi - 94.33).abs() < 0.05, "{lo} {hi}");
         let [lo, hi] = wilson95(0, 20);
         assert!(lo == 0.0 && (hi - 16.11).abs() < 0.05, "{lo} {hi}");
+        // Paired: 3 wins and 1 loss over 10 episodes: +20 pp; sd of (1,1,1,-1,0×6) is 0.6325, so
+        // the half-width is 1.96 · 0.6325 / √10 = 0.392.
+        let a = [false, false, false, true, false, false, false, false, false, false];
+        let b = [true, true, true, false, false, false, false, false, false, false];
+        let (d, ci) = paired_diff95(&a, &b);
+        assert!((d - 20.0).abs() < 1e-9 && (ci[0] - (20.0 - 39.2)).abs() < 0.1 && (ci[1] - 59.2).abs() < 0.1, "{d} {ci:?}");
+        assert_eq!(paired_diff95(&a, &a).0, 0.0);
     }
 }

@@ -116,8 +116,14 @@ impl Renderer {
 
     /// Renders `scene`.
     pub fn render(&mut self, scene: &Scene) -> Image {
+        self.render_posed(scene, &[])
+    }
+
+    /// Renders `scene` with the bodies of `posed` at the given poses (see
+    /// [`crate::scene::visual::MeshLibrary::posed_triangles`]): how the reasoner sees an imagined state.
+    pub fn render_posed(&mut self, scene: &Scene, posed: &[(rapier3d::prelude::RigidBodyHandle, rapier3d::prelude::Pose)]) -> Image {
         self.tris.clear();
-        self.meshes.scene_triangles(scene, &mut self.tris);
+        self.meshes.posed_triangles(scene, posed, &mut self.tris);
         let (w, h) = (self.width as usize, self.height as usize);
         let mut rgb = Vec::with_capacity(w * h * 3);
         for _ in 0..w * h {

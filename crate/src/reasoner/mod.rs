@@ -1,4 +1,358 @@
-//! VLA-Reasoner (the reasoner issue): test-time search around the policy's proposal. So far only
-//! its action prior, [`kde`]; the world model, value, search and injection are still to come.
+//! VLA-Reasoner (`../shared/papers/000_36326ba8fc0c1d8b.txt`): test-time Monte Carlo tree search
+//! around the policy's proposal, and the injection `a = α·a_vla + (1−α)·a_reasoner` (Eq. 1).
+//!
+//! - [`kde`]: the action prior (Eq. 6), over demonstration chunks;
+//! - [`state`]: the state a world model predicts and the renderer draws;
+//! - [`world`]: the learned world model and the simulator oracle behind one trait (Eq. 3);
+//! - [`value`]: the progress value from an image, and the token-head ablation (Eq. 7);
+//! - [`search`]: expansion (Eq. 2), backpropagation (Eq. 4), UCB selection (Eq. 5), injection;
+//! - [`file`]: the small tensor files under `assets/reasoner/`;
+//! - [`ReasonerPolicy`]: any [`Policy`] with the reasoner around it, for the harness and the page.
+//!
+//! The root of a search is the simulator's present state (object and arm poses): this lab has no
+//! state estimator, so the reasoner reads the state a perception stack would estimate. Reports mark
+//! reasoner runs privileged for that reason; the policy itself still sees only the image.
 
+pub mod bench;
+pub mod file;
 pub mod kde;
+pub mod search;
+pub mod state;
+pub mod value;
+pub mod world;
+
+#[cfg(not(target_arch = "wasm32"))]
+pub mod train;
+
+use crate::eval::policy::{Chunk, Observation, Policy};
+use crate::observe::Renderer;
+use crate::rng::Rng;
+use crate::scene::{ACTION_DIM, Scene};
+use crate::tasks::Instance;
+use crate::{Error, Result};
+use kde::Kde;
+use search::{Config, Evaluator, Present, Timing, Tree};
+use state::{Bodies, WorldState};
+use std::sync::Arc;
+use value::{ValueHead, ValueModel};
+use world::{LearnedWorld, OracleWorld, WorldModel};
+
+/// The file kind of the KDE prior's points.
+pub const KDE_KIND: &str = "kde";
+
+/// Where the committed reasoner files are, relative to the repository root.
+pub const WORLD_MODEL_PATH: &str = "assets/reasoner/world_model.bin";
+/// See [`WORLD_MODEL_PATH`].
+pub const VALUE_PATH: &str = "assets/reasoner/value.bin";
+/// See [`WORLD_MODEL_PATH`].
+pub const KDE_PATH: &str = "assets/reasoner/kde.bin";
+
+/// Which world model the search imagines with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WorldKind {
+    /// The learned model.
+    Learned,
+    /// The simulator itself.
+    Oracle,
+}
+
+impl WorldKind {
+    /// `learned` or `oracle`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Learned => "learned",
+            Self::Oracle => "oracle",
+        }
+    }
+    /// Parses `--world-model`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "learned" => Ok(Self::Learned),
+            "oracle" => Ok(Self::Oracle),
+            _ => Err(Error::invalid("--world-model", s, "expected learned or oracle")),
+        }
+    }
+}
+
+/// Everything a reasoner can be tuned by, live.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Settings {
+    /// The search.
+    pub search: Config,
+    /// The world model.
+    pub world: WorldKind,
+    /// The value head.
+    pub value: ValueHead,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self { search: Config::default(), world: WorldKind::Learned, value: ValueHead::Image }
+    }
+}
+
+impl Settings {
+    /// `(key, value)` pairs for a report's `settings.extra`.
+    pub fn report(&self) -> Vec<(String, String)> {
+        let s = &self.search;
+        vec![
+            ("reasoner".into(), "on".into()),
+            ("alpha".into(), s.alpha.to_string()),
+            ("depth".into(), s.depth.to_string()),
+            ("k".into(), s.k.to_string()),
+            ("n".into(), s.n.to_string()),
+            ("every".into(), s.every.to_string()),
+            ("c".into(), format!("{:.4}", s.c)),
+            ("expansion".into(), s.expansion.name().into()),
+            ("bandwidth".into(), s.bandwidth.to_string()),
+            ("world_model".into(), self.world.name().into()),
+            ("value".into(), self.value.name().into()),
+            ("root_state".into(), "simulator (no state estimator)".into()),
+        ]
+    }
+}
+
+/// The trained parts, loaded once and shared (by evaluation threads, or the page's decoders).
+#[derive(Debug, Clone)]
+pub struct Parts {
+    /// The KDE's points, `[n][chunk × 7]`.
+    pub kde_points: Arc<Vec<f32>>,
+    /// Actions per chunk.
+    pub chunk: usize,
+    /// The learned world model.
+    pub world: Arc<LearnedWorld>,
+    /// The value model.
+    pub value: Arc<ValueModel>,
+}
+
+impl Parts {
+    /// From the three files' bytes (`names` name them in errors).
+    pub fn from_bytes(world: &[u8], value: &[u8], kde: &[u8], names: [&str; 3]) -> Result<Self> {
+        let w = LearnedWorld::from_bytes(world, names[0])?;
+        let v = ValueModel::from_bytes(value, names[1])?;
+        let k = file::TensorFile::from_bytes(kde, KDE_KIND, names[2])?;
+        let chunk: usize = k.meta_field("chunk", names[2])?;
+        let t = k.tensors.iter().find(|t| t.name == "points").ok_or_else(|| Error::Data { file: names[2].into(), reason: "no tensor `points`".into() })?;
+        if t.shape[1] != chunk * ACTION_DIM || t.shape[0] < 2 {
+            return Err(Error::Data { file: names[2].into(), reason: format!("points of shape {:?}, expected [n ≥ 2, {}]", t.shape, chunk * ACTION_DIM) });
+        }
+        if chunk != w.chunk {
+            return Err(Error::Data { file: names[0].into(), reason: format!("predicts {}-action chunks, the KDE prior holds {chunk}-action chunks", w.chunk) });
+        }
+        Ok(Self { kde_points: Arc::new(t.data.clone()), chunk, world: Arc::new(w), value: Arc::new(v) })
+    }
+
+    /// The committed files (found from the repository root or from this crate's directory), or
+    /// the given paths.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn load(world: Option<&str>, value: Option<&str>, kde: Option<&str>) -> Result<Self> {
+        let find = |given: Option<&str>, rel: &str| {
+            given.map_or_else(
+                || {
+                    let here = std::path::PathBuf::from(rel);
+                    if here.exists() { here } else { std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel) }
+                },
+                std::path::PathBuf::from,
+            )
+        };
+        let paths = [find(world, WORLD_MODEL_PATH), find(value, VALUE_PATH), find(kde, KDE_PATH)];
+        let read = |p: &std::path::Path| std::fs::read(p).map_err(|e| Error::Data { file: p.display().to_string(), reason: e.to_string() });
+        let names = paths.clone().map(|p| p.display().to_string());
+        Self::from_bytes(&read(&paths[0])?, &read(&paths[1])?, &read(&paths[2])?, [&names[0], &names[1], &names[2]])
+    }
+}
+
+/// The image value as a search [`Evaluator`]: renders each state, encodes and scores them in one call.
+#[derive(Debug)]
+pub struct ImageValue {
+    model: Arc<ValueModel>,
+    /// The head that scores.
+    pub head: ValueHead,
+    renderer: Renderer,
+    features: Vec<f32>,
+}
+
+impl ImageValue {
+    /// Over `model`.
+    pub fn new(model: Arc<ValueModel>, head: ValueHead) -> Self {
+        let size = model.meta.image as u32;
+        Self { model, head, renderer: Renderer::new(size, size), features: Vec::new() }
+    }
+}
+
+impl Evaluator for ImageValue {
+    fn evaluate(&mut self, scene: &Scene, bodies: &Bodies, instruction: &str, states: &[&WorldState]) -> Result<Vec<f32>> {
+        self.features.clear();
+        let base = crate::observe::Camera::agent_view().eye.y;
+        self.renderer.camera_mut().eye.y = base + scene.perturbation().camera_shift;
+        for s in states {
+            let img = state::render(&mut self.renderer, scene, bodies, s);
+            self.model.features(&img.rgb, instruction, &mut self.features);
+        }
+        Ok(self.model.score(&self.features, states.len(), self.head))
+    }
+}
+
+/// A reasoner ready to search: the parts, the live settings and the scratch state of a search.
+pub struct Reasoner {
+    parts: Parts,
+    settings: Settings,
+    kde: Kde,
+    world: Box<dyn WorldModel>,
+    value: ImageValue,
+    /// The last search's tree.
+    pub tree: Tree,
+    /// The last search's timings.
+    pub timing: Timing,
+}
+
+impl std::fmt::Debug for Reasoner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Reasoner").field("settings", &self.settings).field("world", &self.world.name()).finish()
+    }
+}
+
+impl Reasoner {
+    /// A reasoner over `parts` with `settings`.
+    pub fn new(parts: Parts, settings: Settings) -> Result<Self> {
+        settings.search.check()?;
+        let kde = Kde::fit(parts.kde_points.as_ref().clone(), parts.chunk * ACTION_DIM, settings.search.bandwidth)?;
+        let world = make_world(&parts, settings.world);
+        let value = ImageValue::new(parts.value.clone(), settings.value);
+        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, world, value, timing: Timing::default() })
+    }
+
+    /// The live settings.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    /// Actions per chunk the reasoner works in.
+    pub fn chunk(&self) -> usize {
+        self.parts.chunk
+    }
+
+    /// Changes the settings (live: the next search uses them). Checked first; nothing changes on
+    /// an error.
+    pub fn set(&mut self, settings: Settings) -> Result<()> {
+        settings.search.check()?;
+        if settings.search.bandwidth != self.settings.search.bandwidth {
+            self.kde = Kde::fit(self.parts.kde_points.as_ref().clone(), self.parts.chunk * ACTION_DIM, settings.search.bandwidth)?;
+        }
+        if settings.world != self.settings.world {
+            self.world = make_world(&self.parts, settings.world);
+        }
+        self.value.head = settings.value;
+        self.settings = settings;
+        Ok(())
+    }
+
+    /// Searches around `proposal` (one chunk, flattened) in `scene` and returns the executed chunk
+    /// (Eq. 1). The tree and timings stay in [`Reasoner::tree`] and [`Reasoner::timing`].
+    pub fn decide(&mut self, scene: &Scene, instruction: &str, proposal: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
+        let bodies = Bodies::of(scene);
+        let now = Present { scene, bodies: &bodies, instruction };
+        self.timing = search::search(&self.settings.search, &self.kde, self.world.as_mut(), &mut self.value, &now, proposal, rng, &mut self.tree)?;
+        let chosen = self.tree.chosen.ok_or_else(|| Error::invalid("search", "tree", "no child of the root was expanded"))?;
+        Ok(search::inject(self.settings.search.alpha, proposal, self.tree.action_of(chosen)))
+    }
+
+    /// The imagined state of node `i` of the last tree, drawn (the page's ghost overlay).
+    pub fn render_node(&self, scene: &Scene, i: usize, renderer: &mut Renderer) -> Option<crate::observe::Image> {
+        let s = self.tree.state.get(i)?;
+        Some(state::render(renderer, scene, &Bodies::of(scene), s))
+    }
+}
+
+fn make_world(parts: &Parts, kind: WorldKind) -> Box<dyn WorldModel> {
+    match kind {
+        WorldKind::Learned => Box::new(parts.world.as_ref().clone()),
+        WorldKind::Oracle => Box::new(OracleWorld::default()),
+    }
+}
+
+/// Per-decision latency, milliseconds, split by stage (the page shows it; the benchmark sums it).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Latency {
+    /// The policy's decision.
+    pub policy_ms: f64,
+    /// The search's stages (zero on a tick without a search).
+    pub search: Timing,
+}
+
+/// A policy with the reasoner around it: the policy proposes a chunk; every `every` ticks the
+/// search runs around it and the executed chunk is Eq. 1's blend; between searches the policy's
+/// chunks run alone.
+pub struct ReasonerPolicy {
+    base: Box<dyn Policy>,
+    /// The reasoner.
+    pub reasoner: Reasoner,
+    instruction: String,
+    rng: Rng,
+    last_search: Option<u32>,
+    /// The last decision's latency.
+    pub latency: Latency,
+    /// Searches this episode.
+    pub searches: u32,
+    /// The last search error (the policy's chunk ran instead), if any.
+    pub error: Option<String>,
+}
+
+impl std::fmt::Debug for ReasonerPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReasonerPolicy").field("base", &self.base.name()).field("reasoner", &self.reasoner).finish()
+    }
+}
+
+impl ReasonerPolicy {
+    /// `base` with a reasoner over `parts` and `settings`.
+    pub fn new(base: Box<dyn Policy>, parts: Parts, settings: Settings) -> Result<Self> {
+        Ok(Self { base, reasoner: Reasoner::new(parts, settings)?, instruction: String::new(), rng: Rng::new(0), last_search: None, latency: Latency::default(), searches: 0, error: None })
+    }
+}
+
+impl Policy for ReasonerPolicy {
+    fn name(&self) -> String {
+        format!("{}+reasoner", self.base.name())
+    }
+    fn privileged(&self) -> bool {
+        // The search's root is the simulator's state (see the module doc).
+        true
+    }
+    fn reset(&mut self, instance: &Instance, rng: Rng) {
+        self.base.reset(instance, rng.split(1));
+        self.rng = rng.split(2);
+        self.instruction = instance.instruction.clone();
+        self.last_search = None;
+        self.searches = 0;
+        self.error = None;
+    }
+    fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
+        let t0 = crate::clock::now_ms();
+        let mut chunk = self.base.act(obs, None);
+        self.latency = Latency { policy_ms: crate::clock::now_ms() - t0, search: Timing::default() };
+        let due = self.last_search.is_none_or(|t| obs.tick.saturating_sub(t) >= self.reasoner.settings.search.every);
+        let Some(scene) = scene.filter(|_| due) else { return chunk };
+        if chunk.actions.len() != self.reasoner.chunk() {
+            self.error = Some(format!("policy `{}` proposed {} actions; the reasoner works on {}-action chunks", self.base.name(), chunk.actions.len(), self.reasoner.chunk()));
+            return chunk;
+        }
+        let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
+        match self.reasoner.decide(scene, &self.instruction, &proposal, &mut self.rng) {
+            Ok(a) => {
+                for (dst, src) in chunk.actions.iter_mut().zip(a.chunks_exact(ACTION_DIM)) {
+                    dst.copy_from_slice(src);
+                }
+                self.latency.search = self.reasoner.timing;
+                self.last_search = Some(obs.tick);
+                self.searches += 1;
+            }
+            Err(e) => self.error = Some(e.to_string()),
+        }
+        chunk
+    }
+    fn cot(&self) -> Option<String> {
+        self.base.cot()
+    }
+}

@@ -67,9 +67,20 @@ impl MeshLibrary {
 
     /// Appends the triangles of every visible collider of `scene`.
     pub fn scene_triangles(&self, scene: &Scene, out: &mut Vec<Triangle>) {
+        self.posed_triangles(scene, &[], out);
+    }
+
+    /// The scene's triangles with the bodies of `posed` drawn at the given world poses instead of
+    /// their own (an imagined state: the reasoner's world-model predictions); other bodies, the
+    /// table among them, are drawn where they are.
+    pub fn posed_triangles(&self, scene: &Scene, posed: &[(RigidBodyHandle, Pose)], out: &mut Vec<Triangle>) {
         for (_, c) in scene.colliders().iter() {
             if let Some(colour) = tag_colour(c.user_data) {
-                self.shape_triangles(c.shape(), c.position(), colour, out);
+                let moved = c.parent().and_then(|h| posed.iter().find(|(b, _)| *b == h)).zip(c.position_wrt_parent());
+                match moved {
+                    Some(((_, body), local)) => self.shape_triangles(c.shape(), &(*body * *local), colour, out),
+                    None => self.shape_triangles(c.shape(), c.position(), colour, out),
+                }
             }
         }
     }

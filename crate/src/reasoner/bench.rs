@@ -1,0 +1,110 @@
+//! The reasoner's benchmark (`vla-lab bench reasoner`, and the same in wasm), one thread:
+//!
+//! 1. decision latency with the reasoner (depth 2, k 4, N 64, learned world model, image value) as
+//!    a multiple of the policy's decision alone, on the same observations (target ≤ 3×);
+//! 2. leaf evaluation batched vs one at a time: a node's k children through the world model and
+//!    the value heads in one call each, vs k calls each (target ≥ 4×). The states' rendering and
+//!    encoding are the same work either way and are timed apart, as `render_ms`;
+//! 3. simulations (imagined states) per second of search.
+
+use super::search::Config;
+use super::state::{Bodies, WorldState};
+use super::value::ValueHead;
+use super::{Parts, Reasoner, Settings};
+use crate::Result;
+use crate::observe::{DEFAULT_SIZE, Proprio, Renderer};
+use crate::policy::infer::{CotMode, Engine, Inputs};
+use crate::rng::Rng;
+use crate::scene::{ACTION_DIM, Scene};
+
+/// The benchmark's printed lines; the last is
+/// `reasoner_over_policy=<r> batched_speedup=<s> sims_per_s=<n>`.
+pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str) -> Result<Vec<String>> {
+    let settings = Settings { search: Config { depth: 2, k: 4, ..Config::default() }, ..Settings::default() };
+    let mut reasoner = Reasoner::new(parts.clone(), settings)?;
+    // Observations: the first frame of task 0 of each suite, a few ticks in.
+    let mut scenes = Vec::new();
+    for suite in crate::tasks::Suite::ALL {
+        let inst = crate::tasks::find(suite, 0)?.instance(0)?;
+        let mut scene = Scene::with_layout(inst.layout.clone());
+        for _ in 0..4 {
+            scene.step(&[0.2, 0.0, -0.2, 0.0, 0.0, 0.0, -1.0])?;
+        }
+        scenes.push((scene, inst.instruction.clone()));
+    }
+    let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
+    let mut rng = Rng::new(0);
+    let bins = &policy.weights().config.action_bins;
+    let (mut policy_ms, mut search_ms, mut sims, mut world_ms, mut value_ms) = (0.0, 0.0, 0u64, 0.0, 0.0);
+    for i in 0..=n {
+        let (scene, instr) = &scenes[i % scenes.len()];
+        let t0 = crate::clock::now_ms();
+        let img = renderer.render(scene);
+        let ids = policy.weights().config.instr_vocab.encode(instr);
+        let d = policy.decide(&Inputs { image: &img.rgb, instr: &ids, proprio: Proprio::of(scene).to_array() }, CotMode::Full, 0.0, &mut rng, &mut |_| {})?;
+        let proposal: Vec<f32> = d.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
+        let t1 = crate::clock::now_ms();
+        reasoner.decide(scene, instr, &proposal, &mut rng)?;
+        let t2 = crate::clock::now_ms();
+        // The first round warms caches and is not counted.
+        if i > 0 {
+            policy_ms += t1 - t0;
+            search_ms += t2 - t1;
+            sims += u64::from(reasoner.timing.simulations);
+            world_ms += reasoner.timing.world_ms;
+            value_ms += reasoner.timing.value_ms;
+        }
+    }
+    let (p, s) = (policy_ms / n as f64, search_ms / n as f64);
+
+    // Batched vs one at a time: the k = 4 children of the root of each scene.
+    let k = 4;
+    let (mut batched, mut single, mut render_ms) = (0.0, 0.0, 0.0);
+    let mut world = parts.world.as_ref().clone();
+    let value = parts.value.as_ref();
+    let reps = n.max(1) * 4;
+    for r in 0..reps {
+        let (scene, instr) = &scenes[r % scenes.len()];
+        let bodies = Bodies::of(scene);
+        let root = WorldState::of(scene, &bodies);
+        let acts: Vec<f32> = (0..k * parts.chunk * ACTION_DIM).map(|j| ((j * 7919 + r) % 200) as f32 / 100.0 - 1.0).collect();
+        let a = parts.chunk * ACTION_DIM;
+        let t0 = crate::clock::now_ms();
+        let states = world.predict_states(&bodies, &vec![&root; k], &acts);
+        let t1 = crate::clock::now_ms();
+        let mut feats = Vec::new();
+        for st in &states {
+            let img = super::state::render(&mut renderer, scene, &bodies, st);
+            value.features(&img.rgb, instr, &mut feats);
+        }
+        let t2 = crate::clock::now_ms();
+        let v = value.score(&feats, k, ValueHead::Image);
+        let t3 = crate::clock::now_ms();
+        let mut one = Vec::new();
+        for c in 0..k {
+            one.extend(world.predict_states(&bodies, &[&root], &acts[c * a..(c + 1) * a]));
+        }
+        let t4 = crate::clock::now_ms();
+        let fw = value.feature_width();
+        let mut v1 = Vec::new();
+        for c in 0..k {
+            v1.extend(value.score(&feats[c * fw..(c + 1) * fw], 1, ValueHead::Image));
+        }
+        let t5 = crate::clock::now_ms();
+        if one != states || v1.iter().zip(&v).any(|(x, y)| (x - y).abs() > 1e-5) {
+            return Err(crate::Error::invalid("bench", "batched leaf evaluation", "differs from one-at-a-time evaluation"));
+        }
+        batched += (t1 - t0) + (t3 - t2);
+        single += (t4 - t3) + (t5 - t4);
+        render_ms += t2 - t1;
+    }
+    let speedup = single / batched.max(1e-9);
+    let sims_per_s = sims as f64 / (search_ms / 1e3).max(1e-9);
+    Ok(vec![
+        format!("bench reasoner ({where_}, one thread): {n} decisions; depth 2, k 4, N 64, learned world model, image value; {} KDE points", parts.kde_points.len() / (parts.chunk * ACTION_DIM)),
+        format!("policy (hybrid full-cot, with its render): {p:.2} ms/decision"),
+        format!("reasoner search: {s:.2} ms/decision (world model {:.2}, value {:.2} incl. rendering, the rest {:.2})", world_ms / n as f64, value_ms / n as f64, s - (world_ms + value_ms) / n as f64),
+        format!("leaf evaluation of k=4 children: batched {:.4} ms, one at a time {:.4} ms; rendering + encoding the 4 states {:.3} ms either way", batched / reps as f64, single / reps as f64, render_ms / reps as f64),
+        format!("reasoner_over_policy={:.3} batched_speedup={speedup:.2} sims_per_s={sims_per_s:.0}", (p + s) / p),
+    ])
+}

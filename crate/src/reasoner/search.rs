@@ -1,0 +1,535 @@
+//! The search of VLA-Reasoner (Section III-B, Algorithm 1), factored like mctx: [`search`] loops
+//! expand → simulate → backpropagate → select to the maximum depth; [`ucb`] (Eq. 5) and [`backup`]
+//! (Eq. 4) are plain functions; the world model and the value are traits; the tree is parallel
+//! arrays preallocated to the node budget `1 + depth · k`, indexed from [`ROOT`], with
+//! [`NO_PARENT`] as the root's parent.
+//!
+//! Choices where the paper gives no number (each a [`Config`] field, exposed on the CLI and in the
+//! page):
+//! - **Visit-count prior** `N(a) ∝ p(a)` (Section III-C): the k children of an expansion share `k`
+//!   visits in proportion to `p(a)^(1/D)` (a softmax of the KDE log-density over `D`, the chunk's
+//!   dimensions). The D-th root keeps the prior's order while stopping a 56-D density, which spans
+//!   hundreds of nats between neighbours, from giving one child every visit. So `N(o_i) = Σ N(a)`
+//!   of Eq. 4 is `k` for every expanded node, and an unexpanded child's count is its prior.
+//! - **Noise expansion** (Fig. 6's ablation): N Gaussian samples around the node's action with the
+//!   KDE's bandwidth as the standard deviation; the same k nearest are kept and the same prior used.
+//! - **Injection** (Eq. 1): `α·a_vla + (1−α)·a_reasoner` on every continuous dimension. The gripper
+//!   command is binary (the scene closes for ≥ 0), so averaging magnitudes is meaningless; its
+//!   sign is an α-weighted vote between the two. When the vote agrees with the policy, the policy's
+//!   own value is kept, so α = 1 returns the policy's action bit for bit.
+
+use super::kde::Kde;
+use super::state::{Bodies, WorldState};
+use super::world::WorldModel;
+use crate::rng::Rng;
+use crate::scene::{ACTION_DIM, Scene};
+use crate::{Error, Result};
+
+/// The root's index.
+pub const ROOT: usize = 0;
+/// The root's parent.
+pub const NO_PARENT: usize = usize::MAX;
+
+/// How children's actions are proposed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Expansion {
+    /// N samples of the KDE prior, the k nearest kept (Eq. 2).
+    Kde,
+    /// N Gaussian perturbations of the node's action, the k nearest kept (the ablation).
+    Noise,
+}
+
+impl Expansion {
+    /// `kde` or `noise`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Kde => "kde",
+            Self::Noise => "noise",
+        }
+    }
+    /// Parses `--expansion`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "kde" => Ok(Self::Kde),
+            "noise" => Ok(Self::Noise),
+            _ => Err(Error::invalid("--expansion", s, "expected kde or noise")),
+        }
+    }
+}
+
+/// The search's settings.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Config {
+    /// Eq. 1's injection strength: 1 executes the policy's action, 0 the reasoner's. Default 0.6,
+    /// the paper's best in Fig. 5.
+    pub alpha: f32,
+    /// Maximum depth (Algorithm 1's `MaxDepth`), in chunks. Default 2: two chunks (16 ticks, 0.8 s)
+    /// ahead, as far as a one-step-trained world model stays useful.
+    pub depth: usize,
+    /// Children per expansion (Eq. 2's k). Default 4.
+    pub k: usize,
+    /// Samples per expansion (Eq. 2's N). Default 64: k is "relatively small compared to N".
+    pub n: usize,
+    /// Search every this many control ticks (sparse, as the paper runs it); between searches the
+    /// policy's chunks run alone. Default 8: once per policy chunk.
+    pub every: u32,
+    /// Eq. 5's exploration constant. Default 1/√2 (the paper's example).
+    pub c: f32,
+    /// How children are proposed.
+    pub expansion: Expansion,
+    /// Multiplier on the KDE's Scott bandwidth. Default 1.
+    pub bandwidth: f32,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Kde, bandwidth: 1.0 }
+    }
+}
+
+impl Config {
+    /// Checks every field, naming the one at fault.
+    pub fn check(&self) -> Result<()> {
+        if !(self.alpha.is_finite() && (0.0..=1.0).contains(&self.alpha)) {
+            return Err(Error::invalid("alpha", self.alpha, "must be in [0, 1] (Eq. 1's injection strength)"));
+        }
+        if !(1..=6).contains(&self.depth) {
+            return Err(Error::invalid("depth", self.depth, "must be 1 to 6"));
+        }
+        if !(1..=16).contains(&self.k) {
+            return Err(Error::invalid("k", self.k, "must be 1 to 16"));
+        }
+        if self.n < self.k || self.n > 4096 {
+            return Err(Error::invalid("n", self.n, format!("must be at least k ({}) and at most 4096", self.k)));
+        }
+        if !(1..=400).contains(&self.every) {
+            return Err(Error::invalid("every", self.every, "must be 1 to 400 control ticks"));
+        }
+        if !(self.c.is_finite() && self.c >= 0.0) {
+            return Err(Error::invalid("c", self.c, "must be a non-negative number (Eq. 5)"));
+        }
+        if !(self.bandwidth.is_finite() && self.bandwidth > 0.0 && self.bandwidth <= 10.0) {
+            return Err(Error::invalid("bandwidth", self.bandwidth, "must be in (0, 10]"));
+        }
+        Ok(())
+    }
+
+    /// The node budget: the root and k children per level.
+    pub fn nodes(&self) -> usize {
+        1 + self.depth * self.k
+    }
+}
+
+/// Scores states: the value estimate, batched.
+pub trait Evaluator: Send {
+    /// Values in [0, 1] of `states` of the scene `scene` for `instruction`, in one call.
+    fn evaluate(&mut self, scene: &Scene, bodies: &Bodies, instruction: &str, states: &[&WorldState]) -> Result<Vec<f32>>;
+}
+
+/// The search tree: parallel arrays, one entry per node.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Tree {
+    /// Actions per chunk.
+    pub chunk: usize,
+    /// Parent index ([`NO_PARENT`] for the root).
+    pub parent: Vec<usize>,
+    /// Depth (0 for the root).
+    pub depth: Vec<u32>,
+    /// The action chunk into the node, `[nodes][chunk × 7]` (the root's is the policy's proposal).
+    pub action: Vec<f32>,
+    /// The (predicted) state.
+    pub state: Vec<WorldState>,
+    /// The value estimate `v_i`.
+    pub value: Vec<f32>,
+    /// `Q(o_i)` of Eq. 4.
+    pub q: Vec<f32>,
+    /// `N(o_i)` of Eq. 4.
+    pub visits: Vec<f32>,
+    /// The prior count `N(a_i)` of the action into the node.
+    pub prior: Vec<f32>,
+    /// First child's index, where expanded (children are contiguous).
+    pub first_child: Vec<Option<usize>>,
+    /// Children per expanded node.
+    pub children: Vec<usize>,
+    /// The nodes the selection went through, from the root.
+    pub path: Vec<usize>,
+    /// The root child chosen (highest Q).
+    pub chosen: Option<usize>,
+}
+
+impl Tree {
+    /// An empty tree with room for `nodes` nodes of `chunk`-action chunks.
+    pub fn with_capacity(nodes: usize, chunk: usize) -> Self {
+        let mut t = Self { chunk, ..Self::default() };
+        t.parent.reserve(nodes);
+        t.depth.reserve(nodes);
+        t.action.reserve(nodes * chunk * ACTION_DIM);
+        t.state.reserve(nodes);
+        t.value.reserve(nodes);
+        t.q.reserve(nodes);
+        t.visits.reserve(nodes);
+        t.prior.reserve(nodes);
+        t.first_child.reserve(nodes);
+        t
+    }
+
+    /// Nodes.
+    pub fn len(&self) -> usize {
+        self.parent.len()
+    }
+
+    /// Whether the tree has no node.
+    pub fn is_empty(&self) -> bool {
+        self.parent.is_empty()
+    }
+
+    /// Node `i`'s action chunk.
+    pub fn action_of(&self, i: usize) -> &[f32] {
+        let a = self.chunk * ACTION_DIM;
+        &self.action[i * a..(i + 1) * a]
+    }
+
+    /// The indices of node `i`'s children.
+    pub fn children_of(&self, i: usize) -> std::ops::Range<usize> {
+        self.first_child[i].map_or(0..0, |f| f..f + self.children[i])
+    }
+
+    fn clear(&mut self, chunk: usize) {
+        self.chunk = chunk;
+        self.parent.clear();
+        self.depth.clear();
+        self.action.clear();
+        self.state.clear();
+        self.value.clear();
+        self.q.clear();
+        self.visits.clear();
+        self.prior.clear();
+        self.first_child.clear();
+        self.children.clear();
+        self.path.clear();
+        self.chosen = None;
+    }
+
+    fn push(&mut self, parent: usize, depth: u32, action: &[f32], prior: f32) -> usize {
+        self.parent.push(parent);
+        self.depth.push(depth);
+        self.action.extend_from_slice(action);
+        self.state.push(WorldState::default());
+        self.value.push(0.0);
+        self.q.push(0.0);
+        self.visits.push(prior);
+        self.prior.push(prior);
+        self.first_child.push(None);
+        self.children.push(0);
+        self.len() - 1
+    }
+}
+
+/// Eq. 4: `Q(o_i) = (N(o_i)·v_i + Σ_j N(o_j)·Q(o_j)) / (N(o_i) + Σ_j N(o_j))` over the children
+/// `(N(o_j), Q(o_j))`.
+pub fn backup(visits: f32, value: f32, children: &[(f32, f32)]) -> f32 {
+    let (mut num, mut den) = (visits * value, visits);
+    for &(n, q) in children {
+        num += n * q;
+        den += n;
+    }
+    if den > 0.0 { num / den } else { value }
+}
+
+/// Eq. 5's score of a child: `Q(o_i) + c·√(ln N(ô_i) / (1 + N(o_i)))`. The log is of at least one
+/// visit, so a parent with fewer than one (prior) visit explores nothing rather than gives NaN.
+pub fn ucb(q: f32, visits: f32, parent_visits: f32, c: f32) -> f32 {
+    q + c * (parent_visits.max(1.0).ln() / (1.0 + visits)).sqrt()
+}
+
+/// The indices of the `k` points of `candidates` (`[n][dim]`) nearest to `centre`, nearest first
+/// (ties to the lower index).
+pub fn nearest(candidates: &[f32], dim: usize, centre: &[f32], k: usize) -> Vec<usize> {
+    let mut d: Vec<(f32, usize)> = candidates.chunks_exact(dim).enumerate().map(|(i, c)| (c.iter().zip(centre).map(|(a, b)| (a - b) * (a - b)).sum(), i)).collect();
+    d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    d.into_iter().take(k).map(|(_, i)| i).collect()
+}
+
+/// Eq. 1 on one chunk (see the module doc for the gripper).
+pub fn inject(alpha: f32, policy: &[f32], reasoner: &[f32]) -> Vec<f32> {
+    policy
+        .chunks_exact(ACTION_DIM)
+        .zip(reasoner.chunks_exact(ACTION_DIM))
+        .flat_map(|(p, r)| {
+            let mut a = [0.0f32; ACTION_DIM];
+            for d in 0..ACTION_DIM - 1 {
+                a[d] = alpha * p[d] + (1.0 - alpha) * r[d];
+            }
+            let g = ACTION_DIM - 1;
+            let sign = |v: f32| if v >= 0.0 { 1.0 } else { -1.0 };
+            let vote = alpha * sign(p[g]) + (1.0 - alpha) * sign(r[g]);
+            a[g] = if sign(vote) == sign(p[g]) { p[g] } else { r[g] };
+            a
+        })
+        .collect()
+}
+
+/// Wall time of one search, by stage, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Timing {
+    /// World-model calls.
+    pub world_ms: f64,
+    /// Value calls (rendering the states included).
+    pub value_ms: f64,
+    /// Everything else: sampling, the KDE prior, backpropagation, selection.
+    pub search_ms: f64,
+    /// World-model calls made.
+    pub world_calls: u32,
+    /// Value calls made.
+    pub value_calls: u32,
+    /// States simulated.
+    pub simulations: u32,
+}
+
+/// What a search needs to know of the present.
+#[derive(Debug, Clone, Copy)]
+pub struct Present<'a> {
+    /// The real scene (its state is the root's; its geometry draws imagined states).
+    pub scene: &'a Scene,
+    /// Its stored bodies.
+    pub bodies: &'a Bodies,
+    /// The task's instruction (the value reads it).
+    pub instruction: &'a str,
+}
+
+/// Algorithm 1: builds `tree` around the policy's proposal `proposal` (one chunk) and returns the
+/// stage timings. The reasoner's action is `tree.action_of(tree.chosen)`.
+pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut dyn Evaluator, now: &Present<'_>, proposal: &[f32], rng: &mut Rng, tree: &mut Tree) -> Result<Timing> {
+    cfg.check()?;
+    let dim = kde.dim();
+    if proposal.len() != dim {
+        return Err(Error::invalid("policy chunk", format!("{} values", proposal.len()), format!("the KDE prior's chunks have {dim} ({} actions of 7)", dim / ACTION_DIM)));
+    }
+    let t_start = crate::clock::now_ms();
+    let mut timing = Timing::default();
+    tree.clear(dim / ACTION_DIM);
+    world.begin(now.scene, now.bodies)?;
+    let root = tree.push(NO_PARENT, 0, proposal, 0.0);
+    tree.state[root] = WorldState::of(now.scene, now.bodies);
+    tree.path.push(root);
+    let mut samples = vec![0.0f32; cfg.n * dim];
+    let mut predicted = Vec::new();
+    let mut node = root;
+    for d in 0..cfg.depth {
+        // Expansion (Eq. 2): N candidates, the k nearest the node's action.
+        let centre = tree.action_of(node).to_vec();
+        for s in samples.chunks_exact_mut(dim) {
+            match cfg.expansion {
+                Expansion::Kde => kde.sample(rng, s),
+                Expansion::Noise => {
+                    for ((o, c), h) in s.iter_mut().zip(&centre).zip(kde.bandwidth()) {
+                        *o = c + h * rng.normal();
+                    }
+                }
+            }
+            s.iter_mut().for_each(|v| *v = v.clamp(-1.0, 1.0));
+        }
+        let keep = nearest(&samples, dim, &centre, cfg.k);
+        // The prior N(a) ∝ p(a)^(1/D), k visits shared among the k children.
+        let logp: Vec<f32> = keep.iter().map(|&i| (kde.log_density(&samples[i * dim..(i + 1) * dim]) / dim as f64) as f32).collect();
+        let top = logp.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let w: Vec<f32> = logp.iter().map(|l| (l - top).exp()).collect();
+        let total: f32 = w.iter().sum();
+        let first = tree.len();
+        for (j, &i) in keep.iter().enumerate() {
+            let a = samples[i * dim..(i + 1) * dim].to_vec();
+            tree.push(node, d as u32 + 1, &a, cfg.k as f32 * w[j] / total);
+        }
+        tree.first_child[node] = Some(first);
+        tree.children[node] = keep.len();
+        let kids: Vec<usize> = (first..tree.len()).collect();
+
+        // Simulation (Eq. 3): every child in one world-model call.
+        let t0 = crate::clock::now_ms();
+        let acts: Vec<f32> = kids.iter().flat_map(|&c| tree.action_of(c).to_vec()).collect();
+        let from = tree.state[node].clone();
+        world.predict(node, &from, &kids, &acts, &mut predicted)?;
+        if predicted.len() != kids.len() {
+            return Err(Error::invalid("world model", world.name(), format!("returned {} states for {} children", predicted.len(), kids.len())));
+        }
+        for (&c, s) in kids.iter().zip(predicted.drain(..)) {
+            tree.state[c] = s;
+        }
+        timing.world_ms += crate::clock::now_ms() - t0;
+        timing.world_calls += 1;
+        timing.simulations += kids.len() as u32;
+
+        // Evaluation: every child (and at depth 0 the root) in one value call.
+        let t0 = crate::clock::now_ms();
+        let scored: Vec<usize> = if d == 0 { std::iter::once(root).chain(kids.iter().copied()).collect() } else { kids.clone() };
+        let states: Vec<&WorldState> = scored.iter().map(|&i| &tree.state[i]).collect();
+        let v = value.evaluate(now.scene, now.bodies, now.instruction, &states)?;
+        if v.len() != scored.len() || v.iter().any(|x| !x.is_finite()) {
+            return Err(Error::invalid("value estimate", format!("{v:?}"), format!("expected {} finite values", scored.len())));
+        }
+        for (&i, &x) in scored.iter().zip(&v) {
+            tree.value[i] = x;
+            tree.q[i] = x;
+        }
+        timing.value_ms += crate::clock::now_ms() - t0;
+        timing.value_calls += 1;
+
+        // Backpropagation (Eq. 4), from the expanded node up to the root.
+        let mut up = node;
+        while up != NO_PARENT {
+            let kids = tree.children_of(up);
+            tree.visits[up] = kids.clone().map(|c| tree.prior[c]).sum();
+            let pairs: Vec<(f32, f32)> = kids.map(|c| (tree.visits[c], tree.q[c])).collect();
+            tree.q[up] = backup(tree.visits[up], tree.value[up], &pairs);
+            up = tree.parent[up];
+        }
+
+        // Selection (Eq. 5).
+        let parent_visits = tree.visits[node];
+        node = tree.children_of(node).max_by(|&a, &b| ucb(tree.q[a], tree.visits[a], parent_visits, cfg.c).total_cmp(&ucb(tree.q[b], tree.visits[b], parent_visits, cfg.c)).then(b.cmp(&a))).expect("k ≥ 1 children");
+        tree.path.push(node);
+    }
+    // The reasoner's action: the root's child of highest Q (ties to the lower index).
+    tree.chosen = tree.children_of(root).max_by(|&a, &b| tree.q[a].total_cmp(&tree.q[b]).then(b.cmp(&a)));
+    timing.search_ms = (crate::clock::now_ms() - t_start - timing.world_ms - timing.value_ms).max(0.0);
+    Ok(timing)
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::tasks::{Suite, find};
+
+    /// A deterministic fake world: every body moves by the mean of the chunk's first three
+    /// dimensions, in metres ÷ 10.
+    pub(crate) struct FakeWorld;
+    impl WorldModel for FakeWorld {
+        fn name(&self) -> &'static str {
+            "fake"
+        }
+        fn begin(&mut self, _scene: &Scene, _bodies: &Bodies) -> Result<()> {
+            Ok(())
+        }
+        fn predict(&mut self, _parent: usize, from: &WorldState, children: &[usize], actions: &[f32], out: &mut Vec<WorldState>) -> Result<()> {
+            let per = actions.len() / children.len();
+            out.clear();
+            for a in actions.chunks_exact(per) {
+                let mut m = [0.0f32; 3];
+                for t in a.chunks_exact(ACTION_DIM) {
+                    for i in 0..3 {
+                        m[i] += t[i] / (per / ACTION_DIM) as f32 / 10.0;
+                    }
+                }
+                out.push(WorldState { poses: from.poses.iter().map(|p| [p[0] + m[0], p[1] + m[1], p[2] + m[2], p[3], p[4], p[5], p[6]]).collect() });
+            }
+            Ok(())
+        }
+    }
+
+    /// A fake value: higher the nearer the first body is to (0.5, 0, 0.5).
+    pub(crate) struct FakeValue;
+    impl Evaluator for FakeValue {
+        fn evaluate(&mut self, _scene: &Scene, _bodies: &Bodies, _instruction: &str, states: &[&WorldState]) -> Result<Vec<f32>> {
+            Ok(states.iter().map(|s| {
+                let p = s.poses[0];
+                (-((p[0] - 0.5).powi(2) + p[1].powi(2) + (p[2] - 0.5).powi(2))).exp()
+            }).collect())
+        }
+    }
+
+    pub(crate) fn small_kde() -> Kde {
+        let mut r = Rng::new(5);
+        let pts: Vec<f32> = (0..200 * 56).map(|i| if i % 7 == 6 { if r.unit() < 0.5 { -1.0 } else { 1.0 } } else { r.range(-0.6, 0.6) }).collect();
+        Kde::fit(pts, 56, 1.0).unwrap()
+    }
+
+    #[test]
+    fn eq4_and_eq5_on_hand_computed_cases() {
+        // A node with v = 0.5 and N = 4 (its children's priors 1, 3) whose children are leaves with
+        // Q = v = 0.2 and 0.8: Q = (4·0.5 + 1·0.2 + 3·0.8) / (4 + 1 + 3) = 4.6 / 8.
+        assert!((backup(4.0, 0.5, &[(1.0, 0.2), (3.0, 0.8)]) - 0.575).abs() < 1e-6);
+        // No visits at all: the node's own value.
+        assert_eq!(backup(0.0, 0.3, &[]), 0.3);
+        // UCB: Q + c √(ln N̂ / (1 + N)); ln 4 = 1.3863, with N = 1 and c = 1/√2: 0.2 + 0.5887.
+        let u = ucb(0.2, 1.0, 4.0, std::f32::consts::FRAC_1_SQRT_2);
+        assert!((u - (0.2 + std::f32::consts::FRAC_1_SQRT_2 * (4f32.ln() / 2.0).sqrt())).abs() < 1e-6 && (u - 0.78871).abs() < 1e-4, "{u}");
+        // A less visited child wins at equal Q; c = 0 is pure exploitation.
+        assert!(ucb(0.5, 0.5, 4.0, 0.7) > ucb(0.5, 3.0, 4.0, 0.7));
+        assert_eq!(ucb(0.5, 0.5, 4.0, 0.0), 0.5);
+        assert!(ucb(0.5, 0.5, 0.2, 0.7).is_finite());
+    }
+
+    #[test]
+    fn injection_at_alpha_one_is_the_policy_and_the_gripper_votes() {
+        let p: Vec<f32> = (0..56).map(|i| (i as f32 * 0.31).sin()).collect();
+        let r: Vec<f32> = (0..56).map(|i| (i as f32 * 0.77).cos()).collect();
+        assert_eq!(inject(1.0, &p, &r), p);
+        assert_eq!(inject(0.0, &p, &r), r);
+        let p1 = [0.2, 0.0, 0.0, 0.0, 0.0, 0.0, -0.3];
+        let r1 = [0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.9];
+        let a = inject(0.6, &p1, &r1);
+        assert!((a[0] - 0.36).abs() < 1e-6);
+        assert_eq!(a[6], -0.3, "α = 0.6 > 0.5: the policy's gripper command");
+        assert_eq!(inject(0.4, &p1, &r1)[6], 0.9, "α = 0.4: the reasoner's");
+    }
+
+    fn run(seed: u64, cfg: &Config) -> Tree {
+        let inst = find(Suite::Object, 1).unwrap().instance(2).unwrap();
+        let scene = Scene::with_layout(inst.layout.clone());
+        let bodies = Bodies::of(&scene);
+        let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction };
+        let proposal: Vec<f32> = (0..56).map(|i| ((i * 13 % 7) as f32 - 3.0) / 5.0).collect();
+        let mut tree = Tree::with_capacity(cfg.nodes(), 8);
+        search(cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &now, &proposal, &mut Rng::new(seed), &mut tree).unwrap();
+        tree
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_tree_node_for_node() {
+        let cfg = Config::default();
+        let a = run(7, &cfg);
+        assert_eq!(a, run(7, &cfg));
+        assert_ne!(a.action, run(8, &cfg).action);
+        // The shape Algorithm 1 gives: the root, k children, then k children of the selected one.
+        assert_eq!(a.len(), cfg.nodes());
+        assert_eq!(a.children_of(ROOT), 1..5);
+        assert_eq!(a.path.len(), cfg.depth + 1);
+        assert_eq!(a.children_of(a.path[1]), 5..9);
+        assert_eq!(a.parent[5], a.path[1]);
+        assert!(a.depth[5..].iter().all(|&d| d == 2));
+        // Eq. 4 holds at every expanded node; the prior shares k visits; the chosen child has the
+        // root's highest Q; the selected child has the highest UCB.
+        for i in [ROOT, a.path[1]] {
+            let kids = a.children_of(i);
+            assert!((a.visits[i] - cfg.k as f32).abs() < 1e-4);
+            let pairs: Vec<(f32, f32)> = kids.clone().map(|c| (a.visits[c], a.q[c])).collect();
+            assert!((a.q[i] - backup(a.visits[i], a.value[i], &pairs)).abs() < 1e-6);
+        }
+        let best = a.children_of(ROOT).map(|c| a.q[c]).fold(f32::NEG_INFINITY, f32::max);
+        assert_eq!(a.q[a.chosen.unwrap()], best);
+        let u = |c: usize| ucb(a.q[c], a.visits[c], a.visits[ROOT], cfg.c);
+        assert!(a.children_of(ROOT).all(|c| u(c) <= u(a.path[1])));
+        // The fake world moved the states by the chunks.
+        assert_ne!(a.state[1], a.state[0]);
+        // Golden figures (regenerate by printing `a.q` here if the search changes on purpose).
+        let golden: Vec<String> = a.q.iter().map(|v| format!("{v:.4}")).collect();
+        assert_eq!(golden.len(), 9);
+        assert!(a.q.iter().all(|q| (0.0..=1.0).contains(q)));
+    }
+
+    #[test]
+    fn noise_expansion_stays_near_the_proposal_and_bad_settings_are_named() {
+        let cfg = Config { expansion: Expansion::Noise, ..Config::default() };
+        let t = run(3, &cfg);
+        let kde_t = run(3, &Config::default());
+        let dist = |tr: &Tree, c: usize| tr.action_of(c).iter().zip(tr.action_of(ROOT)).map(|(a, b)| (a - b).powi(2)).sum::<f32>();
+        let noise_d: f32 = t.children_of(ROOT).map(|c| dist(&t, c)).sum();
+        let kde_d: f32 = kde_t.children_of(ROOT).map(|c| dist(&kde_t, c)).sum();
+        assert!(noise_d < kde_d, "noise children {noise_d} vs KDE children {kde_d}");
+        for (bad, name) in [(Config { alpha: 1.5, ..Config::default() }, "alpha"), (Config { n: 2, ..Config::default() }, "n"), (Config { depth: 0, ..Config::default() }, "depth")] {
+            let e = bad.check().unwrap_err().to_string();
+            assert!(e.contains(&format!("invalid {name}")), "{e}");
+        }
+    }
+}

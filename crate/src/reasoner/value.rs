@@ -1,0 +1,199 @@
+//! The value estimate (Section III-D, Eq. 7): task progress in [0, 1] from the rendered image of a
+//! (predicted) state.
+//!
+//! - **Frozen encoder**: the trained hybrid policy's patch embedding (its `patch.w`, `patch.b`,
+//!   `patch.pos`) over the image's 16 patches, flattened, and the mean of its instruction word
+//!   embeddings (`instr.emb`), so one value network serves every task. The paper freezes an
+//!   ImageNet ResNet-34; ours is the encoder this lab already trained, copied into the value file
+//!   when the value is trained, so the file stands alone.
+//! - **Image value head**: a 2-layer MLP with a sigmoid, trained with MSE on the progress labels of
+//!   down-sampled demonstration frames (`vla-lab train value`).
+//! - **Token head** (the ablation of the paper's Fig. 6): the same features classified into
+//!   [`BUCKETS`] progress buckets with cross-entropy; its value is the preset value of the predicted
+//!   bucket, as a reward token would give.
+
+use super::file::{Mlp, Tensor, TensorFile};
+use crate::policy::tokens::Vocab;
+use crate::{Error, Result};
+
+/// Progress buckets of the token head.
+pub const BUCKETS: usize = 5;
+/// The preset value of bucket `b`: its centre, `b / (BUCKETS − 1)`.
+pub fn bucket_value(b: usize) -> f32 {
+    b as f32 / (BUCKETS - 1) as f32
+}
+/// The bucket of a progress label.
+pub fn bucket_of(progress: f32) -> usize {
+    ((progress.clamp(0.0, 1.0) * (BUCKETS - 1) as f32).round() as usize).min(BUCKETS - 1)
+}
+
+/// Which head scores states.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ValueHead {
+    /// The regression head (the paper's method).
+    Image,
+    /// The bucket classifier with preset values (the ablation).
+    Token,
+}
+
+impl ValueHead {
+    /// `image` or `token`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Image => "image",
+            Self::Token => "token",
+        }
+    }
+    /// Parses `--value`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "image" => Ok(Self::Image),
+            "token" => Ok(Self::Token),
+            _ => Err(Error::invalid("--value", s, "expected image or token")),
+        }
+    }
+}
+
+/// The file kind of a value model.
+pub const KIND: &str = "value";
+
+/// The header of a value file.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ValueMeta {
+    /// Image side, pixels.
+    pub image: usize,
+    /// Patch side, pixels.
+    pub patch: usize,
+    /// Embedding width.
+    pub d: usize,
+    /// Hidden width of each head.
+    pub hidden: usize,
+    /// The instruction vocabulary's size.
+    pub vocab: usize,
+}
+
+/// Encoder and heads.
+#[derive(Debug, Clone)]
+pub struct ValueModel {
+    /// Shapes.
+    pub meta: ValueMeta,
+    patch_w: Vec<f32>,
+    patch_b: Vec<f32>,
+    patch_pos: Vec<f32>,
+    instr_emb: Vec<f32>,
+    /// The image value head: features → 1 logit.
+    pub value: Mlp,
+    /// The token head: features → [`BUCKETS`] logits.
+    pub token: Mlp,
+    vocab: Vocab,
+}
+
+impl ValueModel {
+    /// The encoder of policy weights `w` and the given heads.
+    pub fn new(w: &crate::policy::weights::Weights, value: Mlp, token: Mlp) -> Result<Self> {
+        let a = &w.config.arch;
+        let meta = ValueMeta { image: a.image, patch: a.patch, d: a.d_model, hidden: value.widths[1], vocab: w.config.instr_vocab.len() };
+        let m = Self { meta, patch_w: w.get("patch.w").to_vec(), patch_b: w.get("patch.b").to_vec(), patch_pos: w.get("patch.pos").to_vec(), instr_emb: w.get("instr.emb").to_vec(), value, token, vocab: Vocab::instructions() };
+        if m.vocab.len() != m.meta.vocab {
+            return Err(Error::invalid("value encoder", m.meta.vocab, format!("the policy's instruction vocabulary has {} words, this build's {}", m.meta.vocab, m.vocab.len())));
+        }
+        Ok(m)
+    }
+
+    /// Feature width: patches × d + d.
+    pub fn feature_width(&self) -> usize {
+        let g = self.meta.image / self.meta.patch;
+        g * g * self.meta.d + self.meta.d
+    }
+
+    /// The frozen features of one image (`image × image × 3` RGB) and instruction.
+    pub fn features(&self, rgb: &[u8], instruction: &str, out: &mut Vec<f32>) {
+        let m = &self.meta;
+        let g = m.image / m.patch;
+        let patches = crate::policy::infer::patchify(rgb, m.image, m.patch);
+        let pd = m.patch * m.patch * 3;
+        let mut e = super::file::matmul_rows(&patches, g * g, pd, &self.patch_w, m.d, &self.patch_b);
+        for (v, p) in e.iter_mut().zip(&self.patch_pos) {
+            *v += p;
+        }
+        out.extend_from_slice(&e);
+        let ids = self.vocab.encode(instruction);
+        let at = out.len();
+        out.resize(at + m.d, 0.0);
+        for &id in &ids {
+            let row = &self.instr_emb[id as usize * m.d..(id as usize + 1) * m.d];
+            for (o, v) in out[at..].iter_mut().zip(row) {
+                *o += v / ids.len().max(1) as f32;
+            }
+        }
+    }
+
+    /// Values of `n` feature rows under `head`, in one call.
+    pub fn score(&self, features: &[f32], n: usize, head: ValueHead) -> Vec<f32> {
+        match head {
+            ValueHead::Image => self.value.forward(features, n).into_iter().map(|z| 1.0 / (1.0 + (-z).exp())).collect(),
+            ValueHead::Token => self.token.forward(features, n).chunks_exact(BUCKETS).map(|l| bucket_value(crate::policy::infer::argmax(l))).collect(),
+        }
+    }
+
+    /// The file's contents.
+    pub fn to_file(&self, training: serde_json::Value) -> TensorFile {
+        let g = self.meta.image / self.meta.patch;
+        let d = self.meta.d;
+        let pd = self.meta.patch * self.meta.patch * 3;
+        let mut tensors = vec![
+            Tensor { name: "patch.w".into(), shape: [pd, d], data: self.patch_w.clone() },
+            Tensor { name: "patch.b".into(), shape: [1, d], data: self.patch_b.clone() },
+            Tensor { name: "patch.pos".into(), shape: [g * g, d], data: self.patch_pos.clone() },
+            Tensor { name: "instr.emb".into(), shape: [self.meta.vocab, d], data: self.instr_emb.clone() },
+        ];
+        tensors.extend(self.value.tensors("value"));
+        tensors.extend(self.token.tensors("token"));
+        TensorFile { kind: KIND.into(), meta: serde_json::json!({ "value": self.meta, "training": training }), tensors }
+    }
+
+    /// From a value file's contents.
+    pub fn from_file(f: &TensorFile, file: &str) -> Result<Self> {
+        let meta: ValueMeta = f.meta_field("value", file)?;
+        if meta.patch == 0 || meta.image % meta.patch != 0 {
+            return Err(Error::Data { file: file.into(), reason: format!("patch {} does not divide image {}", meta.patch, meta.image) });
+        }
+        let g = meta.image / meta.patch;
+        let (d, pd) = (meta.d, meta.patch * meta.patch * 3);
+        let fw = g * g * d + d;
+        let vocab = Vocab::instructions();
+        if vocab.len() != meta.vocab {
+            return Err(Error::Data { file: file.into(), reason: format!("trained with an instruction vocabulary of {} words, this build has {}", meta.vocab, vocab.len()) });
+        }
+        Ok(Self {
+            patch_w: f.get("patch.w", [pd, d], file)?.to_vec(),
+            patch_b: f.get("patch.b", [1, d], file)?.to_vec(),
+            patch_pos: f.get("patch.pos", [g * g, d], file)?.to_vec(),
+            instr_emb: f.get("instr.emb", [meta.vocab, d], file)?.to_vec(),
+            value: Mlp::from_file(f, "value", &[fw, meta.hidden, 1], file)?,
+            token: Mlp::from_file(f, "token", &[fw, meta.hidden, BUCKETS], file)?,
+            meta,
+            vocab,
+        })
+    }
+
+    /// Reads a value file's bytes.
+    pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self> {
+        Self::from_file(&TensorFile::from_bytes(bytes, KIND, file)?, file)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buckets_cover_progress() {
+        assert_eq!(bucket_of(0.0), 0);
+        assert_eq!(bucket_of(0.3), 1);
+        assert_eq!(bucket_of(0.9), 4);
+        assert_eq!(bucket_of(7.0), 4);
+        assert_eq!(bucket_value(bucket_of(0.5)), 0.5);
+    }
+}
