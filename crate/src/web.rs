@@ -121,6 +121,18 @@ impl PolicyState {
     }
 }
 
+/// The reasoner in the page: around whichever decoder plays, on the CPU.
+struct ReasonerLive {
+    reasoner: crate::reasoner::Reasoner,
+    on: bool,
+    rng: crate::rng::Rng,
+    last_search: Option<u64>,
+    latency: crate::reasoner::Latency,
+    searches: u64,
+    error: Option<String>,
+    ghost: Renderer,
+}
+
 /// One live scene for the page: physics, the policy's view, proprioception, and a loaded task.
 #[wasm_bindgen]
 pub struct Lab {
@@ -130,6 +142,7 @@ pub struct Lab {
     pick: Option<scripted::PickScript>,
     task: Option<LoadedTask>,
     policy: PolicyState,
+    reasoner: Option<ReasonerLive>,
 }
 
 impl std::fmt::Debug for Lab {
@@ -163,6 +176,36 @@ impl Lab {
         self.policy.queue.clear();
         for b in dec.bins.chunks_exact(crate::scene::ACTION_DIM) {
             self.policy.queue.push_back(cfg.action_bins.decode(b));
+        }
+        self.reason(ms);
+    }
+
+    /// Runs the reasoner around the chunk just queued when it is on and due (every `every` ticks),
+    /// replacing the queue with Eq. 1's blend. A search error leaves the policy's chunk and is
+    /// shown in the reasoner's state.
+    fn reason(&mut self, policy_ms: f64) {
+        let Some(r) = self.reasoner.as_mut() else { return };
+        r.latency = crate::reasoner::Latency { policy_ms, search: Default::default() };
+        let tick = self.scene.tick();
+        let every = u64::from(r.reasoner.settings().search.every);
+        if !r.on || r.last_search.is_some_and(|t| tick.saturating_sub(t) < every) {
+            return;
+        }
+        let proposal: Vec<f32> = self.policy.queue.iter().flatten().copied().collect();
+        if self.policy.queue.len() != r.reasoner.chunk() {
+            r.error = Some(format!("the policy proposed {} actions; the reasoner works on {}-action chunks", self.policy.queue.len(), r.reasoner.chunk()));
+            return;
+        }
+        let instruction = self.task.as_ref().map(|t| t.instance.instruction.clone()).unwrap_or_default();
+        match r.reasoner.decide(&self.scene, &instruction, &proposal, &mut r.rng) {
+            Ok(a) => {
+                self.policy.queue = a.chunks_exact(crate::scene::ACTION_DIM).map(<[f32]>::to_vec).collect();
+                r.latency.search = r.reasoner.timing;
+                r.last_search = Some(tick);
+                r.searches += 1;
+                r.error = None;
+            }
+            Err(e) => r.error = Some(e.to_string()),
         }
     }
 }
@@ -252,7 +295,7 @@ impl Lab {
     #[wasm_bindgen(constructor)]
     pub fn new(seed: f64) -> Result<Lab, JsError> {
         let seed = whole("seed", seed, 9_007_199_254_740_991.0).map_err(js)? as u64;
-        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), pick: None, task: None, policy: PolicyState::default() })
+        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), pick: None, task: None, policy: PolicyState::default(), reasoner: None })
     }
 
     /// Resets the scene to initial state `init` (0–49) of task `task` (0–9) of `suite`
@@ -346,8 +389,10 @@ impl Lab {
     /// Rebuilds the scene with the layout of `seed` (no task); loaded policies stay loaded.
     pub fn reset(&mut self, seed: f64) -> Result<(), JsError> {
         let policy = std::mem::take(&mut self.policy);
+        let reasoner = self.reasoner.take();
         *self = Self::new(seed)?;
         self.policy = PolicyState { engines: policy.engines, decoder: policy.decoder, mode: policy.mode, ..Default::default() };
+        self.reasoner = reasoner;
         Ok(())
     }
 
@@ -400,7 +445,96 @@ impl Lab {
         self.policy.rng = crate::rng::Rng::new(seed).split(0x9011C7);
         self.policy.queue.clear();
         self.policy.playing = true;
+        if let Some(r) = self.reasoner.as_mut() {
+            r.rng = self.policy.rng.split(crate::reasoner::RNG_STREAM);
+            r.last_search = None;
+            r.searches = 0;
+            r.error = None;
+        }
         Ok(())
+    }
+
+    /// Loads the reasoner's three files (`world_model.bin`, `value.bin`, `kde.bin` bytes); it
+    /// starts off. A bad file throws naming it and what is wrong, changing nothing. Returns a JSON
+    /// summary `{"chunk", "kde_points", "world_parameters", "value_parameters"}`.
+    #[wasm_bindgen(js_name = loadReasoner)]
+    pub fn load_reasoner(&mut self, world: &[u8], value: &[u8], kde: &[u8]) -> Result<String, JsError> {
+        use crate::reasoner::{Parts, Reasoner, Settings};
+        let parts = Parts::from_bytes(world, value, kde, ["world_model.bin", "value.bin", "kde.bin"]).map_err(js)?;
+        let summary = serde_json::json!({
+            "chunk": parts.chunk,
+            "kde_points": parts.kde_points.len() / (parts.chunk * crate::scene::ACTION_DIM),
+            "world_parameters": parts.world.mlp.layers.iter().map(|(w, b)| w.len() + b.len()).sum::<usize>(),
+            "value_parameters": parts.value.value.layers.iter().map(|(w, b)| w.len() + b.len()).sum::<usize>(),
+        })
+        .to_string();
+        let reasoner = Reasoner::new(parts, Settings::default()).map_err(js)?;
+        self.reasoner = Some(ReasonerLive { reasoner, on: false, rng: self.policy.rng.split(crate::reasoner::RNG_STREAM), last_search: None, latency: Default::default(), searches: 0, error: None, ghost: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE) });
+        Ok(summary)
+    }
+
+    /// Changes the reasoner's settings live (the next decision uses them): a JSON object with any
+    /// of `on`, `alpha`, `depth`, `k`, `n`, `every`, `c`, `world` (`learned`/`oracle`),
+    /// `expansion` (`kde`/`noise`), `value` (`image`/`token`), `bandwidth`. A bad value throws
+    /// naming the field, and nothing changes.
+    #[wasm_bindgen(js_name = setReasoner)]
+    pub fn set_reasoner(&mut self, json: &str) -> Result<(), JsError> {
+        let r = self.reasoner.as_mut().ok_or_else(|| js(Error::invalid("reasoner", "", "its files are not loaded")))?;
+        let (s, on) = r.reasoner.settings().with_changes(json).map_err(js)?;
+        r.reasoner.set(s).map_err(js)?;
+        if let Some(on) = on {
+            r.on = on;
+        }
+        Ok(())
+    }
+
+    /// The reasoner as JSON: `{"loaded", "on", "settings", "searches", "error", "latency":
+    /// {"policy_ms", "world_ms", "value_ms", "search_ms"}, "tree": {"parent", "depth", "value",
+    /// "q", "visits", "prior", "path", "chosen"}}` (the last search's tree).
+    #[wasm_bindgen(js_name = reasonerState)]
+    pub fn reasoner_state(&self) -> String {
+        let Some(r) = self.reasoner.as_ref() else { return serde_json::json!({"loaded": false}).to_string() };
+        let t = &r.reasoner.tree;
+        let l = &r.latency;
+        serde_json::json!({
+            "loaded": true,
+            "on": r.on,
+            "settings": r.reasoner.settings(),
+            "searches": r.searches,
+            "error": r.error,
+            "latency": {"policy_ms": l.policy_ms, "world_ms": l.search.world_ms, "value_ms": l.search.value_ms, "search_ms": l.search.search_ms},
+            "tree": {
+                "parent": t.parent.iter().map(|&p| if p == crate::reasoner::search::NO_PARENT { -1 } else { p as i64 }).collect::<Vec<_>>(),
+                "depth": t.depth, "value": t.value, "q": t.q, "visits": t.visits, "prior": t.prior, "path": t.path, "chosen": t.chosen,
+            },
+        })
+        .to_string()
+    }
+
+    /// The imagined state of node `node` of the last tree drawn over the present scene as a ghost
+    /// (the agent view; imagined bodies at half opacity): RGBA, 64 × 64. Throws for a node that
+    /// does not exist.
+    #[wasm_bindgen(js_name = reasonerGhost)]
+    pub fn reasoner_ghost(&mut self, node: f64) -> Result<Vec<u8>, JsError> {
+        let r = self.reasoner.as_mut().ok_or_else(|| js(Error::invalid("reasoner", "", "its files are not loaded")))?;
+        let n = r.reasoner.tree.len();
+        if n == 0 {
+            return Err(js(Error::invalid("node", node, "no search has run yet")));
+        }
+        let i = whole("node", node, (n - 1) as f64).map_err(js)? as usize;
+        let now = r.ghost.render(&self.scene);
+        let imagined = r.reasoner.render_node(&self.scene, i, &mut r.ghost).ok_or_else(|| js(Error::invalid("node", node, "no state")))?;
+        let mut out = Vec::with_capacity(now.rgb.len() / 3 * 4);
+        for (a, b) in now.rgb.chunks_exact(3).zip(imagined.rgb.chunks_exact(3)) {
+            let differs = a.iter().zip(b).any(|(x, y)| x.abs_diff(*y) > 6);
+            for c in 0..3 {
+                // Where the imagined scene differs, a half-and-half blend tinted toward cyan.
+                let v = if differs { (u16::from(a[c]) + u16::from(b[c])) / 2 + [0, 30, 40][c] } else { u16::from(a[c]) };
+                out.push(v.min(255) as u8);
+            }
+            out.push(255);
+        }
+        Ok(out)
     }
 
     /// Stops the policy.

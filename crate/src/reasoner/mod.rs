@@ -113,6 +113,79 @@ impl Settings {
     }
 }
 
+/// The stream the reasoner's search draws from, split off an episode's policy stream (so the
+/// policy's own draws are the same with the reasoner on as off).
+pub const RNG_STREAM: u64 = 0x5EA2_C4ED;
+
+/// Live changes from the page: any subset of the fields, each checked and named on error.
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Changes {
+    /// Reasoner on or off.
+    pub on: Option<bool>,
+    /// Eq. 1's α.
+    pub alpha: Option<f32>,
+    /// Maximum depth.
+    pub depth: Option<usize>,
+    /// Children per expansion.
+    pub k: Option<usize>,
+    /// Samples per expansion.
+    pub n: Option<usize>,
+    /// Ticks between searches.
+    pub every: Option<u32>,
+    /// Eq. 5's c.
+    pub c: Option<f32>,
+    /// `learned` or `oracle`.
+    pub world: Option<String>,
+    /// `kde` or `noise`.
+    pub expansion: Option<String>,
+    /// `image` or `token`.
+    pub value: Option<String>,
+    /// KDE bandwidth multiplier.
+    pub bandwidth: Option<f32>,
+}
+
+impl Settings {
+    /// These settings with `json`'s changes (a [`Changes`] object), checked: an unknown field, a
+    /// wrong type or an out-of-range value is an error naming it, and nothing changes.
+    pub fn with_changes(&self, json: &str) -> Result<(Self, Option<bool>)> {
+        let c: Changes = serde_json::from_str(json).map_err(|e| Error::invalid("reasoner settings", json, e.to_string()))?;
+        let mut s = *self;
+        if let Some(v) = c.alpha {
+            s.search.alpha = v;
+        }
+        if let Some(v) = c.depth {
+            s.search.depth = v;
+        }
+        if let Some(v) = c.k {
+            s.search.k = v;
+        }
+        if let Some(v) = c.n {
+            s.search.n = v;
+        }
+        if let Some(v) = c.every {
+            s.search.every = v;
+        }
+        if let Some(v) = c.c {
+            s.search.c = v;
+        }
+        if let Some(v) = c.bandwidth {
+            s.search.bandwidth = v;
+        }
+        if let Some(v) = &c.world {
+            s.world = WorldKind::parse(v).map_err(|_| Error::invalid("world", v, "expected learned or oracle"))?;
+        }
+        if let Some(v) = &c.expansion {
+            s.search.expansion = search::Expansion::parse(v).map_err(|_| Error::invalid("expansion", v, "expected kde or noise"))?;
+        }
+        if let Some(v) = &c.value {
+            s.value = ValueHead::parse(v).map_err(|_| Error::invalid("value", v, "expected image or token"))?;
+        }
+        s.search.check()?;
+        Ok((s, c.on))
+    }
+}
+
 /// The trained parts, loaded once and shared (by evaluation threads, or the page's decoders).
 #[derive(Debug, Clone)]
 pub struct Parts {
@@ -321,8 +394,8 @@ impl Policy for ReasonerPolicy {
         true
     }
     fn reset(&mut self, instance: &Instance, rng: Rng) {
-        self.base.reset(instance, rng.split(1));
-        self.rng = rng.split(2);
+        self.rng = rng.split(RNG_STREAM);
+        self.base.reset(instance, rng);
         self.instruction = instance.instruction.clone();
         self.last_search = None;
         self.searches = 0;
@@ -354,5 +427,29 @@ impl Policy for ReasonerPolicy {
     }
     fn cot(&self) -> Option<String> {
         self.base.cot()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn live_changes_apply_and_bad_ones_are_named_and_change_nothing() {
+        let s = Settings::default();
+        let (t, on) = s.with_changes(r#"{"alpha": 0.4, "depth": 3, "world": "oracle", "on": true}"#).unwrap();
+        assert_eq!((t.search.alpha, t.search.depth, t.world, on), (0.4, 3, WorldKind::Oracle, Some(true)));
+        assert_eq!(t.search.k, s.search.k);
+        for (json, says) in [
+            (r#"{"alpha": 1.5}"#, "invalid alpha `1.5`"),
+            (r#"{"k": 0}"#, "invalid k `0`"),
+            (r#"{"n": 2}"#, "invalid n `2`"),
+            (r#"{"world": "dream"}"#, "invalid world `dream`"),
+            (r#"{"depth": "deep"}"#, "reasoner settings"),
+            (r#"{"temperature": 1}"#, "unknown field `temperature`"),
+        ] {
+            let e = s.with_changes(json).unwrap_err().to_string();
+            assert!(e.contains(says), "{json}: {e}");
+        }
     }
 }

@@ -465,7 +465,15 @@ pub(crate) mod tests {
         let p: Vec<f32> = (0..56).map(|i| (i as f32 * 0.31).sin()).collect();
         let r: Vec<f32> = (0..56).map(|i| (i as f32 * 0.77).cos()).collect();
         assert_eq!(inject(1.0, &p, &r), p);
-        assert_eq!(inject(0.0, &p, &r), r);
+        // α = 0: the reasoner's continuous values, and its gripper's sign.
+        let z = inject(0.0, &p, &r);
+        for (i, (a, b)) in z.iter().zip(&r).enumerate() {
+            if i % 7 == 6 {
+                assert_eq!(a.signum(), b.signum(), "gripper {i}");
+            } else {
+                assert_eq!(a, b, "dimension {i}");
+            }
+        }
         let p1 = [0.2, 0.0, 0.0, 0.0, 0.0, 0.0, -0.3];
         let r1 = [0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.9];
         let a = inject(0.6, &p1, &r1);
@@ -508,13 +516,15 @@ pub(crate) mod tests {
         }
         let best = a.children_of(ROOT).map(|c| a.q[c]).fold(f32::NEG_INFINITY, f32::max);
         assert_eq!(a.q[a.chosen.unwrap()], best);
-        let u = |c: usize| ucb(a.q[c], a.visits[c], a.visits[ROOT], cfg.c);
-        assert!(a.children_of(ROOT).all(|c| u(c) <= u(a.path[1])));
+        // The last selection (its values final: nothing is backed up after it) took the highest UCB.
+        let u = |c: usize| ucb(a.q[c], a.visits[c], a.visits[a.path[1]], cfg.c);
+        assert!(a.children_of(a.path[1]).all(|c| u(c) <= u(a.path[2])));
         // The fake world moved the states by the chunks.
         assert_ne!(a.state[1], a.state[0]);
-        // Golden figures (regenerate by printing `a.q` here if the search changes on purpose).
+        // Golden Q per node (the fake world and value; print `golden` to regenerate if the search
+        // changes on purpose). The wasm tests check the same figures.
         let golden: Vec<String> = a.q.iter().map(|v| format!("{v:.4}")).collect();
-        assert_eq!(golden.len(), 9);
+        assert_eq!(golden.join(" "), "0.5984 0.6081 0.6116 0.5955 0.5851 0.5753 0.5831 0.5874 0.5861");
         assert!(a.q.iter().all(|q| (0.0..=1.0).contains(q)));
     }
 

@@ -28,8 +28,8 @@ pub struct WorldState {
 pub struct Bodies {
     /// Handles, in state order.
     pub handles: Vec<RigidBodyHandle>,
-    /// Per body: its index among the arm's bodies (links, then fingers), or `arm + kind` for an
-    /// object.
+    /// Per body: its rank among the bodies that are not objects (the arm's links and fingers, and
+    /// any fixture part), or `arm + kind` for an object.
     pub class: Vec<usize>,
     /// The arm's bodies (the classes below `arm`).
     pub arm: usize,
@@ -44,7 +44,17 @@ impl Bodies {
     pub fn of(scene: &Scene) -> Self {
         let stored: Vec<_> = scene.named_bodies().iter().filter(|b| b.name != "table").collect();
         let arm = stored.iter().filter(|b| b.kind.is_none()).count();
-        let class = stored.iter().enumerate().map(|(i, b)| b.kind.map_or(i, |k| arm + kind_index(k))).collect();
+        let mut rank = 0;
+        let class = stored
+            .iter()
+            .map(|b| match b.kind {
+                Some(k) => arm + kind_index(k),
+                None => {
+                    rank += 1;
+                    rank - 1
+                }
+            })
+            .collect();
         let find = |name: &str| stored.iter().position(|b| b.name == name).unwrap_or(0);
         let fingers = [find("finger_left"), find("finger_right")];
         let hand = stored.iter().rposition(|b| b.kind.is_none() && b.name.starts_with("link")).unwrap_or(0);
@@ -132,6 +142,9 @@ mod tests {
         let moved = render(&mut r, &scene, &bodies, &up);
         let diff = direct.rgb.iter().zip(&moved.rgb).filter(|(a, b)| a.abs_diff(**b) > 2).count();
         assert!(diff > 50, "moving the arm changed only {diff} pixels");
-        assert_eq!(bodies.class.iter().filter(|&&c| c >= bodies.arm).count(), inst.layout.objects.len());
+        // Every object's body (a cabinet adds its drawer) is classed as an object.
+        let objects = scene.named_bodies().iter().filter(|b| b.kind.is_some()).count();
+        assert!(objects >= inst.layout.objects.len());
+        assert_eq!(bodies.class.iter().filter(|&&c| c >= bodies.arm).count(), objects);
     }
 }

@@ -1,0 +1,131 @@
+//! The reasoner end to end on a tiny dataset: world-model and value training lower their losses and
+//! write files that load; with α = 1 the reasoner executes exactly the policy's trajectory; with
+//! α < 1 it changes it; the committed files load; bad files are refused by name.
+
+use vla_lab::dataset::{self, EpisodeJob};
+use vla_lab::eval::{Chunk, Observation, Policy, run_episode};
+use vla_lab::expert::Mode;
+use vla_lab::policy::layout::Decoder;
+use vla_lab::reasoner::train::{Recipe, train_value, train_world};
+use vla_lab::reasoner::{Parts, ReasonerPolicy, Settings, WorldKind};
+use vla_lab::rng::Rng;
+use vla_lab::scene::{ACTION_DIM, Scene};
+use vla_lab::tasks::{Instance, Suite, find};
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("vla-lab-reasoner-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A deterministic non-learned proposer of 8-action chunks: moves toward a fixed point, gripper
+/// open, with a seeded wobble.
+struct Proposer {
+    rng: Rng,
+}
+
+impl Policy for Proposer {
+    fn name(&self) -> String {
+        "proposer".into()
+    }
+    fn needs_image(&self) -> bool {
+        false
+    }
+    fn reset(&mut self, _instance: &Instance, rng: Rng) {
+        self.rng = rng;
+    }
+    fn act(&mut self, obs: &Observation<'_>, _scene: Option<&Scene>) -> Chunk {
+        let p = obs.proprio.ee_pos;
+        let target = [0.45, 0.05, 0.12];
+        let actions = (0..8)
+            .map(|_| {
+                let mut a = [0.0; ACTION_DIM];
+                for i in 0..3 {
+                    a[i] = ((target[i] - p[i]) * 8.0).clamp(-1.0, 1.0) + 0.05 * self.rng.normal();
+                }
+                a[6] = -1.0;
+                a
+            })
+            .collect();
+        Chunk { actions, dist: None }
+    }
+}
+
+#[test]
+fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
+    let data = temp_dir("data");
+    let jobs = [
+        EpisodeJob { suite: Suite::Goal, task: 1, init: 0, mode: Mode::Nominal, seed: 1 },
+        EpisodeJob { suite: Suite::Object, task: 0, init: 0, mode: Mode::Nominal, seed: 2 },
+        EpisodeJob { suite: Suite::Spatial, task: 0, init: 0, mode: Mode::Nominal, seed: 3 },
+    ];
+    dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
+    let out = temp_dir("out");
+    let w = train_world(&data, &out, &Recipe::world("tiny").unwrap(), 8, 0, 2, "test", &mut |_, _| {}).unwrap();
+    let f = &w.fits[0].1;
+    assert!(f.last < 0.5 * f.initial, "world model loss {} -> {}", f.initial, f.last);
+    let encoder = vla_lab::policy::vla::load_weights(Decoder::Hybrid, None).unwrap();
+    let v = train_value(&data, &out, &encoder, &Recipe::value("tiny").unwrap(), 0, 2, "test", &mut |_, _| {}).unwrap();
+    for (name, f) in &v.fits {
+        assert!(f.last < 0.8 * f.initial, "{name} head loss {} -> {}", f.initial, f.last);
+    }
+    let paths = ["world_model.bin", "value.bin", "kde.bin"].map(|n| out.join(n).display().to_string());
+    let parts = Parts::load(Some(&paths[0]), Some(&paths[1]), Some(&paths[2])).unwrap();
+
+    // α = 1: the executed actions are the policy's, bit for bit, though the search runs.
+    let inst = find(Suite::Object, 0).unwrap().instance(4).unwrap();
+    let base: Box<dyn Policy> = Box::new(Proposer { rng: Rng::new(0) });
+    let mut s = Settings::default();
+    s.search.alpha = 1.0;
+    let mut with = ReasonerPolicy::new(base, parts.clone(), s).unwrap();
+    let b = run_episode(&inst, &mut with, Default::default(), 9, &mut |_| {});
+    assert!(with.searches > 0 && with.error.is_none(), "searches {} error {:?}", with.searches, with.error);
+    assert_eq!(with.reasoner.tree.len(), s.search.nodes());
+    // The policy alone, seeded the same (the reasoner draws from a stream split off, so the
+    // policy's own draws do not change).
+    let mut alone = Proposer { rng: Rng::new(0) };
+    let c = run_episode(&inst, &mut alone, Default::default(), 9, &mut |_| {});
+    assert_eq!(c.hash, b.hash, "α = 1 must execute exactly the policy's actions");
+
+    // α = 0.2 with the oracle: a different trajectory.
+    let mut s2 = Settings { world: WorldKind::Oracle, ..Settings::default() };
+    s2.search.alpha = 0.2;
+    let mut other = ReasonerPolicy::new(Box::new(Proposer { rng: Rng::new(0) }), parts.clone(), s2).unwrap();
+    let d = run_episode(&inst, &mut other, Default::default(), 9, &mut |_| {});
+    assert!(other.searches > 0 && other.error.is_none(), "{:?}", other.error);
+    assert_ne!(d.hash, b.hash);
+
+    // Bad files are refused by name: swapped, corrupted, truncated.
+    let err = |p: [&str; 3]| Parts::load(Some(p[0]), Some(p[1]), Some(p[2])).unwrap_err().to_string();
+    let e = err([&paths[1], &paths[0], &paths[2]]);
+    assert!(e.contains("value.bin") && e.contains("a value file where a world-model file was expected"), "{e}");
+    let mut bytes = std::fs::read(&paths[1]).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    let bad = out.join("bad_value.bin");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = err([&paths[0], bad.to_str().unwrap(), &paths[2]]);
+    assert!(e.contains("bad_value.bin") && e.contains("corrupted or truncated"), "{e}");
+    let wb = std::fs::read(&paths[0]).unwrap();
+    std::fs::write(&bad, &wb[..wb.len() - 100]).unwrap();
+    let e = err([bad.to_str().unwrap(), &paths[1], &paths[2]]);
+    assert!(e.contains("corrupted or truncated"), "{e}");
+    let e = err([&paths[0], &paths[1], "/nonexistent/kde.bin"]);
+    assert!(e.contains("/nonexistent/kde.bin"), "{e}");
+}
+
+#[test]
+fn the_committed_reasoner_files_load_and_search_around_the_hybrid_policy() {
+    let parts = Parts::load(None, None, None).unwrap();
+    assert_eq!(parts.chunk, 8);
+    let choice = vla_lab::policy::vla::PolicyChoice::parse("hybrid", Some("mask"), None).unwrap();
+    let mut p = ReasonerPolicy::new(choice.make().unwrap(), parts, Settings::default()).unwrap();
+    let inst = find(Suite::Goal, 1).unwrap().instance(0).unwrap();
+    let mut ticks = 0;
+    let r = run_episode(&inst, &mut p, Default::default(), 3, &mut |_| ticks += 1);
+    assert!(r.error.is_none() && p.error.is_none(), "{r:?} {:?}", p.error);
+    assert!(p.searches as usize >= ticks / 8, "{} searches in {ticks} ticks", p.searches);
+    let t = &p.reasoner.tree;
+    assert!(t.value.iter().chain(&t.q).all(|v| (0.0..=1.0).contains(v)));
+    assert!(p.latency.policy_ms > 0.0);
+}
