@@ -159,6 +159,46 @@ for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
   });
 }
 
+test('the reasoner searches around the playing policy live: tree, ghost, latency split, bad values refused', async () => {
+  const { page, problems, close } = await openPage('?suite=goal&task=1&init=0');
+  try {
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: 60000 });
+    await page.check('#r-on');
+    await page.click('#play-policy');
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).searches >= 2, null, { timeout: 60000 });
+    let st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
+    assert.equal(st.tree.parent.length, 1 + 2 * 4, 'depth 2, k 4: the root and 8 children');
+    assert.ok(st.tree.chosen >= 1 && st.tree.chosen <= 4, 'the chosen child is a child of the root');
+    assert.match(await page.textContent('#reasoner-info'), /policy [\d.]+ \+ world [\d.]+ \+ value [\d.]+ \+ search [\d.]+ ms/);
+    assert.equal(await page.locator('#tree circle').count(), 9);
+    assert.equal(await page.locator('#tree circle.chosen').count(), 1);
+    // Clicking a node shows its imagined future.
+    await page.locator('#tree circle').nth(5).click({ force: true });
+    await page.waitForFunction(() => /node \d+ \(depth 2\)/.test(document.getElementById('ghost-caption').textContent), null, { timeout: 10000 });
+    // Live: α and depth change mid-episode, the oracle world model too.
+    await page.fill('#r-depth', '3');
+    await page.dispatchEvent('#r-depth', 'change');
+    await page.selectOption('#r-world', 'oracle');
+    const n0 = st.searches;
+    await page.waitForFunction((n) => { const s = JSON.parse(window.vlaLab.lab.reasonerState()); return s.searches > n + 1 && s.tree.parent.length === 13; }, n0, { timeout: 60000 });
+    st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
+    assert.equal(st.settings.world, 'oracle');
+    assert.equal(st.error, null);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    // A bad value is reported and changes nothing.
+    await page.fill('#r-k', '0');
+    await page.dispatchEvent('#r-k', 'change');
+    assert.match(await page.textContent('#errors'), /k "0" is not a whole number from 1 to 16/);
+    assert.equal(JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState())).settings.search.k, 4);
+    // The Lab refuses a bad value too, naming it.
+    const refused = await page.evaluate(() => { try { window.vlaLab.lab.setReasoner('{"alpha": 7}'); return ''; } catch (e) { return e.message; } });
+    assert.match(refused, /invalid alpha `7`/);
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
 test('a bad URL parameter is reported in the page, which keeps running', async () => {
   const { page, problems, close } = await openPage('?seed=banana');
   try {

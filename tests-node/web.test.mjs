@@ -3,7 +3,7 @@ import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS } from '../web/params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
-import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine } from '../web/views.js';
+import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from '../web/views.js';
 
 test('URL parameters: good values are taken, bad ones reported and replaced by defaults', () => {
   assert.deepEqual(parseParams('?seed=42&paused=1'), { params: { ...DEFAULTS, seed: 42, paused: true }, errors: [] });
@@ -103,4 +103,38 @@ test('readout rows and error messages are readable', () => {
   assert.equal(errorMessage(new Error('boom')), 'boom');
   assert.equal(errorMessage('plain'), 'plain');
   assert.equal(errorMessage(undefined), 'unknown error');
+});
+
+test('reasoner form values: good ones become changes, a bad one is named and nothing is sent', () => {
+  const form = { on: true, alpha: '0.6', depth: '2', k: '4', n: '64', every: '8', world: 'learned', expansion: 'kde', value: 'image' };
+  assert.deepEqual(reasonerChanges(form).changes, { on: true, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'kde', value: 'image' });
+  for (const [field, bad, says] of [['alpha', '1.2', /α "1.2"/], ['alpha', '', /α ""/], ['depth', '0', /depth "0"/], ['k', '2.5', /k "2.5"/], ['n', 'x', /N "x"/], ['every', '500', /every "500"/], ['n', '3', /N \(3\) must be at least k \(4\)/]]) {
+    const r = reasonerChanges({ ...form, [field]: bad });
+    assert.equal(r.changes, undefined, `${field}=${bad}`);
+    assert.match(r.error, says);
+    assert.match(r.error, /not changed/);
+  }
+});
+
+test('the tree view lays nodes out by depth and marks the chosen child and the path', () => {
+  const tree = { parent: [-1, 0, 0, 1, 1], depth: [0, 1, 1, 2, 2], value: [0.5, 0.2, 0.9, 0.4, 0.6], q: [0.5, 0.3, 0.9, 0.4, 0.6], visits: [2, 1, 1, 0.5, 1.5], path: [0, 1, 4], chosen: 2 };
+  const nodes = treeLayout(tree, 300, 150);
+  assert.equal(nodes.length, 5);
+  assert.equal(nodes[0].x, 150);
+  assert.ok(nodes[1].y > nodes[0].y && nodes[3].y > nodes[1].y, 'rows go down by depth');
+  assert.ok(nodes[1].x < nodes[2].x);
+  assert.deepEqual(nodes.filter((n) => n.chosen).map((n) => n.i), [2]);
+  assert.deepEqual(nodes.filter((n) => n.onPath).map((n) => n.i), [0, 1, 4]);
+  assert.deepEqual(treeLayout({ parent: [], depth: [], value: [], q: [], visits: [], path: [], chosen: null }), []);
+  assert.notEqual(valueColour(0), valueColour(1));
+  assert.equal(valueColour(NaN), valueColour(0));
+});
+
+test('the reasoner line names the settings and splits the latency', () => {
+  assert.equal(reasonerLine({ loaded: false }), 'reasoner files not loaded');
+  const s = { loaded: true, on: true, searches: 3, error: null, settings: { search: { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, expansion: 'kde' }, world: 'learned', value: 'image' }, latency: { policy_ms: 4, world_ms: 0.5, value_ms: 3.25, search_ms: 1 } };
+  const line = reasonerLine(s);
+  assert.match(line, /^on · α 0.60 · depth 2 · k 4 · N 64 · every 8 · learned world · kde · image value/);
+  assert.match(line, /policy 4.0 \+ world 0.5 \+ value 3.3 \+ search 1.0 ms/);
+  assert.match(reasonerLine({ ...s, searches: 0, error: 'boom' }), /boom$/);
 });

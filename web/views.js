@@ -88,3 +88,71 @@ export function policyLine(state, loadedCount) {
   const timing = state.decisions ? ` · ${state.decision_ms.toFixed(1)} ms per decision (${state.backend}), ${state.decisions} decisions` : '';
   return `${what}${state.playing ? ' · playing' : ''}${timing}`;
 }
+
+/** One line about the reasoner: on/off, its settings, the per-tick latency split. */
+export function reasonerLine(state) {
+  if (!state || !state.loaded) return 'reasoner files not loaded';
+  const s = state.settings;
+  const what = `${state.on ? 'on' : 'off'} · α ${s.search.alpha.toFixed(2)} · depth ${s.search.depth} · k ${s.search.k} · N ${s.search.n} · every ${s.search.every} · ${s.world} world · ${s.search.expansion} · ${s.value} value`;
+  if (!state.searches) return `${what}${state.error ? ` · ${state.error}` : ''}`;
+  const l = state.latency;
+  const ms = (v) => v.toFixed(1);
+  return `${what} · ${state.searches} searches · last decision: policy ${ms(l.policy_ms)} + world ${ms(l.world_ms)} + value ${ms(l.value_ms)} + search ${ms(l.search_ms)} ms${state.error ? ` · ${state.error}` : ''}`;
+}
+
+/**
+ * Node positions for the tree view: depth rows top to bottom, each row's nodes spread evenly in
+ * index order, in a `width × height` box. Returns `[{ i, x, y, parent, value, q, visits, chosen,
+ * onPath }]`.
+ */
+export function treeLayout(tree, width = 320, height = 150) {
+  const n = tree.parent.length;
+  if (!n) return [];
+  const depths = Math.max(...tree.depth) + 1;
+  const rows = new Map();
+  for (let i = 0; i < n; i++) {
+    const d = tree.depth[i];
+    if (!rows.has(d)) rows.set(d, []);
+    rows.get(d).push(i);
+  }
+  const path = new Set(tree.path);
+  const out = [];
+  for (const [d, idx] of rows) {
+    idx.forEach((i, j) => {
+      out.push({
+        i, parent: tree.parent[i], value: tree.value[i], q: tree.q[i], visits: tree.visits[i],
+        x: ((j + 0.5) / idx.length) * width,
+        y: 14 + (depths > 1 ? (d / (depths - 1)) * (height - 34) : 0),
+        chosen: tree.chosen === i, onPath: path.has(i),
+      });
+    });
+  }
+  return out.sort((a, b) => a.i - b.i);
+}
+
+/** A node's fill: red (value 0) to green (value 1). */
+export function valueColour(v) {
+  const t = Math.max(0, Math.min(1, Number.isFinite(v) ? v : 0));
+  return `rgb(${Math.round(220 * (1 - t) + 30 * t)}, ${Math.round(60 * (1 - t) + 170 * t)}, 70)`;
+}
+
+/**
+ * The reasoner settings of the form's raw values, checked: `{ changes }` to hand to
+ * `lab.setReasoner`, or `{ error }` naming the first bad field (nothing is sent then).
+ */
+export function reasonerChanges(form) {
+  const whole = (name, v, lo, hi) => {
+    const t = String(v).trim();
+    const n = Number(t);
+    return /^\d+$/.test(t) && n >= lo && n <= hi ? n : { error: `${name} "${v}" is not a whole number from ${lo} to ${hi}; the reasoner settings were not changed.` };
+  };
+  const alpha = Number(form.alpha);
+  if (!(String(form.alpha).trim() !== '' && Number.isFinite(alpha) && alpha >= 0 && alpha <= 1)) return { error: `α "${form.alpha}" is not a number from 0 to 1; the reasoner settings were not changed.` };
+  const depth = whole('depth', form.depth, 1, 6);
+  const k = whole('k', form.k, 1, 16);
+  const n = whole('N', form.n, 1, 4096);
+  const every = whole('every', form.every, 1, 400);
+  for (const v of [depth, k, n, every]) if (typeof v === 'object') return v;
+  if (n < k) return { error: `N (${n}) must be at least k (${k}): the k nearest of N samples are kept; the reasoner settings were not changed.` };
+  return { changes: { on: !!form.on, alpha, depth, k, n, every, world: form.world, expansion: form.expansion, value: form.value } };
+}

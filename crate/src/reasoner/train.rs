@@ -65,7 +65,7 @@ impl Recipe {
     pub fn value(name: &str) -> Result<Self> {
         match name {
             "default" => Ok(Self { name: name.into(), hidden: vec![64], epochs: 30, batch: 256, lr: 1e-3, weight_decay: 1e-4, stride: 4, max_episodes: 0, kde_points: 0 }),
-            "tiny" => Ok(Self { name: name.into(), hidden: vec![16], epochs: 40, batch: 32, lr: 3e-3, weight_decay: 0.0, stride: 8, max_episodes: 3, kde_points: 0 }),
+            "tiny" => Ok(Self { name: name.into(), hidden: vec![16], epochs: 100, batch: 32, lr: 3e-3, weight_decay: 0.0, stride: 8, max_episodes: 3, kde_points: 0 }),
             _ => Err(Error::invalid("--preset", name, "expected tiny or default")),
         }
     }
