@@ -22,6 +22,22 @@ pub fn atan2(y: f32, x: f32) -> f32 {
 pub fn asin(x: f32) -> f32 {
     libm::asinf(x.clamp(-1.0, 1.0))
 }
+/// `exp(x)`.
+pub fn exp(x: f32) -> f32 {
+    libm::expf(x)
+}
+/// `ln(x)`.
+pub fn ln(x: f32) -> f32 {
+    libm::logf(x)
+}
+/// `exp(x)`, f64.
+pub fn exp64(x: f64) -> f64 {
+    libm::exp(x)
+}
+/// `ln(x)`, f64.
+pub fn ln64(x: f64) -> f64 {
+    libm::log(x)
+}
 /// `sqrt(x² + y²)` (std's `hypot` goes through the platform libm).
 pub fn hypot(x: f32, y: f32) -> f32 {
     (x * x + y * y).sqrt()

@@ -129,3 +129,16 @@ fn the_committed_reasoner_files_load_and_search_around_the_hybrid_policy() {
     assert!(t.value.iter().chain(&t.q).all(|v| (0.0..=1.0).contains(v)));
     assert!(p.latency.policy_ms > 0.0);
 }
+
+#[test]
+fn a_search_with_the_committed_files_matches_the_golden_file() {
+    let got = vla_lab::reasoner::golden_line(&Parts::load(None, None, None).unwrap()).unwrap();
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/reasoner.txt");
+    if std::env::var_os("VLA_REGENERATE").is_some() {
+        let text = format!("# vla_lab::reasoner::golden_line over assets/reasoner/*.bin (regenerate: VLA_REGENERATE=1 cargo test --test reasoner golden); wasm_node checks the same line\n{got}\n");
+        std::fs::write(path, text).unwrap();
+    }
+    let want = std::fs::read_to_string(path).unwrap();
+    let want = want.lines().find(|l| !l.starts_with('#')).unwrap();
+    assert_eq!(got, want, "the search changed; if on purpose (new files or search), regenerate with VLA_REGENERATE=1");
+}

@@ -23,3 +23,21 @@ fn a_refused_action_leaves_the_scene_unchanged() {
     scene.step(&[0.0; 7]).expect("a zero action should step");
     assert_eq!(scene.tick(), 1);
 }
+
+#[wasm_bindgen_test]
+fn the_reasoners_golden_tree_is_the_native_one() {
+    assert_eq!(vla_lab::reasoner::search::fake::golden_q(), "0.5984 0.6081 0.6116 0.5955 0.5851 0.5753 0.5831 0.5874 0.5861");
+}
+
+#[wasm_bindgen_test]
+fn a_search_with_the_committed_reasoner_files_is_bit_identical_to_native() {
+    let parts = vla_lab::reasoner::Parts::from_bytes(
+        include_bytes!("../../assets/reasoner/world_model.bin"),
+        include_bytes!("../../assets/reasoner/value.bin"),
+        include_bytes!("../../assets/reasoner/kde.bin"),
+        ["world_model.bin", "value.bin", "kde.bin"],
+    )
+    .expect("the committed reasoner files load");
+    let want = include_str!("golden/reasoner.txt").lines().find(|l| !l.starts_with('#')).expect("a golden line");
+    assert_eq!(vla_lab::reasoner::golden_line(&parts).expect("the golden search runs"), want, "wasm differs from native");
+}

@@ -204,7 +204,7 @@ impl Mlp {
             h = matmul_rows(&h, n, io[0], w, io[1], b);
             if i < last {
                 for v in &mut h {
-                    *v = crate::policy::infer::silu(*v);
+                    *v = *v / (1.0 + crate::mathx::exp(-*v));
                 }
             }
         }

@@ -64,7 +64,7 @@ impl Kde {
     /// The log-density at `x`.
     pub fn log_density(&self, x: &[f32]) -> f64 {
         let n = self.points.len() / self.dim;
-        let log_norm: f64 = self.bandwidth.iter().map(|&h| (f64::from(h) * (2.0 * std::f64::consts::PI).sqrt()).ln()).sum();
+        let log_norm: f64 = self.bandwidth.iter().map(|&h| crate::mathx::ln64(f64::from(h) * (2.0 * std::f64::consts::PI).sqrt())).sum();
         let mut terms = Vec::with_capacity(n);
         for i in 0..n {
             let point = &self.points[i * self.dim..(i + 1) * self.dim];
@@ -80,8 +80,8 @@ impl Kde {
             terms.push(-0.5 * q);
         }
         let max = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let sum: f64 = terms.iter().map(|t| (t - max).exp()).sum();
-        max + (sum / n as f64).ln() - log_norm
+        let sum: f64 = terms.iter().map(|t| crate::mathx::exp64(t - max)).sum();
+        max + crate::mathx::ln64(sum / n as f64) - log_norm
     }
 }
 

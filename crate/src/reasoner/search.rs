@@ -174,6 +174,19 @@ impl Tree {
         t
     }
 
+    /// A hash of every node's every figure, bit for bit (the cross-platform determinism check).
+    pub fn digest(&self) -> u64 {
+        let mut h = crate::scene::hash::TrajectoryHash::new();
+        for v in self.action.iter().chain(&self.value).chain(&self.q).chain(&self.visits).chain(&self.prior).chain(self.state.iter().flat_map(|s| s.poses.iter().flatten())) {
+            h.add_bytes(&v.to_le_bytes());
+        }
+        for &p in &self.parent {
+            h.add_bytes(&(p as u64).to_le_bytes());
+        }
+        h.add_bytes(&(self.chosen.map_or(u64::MAX, |c| c as u64)).to_le_bytes());
+        h.value()
+    }
+
     /// Nodes.
     pub fn len(&self) -> usize {
         self.parent.len()
@@ -240,7 +253,7 @@ pub fn backup(visits: f32, value: f32, children: &[(f32, f32)]) -> f32 {
 /// Eq. 5's score of a child: `Q(o_i) + c·√(ln N(ô_i) / (1 + N(o_i)))`. The log is of at least one
 /// visit, so a parent with fewer than one (prior) visit explores nothing rather than gives NaN.
 pub fn ucb(q: f32, visits: f32, parent_visits: f32, c: f32) -> f32 {
-    q + c * (parent_visits.max(1.0).ln() / (1.0 + visits)).sqrt()
+    q + c * (crate::mathx::ln(parent_visits.max(1.0)) / (1.0 + visits)).sqrt()
 }
 
 /// The indices of the `k` points of `candidates` (`[n][dim]`) nearest to `centre`, nearest first
@@ -334,7 +347,7 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
         // The prior N(a) ∝ p(a)^(1/D), k visits shared among the k children.
         let logp: Vec<f32> = keep.iter().map(|&i| (kde.log_density(&samples[i * dim..(i + 1) * dim]) / dim as f64) as f32).collect();
         let top = logp.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let w: Vec<f32> = logp.iter().map(|l| (l - top).exp()).collect();
+        let w: Vec<f32> = logp.iter().map(|l| crate::mathx::exp(l - top)).collect();
         let total: f32 = w.iter().sum();
         let first = tree.len();
         for (j, &i) in keep.iter().enumerate() {
@@ -396,14 +409,16 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
     Ok(timing)
 }
 
-#[cfg(test)]
-pub(crate) mod tests {
+/// Deterministic stand-ins for the world model and the value, and the golden tree they give: the
+/// native tests and the wasm tests check the same figures (mctx's test style).
+pub mod fake {
     use super::*;
     use crate::tasks::{Suite, find};
 
     /// A deterministic fake world: every body moves by the mean of the chunk's first three
     /// dimensions, in metres ÷ 10.
-    pub(crate) struct FakeWorld;
+    #[derive(Debug)]
+    pub struct FakeWorld;
     impl WorldModel for FakeWorld {
         fn name(&self) -> &'static str {
             "fake"
@@ -428,21 +443,46 @@ pub(crate) mod tests {
     }
 
     /// A fake value: higher the nearer the first body is to (0.5, 0, 0.5).
-    pub(crate) struct FakeValue;
+    #[derive(Debug)]
+    pub struct FakeValue;
     impl Evaluator for FakeValue {
         fn evaluate(&mut self, _scene: &Scene, _bodies: &Bodies, _instruction: &str, states: &[&WorldState]) -> Result<Vec<f32>> {
             Ok(states.iter().map(|s| {
                 let p = s.poses[0];
-                (-((p[0] - 0.5).powi(2) + p[1].powi(2) + (p[2] - 0.5).powi(2))).exp()
+                crate::mathx::exp(-((p[0] - 0.5).powi(2) + p[1].powi(2) + (p[2] - 0.5).powi(2)))
             }).collect())
         }
     }
 
-    pub(crate) fn small_kde() -> Kde {
+    pub fn small_kde() -> Kde {
         let mut r = Rng::new(5);
         let pts: Vec<f32> = (0..200 * 56).map(|i| if i % 7 == 6 { if r.unit() < 0.5 { -1.0 } else { 1.0 } } else { r.range(-0.6, 0.6) }).collect();
         Kde::fit(pts, 56, 1.0).unwrap()
     }
+
+    /// The search with the fakes on task 1 of the object suite, initial state 2, around a fixed
+    /// proposal: the golden tree the native and wasm tests check node for node.
+    pub fn run(seed: u64, cfg: &Config) -> Tree {
+        let inst = find(Suite::Object, 1).expect("the golden search runs").instance(2).expect("the golden search runs");
+        let scene = Scene::with_layout(inst.layout.clone());
+        let bodies = Bodies::of(&scene);
+        let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction };
+        let proposal: Vec<f32> = (0..56).map(|i| ((i * 13 % 7) as f32 - 3.0) / 5.0).collect();
+        let mut tree = Tree::with_capacity(cfg.nodes(), 8);
+        search(cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &now, &proposal, &mut Rng::new(seed), &mut tree).expect("the golden search runs");
+        tree
+    }
+
+    /// The golden tree's Q per node, 4 decimals, space-separated (seed 7, default settings).
+    pub fn golden_q() -> String {
+        run(7, &Config::default()).q.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(" ")
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::fake::run;
+    use super::*;
 
     #[test]
     fn eq4_and_eq5_on_hand_computed_cases() {
@@ -482,17 +522,6 @@ pub(crate) mod tests {
         assert_eq!(inject(0.4, &p1, &r1)[6], 0.9, "α = 0.4: the reasoner's");
     }
 
-    fn run(seed: u64, cfg: &Config) -> Tree {
-        let inst = find(Suite::Object, 1).unwrap().instance(2).unwrap();
-        let scene = Scene::with_layout(inst.layout.clone());
-        let bodies = Bodies::of(&scene);
-        let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction };
-        let proposal: Vec<f32> = (0..56).map(|i| ((i * 13 % 7) as f32 - 3.0) / 5.0).collect();
-        let mut tree = Tree::with_capacity(cfg.nodes(), 8);
-        search(cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &now, &proposal, &mut Rng::new(seed), &mut tree).unwrap();
-        tree
-    }
-
     #[test]
     fn the_same_seed_gives_the_same_tree_node_for_node() {
         let cfg = Config::default();
@@ -523,8 +552,7 @@ pub(crate) mod tests {
         assert_ne!(a.state[1], a.state[0]);
         // Golden Q per node (the fake world and value; print `golden` to regenerate if the search
         // changes on purpose). The wasm tests check the same figures.
-        let golden: Vec<String> = a.q.iter().map(|v| format!("{v:.4}")).collect();
-        assert_eq!(golden.join(" "), "0.5984 0.6081 0.6116 0.5955 0.5851 0.5753 0.5831 0.5874 0.5861");
+        assert_eq!(super::fake::golden_q(), "0.5984 0.6081 0.6116 0.5955 0.5851 0.5753 0.5831 0.5874 0.5861");
         assert!(a.q.iter().all(|q| (0.0..=1.0).contains(q)));
     }
 

@@ -7,7 +7,7 @@
 //!   targets are standardised; MSE.
 //! - **Value**: the successful episodes' frames down-sampled every `stride` ticks, labelled by
 //!   linear interpolation over the down-sampled sequence (frame `i` of `m` gets `i / (m − 1)`),
-//!   encoded once by the frozen encoder; the image head is fit with MSE through a sigmoid, the token
+//!   encoded once by the frozen encoder and standardised; the image head is fit with MSE through a sigmoid, the token
 //!   head with cross-entropy over the progress buckets.
 //! - **KDE prior**: the successful episodes' action chunks at every `chunk`-th tick, a seeded
 //!   subsample of at most `kde_points`.
@@ -361,7 +361,7 @@ pub fn train_value(data: &Path, out: &Path, encoder: &Weights, r: &Recipe, seed:
     }
     let eps = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode(chosen[i]), &|_| {})?;
     let hidden = r.hidden.first().copied().unwrap_or(64);
-    let enc = ValueModel::new(encoder, Mlp { layers: vec![], widths: vec![0, hidden, 1] }, Mlp { layers: vec![], widths: vec![0, hidden, BUCKETS] })?;
+    let enc = ValueModel::new(encoder, Mlp { layers: vec![], widths: vec![0, hidden, 1] }, Mlp { layers: vec![], widths: vec![0, hidden, BUCKETS] }, (vec![], vec![]))?;
     let fw = enc.feature_width();
     let (mut x, mut y, mut hx, mut hy) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (k, (ep, &i)) in eps.iter().zip(&chosen).enumerate() {
@@ -376,10 +376,12 @@ pub fn train_value(data: &Path, out: &Path, encoder: &Weights, r: &Recipe, seed:
         }
     }
     let rows = y.len();
+    let (fm, fs) = stats(&x, fw);
+    standardise(&mut x, &fm, &fs);
     let (vmlp, vfit) = fit(&x, &y, &[fw, hidden, 1], Loss::SigmoidMse, r, seed, on_epoch)?;
     let classes: Vec<f32> = y.iter().map(|&p| bucket_of(p) as f32).collect();
     let (tmlp, tfit) = fit(&x, &classes, &[fw, hidden, BUCKETS], Loss::CrossEntropy, r, seed.wrapping_add(1), on_epoch)?;
-    let model = ValueModel::new(encoder, vmlp, tmlp)?;
+    let model = ValueModel::new(encoder, vmlp, tmlp, (fm, fs))?;
     let n = hy.len();
     let (mut err, mut base) = (0.0f64, 0.0f64);
     if n > 0 {

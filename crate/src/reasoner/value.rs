@@ -86,15 +86,17 @@ pub struct ValueModel {
     pub value: Mlp,
     /// The token head: features → [`BUCKETS`] logits.
     pub token: Mlp,
+    /// Feature standardisation before the heads, `(x − mean) / std` (fit on the training frames).
+    pub norm: (Vec<f32>, Vec<f32>),
     vocab: Vocab,
 }
 
 impl ValueModel {
     /// The encoder of policy weights `w` and the given heads.
-    pub fn new(w: &crate::policy::weights::Weights, value: Mlp, token: Mlp) -> Result<Self> {
+    pub fn new(w: &crate::policy::weights::Weights, value: Mlp, token: Mlp, norm: (Vec<f32>, Vec<f32>)) -> Result<Self> {
         let a = &w.config.arch;
         let meta = ValueMeta { image: a.image, patch: a.patch, d: a.d_model, hidden: value.widths[1], vocab: w.config.instr_vocab.len() };
-        let m = Self { meta, patch_w: w.get("patch.w").to_vec(), patch_b: w.get("patch.b").to_vec(), patch_pos: w.get("patch.pos").to_vec(), instr_emb: w.get("instr.emb").to_vec(), value, token, vocab: Vocab::instructions() };
+        let m = Self { meta, patch_w: w.get("patch.w").to_vec(), patch_b: w.get("patch.b").to_vec(), patch_pos: w.get("patch.pos").to_vec(), instr_emb: w.get("instr.emb").to_vec(), value, token, norm, vocab: Vocab::instructions() };
         if m.vocab.len() != m.meta.vocab {
             return Err(Error::invalid("value encoder", m.meta.vocab, format!("the policy's instruction vocabulary has {} words, this build's {}", m.meta.vocab, m.vocab.len())));
         }
@@ -131,8 +133,16 @@ impl ValueModel {
 
     /// Values of `n` feature rows under `head`, in one call.
     pub fn score(&self, features: &[f32], n: usize, head: ValueHead) -> Vec<f32> {
+        let mut x = features.to_vec();
+        let (mean, std) = &self.norm;
+        for row in x.chunks_exact_mut(mean.len().max(1)) {
+            for ((v, m), s) in row.iter_mut().zip(mean).zip(std) {
+                *v = (*v - m) / s;
+            }
+        }
+        let features = &x;
         match head {
-            ValueHead::Image => self.value.forward(features, n).into_iter().map(|z| 1.0 / (1.0 + (-z).exp())).collect(),
+            ValueHead::Image => self.value.forward(features, n).into_iter().map(|z| 1.0 / (1.0 + crate::mathx::exp(-z))).collect(),
             ValueHead::Token => self.token.forward(features, n).chunks_exact(BUCKETS).map(|l| bucket_value(crate::policy::infer::argmax(l))).collect(),
         }
     }
@@ -148,6 +158,8 @@ impl ValueModel {
             Tensor { name: "patch.pos".into(), shape: [g * g, d], data: self.patch_pos.clone() },
             Tensor { name: "instr.emb".into(), shape: [self.meta.vocab, d], data: self.instr_emb.clone() },
         ];
+        tensors.push(Tensor { name: "feat.mean".into(), shape: [1, self.norm.0.len()], data: self.norm.0.clone() });
+        tensors.push(Tensor { name: "feat.std".into(), shape: [1, self.norm.1.len()], data: self.norm.1.clone() });
         tensors.extend(self.value.tensors("value"));
         tensors.extend(self.token.tensors("token"));
         TensorFile { kind: KIND.into(), meta: serde_json::json!({ "value": self.meta, "training": training }), tensors }
@@ -173,6 +185,7 @@ impl ValueModel {
             instr_emb: f.get("instr.emb", [meta.vocab, d], file)?.to_vec(),
             value: Mlp::from_file(f, "value", &[fw, meta.hidden, 1], file)?,
             token: Mlp::from_file(f, "token", &[fw, meta.hidden, BUCKETS], file)?,
+            norm: (f.get("feat.mean", [1, fw], file)?.to_vec(), f.get("feat.std", [1, fw], file)?.to_vec()),
             meta,
             vocab,
         })
