@@ -63,3 +63,38 @@ test('benchDecode runs the committed decoders in wasm and prints the native line
   assert.throws(() => wasm.benchDecode(w('ar'), w('ar'), w('ar-cot'), 2), /hybrid|order/);
   assert.throws(() => wasm.benchDecode(new Uint8Array([1, 2, 3]), w('ar'), w('ar-cot'), 2), /hybrid weights.*magic/);
 });
+
+test('the reasoner in wasm: benchReasoner prints the native line format; the Lab loads, tunes and refuses bad input', () => {
+  const a = (p) => readFileSync(new URL(`../assets/${p}`, import.meta.url));
+  const [hybrid, world, value, kde] = [a('policy/hybrid/weights.bin'), a('reasoner/world_model.bin'), a('reasoner/value.bin'), a('reasoner/kde.bin')];
+  const lines = wasm.benchReasoner(hybrid, world, value, kde, 2);
+  assert.match(lines[0], /^bench reasoner \(wasm, one thread\): 2 decisions/);
+  assert.match(lines.at(-1), /^reasoner_over_policy=\d+\.\d{3} batched_speedup=\d+\.\d{2} sims_per_s=\d+$/);
+  assert.throws(() => wasm.benchReasoner(hybrid, value, value, kde, 2), /a value file where a world-model file was expected/);
+
+  const lab = new wasm.Lab(0);
+  assert.throws(() => lab.setReasoner('{"on": true}'), /not loaded/);
+  assert.throws(() => lab.loadReasoner(world, value, world), /kde\.bin.*a world-model file where a kde file was expected/);
+  assert.equal(JSON.parse(lab.reasonerState()).loaded, false, 'a refused load leaves no reasoner');
+  const summary = JSON.parse(lab.loadReasoner(world, value, kde));
+  assert.equal(summary.chunk, 8);
+  assert.throws(() => lab.setReasoner('{"alpha": -1}'), /invalid alpha `-1`/);
+  assert.throws(() => lab.setReasoner('{"bogus": 1}'), /unknown field `bogus`/);
+  lab.setReasoner('{"on": true, "alpha": 0.4, "depth": 1, "k": 3}');
+  const st = JSON.parse(lab.reasonerState());
+  assert.equal(st.on, true);
+  assert.ok(Math.abs(st.settings.search.alpha - 0.4) < 1e-6);
+  assert.equal(st.settings.search.k, 3);
+  assert.throws(() => lab.reasonerGhost(0), /no search has run yet/);
+  lab.loadPolicy('hybrid', hybrid);
+  lab.setPolicy('hybrid', 'mask');
+  lab.loadTask('goal', 1, 0);
+  lab.playPolicy();
+  for (let i = 0; i < 10; i++) lab.step(lab.policyAction());
+  const after = JSON.parse(lab.reasonerState());
+  assert.ok(after.searches >= 1, JSON.stringify(after));
+  assert.equal(after.tree.parent.length, 1 + 1 * 3);
+  assert.equal(lab.reasonerGhost(2).length, 64 * 64 * 4);
+  assert.throws(() => lab.reasonerGhost(9), /invalid node `9`/);
+  lab.free();
+});

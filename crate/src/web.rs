@@ -65,6 +65,18 @@ pub fn bench_decode(hybrid: &[u8], ar: &[u8], ar_cot: &[u8], decisions: f64) -> 
     crate::policy::bench::run(&load(hybrid, "hybrid")?, &load(ar, "ar")?, &load(ar_cot, "ar-cot")?, n, "wasm").map_err(js)
 }
 
+/// `vla-lab bench reasoner` in wasm: the committed hybrid weights and reasoner files' bytes, one
+/// thread, the CPU engine; the lines it prints, the last `reasoner_over_policy=<r>
+/// batched_speedup=<s> sims_per_s=<n>`.
+#[wasm_bindgen(js_name = benchReasoner)]
+pub fn bench_reasoner(hybrid: &[u8], world: &[u8], value: &[u8], kde: &[u8], decisions: f64) -> Result<Vec<String>, JsError> {
+    use crate::policy::{infer::Engine, weights::Weights};
+    let n = whole("decisions", decisions, 10_000.0).map_err(js)?.max(1.0) as usize;
+    let e = Engine::new(Weights::from_bytes(hybrid, "hybrid weights").map_err(js)?);
+    let parts = crate::reasoner::Parts::from_bytes(world, value, kde, ["world_model.bin", "value.bin", "kde.bin"]).map_err(js)?;
+    crate::reasoner::bench::run(&e, &parts, n, "wasm").map_err(js)
+}
+
 #[wasm_bindgen(js_name = tasksJson)]
 pub fn tasks_json() -> String {
     let rows: Vec<serde_json::Value> = crate::tasks::all_tasks()
