@@ -499,12 +499,13 @@ fn train_reasoner(flags: &Flags, args: &[String], world: bool) -> Result<()> {
     let t0 = std::time::Instant::now();
     let mut on_epoch = |e: usize, l: f32| eprintln!("epoch {} of {}: loss {l:.5} ({:.0} s)", e + 1, recipe.epochs, t0.elapsed().as_secs_f64());
     let (dp, op) = (std::path::Path::new(data), std::path::Path::new(out));
+    let job = train::Run { data: dp, out: op, recipe: &recipe, seed, threads, command: &command };
     let t = if world {
-        train::train_world(dp, op, &recipe, 8, seed, threads, &command, &mut on_epoch)?
+        train::train_world(&job, 8, &mut on_epoch)?
     } else {
         let enc = flags.value("--encoder");
         let w = vla_lab::policy::vla::load_weights(vla_lab::policy::layout::Decoder::Hybrid, enc)?;
-        train::train_value(dp, op, &w, &recipe, seed, threads, &command, &mut on_epoch)?
+        train::train_value(&job, &w, &mut on_epoch)?
     };
     for (name, f) in &t.fits {
         println!("{name} head: loss {:.5} -> {:.5} over {} epochs", f.initial, f.last, f.epochs.len());

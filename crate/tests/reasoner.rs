@@ -6,7 +6,7 @@ use vla_lab::dataset::{self, EpisodeJob};
 use vla_lab::eval::{Chunk, Observation, Policy, run_episode};
 use vla_lab::expert::Mode;
 use vla_lab::policy::layout::Decoder;
-use vla_lab::reasoner::train::{Recipe, train_value, train_world};
+use vla_lab::reasoner::train::{Recipe, Run, train_value, train_world};
 use vla_lab::reasoner::{Parts, ReasonerPolicy, Settings, WorldKind};
 use vla_lab::rng::Rng;
 use vla_lab::scene::{ACTION_DIM, Scene};
@@ -61,11 +61,13 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     ];
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");
-    let w = train_world(&data, &out, &Recipe::world("tiny").unwrap(), 8, 0, 2, "test", &mut |_, _| {}).unwrap();
+    let (wr, vr) = (Recipe::world("tiny").unwrap(), Recipe::value("tiny").unwrap());
+    let run = |recipe| Run { data: &data, out: &out, recipe, seed: 0, threads: 2, command: "test" };
+    let w = train_world(&run(&wr), 8, &mut |_, _| {}).unwrap();
     let f = &w.fits[0].1;
     assert!(f.last < 0.5 * f.initial, "world model loss {} -> {}", f.initial, f.last);
     let encoder = vla_lab::policy::vla::load_weights(Decoder::Hybrid, None).unwrap();
-    let v = train_value(&data, &out, &encoder, &Recipe::value("tiny").unwrap(), 0, 2, "test", &mut |_, _| {}).unwrap();
+    let v = train_value(&run(&vr), &encoder, &mut |_, _| {}).unwrap();
     for (name, f) in &v.fits {
         assert!(f.last < 0.8 * f.initial, "{name} head loss {} -> {}", f.initial, f.last);
     }

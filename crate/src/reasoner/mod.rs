@@ -325,8 +325,8 @@ impl Reasoner {
     /// (Eq. 1). The tree and timings stay in [`Reasoner::tree`] and [`Reasoner::timing`].
     pub fn decide(&mut self, scene: &Scene, instruction: &str, proposal: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
         let bodies = Bodies::of(scene);
-        let now = Present { scene, bodies: &bodies, instruction };
-        self.timing = search::search(&self.settings.search, &self.kde, self.world.as_mut(), &mut self.value, &now, proposal, rng, &mut self.tree)?;
+        let now = Present { scene, bodies: &bodies, instruction, proposal };
+        self.timing = search::search(&self.settings.search, &self.kde, self.world.as_mut(), &mut self.value, &now, rng, &mut self.tree)?;
         let chosen = self.tree.chosen.ok_or_else(|| Error::invalid("search", "tree", "no child of the root was expanded"))?;
         Ok(search::inject(self.settings.search.alpha, proposal, self.tree.action_of(chosen)))
     }

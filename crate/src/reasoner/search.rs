@@ -309,12 +309,15 @@ pub struct Present<'a> {
     pub bodies: &'a Bodies,
     /// The task's instruction (the value reads it).
     pub instruction: &'a str,
+    /// The policy's proposal (one chunk, flattened): the root's action.
+    pub proposal: &'a [f32],
 }
 
-/// Algorithm 1: builds `tree` around the policy's proposal `proposal` (one chunk) and returns the
-/// stage timings. The reasoner's action is `tree.action_of(tree.chosen)`.
-pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut dyn Evaluator, now: &Present<'_>, proposal: &[f32], rng: &mut Rng, tree: &mut Tree) -> Result<Timing> {
+/// Algorithm 1: builds `tree` around the policy's proposal `now.proposal` (one chunk) and returns
+/// the stage timings. The reasoner's action is `tree.action_of(tree.chosen)`.
+pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut dyn Evaluator, now: &Present<'_>, rng: &mut Rng, tree: &mut Tree) -> Result<Timing> {
     cfg.check()?;
+    let proposal = now.proposal;
     let dim = kde.dim();
     if proposal.len() != dim {
         return Err(Error::invalid("policy chunk", format!("{} values", proposal.len()), format!("the KDE prior's chunks have {dim} ({} actions of 7)", dim / ACTION_DIM)));
@@ -466,10 +469,10 @@ pub mod fake {
         let inst = find(Suite::Object, 1).expect("the golden search runs").instance(2).expect("the golden search runs");
         let scene = Scene::with_layout(inst.layout.clone());
         let bodies = Bodies::of(&scene);
-        let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction };
         let proposal: Vec<f32> = (0..56).map(|i| ((i * 13 % 7) as f32 - 3.0) / 5.0).collect();
+        let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction, proposal: &proposal };
         let mut tree = Tree::with_capacity(cfg.nodes(), 8);
-        search(cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &now, &proposal, &mut Rng::new(seed), &mut tree).expect("the golden search runs");
+        search(cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &now, &mut Rng::new(seed), &mut tree).expect("the golden search runs");
         tree
     }
 

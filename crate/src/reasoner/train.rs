@@ -271,8 +271,27 @@ fn io(p: &Path, e: std::io::Error) -> Error {
     Error::Data { file: p.display().to_string(), reason: e.to_string() }
 }
 
-/// `vla-lab train world-model`: writes `out/world_model.bin` and `out/kde.bin`.
-pub fn train_world(data: &Path, out: &Path, r: &Recipe, chunk: usize, seed: u64, threads: usize, command: &str, on_epoch: &mut dyn FnMut(usize, f32)) -> Result<Trained> {
+/// One training run's inputs.
+#[derive(Debug, Clone, Copy)]
+pub struct Run<'a> {
+    /// The dataset directory.
+    pub data: &'a Path,
+    /// Where the files go.
+    pub out: &'a Path,
+    /// The recipe.
+    pub recipe: &'a Recipe,
+    /// Seeds initialisation, shuffling and subsampling.
+    pub seed: u64,
+    /// Threads for loading the dataset.
+    pub threads: usize,
+    /// The command line, recorded in the files.
+    pub command: &'a str,
+}
+
+/// `vla-lab train world-model`: writes `out/world_model.bin` and `out/kde.bin`, for `chunk`-action
+/// chunks.
+pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, f32)) -> Result<Trained> {
+    let Run { data, out, recipe: r, seed, threads, command } = *run;
     let ds = Dataset::open(data)?;
     let chosen = pick(&ds, false, r.max_episodes);
     if chosen.is_empty() {
@@ -350,7 +369,8 @@ pub fn train_world(data: &Path, out: &Path, r: &Recipe, chunk: usize, seed: u64,
 }
 
 /// `vla-lab train value`: writes `out/value.bin`, its encoder taken from the policy `encoder`.
-pub fn train_value(data: &Path, out: &Path, encoder: &Weights, r: &Recipe, seed: u64, threads: usize, command: &str, on_epoch: &mut dyn FnMut(usize, f32)) -> Result<Trained> {
+pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(usize, f32)) -> Result<Trained> {
+    let Run { data, out, recipe: r, seed, threads, command } = *run;
     let ds = Dataset::open(data)?;
     if ds.meta.image != [encoder.config.arch.image; 2] {
         return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: format!("images {:?}, the encoder reads {}×{}", ds.meta.image, encoder.config.arch.image, encoder.config.arch.image) });

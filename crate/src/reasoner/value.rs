@@ -168,7 +168,7 @@ impl ValueModel {
     /// From a value file's contents.
     pub fn from_file(f: &TensorFile, file: &str) -> Result<Self> {
         let meta: ValueMeta = f.meta_field("value", file)?;
-        if meta.patch == 0 || meta.image % meta.patch != 0 {
+        if meta.patch == 0 || !meta.image.is_multiple_of(meta.patch) {
             return Err(Error::Data { file: file.into(), reason: format!("patch {} does not divide image {}", meta.patch, meta.image) });
         }
         let g = meta.image / meta.patch;
