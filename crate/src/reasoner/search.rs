@@ -181,7 +181,8 @@ impl Tree {
             h.add_bytes(&v.to_le_bytes());
         }
         for &p in &self.parent {
-            h.add_bytes(&(p as u64).to_le_bytes());
+            // `NO_PARENT` is `usize::MAX`, whose width differs natively and in wasm.
+            h.add_bytes(&(if p == NO_PARENT { u64::MAX } else { p as u64 }).to_le_bytes());
         }
         h.add_bytes(&(self.chosen.map_or(u64::MAX, |c| c as u64)).to_le_bytes());
         h.value()
