@@ -469,7 +469,7 @@ fn sweep(flags: &Flags, alpha: bool) -> Result<()> {
             "paired_diff_ci95": ci,
             "successes": wins(r),
             "hashes": r.per_episode.iter().map(|e| e.hash.clone()).collect::<Vec<_>>(),
-            "searches_failed": r.per_episode.iter().filter(|e| e.error.is_some()).count(),
+            "episode_errors": r.per_episode.iter().filter(|e| e.error.is_some()).count(),
         }));
     }
     table.push('\n');
