@@ -11,6 +11,10 @@
 //! - [`tasks`]: the four LIBERO-like suites, their success predicates and fixed initial states;
 //! - [`expert`]: the scripted demonstrator and its chain of thought;
 //! - [`eval`]: the `Policy` trait, the evaluation harness and its JSON report;
+//! - [`policy`]: the trained decoders (DeepThinkVLA's hybrid, AR, AR-CoT): burn training, the CPU
+//!   engine, the page's WebGPU kernels;
+//! - [`reasoner`]: VLA-Reasoner's search around a policy (KDE prior, world models, value, MCTS,
+//!   injection);
 //! - [`dataset`]: the demonstration dataset's on-disk format;
 //! - [`video`]: rollout frames as PNG with the instruction and the chain of thought;
 //! - [`bench`]: figures for the physics benchmark, shared by the CLI and the wasm build.
