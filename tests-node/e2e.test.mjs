@@ -173,7 +173,9 @@ test('the reasoner searches around the playing policy live: tree, ghost, latency
     assert.equal(await page.locator('#tree circle').count(), 9);
     assert.equal(await page.locator('#tree circle.chosen').count(), 1);
     // Clicking a node shows its imagined future.
-    await page.locator('#tree circle').nth(5).click({ force: true });
+    // (Dispatched in the page: the tree is redrawn after every search, so a located circle can be
+    // replaced between locating and clicking it.)
+    await page.evaluate(() => document.querySelectorAll('#tree circle')[5].dispatchEvent(new MouseEvent('click')));
     await page.waitForFunction(() => /node \d+ \(depth 2\)/.test(document.getElementById('ghost-caption').textContent), null, { timeout: 10000 });
     // Live: α and depth change mid-episode, the oracle world model too.
     await page.fill('#r-depth', '3');

@@ -224,8 +224,9 @@ async function main() {
       c.addEventListener('click', () => { selected = n.i; drawnSearches = -1; showGhost(); });
       els.push(c);
       const label = document.createElementNS(ns, 'text');
-      label.setAttribute('x', (n.x + 7).toFixed(1));
-      label.setAttribute('y', (n.y + 12).toFixed(1));
+      label.setAttribute('x', n.x.toFixed(1));
+      label.setAttribute('y', (n.y + 7 + 2 * Math.sqrt(Math.max(0, n.visits)) + 7).toFixed(1));
+      label.setAttribute('text-anchor', 'middle');
       label.textContent = `Q${n.q.toFixed(2)} N${n.visits.toFixed(1)}`;
       els.push(label);
     }

@@ -122,7 +122,7 @@ export function treeLayout(tree, width = 320, height = 150) {
       out.push({
         i, parent: tree.parent[i], value: tree.value[i], q: tree.q[i], visits: tree.visits[i],
         x: ((j + 0.5) / idx.length) * width,
-        y: 14 + (depths > 1 ? (d / (depths - 1)) * (height - 34) : 0),
+        y: 12 + (depths > 1 ? (d / (depths - 1)) * (height - 40) : 0),
         chosen: tree.chosen === i, onPath: path.has(i),
       });
     });
