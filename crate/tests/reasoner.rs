@@ -144,3 +144,15 @@ fn a_search_with_the_committed_files_matches_the_golden_file() {
     let want = want.lines().find(|l| !l.starts_with('#')).unwrap();
     assert_eq!(got, want, "the search changed; if on purpose (new files or search), regenerate with VLA_REGENERATE=1");
 }
+
+#[test]
+fn the_hybrid_policys_decisions_match_the_golden_file() {
+    let e = vla_lab::policy::infer::Engine::new(vla_lab::policy::vla::load_weights(Decoder::Hybrid, None).unwrap());
+    let got = vla_lab::policy::bench::decision_digest(&e).unwrap();
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/policy_decisions.txt");
+    if std::env::var_os("VLA_REGENERATE").is_some() {
+        std::fs::write(path, format!("# vla_lab::policy::bench::decision_digest over assets/policy/hybrid (regenerate: VLA_REGENERATE=1 cargo test --test reasoner decisions); wasm_node checks the same line\n{got}\n")).unwrap();
+    }
+    let want = std::fs::read_to_string(path).unwrap();
+    assert_eq!(got, want.lines().find(|l| !l.starts_with('#')).unwrap());
+}

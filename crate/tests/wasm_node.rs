@@ -41,3 +41,11 @@ fn a_search_with_the_committed_reasoner_files_is_bit_identical_to_native() {
     let want = include_str!("golden/reasoner.txt").lines().find(|l| !l.starts_with('#')).expect("a golden line");
     assert_eq!(vla_lab::reasoner::golden_line(&parts).expect("the golden search runs"), want, "wasm differs from native");
 }
+
+#[wasm_bindgen_test]
+fn the_hybrid_policys_decisions_are_bit_identical_to_native() {
+    let w = vla_lab::policy::weights::Weights::from_bytes(include_bytes!("../../assets/policy/hybrid/weights.bin"), "hybrid").expect("the committed weights load");
+    let e = vla_lab::policy::infer::Engine::new(w);
+    let want = include_str!("golden/policy_decisions.txt").lines().find(|l| !l.starts_with('#')).expect("a golden line");
+    assert_eq!(vla_lab::policy::bench::decision_digest(&e).expect("decides"), want, "wasm decides differently from native");
+}

@@ -128,7 +128,7 @@ pub fn layer_norm(x: &[f32], d: usize, g: &[f32], b: &[f32]) -> Vec<f32> {
 
 /// SiLU, `x·σ(x)`.
 pub fn silu(x: f32) -> f32 {
-    x / (1.0 + (-x).exp())
+    x / (1.0 + crate::mathx::exp(-x))
 }
 
 /// Softmax of `v` in place.
@@ -136,7 +136,7 @@ pub fn softmax(v: &mut [f32]) {
     let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mut sum = 0.0;
     for x in v.iter_mut() {
-        *x = (*x - max).exp();
+        *x = crate::mathx::exp(*x - max);
         sum += *x;
     }
     for x in v.iter_mut() {
@@ -339,7 +339,7 @@ impl Engine {
                     }
                     let mut sum = 0.0;
                     for s in scores[..total].iter_mut() {
-                        *s = if *s == f32::NEG_INFINITY { 0.0 } else { (*s - max).exp() };
+                        *s = if *s == f32::NEG_INFINITY { 0.0 } else { crate::mathx::exp(*s - max) };
                         sum += *s;
                     }
                     let o = &mut att[i * d + hd * dh..i * d + (hd + 1) * dh];

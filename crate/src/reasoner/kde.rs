@@ -29,7 +29,7 @@ impl Kde {
             return Err(Error::invalid("KDE points", "NaN or infinity", "every coordinate must be finite"));
         }
         let n = points.len() / dim;
-        let scott = (n as f64).powf(-1.0 / (dim as f64 + 4.0));
+        let scott = libm::pow(n as f64, -1.0 / (dim as f64 + 4.0));
         let mut bandwidth = Vec::with_capacity(dim);
         for d in 0..dim {
             let mean = (0..n).map(|i| f64::from(points[i * dim + d])).sum::<f64>() / n as f64;
