@@ -483,18 +483,25 @@ fn sweep(flags: &Flags, alpha: bool) -> Result<()> {
     Ok(())
 }
 
-fn train_reasoner(flags: &Flags, args: &[String], world: bool) -> Result<()> {
-    use vla_lab::reasoner::train;
+/// A training command's `--data` (a dataset directory, checked) and `--out` (created; `default`
+/// where the flag may be left out).
+fn training_dirs<'a>(flags: &'a Flags, default_out: Option<&'a str>) -> Result<(&'a str, &'a str)> {
     let data = flags.value("--data").ok_or_else(|| Error::invalid("--data", "", "missing: the dataset directory (vla-lab demos --out DIR)"))?;
-    let out = flags.value("--out").unwrap_or("assets/reasoner");
-    let preset = flags.value("--preset").unwrap_or("default");
-    let recipe = if world { train::Recipe::world(preset)? } else { train::Recipe::value(preset)? };
-    let seed = flags.number::<u64>("--seed", 0)?;
-    let threads = threads(flags)?;
+    let out = flags.value("--out").or(default_out).ok_or_else(|| Error::invalid("--out", "", "missing: the output directory, e.g. assets/policy/hybrid"))?;
     if !std::path::Path::new(data).join("dataset.json").exists() {
         return Err(Error::invalid("--data", data, "no dataset.json there (make one with `vla-lab demos --out DIR`)"));
     }
     std::fs::create_dir_all(out).map_err(|e| Error::invalid("--out", out, format!("cannot create: {e}")))?;
+    Ok((data, out))
+}
+
+fn train_reasoner(flags: &Flags, args: &[String], world: bool) -> Result<()> {
+    use vla_lab::reasoner::train;
+    let preset = flags.value("--preset").unwrap_or("default");
+    let recipe = if world { train::Recipe::world(preset)? } else { train::Recipe::value(preset)? };
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    let (data, out) = training_dirs(flags, Some("assets/reasoner"))?;
     let command = format!("vla-lab {}", args.join(" "));
     let t0 = std::time::Instant::now();
     let mut on_epoch = |e: usize, l: f32| eprintln!("epoch {} of {}: loss {l:.5} ({:.0} s)", e + 1, recipe.epochs, t0.elapsed().as_secs_f64());
@@ -697,17 +704,12 @@ fn bench_expert(flags: &Flags) -> Result<()> {
 
 fn train_sft(flags: &Flags, args: &[String]) -> Result<()> {
     use vla_lab::policy::{layout::Decoder, train};
-    let data = flags.value("--data").ok_or_else(|| Error::invalid("--data", "", "missing: the dataset directory (vla-lab demos --out DIR)"))?;
-    let out = flags.value("--out").ok_or_else(|| Error::invalid("--out", "", "missing: the output directory, e.g. assets/policy/hybrid"))?;
     let decoder_name = flags.value("--decoder").unwrap_or("hybrid");
     let decoder = Decoder::parse(decoder_name).ok_or_else(|| Error::invalid("--decoder", decoder_name, "expected hybrid, ar or ar-cot"))?;
     let preset = train::Preset::named(flags.value("--preset").unwrap_or("default"))?;
     let seed = flags.number::<u64>("--seed", 0)?;
     let threads = threads(flags)?;
-    if !std::path::Path::new(data).join("dataset.json").exists() {
-        return Err(Error::invalid("--data", data, "no dataset.json there (make one with `vla-lab demos --out DIR`)"));
-    }
-    std::fs::create_dir_all(out).map_err(|e| Error::invalid("--out", out, format!("cannot create: {e}")))?;
+    let (data, out) = training_dirs(flags, None)?;
     let command = format!("vla-lab {}", args.join(" "));
     let t0 = std::time::Instant::now();
     let mut bar: Option<Progress> = None;

@@ -17,18 +17,19 @@ pub fn default_weights_path(decoder: Decoder) -> String {
     format!("assets/policy/{}/weights.bin", decoder.name())
 }
 
+/// A committed file `rel` (a path from the repository root), found from the repository root or
+/// from this crate's directory.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn asset_path(rel: &str) -> std::path::PathBuf {
+    let here = std::path::PathBuf::from(rel);
+    if here.exists() { here } else { std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel) }
+}
+
 /// Loads weights natively: `path`, or the committed default of `decoder` (found from the
 /// repository root or from this crate's directory). The file's decoder must be `decoder`.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn load_weights(decoder: Decoder, path: Option<&str>) -> Result<Weights> {
-    let p = match path {
-        Some(p) => std::path::PathBuf::from(p),
-        None => {
-            let rel = default_weights_path(decoder);
-            let here = std::path::PathBuf::from(&rel);
-            if here.exists() { here } else { std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel) }
-        }
-    };
+    let p = path.map_or_else(|| asset_path(&default_weights_path(decoder)), std::path::PathBuf::from);
     let w = Weights::load(&p)?;
     if w.config.arch.decoder != decoder {
         return Err(Error::Data { file: p.display().to_string(), reason: format!("holds a `{}` model, not `{}`", w.config.arch.decoder.name(), decoder.name()) });

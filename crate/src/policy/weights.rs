@@ -340,29 +340,14 @@ impl Weights {
                 }
             }
         }
-        let mut h = TrajectoryHash::new();
-        h.add_bytes(&b);
-        b.extend_from_slice(&h.value().to_le_bytes());
+        seal(&mut b);
         b
     }
 
     /// Reads a weight file's bytes; `file` names it in errors.
     pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self> {
         let bad = |reason: String| Error::Data { file: file.to_string(), reason };
-        if bytes.len() < 8 + 4 + 4 + 4 + 8 || bytes[..8] != MAGIC {
-            return Err(bad("not a vla-lab weight file (bad magic or too short)".into()));
-        }
-        let body = &bytes[..bytes.len() - 8];
-        let stored = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().expect("8 bytes"));
-        let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-        if version != VERSION {
-            return Err(bad(format!("format version {version}, this build reads version {VERSION}")));
-        }
-        let mut h = TrajectoryHash::new();
-        h.add_bytes(body);
-        if h.value() != stored {
-            return Err(bad(format!("corrupted or truncated: checksum {:016x}, the file says {stored:016x}", h.value())));
-        }
+        let body = unseal(bytes, &MAGIC, VERSION, 8 + 4 + 4 + 4 + 8, "weight file", file)?;
         let mut r = Reader { b: body, at: 12 };
         let dtype = match r.u32() {
             Some(0) => Dtype::F32,
@@ -424,6 +409,34 @@ impl Weights {
         let bytes = std::fs::read(path).map_err(|e| Error::Data { file: path.display().to_string(), reason: e.to_string() })?;
         Self::from_bytes(&bytes, &path.display().to_string())
     }
+}
+
+/// Appends the checksum that [`unseal`] checks: the trajectory hash of every byte so far.
+pub(crate) fn seal(b: &mut Vec<u8>) {
+    let mut h = TrajectoryHash::new();
+    h.add_bytes(b);
+    b.extend_from_slice(&h.value().to_le_bytes());
+}
+
+/// Checks a sealed file's magic (`what` names its kind when it is wrong), its format version and
+/// its checksum, and returns the bytes before the checksum. `min` is the shortest valid length.
+pub(crate) fn unseal<'a>(bytes: &'a [u8], magic: &[u8; 8], version: u32, min: usize, what: &str, file: &str) -> Result<&'a [u8]> {
+    let bad = |reason: String| Error::Data { file: file.to_string(), reason };
+    if bytes.len() < min.max(20) || bytes[..8] != *magic {
+        return Err(bad(format!("not a vla-lab {what} (bad magic or too short)")));
+    }
+    let body = &bytes[..bytes.len() - 8];
+    let stored = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().expect("8 bytes"));
+    let found = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if found != version {
+        return Err(bad(format!("format version {found}, this build reads version {version}")));
+    }
+    let mut h = TrajectoryHash::new();
+    h.add_bytes(body);
+    if h.value() != stored {
+        return Err(bad(format!("corrupted or truncated: checksum {:016x}, the file says {stored:016x}", h.value())));
+    }
+    Ok(body)
 }
 
 /// A cursor over a file's bytes (shared with the reasoner's files).

@@ -10,8 +10,7 @@
 //! A file names its kind (`world-model`, `value`, `kde`), so loading one in place of another says
 //! so; each consumer then checks the names and shapes it needs against its own expectations.
 
-use crate::policy::weights::{Dtype, Reader, f16_to_f32, f32_to_f16};
-use crate::scene::hash::TrajectoryHash;
+use crate::policy::weights::{Dtype, Reader, f16_to_f32, f32_to_f16, seal, unseal};
 use crate::{Error, Result};
 
 /// The file's first bytes.
@@ -80,29 +79,14 @@ impl TensorFile {
                 }
             }
         }
-        let mut h = TrajectoryHash::new();
-        h.add_bytes(&b);
-        b.extend_from_slice(&h.value().to_le_bytes());
+        seal(&mut b);
         b
     }
 
     /// Reads a file's bytes, which must be of `kind`; `file` names it in errors.
     pub fn from_bytes(bytes: &[u8], kind: &str, file: &str) -> Result<Self> {
         let bad = |reason: String| Error::Data { file: file.to_string(), reason };
-        if bytes.len() < 8 + 4 + 4 + 2 + 4 + 4 + 8 || bytes[..8] != MAGIC {
-            return Err(bad(format!("not a vla-lab reasoner file (bad magic or too short); expected a {kind} file")));
-        }
-        let body = &bytes[..bytes.len() - 8];
-        let stored = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().expect("8 bytes"));
-        let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-        if version != VERSION {
-            return Err(bad(format!("format version {version}, this build reads version {VERSION}")));
-        }
-        let mut h = TrajectoryHash::new();
-        h.add_bytes(body);
-        if h.value() != stored {
-            return Err(bad(format!("corrupted or truncated: checksum {:016x}, the file says {stored:016x}", h.value())));
-        }
+        let body = unseal(bytes, &MAGIC, VERSION, 8 + 4 + 4 + 2 + 4 + 4 + 8, &format!("reasoner file; expected a {kind} file"), file)?;
         let mut r = Reader { b: body, at: 12 };
         let short = || bad("truncated".into());
         let dtype = match r.u32() {
@@ -204,7 +188,7 @@ impl Mlp {
             h = matmul_rows(&h, n, io[0], w, io[1], b);
             if i < last {
                 for v in &mut h {
-                    *v = *v / (1.0 + crate::mathx::exp(-*v));
+                    *v = crate::policy::infer::silu(*v);
                 }
             }
         }

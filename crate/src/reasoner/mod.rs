@@ -220,15 +220,7 @@ impl Parts {
     /// the given paths.
     #[cfg(not(target_arch = "wasm32"))]
     pub fn load(world: Option<&str>, value: Option<&str>, kde: Option<&str>) -> Result<Self> {
-        let find = |given: Option<&str>, rel: &str| {
-            given.map_or_else(
-                || {
-                    let here = std::path::PathBuf::from(rel);
-                    if here.exists() { here } else { std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel) }
-                },
-                std::path::PathBuf::from,
-            )
-        };
+        let find = |given: Option<&str>, rel: &str| given.map_or_else(|| crate::policy::vla::asset_path(rel), std::path::PathBuf::from);
         let paths = [find(world, WORLD_MODEL_PATH), find(value, VALUE_PATH), find(kde, KDE_PATH)];
         let read = |p: &std::path::Path| std::fs::read(p).map_err(|e| Error::Data { file: p.display().to_string(), reason: e.to_string() });
         let names = paths.clone().map(|p| p.display().to_string());

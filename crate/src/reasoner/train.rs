@@ -299,7 +299,7 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
     }
     let eps = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode(chosen[i]), &|_| {})?;
     let mut classes = None;
-    let (mut x, mut y, mut hx, mut hy) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut x, mut y) = (Vec::new(), Vec::new());
     let mut held_hand = Vec::new();
     let mut kde = Vec::new();
     for (k, (ep, &i)) in eps.iter().zip(&chosen).enumerate() {
@@ -311,13 +311,13 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
         for t in (0..ep.ticks.saturating_sub(chunk)).step_by(r.stride.max(1)) {
             let (s, s2) = (state_at(ep, t), state_at(ep, t + chunk));
             let a = chunk_at(ep, t, chunk);
-            let (xs, ys) = if held { (&mut hx, &mut hy) } else { (&mut x, &mut y) };
-            world::features(&s, &bodies, &a, xs);
-            for (p, q) in s.poses.iter().zip(&s2.poses) {
-                ys.extend_from_slice(&world::delta(p, q));
-            }
             if held {
                 held_hand.push((bodies.clone(), s, a, s2));
+                continue;
+            }
+            world::features(&s, &bodies, &a, &mut x);
+            for (p, q) in s.poses.iter().zip(&s2.poses) {
+                y.extend_from_slice(&world::delta(p, q));
             }
         }
         if ds.meta.episodes[i].success {
@@ -346,8 +346,6 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
         base += f64::from(d(&s.poses[h], &s2.poses[h]));
     }
     let m = held_hand.len().max(1) as f64;
-    drop(hx);
-    drop(hy);
     std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
     let training = serde_json::json!({ "command": command, "recipe": r, "seed": seed, "data": data.display().to_string(), "episodes": eps.len(), "rows": rows, "fit": fit });
     let file = model.to_file(training.clone());
