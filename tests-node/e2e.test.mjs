@@ -17,6 +17,15 @@ const ARGS = ['--no-sandbox', '--disable-dev-shm-usage', '--disable-quic', '--no
 // so pixels are checked on the WebGL2 path and the WebGPU path is checked for start-up and errors
 // here, and for its pixels by the browser wasm test (an offscreen render read back).
 const WEBGPU = '--enable-unsafe-webgpu';
+// Every wait below waits for an event (a tick count, a flag, a decision count), never for a span of
+// time; LIMIT only bounds how long an event may take to come, far above what a busy fresh machine
+// needs (issue 11: a fixed wait or a tight limit passes or fails with the machine's load).
+const LIMIT = 240000;
+// Waits until the scene has stepped `n` more ticks than it had at the call.
+async function ticks(page, n) {
+  const t0 = await page.evaluate(() => window.vlaLab.lab.tick);
+  await page.waitForFunction(([t, k]) => window.vlaLab.lab.tick >= t + k, [t0, n], { timeout: LIMIT });
+}
 
 async function openPage(query = '', extraArgs = []) {
   assert.ok(existsSync(`${DIST}index.html`), 'dist/index.html is missing: run `trunk build --release` first');
@@ -30,7 +39,7 @@ async function openPage(query = '', extraArgs = []) {
   });
   page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
   await page.goto(url + query);
-  await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: 60000 });
+  await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: LIMIT });
   const close = async () => { await browser.close(); server.close(); };
   return { page, problems, close };
 }
@@ -41,7 +50,7 @@ test('the page loads, draws, obeys teleop keys, and logs no errors', async () =>
     assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
     const backend = await page.textContent('#backend');
     assert.equal(backend, 'WebGL2', `no 3D view: ${await page.textContent('#errors')}`);
-    await page.waitForTimeout(500);
+    await ticks(page, 10);
     if (process.env.VLA_SCREENSHOT) await page.screenshot({ path: process.env.VLA_SCREENSHOT });
     // The 3D canvas is not blank: many distinct colours.
     const png = await page.locator('#view').screenshot();
@@ -63,12 +72,13 @@ test('the page loads, draws, obeys teleop keys, and logs no errors', async () =>
     });
     assert.ok(obsColours > 8, `the policy image has only ${obsColours} colours`);
 
-    // Hold W (forward, +x) and R (up, +z) for a second: the TCP moves that way.
+    // Hold W (forward, +x) and R (up, +z) for 20 ticks (a second of simulated time, however long
+    // the machine takes for it): the TCP moves that way.
     const before = await page.evaluate(() => Array.from(window.vlaLab.lab.proprio()));
     await page.focus('#view');
     await page.keyboard.down('KeyW');
     await page.keyboard.down('KeyR');
-    await page.waitForTimeout(1000);
+    await ticks(page, 20);
     await page.keyboard.up('KeyW');
     await page.keyboard.up('KeyR');
     const after = await page.evaluate(() => Array.from(window.vlaLab.lab.proprio()));
@@ -86,9 +96,7 @@ test('with WebGPU the page draws through WebGPU, steps, and logs no errors', asy
   try {
     assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
     assert.equal(await page.textContent('#backend'), 'WebGPU');
-    const t0 = await page.evaluate(() => window.vlaLab.lab.tick);
-    await page.waitForTimeout(600);
-    assert.ok(await page.evaluate(() => window.vlaLab.lab.tick) > t0, 'the scene stopped stepping');
+    await ticks(page, 3); // the scene keeps stepping (fails at LIMIT otherwise)
     assert.deepEqual(problems, []);
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
   } finally {
@@ -100,7 +108,7 @@ test('the scripted pick button lifts the red cube in the page', async () => {
   const { page, problems, close } = await openPage('?seed=2');
   try {
     await page.click('#pick');
-    await page.waitForFunction(() => window.vlaLab.lab.objectHeight('red_cube') > 0.12, null, { timeout: 30000 });
+    await page.waitForFunction(() => window.vlaLab.lab.objectHeight('red_cube') > 0.12, null, { timeout: LIMIT });
     assert.deepEqual(problems, []);
   } finally {
     await close();
@@ -113,9 +121,9 @@ test('a task from the URL loads, the expert plays it with its chain of thought, 
     assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
     assert.equal(await page.textContent('#instruction'), 'press the button');
     await page.click('#expert');
-    await page.waitForFunction(() => document.getElementById('subtask').textContent.length > 0, null, { timeout: 10000 });
+    await page.waitForFunction(() => document.getElementById('subtask').textContent.length > 0, null, { timeout: LIMIT });
     assert.match(await page.textContent('#think'), /button \(left-front\)/);
-    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState()).success, null, { timeout: 30000 });
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState()).success, null, { timeout: LIMIT });
     assert.match(await page.textContent('#verdict'), /success at tick \d+/);
     assert.match(await page.textContent('#goals'), /✓ button pressed/);
     assert.match(page.url(), /suite=goal&task=1&init=2/);
@@ -132,11 +140,11 @@ for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
     try {
       assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
       // The weights load asynchronously; the decoder options enable once they have.
-      await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: 60000 });
+      await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
       assert.deepEqual(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).loaded, ['hybrid', 'ar', 'ar-cot']);
       if (kernels === 'cpu') assert.equal(await page.inputValue('#kernels'), 'cpu', 'without an adapter the page falls back to the CPU kernels');
       await page.click('#play-policy');
-      await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decisions >= 2, null, { timeout: 30000 });
+      await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decisions >= 2, null, { timeout: LIMIT });
       let state = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
       assert.equal(state.backend, kernels, `${await page.textContent('#policy-info')} ${await page.textContent('#errors')} gpus=${await page.evaluate(() => [...window.vlaLab.gpus.keys()].join())} kernels=${await page.inputValue('#kernels')}`);
       assert.match(state.cot, /^<think>/);
@@ -145,11 +153,11 @@ for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
       // Live switch mid-episode: Mask CoT, then the AR decoder.
       await page.selectOption('#cotmode', 'mask');
       const d0 = state.decisions;
-      await page.waitForFunction((n) => JSON.parse(window.vlaLab.lab.policyState()).decisions > n + 1, d0, { timeout: 30000 });
+      await page.waitForFunction((n) => JSON.parse(window.vlaLab.lab.policyState()).decisions > n + 1, d0, { timeout: LIMIT });
       state = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
       assert.equal(state.cot, '<think></think>');
       await page.selectOption('#decoder', 'ar');
-      await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).cot === null, null, { timeout: 30000 });
+      await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).cot === null, null, { timeout: LIMIT });
       assert.equal(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).decoder, 'ar');
       assert.deepEqual(problems, []);
       assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
@@ -162,10 +170,10 @@ for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
 test('the reasoner searches around the playing policy live: tree, ghost, latency split, bad values refused', async () => {
   const { page, problems, close } = await openPage('?suite=goal&task=1&init=0');
   try {
-    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: 60000 });
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
     await page.check('#r-on');
     await page.click('#play-policy');
-    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).searches >= 2, null, { timeout: 60000 });
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).searches >= 2, null, { timeout: LIMIT });
     let st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
     assert.equal(st.tree.parent.length, 1 + 2 * 4, 'depth 2, k 4: the root and 8 children');
     assert.ok(st.tree.chosen >= 1 && st.tree.chosen <= 4, 'the chosen child is a child of the root');
@@ -176,13 +184,13 @@ test('the reasoner searches around the playing policy live: tree, ghost, latency
     // (Dispatched in the page: the tree is redrawn after every search, so a located circle can be
     // replaced between locating and clicking it.)
     await page.evaluate(() => document.querySelectorAll('#tree circle')[5].dispatchEvent(new MouseEvent('click')));
-    await page.waitForFunction(() => /node \d+ \(depth 2\)/.test(document.getElementById('ghost-caption').textContent), null, { timeout: 10000 });
+    await page.waitForFunction(() => /node \d+ \(depth 2\)/.test(document.getElementById('ghost-caption').textContent), null, { timeout: LIMIT });
     // Live: α and depth change mid-episode, the oracle world model too.
     await page.fill('#r-depth', '3');
     await page.dispatchEvent('#r-depth', 'change');
     await page.selectOption('#r-world', 'oracle');
     const n0 = st.searches;
-    await page.waitForFunction((n) => { const s = JSON.parse(window.vlaLab.lab.reasonerState()); return s.searches > n + 1 && s.tree.parent.length === 13; }, n0, { timeout: 60000 });
+    await page.waitForFunction((n) => { const s = JSON.parse(window.vlaLab.lab.reasonerState()); return s.searches > n + 1 && s.tree.parent.length === 13; }, n0, { timeout: LIMIT });
     st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
     assert.equal(st.settings.world, 'oracle');
     assert.equal(st.error, null);
@@ -207,9 +215,7 @@ test('a bad URL parameter is reported in the page, which keeps running', async (
     assert.equal(await page.evaluate(() => document.body.dataset.ready), '1');
     const msg = await page.textContent('#errors');
     assert.match(msg, /seed="banana" is not a whole number/);
-    const t0 = await page.evaluate(() => window.vlaLab.lab.tick);
-    await page.waitForTimeout(400);
-    assert.ok(await page.evaluate(() => window.vlaLab.lab.tick) > t0, 'the scene stopped stepping');
+    await ticks(page, 3); // the scene keeps stepping (fails at LIMIT otherwise)
     assert.deepEqual(problems, []);
   } finally {
     await close();

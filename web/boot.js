@@ -18,8 +18,9 @@ function wasmBindings() {
   if (window.wasmBindings) return Promise.resolve(window.wasmBindings);
   return new Promise((resolve, reject) => {
     addEventListener('TrunkApplicationStarted', () => resolve(window.wasmBindings), { once: true });
-    setTimeout(() => reject(new Error('the wasm module did not start within 30 s' +
-      (window.__vlaEarlyErrors.length ? `: ${window.__vlaEarlyErrors.join('; ')}` : ''))), 30000);
+    // Generous: a busy machine compiles the module slowly, and an error before then is reported at once.
+    setTimeout(() => reject(new Error('the wasm module did not start within 120 s' +
+      (window.__vlaEarlyErrors.length ? `: ${window.__vlaEarlyErrors.join('; ')}` : ''))), 120000);
   });
 }
 

@@ -1,9 +1,10 @@
 //! wasm in headless Chromium with its real WebGPU adapter (SwiftShader): the GPU renderer draws the
 //! policy's view equal to the CPU renderer within a stated tolerance, and the policy's WebGPU
 //! kernels decide as the CPU engine does (same CoT and action tokens, probabilities within
-//! [`PROB_TOLERANCE`]). Runs with
-//! `--features browser-tests` through chromedriver (see .ci/test); not skipped in CI.
-#![cfg(all(target_arch = "wasm32", feature = "browser-tests"))]
+//! [`PROB_TOLERANCE`]). Runs through chromedriver (`cargo test --test wasm_browser` with the wasm
+//! flags, see .ci/test); not skipped in CI. It is named on its own rather than put behind a cargo
+//! feature, so the crate is compiled once, with the same features, for the page and every wasm test.
+#![cfg(target_arch = "wasm32")]
 
 use vla_lab::observe::{Camera, Renderer};
 use vla_lab::scene::Scene;
