@@ -15,10 +15,12 @@ usage:
       milliseconds per control tick of the default scene; last line `ms_per_tick=<x> ticks_per_s=<y>`
   vla-lab bench expert [--episodes N]
       expert episodes per second natively (the cost later policies are stated against)
-  vla-lab episode --policy P [--cot C] [--weights FILE] --suite S --task I --init J [--seed S] [--trace]
+  vla-lab episode --policy P [--cot C] [--weights FILE] [--execute M] --suite S --task I --init J [--seed S] [--trace]
       one episode; the last line is `success=<bool> steps=<n> hash=<hex>`; --trace prints every tick
-  vla-lab demos [--suite all] [--per-task 50] [--failures-per-task 6] --out DIR [--seed S] [--threads N]
-      write the demonstration dataset (expert episodes with images, CoT, labels; failure rollouts)
+  vla-lab demos [--suite all] [--per-task 50] [--failures-per-task 6] [--noise 0.03] --out DIR [--seed S] [--threads N]
+      write the demonstration dataset (expert episodes with both views, CoT, clean labels; failure
+      rollouts) on the demonstration initial states, never the evaluation's; --noise is the σ
+      added to the executed actions (DART)
   vla-lab data check DIR
       validate a dataset (every file, checksum and CoT schema) and print its counts
   vla-lab tasks [--json]
@@ -44,7 +46,7 @@ usage:
   vla-lab bench decode [--decisions N]
       latency of one decision: hybrid Mask/Full CoT, AR, AR-CoT (committed weights); last line
       `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
-  vla-lab eval --policy expert|random|noop|hybrid|ar|ar-cot [--cot full|mask|random] [--weights FILE]
+  vla-lab eval --policy expert|random|noop|hybrid|ar|ar-cot [--cot full|mask|random] [--weights FILE] [--execute M]
                [--suite spatial|object|goal|long|all] [--task I,J]
                [--episodes-per-task K] [--seed S] [--threads N] [--json OUT]
                [--video DIR [--video-episodes N]]
@@ -109,7 +111,7 @@ fn run(args: &[String]) -> Result<()> {
                 other => Err(Error::invalid("sweep", other, "expected: alpha, ablation")),
             }
         }
-        "demos" => demos(&Flags::parse(rest, &["--suite", "--per-task", "--failures-per-task", "--out", "--seed", "--threads"], &[])?, args),
+        "demos" => demos(&Flags::parse(rest, &["--suite", "--per-task", "--failures-per-task", "--noise", "--out", "--seed", "--threads"], &[])?, args),
         "data" => {
             let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("data command", "", "missing; expected: check DIR"))?;
             match what.as_str() {
@@ -117,7 +119,7 @@ fn run(args: &[String]) -> Result<()> {
                 other => Err(Error::invalid("data command", other, "expected: check DIR")),
             }
         }
-        "episode" => episode(&Flags::parse(rest, &["--policy", "--cot", "--weights", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
+        "episode" => episode(&Flags::parse(rest, &["--policy", "--cot", "--weights", "--execute", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
         "golden" => {
             let flags = Flags::parse(rest, &["--out"], &[])?;
             let text = scripted::golden_text()?;
@@ -164,6 +166,7 @@ const EVAL_FLAGS: &[&str] = &[
     "--policy",
     "--cot",
     "--weights",
+    "--execute",
     "--suite",
     "--task",
     "--episodes-per-task",
@@ -281,9 +284,29 @@ fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reas
     Ok(Some((s, parts)))
 }
 
+/// `--execute M`: actions executed per decision of a trained decoder, 1 to its chunk length h
+/// (default [`vla_lab::policy::vla::DEFAULT_EXECUTE`], capped at h); `None` for the reference
+/// policies, which it does not apply to.
+fn execute_flag(flags: &Flags, choice: &vla_lab::policy::vla::PolicyChoice) -> Result<Option<usize>> {
+    let Some(e) = choice.engine() else {
+        if let Some(v) = flags.value("--execute") {
+            return Err(Error::invalid("--execute", v, "applies to the trained decoders (hybrid, ar, ar-cot), which predict action chunks"));
+        }
+        return Ok(None);
+    };
+    let h = e.weights().config.arch.chunk;
+    let m = flags.number::<usize>("--execute", vla_lab::policy::vla::DEFAULT_EXECUTE.min(h))?;
+    if m == 0 || m > h {
+        return Err(Error::invalid("--execute", m, format!("expected 1–{h} (actions per decision, at most the model's chunk of {h})")));
+    }
+    Ok(Some(m))
+}
+
 /// What an evaluation runs: the policy, the episodes, the perturbation.
 struct EvalPlan {
     choice: vla_lab::policy::vla::PolicyChoice,
+    /// Actions executed per decision (trained decoders only).
+    execute: Option<usize>,
     suites: Vec<vla_lab::tasks::Suite>,
     plan: Vec<vla_lab::eval::EpisodeSpec>,
     k: usize,
@@ -315,20 +338,26 @@ impl EvalPlan {
         let threads = threads(flags)?;
         let perturbation = perturbation(flags)?;
         let plan = vla_lab::eval::plan(&suites, task_filter.as_deref(), k, seed);
-        Ok(Self { choice, suites, plan, k, seed, threads, perturbation })
+        let execute = execute_flag(flags, &choice)?;
+        Ok(Self { choice, execute, suites, plan, k, seed, threads, perturbation })
     }
 
     /// A fresh policy, wrapped in the reasoner when `reasoner` is given.
+    /// (The reasoner works on whole chunks; `--execute` cuts what it returns.)
     fn make(&self, reasoner: Option<&(vla_lab::reasoner::Settings, vla_lab::reasoner::Parts)>) -> Result<Box<dyn vla_lab::eval::Policy>> {
         let base = self.choice.make()?;
-        match reasoner {
-            None => Ok(base),
+        let p: Box<dyn vla_lab::eval::Policy> = match reasoner {
+            None => base,
             Some((s, parts)) => {
                 if self.choice.engine().is_none() {
                     return Err(Error::invalid("--reasoner", "on", format!("needs a trained decoder (hybrid, ar, ar-cot) proposing action chunks, not `{}`", base.name())));
                 }
-                Ok(Box::new(vla_lab::reasoner::ReasonerPolicy::new(base, parts.clone(), *s)?))
+                Box::new(vla_lab::reasoner::ReasonerPolicy::new(base, parts.clone(), *s)?)
             }
+        };
+        match self.execute {
+            Some(m) => Ok(Box::new(vla_lab::eval::Execute::new(p, m)?)),
+            None => Ok(p),
         }
     }
 
@@ -340,6 +369,9 @@ impl EvalPlan {
         let results = eval::run_all(&self.plan, &|| self.make(reasoner), self.perturbation, self.threads, &|n| bar.set(n))?;
         bar.finish();
         let mut extra: Vec<(String, String)> = self.choice.settings();
+        if let Some(m) = self.execute {
+            extra.push(("execute".into(), m.to_string()));
+        }
         if let Some((s, _)) = reasoner {
             extra.extend(s.report());
         }
@@ -544,7 +576,11 @@ fn bench_reasoner(flags: &Flags) -> Result<()> {
 fn episode(flags: &Flags) -> Result<()> {
     use vla_lab::eval;
     let policy = flags.value("--policy").unwrap_or("expert");
-    let mut p = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?.make()?;
+    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
+    let mut p = choice.make()?;
+    if let Some(m) = execute_flag(flags, &choice)? {
+        p = Box::new(eval::Execute::new(p, m)?);
+    }
     let suite = vla_lab::tasks::Suite::parse(flags.value("--suite").ok_or_else(|| Error::invalid("--suite", "", "missing"))?)?;
     let task = vla_lab::tasks::find(suite, flags.number::<usize>("--task", 0)?)?;
     let init = flags.number::<usize>("--init", 0)?;
@@ -600,8 +636,12 @@ fn episode(flags: &Flags) -> Result<()> {
 fn demos(flags: &Flags, args: &[String]) -> Result<()> {
     let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
     let per_task = flags.number::<usize>("--per-task", vla_lab::tasks::INIT_STATES)?;
-    if per_task > vla_lab::tasks::INIT_STATES {
-        return Err(Error::invalid("--per-task", per_task, format!("at most {} (the fixed initial states)", vla_lab::tasks::INIT_STATES)));
+    if per_task > vla_lab::tasks::DEMO_STATES {
+        return Err(Error::invalid("--per-task", per_task, format!("at most {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
+    }
+    let noise = flags.float("--noise", vla_lab::dataset::DEFAULT_NOISE)?;
+    if !(0.0..=1.0).contains(&noise) {
+        return Err(Error::invalid("--noise", noise, "expected a σ in action units from 0 to 1"));
     }
     let failures = flags.number::<usize>("--failures-per-task", 6)?;
     if per_task + failures == 0 {
@@ -614,7 +654,7 @@ fn demos(flags: &Flags, args: &[String]) -> Result<()> {
     }
     let seed = flags.number::<u64>("--seed", 0)?;
     let threads = threads(flags)?;
-    let jobs = vla_lab::dataset::plan(&suites, per_task, failures, seed);
+    let jobs = vla_lab::dataset::plan(&suites, per_task, failures, seed, noise);
     let bar = Progress::new("demos", jobs.len());
     let t0 = std::time::Instant::now();
     let generator = format!("vla-lab {} ({})", args.join(" "), env!("CARGO_PKG_VERSION"));

@@ -256,7 +256,7 @@ impl Viewer {
         let target = Vec3::new(0.38, 0.0, 0.16);
         let (cp, sp) = (crate::mathx::cos(pitch), crate::mathx::sin(pitch));
         let eye = target + Vec3::new(cp * crate::mathx::cos(yaw), cp * crate::mathx::sin(yaw), sp) * distance;
-        let camera = Camera { eye, target, fov_y: 45f32.to_radians() };
+        let camera = Camera::looking(eye, target, 45f32.to_radians());
         let vp = camera.view_proj(self.config.width as f32 / self.config.height as f32);
         let frame = match self.surface.get_current_texture() {
             wgpu::CurrentSurfaceTexture::Success(f) | wgpu::CurrentSurfaceTexture::Suboptimal(f) => f,

@@ -108,6 +108,8 @@ struct PolicyState {
     decisions: u64,
     rng: crate::rng::Rng,
     backend: &'static str,
+    /// Actions executed per decision (`--execute` of `vla-lab eval`); `None`: the whole chunk.
+    execute: Option<usize>,
 }
 
 impl Default for PolicyState {
@@ -123,6 +125,7 @@ impl Default for PolicyState {
             decisions: 0,
             rng: crate::rng::Rng::new(0),
             backend: "cpu",
+            execute: None,
         }
     }
 }
@@ -151,6 +154,7 @@ pub struct Lab {
     scene: Scene,
     seed: u64,
     renderer: Renderer,
+    wrist: Renderer,
     pick: Option<scripted::PickScript>,
     task: Option<LoadedTask>,
     policy: PolicyState,
@@ -172,6 +176,7 @@ impl Lab {
         PolicyRequest {
             decoder: engine.decoder(),
             image: self.renderer.render(&self.scene).rgb,
+            wrist: if cfg.arch.wrist == 0 { Vec::new() } else { self.wrist.render(&self.scene).rgb },
             instr: cfg.instr_vocab.encode(&instruction),
             proprio,
             mode: self.policy.mode,
@@ -190,6 +195,11 @@ impl Lab {
             self.policy.queue.push_back(cfg.action_bins.decode(b));
         }
         self.reason(ms);
+        // Receding horizon, after the reasoner (which works on whole chunks), as `vla-lab eval
+        // --execute` does (crate::eval::Execute).
+        if let Some(m) = self.policy.execute {
+            self.policy.queue.truncate(m);
+        }
     }
 
     /// Runs the reasoner around the chunk just queued when it is on and due (every `every` ticks),
@@ -228,6 +238,7 @@ impl Lab {
 pub struct PolicyRequest {
     decoder: crate::policy::layout::Decoder,
     image: Vec<u8>,
+    wrist: Vec<u8>,
     instr: Vec<u32>,
     proprio: [f32; 8],
     mode: crate::policy::infer::CotMode,
@@ -236,7 +247,7 @@ pub struct PolicyRequest {
 
 impl PolicyRequest {
     fn inputs(&self) -> crate::policy::infer::Inputs<'_> {
-        crate::policy::infer::Inputs { image: &self.image, instr: &self.instr, proprio: self.proprio }
+        crate::policy::infer::Inputs { image: &self.image, wrist: &self.wrist, instr: &self.instr, proprio: self.proprio }
     }
 }
 
@@ -307,7 +318,7 @@ impl Lab {
     #[wasm_bindgen(constructor)]
     pub fn new(seed: f64) -> Result<Lab, JsError> {
         let seed = whole("seed", seed, 9_007_199_254_740_991.0).map_err(js)? as u64;
-        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), pick: None, task: None, policy: PolicyState::default(), reasoner: None })
+        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), wrist: Renderer::wrist(crate::observe::WRIST_SIZE), pick: None, task: None, policy: PolicyState::default(), reasoner: None })
     }
 
     /// Resets the scene to initial state `init` (0–49) of task `task` (0–9) of `suite`
@@ -440,6 +451,19 @@ impl Lab {
         self.policy.decoder = d;
         self.policy.mode = m;
         self.policy.queue.clear();
+        Ok(())
+    }
+
+    /// Actions executed per decision, 1 to the chunk length (`vla-lab eval --execute`), or 0 for
+    /// the whole chunk; live: applies from the next decision. Throws on a value out of range,
+    /// changing nothing.
+    #[wasm_bindgen(js_name = setExecute)]
+    pub fn set_execute(&mut self, m: f64) -> Result<(), JsError> {
+        let chunk = self.policy.engine().map_or(crate::policy::layout::DEFAULT_CHUNK, |e| e.weights().config.arch.chunk);
+        if m.fract() != 0.0 || !(0.0..=chunk as f64).contains(&m) {
+            return Err(js(Error::invalid("execute", m, format!("expected a whole number of actions from 1 to the chunk's {chunk}, or 0 for the whole chunk"))));
+        }
+        self.policy.execute = (m > 0.0).then_some(m as usize);
         Ok(())
     }
 
@@ -630,6 +654,7 @@ impl Lab {
             "decision_ms": p.last_ms,
             "decisions": p.decisions,
             "backend": p.backend,
+            "execute": p.execute,
             "loaded": p.engines.iter().map(|e| e.decoder().name()).collect::<Vec<_>>(),
         })
         .to_string()
@@ -674,6 +699,12 @@ impl Lab {
     /// The policy's 64×64 view as RGBA bytes (for a canvas `ImageData`).
     pub fn observation(&mut self) -> Vec<u8> {
         self.renderer.render(&self.scene).to_rgba()
+    }
+
+    /// The wrist camera's view ([`crate::observe::WRIST_SIZE`] square) as RGBA bytes.
+    #[wasm_bindgen(js_name = wristObservation)]
+    pub fn wrist_observation(&mut self) -> Vec<u8> {
+        self.wrist.render(&self.scene).to_rgba()
     }
 
     /// Proprioception: `[x, y, z, qx, qy, qz, qw, gripper_width]`, metres.

@@ -23,9 +23,9 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     let data = temp_dir("data");
     let jobs = [
-        EpisodeJob { suite: Suite::Goal, task: 1, init: 0, mode: Mode::Nominal, seed: 1 },
-        EpisodeJob { suite: Suite::Object, task: 0, init: 0, mode: Mode::Nominal, seed: 2 },
-        EpisodeJob { suite: Suite::Spatial, task: 0, init: 0, mode: Mode::Nominal, seed: 3 },
+        EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 1, noise: vla_lab::dataset::DEFAULT_NOISE },
+        EpisodeJob { suite: Suite::Object, task: 0, init: 50, mode: Mode::Nominal, seed: 2, noise: vla_lab::dataset::DEFAULT_NOISE },
+        EpisodeJob { suite: Suite::Spatial, task: 0, init: 50, mode: Mode::Nominal, seed: 3, noise: vla_lab::dataset::DEFAULT_NOISE },
     ];
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");
@@ -46,10 +46,10 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
         for t in (0..ep.ticks).step_by(preset.frame_stride) {
             let mut p = [0.0; 8];
             p.copy_from_slice(&ep.proprio[t * 8..(t + 1) * 8]);
-            let d = engine.decide(&Inputs { image: ep.image(t), instr: &instr, proprio: p }, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+            let d = engine.decide(&Inputs { image: ep.image(t), wrist: engine.wrist_input(ep.wrist(t)), instr: &instr, proprio: p }, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
             for (j, &b) in d.bins.iter().enumerate() {
                 let tt = (t + j / ACTION_DIM).min(ep.ticks - 1);
-                let target = cfg.action_bins.bin(j % ACTION_DIM, ep.actions[tt * ACTION_DIM + j % ACTION_DIM]);
+                let target = cfg.action_bins.bin(j % ACTION_DIM, ep.labels[tt * ACTION_DIM + j % ACTION_DIM]);
                 near += usize::from(b.abs_diff(target) <= 8);
                 total += 1;
             }
@@ -98,8 +98,9 @@ fn the_committed_weights_load_and_decide() {
         let e = Engine::new(w);
         let a = &e.weights().config.arch;
         let img = vec![128u8; a.image * a.image * 3];
+        let wrist = vec![128u8; a.wrist * a.wrist * 3];
         let instr = e.weights().config.instr_vocab.encode("open the top drawer of the cabinet");
-        let dec = e.decide(&Inputs { image: &img, instr: &instr, proprio: [0.5, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0, 0.08] }, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+        let dec = e.decide(&Inputs { image: &img, wrist: &wrist, instr: &instr, proprio: [0.5, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0, 0.08] }, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
         assert_eq!(dec.bins.len(), a.chunk * ACTION_DIM);
         assert_eq!(d.has_cot(), !dec.cot.is_empty());
     }

@@ -55,9 +55,9 @@ impl Policy for Proposer {
 fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     let data = temp_dir("data");
     let jobs = [
-        EpisodeJob { suite: Suite::Goal, task: 1, init: 0, mode: Mode::Nominal, seed: 1 },
-        EpisodeJob { suite: Suite::Object, task: 0, init: 0, mode: Mode::Nominal, seed: 2 },
-        EpisodeJob { suite: Suite::Spatial, task: 0, init: 0, mode: Mode::Nominal, seed: 3 },
+        EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 1, noise: vla_lab::dataset::DEFAULT_NOISE },
+        EpisodeJob { suite: Suite::Object, task: 0, init: 50, mode: Mode::Nominal, seed: 2, noise: vla_lab::dataset::DEFAULT_NOISE },
+        EpisodeJob { suite: Suite::Spatial, task: 0, init: 50, mode: Mode::Nominal, seed: 3, noise: vla_lab::dataset::DEFAULT_NOISE },
     ];
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");

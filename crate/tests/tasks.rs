@@ -222,8 +222,8 @@ fn perturbations_change_the_run_and_bad_values_are_refused() {
 
 fn small_dataset(dir: &std::path::Path) -> dataset::Meta {
     let jobs = [
-        EpisodeJob { suite: Suite::Goal, task: 1, init: 0, mode: Mode::Nominal, seed: 5 },
-        EpisodeJob { suite: Suite::Spatial, task: 0, init: 1, mode: Mode::EarlyRelease, seed: 6 },
+        EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 5, noise: dataset::DEFAULT_NOISE },
+        EpisodeJob { suite: Suite::Spatial, task: 0, init: 51, mode: Mode::EarlyRelease, seed: 6, noise: dataset::DEFAULT_NOISE },
     ];
     dataset::write(dir, &jobs, 2, "test", &|_| {}).unwrap()
 }
@@ -247,9 +247,11 @@ fn a_dataset_round_trips_and_every_frame_carries_its_labels() {
         // Bytes → episode → bytes is the identity, and recording again gives the same episode.
         let again = Episode::from_bytes(&ep.to_bytes(), "memory").unwrap();
         assert_eq!(again, ep);
-        let job = EpisodeJob { suite: m.suite, task: m.task, init: m.init, mode: m.mode, seed: m.seed };
+        let job = EpisodeJob { suite: m.suite, task: m.task, init: m.init, mode: m.mode, seed: m.seed, noise: meta.noise };
         assert_eq!(dataset::record(&job).unwrap().0, ep, "recording is deterministic");
         assert_eq!(ep.image(0).len(), 64 * 64 * 3);
+        assert_eq!(ep.wrist(0).len(), 32 * 32 * 3);
+        assert_ne!(ep.wrist(0), ep.wrist(ep.ticks - 1), "the wrist camera moves with the hand");
         assert_eq!(ep.flags[0] & dataset::FLAG_KEYFRAME, dataset::FLAG_KEYFRAME, "the first tick is a keyframe");
         assert_eq!(ep.progress[0], 0.0);
         assert!((ep.progress[ep.ticks - 1] - 1.0).abs() < 1e-6);
@@ -290,9 +292,9 @@ fn damaged_datasets_fail_with_the_file_and_what_is_wrong() {
     expect_err("checksum");
     // Another version.
     let mut v2 = good.clone();
-    v2[8] = 2;
+    v2[8] = 1;
     std::fs::write(&file, &v2).unwrap();
-    expect_err("version 2");
+    expect_err("version 1");
     // Not an episode file at all.
     std::fs::write(&file, b"hello").unwrap();
     expect_err("truncated");
@@ -304,10 +306,59 @@ fn damaged_datasets_fail_with_the_file_and_what_is_wrong() {
     // dataset.json of another version, or not JSON.
     let json = dir.join("dataset.json");
     let text = std::fs::read_to_string(&json).unwrap();
-    std::fs::write(&json, text.replacen("\"version\": 1", "\"version\": 9", 1)).unwrap();
+    std::fs::write(&json, text.replacen("\"version\": 2", "\"version\": 9", 1)).unwrap();
     expect_err("version 9");
     std::fs::write(&json, "{ not json").unwrap();
     let e = expect_err("not valid JSON");
     assert!(e.contains("dataset.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn labels_are_the_experts_noiseless_commands_and_the_executed_actions_carry_the_noise() {
+    use vla_lab::expert::Expert;
+    use vla_lab::rng::Rng;
+    use vla_lab::scene::Scene;
+    let job = EpisodeJob { suite: Suite::Goal, task: 1, init: 52, mode: Mode::Nominal, seed: 8, noise: 0.1 };
+    let (ep, meta) = dataset::record(&job).unwrap();
+    // Replay the expert: at every tick the label is what it commands before its noise.
+    let inst = vla_lab::tasks::find(job.suite, job.task).unwrap().any_instance(job.init).unwrap();
+    let mut scene = Scene::with_layout(inst.layout.clone());
+    let mut expert = Expert::new(&inst, job.mode, Rng::new(job.seed).split(0x9011C7)).with_noise(job.noise);
+    let mut noisy = 0;
+    for t in 0..ep.ticks {
+        let executed = expert.act(&scene);
+        let label = expert.label();
+        assert_eq!(&ep.labels[t * 7..(t + 1) * 7], &label, "tick {t}: the label is the clean command");
+        assert_eq!(&ep.actions[t * 7..(t + 1) * 7], &executed, "tick {t}: the executed action is recorded as such");
+        assert_eq!(executed[3..], label[3..], "rotation and gripper carry no noise");
+        noisy += usize::from(executed[..3] != label[..3]);
+        scene.step(&executed).unwrap();
+    }
+    assert!(noisy * 10 > ep.ticks * 9, "the noise is on the executed xyz of almost every tick ({noisy} of {})", ep.ticks);
+    assert!(meta.success);
+}
+
+#[test]
+fn demonstrations_never_start_from_an_evaluation_state_and_a_dataset_that_does_is_refused() {
+    let jobs = dataset::plan(&Suite::ALL, 3, 2, 0, dataset::DEFAULT_NOISE);
+    assert!(jobs.iter().all(|j| j.init >= vla_lab::tasks::INIT_STATES), "the plan draws from the demonstration states only");
+    // A demonstration state's layout is none of its task's evaluation layouts.
+    for suite in Suite::ALL {
+        let t = vla_lab::tasks::find(suite, 2).unwrap();
+        let positions = |l: &vla_lab::scene::layout::Layout| l.objects.iter().map(|o| o.position).collect::<Vec<_>>();
+        let evals: Vec<_> = (0..vla_lab::tasks::INIT_STATES).map(|i| positions(&t.instance(i).unwrap().layout)).collect();
+        for k in 0..5 {
+            let d = t.demo_instance(k).unwrap();
+            assert_eq!(d.init, vla_lab::tasks::INIT_STATES + k);
+ assert!(!evals.contains(&positions(&d.layout)), "{suite:?} demonstration state {k} repeats an evaluation layout");
+        }
+    }
+    assert!(vla_lab::tasks::find(Suite::Goal, 0).unwrap().demo_instance(vla_lab::tasks::DEMO_STATES).is_err());
+    let dir = temp_dir("overlap");
+    let leaky = [EpisodeJob { suite: Suite::Goal, task: 1, init: 7, mode: Mode::Nominal, seed: 5, noise: dataset::DEFAULT_NOISE }];
+    dataset::write(&dir, &leaky, 1, "test", &|_| {}).unwrap();
+    let e = Dataset::open(&dir).unwrap().check().unwrap_err().to_string();
+    assert!(e.contains("dataset.json") && e.contains("evaluation initial states") && e.contains("init 7"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -32,10 +32,11 @@ async fn webgpu_policy_kernels_decide_as_the_cpu_engine_does() {
             let inst = vla_lab::tasks::find(suite, 3).unwrap().instance(1).unwrap();
             let scene = Scene::with_layout(inst.layout.clone());
             let img = Renderer::new(64, 64).render(&scene);
+            let wrist = Renderer::wrist(vla_lab::observe::WRIST_SIZE).render(&scene);
             let p = vla_lab::observe::Proprio::of(&scene);
             let proprio = p.to_array();
             let instr = engine.weights().config.instr_vocab.encode(&inst.instruction);
-            let x = Inputs { image: &img.rgb, instr: &instr, proprio };
+            let x = Inputs { image: &img.rgb, wrist: engine.wrist_input(&wrist.rgb), instr: &instr, proprio };
             let cpu = engine.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| {}).unwrap();
             let mut streamed = 0;
             let t0 = vla_lab::clock::now_ms();

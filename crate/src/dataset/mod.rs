@@ -1,29 +1,40 @@
 //! The demonstration dataset: expert episodes (and labelled failure rollouts) with, per tick, the
-//! policy's image, proprio, the action taken, the chain of thought, a keyframe flag, a progress
-//! label, a success flag, and every named body's pose (to re-render or check a replay).
+//! policy's two images (agent view, wrist view), proprio, the action executed and the clean label,
+//! the chain of thought, a keyframe flag, a progress label, a success flag, and every named body's
+//! pose (to re-render or check a replay).
 //!
-//! # On-disk format, version 1
+//! Two rules make it a fair training set:
+//! - **Held-out states.** Episodes are recorded on demonstration initial states
+//!   ([`crate::tasks::DEMO_STATES`], indices 50 and up), never on the evaluation's 0–49; `data
+//!   check` and training refuse a dataset that holds an evaluation state.
+//! - **Clean labels (DART, Laskey et al. 2017).** The expert's exploration noise is added to the
+//!   executed action only; the label is its noiseless command at that tick, so the data covers
+//!   the states the noise leads to while the policy learns the correction, not the noise.
+//!
+//! # On-disk format, version 2
 //!
 //! A directory:
-//! - `dataset.json`: [`Meta`]: format name and version, image size, dimensions, the list of
-//!   episodes (file, suite, task, initial state, seed, mode, instruction, success, ticks,
+//! - `dataset.json`: [`Meta`]: format name and version, image sizes, dimensions, the noise, the
+//!   list of episodes (file, suite, task, initial state, seed, mode, instruction, success, ticks,
 //!   keyframes, subtasks, payload checksum), normalisation statistics, and the command that made it.
-//! - `episodes/NNNNNN.bin`, one per episode: a 52-byte little-endian header, then the payload.
+//! - `episodes/NNNNNN.bin`, one per episode: a 64-byte little-endian header, then the payload.
 //!   Header: magic `VLAEPIS\0`, version `u32`, ticks `u32`, width `u16`, height `u16`,
-//!   proprio dim `u16`, action dim `u16`, bodies `u16`, CoT strings `u16`, payload length `u64`,
-//!   image block length `u64` (compressed), FNV-1a 64 of the payload `u64`.
+//!   proprio dim `u16`, action dim `u16`, bodies `u16`, CoT strings `u16`, wrist side `u16`,
+//!   reserved `u16`, payload length `u64`, image block length `u64` (compressed), wrist block
+//!   length `u64`, FNV-1a 64 of the payload `u64`.
 //!   Payload, in order: the CoT string table (`u16` length + UTF-8 each); per tick, as arrays:
-//!   proprio `f32[T][P]`, action `f32[T][7]`, CoT index `u16[T]`, flags `u8[T]` (bit 0 keyframe,
-//!   bit 1 goals hold), progress `f32[T]`, body poses `f32[T][B][7]` (x, y, z, qx, qy, qz, qw in
-//!   the order of `Meta::episodes[i].bodies`); then the images, RGB `u8[T][H][W][3]`, as one zlib
-//!   (deflate) block: consecutive frames sit inside deflate's 32 KiB window, so the block is
-//!   small.
+//!   proprio `f32[T][P]`, executed action `f32[T][7]`, label `f32[T][7]`, CoT index `u16[T]`,
+//!   flags `u8[T]` (bit 0 keyframe, bit 1 goals hold), progress `f32[T]`, body poses
+//!   `f32[T][B][7]` (x, y, z, qx, qy, qz, qw in the order of `Meta::episodes[i].bodies`); then the
+//!   agent images, RGB `u8[T][H][W][3]`, as one zlib (deflate) block (consecutive frames sit
+//!   inside deflate's 32 KiB window, so the block is small), then the wrist images, RGB
+//!   `u8[T][S][S][3]`, as another.
 //!
 //! Reading checks everything (magic, version, sizes, checksum, UTF-8, indices) and fails with the
 //! file and what is wrong; nothing is skipped.
 
 use crate::expert::{Expert, Mode};
-use crate::observe::{DEFAULT_SIZE, Proprio, Renderer};
+use crate::observe::{DEFAULT_SIZE, Proprio, Renderer, WRIST_SIZE};
 use crate::rng::Rng;
 use crate::scene::hash::TrajectoryHash;
 use crate::scene::{ACTION_DIM, Scene};
@@ -31,15 +42,15 @@ use crate::tasks::{self, Monitor, Suite};
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
-/// The dataset format version this build writes and reads.
-pub const VERSION: u32 = 1;
+/// The dataset format version this build writes and reads (2: labels and wrist images).
+pub const VERSION: u32 = 2;
 /// The format name in `dataset.json`.
 pub const FORMAT: &str = "vla-lab-dataset";
 /// Episode file magic.
 pub const MAGIC: [u8; 8] = *b"VLAEPIS\0";
 /// Proprio dimension: TCP position (3), TCP quaternion (4), gripper width (1).
 pub const PROPRIO_DIM: usize = 8;
-const HEADER_LEN: usize = 52;
+const HEADER_LEN: usize = 64;
 
 /// Per-tick flag: a keyframe (the first tick, and every change of the gripper command).
 pub const FLAG_KEYFRAME: u8 = 1;
@@ -132,6 +143,12 @@ pub struct Meta {
     pub version: u32,
     /// Image width and height, pixels (RGB).
     pub image: [usize; 2],
+    /// Wrist image side, pixels (RGB).
+    pub wrist: usize,
+    /// σ of the expert's noise on the executed xyz commands of nominal episodes, action units.
+    pub noise: f32,
+    /// Which initial states the episodes start from (they must all be demonstration states).
+    pub initial_states: String,
     /// Proprio dimension.
     pub proprio_dim: usize,
     /// Action dimension.
@@ -140,7 +157,7 @@ pub struct Meta {
     pub control_hz: f32,
     /// The episodes.
     pub episodes: Vec<EpisodeMeta>,
-    /// Action statistics over the successful episodes.
+    /// Label (clean action) statistics over the successful episodes.
     pub action_stats: Stats,
     /// Proprio statistics over the successful episodes.
     pub proprio_stats: Stats,
@@ -157,8 +174,11 @@ pub struct Episode {
     pub size: [usize; 2],
     /// Proprio, `[T][PROPRIO_DIM]` flattened.
     pub proprio: Vec<f32>,
-    /// Actions, `[T][7]` flattened.
+    /// Executed actions (label plus the expert's noise), `[T][7]` flattened: what the world model
+    /// learns from.
     pub actions: Vec<f32>,
+    /// Labels: the expert's noiseless commands, `[T][7]` flattened: what the policy learns.
+    pub labels: Vec<f32>,
     /// The distinct chains of thought.
     pub cot_table: Vec<String>,
     /// Per tick, an index into `cot_table`.
@@ -173,6 +193,10 @@ pub struct Episode {
     pub n_bodies: usize,
     /// Images, `[T][H][W][3]` flattened.
     pub images: Vec<u8>,
+    /// Wrist image side.
+    pub wrist_size: usize,
+    /// Wrist images, `[T][S][S][3]` flattened.
+    pub wrist: Vec<u8>,
 }
 
 impl Episode {
@@ -187,6 +211,12 @@ impl Episode {
         &self.images[t * n..(t + 1) * n]
     }
 
+    /// The wrist camera's RGB image of tick `t`.
+    pub fn wrist(&self, t: usize) -> &[u8] {
+        let n = self.wrist_size * self.wrist_size * 3;
+        &self.wrist[t * n..(t + 1) * n]
+    }
+
     /// Serialises to the episode file's bytes (header + payload).
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut payload = Vec::new();
@@ -194,7 +224,7 @@ impl Episode {
             payload.extend_from_slice(&(s.len() as u16).to_le_bytes());
             payload.extend_from_slice(s.as_bytes());
         }
-        for v in self.proprio.iter().chain(&self.actions) {
+        for v in self.proprio.iter().chain(&self.actions).chain(&self.labels) {
             payload.extend_from_slice(&v.to_le_bytes());
         }
         for i in &self.cot {
@@ -207,17 +237,21 @@ impl Episode {
         let images = miniz_oxide::deflate::compress_to_vec_zlib(&self.images, 6);
         let image_len = images.len();
         payload.extend_from_slice(&images);
+        let wrist = miniz_oxide::deflate::compress_to_vec_zlib(&self.wrist, 6);
+        let wrist_len = wrist.len();
+        payload.extend_from_slice(&wrist);
         let mut h = TrajectoryHash::new();
         h.add_bytes(&payload);
         let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
         out.extend_from_slice(&MAGIC);
         out.extend_from_slice(&VERSION.to_le_bytes());
         out.extend_from_slice(&(self.ticks as u32).to_le_bytes());
-        for v in [self.size[0], self.size[1], PROPRIO_DIM, ACTION_DIM, self.n_bodies, self.cot_table.len()] {
+        for v in [self.size[0], self.size[1], PROPRIO_DIM, ACTION_DIM, self.n_bodies, self.cot_table.len(), self.wrist_size, 0] {
             out.extend_from_slice(&(v as u16).to_le_bytes());
         }
         out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
         out.extend_from_slice(&(image_len as u64).to_le_bytes());
+        out.extend_from_slice(&(wrist_len as u64).to_le_bytes());
         out.extend_from_slice(&h.value().to_le_bytes());
         out.extend_from_slice(&payload);
         out
@@ -240,12 +274,13 @@ impl Episode {
             return Err(bad(format!("format version {version}, this build reads version {VERSION}; regenerate the dataset with `vla-lab demos`")));
         }
         let ticks = u32_at(12) as usize;
-        let (w, hgt, pd, ad, nb, nc) = (u16_at(16), u16_at(18), u16_at(20), u16_at(22), u16_at(24), u16_at(26));
+        let (w, hgt, pd, ad, nb, nc, ws) = (u16_at(16), u16_at(18), u16_at(20), u16_at(22), u16_at(24), u16_at(26), u16_at(28));
         if pd != PROPRIO_DIM || ad != ACTION_DIM {
             return Err(bad(format!("proprio/action dims {pd}/{ad}, expected {PROPRIO_DIM}/{ACTION_DIM}")));
         }
-        let payload_len = u64_at(28) as usize;
-        let image_len = u64_at(36) as usize;
+        let payload_len = u64_at(32) as usize;
+        let image_len = u64_at(40) as usize;
+        let wrist_len = u64_at(48) as usize;
         let checksum = header_checksum(bytes);
         let payload = &bytes[HEADER_LEN..];
         if payload.len() != payload_len {
@@ -265,6 +300,7 @@ impl Episode {
         }
         let proprio = r.f32s(ticks * PROPRIO_DIM)?;
         let actions = r.f32s(ticks * ACTION_DIM)?;
+        let labels = r.f32s(ticks * ACTION_DIM)?;
         let mut cot = Vec::with_capacity(ticks);
         for _ in 0..ticks {
             let i = r.u16()?;
@@ -277,6 +313,7 @@ impl Episode {
         let progress = r.f32s(ticks)?;
         let poses = r.f32s(ticks * nb * 7)?;
         let block = r.take(image_len)?;
+        let wrist_block = r.take(wrist_len)?;
         if r.o != payload.len() {
             return Err(bad(format!("{} unexpected bytes after the image block", payload.len() - r.o)));
         }
@@ -284,13 +321,17 @@ impl Episode {
         if images.len() != ticks * w * hgt * 3 {
             return Err(bad(format!("image block holds {} bytes, expected {ticks}×{w}×{hgt}×3", images.len())));
         }
-        Ok(Self { ticks, size: [w, hgt], proprio, actions, cot_table, cot, flags, progress, poses, n_bodies: nb, images })
+        let wrist = miniz_oxide::inflate::decompress_to_vec_zlib(wrist_block).map_err(|e| bad(format!("the wrist image block does not inflate: {e:?}")))?;
+        if wrist.len() != ticks * ws * ws * 3 {
+            return Err(bad(format!("wrist image block holds {} bytes, expected {ticks}×{ws}×{ws}×3", wrist.len())));
+        }
+        Ok(Self { ticks, size: [w, hgt], proprio, actions, labels, cot_table, cot, flags, progress, poses, n_bodies: nb, images, wrist_size: ws, wrist })
     }
 }
 
 /// The payload checksum in an episode file's header (`bytes` already checked to hold a header).
 fn header_checksum(bytes: &[u8]) -> u64 {
-    u64::from_le_bytes(bytes[44..52].try_into().expect("the header holds 8 checksum bytes at 44"))
+    u64::from_le_bytes(bytes[56..64].try_into().expect("the header holds 8 checksum bytes at 56"))
 }
 
 struct Reader<'a> {
@@ -325,7 +366,7 @@ fn stored_bodies(scene: &Scene) -> Vec<String> {
 }
 
 /// What to record.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeJob {
     /// Suite.
     pub suite: Suite,
@@ -337,15 +378,26 @@ pub struct EpisodeJob {
     pub mode: Mode,
     /// Seed of the expert's noise.
     pub seed: u64,
+    /// σ of the noise on the executed xyz commands of a nominal episode (the failure modes keep
+    /// their own), action units.
+    pub noise: f32,
 }
 
-/// Records one expert episode.
+/// σ of the executed actions' noise in nominal demonstrations by default (`vla-lab demos
+/// --noise`), action units: the expert's own 0.03 (README: what other values measured).
+pub const DEFAULT_NOISE: f32 = 0.03;
+
+/// Records one expert episode: the executed action carries the noise, the label does not.
 pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
     let task = tasks::find(job.suite, job.task)?;
-    let instance = task.instance(job.init)?;
+    let instance = task.any_instance(job.init)?;
     let mut scene = Scene::with_layout(instance.layout.clone());
     let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
+    let mut wrist = Renderer::wrist(WRIST_SIZE);
     let mut expert = Expert::new(&instance, job.mode, Rng::new(job.seed).split(0x9011C7));
+    if job.mode == Mode::Nominal {
+        expert = expert.with_noise(job.noise);
+    }
     let mut monitor = Monitor::new(instance.goals.clone());
     let bodies = stored_bodies(&scene);
     let handles: Vec<_> = bodies.iter().map(|n| scene.handle(n).expect("stored bodies are named")).collect();
@@ -355,6 +407,7 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
         size: [w, h],
         proprio: Vec::new(),
         actions: Vec::new(),
+        labels: Vec::new(),
         cot_table: Vec::new(),
         cot: Vec::new(),
         flags: Vec::new(),
@@ -362,6 +415,8 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
         poses: Vec::new(),
         n_bodies: bodies.len(),
         images: Vec::new(),
+        wrist_size: WRIST_SIZE as usize,
+        wrist: Vec::new(),
     };
     let mut subtasks: Vec<String> = Vec::new();
     let mut keyframes = Vec::new();
@@ -370,8 +425,10 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
     let mut error = None;
     for t in 0..instance.max_steps as usize {
         let image = renderer.render(&scene);
+        let wrist_image = wrist.render(&scene);
         let p = Proprio::of(&scene);
         let action = expert.act(&scene);
+        let label = expert.label();
         let cot = expert.cot(&scene);
         crate::expert::cot::check(&cot).map_err(|e| Error::invalid("chain of thought", &cot, e))?;
         if subtasks.last().map(String::as_str) != Some(expert.subtask()) {
@@ -394,8 +451,10 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
         }
         success = monitor.update(&scene);
         ep.images.extend_from_slice(&image.rgb);
+        ep.wrist.extend_from_slice(&wrist_image.rgb);
         ep.proprio.extend_from_slice(&p.to_array());
         ep.actions.extend_from_slice(&action);
+        ep.labels.extend_from_slice(&label);
         let idx = match ep.cot_table.iter().position(|c| *c == cot) {
             Some(i) => i,
             None => {
@@ -435,23 +494,50 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
     Ok((ep, meta))
 }
 
-/// The jobs of a default dataset: for each task, `per_task` nominal demonstrations on initial
-/// states 0.. and `failures` failure rollouts cycling through the failure modes.
-pub fn plan(suites: &[Suite], per_task: usize, failures: usize, seed: u64) -> Vec<EpisodeJob> {
+/// The jobs of a default dataset: for each task, `per_task` nominal demonstrations on the
+/// demonstration states `INIT_STATES..` (never an evaluation state) and `failures` failure
+/// rollouts cycling through the failure modes on the same states; `noise` is the nominal
+/// episodes' executed-action σ.
+pub fn plan(suites: &[Suite], per_task: usize, failures: usize, seed: u64, noise: f32) -> Vec<EpisodeJob> {
     let mut out = Vec::new();
+    let n = tasks::DEMO_STATES;
     for &suite in suites {
         for task in 0..tasks::TASKS_PER_SUITE {
-            for init in 0..per_task.min(tasks::INIT_STATES) {
-                out.push(EpisodeJob { suite, task, init, mode: Mode::Nominal, seed: crate::eval::episode_seed(seed, suite, task, init) });
+            for k in 0..per_task.min(n) {
+                let init = tasks::INIT_STATES + k;
+                out.push(EpisodeJob { suite, task, init, mode: Mode::Nominal, seed: crate::eval::episode_seed(seed, suite, task, init), noise });
             }
             for k in 0..failures {
-                let init = k % tasks::INIT_STATES;
+                let init = tasks::INIT_STATES + k % n;
                 let mode = Mode::ALL[1 + k % 3];
-                out.push(EpisodeJob { suite, task, init, mode, seed: crate::eval::episode_seed(seed ^ 0xFA11, suite, task, init) ^ k as u64 });
+                out.push(EpisodeJob { suite, task, init, mode, seed: crate::eval::episode_seed(seed ^ 0xFA11, suite, task, init) ^ k as u64, noise });
             }
         }
     }
     out
+}
+
+/// Refuses `meta` if an episode starts from one of the evaluation's initial states (0–49), naming
+/// the first: training on them would make the evaluation measure fitting, not generalisation.
+pub fn check_held_out(meta: &Meta, file: &str) -> Result<()> {
+    let overlap: Vec<&EpisodeMeta> = meta.episodes.iter().filter(|e| e.init < tasks::INIT_STATES).collect();
+    if let Some(e) = overlap.first() {
+        return Err(Error::Data {
+            file: file.to_string(),
+            reason: format!(
+                "{} of {} episodes start from evaluation initial states (first: {} task {} init {} in {}); demonstrations must use states {}–{} (regenerate with `vla-lab demos`)",
+                overlap.len(),
+                meta.episodes.len(),
+                e.suite.name(),
+                e.task,
+                e.init,
+                e.file,
+                tasks::INIT_STATES,
+                tasks::INIT_STATES + tasks::DEMO_STATES - 1
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Writes the dataset of `jobs` to `dir` with `threads` workers; `progress` sees the count done.
@@ -470,7 +556,7 @@ pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, p
             meta.checksum = format!("{:016x}", header_checksum(&bytes));
             let path = ep_dir.join(&meta.file);
             std::fs::write(&path, &bytes).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })?;
-            Ok((meta, ep.actions, ep.proprio))
+            Ok((meta, ep.labels, ep.proprio))
         },
         progress,
     )?;
@@ -487,6 +573,14 @@ pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, p
         format: FORMAT.into(),
         version: VERSION,
         image: [DEFAULT_SIZE as usize; 2],
+        wrist: WRIST_SIZE as usize,
+        noise: jobs.iter().find(|j| j.mode == Mode::Nominal).map_or(DEFAULT_NOISE, |j| j.noise),
+        initial_states: format!(
+            "demonstration states {}–{} of each task, disjoint from the evaluation's 0–{}",
+            jobs.iter().map(|j| j.init).min().unwrap_or(tasks::INIT_STATES),
+            jobs.iter().map(|j| j.init).max().unwrap_or(tasks::INIT_STATES),
+            tasks::INIT_STATES - 1
+        ),
         proprio_dim: PROPRIO_DIM,
         action_dim: ACTION_DIM,
         control_hz: crate::scene::CONTROL_HZ,
@@ -550,17 +644,19 @@ impl Dataset {
         if sum != m.checksum {
             return Err(Error::Data { file, reason: format!("checksum {sum} differs from dataset.json's {}", m.checksum) });
         }
-        if ep.ticks != m.ticks || ep.n_bodies != m.bodies.len() || ep.size != self.meta.image {
+        if ep.ticks != m.ticks || ep.n_bodies != m.bodies.len() || ep.size != self.meta.image || ep.wrist_size != self.meta.wrist {
             return Err(Error::Data {
                 file,
                 reason: format!(
-                    "holds {} ticks, {} bodies, {:?} images; dataset.json says {} ticks, {} bodies, {:?}",
+                    "holds {} ticks, {} bodies, {:?} images, {} px wrist images; dataset.json says {} ticks, {} bodies, {:?}, {} px",
                     ep.ticks,
                     ep.n_bodies,
                     ep.size,
+                    ep.wrist_size,
                     m.ticks,
                     m.bodies.len(),
-                    self.meta.image
+                    self.meta.image,
+                    self.meta.wrist
                 ),
             });
         }
@@ -572,6 +668,7 @@ impl Dataset {
 
     /// Reads every episode; returns the counts `vla-lab data check` prints.
     pub fn check(&self) -> Result<Counts> {
+        check_held_out(&self.meta, &self.dir.join("dataset.json").display().to_string())?;
         let mut c = Counts::default();
         for (i, m) in self.meta.episodes.iter().enumerate() {
             let ep = self.episode(i)?;

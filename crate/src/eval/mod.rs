@@ -9,7 +9,7 @@
 pub mod policy;
 pub mod report;
 
-pub use policy::{Chunk, Observation, Policy, make_policy};
+pub use policy::{Chunk, Execute, Observation, Policy, make_policy};
 pub use report::{EpisodeResult, Report, Settings};
 
 use crate::observe::{Proprio, Renderer};
@@ -97,6 +97,7 @@ pub fn run_episode(
     let mut scene = Scene::with_perturbation(instance.layout.clone(), perturbation);
     let mut renderer = Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE);
     renderer.camera_mut().eye.y += perturbation.camera_shift;
+    let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
     let mut monitor = Monitor::new(instance.goals.clone());
     policy.reset(instance, Rng::new(seed).split(0x9011C7));
     let mut queue: std::collections::VecDeque<[f32; 7]> = std::collections::VecDeque::new();
@@ -106,7 +107,8 @@ pub fn run_episode(
     while steps < instance.max_steps {
         if queue.is_empty() {
             let image = policy.needs_image().then(|| renderer.render(&scene));
-            let obs = Observation { image: image.as_ref(), proprio: Proprio::of(&scene), instruction: &instance.instruction, tick: steps };
+            let wrist_image = policy.needs_image().then(|| wrist.render(&scene));
+            let obs = Observation { image: image.as_ref(), wrist: wrist_image.as_ref(), proprio: Proprio::of(&scene), instruction: &instance.instruction, tick: steps };
             let chunk = policy.act(&obs, policy.privileged().then_some(&scene));
             if chunk.actions.is_empty() {
                 error = Some(format!("policy `{}` returned an empty action chunk at tick {steps}", policy.name()));

@@ -14,6 +14,8 @@ use crate::{Error, Result};
 pub struct Observation<'a> {
     /// The agent-view image (`None` for policies whose [`Policy::needs_image`] is false).
     pub image: Option<&'a Image>,
+    /// The wrist-camera image ([`crate::observe::WRIST_SIZE`]; `None` as for `image`).
+    pub wrist: Option<&'a Image>,
     /// Proprioception.
     pub proprio: Proprio,
     /// The task's language instruction.
@@ -144,6 +146,59 @@ impl Policy for NoopPolicy {
     fn reset(&mut self, _instance: &Instance, _rng: Rng) {}
     fn act(&mut self, _obs: &Observation<'_>, _scene: Option<&Scene>) -> Chunk {
         Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None }
+    }
+}
+
+/// Receding-horizon execution (`--execute M`): runs only the first `m` actions of each chunk the
+/// inner policy proposes, then asks it again from the new observation (ACT and Diffusion Policy
+/// execute a prefix of every predicted chunk; closing the loop sooner corrects drift sooner, at
+/// the cost of more decisions). `m` at least the chunk length is open-loop execution.
+pub struct Execute {
+    inner: Box<dyn Policy>,
+    m: usize,
+}
+
+impl std::fmt::Debug for Execute {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Execute").field("inner", &self.inner.name()).field("m", &self.m).finish()
+    }
+}
+
+impl Execute {
+    /// `inner`, executing at most `m` (≥ 1) actions per decision.
+    pub fn new(inner: Box<dyn Policy>, m: usize) -> Result<Self> {
+        if m == 0 {
+            return Err(Error::invalid("--execute", 0, "must be at least 1"));
+        }
+        Ok(Self { inner, m })
+    }
+}
+
+impl Policy for Execute {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn privileged(&self) -> bool {
+        self.inner.privileged()
+    }
+    fn needs_image(&self) -> bool {
+        self.inner.needs_image()
+    }
+    fn reset(&mut self, instance: &Instance, rng: Rng) {
+        self.inner.reset(instance, rng);
+    }
+    fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
+        let mut c = self.inner.act(obs, scene);
+        if c.actions.len() > self.m {
+            c.actions.truncate(self.m);
+            if let Some(d) = c.dist.as_mut() {
+                d.probs.truncate(self.m * ACTION_DIM * d.bins);
+            }
+        }
+        c
+    }
+    fn cot(&self) -> Option<String> {
+        self.inner.cot()
     }
 }
 

@@ -43,6 +43,16 @@ impl Mode {
     /// All modes; the failure modes follow [`Mode::Nominal`].
     pub const ALL: [Mode; 4] = [Mode::Nominal, Mode::Perturbed, Mode::EarlyRelease, Mode::WrongTarget];
 
+    /// σ of the Gaussian noise on the executed xyz commands, action units (1 = full scale, 1.5 cm
+    /// per tick). Nominal: 0.03, a spread of demonstrations around the plan; perturbed: 0.6, a
+    /// rollout that mostly fails.
+    pub fn default_noise(self) -> f32 {
+        match self {
+            Mode::Perturbed => 0.6,
+            _ => 0.03,
+        }
+    }
+
     /// The mode's name in datasets.
     pub fn name(self) -> &'static str {
         match self {
@@ -123,6 +133,11 @@ pub struct Expert {
     /// Deepest the button went during the current press, metres.
     pressed: f32,
     done: bool,
+    /// σ of the Gaussian noise added to the executed xyz commands (action units); `None`: the
+    /// mode's default ([`Mode::default_noise`]).
+    noise: Option<f32>,
+    /// The noiseless command of the last [`Expert::act`] (DART's label).
+    label: [f32; ACTION_DIM],
 }
 
 /// Attempts of one skill after the first, when a check finds it failed (nominal mode only): a
@@ -269,7 +284,24 @@ impl Expert {
             retries: 0,
             pressed: 0.0,
             done: false,
+            noise: None,
+            label: [0.0; ACTION_DIM],
         }
+    }
+
+    /// The same demonstrator with σ `noise` on its executed xyz commands instead of the mode's
+    /// default (DART, Laskey et al. 2017: the noise widens the states the data covers; the labels
+    /// stay clean, see [`Expert::label`]).
+    pub fn with_noise(mut self, noise: f32) -> Self {
+        self.noise = Some(noise);
+        self
+    }
+
+    /// The noiseless command the last [`Expert::act`] computed, before the executed action's
+    /// noise: what a demonstration records as the label (DART), so the policy learns the
+    /// correction from the state the noise led to, not the noise.
+    pub fn label(&self) -> [f32; ACTION_DIM] {
+        self.label
     }
 
     /// The subtask being worked on (`finish` once the plan is through).
@@ -538,7 +570,7 @@ impl Expert {
     ///
     /// 1. Start the next phase (or skill) if the current one is done.
     /// 2. Step toward its waypoint: proportional, at most full scale, with its gripper command.
-    /// 3. Add the mode's noise.
+    /// 3. Keep that as the label ([`Expert::label`]), then add the noise to what is executed.
     pub fn act(&mut self, scene: &Scene) -> [f32; ACTION_DIM] {
         if self.phase.is_none() && !self.done {
             self.advance(scene);
@@ -546,7 +578,8 @@ impl Expert {
         let tcp = scene.tcp_pose();
         let Some(ph) = self.phase.clone() else {
             let g = if scene.gripper_closed() { 1.0 } else { -1.0 };
-            return [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g];
+            self.label = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g];
+            return self.label;
         };
         let err = ph.goal - tcp.translation;
         let rot = rotation_error(hand_down(ph.yaw), tcp.rotation);
@@ -567,11 +600,8 @@ impl Expert {
                 }
             }
         }
-        let noise = match self.mode {
-            Mode::Nominal => 0.03,
-            Mode::Perturbed => 0.6,
-            _ => 0.03,
-        };
+        self.label = a;
+        let noise = self.noise.unwrap_or_else(|| self.mode.default_noise());
         for v in a.iter_mut().take(3) {
             *v = (*v + noise * self.rng.normal()).clamp(-1.0, 1.0);
         }

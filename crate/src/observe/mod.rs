@@ -1,5 +1,11 @@
 //! What the policy sees (its only view of the world: no privileged poses): an agent-view RGB image
-//! from a small deterministic CPU rasteriser, and proprioception (TCP pose, gripper width).
+//! and a wrist-camera image from a small deterministic CPU rasteriser, and proprioception (TCP
+//! pose, gripper width).
+//!
+//! The wrist camera rides on the hand (like the camera on a Panda's hand in LIBERO): beside the
+//! palm, looking down past the fingers, so the object between the pads fills the view where the
+//! agent view gives it 3–5 pixels (DeepThinkVLA's Table 1: 86.0 % without a wrist view, 97.0 %
+//! with it).
 //!
 //! The rasteriser draws the same triangles as the page ([`crate::scene::visual`]) with flat
 //! Lambert shading and a z-buffer, in `f32` with no platform maths, so the bytes are identical
@@ -12,6 +18,9 @@ use glam::{Mat4, Vec3, Vec4};
 
 /// Default image side, pixels (the policy's input resolution).
 pub const DEFAULT_SIZE: u32 = 64;
+/// Wrist image side, pixels. At 32 px the wrist view resolves about 3 mm at the pads (the agent
+/// view: 14 mm sideways, 22 mm in depth) and costs a quarter of the agent view's pixels.
+pub const WRIST_SIZE: u32 = 32;
 
 /// A pinhole camera.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -22,19 +31,47 @@ pub struct Camera {
     pub target: Vec3,
     /// Vertical field of view, radians.
     pub fov_y: f32,
+    /// Which way is up in the image (any vector not parallel to the view direction).
+    pub up: Vec3,
+    /// Near clipping distance, metres.
+    pub near: f32,
 }
+
+/// Where the wrist camera sits in the TCP frame (x across the palm, y along the finger axis, z the
+/// approach direction, pointing down for a hand held straight down), metres: just outside the
+/// palm's side (its half width is 3 cm) at the height of the palm's top, 7.5 cm above the TCP.
+pub const WRIST_EYE: [f32; 3] = [0.045, 0.0, -0.075];
+/// The point the wrist camera looks at, TCP frame: 6 cm beyond the TCP, past the fingertips.
+pub const WRIST_TARGET: [f32; 3] = [0.0, 0.0, 0.06];
 
 impl Camera {
     /// LIBERO-style agent view: in front of the table, looking back at the robot and the objects.
     pub fn agent_view() -> Self {
-        Self { eye: Vec3::new(1.2, 0.0, 0.62), target: Vec3::new(0.42, 0.0, 0.04), fov_y: 50f32.to_radians() }
+        Self { eye: Vec3::new(1.2, 0.0, 0.62), target: Vec3::new(0.42, 0.0, 0.04), fov_y: 50f32.to_radians(), up: Vec3::Z, near: 0.05 }
     }
 
-    /// World → clip transform for an image of aspect `aspect` (width / height); near 5 cm.
+    /// The wrist camera for the TCP pose `tcp` ([`WRIST_EYE`], [`WRIST_TARGET`]; 75° field of
+    /// view, so both pads and a 4.5 cm cube between them are in view; the image's up is the
+    /// TCP frame's +x, the side the camera is on).
+    pub fn wrist(tcp: &rapier3d::prelude::Pose) -> Self {
+        let at = |p: [f32; 3]| {
+            let v = tcp.translation + tcp.rotation * rapier3d::prelude::Vector::new(p[0], p[1], p[2]);
+            Vec3::new(v.x, v.y, v.z)
+        };
+        let x = tcp.rotation * rapier3d::prelude::Vector::X;
+        Self { eye: at(WRIST_EYE), target: at(WRIST_TARGET), fov_y: 75f32.to_radians(), up: Vec3::new(x.x, x.y, x.z), near: 0.01 }
+    }
+
+    /// An orbit or overview camera: world z up, near 5 cm.
+    pub fn looking(eye: Vec3, target: Vec3, fov_y: f32) -> Self {
+        Self { eye, target, fov_y, up: Vec3::Z, near: 0.05 }
+    }
+
+    /// World → clip transform for an image of aspect `aspect` (width / height).
     pub fn view_proj(&self, aspect: f32) -> Mat4 {
-        // Right-handed look-at: camera looks down its −z, world z up.
+        // Right-handed look-at: camera looks down its −z, `up` up.
         let f = (self.target - self.eye).normalize();
-        let s = f.cross(Vec3::Z).normalize();
+        let s = f.cross(self.up).normalize();
         let u = s.cross(f);
         let view = Mat4::from_cols(
             Vec4::new(s.x, u.x, -f.x, 0.0),
@@ -43,7 +80,7 @@ impl Camera {
             Vec4::new(-s.dot(self.eye), -u.dot(self.eye), f.dot(self.eye), 1.0),
         );
         let f = 1.0 / tan(0.5 * self.fov_y);
-        let (near, far) = (0.05, 10.0);
+        let (near, far) = (self.near, 10.0);
         // Right-handed perspective with depth in [0, 1] (wgpu's convention), written out so that
         // no platform `tan` is involved.
         let proj = Mat4::from_cols(
@@ -98,6 +135,8 @@ pub struct Renderer {
     width: u32,
     height: u32,
     camera: Camera,
+    /// Whether the camera rides on the hand ([`Camera::wrist`], re-placed every frame).
+    on_wrist: bool,
     meshes: MeshLibrary,
     tris: Vec<Triangle>,
     depth: Vec<f32>,
@@ -106,7 +145,13 @@ pub struct Renderer {
 impl Renderer {
     /// A `width × height` agent-view renderer.
     pub fn new(width: u32, height: u32) -> Self {
-        Self { width, height, camera: Camera::agent_view(), meshes: MeshLibrary::new(12), tris: Vec::new(), depth: Vec::new() }
+        Self { width, height, camera: Camera::agent_view(), on_wrist: false, meshes: MeshLibrary::new(12), tris: Vec::new(), depth: Vec::new() }
+    }
+
+    /// A `size × size` wrist-camera renderer: the camera follows the measured TCP pose (the
+    /// robot's own kinematics, as a camera bolted to the hand would).
+    pub fn wrist(size: u32) -> Self {
+        Self { on_wrist: true, ..Self::new(size, size) }
     }
 
     /// The camera, to move it (camera-shift perturbations).
@@ -122,6 +167,9 @@ impl Renderer {
     /// Renders `scene` with the bodies of `posed` at the given poses (see
     /// [`crate::scene::visual::MeshLibrary::posed_triangles`]): how the reasoner sees an imagined state.
     pub fn render_posed(&mut self, scene: &Scene, posed: &[(rapier3d::prelude::RigidBodyHandle, rapier3d::prelude::Pose)]) -> Image {
+        if self.on_wrist {
+            self.camera = Camera::wrist(&scene.tcp_pose());
+        }
         self.tris.clear();
         self.meshes.posed_triangles(scene, posed, &mut self.tris);
         let (w, h) = (self.width as usize, self.height as usize);

@@ -6,8 +6,8 @@ use super::infer::{CotMode, Engine, Inputs};
 use super::layout::Decoder;
 use crate::Result;
 
-/// One observation: RGB image, instruction, raw proprio.
-pub type Obs = (Vec<u8>, String, [f32; 8]);
+/// One observation: agent-view RGB image, wrist-view RGB image, instruction, raw proprio.
+pub type Obs = (Vec<u8>, Vec<u8>, String, [f32; 8]);
 
 /// The first frame of task 0 of every suite, rendered as the policy sees it.
 pub fn observations() -> Result<Vec<Obs>> {
@@ -16,9 +16,10 @@ pub fn observations() -> Result<Vec<Obs>> {
         let inst = crate::tasks::find(suite, 0)?.instance(0)?;
         let scene = crate::scene::Scene::with_layout(inst.layout.clone());
         let img = crate::observe::Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE).render(&scene);
+        let wrist = crate::observe::Renderer::wrist(crate::observe::WRIST_SIZE).render(&scene);
         let p = crate::observe::Proprio::of(&scene);
         let proprio = p.to_array();
-        out.push((img.rgb, inst.instruction.clone(), proprio));
+        out.push((img.rgb, wrist.rgb, inst.instruction.clone(), proprio));
     }
     Ok(out)
 }
@@ -29,9 +30,9 @@ pub fn time(e: &Engine, mode: CotMode, obs: &[Obs], n: usize) -> Result<(f64, f6
     let mut cot = 0usize;
     let t0 = crate::clock::now_ms();
     for i in 0..n {
-        let (img, instr, proprio) = &obs[i % obs.len()];
+        let (img, wrist, instr, proprio) = &obs[i % obs.len()];
         let ids = e.weights().config.instr_vocab.encode(instr);
-        cot += e.decide(&Inputs { image: img, instr: &ids, proprio: *proprio }, mode, 0.0, &mut rng, &mut |_| {})?.cot.len();
+        cot += e.decide(&Inputs { image: img, wrist: e.wrist_input(wrist), instr: &ids, proprio: *proprio }, mode, 0.0, &mut rng, &mut |_| {})?.cot.len();
     }
     Ok(((crate::clock::now_ms() - t0) / n as f64, cot as f64 / n as f64))
 }
@@ -76,10 +77,10 @@ pub fn run(hybrid: &Engine, ar: &Engine, ar_cot: &Engine, n: usize, where_: &str
 /// decisions are bit-identical on both.
 pub fn decision_digest(e: &Engine) -> Result<String> {
     let mut h = crate::scene::hash::TrajectoryHash::new();
-    for (img, instr, proprio) in observations()? {
+    for (img, wrist, instr, proprio) in observations()? {
         let ids = e.weights().config.instr_vocab.encode(&instr);
         for mode in [CotMode::Full, CotMode::Mask, CotMode::Random] {
-            let d = e.decide(&Inputs { image: &img, instr: &ids, proprio }, mode, 0.0, &mut crate::rng::Rng::new(3), &mut |_| {})?;
+            let d = e.decide(&Inputs { image: &img, wrist: e.wrist_input(&wrist), instr: &ids, proprio }, mode, 0.0, &mut crate::rng::Rng::new(3), &mut |_| {})?;
             for v in d.cot.iter().chain(&d.bins) {
                 h.add_bytes(&v.to_le_bytes());
             }

@@ -48,8 +48,10 @@ impl CotMode {
 /// What one decision reads.
 #[derive(Debug, Clone, Copy)]
 pub struct Inputs<'a> {
-    /// RGB bytes, `image × image × 3`.
+    /// Agent-view RGB bytes, `image × image × 3`.
     pub image: &'a [u8],
+    /// Wrist-view RGB bytes, `wrist × wrist × 3` (empty for a model without a wrist camera).
+    pub wrist: &'a [u8],
     /// Instruction token ids (longer ones are cut to the model's slots).
     pub instr: &'a [u32],
     /// Raw proprio (normalised here with the model's statistics).
@@ -243,16 +245,26 @@ impl Engine {
         &self.w.tensors[i]
     }
 
-    /// The prefix's input embeddings and roles: patches, instruction words, proprio.
+    /// The prefix's input embeddings and roles: agent patches, wrist patches, instruction words,
+    /// proprio.
     pub fn embed_prefix(&self, x: &Inputs<'_>) -> Result<(Vec<f32>, Vec<Role>)> {
         let a = &self.w.config.arch;
         let d = a.d_model;
         if x.image.len() != a.image * a.image * 3 {
             return Err(Error::invalid("image", x.image.len(), format!("expected {}×{}×3 bytes", a.image, a.image)));
         }
+        if x.wrist.len() != a.wrist * a.wrist * 3 {
+            return Err(Error::invalid("wrist image", x.wrist.len(), format!("expected {}×{}×3 bytes", a.wrist, a.wrist)));
+        }
         let patches = patchify(x.image, a.image, a.patch);
         let mut e = matmul(&patches, a.patches(), a.patch_dim(), self.w.get("patch.w"), d, Some(self.w.get("patch.b")));
         add_rows(&mut e, self.w.get("patch.pos"));
+        if a.wrist > 0 {
+            let wp = patchify(x.wrist, a.wrist, a.wrist_patch);
+            let mut we = matmul(&wp, a.wrist_patches(), a.wrist_patch_dim(), self.w.get("wrist.w"), d, Some(self.w.get("wrist.b")));
+            add_rows(&mut we, self.w.get("wrist.pos"));
+            e.extend(we);
+        }
         let (emb, pos) = (self.w.get("instr.emb"), self.w.get("instr.pos"));
         let vocab = self.w.config.instr_vocab.len();
         for (i, &id) in x.instr.iter().take(a.instr_len).enumerate() {
@@ -261,8 +273,13 @@ impl Engine {
         }
         let p = self.normalise_proprio(&x.proprio);
         e.extend(matmul(&p, 1, PROPRIO_DIM, self.w.get("proprio.w"), d, Some(self.w.get("proprio.b"))));
-        let n = a.patches() + x.instr.len().min(a.instr_len) + 1;
+        let n = a.image_tokens() + x.instr.len().min(a.instr_len) + 1;
         Ok((e, vec![Role::Prefix; n]))
+    }
+
+    /// `wrist` if this model reads a wrist view, else the empty image it expects.
+    pub fn wrist_input<'a>(&self, wrist: &'a [u8]) -> &'a [u8] {
+        if self.w.config.arch.wrist == 0 { &[] } else { wrist }
     }
 
     /// Proprio normalised by the model's statistics.
@@ -587,7 +604,7 @@ fn add_rows(x: &mut [f32], pos: &[f32]) {
 
 #[cfg(test)]
 mod tests {
-    use super::super::weights::tests::test_config;
+    use super::super::weights::tests::{test_config, test_wrist};
     use super::*;
 
     fn engine(decoder: Decoder, seed: u64) -> Engine {
@@ -628,7 +645,7 @@ mod tests {
         for decoder in Decoder::ALL {
             let e = engine(decoder, 3);
             let (img, instr, p) = inputs(4);
-            let x = Inputs { image: &img, instr: &instr, proprio: p };
+            let x = Inputs { image: &img, wrist: test_wrist(), instr: &instr, proprio: p };
             let dec = e.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
             let prev: Vec<Option<u32>> = if decoder.parallel_actions() {
                 vec![None; dec.bins.len()]
@@ -646,7 +663,7 @@ mod tests {
             assert!(close(&probs, &dec.probs, 1e-4), "{decoder:?}: action distributions differ between the cached and the one-pass forward");
             if decoder.has_cot() {
                 // Greedy CoT from the cache equals the argmax of the one-pass CoT logits.
-                let prefix = e.w.config.arch.patches() + instr.len().min(e.w.config.arch.instr_len) + 1;
+                let prefix = e.w.config.arch.image_tokens() + instr.len().min(e.w.config.arch.instr_len) + 1;
                 let cot_hidden = &hidden[prefix * d..(prefix + dec.cot.len()) * d];
                 let logits = e.cot_logits(cot_hidden);
                 let v = e.w.config.cot_vocab.len();
@@ -664,9 +681,9 @@ mod tests {
     fn a_later_cot_token_never_changes_an_earlier_tokens_output() {
         let e = engine(Decoder::Hybrid, 5);
         let (img, instr, p) = inputs(6);
-        let x = Inputs { image: &img, instr: &instr, proprio: p };
+        let x = Inputs { image: &img, wrist: test_wrist(), instr: &instr, proprio: p };
         let d = e.w.config.arch.d_model;
-        let prefix = e.w.config.arch.patches() + instr.len() + 1;
+        let prefix = e.w.config.arch.image_tokens() + instr.len() + 1;
         let a = full_pass(&e, &x, &[4, 5, 6, 7], &[]);
         let b = full_pass(&e, &x, &[4, 5, 9, 7], &[]);
         assert_eq!(a[..(prefix + 2) * d], b[..(prefix + 2) * d], "the prefix and CoT tokens 0–1 are unchanged");
@@ -676,7 +693,7 @@ mod tests {
     #[test]
     fn the_hybrid_action_block_is_bidirectional_and_never_leaks_backwards() {
         let (img, instr, p) = inputs(8);
-        let x = Inputs { image: &img, instr: &instr, proprio: p };
+        let x = Inputs { image: &img, wrist: test_wrist(), instr: &instr, proprio: p };
         for decoder in [Decoder::Hybrid, Decoder::ArCot] {
             let e = engine(decoder, 7);
             let d = e.w.config.arch.d_model;
@@ -715,7 +732,7 @@ mod tests {
     fn mask_and_random_cot_have_their_shapes_and_ar_has_none() {
         let e = engine(Decoder::Hybrid, 9);
         let (img, instr, p) = inputs(10);
-        let x = Inputs { image: &img, instr: &instr, proprio: p };
+        let x = Inputs { image: &img, wrist: test_wrist(), instr: &instr, proprio: p };
         let m = e.decide(&x, CotMode::Mask, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
         assert_eq!(m.cot, vec![e.tags[0], e.tags[1]]);
         let r = e.decide(&x, CotMode::Random, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
@@ -731,6 +748,26 @@ mod tests {
         assert!(ar.cot.is_empty());
         let bad = Inputs { image: &img[..10], ..x };
         assert!(e.decide(&bad, CotMode::Mask, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap_err().to_string().contains("image"));
+        let bad = Inputs { wrist: &img[..10], ..x };
+        let err = e.decide(&bad, CotMode::Mask, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap_err().to_string();
+        assert!(err.contains("wrist image") && err.contains("8×8×3"), "{err}");
+    }
+
+    #[test]
+    fn the_wrist_view_changes_the_decision_and_only_through_its_tokens() {
+        let e = engine(Decoder::Hybrid, 13);
+        let (img, instr, p) = inputs(14);
+        let x = Inputs { image: &img, wrist: test_wrist(), instr: &instr, proprio: p };
+        let (a, roles) = e.embed_prefix(&x).unwrap();
+        let other: Vec<u8> = test_wrist().iter().map(|v| 255 - v).collect();
+        let (b, _) = e.embed_prefix(&Inputs { wrist: &other, ..x }).unwrap();
+        let arch = &e.w.config.arch;
+        let d = arch.d_model;
+        assert_eq!(roles.len(), arch.patches() + 4 + instr.len().min(arch.instr_len) + 1, "16 px / 8 px agent patches + 4 wrist patches");
+        let (w0, w1) = (arch.patches() * d, arch.image_tokens() * d);
+        assert_eq!(a[..w0], b[..w0], "agent patches do not see the wrist image");
+        assert_eq!(a[w1..], b[w1..], "instruction and proprio do not see it");
+        assert!(a[w0..w1] != b[w0..w1], "the wrist tokens do");
     }
 
     #[test]

@@ -17,6 +17,10 @@
 //! index, word index, CoT index, action (step, dimension)), so the padded training layout and the
 //! packed inference layout give the same results. Padding slots are never attended to.
 
+/// Actions per chunk of the committed models (h): 0.4 s at 20 Hz, the length LIBERO policies
+/// (OpenVLA-OFT, DeepThinkVLA) predict.
+pub const DEFAULT_CHUNK: usize = 8;
+
 /// Which decoder a model is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]

@@ -24,10 +24,15 @@ pub struct Batch {
     pub b: usize,
     /// Patches, `[b][patches][patch_dim]`.
     pub patches: Vec<f32>,
+    /// Wrist patches, `[b][wrist_patches][wrist_patch_dim]` (empty with no wrist camera).
+    pub wrist: Vec<f32>,
     /// Instruction ids, `[b][instr_len]`, 0 in padding.
     pub instr: Vec<i64>,
     /// Normalised proprio, `[b][8]`.
     pub proprio: Vec<f32>,
+    /// CoT slots in this batch (at most the model's `cot_len`: padding is trimmed to the batch's
+    /// longest chain of thought; 0 for AR).
+    pub cot_len: usize,
     /// CoT ids, `[b][cot_len]`, 0 in padding.
     pub cot: Vec<i64>,
     /// Action inputs for the AR decoders (previous bin, `bins` for the start), `[b][A]`.
@@ -108,16 +113,21 @@ impl Model {
     pub fn forward(&self, batch: &Batch, device: &Device) -> Logits {
         let a = &self.config.arch;
         let (b, d) = (batch.b, a.d_model);
-        let (np, ni, nc, na) = (a.patches(), a.instr_len, a.cot_len, a.action_tokens());
-        let t_len = np + ni + 1 + nc + na;
+        let (np, nw, ni, nc, na) = (a.patches(), a.wrist_patches(), a.instr_len, batch.cot_len.min(a.cot_len), a.action_tokens());
+        let t_len = np + nw + ni + 1 + nc + na;
         let patches = Tensor::<2>::from_data(TensorData::new(batch.patches.clone(), [b * np, a.patch_dim()]), device);
         let pe = self.linear(patches, "patch.w", "patch.b").reshape([b, np, d]) + self.p("patch.pos").unsqueeze::<3>();
+        let mut parts = vec![pe];
+        if nw > 0 {
+            let wrist = Tensor::<2>::from_data(TensorData::new(batch.wrist.clone(), [b * nw, a.wrist_patch_dim()]), device);
+            parts.push(self.linear(wrist, "wrist.w", "wrist.b").reshape([b, nw, d]) + self.p("wrist.pos").unsqueeze::<3>()); // [b, nw, d]
+        }
         let ie = self.p("instr.emb").select(0, ids(&batch.instr, device)).reshape([b, ni, d]) + self.p("instr.pos").unsqueeze::<3>();
         let proprio = Tensor::<2>::from_data(TensorData::new(batch.proprio.clone(), [b, PROPRIO_DIM]), device);
         let pr = self.linear(proprio, "proprio.w", "proprio.b").reshape([b, 1, d]);
-        let mut parts = vec![pe, ie, pr];
+        parts.extend([ie, pr]);
         if nc > 0 {
-            parts.push(self.p("cot.emb").select(0, ids(&batch.cot, device)).reshape([b, nc, d]) + self.p("cot.pos").unsqueeze::<3>());
+            parts.push(self.p("cot.emb").select(0, ids(&batch.cot, device)).reshape([b, nc, d]) + self.p("cot.pos").slice([0..nc, 0..d]).unsqueeze::<3>());
         }
         let mut ae = self.p("act.pos").unsqueeze::<3>().repeat_dim(0, b);
         if !a.decoder.parallel_actions() {
@@ -153,7 +163,7 @@ impl Model {
             x = x + self.linear(f, &n("ff2.w"), &n("ff2.b")).reshape([b, t_len, d]);
         }
         let x = self.layer_norm(x, "lnf.g", "lnf.b");
-        let pre = np + ni + 1;
+        let pre = np + nw + ni + 1;
         let cot = (nc > 0).then(|| {
             let h = x.clone().slice([0..b, pre..pre + nc, 0..d]).reshape([b * nc, d]);
             self.linear(h, "cot.head.w", "cot.head.b")
@@ -196,7 +206,7 @@ pub fn scalar(t: &Tensor<1>) -> f32 {
 mod tests {
     use super::super::infer::{Cache, CotMode, Engine, Inputs, patchify, softmax};
     use super::super::layout::{Decoder, roles};
-    use super::super::weights::tests::test_config;
+    use super::super::weights::tests::{test_config, test_wrist};
     use super::*;
     use crate::rng::Rng;
 
@@ -204,7 +214,7 @@ mod tests {
     fn batch_of(e: &Engine, img: &[u8], instr: &[u32], proprio: &[f32; 8], cot: &[u32], bins: &[u32]) -> Batch {
         let a = &e.weights().config.arch;
         let mut instr_ids: Vec<i64> = instr.iter().map(|&i| i64::from(i)).collect();
-        let pad: Vec<bool> = (0..a.prefix_len()).map(|i| i >= a.patches() + instr.len() && i < a.patches() + a.instr_len).collect();
+        let pad: Vec<bool> = (0..a.prefix_len()).map(|i| i >= a.image_tokens() + instr.len() && i < a.image_tokens() + a.instr_len).collect();
         instr_ids.resize(a.instr_len, 0);
         let mut cot_ids: Vec<i64> = cot.iter().map(|&i| i64::from(i)).collect();
         cot_ids.resize(a.cot_len, 0);
@@ -216,8 +226,10 @@ mod tests {
         Batch {
             b: 1,
             patches: patchify(img, a.image, a.patch),
+            wrist: patchify(test_wrist(), a.wrist, a.wrist_patch),
             instr: instr_ids,
             proprio: e.normalise_proprio(proprio),
+            cot_len: a.cot_len,
             cot: cot_ids,
             act_in,
             roles: vec![roles(a.prefix_len(), &pad, cot.len(), a.cot_len - cot.len(), a.action_tokens())],
@@ -238,7 +250,7 @@ mod tests {
             let img: Vec<u8> = (0..16 * 16 * 3).map(|_| r.below(256) as u8).collect();
             let instr = super::super::tokens::Vocab::instructions().encode("open the drawer");
             let p = [0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 1.0, 0.04];
-            let x = Inputs { image: &img, instr: &instr, proprio: p };
+            let x = Inputs { image: &img, wrist: test_wrist(), instr: &instr, proprio: p };
             let dec = e.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
             let batch = batch_of(&e, &img, &instr, &p, &dec.cot, &dec.bins);
             let logits = m.forward(&batch, &device);
@@ -260,7 +272,7 @@ mod tests {
                 }
                 let hidden = e.forward(&mut Cache::default(), &emb, &rl);
                 let d = w.config.arch.d_model;
-                let pre = w.config.arch.patches() + instr.len() + 1;
+                let pre = w.config.arch.image_tokens() + instr.len() + 1;
                 let ec = e.cot_logits(&hidden[pre * d..]);
                 let worst = ec.iter().zip(&c[..dec.cot.len() * v]).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
                 assert!(worst < 1e-4, "{decoder:?}: CoT logits differ by {worst}");

@@ -1,7 +1,10 @@
 //! Supervised fine-tuning (DeepThinkVLA's SFT stage) on the demonstrations, natively with burn.
 //!
-//! - Samples: every `frame_stride`-th frame of each successful episode; the target is the next
-//!   `chunk` actions (the last action repeated past the episode's end) and the frame's CoT.
+//! - Samples: frames of the successful nominal demonstrations (never an evaluation initial
+//!   state: the dataset is refused otherwise), every `frame_stride`-th from an offset drawn per
+//!   epoch and episode, plus extra copies of the frames near a gripper change; the target is the
+//!   next `chunk` labels (the expert's clean commands; the last repeated past the episode's end)
+//!   and the frame's CoT.
 //! - Loss: token-level cross-entropy over CoT tokens (causal) and action tokens (hybrid:
 //!   bidirectional) in one forward under the decoder's mask.
 //! - CoT dropout: with probability `cot_dropout` a sample's CoT is the empty `<think></think>` and
@@ -39,6 +42,8 @@ pub struct Preset {
     pub d_ff: usize,
     /// Patch side, pixels.
     pub patch: usize,
+    /// Wrist-view patch side, pixels (0: the model reads no wrist view).
+    pub wrist_patch: usize,
     /// Actions per chunk.
     pub chunk: usize,
     /// Bins per action dimension.
@@ -47,8 +52,13 @@ pub struct Preset {
     pub batch: usize,
     /// Passes over the samples.
     pub epochs: usize,
-    /// Every n-th frame of an episode is a sample.
+    /// Every n-th frame of an episode is a sample in one epoch (from a random offset per epoch).
     pub frame_stride: usize,
+    /// Frames within this many ticks of a gripper change count as near it.
+    pub gripper_window: usize,
+    /// Extra copies per epoch of each frame near a gripper change (0: none): the closing and the
+    /// opening are a few frames of each episode and decide the grasp.
+    pub gripper_oversample: usize,
     /// At most this many episodes (0: all).
     pub max_episodes: usize,
     /// Peak learning rate.
@@ -73,11 +83,14 @@ impl Preset {
                 n_heads: 2,
                 d_ff: 64,
                 patch: 16,
+                wrist_patch: 8,
                 chunk: 8,
                 bins: 256,
                 batch: 8,
                 epochs: 80,
                 frame_stride: 16,
+                gripper_window: 3,
+                gripper_oversample: 1,
                 max_episodes: 4,
                 lr: 1e-2,
                 warmup: 10,
@@ -92,11 +105,15 @@ impl Preset {
                 n_heads: 4,
                 d_ff: 128,
                 patch: 16,
+                // 16 wrist tokens of 8×8 px from the 32×32 wrist view.
+                wrist_patch: 8,
                 chunk: 8,
                 bins: 256,
                 batch: 32,
                 epochs: 3,
                 frame_stride: 8,
+                gripper_window: 3,
+                gripper_oversample: 1,
                 max_episodes: 0,
                 lr: 2e-3,
                 warmup: 100,
@@ -108,47 +125,84 @@ impl Preset {
     }
 }
 
-/// One training sample, in memory.
-#[derive(Debug, Clone)]
-struct Sample {
-    image: Vec<u8>,
+/// One demonstration in memory, with what its samples need precomputed.
+#[derive(Debug)]
+struct Demo {
+    ep: crate::dataset::Episode,
     instr: Vec<u32>,
-    proprio: [f32; PROPRIO_DIM],
-    cot: Vec<u32>,
+    /// Token ids of each distinct CoT string of the episode.
+    cot_ids: Vec<Vec<u32>>,
+    /// The label's bin per tick and dimension, `[T][7]`.
     bins: Vec<u32>,
 }
 
-/// The samples of a dataset and the vocabularies and statistics built from it.
+/// The samples of a dataset and the vocabularies and statistics built from it. A sample is one
+/// frame of one demonstration: (episode, tick).
 #[derive(Debug)]
 pub struct Samples {
-    samples: Vec<Sample>,
+    demos: Vec<Demo>,
+    /// Frames within [`Preset::gripper_window`] ticks of a gripper change, `(demo, tick)`.
+    near_gripper: Vec<(u32, u32)>,
     /// The model configuration the data implies (vocabularies, bins, normalisation, slots).
     pub config: ModelConfig,
     /// Episodes used.
     pub episodes: usize,
+    /// Frames in all.
+    pub frames: usize,
+    /// Samples per epoch (frames / stride, plus the oversampled gripper windows).
+    per_epoch: usize,
 }
 
 impl Samples {
-    /// Number of samples.
+    /// Samples per epoch.
     pub fn len(&self) -> usize {
-        self.samples.len()
+        self.per_epoch
     }
     /// Whether there are none.
     pub fn is_empty(&self) -> bool {
-        self.samples.is_empty()
+        self.per_epoch == 0
+    }
+
+    /// Epoch `epoch`'s samples, in training order: from each demonstration the frames `o, o + s,
+    /// o + 2s, …` for stride `s` and an offset `o` drawn per epoch and demonstration (every frame
+    /// is seen over `s` epochs, none at fixed offsets), plus `gripper_oversample` extra copies of
+    /// each frame near a gripper change; shuffled, and cut or cycled to [`Samples::len`] so every
+    /// epoch has the same number of steps.
+    fn epoch(&self, preset: &Preset, rng: &mut Rng) -> Vec<(u32, u32)> {
+        let s = preset.frame_stride.max(1);
+        let mut v: Vec<(u32, u32)> = Vec::with_capacity(self.per_epoch);
+        for (i, d) in self.demos.iter().enumerate() {
+            let o = rng.below(s as u64) as usize;
+            v.extend((o..d.ep.ticks).step_by(s).map(|t| (i as u32, t as u32)));
+        }
+        for _ in 0..preset.gripper_oversample {
+            v.extend_from_slice(&self.near_gripper);
+        }
+        for i in (1..v.len()).rev() {
+            v.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        let n = v.len();
+        (0..self.per_epoch).map(|k| v[k % n.max(1)]).collect()
     }
 }
 
-/// Reads `data`'s successful episodes into samples for `decoder` under `preset`.
+/// Reads `data`'s successful nominal demonstrations into samples for `decoder` under `preset`
+/// (failure-mode rollouts are for the world model, even those that happened to succeed).
+/// Refuses a dataset that holds an evaluation initial state.
 pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usize) -> Result<Samples> {
     let ds = Dataset::open(data)?;
     let meta = &ds.meta;
+    let json = data.join("dataset.json").display().to_string();
+    crate::dataset::check_held_out(meta, &json)?;
     if meta.image[0] != meta.image[1] || meta.image[0] % preset.patch != 0 {
-        return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: format!("image {:?} is not square or not a multiple of the patch {}", meta.image, preset.patch) });
+        return Err(Error::Data { file: json, reason: format!("image {:?} is not square or not a multiple of the patch {}", meta.image, preset.patch) });
     }
-    let mut chosen: Vec<usize> = (0..meta.episodes.len()).filter(|&i| meta.episodes[i].success).collect();
+    if preset.wrist_patch > 0 && meta.wrist % preset.wrist_patch != 0 {
+        return Err(Error::Data { file: json, reason: format!("wrist image {} px is not a multiple of the wrist patch {}", meta.wrist, preset.wrist_patch) });
+    }
+    let mut chosen: Vec<usize> = (0..meta.episodes.len()).filter(|&i| meta.episodes[i].success && meta.episodes[i].mode == crate::expert::Mode::Nominal).collect();
     if chosen.is_empty() {
-        return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: "no successful episode to learn from".into() });
+        return Err(Error::Data { file: json, reason: "no successful nominal demonstration to learn from".into() });
     }
     if preset.max_episodes > 0 && chosen.len() > preset.max_episodes {
         // Spread over the dataset (every suite and task), not the first few.
@@ -170,27 +224,34 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
     let bins = ActionBins::from_stats(&meta.action_stats, preset.bins)?;
     let instr_len = crate::tasks::all_tasks().iter().map(|t| instr_vocab.encode(&t.instruction).len()).max().unwrap_or(1);
 
-    let h = preset.chunk;
-    let mut samples = Vec::new();
-    let (mut cot_max, mut cot_sum) = (2usize, 0usize);
-    for (ep, &i) in episodes.iter().zip(&chosen) {
+    let (mut cot_max, mut cot_sum, mut frames) = (2usize, 0usize, 0usize);
+    let mut demos = Vec::with_capacity(episodes.len());
+    let mut near_gripper = Vec::new();
+    for (ep, &i) in episodes.into_iter().zip(&chosen) {
         let instr = instr_vocab.encode(&meta.episodes[i].instruction);
         let cot_ids: Vec<Vec<u32>> = ep.cot_table.iter().map(|c| cot_vocab.encode_cot(c)).collect::<Result<_>>()?;
-        for t in (0..ep.ticks).step_by(preset.frame_stride.max(1)) {
-            let mut b = Vec::with_capacity(h * ACTION_DIM);
-            for k in 0..h {
-                let tt = (t + k).min(ep.ticks - 1);
-                b.extend(bins.encode(&ep.actions[tt * ACTION_DIM..(tt + 1) * ACTION_DIM]));
-            }
-            let mut proprio = [0.0; PROPRIO_DIM];
-            proprio.copy_from_slice(&ep.proprio[t * PROPRIO_DIM..(t + 1) * PROPRIO_DIM]);
-            let cot = cot_ids[ep.cot[t] as usize].clone();
-            cot_max = cot_max.max(cot.len());
-            cot_sum += cot.len();
-            samples.push(Sample { image: ep.image(t).to_vec(), instr: instr.clone(), proprio, cot, bins: b });
+        for t in 0..ep.ticks {
+            let n = cot_ids[ep.cot[t] as usize].len();
+            cot_max = cot_max.max(n);
+            cot_sum += n;
         }
+        let mut b = Vec::with_capacity(ep.ticks * ACTION_DIM);
+        for t in 0..ep.ticks {
+            b.extend(bins.encode(&ep.labels[t * ACTION_DIM..(t + 1) * ACTION_DIM]));
+        }
+        // Gripper changes after the first tick (the first tick is a keyframe by definition).
+        let w = preset.gripper_window;
+        for t in 0..ep.ticks {
+            let near = (t.saturating_sub(w)..(t + w + 1).min(ep.ticks)).any(|u| u > 0 && ep.flags[u] & crate::dataset::FLAG_KEYFRAME != 0);
+            if near && preset.gripper_oversample > 0 {
+                near_gripper.push((demos.len() as u32, t as u32));
+            }
+        }
+        frames += ep.ticks;
+        demos.push(Demo { ep, instr, cot_ids, bins: b });
     }
-    let mean_cot_len = (cot_sum as f64 / samples.len().max(1) as f64).round() as usize;
+    let mean_cot_len = (cot_sum as f64 / frames.max(1) as f64).round() as usize;
+    let wrist = if preset.wrist_patch > 0 { meta.wrist } else { 0 };
     let arch = Arch {
         decoder,
         d_model: preset.d_model,
@@ -199,9 +260,11 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         d_ff: preset.d_ff,
         image: meta.image[0],
         patch: preset.patch,
+        wrist,
+        wrist_patch: if wrist > 0 { preset.wrist_patch } else { 0 },
         instr_len,
         cot_len: if decoder.has_cot() { cot_max } else { 0 },
-        chunk: h,
+        chunk: preset.chunk,
         bins: preset.bins,
     };
     let config = ModelConfig {
@@ -214,44 +277,65 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         mean_cot_len,
         training: serde_json::Value::Null,
     };
-    Ok(Samples { samples, config, episodes: episodes.len() })
+    let per_epoch = frames / preset.frame_stride.max(1) + near_gripper.len() * preset.gripper_oversample;
+    Ok(Samples { episodes: demos.len(), demos, near_gripper, config, frames, per_epoch })
 }
 
-/// Builds the padded batch of `idx` (CoT dropped where `drop` says).
-fn batch(samples: &Samples, idx: &[usize], drop: &[bool]) -> Batch {
+/// Builds the batch of `idx` (CoT dropped where `drop` says), its CoT slots trimmed to the
+/// longest chain of thought in it.
+fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
     let c = &samples.config;
     let a = &c.arch;
     let n_act = a.action_tokens();
     let think = c.cot_vocab.tag(COT_TAGS[0]);
     let end_think = c.cot_vocab.tag(COT_TAGS[1]);
-    let mut b = Batch { b: idx.len(), ..Default::default() };
-    for (&i, &dropped) in idx.iter().zip(drop) {
-        let s = &samples.samples[i];
-        b.patches.extend(patchify(&s.image, a.image, a.patch));
-        let n_instr = s.instr.len().min(a.instr_len);
-        b.instr.extend(s.instr[..n_instr].iter().map(|&v| i64::from(v)));
-        b.instr.extend(std::iter::repeat_n(0, a.instr_len - n_instr));
-        for d in 0..PROPRIO_DIM {
-            b.proprio.push((s.proprio[d] - c.proprio_mean[d]) / c.proprio_std[d].max(1e-6));
+    let cots: Vec<Vec<u32>> = idx
+        .iter()
+        .zip(drop)
+        .map(|(&(e, t), &dropped)| {
+            let d = &samples.demos[e as usize];
+            if !a.decoder.has_cot() {
+                Vec::new()
+            } else if dropped {
+                vec![think, end_think]
+            } else {
+                let ids = &d.cot_ids[d.ep.cot[t as usize] as usize];
+                ids[..ids.len().min(a.cot_len)].to_vec()
+            }
+        })
+        .collect();
+    let nc = cots.iter().map(Vec::len).max().unwrap_or(0);
+    let mut b = Batch { b: idx.len(), cot_len: nc, ..Default::default() };
+    for ((&(e, t), &dropped), cot) in idx.iter().zip(drop).zip(&cots) {
+        let d = &samples.demos[e as usize];
+        let t = t as usize;
+        b.patches.extend(patchify(d.ep.image(t), a.image, a.patch));
+        if a.wrist > 0 {
+            b.wrist.extend(patchify(d.ep.wrist(t), a.wrist, a.wrist_patch));
         }
-        let cot: Vec<u32> = if !a.decoder.has_cot() {
-            Vec::new()
-        } else if dropped {
-            vec![think, end_think]
-        } else {
-            s.cot[..s.cot.len().min(a.cot_len)].to_vec()
-        };
-        for k in 0..a.cot_len {
+        let n_instr = d.instr.len().min(a.instr_len);
+        b.instr.extend(d.instr[..n_instr].iter().map(|&v| i64::from(v)));
+        b.instr.extend(std::iter::repeat_n(0, a.instr_len - n_instr));
+        for k in 0..PROPRIO_DIM {
+            b.proprio.push((d.ep.proprio[t * PROPRIO_DIM + k] - c.proprio_mean[k]) / c.proprio_std[k].max(1e-6));
+        }
+        for k in 0..nc {
             b.cot.push(cot.get(k).map_or(0, |&v| i64::from(v)));
             let target = if dropped { None } else { cot.get(k + 1) };
             b.cot_target.push(target.map_or(0, |&v| i64::from(v)));
             b.cot_weight.push(if target.is_some() { 1.0 } else { 0.0 });
         }
-        b.act_target.extend(s.bins.iter().map(|&v| i64::from(v)));
+        // The next `chunk` labels (the last one repeated past the episode's end).
+        let mut bins = Vec::with_capacity(n_act);
+        for k in 0..a.chunk {
+            let tt = (t + k).min(d.ep.ticks - 1);
+            bins.extend_from_slice(&d.bins[tt * ACTION_DIM..(tt + 1) * ACTION_DIM]);
+        }
+        b.act_target.extend(bins.iter().map(|&v| i64::from(v)));
         b.act_in.push(a.bins as i64);
-        b.act_in.extend(s.bins[..n_act - 1].iter().map(|&v| i64::from(v)));
-        let pad: Vec<bool> = (0..a.prefix_len()).map(|k| k >= a.patches() + n_instr && k < a.patches() + a.instr_len).collect();
-        b.roles.push(roles(a.prefix_len(), &pad, cot.len(), a.cot_len - cot.len(), n_act));
+        b.act_in.extend(bins[..n_act - 1].iter().map(|&v| i64::from(v)));
+        let pad: Vec<bool> = (0..a.prefix_len()).map(|k| k >= a.image_tokens() + n_instr && k < a.image_tokens() + a.instr_len).collect();
+        b.roles.push(roles(a.prefix_len(), &pad, cot.len(), nc - cot.len(), n_act));
     }
     b
 }
@@ -387,16 +471,12 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
     let mut log = String::new();
     for epoch in ckpt.epoch..preset.epochs {
         let mut rng = Rng::new(seed).split(1 + epoch as u64);
-        let mut order: Vec<usize> = (0..n).collect();
-        for i in (1..n).rev() {
-            order.swap(i, rng.below(i as u64 + 1) as usize);
-        }
+        let order = samples.epoch(preset, &mut rng);
         let drop: Vec<bool> = (0..n).map(|_| decoder.has_cot() && rng.unit() < preset.cot_dropout).collect();
         let mut sum = 0.0f64;
-        for (k, idx) in order.chunks(preset.batch).enumerate() {
+        for (k, (idx, dr)) in order.chunks(preset.batch).zip(drop.chunks(preset.batch)).enumerate() {
             let step = epoch * steps_per_epoch + k;
-            let dr: Vec<bool> = idx.iter().map(|&i| drop[i]).collect();
-            let b = batch(&samples, idx, &dr);
+            let b = batch(&samples, idx, dr);
             let (loss, cot, act) = model.loss(&b, &device);
             let value = super::model::scalar(&loss);
             if !value.is_finite() {

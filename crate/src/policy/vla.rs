@@ -12,6 +12,10 @@ use crate::tasks::Instance;
 use crate::{Error, Result};
 use std::sync::Arc;
 
+/// Actions executed per decision by default (`--execute`): the whole chunk until a measured
+/// choice replaces it (README: the `--execute` rows).
+pub const DEFAULT_EXECUTE: usize = super::layout::DEFAULT_CHUNK;
+
 /// Where the committed default weights of `decoder` are, relative to the repository root.
 pub fn default_weights_path(decoder: Decoder) -> String {
     format!("assets/policy/{}/weights.bin", decoder.name())
@@ -85,7 +89,8 @@ impl Policy for VlaPolicy {
         };
         let p = obs.proprio;
         let proprio = p.to_array();
-        let x = Inputs { image: &image.rgb, instr: &self.instr, proprio };
+        let wrist: &[u8] = if self.engine.weights().config.arch.wrist == 0 { &[] } else { obs.wrist.map_or(&[], |w| &w.rgb) };
+        let x = Inputs { image: &image.rgb, wrist, instr: &self.instr, proprio };
         let dec = match self.engine.decide(&x, self.mode, self.temperature, &mut self.rng, &mut |_| {}) {
             Ok(d) => d,
             // The engine refuses only a wrongly sized image: the harness renders the model's size,

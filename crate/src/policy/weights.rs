@@ -23,8 +23,9 @@ use crate::{Error, Result};
 
 /// The file's first bytes.
 pub const MAGIC: [u8; 8] = *b"VLAWGT\0\0";
-/// The format version this build reads and writes.
-pub const VERSION: u32 = 1;
+/// The format version this build reads and writes. Version 2 added the wrist camera's tokens
+/// (`wrist.*` tensors, [`Arch::wrist`]); a version 1 file is refused by its version.
+pub const VERSION: u32 = 2;
 /// How a file stores its values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Dtype {
@@ -104,6 +105,12 @@ pub struct Arch {
     pub image: usize,
     /// Patch side, pixels.
     pub patch: usize,
+    /// Wrist image side, pixels (square RGB); 0: no wrist camera.
+    #[serde(default)]
+    pub wrist: usize,
+    /// Wrist patch side, pixels (0 with no wrist camera).
+    #[serde(default)]
+    pub wrist_patch: usize,
     /// Instruction slots (words).
     pub instr_len: usize,
     /// CoT slots, tags included (0 for the AR decoder).
@@ -123,9 +130,21 @@ impl Arch {
     pub fn patch_dim(&self) -> usize {
         self.patch * self.patch * 3
     }
-    /// Prefix slots: patches, instruction, proprio.
+    /// Wrist image patches per observation (0 with no wrist camera).
+    pub fn wrist_patches(&self) -> usize {
+        if self.wrist == 0 { 0 } else { (self.wrist / self.wrist_patch).pow(2) }
+    }
+    /// Numbers per wrist patch.
+    pub fn wrist_patch_dim(&self) -> usize {
+        self.wrist_patch * self.wrist_patch * 3
+    }
+    /// Image tokens: the agent view's patches, then the wrist view's.
+    pub fn image_tokens(&self) -> usize {
+        self.patches() + self.wrist_patches()
+    }
+    /// Prefix slots: agent patches, wrist patches, instruction, proprio.
     pub fn prefix_len(&self) -> usize {
-        self.patches() + self.instr_len + 1
+        self.image_tokens() + self.instr_len + 1
     }
     /// Action tokens per chunk.
     pub fn action_tokens(&self) -> usize {
@@ -138,6 +157,9 @@ impl Arch {
         }
         if self.patch == 0 || !self.image.is_multiple_of(self.patch) {
             return Err(format!("patch {} does not divide image {}", self.patch, self.image));
+        }
+        if self.wrist > 0 && (self.wrist_patch == 0 || !self.wrist.is_multiple_of(self.wrist_patch)) {
+            return Err(format!("wrist patch {} does not divide wrist image {}", self.wrist_patch, self.wrist));
         }
         if self.n_layers == 0 || self.d_ff == 0 || self.chunk == 0 || self.bins < 2 || self.instr_len == 0 {
             return Err("n_layers, d_ff, chunk, instr_len must be positive and bins at least 2".into());
@@ -198,6 +220,12 @@ fn specs_with_init(c: &ModelConfig) -> Vec<(Spec, Init)> {
     add("patch.w", a.patch_dim(), d, Init::Normal(std));
     add("patch.b", 1, d, Init::Zeros);
     add("patch.pos", a.patches(), d, Init::Normal(std));
+    if a.wrist > 0 {
+        // The wrist view's own patch embedding and positions: its tokens are a role of their own.
+        add("wrist.w", a.wrist_patch_dim(), d, Init::Normal(std));
+        add("wrist.b", 1, d, Init::Zeros);
+        add("wrist.pos", a.wrist_patches(), d, Init::Normal(std));
+    }
     add("instr.emb", c.instr_vocab.len(), d, Init::Normal(std));
     add("instr.pos", a.instr_len, d, Init::Normal(std));
     add("proprio.w", PROPRIO_DIM, d, Init::Normal(std));
@@ -463,6 +491,15 @@ impl<'a> Reader<'a> {
 pub(crate) mod tests {
     use super::*;
 
+    /// A wrist image for [`test_config`]'s 8×8 wrist camera (seeded random pixels).
+    pub(crate) fn test_wrist() -> &'static [u8] {
+        static W: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+        W.get_or_init(|| {
+            let mut r = Rng::new(99);
+            (0..8 * 8 * 3).map(|_| r.below(256) as u8).collect()
+        })
+    }
+
     /// A small config for tests.
     pub(crate) fn test_config(decoder: Decoder) -> ModelConfig {
         let cot_vocab = super::super::tokens::Vocab::cot(["red cube (left). pick it", "place it on the plate"]);
@@ -475,6 +512,8 @@ pub(crate) mod tests {
                 d_ff: 24,
                 image: 16,
                 patch: 8,
+                wrist: 8,
+                wrist_patch: 4,
                 instr_len: 12,
                 cot_len: if decoder.has_cot() { 10 } else { 0 },
                 chunk: 2,

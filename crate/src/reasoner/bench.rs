@@ -33,6 +33,7 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str) -> Result<Vec
         scenes.push((scene, inst.instruction.clone()));
     }
     let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
+    let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
     let mut rng = Rng::new(0);
     let bins = &policy.weights().config.action_bins;
     let (mut policy_ms, mut search_ms, mut sims, mut world_ms, mut value_ms) = (0.0, 0.0, 0u64, 0.0, 0.0);
@@ -40,8 +41,9 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str) -> Result<Vec
         let (scene, instr) = &scenes[i % scenes.len()];
         let t0 = crate::clock::now_ms();
         let img = renderer.render(scene);
+        let w = wrist.render(scene);
         let ids = policy.weights().config.instr_vocab.encode(instr);
-        let d = policy.decide(&Inputs { image: &img.rgb, instr: &ids, proprio: Proprio::of(scene).to_array() }, CotMode::Full, 0.0, &mut rng, &mut |_| {})?;
+        let d = policy.decide(&Inputs { image: &img.rgb, wrist: policy.wrist_input(&w.rgb), instr: &ids, proprio: Proprio::of(scene).to_array() }, CotMode::Full, 0.0, &mut rng, &mut |_| {})?;
         let proposal: Vec<f32> = d.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
         let t1 = crate::clock::now_ms();
         reasoner.decide(scene, instr, &proposal, &mut rng)?;

@@ -27,8 +27,13 @@ use crate::scene::hash::TrajectoryHash;
 use crate::scene::layout::{CAN_HALF_HEIGHT, CUBE_HALF, DEFAULT_MOVABLES, Layout, Movable, ObjectKind, RED};
 use crate::{Error, Result};
 
-/// Fixed initial states per task (LIBERO's 50).
+/// Fixed initial states per task (LIBERO's 50): the evaluation's, indices 0–49.
 pub const INIT_STATES: usize = 50;
+/// Initial states per task reserved for demonstrations, indices `INIT_STATES..INIT_STATES +
+/// DEMO_STATES`: drawn from the same distribution as the evaluation's (the same layout family and
+/// seed hash, other indices), never one of them, so an evaluation measures generalisation to new
+/// layouts, as LIBERO keeps its demonstrations apart from its evaluation states.
+pub const DEMO_STATES: usize = 1000;
 /// Tasks per suite.
 pub const TASKS_PER_SUITE: usize = 10;
 
@@ -393,11 +398,32 @@ impl Task {
         h.value()
     }
 
-    /// Resolves initial state `init` (0–49): its layout and the goals with concrete names.
+    /// Resolves evaluation initial state `init` (0–49): its layout and the goals with concrete names.
     pub fn instance(&self, init: usize) -> Result<Instance> {
         if init >= INIT_STATES {
             return Err(Error::invalid("initial state", init, format!("expected 0–{}", INIT_STATES - 1)));
         }
+        self.resolve_init(init)
+    }
+
+    /// Resolves demonstration initial state `k` (0–[`DEMO_STATES`]−1), whose index is
+    /// `INIT_STATES + k`.
+    pub fn demo_instance(&self, k: usize) -> Result<Instance> {
+        if k >= DEMO_STATES {
+            return Err(Error::invalid("demonstration state", k, format!("expected 0–{}", DEMO_STATES - 1)));
+        }
+        self.resolve_init(INIT_STATES + k)
+    }
+
+    /// Resolves initial state `init` of either range: 0–49 evaluation, then demonstrations.
+    pub fn any_instance(&self, init: usize) -> Result<Instance> {
+        if init >= INIT_STATES + DEMO_STATES {
+            return Err(Error::invalid("initial state", init, format!("expected 0–{} (0–{} evaluation, then demonstration states)", INIT_STATES + DEMO_STATES - 1, INIT_STATES - 1)));
+        }
+        self.resolve_init(init)
+    }
+
+    fn resolve_init(&self, init: usize) -> Result<Instance> {
         for attempt in 0..1000 {
             let layout = Layout::sample_with(self.init_seed(init, attempt), self.family.movables());
             if let Some(goals) = self.resolve(&layout) {
