@@ -71,6 +71,13 @@ test('the page loads, draws, obeys teleop keys, and logs no errors', async () =>
       return s.size;
     });
     assert.ok(obsColours > 8, `the policy image has only ${obsColours} colours`);
+    const wristColours = await page.evaluate(() => {
+      const c = document.getElementById('wrist').getContext('2d').getImageData(0, 0, 32, 32).data;
+      const s = new Set();
+      for (let i = 0; i < c.length; i += 4) s.add((c[i] << 16) | (c[i + 1] << 8) | c[i + 2]);
+      return s.size;
+    });
+    assert.ok(wristColours > 3, `the wrist view has only ${wristColours} colours`);
 
     // Hold W (forward, +x) and R (up, +z) for 20 ticks (a second of simulated time, however long
     // the machine takes for it): the TCP moves that way.
@@ -161,6 +168,14 @@ for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
       assert.equal(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).decoder, 'ar');
       assert.deepEqual(problems, []);
       assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+      // Receding horizon, live; a bad value is reported and changes nothing.
+      await page.fill('#execute', '3');
+      await page.dispatchEvent('#execute', 'change');
+      assert.equal(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).execute, 3);
+      await page.fill('#execute', '99');
+      await page.dispatchEvent('#execute', 'change');
+      assert.match(await page.textContent('#errors'), /invalid execute `99`/);
+      assert.equal(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).execute, 3);
     } finally {
       await close();
     }

@@ -61,6 +61,7 @@ async function main() {
     report(`The 3D view could not start (${errorMessage(e)}); the simulation and the policy's image still run.`);
   }
   const obs = $('obs').getContext('2d');
+  const wristView = $('wrist').getContext('2d');
   let cam = { ...DEFAULT_CAMERA };
 
   function setPaused(p) {
@@ -142,6 +143,12 @@ async function main() {
     if (!loaded.has(dec)) return;
     try { lab.setPolicy(dec, $('cotmode').value); } catch (e) { report(errorMessage(e)); }
   }
+  $('execute').onchange = () => {
+    // A bad value is reported and changes nothing (the Lab refuses it, naming it).
+    const v = $('execute').value.trim();
+    if (!/^\d+$/.test(v)) { report(`execute "${v}" is not a whole number from 0 to the chunk length`); return; }
+    try { lab.setExecute(Number(v)); } catch (e) { report(errorMessage(e)); }
+  };
   $('decoder').onchange = applyPolicy;
   $('cotmode').onchange = applyPolicy;
   $('play-policy').onclick = () => {
@@ -351,6 +358,7 @@ async function main() {
         view.render(lab, cam.yaw, cam.pitch, cam.distance);
       }
       drawImage(obs, lab.observation(), 64, 64);
+      drawImage(wristView, lab.wristObservation(), 32, 32);
       renderReadout($('readout'), readoutRows({
         tick: lab.tick, physicsMs: lab.physicsMs, proprio: lab.proprio(), hash: lab.hash(),
         cubeHeight: lab.objectHeight(taskParams && taskParams.suite === 'spatial' ? 'red_cube_a' : 'red_cube'), grip, mode: stopped ? 'stopped' : lab.expertPlaying ? 'expert' : lab.policyPlaying ? 'policy' : script ? 'scripted pick' : paused ? 'paused' : 'teleop',

@@ -181,13 +181,32 @@ pub fn wrap(text: &str, width: usize) -> Vec<String> {
     lines
 }
 
-/// One video frame: the scene seen by `renderer` and the text band.
-pub fn compose(renderer: &mut Renderer, scene: &Scene, instruction: &str, cot: Option<&str>, caption: &str) -> Frame {
+/// Side of the wrist-camera inset in the top right corner of a frame, pixels.
+pub const WRIST_INSET: usize = 96;
+
+/// One video frame: the scene seen by `renderer`, the wrist camera's view (`wrist`, a
+/// [`Renderer::wrist`] of [`WRIST_INSET`] px) inset in the top right corner, and the text band.
+pub fn compose(renderer: &mut Renderer, wrist: &mut Renderer, scene: &Scene, instruction: &str, cot: Option<&str>, caption: &str) -> Frame {
     let view = renderer.render(scene);
     let mut f = Frame::new(WIDTH, HEIGHT, [24, 26, 32]);
     for y in 0..VIEW_HEIGHT.min(view.height as usize) {
         let src = &view.rgb[y * view.width as usize * 3..(y * view.width as usize + WIDTH.min(view.width as usize)) * 3];
         f.rgb[y * WIDTH * 3..y * WIDTH * 3 + src.len()].copy_from_slice(src);
+    }
+    let inset = wrist.render(scene);
+    let (iw, ih) = ((inset.width as usize).min(WIDTH), (inset.height as usize).min(VIEW_HEIGHT));
+    for y in 0..ih {
+        let dst = (y * WIDTH + WIDTH - iw) * 3;
+        f.rgb[dst..dst + iw * 3].copy_from_slice(&inset.rgb[y * inset.width as usize * 3..(y * inset.width as usize + iw) * 3]);
+    }
+    // Its frame: the left and bottom edges, one pixel, white.
+    for y in 0..ih.min(VIEW_HEIGHT - 1) + 1 {
+        let i = (y * WIDTH + WIDTH - iw - 1) * 3;
+        f.rgb[i..i + 3].copy_from_slice(&[255, 255, 255]);
+    }
+    for x in WIDTH - iw - 1..WIDTH {
+        let i = (ih * WIDTH + x) * 3;
+        f.rgb[i..i + 3].copy_from_slice(&[255, 255, 255]);
     }
     let cols = WIDTH / 6 - 1;
     let mut lines = vec![(caption.to_string(), [150, 160, 175])];
@@ -227,6 +246,7 @@ pub fn write_report_videos(
         let mut policy = make()?;
         let mut renderer = Renderer::new(WIDTH as u32, VIEW_HEIGHT as u32);
         renderer.camera_mut().eye.y += perturbation.camera_shift;
+        let mut wrist = Renderer::wrist(WRIST_INSET as u32);
         let mut failure: Option<Error> = None;
         let mut n = 0usize;
         let r = eval::run_episode(&inst, policy.as_mut(), perturbation, e.seed, &mut |v| {
@@ -234,7 +254,7 @@ pub fn write_report_videos(
                 return;
             }
             let caption = format!("{} {} init {} tick {}{}", e.suite.name(), e.task, e.init, v.scene.tick(), if v.success { " success" } else { "" });
-            let frame = compose(&mut renderer, v.scene, &inst.instruction, v.cot, &caption);
+            let frame = compose(&mut renderer, &mut wrist, v.scene, &inst.instruction, v.cot, &caption);
             let path = sub.join(format!("frame_{n:04}.png"));
             if let Err(err) = std::fs::write(&path, frame.png()) {
                 failure = Some(Error::Data { file: path.display().to_string(), reason: format!("cannot write: {err}") });

@@ -40,9 +40,9 @@ pub struct Camera {
 /// Where the wrist camera sits in the TCP frame (x across the palm, y along the finger axis, z the
 /// approach direction, pointing down for a hand held straight down), metres: just outside the
 /// palm's side (its half width is 3 cm) at the height of the palm's top, 7.5 cm above the TCP.
-pub const WRIST_EYE: [f32; 3] = [0.045, 0.0, -0.075];
+pub const WRIST_EYE: [f32; 3] = [0.07, 0.0, -0.04];
 /// The point the wrist camera looks at, TCP frame: 6 cm beyond the TCP, past the fingertips.
-pub const WRIST_TARGET: [f32; 3] = [0.0, 0.0, 0.06];
+pub const WRIST_TARGET: [f32; 3] = [0.0, 0.0, 0.05];
 
 impl Camera {
     /// LIBERO-style agent view: in front of the table, looking back at the robot and the objects.

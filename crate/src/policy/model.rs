@@ -281,6 +281,44 @@ mod tests {
     }
 
     #[test]
+    fn trimming_the_cot_padding_changes_no_logit() {
+        let device = Device::flex();
+        for decoder in [Decoder::Hybrid, Decoder::ArCot] {
+            let w = Weights::init(test_config(decoder), &mut Rng::new(21)).unwrap();
+            let e = Engine::new(w.clone());
+            let m = Model::from_weights(&w, &device);
+            let mut r = Rng::new(22);
+            let img: Vec<u8> = (0..16 * 16 * 3).map(|_| r.below(256) as u8).collect();
+            let instr = super::super::tokens::Vocab::instructions().encode("press the button");
+            let p = [0.2, 0.1, 0.3, 0.0, 0.0, 0.0, 1.0, 0.02];
+            let x = Inputs { image: &img, wrist: test_wrist(), instr: &instr, proprio: p };
+            let dec = e.decide(&x, CotMode::Mask, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+            let full = batch_of(&e, &img, &instr, &p, &dec.cot, &dec.bins);
+            // The same sample with its CoT slots cut to the CoT's own length (no padding slot).
+            let a = &w.config.arch;
+            let nc = dec.cot.len();
+            let pad: Vec<bool> = (0..a.prefix_len()).map(|i| i >= a.image_tokens() + instr.len() && i < a.image_tokens() + a.instr_len).collect();
+            let trimmed = Batch {
+                cot_len: nc,
+                cot: full.cot[..nc].to_vec(),
+                cot_target: full.cot_target[..nc].to_vec(),
+                cot_weight: full.cot_weight[..nc].to_vec(),
+                roles: vec![roles(a.prefix_len(), &pad, nc, 0, a.action_tokens())],
+                ..full.clone()
+            };
+            assert!(nc < a.cot_len, "the test needs padding to trim");
+            let (la, lb) = (m.forward(&full, &device), m.forward(&trimmed, &device));
+            let (a1, b1) = (la.act.into_data().as_slice::<f32>().unwrap().to_vec(), lb.act.into_data().as_slice::<f32>().unwrap().to_vec());
+            let worst = a1.iter().zip(&b1).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{decoder:?}: action logits differ by {worst} with the padding trimmed");
+            let v = w.config.cot_vocab.len();
+            let (c1, c2) = (la.cot.unwrap().into_data().as_slice::<f32>().unwrap().to_vec(), lb.cot.unwrap().into_data().as_slice::<f32>().unwrap().to_vec());
+            let worst = c1[..nc * v].iter().zip(&c2).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{decoder:?}: CoT logits differ by {worst} with the padding trimmed");
+        }
+    }
+
+    #[test]
     fn weights_survive_the_trip_through_burn() {
         let device = Device::flex();
         let w = Weights::init(test_config(Decoder::ArCot), &mut Rng::new(2)).unwrap();
