@@ -43,6 +43,9 @@ usage:
   vla-lab sweep ablation [eval and reasoner flags] [--json OUT]
       the policy alone, the reasoner, and the reasoner with noise expansion, the token value head,
       the oracle world model (Fig. 6) on the same episodes
+  vla-lab bench train [--steps N] [--decoder hybrid|ar|ar-cot]
+      training samples per second of the default preset (committed model's shapes) and the same
+      backend's 1024³ f32 matmul; last line `samples_per_s=<x> fraction_of_matmul_peak=<f>`
   vla-lab bench decode [--decisions N]
       latency of one decision: hybrid Mask/Full CoT, AR, AR-CoT (committed weights); last line
       `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
@@ -78,13 +81,14 @@ fn run(args: &[String]) -> Result<()> {
     match cmd.as_str() {
         "scene" => scene(&Flags::parse(rest, &["--scenario", "--seed", "--ticks"], &["--hash"])?),
         "bench" => {
-            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert, decode, reasoner"))?;
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert, decode, reasoner, train"))?;
             match what.as_str() {
                 "physics" => bench_physics(&Flags::parse(rest, &["--ticks"], &[])?),
                 "expert" => bench_expert(&Flags::parse(rest, &["--episodes"], &[])?),
                 "decode" => bench_decode(&Flags::parse(rest, &["--decisions"], &[])?),
                 "reasoner" => bench_reasoner(&Flags::parse(rest, &["--decisions"], &[])?),
-                other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode, reasoner")),
+                "train" => bench_train(&Flags::parse(rest, &["--steps", "--decoder"], &[])?),
+                other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode, reasoner, train")),
             }
         }
         "train" => {
@@ -777,6 +781,24 @@ fn train_sft(flags: &Flags, args: &[String]) -> Result<()> {
         trained.last_epoch_loss
     );
     println!("weights: {out}/weights.bin");
+    Ok(())
+}
+
+/// `vla-lab bench train [--steps N] [--decoder D]`: the training loop's speed against the
+/// machine's matmul peak, on the committed model's shapes.
+fn bench_train(flags: &Flags) -> Result<()> {
+    use vla_lab::policy::{layout::Decoder, train, vla};
+    let steps = flags.number::<usize>("--steps", 20)?;
+    if steps == 0 {
+        return Err(Error::invalid("--steps", 0, "must be at least 1"));
+    }
+    let name = flags.value("--decoder").unwrap_or("hybrid");
+    let decoder = Decoder::parse(name).ok_or_else(|| Error::invalid("--decoder", name, "expected hybrid, ar or ar-cot"))?;
+    let config = vla::load_weights(decoder, None)?.config;
+    let preset = train::Preset::named("default")?;
+    for line in train::bench(&config, &preset, steps)? {
+        println!("{line}");
+    }
     Ok(())
 }
 

@@ -149,7 +149,7 @@ pub struct Samples {
     pub episodes: usize,
     /// Frames in all.
     pub frames: usize,
-    /// Samples per epoch (frames / stride, plus the oversampled gripper windows).
+    /// Samples per epoch ((frames + oversampled gripper-window frames) / stride).
     per_epoch: usize,
 }
 
@@ -165,8 +165,8 @@ impl Samples {
 
     /// Epoch `epoch`'s samples, in training order: from each demonstration the frames `o, o + s,
     /// o + 2s, …` for stride `s` and an offset `o` drawn per epoch and demonstration (every frame
-    /// is seen over `s` epochs, none at fixed offsets), plus `gripper_oversample` extra copies of
-    /// each frame near a gripper change; shuffled, and cut or cycled to [`Samples::len`] so every
+    /// is seen over `s` epochs, none at fixed offsets), plus `gripper_oversample` strided extra
+    /// copies of the frames near a gripper change; shuffled, and cut or cycled to [`Samples::len`] so every
     /// epoch has the same number of steps.
     fn epoch(&self, preset: &Preset, rng: &mut Rng) -> Vec<(u32, u32)> {
         let s = preset.frame_stride.max(1);
@@ -175,8 +175,11 @@ impl Samples {
             let o = rng.below(s as u64) as usize;
             v.extend((o..d.ep.ticks).step_by(s).map(|t| (i as u32, t as u32)));
         }
+        // Each extra copy of the gripper windows is strided too, from its own offset, so that
+        // `gripper_oversample` 1 doubles their weight rather than swamping the epoch.
         for _ in 0..preset.gripper_oversample {
-            v.extend_from_slice(&self.near_gripper);
+            let o = rng.below(s as u64) as usize;
+            v.extend(self.near_gripper.iter().skip(o).step_by(s).copied());
         }
         for i in (1..v.len()).rev() {
             v.swap(i, rng.below(i as u64 + 1) as usize);
@@ -277,7 +280,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         mean_cot_len,
         training: serde_json::Value::Null,
     };
-    let per_epoch = frames / preset.frame_stride.max(1) + near_gripper.len() * preset.gripper_oversample;
+    let per_epoch = (frames + near_gripper.len() * preset.gripper_oversample) / preset.frame_stride.max(1);
     Ok(Samples { episodes: demos.len(), demos, near_gripper, config, frames, per_epoch })
 }
 
@@ -533,4 +536,103 @@ fn finish(mut w: Weights, ckpt: &Checkpoint, command: &str, out: &Path, steps_ru
         samples: ckpt.samples,
         steps_run,
     })
+}
+
+/// Multiply–adds ×2 of one training sample's forward pass under `config`'s shapes with `cot`
+/// CoT slots: the blocks over every token (no causal saving: training computes every score), the
+/// embeddings and the heads. A training step costs about three forward passes (backward ≈ 2×).
+pub fn forward_flops(config: &ModelConfig, cot: usize) -> u64 {
+    let a = &config.arch;
+    let (d, ff) = (a.d_model as u64, a.d_ff as u64);
+    let t = (a.prefix_len() + cot + a.action_tokens()) as u64;
+    let blocks = a.n_layers as u64 * (t * (4 * d * d + 2 * d * ff) + 2 * t * t * d);
+    let embed = a.patches() as u64 * a.patch_dim() as u64 * d + a.wrist_patches() as u64 * a.wrist_patch_dim() as u64 * d + PROPRIO_DIM as u64 * d;
+    let heads = cot as u64 * d * config.cot_vocab.len() as u64 + a.action_tokens() as u64 * d * a.bins as u64;
+    2 * (blocks + embed + heads)
+}
+
+/// `vla-lab bench train`: `steps` training steps (forward, backward, AdamW) of `preset` on
+/// synthetic batches shaped as `config` says (the committed model's vocabularies and slots; CoT
+/// of the mean length, 30 % of samples dropped to `<think></think>` as in training), and in the
+/// same run a plain f32 1024×1024×1024 matmul on the same backend and threads, the machine's
+/// practical peak. The last line is `samples_per_s=<x> fraction_of_matmul_peak=<f>`.
+pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<String>> {
+    use burn::tensor::{Tensor, TensorData};
+    let a = &config.arch;
+    let b = preset.batch;
+    let mut rng = Rng::new(7);
+    let n_act = a.action_tokens();
+    let nc = if a.decoder.has_cot() { config.mean_cot_len.clamp(2, a.cot_len) } else { 0 };
+    let make_batch = |rng: &mut Rng| {
+        let mut x = Batch { b, cot_len: nc, ..Default::default() };
+        x.patches = (0..b * a.patches() * a.patch_dim()).map(|_| rng.unit()).collect();
+        x.wrist = (0..b * a.wrist_patches() * a.wrist_patch_dim()).map(|_| rng.unit()).collect();
+        x.instr = (0..b * a.instr_len).map(|_| rng.below(config.instr_vocab.len() as u64) as i64).collect();
+        x.proprio = (0..b * PROPRIO_DIM).map(|_| rng.normal()).collect();
+        for _ in 0..b {
+            let dropped = nc > 0 && rng.unit() < preset.cot_dropout;
+            let len = if dropped { 2 } else { nc };
+            for k in 0..nc {
+                x.cot.push(rng.below(config.cot_vocab.len() as u64) as i64);
+                x.cot_target.push(rng.below(config.cot_vocab.len() as u64) as i64);
+                x.cot_weight.push(if k + 1 < len { 1.0 } else { 0.0 });
+            }
+            let bins: Vec<i64> = (0..n_act).map(|_| rng.below(a.bins as u64) as i64).collect();
+            x.act_in.push(a.bins as i64);
+            x.act_in.extend_from_slice(&bins[..n_act - 1]);
+            x.act_target.extend(bins);
+            x.roles.push(roles(a.prefix_len(), &[], len, nc - len, n_act));
+        }
+        x
+    };
+    let device = Device::flex().autodiff();
+    device.seed(7);
+    let weights = Weights::init(config.clone(), &mut rng)?;
+    let mut model = Model::from_weights(&weights, &device);
+    let mut optim = AdamWConfig::new().with_weight_decay(preset.weight_decay).with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init();
+    let batches: Vec<Batch> = (0..4).map(|_| make_batch(&mut rng)).collect();
+    let mut step = |model: Model, x: &Batch| {
+        let (loss, _, _) = model.loss(x, &device);
+        let grads = GradientsParams::from_grads(loss.backward(), &model.net);
+        model.map_net(|net| optim.step(1e-4, net, grads))
+    };
+    // Two warm-up steps (allocator, caches), then the timed burst.
+    for x in batches.iter().take(2) {
+        model = step(model, x);
+    }
+    let t0 = crate::clock::now_ms();
+    for k in 0..steps {
+        model = step(model, &batches[k % batches.len()]);
+    }
+    let train_s = (crate::clock::now_ms() - t0) / 1000.0;
+    let samples_per_s = (steps * b) as f64 / train_s;
+    let flops = 3 * forward_flops(config, nc);
+    let train_gflops = samples_per_s * flops as f64 / 1e9;
+
+    let plain = Device::flex();
+    let n = 1024;
+    let m1: Vec<f32> = (0..n * n).map(|_| rng.normal()).collect();
+    let m2: Vec<f32> = (0..n * n).map(|_| rng.normal()).collect();
+    let (x, y) = (Tensor::<2>::from_data(TensorData::new(m1, [n, n]), &plain), Tensor::<2>::from_data(TensorData::new(m2, [n, n]), &plain));
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t0 = crate::clock::now_ms();
+        let z = x.clone().matmul(y.clone());
+        let _ = z.into_data();
+        best = best.min((crate::clock::now_ms() - t0) / 1000.0);
+    }
+    let peak_gflops = 2.0 * (n * n * n) as f64 / best / 1e9;
+    Ok(vec![
+        format!(
+            "bench train (native, burn flex CPU backend): preset {}, {} decoder, batch {b}, {steps} steps; {} tokens per sample ({} CoT slots), {:.1} MFLOP per training sample (3× forward)",
+            preset.name,
+            a.decoder.name(),
+            a.prefix_len() + nc + n_act,
+            nc,
+            flops as f64 / 1e6
+        ),
+        format!("training: {samples_per_s:.1} samples/s, {train_gflops:.2} GFLOP/s"),
+        format!("plain f32 matmul 1024x1024x1024: {:.1} ms, {peak_gflops:.2} GFLOP/s", best * 1e3),
+        format!("samples_per_s={samples_per_s:.1} fraction_of_matmul_peak={:.3}", train_gflops / peak_gflops),
+    ])
 }
