@@ -710,18 +710,20 @@ mod tests {
                 roles.push(Role::Action(j as u16));
             }
             let base = e.forward(&mut Cache::default(), &emb, &roles);
-            // Perturb the input of the last action token.
+            // Perturb the input of the last action token (not by a constant: layer norm removes a
+            // token's mean, so a constant shift would reach the others only as rounding noise).
             let last = before + n_act - 1;
             let mut pert = emb.clone();
-            for v in &mut pert[last * d..(last + 1) * d] {
-                *v += 0.5;
+            for (k, v) in pert[last * d..(last + 1) * d].iter_mut().enumerate() {
+                *v += if k % 2 == 0 { 0.5 } else { -0.3 } * (1.0 + k as f32 / d as f32);
             }
             let moved = e.forward(&mut Cache::default(), &pert, &roles);
             assert_eq!(base[..before * d], moved[..before * d], "{decoder:?}: prefix and CoT never see the actions");
             // Any change at all: at initialisation the weights are small, so the effect is too.
             let others_changed = (before..last).all(|t| base[t * d..(t + 1) * d] != moved[t * d..(t + 1) * d]);
             if decoder.parallel_actions() {
-                assert!(others_changed, "hybrid: every other action token sees the perturbed one");
+                let same: Vec<usize> = (before..last).filter(|&t| base[t * d..(t + 1) * d] == moved[t * d..(t + 1) * d]).collect();
+                assert!(others_changed, "hybrid: every other action token sees the perturbed one; unchanged: {same:?} of tokens {before}..{last}");
             } else {
                 assert_eq!(base[..last * d], moved[..last * d], "AR-CoT: earlier action tokens do not see a later one");
             }

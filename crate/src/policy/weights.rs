@@ -571,9 +571,11 @@ pub(crate) mod tests {
         let hb = w.to_bytes_as(Dtype::F16);
         assert!(hb.len() < bytes.len() * 6 / 10, "f16 files are about half the size");
         assert_eq!(Weights::from_bytes(&hb, "h.bin").unwrap(), half, "an f16 file loads as the rounded weights");
-        let mut v2 = bytes.clone();
-        v2[8] = 2;
-        assert!(Weights::from_bytes(&v2, "w.bin").unwrap_err().to_string().contains("version 2"));
+        // A version 1 file (before the wrist camera) is refused by its version.
+        let mut v1 = bytes.clone();
+        v1[8] = 1;
+        let e = Weights::from_bytes(&v1, "w.bin").unwrap_err().to_string();
+        assert!(e.contains("w.bin") && e.contains("version 1") && e.contains("reads version 2"), "{e}");
 
         // A file whose config says d_model 16 but whose patch tensor is 8 wide: a shape mismatch,
         // reported with both shapes (the checksum is recomputed so that the shape check is reached).
