@@ -93,7 +93,12 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["eval", "--policy", "expert", "--video-episodes", "2"][..], "needs --video DIR"),
         (&["eval", "--policy", "expert", "--video", "/tmp/v", "--video-episodes", "0"][..], "invalid --video-episodes `0`"),
         (&["demos", "--per-task", "3"][..], "invalid --out"),
-        (&["demos", "--per-task", "60", "--out", "/tmp/x"][..], "invalid --per-task `60`"),
+        (&["demos", "--per-task", "1001", "--out", "/tmp/x"][..], "invalid --per-task `1001`"),
+        (&["demos", "--per-task", "1", "--noise", "2", "--out", "/tmp/x"][..], "invalid --noise `2`"),
+        (&["eval", "--policy", "expert", "--execute", "2"][..], "invalid --execute `2`"),
+        (&["eval", "--policy", "hybrid", "--execute", "0"][..], "invalid --execute `0`"),
+        (&["eval", "--policy", "hybrid", "--execute", "9"][..], "expected 1–8"),
+        (&["episode", "--policy", "hybrid", "--suite", "goal", "--execute", "x"][..], "invalid --execute `x`"),
         (&["data"][..], "invalid data command"),
         (&["data", "check"][..], "expected exactly one directory"),
     ] {
