@@ -25,7 +25,7 @@ usage:
       validate a dataset (every file, checksum and CoT schema) and print its counts
   vla-lab tasks [--json]
       the suites, tasks, instructions and step limits
-  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default]
+  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default|long]
                     [--seed S] [--threads N]
       supervised fine-tuning on a demonstration dataset; writes DIR/weights.bin, DIR/config.json,
       DIR/train_log.csv and a checkpoint each epoch (a rerun resumes)
@@ -51,13 +51,14 @@ usage:
       `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
   vla-lab eval --policy expert|random|noop|hybrid|ar|ar-cot [--cot full|mask|random] [--weights FILE] [--execute M]
                [--suite spatial|object|goal|long|all] [--task I,J]
-               [--episodes-per-task K] [--seed S] [--threads N] [--json OUT]
+               [--episodes-per-task K] [--seed S] [--threads N] [--json OUT] [--initial-states evaluation|demonstration]
                [--video DIR [--video-episodes N]]
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
                [--reasoner on|off] [--alpha A] [--depth D] [--k K] [--n N] [--every M] [--c C]
                [--world-model learned|oracle] [--expansion kde|noise] [--value image|token] [--bandwidth B]
                [--world-weights FILE] [--value-weights FILE] [--kde FILE]
-      run episodes on the fixed initial states; prints the per-task table, writes the JSON report;
+      run episodes on the fixed (held-out) initial states, or with --initial-states demonstration on
+      the first demonstration states (training fit); prints the per-task table, writes the JSON report;
       --reasoner on wraps a trained decoder in VLA-Reasoner's search (defaults: α 0.6, depth 2,
       k 4, N 64, every 8 ticks, c 1/√2, learned world model, KDE expansion, image value)";
 
@@ -171,6 +172,7 @@ const EVAL_FLAGS: &[&str] = &[
     "--cot",
     "--weights",
     "--execute",
+    "--initial-states",
     "--suite",
     "--task",
     "--episodes-per-task",
@@ -341,7 +343,15 @@ impl EvalPlan {
         let seed = flags.number::<u64>("--seed", 0)?;
         let threads = threads(flags)?;
         let perturbation = perturbation(flags)?;
-        let plan = vla_lab::eval::plan(&suites, task_filter.as_deref(), k, seed);
+        let mut plan = vla_lab::eval::plan(&suites, task_filter.as_deref(), k, seed);
+        let on_demos = match flags.value("--initial-states").unwrap_or("evaluation") {
+            "evaluation" => false,
+            "demonstration" => true,
+            other => return Err(Error::invalid("--initial-states", other, "expected evaluation (the 50 held-out states, the default) or demonstration (the states the default dataset records)")),
+        };
+        if on_demos {
+            plan = vla_lab::eval::on_demonstration_states(&plan, seed);
+        }
         let execute = execute_flag(flags, &choice)?;
         Ok(Self { choice, execute, suites, plan, k, seed, threads, perturbation })
     }
@@ -373,6 +383,9 @@ impl EvalPlan {
         let results = eval::run_all(&self.plan, &|| self.make(reasoner), self.perturbation, self.threads, &|n| bar.set(n))?;
         bar.finish();
         let mut extra: Vec<(String, String)> = self.choice.settings();
+        if self.plan.first().is_some_and(|e| e.init >= vla_lab::tasks::INIT_STATES) {
+            extra.push(("initial_states".into(), "demonstration".into()));
+        }
         if let Some(m) = self.execute {
             extra.push(("execute".into(), m.to_string()));
         }

@@ -240,7 +240,7 @@ pub fn write_report_videos(
             continue;
         }
         seen.push((e.suite, e.task, e.init));
-        let inst = tasks::find(e.suite, e.task)?.instance(e.init)?;
+        let inst = tasks::find(e.suite, e.task)?.any_instance(e.init)?;
         let sub = dir.join(format!("{}_{}_init{:02}", e.suite.name(), e.task, e.init));
         std::fs::create_dir_all(&sub).map_err(|err| Error::Data { file: sub.display().to_string(), reason: format!("cannot create: {err}") })?;
         let mut policy = make()?;

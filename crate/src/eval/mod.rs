@@ -26,7 +26,7 @@ pub struct EpisodeSpec {
     pub suite: Suite,
     /// Task index.
     pub task: usize,
-    /// Initial state, 0–49.
+    /// Initial state: 0–49 for the evaluation's, 50 and up for demonstration states.
     pub init: usize,
     /// The episode's seed (policy sampling, expert noise, action noise).
     pub seed: u64,
@@ -69,6 +69,19 @@ pub fn plan(suites: &[Suite], tasks_filter: Option<&[usize]>, k: usize, seed: u6
         }
     }
     out
+}
+
+/// The same episodes as [`plan`] but on the demonstration initial states (index
+/// `INIT_STATES + i` for evaluation state `i`: the states `vla-lab demos --per-task 50` records),
+/// reseeded for their indices: how well a policy fits the layouts it was trained on, against
+/// [`plan`]'s held-out ones.
+pub fn on_demonstration_states(plan: &[EpisodeSpec], seed: u64) -> Vec<EpisodeSpec> {
+    plan.iter()
+        .map(|e| {
+            let init = INIT_STATES + e.init;
+            EpisodeSpec { init, seed: episode_seed(seed, e.suite, e.task, init), ..*e }
+        })
+        .collect()
 }
 
 /// What one tick of an episode looked like, for videos and the page.
@@ -153,7 +166,7 @@ pub fn run_all(
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<EpisodeResult>> {
     // Resolve every instance first, so a bad task fails before any work.
-    let instances: Vec<Instance> = episodes.iter().map(|e| tasks::find(e.suite, e.task)?.instance(e.init)).collect::<Result<_>>()?;
+    let instances: Vec<Instance> = episodes.iter().map(|e| tasks::find(e.suite, e.task)?.any_instance(e.init)).collect::<Result<_>>()?;
     crate::par::map_indexed(
         episodes.len(),
         threads,

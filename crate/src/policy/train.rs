@@ -120,7 +120,12 @@ impl Preset {
                 weight_decay: 0.01,
                 cot_dropout: 0.3,
             }),
-            other => Err(Error::invalid("--preset", other, "expected tiny or default")),
+            // The default network trained ten times as long (30 epochs, about 1 M samples, each
+            // frame seen about 4 times): the default run was still underfitting (its loss still
+            // falling; 2.5 % success on its own training layouts). Hours on two cores: it runs
+            // across sessions from its per-epoch checkpoint.
+            "long" => Ok(Self { name: name.into(), epochs: 30, ..Self::named("default")? }),
+            other => Err(Error::invalid("--preset", other, "expected tiny, default or long")),
         }
     }
 }
