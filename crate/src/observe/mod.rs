@@ -38,10 +38,11 @@ pub struct Camera {
 }
 
 /// Where the wrist camera sits in the TCP frame (x across the palm, y along the finger axis, z the
-/// approach direction, pointing down for a hand held straight down), metres: just outside the
-/// palm's side (its half width is 3 cm) at the height of the palm's top, 7.5 cm above the TCP.
+/// approach direction, pointing down for a hand held straight down), metres: 7 cm to the side,
+/// clear of the palm (its half width is 3 cm; at 4.5 cm the palm's side filled half the view),
+/// 4 cm above the TCP, so both finger pads are in view.
 pub const WRIST_EYE: [f32; 3] = [0.07, 0.0, -0.04];
-/// The point the wrist camera looks at, TCP frame: 6 cm beyond the TCP, past the fingertips.
+/// The point the wrist camera looks at, TCP frame: 5 cm beyond the TCP, past the fingertips.
 pub const WRIST_TARGET: [f32; 3] = [0.0, 0.0, 0.05];
 
 impl Camera {
