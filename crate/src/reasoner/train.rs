@@ -202,7 +202,7 @@ fn pick(ds: &Dataset, successes_only: bool, max: usize) -> Vec<usize> {
 
 fn episode_bodies(ds: &Dataset, i: usize) -> Result<Bodies> {
     let m = &ds.meta.episodes[i];
-    let inst = crate::tasks::find(m.suite, m.task)?.instance(m.init)?;
+    let inst = crate::tasks::find(m.suite, m.task)?.any_instance(m.init)?;
     let scene = Scene::with_layout(inst.layout);
     let names: Vec<&str> = scene.named_bodies().iter().filter(|b| b.name != "table").map(|b| b.name.as_str()).collect();
     if names != m.bodies.iter().map(String::as_str).collect::<Vec<_>>() {
