@@ -43,7 +43,7 @@ usage:
   vla-lab sweep ablation [eval and reasoner flags] [--json OUT]
       the policy alone, the reasoner, and the reasoner with noise expansion, the token value head,
       the oracle world model (Fig. 6) on the same episodes
-  vla-lab bench train [--steps N] [--decoder hybrid|ar|ar-cot]
+  vla-lab bench train [--steps N] [--decoder hybrid|ar|ar-cot] [--batch B]
       training samples per second of the default preset (committed model's shapes) and the same
       backend's 1024³ f32 matmul; last line `samples_per_s=<x> fraction_of_matmul_peak=<f>`
   vla-lab bench decode [--decisions N]
@@ -88,7 +88,7 @@ fn run(args: &[String]) -> Result<()> {
                 "expert" => bench_expert(&Flags::parse(rest, &["--episodes"], &[])?),
                 "decode" => bench_decode(&Flags::parse(rest, &["--decisions"], &[])?),
                 "reasoner" => bench_reasoner(&Flags::parse(rest, &["--decisions"], &[])?),
-                "train" => bench_train(&Flags::parse(rest, &["--steps", "--decoder"], &[])?),
+                "train" => bench_train(&Flags::parse(rest, &["--steps", "--decoder", "--batch"], &[])?),
                 other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode, reasoner, train")),
             }
         }
@@ -808,7 +808,11 @@ fn bench_train(flags: &Flags) -> Result<()> {
     let name = flags.value("--decoder").unwrap_or("hybrid");
     let decoder = Decoder::parse(name).ok_or_else(|| Error::invalid("--decoder", name, "expected hybrid, ar or ar-cot"))?;
     let config = vla::load_weights(decoder, None)?.config;
-    let preset = train::Preset::named("default")?;
+    let mut preset = train::Preset::named("default")?;
+    preset.batch = flags.number::<usize>("--batch", preset.batch)?;
+    if preset.batch == 0 {
+        return Err(Error::invalid("--batch", 0, "must be at least 1"));
+    }
     for line in train::bench(&config, &preset, steps)? {
         println!("{line}");
     }
