@@ -200,21 +200,36 @@ pub const GOLDEN_RUNS: [(u64, u32); 3] = [(0, 200), (1, 200), (7, 120)];
 /// Native and wasm tests compare against it bit for bit; `vla-lab golden --out FILE` regenerates it.
 pub fn golden_text() -> Result<String> {
     let mut out = String::from(
-        "# vla-lab golden v2: scripted pick rollouts, policy images, the tasks' initial states and expert episodes, bit-exact (no tolerance)\n\
+        "# vla-lab golden v3: scripted pick rollouts, policy images (agent and wrist views), the tasks' initial states and expert episodes, bit-exact (no tolerance)\n\
          # regenerate: cargo run -p vla-lab -- golden --out crate/tests/golden/pick_hashes.txt\n",
     );
     for (seed, ticks) in GOLDEN_RUNS {
         out.push_str(&format!("pick seed={seed} ticks={ticks} {}\n", rollout(Scenario::Pick, seed, ticks)?.line()));
     }
-    for (seed, _) in GOLDEN_RUNS {
-        let img = crate::observe::Renderer::new(64, 64).render(&Scene::new(seed));
+    let fnv = |img: &crate::observe::Image| {
         let mut h = super::hash::TrajectoryHash::new();
         for chunk in img.rgb.chunks(4) {
             let mut b = [0u8; 4];
             b[..chunk.len()].copy_from_slice(chunk);
             h.add_u32(u32::from_le_bytes(b));
         }
-        out.push_str(&format!("image seed={seed} size=64 fnv={:016x}\n", h.value()));
+        h.value()
+    };
+    for (seed, _) in GOLDEN_RUNS {
+        let img = crate::observe::Renderer::new(64, 64).render(&Scene::new(seed));
+        out.push_str(&format!("image seed={seed} size=64 fnv={:016x}\n", fnv(&img)));
+    }
+    // The wrist view at the start, and after 20 ticks that lower, tilt and turn the hand (the
+    // camera follows the measured TCP; the layouts' objects stay in view, so the seeds differ).
+    let size = crate::observe::WRIST_SIZE;
+    for (seed, _) in GOLDEN_RUNS {
+        let mut scene = Scene::new(seed);
+        let mut wrist = crate::observe::Renderer::wrist(size);
+        let start = fnv(&wrist.render(&scene));
+        for _ in 0..20 {
+            scene.step(&[0.1, -0.1, -0.6, 0.1, -0.05, 0.3, 1.0])?;
+        }
+        out.push_str(&format!("wrist seed={seed} size={size} ticks=0 fnv={start:016x} ticks=20 fnv={:016x}\n", fnv(&wrist.render(&scene))));
     }
     out.push_str(&crate::tasks::golden_lines()?);
     Ok(out)
