@@ -172,3 +172,55 @@ fn the_policy_image_is_deterministic_and_not_blank() {
     let red = a.rgb.chunks_exact(3).filter(|p| p[0] > 120 && p[1] < 60 && p[2] < 60).count();
     assert!(red > 3, "the red cube is not visible ({red} red pixels)");
 }
+
+/// Random and adversarial actions (the arm driven down onto every object at full speed with the
+/// gripper closed, then swept sideways low over the table, spinning the hand) on layouts of every
+/// suite: the physics must never diverge. **It does today**, two ways: an object pressed hard is
+/// ejected through the table (`white_can`, Object task 0 init 0, about tick 500), and an object
+/// swept off the table's edge falls out of the world (`plate`, Spatial task 4 init 17): why 1–8
+/// evaluation episodes in 400 end diverged. Continuous collision detection on the objects cures
+/// the first and a floor under the table the second, but either changes every trajectory's last
+/// bits (rapier orders its work by the collider set), so the fix must land with regenerated
+/// goldens, a re-recorded dataset and retrained weights (issue 12). Run it with
+/// `cargo test --test scene -- --ignored`.
+#[test]
+#[ignore = "fails until the divergence fix lands with new goldens, data and weights (issue 12)"]
+fn random_and_adversarial_actions_never_make_the_physics_diverge() {
+    use vla_lab::tasks::{Suite, find};
+    let mut rng = Rng::new(41);
+    for suite in Suite::ALL {
+        for (task, init) in [(0, 0), (4, 17), (8, 33)] {
+            let layout = find(suite, task).unwrap().instance(init).unwrap().layout;
+            // Random: uniform actions, the gripper at random each tick.
+            let mut scene = Scene::with_layout(layout.clone());
+            for t in 0..220 {
+                let a: Vec<f32> = (0..7).map(|_| rng.range(-1.0, 1.0)).collect();
+                scene.step(&a).unwrap_or_else(|e| panic!("{suite:?} task {task} init {init}, random tick {t}: {e}"));
+            }
+            // Adversarial: over each object, then straight down at full speed, closed, pressing;
+            // then a full-speed sideways sweep low over the table, spinning the hand.
+            let mut scene = Scene::with_layout(layout);
+            let objects: Vec<_> = scene.named_bodies().iter().filter(|b| b.kind.is_some()).map(|b| b.handle).collect();
+            for (k, &o) in objects.iter().enumerate() {
+                let p = scene.bodies()[o].translation();
+                for t in 0..70 {
+                    let tcp = scene.tcp_pose().translation;
+                    let (dx, dy) = ((p.x - tcp.x) / 0.015, (p.y - tcp.y) / 0.015);
+                    let a = if t < 25 { [dx.clamp(-1.0, 1.0), dy.clamp(-1.0, 1.0), 0.5, 0.0, 0.0, 0.0, -1.0] } else { [0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0] };
+                    scene.step(&a).unwrap_or_else(|e| panic!("{suite:?} task {task} init {init}, pressing object {k} tick {t}: {e}"));
+                }
+                let side = if k % 2 == 0 { 1.0 } else { -1.0 };
+                for t in 0..40 {
+                    let a = [0.3 * side, side, -1.0, 0.0, 0.0, 1.0, if t % 10 < 5 { 1.0 } else { -1.0 }];
+                    scene.step(&a).unwrap_or_else(|e| panic!("{suite:?} task {task} init {init}, sweeping after object {k} tick {t}: {e}"));
+                }
+            }
+            for b in scene.named_bodies().iter().filter(|b| b.kind.is_some()) {
+                let z = scene.bodies()[b.handle].translation().z;
+                // Pushed off the table's edge, an object may rest on a floor below it; it never
+                // falls through the table or out of the world.
+                assert!(z > -1.0, "{suite:?} task {task}: {} ended at z {z}", b.name);
+            }
+        }
+    }
+}
