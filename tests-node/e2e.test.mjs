@@ -64,19 +64,17 @@ test('the page loads, draws, obeys teleop keys, and logs no errors', async () =>
       return s.size;
     }, png.toString('base64'));
     assert.ok(viewColours > 30, `the 3D view shows only ${viewColours} colours: blank?`);
-    const obsColours = await page.evaluate(() => {
-      const c = document.getElementById('obs').getContext('2d').getImageData(0, 0, 64, 64).data;
+    // Distinct colours of a canvas the policy's view is drawn on.
+    const canvasColours = (id) => page.evaluate((el) => {
+      const cv = document.getElementById(el);
+      const c = cv.getContext('2d').getImageData(0, 0, cv.width, cv.height).data;
       const s = new Set();
       for (let i = 0; i < c.length; i += 4) s.add((c[i] << 16) | (c[i + 1] << 8) | c[i + 2]);
       return s.size;
-    });
+    }, id);
+    const obsColours = await canvasColours('obs');
     assert.ok(obsColours > 8, `the policy image has only ${obsColours} colours`);
-    const wristColours = await page.evaluate(() => {
-      const c = document.getElementById('wrist').getContext('2d').getImageData(0, 0, 32, 32).data;
-      const s = new Set();
-      for (let i = 0; i < c.length; i += 4) s.add((c[i] << 16) | (c[i + 1] << 8) | c[i + 2]);
-      return s.size;
-    });
+    const wristColours = await canvasColours('wrist');
     assert.ok(wristColours > 3, `the wrist view has only ${wristColours} colours`);
 
     // Hold W (forward, +x) and R (up, +z) for 20 ticks (a second of simulated time, however long

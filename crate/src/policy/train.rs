@@ -248,11 +248,12 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
             b.extend(bins.encode(&ep.labels[t * ACTION_DIM..(t + 1) * ACTION_DIM]));
         }
         // Gripper changes after the first tick (the first tick is a keyframe by definition).
-        let w = preset.gripper_window;
-        for t in 0..ep.ticks {
-            let near = (t.saturating_sub(w)..(t + w + 1).min(ep.ticks)).any(|u| u > 0 && ep.flags[u] & crate::dataset::FLAG_KEYFRAME != 0);
-            if near && preset.gripper_oversample > 0 {
-                near_gripper.push((demos.len() as u32, t as u32));
+        if preset.gripper_oversample > 0 {
+            let w = preset.gripper_window;
+            for t in 0..ep.ticks {
+                if (t.saturating_sub(w)..(t + w + 1).min(ep.ticks)).any(|u| u > 0 && ep.flags[u] & crate::dataset::FLAG_KEYFRAME != 0) {
+                    near_gripper.push((demos.len() as u32, t as u32));
+                }
             }
         }
         frames += ep.ticks;

@@ -89,7 +89,7 @@ impl Policy for VlaPolicy {
         };
         let p = obs.proprio;
         let proprio = p.to_array();
-        let wrist: &[u8] = if self.engine.weights().config.arch.wrist == 0 { &[] } else { obs.wrist.map_or(&[], |w| &w.rgb) };
+        let wrist = self.engine.wrist_input(obs.wrist.map_or(&[], |w| &w.rgb));
         let x = Inputs { image: &image.rgb, wrist, instr: &self.instr, proprio };
         let dec = match self.engine.decide(&x, self.mode, self.temperature, &mut self.rng, &mut |_| {}) {
             Ok(d) => d,
