@@ -175,16 +175,11 @@ fn the_policy_image_is_deterministic_and_not_blank() {
 
 /// Random and adversarial actions (the arm driven down onto every object at full speed with the
 /// gripper closed, then swept sideways low over the table, spinning the hand) on layouts of every
-/// suite: the physics must never diverge. **It does today**, two ways: an object pressed hard is
-/// ejected through the table (`white_can`, Object task 0 init 0, about tick 500), and an object
-/// swept off the table's edge falls out of the world (`plate`, Spatial task 4 init 17): why 1–8
-/// evaluation episodes in 400 end diverged. Continuous collision detection on the objects cures
-/// the first and a floor under the table the second, but either changes every trajectory's last
-/// bits (rapier orders its work by the collider set), so the fix must land with regenerated
-/// goldens, a re-recorded dataset and retrained weights (issue 12). Run it with
-/// `cargo test --test scene -- --ignored`.
+/// suite: the physics never diverges. Before the fix it did, two ways: an object pressed hard was
+/// ejected through the table (`white_can`, Object task 0 init 0), and an object swept off the
+/// table's edge fell out of the world (`plate`, Spatial task 4 init 17). Continuous collision
+/// detection on the free objects cures the first, the floor under the table the second.
 #[test]
-#[ignore = "fails until the divergence fix lands with new goldens, data and weights (issue 12)"]
 fn random_and_adversarial_actions_never_make_the_physics_diverge() {
     use vla_lab::tasks::{Suite, find};
     let mut rng = Rng::new(41);

@@ -176,7 +176,7 @@ impl Layout {
             let tag = colour_tag(o.colour);
             let handle = match o.kind {
                 ObjectKind::Cube => {
-                    let b = bodies.insert(RigidBodyBuilder::dynamic().pose(pose));
+                    let b = bodies.insert(free_body(pose));
                     colliders.insert_with_parent(
                         ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).density(1100.0).friction(0.8).user_data(tag),
                         b,
@@ -185,7 +185,7 @@ impl Layout {
                     b
                 }
                 ObjectKind::Can => {
-                    let b = bodies.insert(RigidBodyBuilder::dynamic().pose(pose));
+                    let b = bodies.insert(free_body(pose));
                     colliders.insert_with_parent(
                         ColliderBuilder::cylinder(CAN_HALF_HEIGHT, CAN_RADIUS).position(z_up()).density(600.0).friction(0.8).user_data(tag),
                         b,
@@ -194,7 +194,7 @@ impl Layout {
                     b
                 }
                 ObjectKind::Plate => {
-                    let b = bodies.insert(RigidBodyBuilder::dynamic().pose(pose));
+                    let b = bodies.insert(free_body(pose));
                     colliders.insert_with_parent(
                         ColliderBuilder::cylinder(0.006, 0.07).position(z_up()).density(800.0).friction(0.7).user_data(tag),
                         b,
@@ -203,7 +203,7 @@ impl Layout {
                     b
                 }
                 ObjectKind::Bowl => {
-                    let b = bodies.insert(RigidBodyBuilder::dynamic().pose(pose));
+                    let b = bodies.insert(free_body(pose));
                     let mut parts = vec![(Pose::from_translation(Vector::new(0.0, 0.0, 0.005)) * z_up(), SharedShape::cylinder(0.005, 0.045))];
                     let n = 12;
                     for i in 0..n {
@@ -215,7 +215,7 @@ impl Layout {
                     b
                 }
                 ObjectKind::Basket => {
-                    let b = bodies.insert(RigidBodyBuilder::dynamic().pose(pose));
+                    let b = bodies.insert(free_body(pose));
                     let (hx, hy, h, t) = (0.085, 0.065, 0.04, 0.005);
                     let parts = vec![
                         (Pose::translation(0.0, 0.0, t), SharedShape::cuboid(hx, hy, t)),
@@ -332,4 +332,11 @@ mod tests {
             }
         }
     }
+}
+
+/// A free object's body: dynamic, with continuous collision detection, so that a fast push by
+/// the hand cannot tunnel it into the table or through a wall (seen with random and adversarial
+/// actions: a can driven down through the table top).
+fn free_body(pose: Pose) -> RigidBodyBuilder {
+    RigidBodyBuilder::dynamic().pose(pose).ccd_enabled(true)
 }

@@ -37,6 +37,8 @@ pub const TOUCH_TOL: f32 = 0.002;
 const GRAVITY: Vector = Vector::new(0.0, 0.0, -9.81);
 /// Any body farther than this from the origin, or not finite, means the simulation blew up, metres.
 const DIVERGED_AT: f32 = 5.0;
+/// Height of the floor's top, metres (the table top is at 0).
+pub const FLOOR_Z: f32 = -0.75;
 
 /// Robustness perturbations (all off by default): the scene is built and stepped with them, the
 /// policy is not told. Each is a plain number so that a CLI flag, a URL parameter or a JSON report
@@ -191,6 +193,10 @@ impl Scene {
             &mut bodies,
         );
         named.push(Body { name: "table".into(), handle: table, kind: None });
+        // An invisible floor 75 cm below the table top: an object swept off the table's edge
+        // comes to rest there instead of falling out of the world (a divergence).
+        let floor = bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.3, 0.0, FLOOR_Z - 0.05)));
+        colliders.insert_with_parent(ColliderBuilder::cuboid(3.0, 3.0, 0.05).friction(0.6), floor, &mut bodies);
 
         let limits = kinematics::narrowed_limits(perturbation.joint_limit_scale);
         let arm = Arm::build(&mut bodies, &mut colliders, &mut multibody_joints, &mut named, limits);
