@@ -9,7 +9,7 @@
 
 use super::layout::{Decoder, Role, allowed};
 use super::tokens::{COT_TAGS, Vocab};
-use super::weights::{PROPRIO_DIM, Weights};
+use super::weights::{PROPRIO_DIM, Weights, kp_prefix};
 use crate::rng::Rng;
 use crate::{Error, Result};
 
@@ -264,6 +264,16 @@ impl Engine {
             let mut we = matmul(&wp, a.wrist_patches(), a.wrist_patch_dim(), self.w.get("wrist.w"), d, Some(self.w.get("wrist.b")));
             add_rows(&mut we, self.w.get("wrist.pos"));
             e.extend(we);
+        }
+        for (v, rgb) in [x.image, x.wrist].into_iter().enumerate().take(a.keypoint_views()) {
+            let side = if v == 0 { a.image } else { a.wrist };
+            let name = |t: &str| format!("{}.{t}", kp_prefix(v));
+            let stem = [name("c1.w"), name("c1.b"), name("c2.w"), name("c2.b")].map(|n| self.w.get(&n));
+            let pts = keypoints(&chw(rgb, side), side, stem, a.keypoints);
+            let (wx, wy, pos) = (self.w.get(&name("wx")), self.w.get(&name("wy")), self.w.get(&name("pos")));
+            for (k, [px, py]) in pts.into_iter().enumerate() {
+                e.extend((0..d).map(|j| px * wx[k * d + j] + py * wy[k * d + j] + pos[k * d + j]));
+            }
         }
         let (emb, pos) = (self.w.get("instr.emb"), self.w.get("instr.pos"));
         let vocab = self.w.config.instr_vocab.len();
@@ -596,6 +606,77 @@ pub fn patchify(rgb: &[u8], image: usize, patch: usize) -> Vec<f32> {
     out
 }
 
+/// The image as planes, `[3][side][side]`, each value `pixel / 255 − 0.5` (as [`patchify`]).
+pub fn chw(rgb: &[u8], side: usize) -> Vec<f32> {
+    let n = side * side;
+    let mut out = vec![0.0; 3 * n];
+    for (i, px) in rgb.chunks_exact(3).take(n).enumerate() {
+        for c in 0..3 {
+            out[c * n + i] = f32::from(px[c]) / 255.0 - 0.5;
+        }
+    }
+    out
+}
+
+/// A 2-D convolution of `x` (`[cin][h][w]`) with kernels `w` (`[cout][cin][k][k]`) and biases
+/// `b`, zero padding `k / 2`, stride `s`: `[cout][h / s][w / s]`.
+fn conv2d(x: &[f32], cin: usize, h: usize, w: &[f32], b: &[f32], cout: usize, k: usize, s: usize) -> Vec<f32> {
+    let (oh, pad) = (h / s, (k / 2) as isize);
+    let mut out = vec![0.0; cout * oh * oh];
+    for o in 0..cout {
+        let ko = &w[o * cin * k * k..(o + 1) * cin * k * k];
+        for oy in 0..oh {
+            for ox in 0..oh {
+                let mut acc = b[o];
+                for c in 0..cin {
+                    for ky in 0..k {
+                        let iy = (oy * s) as isize + ky as isize - pad;
+                        if iy < 0 || iy >= h as isize {
+                            continue;
+                        }
+                        let row = &x[(c * h + iy as usize) * h..];
+                        for kx in 0..k {
+                            let ix = (ox * s) as isize + kx as isize - pad;
+                            if ix >= 0 && ix < h as isize {
+                                acc += ko[(c * k + ky) * k + kx] * row[ix as usize];
+                            }
+                        }
+                    }
+                }
+                out[(o * oh + oy) * oh + ox] = acc;
+            }
+        }
+    }
+    out
+}
+
+/// The keypoint stem on one view (planes from [`chw`], `side` pixels): conv 5×5 → SiLU → conv
+/// 3×3, then per output map a softmax over its pixels and the expected (x, y), each in (−1, 1)
+/// from left to right and top to bottom. `stem` is `[c1.w, c1.b, c2.w, c2.b]`.
+pub fn keypoints(planes: &[f32], side: usize, stem: [&[f32]; 4], k: usize) -> Vec<[f32; 2]> {
+    use super::weights::{KP_HIDDEN, KP_KERNEL, kp_stride};
+    let s = kp_stride(side);
+    let mut h = conv2d(planes, 3, side, stem[0], stem[1], KP_HIDDEN, KP_KERNEL, s);
+    for v in &mut h {
+        *v = silu(*v);
+    }
+    let m = side / s;
+    let mut logits = conv2d(&h, KP_HIDDEN, m, stem[2], stem[3], k, 3, 1);
+    let coord = |i: usize| (2 * i + 1) as f32 / m as f32 - 1.0;
+    logits
+        .chunks_exact_mut(m * m)
+        .map(|map| {
+            softmax(map);
+            let (mut x, mut y) = (0.0, 0.0);
+            for (i, p) in map.iter().enumerate() {
+                x += p * coord(i % m);
+                y += p * coord(i / m);
+            }
+            [x, y]
+        })
+        .collect()
+}
+
 fn add_rows(x: &mut [f32], pos: &[f32]) {
     for (v, p) in x.iter_mut().zip(pos) {
         *v += p;
@@ -765,11 +846,37 @@ mod tests {
         let (b, _) = e.embed_prefix(&Inputs { wrist: &other, ..x }).unwrap();
         let arch = &e.w.config.arch;
         let d = arch.d_model;
-        assert_eq!(roles.len(), arch.patches() + 4 + instr.len().min(arch.instr_len) + 1, "16 px / 8 px agent patches + 4 wrist patches");
-        let (w0, w1) = (arch.patches() * d, arch.image_tokens() * d);
+        let k = arch.keypoints;
+        assert_eq!(roles.len(), arch.patches() + 4 + 2 * k + instr.len().min(arch.instr_len) + 1, "16 px / 8 px agent patches, 4 wrist patches, keypoints of both views");
+        // Agent patches | wrist patches | agent keypoints | wrist keypoints | instruction, proprio.
+        let (w0, w1) = (arch.patches() * d, (arch.patches() + arch.wrist_patches()) * d);
+        let (k0, k1) = ((arch.image_tokens() - k) * d, arch.image_tokens() * d);
         assert_eq!(a[..w0], b[..w0], "agent patches do not see the wrist image");
-        assert_eq!(a[w1..], b[w1..], "instruction and proprio do not see it");
-        assert!(a[w0..w1] != b[w0..w1], "the wrist tokens do");
+        assert_eq!(a[w1..k0], b[w1..k0], "nor do the agent view's keypoints");
+        assert_eq!(a[k1..], b[k1..], "instruction and proprio do not see it");
+        assert!(a[w0..w1] != b[w0..w1], "the wrist patches do");
+        assert!(a[k0..k1] != b[k0..k1], "the wrist keypoints do");
+    }
+
+    #[test]
+    fn a_keypoint_follows_a_bright_spot() {
+        // A stem whose second convolution reads only the first hidden channel, which is the red
+        // plane: the softmax's expected (x, y) moves toward the one bright red pixel.
+        use super::super::weights::{KP_HIDDEN, KP_KERNEL};
+        let side = 32;
+        let mut w1 = vec![0.0; KP_HIDDEN * 3 * KP_KERNEL * KP_KERNEL];
+        w1[(KP_KERNEL / 2) * KP_KERNEL + KP_KERNEL / 2] = 1.0;
+        let b1 = vec![0.0; KP_HIDDEN];
+        let mut w2 = vec![0.0; KP_HIDDEN * 9];
+        w2[4] = 40.0;
+        let b2 = vec![0.0; 1];
+        for (px, py) in [(3usize, 20usize), (28, 5)] {
+            let mut rgb = vec![0u8; side * side * 3];
+            rgb[(py * side + px) * 3] = 255;
+            let [x, y] = keypoints(&chw(&rgb, side), side, [&w1, &b1, &w2, &b2], 1)[0];
+            let (ex, ey) = ((2 * px + 1) as f32 / side as f32 - 1.0, (2 * py + 1) as f32 / side as f32 - 1.0);
+            assert!((x - ex).abs() < 0.05 && (y - ey).abs() < 0.05, "pixel ({px}, {py}): keypoint ({x}, {y}), expected about ({ex}, {ey})");
+        }
     }
 
     #[test]

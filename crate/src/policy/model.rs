@@ -26,6 +26,9 @@ pub struct Batch {
     pub patches: Vec<f32>,
     /// Wrist patches, `[b][wrist_patches][wrist_patch_dim]` (empty with no wrist camera).
     pub wrist: Vec<f32>,
+    /// The views as planes for the keypoint stem: per sample the agent view's `[3][image][image]`
+    /// (from [`super::infer::chw`]), then the wrist view's (empty without keypoints).
+    pub planes: Vec<f32>,
     /// Instruction ids, `[b][instr_len]`, 0 in padding.
     pub instr: Vec<i64>,
     /// Normalised proprio, `[b][8]`.
@@ -114,13 +117,17 @@ impl Model {
         let a = &self.config.arch;
         let (b, d) = (batch.b, a.d_model);
         let (np, nw, ni, nc, na) = (a.patches(), a.wrist_patches(), a.instr_len, batch.cot_len.min(a.cot_len), a.action_tokens());
-        let t_len = np + nw + ni + 1 + nc + na;
+        let nk = a.keypoint_tokens();
+        let t_len = np + nw + nk + ni + 1 + nc + na;
         let patches = Tensor::<2>::from_data(TensorData::new(batch.patches.clone(), [b * np, a.patch_dim()]), device);
         let pe = self.linear(patches, "patch.w", "patch.b").reshape([b, np, d]) + self.p("patch.pos").unsqueeze::<3>();
         let mut parts = vec![pe];
         if nw > 0 {
             let wrist = Tensor::<2>::from_data(TensorData::new(batch.wrist.clone(), [b * nw, a.wrist_patch_dim()]), device);
             parts.push(self.linear(wrist, "wrist.w", "wrist.b").reshape([b, nw, d]) + self.p("wrist.pos").unsqueeze::<3>()); // [b, nw, d]
+        }
+        if nk > 0 {
+            parts.push(self.keypoint_tokens(batch, device));
         }
         let ie = self.p("instr.emb").select(0, ids(&batch.instr, device)).reshape([b, ni, d]) + self.p("instr.pos").unsqueeze::<3>();
         let proprio = Tensor::<2>::from_data(TensorData::new(batch.proprio.clone(), [b, PROPRIO_DIM]), device);
@@ -163,13 +170,50 @@ impl Model {
             x = x + self.linear(f, &n("ff2.w"), &n("ff2.b")).reshape([b, t_len, d]);
         }
         let x = self.layer_norm(x, "lnf.g", "lnf.b");
-        let pre = np + nw + ni + 1;
+        let pre = np + nw + nk + ni + 1;
         let cot = (nc > 0).then(|| {
             let h = x.clone().slice([0..b, pre..pre + nc, 0..d]).reshape([b * nc, d]);
             self.linear(h, "cot.head.w", "cot.head.b")
         });
         let h = x.slice([0..b, pre + nc..t_len, 0..d]).reshape([b * na, d]);
         Logits { cot, act: self.linear(h, "act.head.w", "act.head.b") }
+    }
+
+    /// The keypoint tokens of every view, `[b, views × keypoints, d]`: the stem of
+    /// [`super::infer::keypoints`] on the batch's planes.
+    fn keypoint_tokens(&self, batch: &Batch, device: &Device) -> Tensor<3> {
+        use super::weights::{KP_HIDDEN, KP_KERNEL, kp_prefix, kp_stride};
+        use burn::tensor::module::conv2d;
+        use burn::tensor::ops::ConvOptions;
+        let a = &self.config.arch;
+        let (b, d, k) = (batch.b, a.d_model, a.keypoints);
+        let per_sample: usize = [a.image, a.wrist].iter().take(a.keypoint_views()).map(|s| 3 * s * s).sum();
+        let planes = Tensor::<2>::from_data(TensorData::new(batch.planes.clone(), [b, per_sample]), device);
+        let mut out = Vec::new();
+        let mut at = 0;
+        for v in 0..a.keypoint_views() {
+            let side = if v == 0 { a.image } else { a.wrist };
+            let p = |t: &str| self.p(&format!("{}.{t}", kp_prefix(v)));
+            let x = planes.clone().slice([0..b, at..at + 3 * side * side]).reshape([b, 3, side, side]);
+            at += 3 * side * side;
+            let s = kp_stride(side);
+            let (pad1, m) = (KP_KERNEL / 2, side / s);
+            let w1 = p("c1.w").reshape([KP_HIDDEN, 3, KP_KERNEL, KP_KERNEL]);
+            let h = conv2d(x, w1, Some(p("c1.b").reshape([KP_HIDDEN])), ConvOptions::new([s, s], [pad1, pad1], [1, 1], 1));
+            let h = activation::silu(h);
+            let w2 = p("c2.w").reshape([k, KP_HIDDEN, 3, 3]);
+            let logits = conv2d(h, w2, Some(p("c2.b").reshape([k])), ConvOptions::new([1, 1], [1, 1], [1, 1], 1));
+            let probs = activation::softmax(logits.reshape([b * k, m * m]), 1);
+            let coord = |i: usize| (2 * i + 1) as f32 / m as f32 - 1.0;
+            let grid: Vec<f32> = (0..m * m).flat_map(|i| [coord(i % m), coord(i / m)]).collect();
+            let grid = Tensor::<2>::from_data(TensorData::new(grid, [m * m, 2]), device);
+            let xy = probs.matmul(grid).reshape([b, k, 2]);
+            let px = xy.clone().slice([0..b, 0..k, 0..1]);
+            let py = xy.slice([0..b, 0..k, 1..2]);
+            out.push(px * p("wx").unsqueeze::<3>() + py * p("wy").unsqueeze::<3>() + p("pos").unsqueeze::<3>());
+        }
+        let _ = d;
+        Tensor::cat(out, 1)
     }
 
     /// Token-level cross-entropy: the mean over CoT targets plus the mean over action tokens.
@@ -204,7 +248,7 @@ pub fn scalar(t: &Tensor<1>) -> f32 {
 
 #[cfg(test)]
 mod tests {
-    use super::super::infer::{Cache, CotMode, Engine, Inputs, patchify, softmax};
+    use super::super::infer::{Cache, CotMode, Engine, Inputs, chw, patchify, softmax};
     use super::super::layout::{Decoder, roles};
     use super::super::weights::tests::{test_config, test_wrist};
     use super::*;
@@ -227,6 +271,7 @@ mod tests {
             b: 1,
             patches: patchify(img, a.image, a.patch),
             wrist: patchify(test_wrist(), a.wrist, a.wrist_patch),
+            planes: if a.keypoints > 0 { [chw(img, a.image), chw(test_wrist(), a.wrist)].concat() } else { Vec::new() },
             instr: instr_ids,
             proprio: e.normalise_proprio(proprio),
             cot_len: a.cot_len,

@@ -14,7 +14,7 @@
 //! - A checkpoint after every epoch under `OUT/checkpoint/` (weights, optimiser state, progress);
 //!   a rerun of the same command resumes from it.
 
-use super::infer::patchify;
+use super::infer::{chw, patchify};
 use super::layout::{Decoder, roles};
 use super::model::{Batch, Model};
 use super::tokens::{ActionBins, COT_TAGS, Vocab};
@@ -44,6 +44,9 @@ pub struct Preset {
     pub patch: usize,
     /// Wrist-view patch side, pixels (0: the model reads no wrist view).
     pub wrist_patch: usize,
+    /// Keypoints per view of the convolutional stem (0: patches only).
+    #[serde(default)]
+    pub keypoints: usize,
     /// Actions per chunk.
     pub chunk: usize,
     /// Bins per action dimension.
@@ -84,6 +87,7 @@ impl Preset {
                 d_ff: 64,
                 patch: 16,
                 wrist_patch: 8,
+                keypoints: 4,
                 chunk: 8,
                 bins: 256,
                 batch: 8,
@@ -107,6 +111,9 @@ impl Preset {
                 patch: 16,
                 // 16 wrist tokens of 8×8 px from the 32×32 wrist view.
                 wrist_patch: 8,
+                // 16 keypoints per view from the conv stem's spatial softmax: the patches alone
+                // left the policy unable to tell on which side of the hand the object is.
+                keypoints: 16,
                 chunk: 8,
                 bins: 256,
                 batch: 32,
@@ -120,11 +127,10 @@ impl Preset {
                 weight_decay: 0.01,
                 cot_dropout: 0.3,
             }),
-            // The default network trained ten times as long (30 epochs, about 1 M samples, each
-            // frame seen about 4 times): the default run was still underfitting (its loss still
-            // falling; 2.5 % success on its own training layouts). Hours on two cores: it runs
-            // across sessions from its per-epoch checkpoint.
-            "long" => Ok(Self { name: name.into(), epochs: 30, ..Self::named("default")? }),
+            // The default network trained twice as long (6 epochs, each frame seen about
+            // 0.75 times): the default run is still underfitting when its schedule ends. About
+            // 80 minutes on one core; it resumes from its per-epoch checkpoint.
+            "long" => Ok(Self { name: name.into(), epochs: 6, ..Self::named("default")? }),
             other => Err(Error::invalid("--preset", other, "expected tiny, default or long")),
         }
     }
@@ -271,6 +277,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         patch: preset.patch,
         wrist,
         wrist_patch: if wrist > 0 { preset.wrist_patch } else { 0 },
+        keypoints: preset.keypoints,
         instr_len,
         cot_len: if decoder.has_cot() { cot_max } else { 0 },
         chunk: preset.chunk,
@@ -321,6 +328,12 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
         b.patches.extend(patchify(d.ep.image(t), a.image, a.patch));
         if a.wrist > 0 {
             b.wrist.extend(patchify(d.ep.wrist(t), a.wrist, a.wrist_patch));
+        }
+        if a.keypoint_views() > 0 {
+            b.planes.extend(chw(d.ep.image(t), a.image));
+        }
+        if a.keypoint_views() > 1 {
+            b.planes.extend(chw(d.ep.wrist(t), a.wrist));
         }
         let n_instr = d.instr.len().min(a.instr_len);
         b.instr.extend(d.instr[..n_instr].iter().map(|&v| i64::from(v)));
@@ -554,7 +567,16 @@ pub fn forward_flops(config: &ModelConfig, cot: usize) -> u64 {
     let blocks = a.n_layers as u64 * (t * (4 * d * d + 2 * d * ff) + 2 * t * t * d);
     let embed = a.patches() as u64 * a.patch_dim() as u64 * d + a.wrist_patches() as u64 * a.wrist_patch_dim() as u64 * d + PROPRIO_DIM as u64 * d;
     let heads = cot as u64 * d * config.cot_vocab.len() as u64 + a.action_tokens() as u64 * d * a.bins as u64;
-    2 * (blocks + embed + heads)
+    let stem: u64 = [a.image, a.wrist]
+        .iter()
+        .take(a.keypoint_views())
+        .map(|&side| {
+            use super::weights::{KP_HIDDEN, KP_KERNEL, kp_stride};
+            let m = (side / kp_stride(side)).pow(2) as u64;
+            m * KP_HIDDEN as u64 * (3 * KP_KERNEL * KP_KERNEL) as u64 + m * a.keypoints as u64 * (KP_HIDDEN * 9) as u64
+        })
+        .sum();
+    2 * (blocks + embed + heads + stem)
 }
 
 /// `vla-lab bench train`: `steps` training steps (forward, backward, AdamW) of `preset` on
@@ -573,6 +595,8 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<
         let mut x = Batch { b, cot_len: nc, ..Default::default() };
         x.patches = (0..b * a.patches() * a.patch_dim()).map(|_| rng.unit()).collect();
         x.wrist = (0..b * a.wrist_patches() * a.wrist_patch_dim()).map(|_| rng.unit()).collect();
+        let planes: usize = [a.image, a.wrist].iter().take(a.keypoint_views()).map(|s| 3 * s * s).sum();
+        x.planes = (0..b * planes).map(|_| rng.unit() - 0.5).collect();
         x.instr = (0..b * a.instr_len).map(|_| rng.below(config.instr_vocab.len() as u64) as i64).collect();
         x.proprio = (0..b * PROPRIO_DIM).map(|_| rng.normal()).collect();
         for _ in 0..b {

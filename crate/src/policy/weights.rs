@@ -111,6 +111,10 @@ pub struct Arch {
     /// Wrist patch side, pixels (0 with no wrist camera).
     #[serde(default)]
     pub wrist_patch: usize,
+    /// Keypoints per view from the convolutional stem with a spatial softmax (0: none): each
+    /// view (agent, then wrist) gets a token per keypoint, its expected image coordinates.
+    #[serde(default)]
+    pub keypoints: usize,
     /// Instruction slots (words).
     pub instr_len: usize,
     /// CoT slots, tags included (0 for the AR decoder).
@@ -138,9 +142,23 @@ impl Arch {
     pub fn wrist_patch_dim(&self) -> usize {
         self.wrist_patch * self.wrist_patch * 3
     }
-    /// Image tokens: the agent view's patches, then the wrist view's.
+    /// Views the keypoint stem reads: the agent view, and the wrist view if there is one (0
+    /// without keypoints).
+    pub fn keypoint_views(&self) -> usize {
+        match (self.keypoints, self.wrist) {
+            (0, _) => 0,
+            (_, 0) => 1,
+            _ => 2,
+        }
+    }
+    /// Keypoint tokens per observation.
+    pub fn keypoint_tokens(&self) -> usize {
+        self.keypoints * self.keypoint_views()
+    }
+    /// Image tokens: the agent view's patches, the wrist view's, then the keypoints (agent view's,
+    /// wrist view's).
     pub fn image_tokens(&self) -> usize {
-        self.patches() + self.wrist_patches()
+        self.patches() + self.wrist_patches() + self.keypoint_tokens()
     }
     /// Prefix slots: agent patches, wrist patches, instruction, proprio.
     pub fn prefix_len(&self) -> usize {
@@ -161,6 +179,13 @@ impl Arch {
         if self.wrist > 0 && (self.wrist_patch == 0 || !self.wrist.is_multiple_of(self.wrist_patch)) {
             return Err(format!("wrist patch {} does not divide wrist image {}", self.wrist_patch, self.wrist));
         }
+        if self.keypoints > 0 {
+            for side in [self.image, self.wrist].into_iter().take(self.keypoint_views()) {
+                if !side.is_multiple_of(kp_stride(side)) {
+                    return Err(format!("a {side} px view does not suit the keypoint stem (stride {})", kp_stride(side)));
+                }
+            }
+        }
         if self.n_layers == 0 || self.d_ff == 0 || self.chunk == 0 || self.bins < 2 || self.instr_len == 0 {
             return Err("n_layers, d_ff, chunk, instr_len must be positive and bins at least 2".into());
         }
@@ -169,6 +194,24 @@ impl Arch {
         }
         Ok(())
     }
+}
+
+/// Hidden channels of the keypoint stem's first convolution.
+pub const KP_HIDDEN: usize = 16;
+/// Kernel side of the stem's first convolution (its second is 3×3).
+pub const KP_KERNEL: usize = 5;
+/// The side of the stem's feature maps: a view larger than this is strided down to it.
+pub const KP_MAP: usize = 32;
+
+/// The first convolution's stride on a `side`-pixel view: 2 on the 64 px agent view, 1 on the
+/// 32 px wrist view (both maps 32 × 32).
+pub fn kp_stride(side: usize) -> usize {
+    (side / KP_MAP).max(1)
+}
+
+/// The tensor-name prefix of keypoint view `v` (0 agent, 1 wrist).
+pub fn kp_prefix(v: usize) -> &'static str {
+    if v == 0 { "kpa" } else { "kpw" }
 }
 
 /// Everything needed to run a trained model besides its tensors.
@@ -225,6 +268,20 @@ fn specs_with_init(c: &ModelConfig) -> Vec<(Spec, Init)> {
         add("wrist.w", a.wrist_patch_dim(), d, Init::Normal(std));
         add("wrist.b", 1, d, Init::Zeros);
         add("wrist.pos", a.wrist_patches(), d, Init::Normal(std));
+    }
+    for v in 0..a.keypoint_views() {
+        // The stem: conv 5×5 (3 → 16, SiLU), conv 3×3 (16 → keypoints) whose maps a spatial
+        // softmax turns into expected (x, y); a keypoint's token is x·wx + y·wy + pos, per
+        // keypoint (Levine et al. 2016). Convolution kernels are `[out, in × kh × kw]`.
+        let p = |s: &str| format!("{}.{s}", kp_prefix(v));
+        let (k1, k2) = (3 * KP_KERNEL * KP_KERNEL, KP_HIDDEN * 9);
+        add(&p("c1.w"), KP_HIDDEN, k1, Init::Normal((2.0 / k1 as f32).sqrt()));
+        add(&p("c1.b"), 1, KP_HIDDEN, Init::Zeros);
+        add(&p("c2.w"), a.keypoints, k2, Init::Normal((1.0 / k2 as f32).sqrt()));
+        add(&p("c2.b"), 1, a.keypoints, Init::Zeros);
+        add(&p("wx"), a.keypoints, d, Init::Normal(std));
+        add(&p("wy"), a.keypoints, d, Init::Normal(std));
+        add(&p("pos"), a.keypoints, d, Init::Normal(std));
     }
     add("instr.emb", c.instr_vocab.len(), d, Init::Normal(std));
     add("instr.pos", a.instr_len, d, Init::Normal(std));
@@ -514,6 +571,7 @@ pub(crate) mod tests {
                 patch: 8,
                 wrist: 8,
                 wrist_patch: 4,
+                keypoints: 2,
                 instr_len: 12,
                 cot_len: if decoder.has_cot() { 10 } else { 0 },
                 chunk: 2,
