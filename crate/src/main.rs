@@ -56,11 +56,15 @@ usage:
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
                [--reasoner on|off] [--alpha A] [--depth D] [--k K] [--n N] [--every M] [--c C]
                [--world-model learned|oracle] [--expansion kde|noise] [--value image|token] [--bandwidth B]
-               [--world-weights FILE] [--value-weights FILE] [--kde FILE]
+               [--world-weights FILE] [--value-weights FILE] [--kde FILE] [--shard I/N]
       run episodes on the fixed (held-out) initial states, or with --initial-states demonstration on
       the first demonstration states (training fit); prints the per-task table, writes the JSON report;
       --reasoner on wraps a trained decoder in VLA-Reasoner's search (defaults: α 0.6, depth 2,
-      k 4, N 64, every 8 ticks, c 1/√2, learned world model, KDE expansion, image value)";
+      k 4, N 64, every 8 ticks, c 1/√2, learned world model, KDE expansion, image value);
+      --shard I/N runs only shard I of N (counted from 0) of the episode list, for sharded runs
+  vla-lab merge REPORT... [--json OUT]
+      join the reports of every shard of one evaluation into the report the unsharded run writes
+      (refuses shards of other settings, a shard twice or a missing one); prints its table";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -106,7 +110,7 @@ fn run(args: &[String]) -> Result<()> {
         "sweep" => {
             let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("sweep", "", "missing; expected: alpha, ablation"))?;
             let mut allowed = [EVAL_FLAGS, REASONER_FLAGS].concat();
-            allowed.retain(|f| !matches!(*f, "--video" | "--video-episodes" | "--reasoner"));
+            allowed.retain(|f| !matches!(*f, "--video" | "--video-episodes" | "--reasoner" | "--shard"));
             match what.as_str() {
                 "alpha" => {
                     allowed.push("--values");
@@ -116,6 +120,7 @@ fn run(args: &[String]) -> Result<()> {
                 other => Err(Error::invalid("sweep", other, "expected: alpha, ablation")),
             }
         }
+        "merge" => merge(rest),
         "demos" => demos(&Flags::parse(rest, &["--suite", "--per-task", "--failures-per-task", "--noise", "--out", "--seed", "--threads"], &[])?, args),
         "data" => {
             let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("data command", "", "missing; expected: check DIR"))?;
@@ -186,6 +191,7 @@ const EVAL_FLAGS: &[&str] = &[
     "--friction-scale",
     "--action-noise",
     "--camera-shift",
+    "--shard",
 ];
 
 fn tasks(flags: &Flags) -> Result<()> {
@@ -319,6 +325,7 @@ struct EvalPlan {
     seed: u64,
     threads: usize,
     perturbation: vla_lab::scene::Perturbation,
+    shard: Option<vla_lab::eval::report::Shard>,
 }
 
 impl EvalPlan {
@@ -353,7 +360,14 @@ impl EvalPlan {
             plan = vla_lab::eval::on_demonstration_states(&plan, seed);
         }
         let execute = execute_flag(flags, &choice)?;
-        Ok(Self { choice, execute, suites, plan, k, seed, threads, perturbation })
+        let shard = flags.value("--shard").map(vla_lab::eval::report::Shard::parse).transpose()?;
+        if let Some(s) = shard {
+            if s.count > plan.len() {
+                return Err(Error::invalid("--shard", format!("{}/{}", s.index, s.count), format!("more shards than the {} episodes", plan.len())));
+            }
+            plan = s.take(&plan);
+        }
+        Ok(Self { choice, execute, suites, plan, k, seed, threads, perturbation, shard })
     }
 
     /// A fresh policy, wrapped in the reasoner when `reasoner` is given.
@@ -402,6 +416,7 @@ impl EvalPlan {
             threads: self.threads,
             version: env!("CARGO_PKG_VERSION").to_string(),
             extra: extra.into_iter().map(|(k, v)| (k, serde_json::Value::String(v))).collect(),
+            shard: self.shard,
         };
         let report = eval::Report::new(results, settings, t0.elapsed().as_secs_f64());
         for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
@@ -436,6 +451,40 @@ fn eval(flags: &Flags) -> Result<()> {
         let text = serde_json::to_string_pretty(&report).expect("the report serialises");
         std::fs::write(out, text).map_err(|e| Error::invalid("--json", out, format!("cannot write: {e}")))?;
         println!("report: {out}");
+    }
+    Ok(())
+}
+
+/// `vla-lab merge REPORT... [--json OUT]`: the shards' reports joined into the whole run's.
+fn merge(rest: &[String]) -> Result<()> {
+    let (mut files, mut out) = (Vec::new(), None);
+    let mut it = rest.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--json" => out = Some(it.next().ok_or_else(|| Error::invalid("--json", "", "needs a value"))?.clone()),
+            f if f.starts_with("--") => return Err(Error::invalid("flag", f, "not known here; expected: --json")),
+            f => files.push(f.to_string()),
+        }
+    }
+    if files.is_empty() {
+        return Err(Error::invalid("merge", "", "expected one report per shard: vla-lab merge REPORT... [--json OUT]"));
+    }
+    if let Some(o) = &out {
+        check_writable(o, "--json")?;
+    }
+    let reports = files
+        .iter()
+        .map(|f| {
+            let text = std::fs::read_to_string(f).map_err(|e| Error::Data { file: f.clone(), reason: format!("cannot read: {e}") })?;
+            serde_json::from_str::<vla_lab::eval::Report>(&text).map_err(|e| Error::Data { file: f.clone(), reason: format!("not an evaluation report: {e}") })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let report = vla_lab::eval::Report::merge(&reports, &files)?;
+    print!("{}", report.table());
+    if let Some(o) = out {
+        let text = serde_json::to_string_pretty(&report).expect("the report serialises");
+        std::fs::write(&o, text).map_err(|e| Error::invalid("--json", &o, format!("cannot write: {e}")))?;
+        println!("report: {o}");
     }
     Ok(())
 }

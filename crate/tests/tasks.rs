@@ -165,6 +165,7 @@ fn the_report_has_the_documented_json_shape() {
         threads: 2,
         version: "test".into(),
         extra: Default::default(),
+        shard: None,
     };
     let report = Report::new(results, settings, 1.5);
     let v: serde_json::Value = serde_json::to_value(&report).unwrap();
@@ -361,4 +362,62 @@ fn demonstrations_never_start_from_an_evaluation_state_and_a_dataset_that_does_i
     let e = Dataset::open(&dir).unwrap().check().unwrap_err().to_string();
     assert!(e.contains("dataset.json") && e.contains("evaluation initial states") && e.contains("init 7"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `eval --shard i/n` then `merge`: the shards' reports join into the unsharded report (same
+/// episodes in plan order, same outcomes and hashes, same tables); bad sets of shards are refused
+/// by name.
+#[test]
+fn merged_shards_equal_the_whole_evaluation() {
+    use vla_lab::eval::report::Shard;
+    let plan = eval::plan(&[Suite::Spatial, Suite::Goal], Some(&[1, 2]), 2, 3);
+    let settings = |threads: usize, shard: Option<Shard>| Settings {
+        policy: "expert".into(),
+        privileged: true,
+        suites: vec![Suite::Spatial, Suite::Goal],
+        episodes_per_task: 2,
+        seed: 3,
+        perturbation: Perturbation::default(),
+        threads,
+        version: "test".into(),
+        extra: Default::default(),
+        shard,
+    };
+    let run = |p: &[eval::EpisodeSpec]| eval::run_all(p, &|| eval::make_policy("expert"), Perturbation::default(), 2, &|_| {}).unwrap();
+    let whole = Report::new(run(&plan), settings(2, None), 4.0);
+    let n = 3;
+    let shards: Vec<Report> = (0..n)
+        .map(|index| {
+            let s = Shard { index, count: n };
+            Report::new(run(&s.take(&plan)), settings(1, Some(s)), 1.0 + index as f64)
+        })
+        .collect();
+    assert_eq!(shards.iter().map(|r| r.per_episode.len()).sum::<usize>(), plan.len(), "the shards are disjoint and cover the plan");
+    let names: Vec<String> = (0..n).map(|i| format!("shard{i}.json")).collect();
+    // In any order.
+    let shuffled = vec![shards[2].clone(), shards[0].clone(), shards[1].clone()];
+    let shuffled_names = vec![names[2].clone(), names[0].clone(), names[1].clone()];
+    let merged = Report::merge(&shuffled, &shuffled_names).unwrap();
+    let outcome = |r: &Report| r.per_episode.iter().map(|e| (e.suite, e.task, e.init, e.seed, e.success, e.steps, e.hash.clone())).collect::<Vec<_>>();
+    assert_eq!(outcome(&merged), outcome(&whole));
+    assert_eq!(merged.per_task, whole.per_task);
+    assert_eq!(merged.per_suite, whole.per_suite);
+    assert_eq!((merged.aggregated.pc_success, merged.aggregated.ci95), (whole.aggregated.pc_success, whole.aggregated.ci95));
+    assert_eq!(merged.settings.shard, None);
+    assert_eq!(merged.settings.threads, 3, "threads add up");
+    assert_eq!(merged.aggregated.eval_s, 3.0, "wall time is the slowest shard's");
+
+    let err = |parts: Vec<Report>, names: Vec<String>| Report::merge(&parts, &names).unwrap_err().to_string();
+    let e = err(vec![shards[0].clone(), shards[1].clone()], names[..2].to_vec());
+    assert!(e.contains("2/3") && e.contains("missing"), "{e}");
+    let e = err(vec![shards[0].clone(), shards[1].clone(), shards[1].clone()], vec![names[0].clone(), names[1].clone(), "again.json".into()]);
+    assert!(e.contains("again.json") && e.contains("shard1.json"), "{e}");
+    let mut other = shards[2].clone();
+    other.settings.seed = 4;
+    let e = err(vec![shards[0].clone(), shards[1].clone(), other], names.clone());
+    assert!(e.contains("shard2.json") && e.contains("other settings"), "{e}");
+    let e = err(vec![whole.clone()], vec!["whole.json".into()]);
+    assert!(e.contains("whole.json") && e.contains("not a shard"), "{e}");
+    assert!(Shard::parse("3/3").is_err() && Shard::parse("1-3").is_err() && Shard::parse("0/0").is_err());
+    assert_eq!(Shard::parse("1/3").unwrap(), Shard { index: 1, count: 3 });
 }

@@ -51,6 +51,38 @@ pub struct Settings {
     /// Further policy settings (CoT mode, reasoner, weights), as later issues add them.
     #[serde(default)]
     pub extra: serde_json::Map<String, serde_json::Value>,
+    /// The slice of the episode list this report holds (`vla-lab eval --shard`); absent for a
+    /// whole evaluation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<Shard>,
+}
+
+/// Shard `index` of `count`: the episodes at plan positions `index, index + count, …` (so every
+/// shard holds a share of every suite).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Shard {
+    /// Which shard, from 0.
+    pub index: usize,
+    /// How many shards.
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `i/n` (0 ≤ i < n).
+    pub fn parse(v: &str) -> crate::Result<Self> {
+        let bad = |why: &str| crate::Error::invalid("--shard", v, why);
+        let (i, n) = v.split_once('/').ok_or_else(|| bad("expected i/n, e.g. 0/4 (shard i of n, counted from 0)"))?;
+        let (index, count) = (i.trim().parse::<usize>().map_err(|_| bad("i is not a whole number"))?, n.trim().parse::<usize>().map_err(|_| bad("n is not a whole number"))?);
+        if count == 0 || index >= count {
+            return Err(bad("expected 0 ≤ i < n"));
+        }
+        Ok(Self { index, count })
+    }
+
+    /// This shard's episodes of `plan`.
+    pub fn take<T: Clone>(&self, plan: &[T]) -> Vec<T> {
+        plan.iter().skip(self.index).step_by(self.count).cloned().collect()
+    }
 }
 
 /// Success of one task.
@@ -182,6 +214,49 @@ impl Report {
             episodes_per_s: if eval_s > 0.0 { n as f64 / eval_s } else { 0.0 },
         };
         Self { per_episode, per_task, per_suite, aggregated, settings }
+    }
+
+    /// Joins the reports of the shards of one evaluation (`vla-lab merge`) into the report the
+    /// unsharded run writes: the same episodes in plan order, so the same tables. Refuses reports
+    /// that are not shards, shards of different settings (everything but the shard and the
+    /// threads must agree), a shard twice, or a missing shard, naming the file (`names[i]` is
+    /// report `i`'s). Wall time is the slowest shard's (they run side by side); threads add up.
+    pub fn merge(parts: &[Report], names: &[String]) -> crate::Result<Report> {
+        let name = |i: usize| names.get(i).cloned().unwrap_or_else(|| format!("report {i}"));
+        let bad = |i: usize, why: String| crate::Error::Data { file: name(i), reason: why };
+        let first = parts.first().ok_or_else(|| crate::Error::invalid("merge", "", "no report given"))?;
+        let shard_of = |i: usize, r: &Report| r.settings.shard.ok_or_else(|| bad(i, "is not a shard (its settings have no `shard`)".into()));
+        let count = shard_of(0, first)?.count;
+        let common = |r: &Report| Settings { shard: None, threads: 0, ..r.settings.clone() };
+        let mut by_index: Vec<Option<usize>> = vec![None; count];
+        for (i, r) in parts.iter().enumerate() {
+            let s = shard_of(i, r)?;
+            if s.count != count {
+                return Err(bad(i, format!("is shard {}/{}, the others are of {count}", s.index, s.count)));
+            }
+            if common(r) != common(first) {
+                return Err(bad(i, format!("was run with other settings than {}", name(0))));
+            }
+            if let Some(j) = by_index[s.index].replace(i) {
+                return Err(bad(i, format!("is shard {}/{count} again (also {})", s.index, name(j))));
+            }
+        }
+        let missing: Vec<String> = (0..count).filter(|&k| by_index[k].is_none()).map(|k| format!("{k}/{count}")).collect();
+        if !missing.is_empty() {
+            return Err(crate::Error::invalid("merge", names.join(" "), format!("shard {} missing", missing.join(", "))));
+        }
+        let shards: Vec<&Report> = by_index.iter().map(|i| &parts[i.expect("checked")]).collect();
+        let total: usize = shards.iter().map(|r| r.per_episode.len()).sum();
+        for (k, r) in shards.iter().enumerate() {
+            let expect = (total + count - 1 - k) / count;
+            if r.per_episode.len() != expect {
+                return Err(bad(by_index[k].unwrap_or(0), format!("holds {} episodes; shard {k}/{count} of {total} holds {expect}", r.per_episode.len())));
+            }
+        }
+        let per_episode = (0..total).map(|j| shards[j % count].per_episode[j / count].clone()).collect();
+        let eval_s = shards.iter().map(|r| r.aggregated.eval_s).fold(0.0, f64::max);
+        let threads = shards.iter().map(|r| r.settings.threads).sum();
+        Ok(Report::new(per_episode, Settings { threads, ..common(first) }, eval_s))
     }
 
     /// The per-task table, then one line per suite and the average, as printed by `vla-lab eval`.
