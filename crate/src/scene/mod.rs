@@ -35,10 +35,13 @@ pub const ACTION_DIM: usize = 7;
 pub const TOUCH_TOL: f32 = 0.002;
 /// Gravity, m/s².
 const GRAVITY: Vector = Vector::new(0.0, 0.0, -9.81);
-/// Any body farther than this from the origin, or not finite, means the simulation blew up, metres.
-const DIVERGED_AT: f32 = 5.0;
+/// Any body farther than this from the origin, or not finite, means the simulation blew up, metres
+/// (inside the floor's edge: a can rolling on the floor, at most about 15 m in an episode, is not).
+const DIVERGED_AT: f32 = 45.0;
 /// Height of the floor's top, metres (the table top is at 0).
 pub const FLOOR_Z: f32 = -0.75;
+/// Half the floor's side, metres.
+const FLOOR_HALF: f32 = 50.0;
 
 /// Robustness perturbations (all off by default): the scene is built and stepped with them, the
 /// policy is not told. Each is a plain number so that a CLI flag, a URL parameter or a JSON report
@@ -196,7 +199,10 @@ impl Scene {
         // An invisible floor 75 cm below the table top: an object swept off the table's edge
         // comes to rest there instead of falling out of the world (a divergence).
         let floor = bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.3, 0.0, FLOOR_Z - 0.05)));
-        colliders.insert_with_parent(ColliderBuilder::cuboid(3.0, 3.0, 0.05).friction(0.6), floor, &mut bodies);
+        // It is the room's floor, 100 m across: a can knocked off the table rolls on it (rapier has
+        // no rolling resistance) and, with a 6 m floor, rolled off its edge (seen once in 400
+        // policy episodes).
+        colliders.insert_with_parent(ColliderBuilder::cuboid(FLOOR_HALF, FLOOR_HALF, 0.05).friction(0.6), floor, &mut bodies);
 
         let limits = kinematics::narrowed_limits(perturbation.joint_limit_scale);
         let arm = Arm::build(&mut bodies, &mut colliders, &mut multibody_joints, &mut named, limits);
