@@ -269,7 +269,8 @@ impl Engine {
             let side = if v == 0 { a.image } else { a.wrist };
             let name = |t: &str| format!("{}.{t}", kp_prefix(v));
             let stem = [name("c1.w"), name("c1.b"), name("c2.w"), name("c2.b")].map(|n| self.w.get(&n));
-            let pts = keypoints(&chw(rgb, side), side, stem, a.keypoints);
+            let film = if a.film { self.film(&name("film"), x.instr) } else { vec![0.0; 2 * super::weights::KP_HIDDEN] };
+            let pts = keypoints(&chw(rgb, side), side, stem, &film, a.keypoints);
             let (wx, wy, pos) = (self.w.get(&name("wx")), self.w.get(&name("wy")), self.w.get(&name("pos")));
             for (k, [px, py]) in pts.into_iter().enumerate() {
                 e.extend((0..d).map(|j| px * wx[k * d + j] + py * wy[k * d + j] + pos[k * d + j]));
@@ -285,6 +286,25 @@ impl Engine {
         e.extend(matmul(&p, 1, PROPRIO_DIM, self.w.get("proprio.w"), d, Some(self.w.get("proprio.b"))));
         let n = a.image_tokens() + x.instr.len().min(a.instr_len) + 1;
         Ok((e, vec![Role::Prefix; n]))
+    }
+
+    /// The FiLM scales and shifts of tensor `name` for instruction `instr`: the mean of its
+    /// words' rows (`[2 × KP_HIDDEN]`: scales, then shifts), as the instruction slots hold them.
+    pub fn film(&self, name: &str, instr: &[u32]) -> Vec<f32> {
+        let t = self.w.get(name);
+        let cols = 2 * super::weights::KP_HIDDEN;
+        let vocab = self.w.config.instr_vocab.len();
+        let words = &instr[..instr.len().min(self.w.config.arch.instr_len)];
+        let mut out = vec![0.0; cols];
+        for &id in words {
+            let id = if (id as usize) < vocab { id as usize } else { super::tokens::UNK as usize };
+            for (o, v) in out.iter_mut().zip(&t[id * cols..(id + 1) * cols]) {
+                *o += v;
+            }
+        }
+        let n = words.len().max(1) as f32;
+        out.iter_mut().for_each(|v| *v /= n);
+        out
     }
 
     /// `wrist` if this model reads a wrist view, else the empty image it expects.
@@ -620,7 +640,7 @@ pub fn chw(rgb: &[u8], side: usize) -> Vec<f32> {
 
 /// A 2-D convolution of `x` (`[cin][h][w]`) with kernels `w` (`[cout][cin][k][k]`) and biases
 /// `b`, zero padding `k / 2`, stride `s`: `[cout][h / s][w / s]`.
-fn conv2d(x: &[f32], cin: usize, h: usize, w: &[f32], b: &[f32], cout: usize, k: usize, s: usize) -> Vec<f32> {
+fn conv2d(x: &[f32], (cin, h): (usize, usize), (w, b): (&[f32], &[f32]), cout: usize, k: usize, s: usize) -> Vec<f32> {
     let (oh, pad) = (h / s, (k / 2) as isize);
     let mut out = vec![0.0; cout * oh * oh];
     for o in 0..cout {
@@ -650,18 +670,22 @@ fn conv2d(x: &[f32], cin: usize, h: usize, w: &[f32], b: &[f32], cout: usize, k:
     out
 }
 
-/// The keypoint stem on one view (planes from [`chw`], `side` pixels): conv 5×5 → SiLU → conv
-/// 3×3, then per output map a softmax over its pixels and the expected (x, y), each in (−1, 1)
-/// from left to right and top to bottom. `stem` is `[c1.w, c1.b, c2.w, c2.b]`.
-pub fn keypoints(planes: &[f32], side: usize, stem: [&[f32]; 4], k: usize) -> Vec<[f32; 2]> {
+/// The keypoint stem on one view (planes from [`chw`], `side` pixels): conv 5×5 → SiLU → FiLM
+/// (`h · (1 + scale) + shift` per hidden channel, `film` from [`Engine::film`]) → conv 3×3, then
+/// per output map a softmax over its pixels and the expected (x, y), each in (−1, 1) from left to
+/// right and top to bottom. `stem` is `[c1.w, c1.b, c2.w, c2.b]`.
+pub fn keypoints(planes: &[f32], side: usize, stem: [&[f32]; 4], film: &[f32], k: usize) -> Vec<[f32; 2]> {
     use super::weights::{KP_HIDDEN, KP_KERNEL, kp_stride};
     let s = kp_stride(side);
-    let mut h = conv2d(planes, 3, side, stem[0], stem[1], KP_HIDDEN, KP_KERNEL, s);
-    for v in &mut h {
-        *v = silu(*v);
-    }
     let m = side / s;
-    let mut logits = conv2d(&h, KP_HIDDEN, m, stem[2], stem[3], k, 3, 1);
+    let mut h = conv2d(planes, (3, side), (stem[0], stem[1]), KP_HIDDEN, KP_KERNEL, s);
+    for (c, plane) in h.chunks_exact_mut(m * m).enumerate() {
+        let (g, b) = (1.0 + film[c], film[KP_HIDDEN + c]);
+        for v in plane {
+            *v = silu(*v) * g + b;
+        }
+    }
+    let mut logits = conv2d(&h, (KP_HIDDEN, m), (stem[2], stem[3]), k, 3, 1);
     let coord = |i: usize| (2 * i + 1) as f32 / m as f32 - 1.0;
     logits
         .chunks_exact_mut(m * m)
@@ -873,7 +897,7 @@ mod tests {
         for (px, py) in [(3usize, 20usize), (28, 5)] {
             let mut rgb = vec![0u8; side * side * 3];
             rgb[(py * side + px) * 3] = 255;
-            let [x, y] = keypoints(&chw(&rgb, side), side, [&w1, &b1, &w2, &b2], 1)[0];
+            let [x, y] = keypoints(&chw(&rgb, side), side, [&w1, &b1, &w2, &b2], &[0.0; 2 * KP_HIDDEN], 1)[0];
             let (ex, ey) = ((2 * px + 1) as f32 / side as f32 - 1.0, (2 * py + 1) as f32 / side as f32 - 1.0);
             assert!((x - ex).abs() < 0.05 && (y - ey).abs() < 0.05, "pixel ({px}, {py}): keypoint ({x}, {y}), expected about ({ex}, {ey})");
         }

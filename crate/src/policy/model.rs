@@ -189,6 +189,11 @@ impl Model {
         let (b, d, k) = (batch.b, a.d_model, a.keypoints);
         let per_sample: usize = [a.image, a.wrist].iter().take(a.keypoint_views()).map(|s| 3 * s * s).sum();
         let planes = Tensor::<2>::from_data(TensorData::new(batch.planes.clone(), [b, per_sample]), device);
+        // Which instruction slots hold words (the batch pads with id 0), `[b, instr_len, 1]`.
+        let present: Vec<f32> = batch.instr.iter().map(|&i| if i != 0 { 1.0 } else { 0.0 }).collect();
+        let n_words: Vec<f32> = present.chunks_exact(a.instr_len).map(|c| c.iter().sum::<f32>().max(1.0)).collect();
+        let words = Tensor::<2>::from_data(TensorData::new(present, [b, a.instr_len]), device).reshape([b, a.instr_len, 1]);
+        let counts = Tensor::<2>::from_data(TensorData::new(n_words, [b, 1]), device);
         let mut out = Vec::new();
         let mut at = 0;
         for v in 0..a.keypoint_views() {
@@ -200,7 +205,17 @@ impl Model {
             let (pad1, m) = (KP_KERNEL / 2, side / s);
             let w1 = p("c1.w").reshape([KP_HIDDEN, 3, KP_KERNEL, KP_KERNEL]);
             let h = conv2d(x, w1, Some(p("c1.b").reshape([KP_HIDDEN])), ConvOptions::new([s, s], [pad1, pad1], [1, 1], 1));
+            // FiLM: the mean over the instruction's words (padding slots excluded) of their rows.
             let h = activation::silu(h);
+            let h = if a.film {
+                let film = p("film").select(0, ids(&batch.instr, device)).reshape([b, a.instr_len, 2 * KP_HIDDEN]);
+                let film = (film * words.clone()).sum_dim(1).reshape([b, 2 * KP_HIDDEN]) / counts.clone();
+                let scale = film.clone().slice([0..b, 0..KP_HIDDEN]).add_scalar(1.0).reshape([b, KP_HIDDEN, 1, 1]);
+                let shift = film.slice([0..b, KP_HIDDEN..2 * KP_HIDDEN]).reshape([b, KP_HIDDEN, 1, 1]);
+                h * scale + shift
+            } else {
+                h
+            };
             let w2 = p("c2.w").reshape([k, KP_HIDDEN, 3, 3]);
             let logits = conv2d(h, w2, Some(p("c2.b").reshape([k])), ConvOptions::new([1, 1], [1, 1], [1, 1], 1));
             let probs = activation::softmax(logits.reshape([b * k, m * m]), 1);
@@ -288,7 +303,15 @@ mod tests {
     fn the_burn_forward_with_padding_equals_the_engines_cached_decoding() {
         let device = Device::flex();
         for decoder in Decoder::ALL {
-            let w = Weights::init(test_config(decoder), &mut Rng::new(11)).unwrap();
+            let mut w = Weights::init(test_config(decoder), &mut Rng::new(11)).unwrap();
+            // The FiLM tables and the biases start at zero: make them matter.
+            let names: Vec<String> = w.specs().iter().map(|s| s.name.clone()).collect();
+            let mut r = Rng::new(13);
+            for (n, t) in names.iter().zip(&mut w.tensors) {
+                if n.ends_with("film") || n.ends_with(".b") {
+                    t.iter_mut().for_each(|v| *v = 0.3 * r.normal());
+                }
+            }
             let e = Engine::new(w.clone());
             let m = Model::from_weights(&w, &device);
             let mut r = Rng::new(12);

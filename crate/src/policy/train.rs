@@ -47,6 +47,9 @@ pub struct Preset {
     /// Keypoints per view of the convolutional stem (0: patches only).
     #[serde(default)]
     pub keypoints: usize,
+    /// Whether the instruction conditions the keypoint stem (FiLM).
+    #[serde(default)]
+    pub film: bool,
     /// Actions per chunk.
     pub chunk: usize,
     /// Bins per action dimension.
@@ -88,6 +91,7 @@ impl Preset {
                 patch: 16,
                 wrist_patch: 8,
                 keypoints: 4,
+                film: true,
                 chunk: 8,
                 bins: 256,
                 batch: 8,
@@ -114,6 +118,9 @@ impl Preset {
                 // 16 keypoints per view from the conv stem's spatial softmax: the patches alone
                 // left the policy unable to tell on which side of the hand the object is.
                 keypoints: 16,
+                // The instruction scales and shifts the stem's channels (FiLM, as RT-1 conditions
+                // its image encoder): without it the policy grasped the wrong object.
+                film: true,
                 chunk: 8,
                 bins: 256,
                 batch: 32,
@@ -278,6 +285,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         wrist,
         wrist_patch: if wrist > 0 { preset.wrist_patch } else { 0 },
         keypoints: preset.keypoints,
+        film: preset.film && preset.keypoints > 0,
         instr_len,
         cot_len: if decoder.has_cot() { cot_max } else { 0 },
         chunk: preset.chunk,

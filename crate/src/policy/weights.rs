@@ -115,6 +115,9 @@ pub struct Arch {
     /// view (agent, then wrist) gets a token per keypoint, its expected image coordinates.
     #[serde(default)]
     pub keypoints: usize,
+    /// Whether the instruction scales and shifts the keypoint stem's hidden channels (FiLM).
+    #[serde(default)]
+    pub film: bool,
     /// Instruction slots (words).
     pub instr_len: usize,
     /// CoT slots, tags included (0 for the AR decoder).
@@ -270,13 +273,19 @@ fn specs_with_init(c: &ModelConfig) -> Vec<(Spec, Init)> {
         add("wrist.pos", a.wrist_patches(), d, Init::Normal(std));
     }
     for v in 0..a.keypoint_views() {
-        // The stem: conv 5×5 (3 → 16, SiLU), conv 3×3 (16 → keypoints) whose maps a spatial
+        // The stem: conv 5×5 (3 → 16, SiLU, FiLM), conv 3×3 (16 → keypoints) whose maps a spatial
         // softmax turns into expected (x, y); a keypoint's token is x·wx + y·wy + pos, per
         // keypoint (Levine et al. 2016). Convolution kernels are `[out, in × kh × kw]`.
         let p = |s: &str| format!("{}.{s}", kp_prefix(v));
         let (k1, k2) = (3 * KP_KERNEL * KP_KERNEL, KP_HIDDEN * 9);
         add(&p("c1.w"), KP_HIDDEN, k1, Init::Normal((2.0 / k1 as f32).sqrt()));
         add(&p("c1.b"), 1, KP_HIDDEN, Init::Zeros);
+        // FiLM from the instruction (RT-1's FiLM-conditioned image encoder): per word a scale
+        // and a shift of the hidden channels, averaged over the instruction's words; zero at
+        // the start, so the stem starts unconditioned.
+        if a.film {
+            add(&p("film"), c.instr_vocab.len(), 2 * KP_HIDDEN, Init::Zeros);
+        }
         add(&p("c2.w"), a.keypoints, k2, Init::Normal((1.0 / k2 as f32).sqrt()));
         add(&p("c2.b"), 1, a.keypoints, Init::Zeros);
         add(&p("wx"), a.keypoints, d, Init::Normal(std));
@@ -572,6 +581,7 @@ pub(crate) mod tests {
                 wrist: 8,
                 wrist_patch: 4,
                 keypoints: 2,
+                film: true,
                 instr_len: 12,
                 cot_len: if decoder.has_cot() { 10 } else { 0 },
                 chunk: 2,

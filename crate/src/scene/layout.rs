@@ -310,6 +310,13 @@ fn z_up() -> Pose {
     Pose::from_rotation(Rotation::from_xyzw(h, 0.0, 0.0, h))
 }
 
+/// A free object's body: dynamic, with continuous collision detection, so that a fast push by
+/// the hand cannot tunnel it into the table or through a wall (seen with random and adversarial
+/// actions: a can driven down through the table top).
+fn free_body(pose: Pose) -> RigidBodyBuilder {
+    RigidBodyBuilder::dynamic().pose(pose).ccd_enabled(true)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -332,11 +339,4 @@ mod tests {
             }
         }
     }
-}
-
-/// A free object's body: dynamic, with continuous collision detection, so that a fast push by
-/// the hand cannot tunnel it into the table or through a wall (seen with random and adversarial
-/// actions: a can driven down through the table top).
-fn free_body(pose: Pose) -> RigidBodyBuilder {
-    RigidBodyBuilder::dynamic().pose(pose).ccd_enabled(true)
 }
