@@ -25,7 +25,7 @@ usage:
       validate a dataset (every file, checksum and CoT schema) and print its counts
   vla-lab tasks [--json]
       the suites, tasks, instructions and step limits
-  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default|long]
+  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default|long|film]
                     [--seed S] [--threads N]
       supervised fine-tuning on a demonstration dataset; writes DIR/weights.bin, DIR/config.json,
       DIR/train_log.csv and a checkpoint each epoch (a rerun resumes)

@@ -118,9 +118,9 @@ impl Preset {
                 // 16 keypoints per view from the conv stem's spatial softmax: the patches alone
                 // left the policy unable to tell on which side of the hand the object is.
                 keypoints: 16,
-                // The instruction scales and shifts the stem's channels (FiLM, as RT-1 conditions
-                // its image encoder): without it the policy grasped the wrong object.
-                film: true,
+                // FiLM off: with it the same run scored 3.8 % against 5.0 % without (paired
+                // −1.2, interval −2.9…+0.4; README, Table 4), so it is the `film` preset.
+                film: false,
                 chunk: 8,
                 bins: 256,
                 batch: 32,
@@ -138,7 +138,10 @@ impl Preset {
             // 0.75 times): the default run is still underfitting when its schedule ends. About
             // 80 minutes on one core; it resumes from its per-epoch checkpoint.
             "long" => Ok(Self { name: name.into(), epochs: 6, ..Self::named("default")? }),
-            other => Err(Error::invalid("--preset", other, "expected tiny, default or long")),
+            // The default with the instruction conditioning the keypoint stem (FiLM): the
+            // ablation row of README's Table 4.
+            "film" => Ok(Self { name: name.into(), film: true, ..Self::named("default")? }),
+            other => Err(Error::invalid("--preset", other, "expected tiny, default, long or film")),
         }
     }
 }
