@@ -265,12 +265,11 @@ impl Engine {
             add_rows(&mut we, self.w.get("wrist.pos"));
             e.extend(we);
         }
-        for (v, rgb) in [x.image, x.wrist].into_iter().enumerate().take(a.keypoint_views()) {
-            let side = if v == 0 { a.image } else { a.wrist };
+        for (v, (side, rgb)) in a.keypoint_sides().into_iter().zip([x.image, x.wrist]).enumerate() {
             let name = |t: &str| format!("{}.{t}", kp_prefix(v));
             let stem = [name("c1.w"), name("c1.b"), name("c2.w"), name("c2.b")].map(|n| self.w.get(&n));
-            let film = if a.film { self.film(&name("film"), x.instr) } else { vec![0.0; 2 * super::weights::KP_HIDDEN] };
-            let pts = keypoints(&chw(rgb, side), side, stem, &film, a.keypoints);
+            let film = a.film.then(|| self.film(&name("film"), x.instr));
+            let pts = keypoints(&chw(rgb, side), side, stem, film.as_deref(), a.keypoints);
             let (wx, wy, pos) = (self.w.get(&name("wx")), self.w.get(&name("wy")), self.w.get(&name("pos")));
             for (k, [px, py]) in pts.into_iter().enumerate() {
                 e.extend((0..d).map(|j| px * wx[k * d + j] + py * wy[k * d + j] + pos[k * d + j]));
@@ -671,16 +670,17 @@ fn conv2d(x: &[f32], (cin, h): (usize, usize), (w, b): (&[f32], &[f32]), cout: u
 }
 
 /// The keypoint stem on one view (planes from [`chw`], `side` pixels): conv 5×5 → SiLU → FiLM
-/// (`h · (1 + scale) + shift` per hidden channel, `film` from [`Engine::film`]) → conv 3×3, then
+/// (`h · (1 + scale) + shift` per hidden channel, `film` from [`Engine::film`]; none without
+/// FiLM) → conv 3×3, then
 /// per output map a softmax over its pixels and the expected (x, y), each in (−1, 1) from left to
 /// right and top to bottom. `stem` is `[c1.w, c1.b, c2.w, c2.b]`.
-pub fn keypoints(planes: &[f32], side: usize, stem: [&[f32]; 4], film: &[f32], k: usize) -> Vec<[f32; 2]> {
+pub fn keypoints(planes: &[f32], side: usize, stem: [&[f32]; 4], film: Option<&[f32]>, k: usize) -> Vec<[f32; 2]> {
     use super::weights::{KP_HIDDEN, KP_KERNEL, kp_stride};
     let s = kp_stride(side);
     let m = side / s;
     let mut h = conv2d(planes, (3, side), (stem[0], stem[1]), KP_HIDDEN, KP_KERNEL, s);
     for (c, plane) in h.chunks_exact_mut(m * m).enumerate() {
-        let (g, b) = (1.0 + film[c], film[KP_HIDDEN + c]);
+        let (g, b) = film.map_or((1.0, 0.0), |f| (1.0 + f[c], f[KP_HIDDEN + c]));
         for v in plane {
             *v = silu(*v) * g + b;
         }
@@ -897,7 +897,7 @@ mod tests {
         for (px, py) in [(3usize, 20usize), (28, 5)] {
             let mut rgb = vec![0u8; side * side * 3];
             rgb[(py * side + px) * 3] = 255;
-            let [x, y] = keypoints(&chw(&rgb, side), side, [&w1, &b1, &w2, &b2], &[0.0; 2 * KP_HIDDEN], 1)[0];
+            let [x, y] = keypoints(&chw(&rgb, side), side, [&w1, &b1, &w2, &b2], None, 1)[0];
             let (ex, ey) = ((2 * px + 1) as f32 / side as f32 - 1.0, (2 * py + 1) as f32 / side as f32 - 1.0);
             assert!((x - ex).abs() < 0.05 && (y - ey).abs() < 0.05, "pixel ({px}, {py}): keypoint ({x}, {y}), expected about ({ex}, {ey})");
         }

@@ -186,18 +186,21 @@ impl Model {
         use burn::tensor::module::conv2d;
         use burn::tensor::ops::ConvOptions;
         let a = &self.config.arch;
-        let (b, d, k) = (batch.b, a.d_model, a.keypoints);
-        let per_sample: usize = [a.image, a.wrist].iter().take(a.keypoint_views()).map(|s| 3 * s * s).sum();
+        let (b, k) = (batch.b, a.keypoints);
+        let sides = a.keypoint_sides();
+        let per_sample: usize = sides.iter().map(|s| 3 * s * s).sum();
         let planes = Tensor::<2>::from_data(TensorData::new(batch.planes.clone(), [b, per_sample]), device);
-        // Which instruction slots hold words (the batch pads with id 0), `[b, instr_len, 1]`.
-        let present: Vec<f32> = batch.instr.iter().map(|&i| if i != 0 { 1.0 } else { 0.0 }).collect();
-        let n_words: Vec<f32> = present.chunks_exact(a.instr_len).map(|c| c.iter().sum::<f32>().max(1.0)).collect();
-        let words = Tensor::<2>::from_data(TensorData::new(present, [b, a.instr_len]), device).reshape([b, a.instr_len, 1]);
-        let counts = Tensor::<2>::from_data(TensorData::new(n_words, [b, 1]), device);
+        // For FiLM: which instruction slots hold words (the batch pads with id 0), `[b, instr_len,
+        // 1]`, and how many per sample, `[b, 1]`.
+        let words = a.film.then(|| {
+            let present: Vec<f32> = batch.instr.iter().map(|&i| if i != 0 { 1.0 } else { 0.0 }).collect();
+            let n_words: Vec<f32> = present.chunks_exact(a.instr_len).map(|c| c.iter().sum::<f32>().max(1.0)).collect();
+            let present = Tensor::<2>::from_data(TensorData::new(present, [b, a.instr_len]), device).reshape([b, a.instr_len, 1]);
+            (present, Tensor::<2>::from_data(TensorData::new(n_words, [b, 1]), device))
+        });
         let mut out = Vec::new();
         let mut at = 0;
-        for v in 0..a.keypoint_views() {
-            let side = if v == 0 { a.image } else { a.wrist };
+        for (v, &side) in sides.iter().enumerate() {
             let p = |t: &str| self.p(&format!("{}.{t}", kp_prefix(v)));
             let x = planes.clone().slice([0..b, at..at + 3 * side * side]).reshape([b, 3, side, side]);
             at += 3 * side * side;
@@ -205,11 +208,11 @@ impl Model {
             let (pad1, m) = (KP_KERNEL / 2, side / s);
             let w1 = p("c1.w").reshape([KP_HIDDEN, 3, KP_KERNEL, KP_KERNEL]);
             let h = conv2d(x, w1, Some(p("c1.b").reshape([KP_HIDDEN])), ConvOptions::new([s, s], [pad1, pad1], [1, 1], 1));
-            // FiLM: the mean over the instruction's words (padding slots excluded) of their rows.
             let h = activation::silu(h);
-            let h = if a.film {
+            let h = if let Some((present, counts)) = &words {
+                // FiLM: the mean over the instruction's words (padding slots excluded) of their rows.
                 let film = p("film").select(0, ids(&batch.instr, device)).reshape([b, a.instr_len, 2 * KP_HIDDEN]);
-                let film = (film * words.clone()).sum_dim(1).reshape([b, 2 * KP_HIDDEN]) / counts.clone();
+                let film = (film * present.clone()).sum_dim(1).reshape([b, 2 * KP_HIDDEN]) / counts.clone();
                 let scale = film.clone().slice([0..b, 0..KP_HIDDEN]).add_scalar(1.0).reshape([b, KP_HIDDEN, 1, 1]);
                 let shift = film.slice([0..b, KP_HIDDEN..2 * KP_HIDDEN]).reshape([b, KP_HIDDEN, 1, 1]);
                 h * scale + shift
@@ -227,7 +230,6 @@ impl Model {
             let py = xy.slice([0..b, 0..k, 1..2]);
             out.push(px * p("wx").unsqueeze::<3>() + py * p("wy").unsqueeze::<3>() + p("pos").unsqueeze::<3>());
         }
-        let _ = d;
         Tensor::cat(out, 1)
     }
 

@@ -340,11 +340,8 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
         if a.wrist > 0 {
             b.wrist.extend(patchify(d.ep.wrist(t), a.wrist, a.wrist_patch));
         }
-        if a.keypoint_views() > 0 {
-            b.planes.extend(chw(d.ep.image(t), a.image));
-        }
-        if a.keypoint_views() > 1 {
-            b.planes.extend(chw(d.ep.wrist(t), a.wrist));
+        for (&side, rgb) in a.keypoint_sides().iter().zip([d.ep.image(t), d.ep.wrist(t)]) {
+            b.planes.extend(chw(rgb, side));
         }
         let n_instr = d.instr.len().min(a.instr_len);
         b.instr.extend(d.instr[..n_instr].iter().map(|&v| i64::from(v)));
@@ -578,10 +575,10 @@ pub fn forward_flops(config: &ModelConfig, cot: usize) -> u64 {
     let blocks = a.n_layers as u64 * (t * (4 * d * d + 2 * d * ff) + 2 * t * t * d);
     let embed = a.patches() as u64 * a.patch_dim() as u64 * d + a.wrist_patches() as u64 * a.wrist_patch_dim() as u64 * d + PROPRIO_DIM as u64 * d;
     let heads = cot as u64 * d * config.cot_vocab.len() as u64 + a.action_tokens() as u64 * d * a.bins as u64;
-    let stem: u64 = [a.image, a.wrist]
-        .iter()
-        .take(a.keypoint_views())
-        .map(|&side| {
+    let stem: u64 = a
+        .keypoint_sides()
+        .into_iter()
+        .map(|side| {
             use super::weights::{KP_HIDDEN, KP_KERNEL, kp_stride};
             let m = (side / kp_stride(side)).pow(2) as u64;
             m * KP_HIDDEN as u64 * (3 * KP_KERNEL * KP_KERNEL) as u64 + m * a.keypoints as u64 * (KP_HIDDEN * 9) as u64
@@ -606,7 +603,7 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<
         let mut x = Batch { b, cot_len: nc, ..Default::default() };
         x.patches = (0..b * a.patches() * a.patch_dim()).map(|_| rng.unit()).collect();
         x.wrist = (0..b * a.wrist_patches() * a.wrist_patch_dim()).map(|_| rng.unit()).collect();
-        let planes: usize = [a.image, a.wrist].iter().take(a.keypoint_views()).map(|s| 3 * s * s).sum();
+        let planes: usize = a.keypoint_sides().iter().map(|s| 3 * s * s).sum();
         x.planes = (0..b * planes).map(|_| rng.unit() - 0.5).collect();
         x.instr = (0..b * a.instr_len).map(|_| rng.below(config.instr_vocab.len() as u64) as i64).collect();
         x.proprio = (0..b * PROPRIO_DIM).map(|_| rng.normal()).collect();

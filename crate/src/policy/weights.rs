@@ -154,6 +154,10 @@ impl Arch {
             _ => 2,
         }
     }
+    /// The sides, pixels, of the views the keypoint stem reads, in token order (agent, wrist).
+    pub fn keypoint_sides(&self) -> Vec<usize> {
+        [self.image, self.wrist].into_iter().take(self.keypoint_views()).collect()
+    }
     /// Keypoint tokens per observation.
     pub fn keypoint_tokens(&self) -> usize {
         self.keypoints * self.keypoint_views()
@@ -183,7 +187,7 @@ impl Arch {
             return Err(format!("wrist patch {} does not divide wrist image {}", self.wrist_patch, self.wrist));
         }
         if self.keypoints > 0 {
-            for side in [self.image, self.wrist].into_iter().take(self.keypoint_views()) {
+            for side in self.keypoint_sides() {
                 if !side.is_multiple_of(kp_stride(side)) {
                     return Err(format!("a {side} px view does not suit the keypoint stem (stride {})", kp_stride(side)));
                 }
