@@ -23,7 +23,8 @@ pub fn location(scene: &Scene, name: &str) -> &'static str {
     TAGS[side][depth]
 }
 
-fn relevant(goals: &[Goal]) -> Vec<String> {
+/// The objects `goals` name, each once, in order (for a placement: the object, then where it goes).
+pub fn relevant(goals: &[Goal]) -> Vec<String> {
     let mut out: Vec<String> = Vec::new();
     let mut add = |n: &str| {
         if !out.iter().any(|o| o == n) {

@@ -48,6 +48,10 @@ pub struct Batch {
     pub cot_weight: Vec<f32>,
     /// Action bin targets, `[b][A]`.
     pub act_target: Vec<i64>,
+    /// The auxiliary head's targets, `[b][aux × 3]` (empty without it).
+    pub aux_target: Vec<f32>,
+    /// 1 where an auxiliary target is an object's, `[b][aux × 3]`.
+    pub aux_mask: Vec<f32>,
 }
 
 /// Logits of one forward.
@@ -57,6 +61,8 @@ pub struct Logits {
     pub cot: Option<Tensor<2>>,
     /// `[b × A, bins]`.
     pub act: Tensor<2>,
+    /// The auxiliary head's output, `[b, aux × 3]` (absent without it).
+    pub aux: Option<Tensor<2>>,
 }
 
 /// The model: its tensors and what they mean.
@@ -175,8 +181,12 @@ impl Model {
             let h = x.clone().slice([0..b, pre..pre + nc, 0..d]).reshape([b * nc, d]);
             self.linear(h, "cot.head.w", "cot.head.b")
         });
+        let aux = (a.aux > 0).then(|| {
+            let h = x.clone().slice([0..b, pre - 1..pre, 0..d]).reshape([b, d]);
+            self.linear(h, "aux.head.w", "aux.head.b")
+        });
         let h = x.slice([0..b, pre + nc..t_len, 0..d]).reshape([b * na, d]);
-        Logits { cot, act: self.linear(h, "act.head.w", "act.head.b") }
+        Logits { cot, act: self.linear(h, "act.head.w", "act.head.b"), aux }
     }
 
     /// The keypoint tokens of every view, `[b, views × keypoints, d]`: the stem of
@@ -233,9 +243,10 @@ impl Model {
         Tensor::cat(out, 1)
     }
 
-    /// Token-level cross-entropy: the mean over CoT targets plus the mean over action tokens.
-    /// Returns (total, CoT part, action part); the parts are for logging.
-    pub fn loss(&self, batch: &Batch, device: &Device) -> (Tensor<1>, f32, f32) {
+    /// Token-level cross-entropy: the mean over CoT targets plus the mean over action tokens,
+    /// plus `aux_weight` × the auxiliary head's mean squared error over its objects. Returns
+    /// (total, CoT part, action part); the parts are for logging.
+    pub fn loss(&self, batch: &Batch, aux_weight: f32, device: &Device) -> (Tensor<1>, f32, f32) {
         let logits = self.forward(batch, device);
         let na = batch.act_target.len();
         let act_t = Tensor::<2, Int>::from_data(TensorData::new(batch.act_target.clone(), [na, 1]), device);
@@ -252,6 +263,15 @@ impl Model {
                 cot_part = scalar(&cl);
                 total = total + cl;
             }
+        }
+        if let Some(pred) = logits.aux.filter(|_| aux_weight > 0.0) {
+            let n = batch.aux_target.len();
+            let shape = [batch.b, n / batch.b.max(1)];
+            let target = Tensor::<2>::from_data(TensorData::new(batch.aux_target.clone(), shape), device);
+            let mask = Tensor::<2>::from_data(TensorData::new(batch.aux_mask.clone(), shape), device);
+            let count = batch.aux_mask.iter().sum::<f32>().max(1.0);
+            let err = (pred - target) * mask;
+            total = total + (err.clone() * err).sum().mul_scalar(aux_weight / count);
         }
         let act_part = scalar(&act);
         (total, cot_part, act_part)
@@ -298,6 +318,8 @@ mod tests {
             cot_target: vec![0; a.cot_len],
             cot_weight: vec![0.0; a.cot_len],
             act_target: bins.iter().map(|&b| i64::from(b)).collect(),
+            aux_target: vec![0.5; 3 * a.aux],
+            aux_mask: vec![1.0; 3 * a.aux],
         }
     }
 

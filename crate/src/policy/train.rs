@@ -27,6 +27,10 @@ use burn::optim::{AdamWConfig, GradientsParams, grad_clipping::GradientClippingC
 use burn::tensor::Device;
 use std::path::Path;
 
+/// Most objects an instruction names (a long-suite task: two placements, four objects): the
+/// slots of the auxiliary localisation head.
+pub const AUX_OBJECTS: usize = 4;
+
 /// A training recipe: the network's size and the optimisation.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Preset {
@@ -50,6 +54,14 @@ pub struct Preset {
     /// Whether the instruction conditions the keypoint stem (FiLM).
     #[serde(default)]
     pub film: bool,
+    /// Objects of the instruction whose positions relative to the hand a training-only head
+    /// regresses (0: no auxiliary loss); see [`Arch::aux`].
+    #[serde(default)]
+    pub aux: usize,
+    /// Weight of that regression's loss (mean squared error in decimetres) beside the
+    /// cross-entropies.
+    #[serde(default)]
+    pub aux_weight: f32,
     /// Actions per chunk.
     pub chunk: usize,
     /// Bins per action dimension.
@@ -92,6 +104,8 @@ impl Preset {
                 wrist_patch: 8,
                 keypoints: 4,
                 film: true,
+                aux: AUX_OBJECTS,
+                aux_weight: 1.0,
                 chunk: 8,
                 bins: 256,
                 batch: 8,
@@ -121,6 +135,8 @@ impl Preset {
                 // FiLM off: with it the same run scored 3.8 % against 5.0 % without (paired
                 // −1.2, interval −2.9…+0.4; README, Table 4), so it is the `film` preset.
                 film: false,
+                aux: 0,
+                aux_weight: 0.0,
                 chunk: 8,
                 bins: 256,
                 batch: 32,
@@ -141,7 +157,11 @@ impl Preset {
             // The default with the instruction conditioning the keypoint stem (FiLM): the
             // ablation row of README's Table 4.
             "film" => Ok(Self { name: name.into(), film: true, ..Self::named("default")? }),
-            other => Err(Error::invalid("--preset", other, "expected tiny, default, long or film")),
+            // The default with the auxiliary localisation loss: the network must say where the
+            // instruction's objects are relative to the hand (the trace of README's Table 4: a
+            // clean grasp of the wrong cube).
+            "aux" => Ok(Self { name: name.into(), aux: AUX_OBJECTS, aux_weight: 1.0, ..Self::named("default")? }),
+            other => Err(Error::invalid("--preset", other, "expected tiny, default, long, film or aux")),
         }
     }
 }
@@ -155,6 +175,11 @@ struct Demo {
     cot_ids: Vec<Vec<u32>>,
     /// The label's bin per tick and dimension, `[T][7]`.
     bins: Vec<u32>,
+    /// The auxiliary targets, `[T][aux][3]`: each of the instruction's objects relative to the
+    /// TCP, decimetres (empty without the auxiliary head).
+    aux: Vec<f32>,
+    /// Which of the `aux` slots hold an object, `[aux]`.
+    aux_mask: Vec<f32>,
 }
 
 /// The samples of a dataset and the vocabularies and statistics built from it. A sample is one
@@ -272,8 +297,9 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
                 }
             }
         }
+        let (aux, aux_mask) = aux_targets(&ep, &meta.episodes[i], preset.aux).map_err(|reason| Error::Data { file: json.clone(), reason })?;
         frames += ep.ticks;
-        demos.push(Demo { ep, instr, cot_ids, bins: b });
+        demos.push(Demo { ep, instr, cot_ids, bins: b, aux, aux_mask });
     }
     let mean_cot_len = (cot_sum as f64 / frames.max(1) as f64).round() as usize;
     let wrist = if preset.wrist_patch > 0 { meta.wrist } else { 0 };
@@ -289,6 +315,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         wrist_patch: if wrist > 0 { preset.wrist_patch } else { 0 },
         keypoints: preset.keypoints,
         film: preset.film && preset.keypoints > 0,
+        aux: preset.aux,
         instr_len,
         cot_len: if decoder.has_cot() { cot_max } else { 0 },
         chunk: preset.chunk,
@@ -306,6 +333,34 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
     };
     let per_epoch = (frames + near_gripper.len() * preset.gripper_oversample) / preset.frame_stride.max(1);
     Ok(Samples { episodes: demos.len(), demos, near_gripper, config, frames, per_epoch })
+}
+
+/// The auxiliary targets of one episode for `slots` objects (see [`Demo::aux`]): the objects its
+/// task's goals name, in order, from the stored body poses; the drawer's and the button's
+/// bodies stand for them.
+fn aux_targets(ep: &crate::dataset::Episode, meta: &crate::dataset::EpisodeMeta, slots: usize) -> std::result::Result<(Vec<f32>, Vec<f32>), String> {
+    if slots == 0 {
+        return Ok((Vec::new(), Vec::new()));
+    }
+    let task = crate::tasks::all_tasks().into_iter().find(|t| t.suite == meta.suite && t.index == meta.task).ok_or_else(|| format!("episode {}: no task {} in its suite", meta.file, meta.task))?;
+    let goals = task.any_instance(meta.init).map_err(|e| format!("episode {}: {e}", meta.file))?.goals;
+    let names = crate::expert::cot::relevant(&goals);
+    let mut index = Vec::new();
+    for n in names.iter().take(slots) {
+        let k = meta.bodies.iter().position(|b| b == n).ok_or_else(|| format!("episode {}: the pose of `{n}` is not stored", meta.file))?;
+        index.push(k);
+    }
+    let mut aux = Vec::with_capacity(ep.ticks * slots * 3);
+    for t in 0..ep.ticks {
+        let tcp = &ep.proprio[t * PROPRIO_DIM..t * PROPRIO_DIM + 3];
+        for s in 0..slots {
+            for c in 0..3 {
+                aux.push(index.get(s).map_or(0.0, |&k| 10.0 * (ep.poses[(t * ep.n_bodies + k) * 7 + c] - tcp[c])));
+            }
+        }
+    }
+    let mask = (0..slots).map(|s| if s < index.len() { 1.0 } else { 0.0 }).collect();
+    Ok((aux, mask))
 }
 
 /// Builds the batch of `idx` (CoT dropped where `drop` says), its CoT slots trimmed to the
@@ -364,6 +419,10 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
         b.act_target.extend(bins.iter().map(|&v| i64::from(v)));
         b.act_in.push(a.bins as i64);
         b.act_in.extend(bins[..n_act - 1].iter().map(|&v| i64::from(v)));
+        if a.aux > 0 {
+            b.aux_target.extend_from_slice(&d.aux[t * a.aux * 3..(t + 1) * a.aux * 3]);
+            b.aux_mask.extend(d.aux_mask.iter().flat_map(|&m| [m; 3]));
+        }
         let pad: Vec<bool> = (0..a.prefix_len()).map(|k| k >= a.image_tokens() + n_instr && k < a.image_tokens() + a.instr_len).collect();
         b.roles.push(roles(a.prefix_len(), &pad, cot.len(), nc - cot.len(), n_act));
     }
@@ -507,7 +566,7 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         for (k, (idx, dr)) in order.chunks(preset.batch).zip(drop.chunks(preset.batch)).enumerate() {
             let step = epoch * steps_per_epoch + k;
             let b = batch(&samples, idx, dr);
-            let (loss, cot, act) = model.loss(&b, &device);
+            let (loss, cot, act) = model.loss(&b, preset.aux_weight, &device);
             let value = super::model::scalar(&loss);
             if !value.is_finite() {
                 return Err(Error::Data { file: data_name.clone(), reason: format!("the loss became {value} at step {step}; lower the learning rate") });
@@ -630,7 +689,7 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<
     let mut optim = AdamWConfig::new().with_weight_decay(preset.weight_decay).with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init();
     let batches: Vec<Batch> = (0..4).map(|_| make_batch(&mut rng)).collect();
     let mut step = |model: Model, x: &Batch| {
-        let (loss, _, _) = model.loss(x, &device);
+        let (loss, _, _) = model.loss(x, preset.aux_weight, &device);
         let grads = GradientsParams::from_grads(loss.backward(), &model.net);
         model.map_net(|net| optim.step(1e-4, net, grads))
     };
@@ -673,4 +732,54 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<
         format!("plain f32 matmul 1024x1024x1024: {:.1} ms, {peak_gflops:.2} GFLOP/s", best * 1e3),
         format!("samples_per_s={samples_per_s:.1} fraction_of_matmul_peak={:.3}", train_gflops / peak_gflops),
     ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::EpisodeJob;
+    use crate::expert::Mode;
+    use crate::scene::Scene;
+    use crate::tasks::Suite;
+
+    #[test]
+    fn the_auxiliary_targets_are_the_instructions_objects_relative_to_the_hand() {
+        let data = std::env::temp_dir().join(format!("vla-lab-aux-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&data);
+        // A long-suite task names four objects (two placements); the goal suite's drawer one.
+        let jobs = [(Suite::Long, 9), (Suite::Goal, 1)].map(|(suite, task)| EpisodeJob { suite, task, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE });
+        crate::dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
+        let preset = Preset::named("tiny").unwrap();
+        assert_eq!(preset.aux, AUX_OBJECTS);
+        let s = load_samples(&data, Decoder::Hybrid, &preset, 2).unwrap();
+        assert_eq!(s.config.arch.aux, AUX_OBJECTS);
+        let metas = Dataset::open(&data).unwrap().meta.episodes;
+        assert!(metas.iter().all(|m| m.success) && s.demos.len() == metas.len());
+        for (d, meta) in s.demos.iter().zip(&metas) {
+            let inst = crate::tasks::find(meta.suite, meta.task).unwrap().any_instance(meta.init).unwrap();
+            let names = crate::expert::cot::relevant(&inst.goals);
+            let expect_slots = names.len().min(AUX_OBJECTS);
+            assert!(expect_slots >= 1);
+            assert_eq!(d.aux_mask.iter().filter(|&&m| m == 1.0).count(), expect_slots, "{names:?}");
+            // Tick 0 checked against the initial scene itself, not the stored poses.
+            let scene = Scene::with_layout(inst.layout.clone());
+            let tcp = scene.tcp_pose().translation;
+            for (k, n) in names.iter().take(AUX_OBJECTS).enumerate() {
+                let p = scene.body(n).unwrap().translation();
+                let want = [p.x - tcp.x, p.y - tcp.y, p.z - tcp.z].map(|v| 10.0 * v);
+                for c in 0..3 {
+                    assert!((d.aux[k * 3 + c] - want[c]).abs() < 1e-4, "{n}[{c}]: {} vs {}", d.aux[k * 3 + c], want[c]);
+                }
+            }
+            // Empty slots are zero and masked out.
+            assert!(d.aux[expect_slots * 3..AUX_OBJECTS * 3].iter().all(|&v| v == 0.0));
+            assert_eq!(d.aux.len(), d.ep.ticks * AUX_OBJECTS * 3);
+        }
+        // A batch carries each sample's targets and masks, three values per slot.
+        let b = batch(&s, &[(0, 3), (1, 0)], &[false, true]);
+        assert_eq!(b.aux_target.len(), 2 * AUX_OBJECTS * 3);
+        assert_eq!(b.aux_target[..AUX_OBJECTS * 3], s.demos[0].aux[3 * AUX_OBJECTS * 3..4 * AUX_OBJECTS * 3]);
+        assert_eq!(b.aux_mask[AUX_OBJECTS * 3..], s.demos[1].aux_mask.iter().flat_map(|&m| [m; 3]).collect::<Vec<_>>()[..]);
+        let _ = std::fs::remove_dir_all(&data);
+    }
 }

@@ -88,6 +88,10 @@ pub fn f16_to_f32(h: u16) -> f32 {
 /// Proprio inputs: TCP position (3), quaternion (4), gripper width (1).
 pub const PROPRIO_DIM: usize = 8;
 
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
 /// The network's shape.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Arch {
@@ -118,6 +122,11 @@ pub struct Arch {
     /// Whether the instruction scales and shifts the keypoint stem's hidden channels (FiLM).
     #[serde(default)]
     pub film: bool,
+    /// Objects whose positions relative to the hand a training-only head regresses from the
+    /// proprio token's final state (0: none): the instruction's objects, in its order. The head
+    /// shapes what the network learns to see; inference never reads it.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub aux: usize,
     /// Instruction slots (words).
     pub instr_len: usize,
     /// CoT slots, tags included (0 for the AR decoder).
@@ -332,6 +341,12 @@ fn specs_with_init(c: &ModelConfig) -> Vec<(Spec, Init)> {
     }
     add("act.head.w", d, a.bins, Init::Normal(std));
     add("act.head.b", 1, a.bins, Init::Zeros);
+    if a.aux > 0 {
+        // Training only (Levine et al. 2016's pose auxiliary): (x, y, z) of each of the
+        // instruction's objects relative to the hand, from the proprio token.
+        add("aux.head.w", d, 3 * a.aux, Init::Normal(std));
+        add("aux.head.b", 1, 3 * a.aux, Init::Zeros);
+    }
     v
 }
 
@@ -586,6 +601,7 @@ pub(crate) mod tests {
                 wrist_patch: 4,
                 keypoints: 2,
                 film: true,
+                aux: 2,
                 instr_len: 12,
                 cot_len: if decoder.has_cot() { 10 } else { 0 },
                 chunk: 2,
