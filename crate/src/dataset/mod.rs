@@ -291,6 +291,11 @@ impl Episode {
         if h.value() != checksum {
             return Err(bad(format!("corrupted: payload checksum {:016x}, the header says {checksum:016x}", h.value())));
         }
+        // Every tick stores at least its flag byte: a tick count past the payload's length is a
+        // corrupted header, refused before anything is allocated for it.
+        if ticks > payload.len() {
+            return Err(bad(format!("the header claims {ticks} ticks, more than the payload's {} bytes can hold", payload.len())));
+        }
         let mut r = Reader { b: payload, o: 0, file };
         let mut cot_table = Vec::with_capacity(nc);
         for _ in 0..nc {
@@ -317,12 +322,17 @@ impl Episode {
         if r.o != payload.len() {
             return Err(bad(format!("{} unexpected bytes after the image block", payload.len() - r.o)));
         }
-        let images = miniz_oxide::inflate::decompress_to_vec_zlib(block).map_err(|e| bad(format!("the image block does not inflate: {e:?}")))?;
-        if images.len() != ticks * w * hgt * 3 {
+        // Inflated to at most the size the header implies (a corrupted block cannot balloon).
+        let (image_bytes, wrist_bytes) = match (ticks.checked_mul(w * hgt * 3), ticks.checked_mul(ws * ws * 3)) {
+            (Some(a), Some(b)) => (a, b),
+            _ => return Err(bad(format!("the header's image sizes ({ticks} ticks of {w}×{hgt} and {ws}×{ws}) overflow"))),
+        };
+        let images = miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(block, image_bytes).map_err(|e| bad(format!("the image block does not inflate to {ticks}×{w}×{hgt}×3 bytes: {e:?}")))?;
+        if images.len() != image_bytes {
             return Err(bad(format!("image block holds {} bytes, expected {ticks}×{w}×{hgt}×3", images.len())));
         }
-        let wrist = miniz_oxide::inflate::decompress_to_vec_zlib(wrist_block).map_err(|e| bad(format!("the wrist image block does not inflate: {e:?}")))?;
-        if wrist.len() != ticks * ws * ws * 3 {
+        let wrist = miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(wrist_block, wrist_bytes).map_err(|e| bad(format!("the wrist image block does not inflate to {ticks}×{ws}×{ws}×3 bytes: {e:?}")))?;
+        if wrist.len() != wrist_bytes {
             return Err(bad(format!("wrist image block holds {} bytes, expected {ticks}×{ws}×{ws}×3", wrist.len())));
         }
         Ok(Self { ticks, size: [w, hgt], proprio, actions, labels, cot_table, cot, flags, progress, poses, n_bodies: nb, images, wrist_size: ws, wrist })
@@ -342,7 +352,8 @@ struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8]> {
-        if self.o + n > self.b.len() {
+        // `o ≤ len` always; `o + n` could overflow with a length from a corrupted header.
+        if n > self.b.len() - self.o {
             return Err(Error::Data { file: self.file.to_string(), reason: format!("payload ends at byte {} but a field needs {n} bytes from {}", self.b.len(), self.o) });
         }
         let b: &'a [u8] = self.b;

@@ -186,6 +186,25 @@ impl Arch {
     }
     /// Checks that the numbers make a network.
     pub fn check(&self) -> std::result::Result<(), String> {
+        // Bounds far above any model of this lab, so that a corrupted header cannot make the
+        // tensor list (or a shape's product) huge before the file is found short.
+        let sizes = [
+            ("d_model", self.d_model, 8192),
+            ("n_layers", self.n_layers, 64),
+            ("n_heads", self.n_heads, 64),
+            ("d_ff", self.d_ff, 32768),
+            ("image", self.image, 1024),
+            ("wrist", self.wrist, 1024),
+            ("keypoints", self.keypoints, 256),
+            ("aux", self.aux, 64),
+            ("instr_len", self.instr_len, 4096),
+            ("cot_len", self.cot_len, 4096),
+            ("chunk", self.chunk, 256),
+            ("bins", self.bins, 65536),
+        ];
+        if let Some((name, v, max)) = sizes.iter().find(|(_, v, max)| v > max) {
+            return Err(format!("{name} {v} is over the largest this build reads ({max})"));
+        }
         if self.d_model == 0 || self.n_heads == 0 || !self.d_model.is_multiple_of(self.n_heads) {
             return Err(format!("d_model {} is not a positive multiple of n_heads {}", self.d_model, self.n_heads));
         }
