@@ -55,7 +55,7 @@ usage:
                [--video DIR [--video-episodes N]]
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
                [--reasoner on|off] [--alpha A] [--depth D] [--k K] [--n N] [--every M] [--c C]
-               [--world-model learned|oracle] [--expansion kde|noise] [--value image|token] [--bandwidth B]
+               [--world-model learned|oracle] [--expansion kde|noise] [--value image|token] [--bandwidth B] [--gate off|inf|D]
                [--world-weights FILE] [--value-weights FILE] [--kde FILE] [--shard I/N]
       run episodes on the fixed (held-out) initial states, or with --initial-states demonstration on
       the first demonstration states (training fit); prints the per-task table, writes the JSON report;
@@ -249,6 +249,7 @@ const REASONER_FLAGS: &[&str] = &[
     "--expansion",
     "--value",
     "--bandwidth",
+    "--gate",
     "--world-weights",
     "--value-weights",
     "--kde",
@@ -279,6 +280,9 @@ fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reas
     s.search.every = flags.number("--every", d.search.every)?;
     s.search.c = flags.float("--c", d.search.c)?;
     s.search.bandwidth = flags.float("--bandwidth", d.search.bandwidth)?;
+    if let Some(v) = flags.value("--gate") {
+        s.search.gate = vla_lab::reasoner::search::Config::parse_gate(v).map_err(|_| Error::invalid("--gate", v, "expected off, inf, or a margin ≥ 0"))?;
+    }
     if let Some(v) = flags.value("--expansion") {
         s.search.expansion = Expansion::parse(v)?;
     }

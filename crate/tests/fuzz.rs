@@ -99,9 +99,8 @@ fn mutate(rng: &mut Rng, corpus: &[Vec<u8>], seal: Seal) -> Vec<u8> {
                 let w = [2usize, 4, 8][rng.below(3) as usize];
                 let at = if rng.below(2) == 0 { rng.below(b.len().min(96) as u64) as usize } else { at };
                 let v = INTERESTING[rng.below(INTERESTING.len() as u64) as usize].to_le_bytes();
-                for k in 0..w.min(b.len() - at) {
-                    b[at + k] = v[k];
-                }
+                let n = w.min(b.len() - at);
+                b[at..at + n].copy_from_slice(&v[..n]);
             }
             4 => b.truncate(at),
             5 => {

@@ -89,6 +89,18 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     let c = run_episode(&inst, &mut alone, Default::default(), 9, &mut |_| {});
     assert_eq!(c.hash, b.hash, "α = 1 must execute exactly the policy's actions");
 
+    // --gate inf at the default α: the search runs with the proposal as a child, and never
+    // injects: the policy's trajectory again, hash for hash.
+    let mut s = Settings::default();
+    s.search.gate = Some(f32::INFINITY);
+    let mut gated = ReasonerPolicy::new(Box::new(Proposer { rng: Rng::new(0) }), parts.clone(), s).unwrap();
+    let g = run_episode(&inst, &mut gated, Default::default(), 9, &mut |_| {});
+    assert!(gated.searches > 0 && gated.error.is_none(), "{:?}", gated.error);
+    let t = &gated.reasoner.tree;
+    assert_eq!(t.len(), s.search.nodes());
+    assert_eq!((t.proposal_child.is_some(), t.injected), (true, Some(false)));
+    assert_eq!(g.hash, c.hash, "--gate inf must execute exactly the policy's actions");
+
     // α = 0.2 with the oracle: a different trajectory.
     let mut s2 = Settings { world: WorldKind::Oracle, ..Settings::default() };
     s2.search.alpha = 0.2;
@@ -130,6 +142,59 @@ fn the_committed_reasoner_files_load_and_search_around_the_hybrid_policy() {
     let t = &p.reasoner.tree;
     assert!(t.value.iter().chain(&t.q).all(|v| (0.0..=1.0).contains(v)));
     assert!(p.latency.policy_ms > 0.0);
+}
+
+#[test]
+fn with_the_gate_the_proposal_child_under_the_oracle_is_the_policys_own_outcome() {
+    use vla_lab::reasoner::Reasoner;
+    use vla_lab::reasoner::state::{Bodies, WorldState};
+    let parts = Parts::load(None, None, None).unwrap();
+    let inst = find(Suite::Object, 2).unwrap().instance(3).unwrap();
+    let mut scene = Scene::with_layout(inst.layout.clone());
+    for _ in 0..5 {
+        scene.step(&[0.4, -0.2, -0.3, 0.0, 0.0, 0.0, 1.0]).unwrap();
+    }
+    let proposal: Vec<f32> = (0..parts.chunk * ACTION_DIM).map(|i| if i % ACTION_DIM == ACTION_DIM - 1 { 1.0 } else { ((i * 13 % 11) as f32 - 5.0) / 8.0 }).collect();
+    for gate in [0.0, 0.05, f32::INFINITY] {
+        let mut s = Settings { world: WorldKind::Oracle, ..Settings::default() };
+        s.search.gate = Some(gate);
+        let mut r = Reasoner::new(parts.clone(), s).unwrap();
+        let executed = r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(5)).unwrap();
+        let t = &r.tree;
+        let p = t.proposal_child.expect("the proposal is a child of the root");
+        assert_eq!(t.parent[p], 0);
+        assert_eq!(t.action_of(p), &proposal[..]);
+        assert_eq!(t.children_of(0).len(), s.search.k + 1);
+        // The proposal child's imagined state is what the simulator gives for the proposal.
+        let mut real = Scene::with_layout(inst.layout.clone());
+        real.restore(&scene.snapshot());
+        for a in proposal.chunks_exact(ACTION_DIM) {
+            real.step(a).unwrap();
+        }
+        assert_eq!(t.state[p], WorldState::of(&real, &Bodies::of(&real)));
+        // The verdict: the blend only when the best child beats the proposal by the margin.
+        let best = t.chosen.unwrap();
+        let inject = best != p && t.q[best] > t.q[p] + gate;
+        assert_eq!(t.injected, Some(inject), "gate {gate}");
+        if inject {
+            assert_eq!(executed, vla_lab::reasoner::search::inject(s.search.alpha, &proposal, t.action_of(best)));
+        } else {
+            assert_eq!(executed, proposal);
+        }
+        // Every other root child was simulated as its blend with the proposal.
+        for c in t.children_of(0).filter(|&c| c != p) {
+            let blend = vla_lab::reasoner::search::inject(s.search.alpha, &proposal, t.action_of(c));
+            let mut sim = Scene::with_layout(inst.layout.clone());
+            sim.restore(&scene.snapshot());
+            for a in blend.chunks_exact(ACTION_DIM) {
+                sim.step(a).unwrap();
+            }
+            assert_eq!(t.state[c], WorldState::of(&sim, &Bodies::of(&sim)), "child {c}");
+        }
+    }
+    // Out of range, named.
+    assert!(vla_lab::reasoner::search::Config::parse_gate("-1").unwrap_err().to_string().contains("gate"));
+    assert_eq!(vla_lab::reasoner::search::Config::parse_gate("off").unwrap(), None);
 }
 
 #[test]

@@ -354,8 +354,8 @@ fn aux_targets(ep: &crate::dataset::Episode, meta: &crate::dataset::EpisodeMeta,
     for t in 0..ep.ticks {
         let tcp = &ep.proprio[t * PROPRIO_DIM..t * PROPRIO_DIM + 3];
         for s in 0..slots {
-            for c in 0..3 {
-                aux.push(index.get(s).map_or(0.0, |&k| 10.0 * (ep.poses[(t * ep.n_bodies + k) * 7 + c] - tcp[c])));
+            for (c, &hand) in tcp.iter().enumerate() {
+                aux.push(index.get(s).map_or(0.0, |&k| 10.0 * (ep.poses[(t * ep.n_bodies + k) * 7 + c] - hand)));
             }
         }
     }
@@ -767,8 +767,8 @@ mod tests {
             for (k, n) in names.iter().take(AUX_OBJECTS).enumerate() {
                 let p = scene.body(n).unwrap().translation();
                 let want = [p.x - tcp.x, p.y - tcp.y, p.z - tcp.z].map(|v| 10.0 * v);
-                for c in 0..3 {
-                    assert!((d.aux[k * 3 + c] - want[c]).abs() < 1e-4, "{n}[{c}]: {} vs {}", d.aux[k * 3 + c], want[c]);
+                for (c, &w) in want.iter().enumerate() {
+                    assert!((d.aux[k * 3 + c] - w).abs() < 1e-4, "{n}[{c}]: {} vs {w}", d.aux[k * 3 + c]);
                 }
             }
             // Empty slots are zero and masked out.

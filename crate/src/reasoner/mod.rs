@@ -106,6 +106,7 @@ impl Settings {
             ("c".into(), format!("{:.4}", s.c)),
             ("expansion".into(), s.expansion.name().into()),
             ("bandwidth".into(), s.bandwidth.to_string()),
+            ("gate".into(), s.gate_name()),
             ("world_model".into(), self.world.name().into()),
             ("value".into(), self.value.name().into()),
             ("root_state".into(), "simulator (no state estimator)".into()),
@@ -143,6 +144,8 @@ pub struct Changes {
     pub value: Option<String>,
     /// KDE bandwidth multiplier.
     pub bandwidth: Option<f32>,
+    /// The gate: `"off"`, `"inf"` or a margin as a string or a number.
+    pub gate: Option<serde_json::Value>,
 }
 
 impl Settings {
@@ -171,6 +174,10 @@ impl Settings {
         }
         if let Some(v) = c.bandwidth {
             s.search.bandwidth = v;
+        }
+        if let Some(v) = &c.gate {
+            let text = v.as_str().map_or_else(|| v.to_string(), str::to_string);
+            s.search.gate = search::Config::parse_gate(&text)?;
         }
         if let Some(v) = &c.world {
             s.world = WorldKind::parse(v).map_err(|_| Error::invalid("world", v, "expected learned or oracle"))?;
@@ -320,6 +327,14 @@ impl Reasoner {
         let now = Present { scene, bodies: &bodies, instruction, proposal };
         self.timing = search::search(&self.settings.search, &self.kde, self.world.as_mut(), &mut self.value, &now, rng, &mut self.tree)?;
         let chosen = self.tree.chosen.ok_or_else(|| Error::invalid("search", "tree", "no child of the root was expanded"))?;
+        if let (Some(gate), Some(p)) = (self.settings.search.gate, self.tree.proposal_child) {
+            // The gate: the blend runs only when its child beats the proposal's by the margin.
+            let inject = chosen != p && self.tree.q[chosen] > self.tree.q[p] + gate;
+            self.tree.injected = Some(inject);
+            if !inject {
+                return Ok(proposal.to_vec());
+            }
+        }
         Ok(search::inject(self.settings.search.alpha, proposal, self.tree.action_of(chosen)))
     }
 

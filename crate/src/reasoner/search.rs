@@ -80,11 +80,19 @@ pub struct Config {
     pub expansion: Expansion,
     /// Multiplier on the KDE's Scott bandwidth. Default 1.
     pub bandwidth: f32,
+    /// The gate (`--gate D`): `None` is Algorithm 1 as the paper runs it (the root's children
+    /// are KDE candidates only, the best always injected). `Some(D)`: the policy's proposal is
+    /// a child of the root like any candidate, every root child is simulated as what would
+    /// execute (Eq. 1's blend of the proposal and its action), and the blend is executed only
+    /// when the best child's Q beats the proposal child's by more than D; D = ∞ is the policy
+    /// alone.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gate: Option<f32>,
 }
 
 impl Default for Config {
     fn default() -> Self {
-        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Kde, bandwidth: 1.0 }
+        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Kde, bandwidth: 1.0, gate: None }
     }
 }
 
@@ -112,12 +120,38 @@ impl Config {
         if !(self.bandwidth.is_finite() && self.bandwidth > 0.0 && self.bandwidth <= 10.0) {
             return Err(Error::invalid("bandwidth", self.bandwidth, "must be in (0, 10]"));
         }
+        if let Some(g) = self.gate
+            && (g.is_nan() || g < 0.0)
+        {
+            return Err(Error::invalid("gate", g, "must be a margin ≥ 0 (inf: the policy alone), or off"));
+        }
         Ok(())
     }
 
-    /// The node budget: the root and k children per level.
+    /// Parses `--gate`: `off`, `inf`, or a margin ≥ 0.
+    pub fn parse_gate(s: &str) -> Result<Option<f32>> {
+        match s {
+            "off" => Ok(None),
+            "inf" => Ok(Some(f32::INFINITY)),
+            _ => match s.parse::<f32>() {
+                Ok(g) if g >= 0.0 => Ok(Some(g)),
+                _ => Err(Error::invalid("gate", s, "expected off, inf, or a margin ≥ 0")),
+            },
+        }
+    }
+
+    /// The gate as `--gate` spells it.
+    pub fn gate_name(&self) -> String {
+        match self.gate {
+            None => "off".into(),
+            Some(g) if g.is_infinite() => "inf".into(),
+            Some(g) => g.to_string(),
+        }
+    }
+
+    /// The node budget: the root and k children per level (and the proposal's child with the gate).
     pub fn nodes(&self) -> usize {
-        1 + self.depth * self.k
+        1 + self.depth * self.k + usize::from(self.gate.is_some())
     }
 }
 
@@ -156,6 +190,11 @@ pub struct Tree {
     pub path: Vec<usize>,
     /// The root child chosen (highest Q).
     pub chosen: Option<usize>,
+    /// With the gate: the root's child whose action is the policy's proposal.
+    pub proposal_child: Option<usize>,
+    /// With the gate, after [`super::Reasoner::decide`]: whether the blend was executed (the
+    /// best child beat the proposal by more than the margin) or the proposal.
+    pub injected: Option<bool>,
 }
 
 impl Tree {
@@ -185,6 +224,10 @@ impl Tree {
             h.add_bytes(&(if p == NO_PARENT { u64::MAX } else { p as u64 }).to_le_bytes());
         }
         h.add_bytes(&(self.chosen.map_or(u64::MAX, |c| c as u64)).to_le_bytes());
+        if let Some(p) = self.proposal_child {
+            // Only with the gate, so that the ungated trees' digests stay those of the goldens.
+            h.add_bytes(&(p as u64).to_le_bytes());
+        }
         h.value()
     }
 
@@ -223,6 +266,8 @@ impl Tree {
         self.children.clear();
         self.path.clear();
         self.chosen = None;
+        self.proposal_child = None;
+        self.injected = None;
     }
 
     fn push(&mut self, parent: usize, depth: u32, action: &[f32], prior: f32) -> usize {
@@ -354,17 +399,38 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
         let w: Vec<f32> = logp.iter().map(|l| crate::mathx::exp(l - top)).collect();
         let total: f32 = w.iter().sum();
         let first = tree.len();
-        for (j, &i) in keep.iter().enumerate() {
-            let a = samples[i * dim..(i + 1) * dim].to_vec();
-            tree.push(node, d as u32 + 1, &a, cfg.k as f32 * w[j] / total);
+        let gated = cfg.gate.is_some() && d == 0;
+        if gated {
+            // The proposal competes as a child of its own, with the prior its density gives it
+            // (against the kept candidates': k + 1 visits shared).
+            let lp = (kde.log_density(proposal) / dim as f64) as f32;
+            let top = top.max(lp);
+            let wp = crate::mathx::exp(lp - top);
+            let scale = crate::mathx::exp(logp.iter().copied().fold(f32::NEG_INFINITY, f32::max) - top);
+            let total = total * scale + wp;
+            tree.proposal_child = Some(tree.push(node, 1, proposal, (cfg.k + 1) as f32 * wp / total));
+            for (j, &i) in keep.iter().enumerate() {
+                let a = samples[i * dim..(i + 1) * dim].to_vec();
+                tree.push(node, 1, &a, (cfg.k + 1) as f32 * w[j] * scale / total);
+            }
+        } else {
+            for (j, &i) in keep.iter().enumerate() {
+                let a = samples[i * dim..(i + 1) * dim].to_vec();
+                tree.push(node, d as u32 + 1, &a, cfg.k as f32 * w[j] / total);
+            }
         }
         tree.first_child[node] = Some(first);
-        tree.children[node] = keep.len();
+        tree.children[node] = tree.len() - first;
         let kids: Vec<usize> = (first..tree.len()).collect();
 
-        // Simulation (Eq. 3): every child in one world-model call.
+        // Simulation (Eq. 3): every child in one world-model call. With the gate the root's
+        // children are simulated as what would execute: Eq. 1's blend with the proposal.
         let t0 = crate::clock::now_ms();
-        let acts: Vec<f32> = kids.iter().flat_map(|&c| tree.action_of(c).to_vec()).collect();
+        let acts: Vec<f32> = if gated {
+            kids.iter().flat_map(|&c| inject(cfg.alpha, proposal, tree.action_of(c))).collect()
+        } else {
+            kids.iter().flat_map(|&c| tree.action_of(c).to_vec()).collect()
+        };
         let from = tree.state[node].clone();
         world.predict(node, &from, &kids, &acts, &mut predicted)?;
         if predicted.len() != kids.len() {
