@@ -511,7 +511,8 @@ impl Lab {
 
     /// Changes the reasoner's settings live (the next decision uses them): a JSON object with any
     /// of `on`, `alpha`, `depth`, `k`, `n`, `every`, `c`, `world` (`learned`/`oracle`),
-    /// `expansion` (`kde`/`noise`), `value` (`image`/`token`), `bandwidth`. A bad value throws
+    /// `expansion` (`kde`/`noise`), `value` (`image`/`token`), `bandwidth`, `gate` (`off`, `inf` or
+    /// a margin). A bad value throws
     /// naming the field, and nothing changes.
     #[wasm_bindgen(js_name = setReasoner)]
     pub fn set_reasoner(&mut self, json: &str) -> Result<(), JsError> {
