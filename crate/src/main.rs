@@ -15,7 +15,7 @@ usage:
       milliseconds per control tick of the default scene; last line `ms_per_tick=<x> ticks_per_s=<y>`
   vla-lab bench expert [--episodes N]
       expert episodes per second natively (the cost later policies are stated against)
-  vla-lab episode --policy P [--cot C] [--weights FILE] [--execute M] --suite S --task I --init J [--seed S] [--trace]
+  vla-lab episode --policy P [--cot C] [--weights FILE] [--execute M] [--action-decode argmax|mean] --suite S --task I --init J [--seed S] [--trace]
       one episode; the last line is `success=<bool> steps=<n> hash=<hex>`; --trace prints every tick
   vla-lab demos [--suite all] [--per-task 50] [--failures-per-task 6] [--noise 0.03] --out DIR [--seed S] [--threads N]
       write the demonstration dataset (expert episodes with both views, CoT, clean labels; failure
@@ -49,7 +49,7 @@ usage:
   vla-lab bench decode [--decisions N]
       latency of one decision: hybrid Mask/Full CoT, AR, AR-CoT (committed weights); last line
       `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
-  vla-lab eval --policy expert|random|noop|hybrid|ar|ar-cot [--cot full|mask|random] [--weights FILE] [--execute M]
+  vla-lab eval --policy expert|random|noop|hybrid|ar|ar-cot [--cot full|mask|random] [--weights FILE] [--execute M] [--action-decode argmax|mean]
                [--suite spatial|object|goal|long|all] [--task I,J]
                [--episodes-per-task K] [--seed S] [--threads N] [--json OUT] [--initial-states evaluation|demonstration]
                [--video DIR [--video-episodes N]]
@@ -129,7 +129,7 @@ fn run(args: &[String]) -> Result<()> {
                 other => Err(Error::invalid("data command", other, "expected: check DIR")),
             }
         }
-        "episode" => episode(&Flags::parse(rest, &["--policy", "--cot", "--weights", "--execute", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
+        "episode" => episode(&Flags::parse(rest, &["--policy", "--cot", "--weights", "--execute", "--action-decode", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
         "golden" => {
             let flags = Flags::parse(rest, &["--out"], &[])?;
             let text = scripted::golden_text()?;
@@ -177,6 +177,7 @@ const EVAL_FLAGS: &[&str] = &[
     "--cot",
     "--weights",
     "--execute",
+    "--action-decode",
     "--initial-states",
     "--suite",
     "--task",
@@ -300,6 +301,11 @@ fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reas
     Ok(Some((s, parts)))
 }
 
+/// `--action-decode argmax|mean` (default argmax).
+fn action_decode(flags: &Flags) -> Result<vla_lab::policy::vla::ActionDecode> {
+    flags.value("--action-decode").map_or(Ok(vla_lab::policy::vla::ActionDecode::Argmax), vla_lab::policy::vla::ActionDecode::parse)
+}
+
 /// `--execute M`: actions executed per decision of a trained decoder, 1 to its chunk length h
 /// (default [`vla_lab::policy::vla::DEFAULT_EXECUTE`], capped at h); `None` for the reference
 /// policies, which it does not apply to.
@@ -335,7 +341,7 @@ struct EvalPlan {
 impl EvalPlan {
     fn parse(flags: &Flags) -> Result<Self> {
         let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", "missing; expected one of: expert, random, noop, hybrid, ar, ar-cot"))?;
-        let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
+        let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?.with_decode(action_decode(flags)?)?;
         let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
         let task_filter = match flags.value("--task") {
             None => None,
@@ -646,7 +652,7 @@ fn bench_reasoner(flags: &Flags) -> Result<()> {
 fn episode(flags: &Flags) -> Result<()> {
     use vla_lab::eval;
     let policy = flags.value("--policy").unwrap_or("expert");
-    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
+    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?.with_decode(action_decode(flags)?)?;
     let mut p = choice.make()?;
     if let Some(m) = execute_flag(flags, &choice)? {
         p = Box::new(eval::Execute::new(p, m)?);

@@ -41,6 +41,52 @@ pub fn load_weights(decoder: Decoder, path: Option<&str>) -> Result<Weights> {
     Ok(w)
 }
 
+/// How a decision's action tokens become actions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ActionDecode {
+    /// The chosen bin's centre (greedy: the most likely bin; the paper's inference).
+    #[default]
+    Argmax,
+    /// The mean of each token's distribution over the bin centres (temperature 1): where the
+    /// distribution has two modes, a hedge between them rather than the extreme one.
+    Mean,
+}
+
+impl ActionDecode {
+    /// `argmax` or `mean`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Argmax => "argmax",
+            Self::Mean => "mean",
+        }
+    }
+    /// Parses `--action-decode`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "argmax" => Ok(Self::Argmax),
+            "mean" => Ok(Self::Mean),
+            _ => Err(Error::invalid("--action-decode", s, "expected argmax or mean")),
+        }
+    }
+}
+
+/// The mean of each action token's distribution `probs` (`[tokens][bins]`) over the bin centres
+/// of `bins`, `[tokens]` (token `i` is dimension `i % 7`).
+pub fn mean_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32> {
+    let n = bins.bins;
+    probs
+        .chunks_exact(n)
+        .enumerate()
+        .map(|(i, p)| {
+            let d = i % ACTION_DIM;
+            let (lo, hi) = (bins.low[d], bins.high[d]);
+            let w = (hi - lo) / n as f32;
+            let total: f32 = p.iter().sum();
+            p.iter().enumerate().map(|(b, &q)| q * (lo + (b as f32 + 0.5) * w)).sum::<f32>() / total.max(f32::MIN_POSITIVE)
+        })
+        .collect()
+}
+
 /// A trained decoder driving the arm: one decision per chunk, executed open-loop.
 #[derive(Debug)]
 pub struct VlaPolicy {
@@ -49,6 +95,8 @@ pub struct VlaPolicy {
     pub mode: CotMode,
     /// Sampling temperature (0: greedy, the paper's inference setting).
     pub temperature: f32,
+    /// How tokens become actions.
+    pub decode: ActionDecode,
     instr: Vec<u32>,
     rng: Rng,
     cot: Option<String>,
@@ -58,7 +106,7 @@ pub struct VlaPolicy {
 impl VlaPolicy {
     /// A policy over `engine` in `mode`.
     pub fn new(engine: Arc<Engine>, mode: CotMode) -> Self {
-        Self { engine, mode, temperature: 0.0, instr: Vec::new(), rng: Rng::new(0), cot: None, last: None }
+        Self { engine, mode, temperature: 0.0, decode: ActionDecode::Argmax, instr: Vec::new(), rng: Rng::new(0), cot: None, last: None }
     }
 
     /// The engine.
@@ -99,13 +147,15 @@ impl Policy for VlaPolicy {
         };
         let cfg = &self.engine.weights().config;
         let bins = &cfg.action_bins;
-        let actions = dec
-            .bins
+        let values: Vec<f32> = match self.decode {
+            ActionDecode::Argmax => dec.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect(),
+            ActionDecode::Mean => mean_actions(bins, &dec.probs),
+        };
+        let actions = values
             .chunks_exact(ACTION_DIM)
-            .map(|b| {
-                let v = bins.decode(b);
+            .map(|v| {
                 let mut a = [0.0; ACTION_DIM];
-                a.copy_from_slice(&v);
+                a.copy_from_slice(v);
                 a
             })
             .collect();
@@ -128,6 +178,7 @@ impl Policy for VlaPolicy {
 pub struct PolicyChoice {
     name: String,
     learned: Option<(Arc<Engine>, CotMode, String)>,
+    decode: ActionDecode,
 }
 
 #[cfg(not(target_arch = "wasm32"))]
@@ -147,7 +198,7 @@ impl PolicyChoice {
             if let Some(w) = weights {
                 return Err(Error::invalid("--weights", w, format!("applies to a trained decoder, not `{policy}`")));
             }
-            return Ok(Self { name: policy.to_string(), learned: None });
+            return Ok(Self { name: policy.to_string(), learned: None, decode: ActionDecode::Argmax });
         };
         let mode = match cot {
             None => CotMode::Full,
@@ -158,14 +209,27 @@ impl PolicyChoice {
         }
         let path = weights.map_or_else(|| default_weights_path(decoder), str::to_string);
         let w = load_weights(decoder, weights)?;
-        Ok(Self { name: policy.to_string(), learned: Some((Arc::new(Engine::new(w)), mode, path)) })
+        Ok(Self { name: policy.to_string(), learned: Some((Arc::new(Engine::new(w)), mode, path)), decode: ActionDecode::Argmax })
+    }
+
+    /// This choice decoding actions by `decode` (`--action-decode`; trained decoders only).
+    pub fn with_decode(mut self, decode: ActionDecode) -> Result<Self> {
+        if self.learned.is_none() && decode != ActionDecode::Argmax {
+            return Err(Error::invalid("--action-decode", decode.name(), format!("applies to a trained decoder, not `{}`", self.name)));
+        }
+        self.decode = decode;
+        Ok(self)
     }
 
     /// A fresh policy (one per evaluation thread).
     pub fn make(&self) -> Result<Box<dyn Policy>> {
         match &self.learned {
             None => crate::eval::make_policy(&self.name),
-            Some((e, mode, _)) => Ok(Box::new(VlaPolicy::new(e.clone(), *mode))),
+            Some((e, mode, _)) => {
+                let mut p = VlaPolicy::new(e.clone(), *mode);
+                p.decode = self.decode;
+                Ok(Box::new(p))
+            }
         }
     }
 
@@ -178,6 +242,7 @@ impl PolicyChoice {
                 ("cot".into(), if e.decoder().has_cot() { mode.name().into() } else { "none".into() }),
                 ("weights".into(), path.clone()),
                 ("parameters".into(), e.weights().parameters().to_string()),
+                ("action_decode".into(), self.decode.name().into()),
             ],
         }
     }
@@ -185,5 +250,35 @@ impl PolicyChoice {
     /// The engine, for a trained decoder.
     pub fn engine(&self) -> Option<&Arc<Engine>> {
         self.learned.as_ref().map(|(e, _, _)| e)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_decoding_is_the_distributions_mean_over_bin_centres() {
+        let bins = super::super::tokens::ActionBins::new(vec![-1.0; ACTION_DIM], vec![1.0; ACTION_DIM], 4).unwrap();
+        // Centres −0.75, −0.25, 0.25, 0.75. Token 0: two modes (0.5 at −0.75, 0.5 at 0.75) → 0;
+        // token 1: all on the third bin → 0.25; token 2: unnormalised 1:3 over bins 0 and 1.
+        let mut probs = vec![0.0f32; ACTION_DIM * 4];
+        probs[0] = 0.5;
+        probs[3] = 0.5;
+        probs[4 + 2] = 1.0;
+        probs[8] = 1.0;
+        probs[9] = 3.0;
+        for t in 3..ACTION_DIM {
+            probs[t * 4 + 3] = 1.0;
+        }
+        let m = mean_actions(&bins, &probs);
+        assert_eq!(m.len(), ACTION_DIM);
+        assert!(m[0].abs() < 1e-6 && (m[1] - 0.25).abs() < 1e-6, "{m:?}");
+        assert!((m[2] - (-0.75 * 0.25 - 0.25 * 0.75)).abs() < 1e-6, "{m:?}");
+        assert!(m[3..].iter().all(|&v| (v - 0.75).abs() < 1e-6));
+        // Argmax would take an extreme for token 0; the mean hedges between the modes.
+        assert_eq!(bins.decode(&[0, 2, 1, 3, 3, 3, 3])[1], 0.25);
+        assert_eq!(ActionDecode::parse("mean").unwrap(), ActionDecode::Mean);
+        assert!(ActionDecode::parse("median").unwrap_err().to_string().contains("--action-decode"));
     }
 }
