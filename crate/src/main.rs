@@ -23,9 +23,12 @@ usage:
       added to the executed actions (DART)
   vla-lab data check DIR
       validate a dataset (every file, checksum and CoT schema) and print its counts
+  vla-lab data probe --data DIR [--policy hybrid] [--weights FILE] [--episodes 40] [--stride 4]
+      a trained decoder open loop on the dataset's frames: per phase (subtask verb), how often its
+      first action has the clean label's sign, its mean error, the gripper's agreement
   vla-lab tasks [--json]
       the suites, tasks, instructions and step limits
-  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default|long|film]
+  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default|long|film|aux|aux-long] [--init WEIGHTS]
                     [--seed S] [--threads N]
       supervised fine-tuning on a demonstration dataset; writes DIR/weights.bin, DIR/config.json,
       DIR/train_log.csv and a checkpoint each epoch (a rerun resumes)
@@ -99,7 +102,7 @@ fn run(args: &[String]) -> Result<()> {
         "train" => {
             let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft, world-model, value"))?;
             match what.as_str() {
-                "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--seed", "--threads"], &[])?, args),
+                "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--seed", "--threads", "--init"], &[])?, args),
                 "world-model" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--preset", "--seed", "--threads"], &[])?, args, true),
                 "value" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--encoder", "--preset", "--seed", "--threads"], &[])?, args, false),
                 other => Err(Error::invalid("train stage", other, "expected: sft, world-model, value")),
@@ -126,7 +129,8 @@ fn run(args: &[String]) -> Result<()> {
             let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("data command", "", "missing; expected: check DIR"))?;
             match what.as_str() {
                 "check" => data_check(rest),
-                other => Err(Error::invalid("data command", other, "expected: check DIR")),
+                "probe" => data_probe(&Flags::parse(rest, &["--policy", "--weights", "--data", "--episodes", "--stride"], &[])?),
+                other => Err(Error::invalid("data command", other, "expected: check DIR, or probe --data DIR")),
             }
         }
         "episode" => episode(&Flags::parse(rest, &["--policy", "--cot", "--weights", "--execute", "--action-decode", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
@@ -765,6 +769,28 @@ fn dir_bytes(dir: &std::path::Path) -> u64 {
     n
 }
 
+/// `data probe`: the open-loop fit of a trained decoder on a dataset's frames, by phase.
+fn data_probe(flags: &Flags) -> Result<()> {
+    use vla_lab::policy::layout::Decoder;
+    let policy = flags.value("--policy").unwrap_or("hybrid");
+    let decoder = Decoder::parse(policy).ok_or_else(|| Error::invalid("--policy", policy, "expected a trained decoder: hybrid, ar or ar-cot"))?;
+    let data = flags.value("--data").ok_or_else(|| Error::invalid("--data", "", "missing: the dataset directory"))?;
+    let w = vla_lab::policy::vla::load_weights(decoder, flags.value("--weights"))?;
+    let ds = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
+    let episodes = flags.number::<usize>("--episodes", 40)?;
+    let stride = flags.number::<usize>("--stride", 4)?;
+    if episodes == 0 || stride == 0 {
+        return Err(Error::invalid(if episodes == 0 { "--episodes" } else { "--stride" }, 0, "must be at least 1"));
+    }
+    let engine = vla_lab::policy::infer::Engine::new(w);
+    let rows = vla_lab::policy::probe::open_loop(&engine, &ds, episodes, stride)?;
+    println!("open loop on {data}: {episodes} demonstrations, every {stride}th frame; first action vs the clean label (sign where |label| > {})", vla_lab::policy::probe::SIGN_MIN);
+    for r in &rows {
+        println!("{}", vla_lab::policy::probe::line(r));
+    }
+    Ok(())
+}
+
 fn data_check(rest: &[String]) -> Result<()> {
     let [dir] = rest else {
         return Err(Error::invalid("data check", rest.join(" "), "expected exactly one directory"));
@@ -830,7 +856,7 @@ fn train_sft(flags: &Flags, args: &[String]) -> Result<()> {
     let t0 = std::time::Instant::now();
     let mut bar: Option<Progress> = None;
     let mut last_print = std::time::Instant::now();
-    let job = train::Job { data: std::path::Path::new(data), out: std::path::Path::new(out), decoder, preset: &preset, seed, threads, command: &command };
+    let job = train::Job { data: std::path::Path::new(data), out: std::path::Path::new(out), decoder, preset: &preset, seed, threads, command: &command, init: flags.value("--init").map(std::path::Path::new) };
     let trained = train::train(&job, &mut |s| {
         let b = bar.get_or_insert_with(|| Progress::new("train", s.total));
         b.set_with(s.step, &format!("loss {:.3} (cot {:.3}, action {:.3}) epoch {}", s.loss, s.cot, s.act, s.epoch + 1));

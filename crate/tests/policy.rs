@@ -30,7 +30,7 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");
     let preset = Preset::named("tiny").unwrap();
-    let job = Job { data: &data, out: &out, decoder: Decoder::Hybrid, preset: &preset, seed: 0, threads: 2, command: "test" };
+    let job = Job { data: &data, out: &out, decoder: Decoder::Hybrid, preset: &preset, seed: 0, threads: 2, command: "test", init: None };
     let t = train(&job, &mut |_| {}).unwrap();
     assert!(t.last_epoch_loss < 0.5 * t.first_epoch_loss, "loss {} -> {}", t.first_epoch_loss, t.last_epoch_loss);
     assert!(out.join("weights.bin").exists() && out.join("config.json").exists() && out.join("train_log.csv").exists());
@@ -65,8 +65,21 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     assert_eq!(again.weights.tensors, t.weights.tensors);
     assert_eq!(Weights::load(&out.join("weights.bin")).unwrap().tensors, t.weights.tensors, "the file holds the returned weights");
 
-    // The weights drive the evaluation harness through --policy/--weights.
+    // --init: a run started from these weights begins where they ended (its first epoch's loss
+    // is below the fresh run's first epoch), and a mismatched file is refused by name.
+    let out2 = temp_dir("out-init");
+    let mut short = preset.clone();
+    short.epochs = 2;
     let w = out.join("weights.bin");
+    let warm = train(&Job { out: &out2, preset: &short, init: Some(&w), ..job }, &mut |_| {}).unwrap();
+    assert!(warm.first_epoch_loss < 0.5 * t.first_epoch_loss, "warm start {} vs fresh {}", warm.first_epoch_loss, t.first_epoch_loss);
+    let ar_out = temp_dir("out-init-ar");
+    let e = train(&Job { out: &ar_out, decoder: Decoder::Ar, preset: &short, init: Some(&w), ..job }, &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("weights.bin") && e.contains("--init"), "{e}");
+    let _ = std::fs::remove_dir_all(&out2);
+    let _ = std::fs::remove_dir_all(&ar_out);
+
+    // The weights drive the evaluation harness through --policy/--weights.
     let choice = PolicyChoice::parse("hybrid", Some("mask"), w.to_str()).unwrap();
     let inst = vla_lab::tasks::find(Suite::Goal, 1).unwrap().instance(0).unwrap();
     let mut p = choice.make().unwrap();

@@ -16,6 +16,8 @@ pub mod infer;
 pub mod layout;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod model;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod probe;
 pub mod tokens;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod train;

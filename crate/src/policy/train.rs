@@ -104,8 +104,8 @@ impl Preset {
                 wrist_patch: 8,
                 keypoints: 4,
                 film: true,
-                aux: AUX_OBJECTS,
-                aux_weight: 1.0,
+                aux: 0,
+                aux_weight: 0.0,
                 chunk: 8,
                 bins: 256,
                 batch: 8,
@@ -161,7 +161,9 @@ impl Preset {
             // instruction's objects are relative to the hand (the trace of README's Table 4: a
             // clean grasp of the wrong cube).
             "aux" => Ok(Self { name: name.into(), aux: AUX_OBJECTS, aux_weight: 1.0, ..Self::named("default")? }),
-            other => Err(Error::invalid("--preset", other, "expected tiny, default, long, film or aux")),
+            // The auxiliary loss and the long schedule together (6 epochs).
+            "aux-long" => Ok(Self { name: name.into(), epochs: 6, ..Self::named("aux")? }),
+            other => Err(Error::invalid("--preset", other, "expected tiny, default, long, film, aux or aux-long")),
         }
     }
 }
@@ -484,6 +486,9 @@ struct Checkpoint {
     samples: usize,
     #[serde(default)]
     episodes: usize,
+    /// The weights the run started from, if not a fresh initialisation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    init: Option<String>,
 }
 
 /// An I/O failure on `p`, named.
@@ -508,12 +513,16 @@ pub struct Job<'a> {
     pub threads: usize,
     /// The command line, recorded in the weights.
     pub command: &'a str,
+    /// Weights to start from instead of a fresh initialisation (`--init`: training continued
+    /// under a new schedule); their architecture must be the one the data and preset imply.
+    pub init: Option<&'a Path>,
 }
 
 /// Trains `job.decoder` with `job.preset` on `job.data`, writing to `job.out`. Resumes from
 /// `out/checkpoint/` when it holds a run of the same settings.
 pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Trained> {
-    let Job { data, out, decoder, preset, seed, threads, command } = *job;
+    let Job { data, out, decoder, preset, seed, threads, command, init } = *job;
+    let init_name = init.map(|p| p.display().to_string());
     let ckpt_dir = out.join("checkpoint");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| io(&ckpt_dir, e))?;
     let state_path = ckpt_dir.join("state.json");
@@ -522,7 +531,7 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         Err(_) => None,
         Ok(text) => {
             let old: Checkpoint = serde_json::from_str(&text).map_err(|e| Error::Data { file: state_path.display().to_string(), reason: e.to_string() })?;
-            if old.preset == *preset && old.decoder == decoder && old.seed == seed && old.data == data_name {
+            if old.preset == *preset && old.decoder == decoder && old.seed == seed && old.data == data_name && old.init == init_name {
                 Some(old)
             } else {
                 eprintln!("ignoring {}: it is from a run with other settings", ckpt_dir.display());
@@ -543,8 +552,16 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
     let steps_per_epoch = n.div_ceil(preset.batch);
     let total = steps_per_epoch * preset.epochs;
     let mut optim = AdamWConfig::new().with_weight_decay(preset.weight_decay).with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init();
-    let mut ckpt = Checkpoint { epoch: 0, step: 0, preset: preset.clone(), decoder, seed, data: data_name.clone(), epoch_losses: Vec::new(), samples: n, episodes: samples.episodes };
+    let mut ckpt = Checkpoint { epoch: 0, step: 0, preset: preset.clone(), decoder, seed, data: data_name.clone(), epoch_losses: Vec::new(), samples: n, episodes: samples.episodes, init: init_name.clone() };
     let mut weights = Weights::init(samples.config.clone(), &mut Rng::new(seed))?;
+    if let Some(p) = init {
+        let w = Weights::load(p)?;
+        if w.config.arch != samples.config.arch || w.config.action_bins != samples.config.action_bins || w.config.cot_vocab != samples.config.cot_vocab {
+            return Err(Error::Data { file: p.display().to_string(), reason: "--init: its architecture, action bins or CoT vocabulary differ from what this dataset and preset imply".into() });
+        }
+        weights.tensors = w.tensors;
+        eprintln!("starting from {}", p.display());
+    }
     if let Some(old) = resumed {
         let w = Weights::load(&ckpt_dir.join("weights.bin"))?;
         if w.config.arch != samples.config.arch {
@@ -606,6 +623,7 @@ fn finish(mut w: Weights, ckpt: &Checkpoint, command: &str, out: &Path, steps_ru
         "samples": ckpt.samples,
         "steps": steps,
         "epoch_losses": ckpt.epoch_losses,
+        "init": ckpt.init,
         "crate_version": env!("CARGO_PKG_VERSION"),
     });
     // The committed file is f16; round here so the returned weights are exactly what it holds.
@@ -749,8 +767,7 @@ mod tests {
         // A long-suite task names four objects (two placements); the goal suite's drawer one.
         let jobs = [(Suite::Long, 9), (Suite::Goal, 1)].map(|(suite, task)| EpisodeJob { suite, task, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE });
         crate::dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
-        let preset = Preset::named("tiny").unwrap();
-        assert_eq!(preset.aux, AUX_OBJECTS);
+        let preset = Preset { aux: AUX_OBJECTS, aux_weight: 1.0, ..Preset::named("tiny").unwrap() };
         let s = load_samples(&data, Decoder::Hybrid, &preset, 2).unwrap();
         assert_eq!(s.config.arch.aux, AUX_OBJECTS);
         let metas = Dataset::open(&data).unwrap().meta.episodes;
@@ -780,6 +797,15 @@ mod tests {
         assert_eq!(b.aux_target.len(), 2 * AUX_OBJECTS * 3);
         assert_eq!(b.aux_target[..AUX_OBJECTS * 3], s.demos[0].aux[3 * AUX_OBJECTS * 3..4 * AUX_OBJECTS * 3]);
         assert_eq!(b.aux_mask[AUX_OBJECTS * 3..], s.demos[1].aux_mask.iter().flat_map(|&m| [m; 3]).collect::<Vec<_>>()[..]);
+        // The loss adds the weighted masked mean squared error of the head's output.
+        let device = burn::tensor::Device::flex();
+        let m = Model::from_weights(&Weights::init(s.config.clone(), &mut Rng::new(3)).unwrap(), &device);
+        let pred = m.forward(&b, &device).aux.unwrap().into_data().as_slice::<f32>().unwrap().to_vec();
+        let (count, sq) = pred.iter().zip(&b.aux_target).zip(&b.aux_mask).fold((0.0f32, 0.0f32), |(n, e), ((p, t), m)| (n + m, e + m * (p - t) * (p - t)));
+        let (l0, ..) = m.loss(&b, 0.0, &device);
+        let (l2, ..) = m.loss(&b, 2.0, &device);
+        let got = super::super::model::scalar(&l2) - super::super::model::scalar(&l0);
+        assert!((got - 2.0 * sq / count).abs() < 1e-3 * got.abs().max(1.0), "{got} vs {}", 2.0 * sq / count);
         let _ = std::fs::remove_dir_all(&data);
     }
 }
