@@ -58,7 +58,7 @@ usage:
                [--video DIR [--video-episodes N]]
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
                [--reasoner on|off] [--alpha A] [--depth D] [--k K] [--n N] [--every M] [--c C]
-               [--world-model learned|oracle] [--expansion kde|noise] [--value image|token] [--bandwidth B] [--gate off|inf|D]
+               [--world-model learned|oracle] [--expansion kde|noise] [--value image|token|oracle] [--bandwidth B] [--gate off|inf|D]
                [--world-weights FILE] [--value-weights FILE] [--kde FILE] [--shard I/N]
       run episodes on the fixed (held-out) initial states, or with --initial-states demonstration on
       the first demonstration states (training fit); prints the per-task table, writes the JSON report;
@@ -295,7 +295,11 @@ fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reas
         s.world = WorldKind::parse(v)?;
     }
     if let Some(v) = flags.value("--value") {
-        s.value = ValueHead::parse(v)?;
+        if v == "oracle" {
+            s.oracle_value = true;
+        } else {
+            s.value = ValueHead::parse(v).map_err(|_| Error::invalid("--value", v, "expected image, token or oracle"))?;
+        }
     }
     s.search.check().map_err(|e| match e {
         Error::InvalidArgument { what, value, reason } => Error::invalid(format!("--{what}"), value, reason),

@@ -221,3 +221,68 @@ fn the_hybrid_policys_decisions_match_the_golden_file() {
     let want = std::fs::read_to_string(path).unwrap();
     assert_eq!(got, want.lines().find(|l| !l.starts_with('#')).unwrap());
 }
+
+#[test]
+fn the_oracle_value_is_one_when_the_goal_holds_and_grows_with_each_term() {
+    use vla_lab::reasoner::search::Evaluator;
+    use vla_lab::reasoner::state::{Bodies, WorldState};
+    use vla_lab::reasoner::value::OracleValue;
+    // "pick up the red cube and place it on the plate" on a held-out layout.
+    let inst = find(Suite::Object, 5).unwrap().instance(0).unwrap();
+    let scene = Scene::with_layout(inst.layout.clone());
+    let bodies = Bodies::of(&scene);
+    let names: Vec<String> = scene.named_bodies().iter().filter(|b| b.name != "table").map(|b| b.name.clone()).collect();
+    let idx = |n: &str| names.iter().position(|m| m == n).unwrap();
+    let (cube, plate) = (idx("red_cube"), idx("plate"));
+    let s0 = WorldState::of(&scene, &bodies);
+    let mut v = OracleValue::new(inst.goals.clone());
+    let value = |v: &mut OracleValue, s: &WorldState| v.evaluate(&scene, &bodies, &inst.instruction, &[s]).unwrap()[0];
+    assert_eq!(value(&mut v, &s0), 0.0, "the first state sets the scales");
+    let lerp = |a: [f32; 7], b: [f32; 7], t: f32| {
+        let mut p = a;
+        for k in 0..3 {
+            p[k] = a[k] + t * (b[k] - a[k]);
+        }
+        p
+    };
+    // The hand halfway to the cube: the reach term alone, ¼.
+    let mut s1 = s0.clone();
+    s1.poses[bodies.hand] = lerp(s0.poses[bodies.hand], s0.poses[cube], 0.5);
+    let v1 = value(&mut v, &s1);
+    assert!((v1 - 0.25).abs() < 0.02, "{v1}");
+    // The hand at the cube, the cube carried halfway to the plate (both moved): ¾.
+    let mut s2 = s0.clone();
+    s2.poses[cube] = lerp(s0.poses[cube], s0.poses[plate], 0.5);
+    s2.poses[cube][2] = 0.15;
+    s2.poses[bodies.hand] = s2.poses[cube];
+    let v2 = value(&mut v, &s2);
+    assert!(v2 > v1 && (v2 - 0.75).abs() < 0.02, "{v2}");
+    // On the plate (centred, above it): 1; just outside the plate's tolerance: below 1.
+    let mut s3 = s0.clone();
+    s3.poses[cube] = s0.poses[plate];
+    s3.poses[cube][2] = s0.poses[plate][2] + 0.03;
+    assert_eq!(value(&mut v, &s3), 1.0);
+    s3.poses[cube][0] += 0.065;
+    s3.poses[bodies.hand] = s3.poses[cube];
+    let v3 = value(&mut v, &s3);
+    assert!(v3 < 1.0 && v3 > v2, "{v3} vs {v2}");
+
+    // The drawer: open past the threshold is 1, half way is between.
+    let inst = find(Suite::Goal, 0).unwrap().instance(0).unwrap();
+    let scene = Scene::with_layout(inst.layout.clone());
+    let bodies = Bodies::of(&scene);
+    let names: Vec<String> = scene.named_bodies().iter().filter(|b| b.name != "table").map(|b| b.name.clone()).collect();
+    let drawer = names.iter().position(|m| m == "drawer").unwrap();
+    let s0 = WorldState::of(&scene, &bodies);
+    let mut v = OracleValue::new(inst.goals.clone());
+    assert_eq!(v.evaluate(&scene, &bodies, &inst.instruction, &[&s0]).unwrap()[0], 0.0);
+    let mut half = s0.clone();
+    half.poses[drawer][0] -= vla_lab::tasks::predicate::DRAWER_OPEN_MIN / 2.0;
+    let mut open = s0.clone();
+    open.poses[drawer][0] -= vla_lab::tasks::predicate::DRAWER_OPEN_MIN + 0.005;
+    let got = v.evaluate(&scene, &bodies, &inst.instruction, &[&half, &open]).unwrap();
+    assert!(got[0] > 0.0 && got[0] < 1.0 && got[1] == 1.0, "{got:?}");
+    // Without goals it refuses, by name.
+    let e = OracleValue::default().evaluate(&scene, &bodies, &inst.instruction, &[&s0]).unwrap_err().to_string();
+    assert!(e.contains("oracle value"), "{e}");
+}

@@ -84,11 +84,14 @@ pub struct Settings {
     pub world: WorldKind,
     /// The value head.
     pub value: ValueHead,
+    /// `--value oracle`: the privileged value from the task's goals ([`value::OracleValue`])
+    /// instead of the learned one (issue 13's ceiling).
+    pub oracle_value: bool,
 }
 
 impl Default for Settings {
     fn default() -> Self {
-        Self { search: Config::default(), world: WorldKind::Learned, value: ValueHead::Image }
+        Self { search: Config::default(), world: WorldKind::Learned, value: ValueHead::Image, oracle_value: false }
     }
 }
 
@@ -108,7 +111,7 @@ impl Settings {
             ("bandwidth".into(), s.bandwidth.to_string()),
             ("gate".into(), s.gate_name()),
             ("world_model".into(), self.world.name().into()),
-            ("value".into(), self.value.name().into()),
+            ("value".into(), if self.oracle_value { "oracle".into() } else { self.value.name().into() }),
             ("root_state".into(), "simulator (no state estimator)".into()),
         ]
     }
@@ -140,7 +143,7 @@ pub struct Changes {
     pub world: Option<String>,
     /// `kde` or `noise`.
     pub expansion: Option<String>,
-    /// `image` or `token`.
+    /// `image`, `token` or `oracle`.
     pub value: Option<String>,
     /// KDE bandwidth multiplier.
     pub bandwidth: Option<f32>,
@@ -186,7 +189,10 @@ impl Settings {
             s.search.expansion = search::Expansion::parse(v).map_err(|_| Error::invalid("expansion", v, "expected kde or noise"))?;
         }
         if let Some(v) = &c.value {
-            s.value = ValueHead::parse(v).map_err(|_| Error::invalid("value", v, "expected image or token"))?;
+            s.oracle_value = v == "oracle";
+            if !s.oracle_value {
+                s.value = ValueHead::parse(v).map_err(|_| Error::invalid("value", v, "expected image, token or oracle"))?;
+            }
         }
         s.search.check()?;
         Ok((s, c.on))
@@ -273,6 +279,7 @@ pub struct Reasoner {
     kde: Kde,
     world: Box<dyn WorldModel>,
     value: ImageValue,
+    oracle: value::OracleValue,
     /// The last search's tree.
     pub tree: Tree,
     /// The last search's timings.
@@ -292,7 +299,12 @@ impl Reasoner {
         let kde = Kde::fit(parts.kde_points.as_ref().clone(), parts.chunk * ACTION_DIM, settings.search.bandwidth)?;
         let world = make_world(&parts, settings.world);
         let value = ImageValue::new(parts.value.clone(), settings.value);
-        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, world, value, timing: Timing::default() })
+        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, world, value, oracle: value::OracleValue::default(), timing: Timing::default() })
+    }
+
+    /// The task's goals, for the oracle value (a new episode: its scales are set afresh).
+    pub fn set_goals(&mut self, goals: Vec<crate::tasks::predicate::Goal>) {
+        self.oracle = value::OracleValue::new(goals);
     }
 
     /// The live settings.
@@ -325,7 +337,8 @@ impl Reasoner {
     pub fn decide(&mut self, scene: &Scene, instruction: &str, proposal: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
         let bodies = Bodies::of(scene);
         let now = Present { scene, bodies: &bodies, instruction, proposal };
-        self.timing = search::search(&self.settings.search, &self.kde, self.world.as_mut(), &mut self.value, &now, rng, &mut self.tree)?;
+        let value: &mut dyn search::Evaluator = if self.settings.oracle_value { &mut self.oracle } else { &mut self.value };
+        self.timing = search::search(&self.settings.search, &self.kde, self.world.as_mut(), value, &now, rng, &mut self.tree)?;
         let chosen = self.tree.chosen.ok_or_else(|| Error::invalid("search", "tree", "no child of the root was expanded"))?;
         if let (Some(gate), Some(p)) = (self.settings.search.gate, self.tree.proposal_child) {
             // The gate: the blend runs only when its child beats the proposal's by the margin.
@@ -429,6 +442,7 @@ impl Policy for ReasonerPolicy {
         self.rng = rng.split(RNG_STREAM);
         self.base.reset(instance, rng);
         self.instruction = instance.instruction.clone();
+        self.reasoner.set_goals(instance.goals.clone());
         self.last_search = None;
         self.searches = 0;
         self.error = None;

@@ -210,3 +210,97 @@ mod tests {
         assert_eq!(bucket_value(bucket_of(0.5)), 0.5);
     }
 }
+
+/// The privileged value of issue 13's ceiling (`--value oracle`): progress read from the task's
+/// goals and the imagined poses, no learning. Per goal, `½·(1 − r/r₀) + ½·(1 − d/d₀)` (each term
+/// clamped to [0, 1]): `r` the hand's distance to the goal's object (the drawer, the button, the
+/// object to place or push), `d` the distance still to go (the object's xy distance to its
+/// support or container; the drawer's extension and the button's depth still missing; the push
+/// still missing), `r₀` and `d₀` their values in the episode's first searched state; 1 where the
+/// goal's pose criterion holds (the predicate's xy tolerance, the drawer's and the button's
+/// thresholds, the push distance; the predicate's release and contact parts are not in the
+/// poses). The value is the mean over the task's goals.
+#[derive(Debug, Clone, Default)]
+pub struct OracleValue {
+    goals: Vec<crate::tasks::predicate::Goal>,
+    start: Option<Vec<[f32; 2]>>,
+}
+
+impl OracleValue {
+    /// For the task whose goals are `goals` (the first evaluated state sets the scales).
+    pub fn new(goals: Vec<crate::tasks::predicate::Goal>) -> Self {
+        Self { goals, start: None }
+    }
+
+    /// Per goal, `(r, d, done)` in `state` of `scene`'s bodies.
+    fn terms(&self, scene: &crate::scene::Scene, bodies: &super::state::Bodies, state: &super::state::WorldState) -> Result<Vec<(f32, f32, bool)>> {
+        use crate::tasks::predicate::{BUTTON_PRESS_MIN, DRAWER_OPEN_MIN, Goal, ON_CUBE_XY, ON_PLATE_XY, PUSH_MIN};
+        let names: Vec<&str> = scene.named_bodies().iter().filter(|b| b.name != "table").map(|b| b.name.as_str()).collect();
+        let at = |n: &str| -> Result<[f32; 3]> {
+            let i = names.iter().position(|&m| m == n).ok_or_else(|| Error::invalid("oracle value", n, "no such body in the scene"))?;
+            let p = state.poses.get(i).ok_or_else(|| Error::invalid("oracle value", n, "the state has no pose for it"))?;
+            Ok([p[0], p[1], p[2]])
+        };
+        let dist = |a: [f32; 3], b: [f32; 3]| crate::mathx::hypot(crate::mathx::hypot(a[0] - b[0], a[1] - b[1]), a[2] - b[2]);
+        let xy = |a: [f32; 3], b: [f32; 3]| crate::mathx::hypot(a[0] - b[0], a[1] - b[1]);
+        let h = state.poses[bodies.hand];
+        let hand = [h[0], h[1], h[2]];
+        self.goals
+            .iter()
+            .map(|g| {
+                Ok(match g {
+                    Goal::On { obj, support } | Goal::In { obj, container: support } => {
+                        let (o, s) = (at(obj)?, at(support)?);
+                        let tol = match scene.kind(support) {
+                            Some(crate::scene::layout::ObjectKind::Plate) => ON_PLATE_XY,
+                            Some(crate::scene::layout::ObjectKind::Cube) => ON_CUBE_XY,
+                            // Containers: well inside the basket's, the bowl's, the drawer's walls.
+                            _ => 0.05,
+                        };
+                        let d = xy(o, s);
+                        (dist(hand, o), d, d < tol && o[2] > s[2])
+                    }
+                    Goal::PushedFront { obj, from_x } => {
+                        let o = at(obj)?;
+                        let left = (PUSH_MIN - (o[0] - from_x)).max(0.0);
+                        (dist(hand, o), left, left == 0.0)
+                    }
+                    Goal::DrawerOpen => {
+                        let left = (DRAWER_OPEN_MIN - crate::tasks::predicate::drawer_extension_at(at("drawer")?[0])).max(0.0);
+                        (dist(hand, at("drawer")?), left, left == 0.0)
+                    }
+                    Goal::ButtonPressed => {
+                        let b = at("button")?;
+                        let left = (BUTTON_PRESS_MIN - crate::tasks::predicate::button_depth_at(b[2])).max(0.0);
+                        (dist(hand, b), left, left == 0.0)
+                    }
+                })
+            })
+            .collect()
+    }
+}
+
+impl super::search::Evaluator for OracleValue {
+    fn evaluate(&mut self, scene: &crate::scene::Scene, bodies: &super::state::Bodies, _instruction: &str, states: &[&super::state::WorldState]) -> Result<Vec<f32>> {
+        if self.goals.is_empty() {
+            return Err(Error::invalid("oracle value", "goals", "not set: the reasoner was not reset with a task"));
+        }
+        if self.start.is_none() {
+            let first = states.first().ok_or_else(|| Error::invalid("oracle value", "states", "none to evaluate"))?;
+            self.start = Some(self.terms(scene, bodies, first)?.iter().map(|&(r, d, _)| [r.max(0.02), d.max(0.01)]).collect());
+        }
+        let start = self.start.clone().unwrap_or_default();
+        states
+            .iter()
+            .map(|s| {
+                let t = self.terms(scene, bodies, s)?;
+                let v: f32 = t
+                    .iter()
+                    .zip(&start)
+                    .map(|(&(r, d, done), &[r0, d0])| if done { 1.0 } else { 0.5 * (1.0 - (r / r0).min(1.0)) + 0.5 * (1.0 - (d / d0).min(1.0)) })
+                    .sum();
+                Ok(v / t.len() as f32)
+            })
+            .collect()
+    }
+}

@@ -98,12 +98,22 @@ impl Goal {
 
 /// How far the drawer is pulled out, metres.
 pub fn drawer_extension(scene: &Scene) -> f32 {
-    pose(scene, "drawer").map_or(0.0, |p| DRAWER_CLOSED[0] - p.translation.x)
+    pose(scene, "drawer").map_or(0.0, |p| drawer_extension_at(p.translation.x))
+}
+
+/// The drawer's extension when its body is at `x`, metres.
+pub fn drawer_extension_at(x: f32) -> f32 {
+    DRAWER_CLOSED[0] - x
 }
 
 /// How far the button's cap is pushed down, metres.
 pub fn button_depth(scene: &Scene) -> f32 {
-    pose(scene, "button").map_or(0.0, |p| BUTTON_CAP[2] - p.translation.z)
+    pose(scene, "button").map_or(0.0, |p| button_depth_at(p.translation.z))
+}
+
+/// The button cap's depth when its body is at height `z`, metres.
+pub fn button_depth_at(z: f32) -> f32 {
+    BUTTON_CAP[2] - z
 }
 
 fn on(scene: &Scene, obj: &str, support: &str) -> bool {
