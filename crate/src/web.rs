@@ -337,6 +337,10 @@ impl Lab {
         self.policy.queue.clear();
         self.policy.cot = None;
         let monitor = crate::tasks::Monitor::new(instance.goals.clone());
+        if let Some(r) = self.reasoner.as_mut() {
+            // The oracle value reads the task's goals (its scales set afresh for the episode).
+            r.reasoner.set_goals(instance.goals.clone());
+        }
         self.task = Some(LoadedTask { instance, monitor, expert: None, cot: None, success_at: None });
         Ok(())
     }
@@ -504,14 +508,17 @@ impl Lab {
             "value_parameters": parts.value.value.layers.iter().map(|(w, b)| w.len() + b.len()).sum::<usize>(),
         })
         .to_string();
-        let reasoner = Reasoner::new(parts, Settings::default()).map_err(js)?;
+        let mut reasoner = Reasoner::new(parts, Settings::default()).map_err(js)?;
+        if let Some(t) = &self.task {
+            reasoner.set_goals(t.instance.goals.clone());
+        }
         self.reasoner = Some(ReasonerLive { reasoner, on: false, rng: self.policy.rng.split(crate::reasoner::RNG_STREAM), last_search: None, latency: Default::default(), searches: 0, error: None, ghost: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE) });
         Ok(summary)
     }
 
     /// Changes the reasoner's settings live (the next decision uses them): a JSON object with any
     /// of `on`, `alpha`, `depth`, `k`, `n`, `every`, `c`, `world` (`learned`/`oracle`),
-    /// `expansion` (`kde`/`noise`), `value` (`image`/`token`), `bandwidth`, `gate` (`off`, `inf` or
+    /// `expansion` (`kde`/`noise`), `value` (`image`/`token`/`oracle`), `bandwidth`, `gate` (`off`, `inf` or
     /// a margin). A bad value throws
     /// naming the field, and nothing changes.
     #[wasm_bindgen(js_name = setReasoner)]

@@ -8,7 +8,6 @@ use crate::eval::policy::{ActionDistribution, Chunk, Observation, Policy};
 use crate::rng::Rng;
 use crate::scene::{ACTION_DIM, Scene};
 use crate::tasks::Instance;
-#[cfg(not(target_arch = "wasm32"))]
 use crate::{Error, Result};
 use std::sync::Arc;
 
