@@ -152,7 +152,8 @@ impl Preset {
             }),
             // The default network trained twice as long (6 epochs, each frame seen about
             // 0.75 times): the default run is still underfitting when its schedule ends. About
-            // 80 minutes on one core; it resumes from its per-epoch checkpoint.
+            // 95 minutes on one core (5 800 s measured); it resumes from its per-epoch checkpoint.
+            // It fits its own frames better, and is not better closed loop (README, Table 4).
             "long" => Ok(Self { name: name.into(), epochs: 6, ..Self::named("default")? }),
             // The default with the instruction conditioning the keypoint stem (FiLM): the
             // ablation row of README's Table 4.
