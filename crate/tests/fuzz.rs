@@ -137,9 +137,10 @@ fn guarded(target: &str, bytes: &[u8], parse: &dyn Fn(&[u8]) -> bool) -> (std::t
     (r, start.elapsed())
 }
 
-/// Runs `parse` on `bytes`: an `Err` is a pass, a panic, a slow input or an allocation over
-/// the limit a failure (returned, with the input saved).
-fn run_one(target: &str, bytes: &[u8], parse: &dyn Fn(&[u8]) -> bool) -> Result<(), String> {
+/// Runs `parse` on `bytes`: whether it parsed (an `Err` from the parser is a pass); a panic or
+/// a slow input is a failure (returned, with the input saved). An allocation over the limit
+/// aborts the process.
+fn run_one(target: &str, bytes: &[u8], parse: &dyn Fn(&[u8]) -> bool) -> Result<bool, String> {
     let (r, took) = guarded(target, bytes, parse);
     match r {
         Err(e) => {
@@ -147,7 +148,7 @@ fn run_one(target: &str, bytes: &[u8], parse: &dyn Fn(&[u8]) -> bool) -> Result<
             Err(format!("panicked ({msg}); input {}", save_failure(target, bytes).display()))
         }
         Ok(_) if took > Duration::from_secs(1) => Err(format!("took {took:?}; input {}", save_failure(target, bytes).display())),
-        Ok(_) => Ok(()),
+        Ok(parsed) => Ok(parsed),
     }
 }
 
@@ -174,9 +175,9 @@ fn fuzz(target: &str, corpus: &[Vec<u8>], seal: Seal, parse: &dyn Fn(&[u8]) -> b
     let (start, mut n, mut ok) = (Instant::now(), 0usize, 0usize);
     while start.elapsed().as_secs_f64() < secs && failures.len() < 5 {
         let b = mutate(&mut rng, corpus, seal);
-        match guarded(target, &b, parse) {
-            (Ok(parsed), took) if took <= Duration::from_secs(1) => ok += usize::from(parsed),
-            _ => failures.push(run_one(target, &b, parse).err().unwrap_or_else(|| format!("failed once, not on a rerun: {}", save_failure(target, &b).display()))),
+        match run_one(target, &b, parse) {
+            Ok(parsed) => ok += usize::from(parsed),
+            Err(f) => failures.push(f),
         }
         n += 1;
     }

@@ -528,6 +528,18 @@ pub fn plan(suites: &[Suite], per_task: usize, failures: usize, seed: u64, noise
     out
 }
 
+/// The indices of `meta`'s successful nominal demonstrations (what the policy learns from;
+/// failure-mode rollouts, even those that happened to succeed, are for the world model), at most
+/// `max` of them (0: all) spread evenly over the dataset, so every suite and task keeps a share.
+pub fn demonstrations(meta: &Meta, max: usize) -> Vec<usize> {
+    let all: Vec<usize> = (0..meta.episodes.len()).filter(|&i| meta.episodes[i].success && meta.episodes[i].mode == crate::expert::Mode::Nominal).collect();
+    if max == 0 || all.len() <= max {
+        return all;
+    }
+    let step = all.len() as f64 / max as f64;
+    (0..max).map(|i| all[(i as f64 * step) as usize]).collect()
+}
+
 /// Refuses `meta` if an episode starts from one of the evaluation's initial states (0–49), naming
 /// the first: training on them would make the evaluation measure fitting, not generalisation.
 pub fn check_held_out(meta: &Meta, file: &str) -> Result<()> {

@@ -5,6 +5,7 @@
 //! expert's (native only).
 
 use super::infer::{CotMode, Engine, Inputs};
+use super::weights::PROPRIO_DIM;
 use crate::Result;
 use crate::dataset::Dataset;
 use crate::rng::Rng;
@@ -37,9 +38,7 @@ pub const SIGN_MIN: f32 = 0.3;
 /// then the total.
 pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) -> Result<Vec<PhaseFit>> {
     let cfg = &engine.weights().config;
-    let chosen: Vec<usize> = (0..ds.meta.episodes.len()).filter(|&i| ds.meta.episodes[i].success && ds.meta.episodes[i].mode == crate::expert::Mode::Nominal).collect();
-    let step = (chosen.len() as f64 / episodes.max(1) as f64).max(1.0);
-    let picked: Vec<usize> = (0..episodes.min(chosen.len())).map(|k| chosen[(k as f64 * step) as usize]).collect();
+    let picked = crate::dataset::demonstrations(&ds.meta, episodes.max(1));
     let mut rows: Vec<PhaseFit> = Vec::new();
     let mut total = PhaseFit { phase: "all".into(), ..PhaseFit::default() };
     for i in picked {
@@ -49,8 +48,8 @@ pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) 
         for t in (0..ep.ticks).step_by(stride.max(1)) {
             let subtask = ep.cot_text(t).split("<subtask>").nth(1).unwrap_or("").trim_end_matches("</subtask>");
             let phase = subtask.split_whitespace().next().unwrap_or("?").to_string();
-            let mut p = [0.0; 8];
-            p.copy_from_slice(&ep.proprio[t * 8..(t + 1) * 8]);
+            let mut p = [0.0; PROPRIO_DIM];
+            p.copy_from_slice(&ep.proprio[t * PROPRIO_DIM..(t + 1) * PROPRIO_DIM]);
             let x = Inputs { image: ep.image(t), wrist: engine.wrist_input(ep.wrist(t)), instr: &instr, proprio: p };
             let d = engine.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {})?;
             let a = cfg.action_bins.decode(&d.bins[..ACTION_DIM]);

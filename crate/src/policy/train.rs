@@ -252,14 +252,9 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
     if preset.wrist_patch > 0 && meta.wrist % preset.wrist_patch != 0 {
         return Err(Error::Data { file: json, reason: format!("wrist image {} px is not a multiple of the wrist patch {}", meta.wrist, preset.wrist_patch) });
     }
-    let mut chosen: Vec<usize> = (0..meta.episodes.len()).filter(|&i| meta.episodes[i].success && meta.episodes[i].mode == crate::expert::Mode::Nominal).collect();
+    let chosen = crate::dataset::demonstrations(meta, preset.max_episodes);
     if chosen.is_empty() {
         return Err(Error::Data { file: json, reason: "no successful nominal demonstration to learn from".into() });
-    }
-    if preset.max_episodes > 0 && chosen.len() > preset.max_episodes {
-        // Spread over the dataset (every suite and task), not the first few.
-        let step = chosen.len() as f64 / preset.max_episodes as f64;
-        chosen = (0..preset.max_episodes).map(|i| chosen[(i as f64 * step) as usize]).collect();
     }
     let episodes = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode(chosen[i]), &|_| {})?;
 

@@ -72,16 +72,12 @@ impl ActionDecode {
 /// The mean of each action token's distribution `probs` (`[tokens][bins]`) over the bin centres
 /// of `bins`, `[tokens]` (token `i` is dimension `i % 7`).
 pub fn mean_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32> {
-    let n = bins.bins;
     probs
-        .chunks_exact(n)
+        .chunks_exact(bins.bins)
         .enumerate()
         .map(|(i, p)| {
-            let d = i % ACTION_DIM;
-            let (lo, hi) = (bins.low[d], bins.high[d]);
-            let w = (hi - lo) / n as f32;
             let total: f32 = p.iter().sum();
-            p.iter().enumerate().map(|(b, &q)| q * (lo + (b as f32 + 0.5) * w)).sum::<f32>() / total.max(f32::MIN_POSITIVE)
+            p.iter().enumerate().map(|(b, &q)| q * bins.value(i % ACTION_DIM, b as u32)).sum::<f32>() / total.max(f32::MIN_POSITIVE)
         })
         .collect()
 }

@@ -400,24 +400,21 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
         let total: f32 = w.iter().sum();
         let first = tree.len();
         let gated = cfg.gate.is_some() && d == 0;
+        // With the gate the proposal competes as a child of its own, with the prior its density
+        // gives it: k + 1 visits shared, the candidates' weights rescaled to the new maximum.
+        let (mut shared, mut scale, mut total) = (cfg.k as f32, 1.0f32, total);
         if gated {
-            // The proposal competes as a child of its own, with the prior its density gives it
-            // (against the kept candidates': k + 1 visits shared).
             let lp = (kde.log_density(proposal) / dim as f64) as f32;
-            let top = top.max(lp);
-            let wp = crate::mathx::exp(lp - top);
-            let scale = crate::mathx::exp(logp.iter().copied().fold(f32::NEG_INFINITY, f32::max) - top);
-            let total = total * scale + wp;
-            tree.proposal_child = Some(tree.push(node, 1, proposal, (cfg.k + 1) as f32 * wp / total));
-            for (j, &i) in keep.iter().enumerate() {
-                let a = samples[i * dim..(i + 1) * dim].to_vec();
-                tree.push(node, 1, &a, (cfg.k + 1) as f32 * w[j] * scale / total);
-            }
-        } else {
-            for (j, &i) in keep.iter().enumerate() {
-                let a = samples[i * dim..(i + 1) * dim].to_vec();
-                tree.push(node, d as u32 + 1, &a, cfg.k as f32 * w[j] / total);
-            }
+            let top_all = top.max(lp);
+            let wp = crate::mathx::exp(lp - top_all);
+            scale = crate::mathx::exp(top - top_all);
+            total = total * scale + wp;
+            shared = (cfg.k + 1) as f32;
+            tree.proposal_child = Some(tree.push(node, 1, proposal, shared * wp / total));
+        }
+        for (j, &i) in keep.iter().enumerate() {
+            let a = samples[i * dim..(i + 1) * dim].to_vec();
+            tree.push(node, d as u32 + 1, &a, shared * w[j] * scale / total);
         }
         tree.first_child[node] = Some(first);
         tree.children[node] = tree.len() - first;

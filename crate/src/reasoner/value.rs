@@ -232,10 +232,10 @@ impl OracleValue {
         Self { goals, start: None }
     }
 
-    /// Per goal, `(r, d, done)` in `state` of `scene`'s bodies.
-    fn terms(&self, scene: &crate::scene::Scene, bodies: &super::state::Bodies, state: &super::state::WorldState) -> Result<Vec<(f32, f32, bool)>> {
+    /// Per goal, `(r, d, done)` in `state` of `scene`'s bodies, whose names in state order are
+    /// `names`.
+    fn terms(&self, scene: &crate::scene::Scene, bodies: &super::state::Bodies, names: &[&str], state: &super::state::WorldState) -> Result<Vec<(f32, f32, bool)>> {
         use crate::tasks::predicate::{BUTTON_PRESS_MIN, DRAWER_OPEN_MIN, Goal, ON_CUBE_XY, ON_PLATE_XY, PUSH_MIN};
-        let names: Vec<&str> = scene.named_bodies().iter().filter(|b| b.name != "table").map(|b| b.name.as_str()).collect();
         let at = |n: &str| -> Result<[f32; 3]> {
             let i = names.iter().position(|&m| m == n).ok_or_else(|| Error::invalid("oracle value", n, "no such body in the scene"))?;
             let p = state.poses.get(i).ok_or_else(|| Error::invalid("oracle value", n, "the state has no pose for it"))?;
@@ -266,8 +266,9 @@ impl OracleValue {
                         (dist(hand, o), left, left == 0.0)
                     }
                     Goal::DrawerOpen => {
-                        let left = (DRAWER_OPEN_MIN - crate::tasks::predicate::drawer_extension_at(at("drawer")?[0])).max(0.0);
-                        (dist(hand, at("drawer")?), left, left == 0.0)
+                        let dr = at("drawer")?;
+                        let left = (DRAWER_OPEN_MIN - crate::tasks::predicate::drawer_extension_at(dr[0])).max(0.0);
+                        (dist(hand, dr), left, left == 0.0)
                     }
                     Goal::ButtonPressed => {
                         let b = at("button")?;
@@ -285,15 +286,17 @@ impl super::search::Evaluator for OracleValue {
         if self.goals.is_empty() {
             return Err(Error::invalid("oracle value", "goals", "not set: the reasoner was not reset with a task"));
         }
+        // The stored bodies' names, in state order (as `Bodies::of` lists them).
+        let names: Vec<&str> = scene.named_bodies().iter().filter(|b| b.name != "table").map(|b| b.name.as_str()).collect();
         if self.start.is_none() {
             let first = states.first().ok_or_else(|| Error::invalid("oracle value", "states", "none to evaluate"))?;
-            self.start = Some(self.terms(scene, bodies, first)?.iter().map(|&(r, d, _)| [r.max(0.02), d.max(0.01)]).collect());
+            self.start = Some(self.terms(scene, bodies, &names, first)?.iter().map(|&(r, d, _)| [r.max(0.02), d.max(0.01)]).collect());
         }
         let start = self.start.clone().unwrap_or_default();
         states
             .iter()
             .map(|s| {
-                let t = self.terms(scene, bodies, s)?;
+                let t = self.terms(scene, bodies, &names, s)?;
                 let v: f32 = t
                     .iter()
                     .zip(&start)
