@@ -102,7 +102,7 @@ fn run(args: &[String]) -> Result<()> {
         "train" => {
             let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft, world-model, value"))?;
             match what.as_str() {
-                "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--seed", "--threads", "--init"], &[])?, args),
+                "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--epochs", "--seed", "--threads", "--init"], &[])?, args),
                 "world-model" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--preset", "--seed", "--threads"], &[])?, args, true),
                 "value" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--encoder", "--preset", "--seed", "--threads"], &[])?, args, false),
                 other => Err(Error::invalid("train stage", other, "expected: sft, world-model, value")),
@@ -130,7 +130,11 @@ fn run(args: &[String]) -> Result<()> {
             match what.as_str() {
                 "check" => data_check(rest),
                 "probe" => data_probe(&Flags::parse(rest, &["--policy", "--weights", "--data", "--episodes", "--stride"], &[])?),
-                other => Err(Error::invalid("data command", other, "expected: check DIR, or probe --data DIR")),
+                "takeover" => data_takeover(
+                    &Flags::parse(rest, &["--policy", "--cot", "--weights", "--data", "--out", "--suite", "--per-task", "--max-rollin", "--noise", "--seed", "--threads"], &[])?,
+                    args,
+                ),
+                other => Err(Error::invalid("data command", other, "expected: check DIR, probe --data DIR, or takeover --data DIR --out DIR")),
             }
         }
         "episode" => episode(&Flags::parse(rest, &["--policy", "--cot", "--weights", "--execute", "--action-decode", "--suite", "--task", "--init", "--seed"], &["--trace"])?),
@@ -773,6 +777,56 @@ fn dir_bytes(dir: &std::path::Path) -> u64 {
     n
 }
 
+/// `data takeover`: the base dataset plus takeover episodes (a policy drives, the expert takes
+/// over and is recorded), for DAgger-style training on the states the policy drifts into.
+fn data_takeover(flags: &Flags, args: &[String]) -> Result<()> {
+    let policy = flags.value("--policy").unwrap_or("hybrid");
+    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
+    let data = flags.value("--data").ok_or_else(|| Error::invalid("--data", "", "missing: the dataset the takeover episodes are added to"))?;
+    let out = flags.value("--out").ok_or_else(|| Error::invalid("--out", "", "missing: the directory to write the aggregate dataset to"))?;
+    let dir = std::path::Path::new(out);
+    if dir.join("dataset.json").exists() {
+        return Err(Error::invalid("--out", out, "already holds a dataset (dataset.json); choose an empty directory"));
+    }
+    let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
+    let per_task = flags.number::<usize>("--per-task", 25)?;
+    if !(1..=vla_lab::tasks::DEMO_STATES).contains(&per_task) {
+        return Err(Error::invalid("--per-task", per_task, format!("expected 1 to {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
+    }
+    let max_rollin = flags.float("--max-rollin", 0.5)?;
+    if !(0.0..=1.0).contains(&max_rollin) {
+        return Err(Error::invalid("--max-rollin", max_rollin, "expected the longest roll-in as a share of the task's step limit, 0 to 1"));
+    }
+    let noise = flags.float("--noise", vla_lab::dataset::DEFAULT_NOISE)?;
+    if !(0.0..=1.0).contains(&noise) {
+        return Err(Error::invalid("--noise", noise, "expected a σ in action units from 0 to 1"));
+    }
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    let base = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
+    let jobs = vla_lab::dataset::takeover_plan(&suites, per_task, seed, noise, max_rollin)?;
+    let bar = Progress::new("takeover", jobs.len());
+    let t0 = std::time::Instant::now();
+    let generator = format!("vla-lab {} ({}); the episodes of {data} first", args.join(" "), env!("CARGO_PKG_VERSION"));
+    let meta = vla_lab::dataset::write_takeover(dir, &base, &jobs, &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
+    bar.finish();
+    let new = &meta.episodes[base.meta.episodes.len()..];
+    let ok = new.iter().filter(|e| e.success).count();
+    let by_policy = new.iter().filter(|e| e.success && e.ticks <= 1).count();
+    let ticks: usize = new.iter().map(|e| e.ticks).sum();
+    let rollin: u64 = new.iter().map(|e| u64::from(e.rollin)).sum();
+    println!(
+        "takeover: {} episodes ({ok} succeeded, {by_policy} of them already done by the policy), {rollin} policy ticks unrecorded, {ticks} expert frames recorded, {:.0} s",
+        new.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    for e in new.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} ({} task {} init {}): {}", e.file, e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
+    }
+    println!("dataset: {out} ({} episodes: {} from {data}, {} takeovers)", meta.episodes.len(), base.meta.episodes.len(), new.len());
+    Ok(())
+}
+
 /// `data probe`: the open-loop fit of a trained decoder on a dataset's frames, by phase.
 fn data_probe(flags: &Flags) -> Result<()> {
     use vla_lab::policy::layout::Decoder;
@@ -852,7 +906,14 @@ fn train_sft(flags: &Flags, args: &[String]) -> Result<()> {
     use vla_lab::policy::{layout::Decoder, train};
     let decoder_name = flags.value("--decoder").unwrap_or("hybrid");
     let decoder = Decoder::parse(decoder_name).ok_or_else(|| Error::invalid("--decoder", decoder_name, "expected hybrid, ar or ar-cot"))?;
-    let preset = train::Preset::named(flags.value("--preset").unwrap_or("default"))?;
+    let mut preset = train::Preset::named(flags.value("--preset").unwrap_or("default"))?;
+    if flags.value("--epochs").is_some() {
+        let epochs = flags.number::<usize>("--epochs", preset.epochs)?;
+        if !(1..=1000).contains(&epochs) {
+            return Err(Error::invalid("--epochs", epochs, "expected 1 to 1000 passes over the samples"));
+        }
+        preset.epochs = epochs;
+    }
     let seed = flags.number::<u64>("--seed", 0)?;
     let threads = threads(flags)?;
     let (data, out) = training_dirs(flags, None)?;

@@ -421,3 +421,123 @@ fn merged_shards_equal_the_whole_evaluation() {
     assert!(Shard::parse("3/3").is_err() && Shard::parse("1-3").is_err() && Shard::parse("0/0").is_err());
     assert_eq!(Shard::parse("1/3").unwrap(), Shard { index: 1, count: 3 });
 }
+
+/// Runs a fresh nominal expert on `inst` until `stop` says so of its subtask (checked after each
+/// tick), returning the scene there; panics if it never does.
+fn expert_until(inst: &tasks::Instance, stop: &dyn Fn(&str, &Scene) -> bool) -> Scene {
+    use vla_lab::expert::Expert;
+    let mut scene = Scene::with_layout(inst.layout.clone());
+    let mut expert = Expert::new(inst, Mode::Nominal, vla_lab::rng::Rng::new(3));
+    for _ in 0..inst.max_steps {
+        let a = expert.act(&scene);
+        scene.step(&a).unwrap();
+        if stop(expert.subtask(), &scene) {
+            return scene;
+        }
+    }
+    panic!("the expert never reached the state asked for");
+}
+
+/// The expert half of a takeover: a fresh expert started mid-episode skips the goals that hold,
+/// goes on from the lift with an object already between its fingers, and otherwise starts the
+/// skill from its reach.
+#[test]
+fn an_expert_taking_over_mid_episode_skips_what_is_done_and_keeps_what_is_held() {
+    use vla_lab::expert::Expert;
+    // A long task whose first two goals are pick-and-places of different objects.
+    let task = (0..tasks::TASKS_PER_SUITE)
+        .map(|i| tasks::find(Suite::Long, i).unwrap())
+        .find(|t| {
+            let g = &t.instance(0).unwrap().goals;
+            g.len() >= 2 && g.iter().all(|g| matches!(g, Goal::On { .. } | Goal::In { .. }))
+        })
+        .expect("the long suite has a task of two pick-and-places");
+    let inst = task.demo_instance(0).unwrap();
+    let obj = |g: &Goal| match g {
+        Goal::On { obj, .. } | Goal::In { obj, .. } => tasks::display_name(obj),
+        _ => unreachable!(),
+    };
+    let (first, second) = (obj(&inst.goals[0]), obj(&inst.goals[1]));
+    let fresh = || Expert::new(&inst, Mode::Nominal, vla_lab::rng::Rng::new(9));
+
+    // The first goal done, the hand on its way to the second object: the takeover reaches it.
+    let scene = expert_until(&inst, &|s, _| s == format!("reach the {second}"));
+    assert!(inst.goals[0].holds(&scene));
+    let mut e = fresh();
+    e.take_over(&scene);
+    e.act(&scene);
+    assert_eq!(e.subtask(), format!("reach the {second}"), "the goal that holds is skipped");
+
+    // The first object lifted between the fingers: the takeover carries it on from the lift.
+    let scene = expert_until(&inst, &|s, sc| s == format!("lift the {first}") && sc.tcp_pose().translation.z > 0.1);
+    let mut e = fresh();
+    e.take_over(&scene);
+    e.act(&scene);
+    assert_eq!(e.subtask(), format!("lift the {first}"));
+    assert!(e.held().is_some(), "the takeover knows it holds the object");
+    assert!(e.cot(&scene).contains(&format!("the gripper holds the {first}")), "{}", e.cot(&scene));
+
+    // At the start nothing holds and nothing is held: the same as a fresh expert.
+    let scene = Scene::with_layout(inst.layout.clone());
+    let mut e = fresh();
+    e.take_over(&scene);
+    e.act(&scene);
+    assert_eq!(e.subtask(), format!("reach the {first}"));
+}
+
+/// A takeover episode: the policy's roll-in is not recorded, the expert's frames after it are,
+/// deterministically, with clean labels; the aggregate dataset keeps the base's episodes and
+/// statistics and passes `data check`.
+#[test]
+fn takeover_episodes_record_the_expert_from_where_the_policy_left_it() {
+    let job = EpisodeJob { suite: Suite::Goal, task: 1, init: 53, mode: Mode::Nominal, seed: 11, noise: dataset::DEFAULT_NOISE };
+    let (plain, _) = dataset::record(&job).unwrap();
+    let mut random = eval::make_policy("random").unwrap();
+    let (ep, meta) = dataset::record_takeover(&job, 40, random.as_mut()).unwrap();
+    assert_eq!(meta.rollin, 40, "the random policy neither succeeds nor diverges in 40 ticks");
+    assert!(meta.success, "the expert recovers from the random roll-in");
+    assert!(ep.ticks + 40 <= tasks::find(Suite::Goal, 1).unwrap().instance(0).unwrap().max_steps as usize);
+    assert_ne!(ep.proprio[..8], plain.proprio[..8], "the recording starts where the policy left the arm");
+    assert!(!ep.cot_text(0).contains("initial frame"), "{}", ep.cot_text(0));
+    assert_eq!(ep.flags[0] & dataset::FLAG_KEYFRAME, dataset::FLAG_KEYFRAME);
+    let again = dataset::record_takeover(&job, 40, eval::make_policy("random").unwrap().as_mut()).unwrap();
+    assert_eq!(again.0, ep, "a takeover is deterministic");
+    assert_eq!(again.1.hash, meta.hash);
+
+    // The plan: demonstration states only, roll-ins within [8, share of the step limit]; share 0
+    // is the control of plain demonstrations.
+    let jobs = dataset::takeover_plan(&[Suite::Goal, Suite::Long], 3, 0, dataset::DEFAULT_NOISE, 0.5).unwrap();
+    assert_eq!(jobs.len(), 60);
+    for j in &jobs {
+        let max = tasks::find(j.job.suite, j.job.task).unwrap().instance(0).unwrap().max_steps;
+        assert!(j.job.init >= tasks::INIT_STATES && (8..=max / 2).contains(&j.rollin), "{j:?}");
+    }
+    assert!(jobs.iter().map(|j| j.rollin).collect::<std::collections::BTreeSet<_>>().len() > 20, "roll-ins vary");
+    assert!(dataset::takeover_plan(&[Suite::Goal], 3, 0, 0.03, 0.0).unwrap().iter().all(|j| j.rollin == 0));
+
+    // The aggregate.
+    let base_dir = temp_dir("takeover-base");
+    let base = small_dataset(&base_dir);
+    let dir = temp_dir("takeover");
+    let jobs = dataset::takeover_plan(&[Suite::Goal], 1, 0, dataset::DEFAULT_NOISE, 0.3).unwrap();
+    let jobs = &jobs[..2];
+    let meta = dataset::write_takeover(&dir, &Dataset::open(&base_dir).unwrap(), jobs, &|| eval::make_policy("random"), 2, "test", &|_| {}).unwrap();
+    assert_eq!(meta.episodes.len(), base.episodes.len() + 2);
+    assert_eq!(meta.action_stats, base.action_stats, "the base's statistics, so a policy trained on it continues");
+    assert_eq!(meta.proprio_stats, base.proprio_stats);
+    assert_eq!(meta.episodes[..base.episodes.len()], base.episodes[..], "the base's episodes first, as they were");
+    for (k, j) in jobs.iter().enumerate() {
+        assert_eq!(meta.episodes[base.episodes.len() + k].rollin, j.rollin);
+    }
+    let ds = Dataset::open(&dir).unwrap();
+    assert_eq!(ds.check().unwrap().episodes, 4);
+    assert_eq!(ds.episode(0).unwrap(), Dataset::open(&base_dir).unwrap().episode(0).unwrap());
+    let learned = dataset::demonstrations(&ds.meta, 0);
+    assert!(learned.iter().any(|&i| i >= base.episodes.len()), "successful takeovers are learned from");
+    let again = temp_dir("takeover-again");
+    dataset::write_takeover(&again, &Dataset::open(&base_dir).unwrap(), jobs, &|| eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
+    assert_eq!(std::fs::read(dir.join("dataset.json")).unwrap(), std::fs::read(again.join("dataset.json")).unwrap(), "the thread count does not matter");
+    for d in [base_dir, dir, again] {
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}

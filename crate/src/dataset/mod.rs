@@ -132,6 +132,14 @@ pub struct EpisodeMeta {
     /// Why the episode ended before its step limit without success (physics diverged), if so.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// Ticks a learned policy drove before the expert took over, unrecorded (a takeover episode
+    /// of `vla-lab data takeover`; 0, and absent from the file, for a demonstration).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub rollin: u32,
+}
+
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 /// `dataset.json`.
@@ -400,6 +408,21 @@ pub const DEFAULT_NOISE: f32 = 0.03;
 
 /// Records one expert episode: the executed action carries the noise, the label does not.
 pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
+    record_with(job, None)
+}
+
+/// Records one takeover episode (DAgger-style, Ross et al. 2011): `policy` drives the arm for
+/// the first `rollin` ticks of `job`'s episode (or until the task succeeds), unrecorded; then the
+/// expert takes over from the state the policy left ([`Expert::take_over`]) and the episode is
+/// recorded from there as a demonstration is. The data then holds the expert's corrections from
+/// the states the policy itself drifts into (the wrong object held, a grasp a few centimetres
+/// off), which demonstrations from the initial state never visit. The episode's metadata says
+/// how many ticks the policy drove ([`EpisodeMeta::rollin`]); its trajectory hash covers them.
+pub fn record_takeover(job: &EpisodeJob, rollin: u32, policy: &mut dyn crate::eval::Policy) -> Result<(Episode, EpisodeMeta)> {
+    record_with(job, Some((rollin, policy)))
+}
+
+fn record_with(job: &EpisodeJob, rollin: Option<(u32, &mut dyn crate::eval::Policy)>) -> Result<(Episode, EpisodeMeta)> {
     let task = tasks::find(job.suite, job.task)?;
     let instance = task.any_instance(job.init)?;
     let mut scene = Scene::with_layout(instance.layout.clone());
@@ -410,6 +433,26 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
         expert = expert.with_noise(job.noise);
     }
     let mut monitor = Monitor::new(instance.goals.clone());
+    let mut success = false;
+    let mut error = None;
+    let mut start = 0u32;
+    if let Some((ticks, policy)) = rollin {
+        policy.reset(&instance, Rng::new(job.seed).split(0xDA66E5));
+        let mut queue = std::collections::VecDeque::new();
+        while start < ticks.min(instance.max_steps) && !success && error.is_none() {
+            match crate::eval::next_action(policy, &mut renderer, &mut wrist, &scene, &instance.instruction, start, &mut queue) {
+                Ok(a) => match scene.step(&a) {
+                    Ok(()) => {
+                        start += 1;
+                        success = monitor.update(&scene);
+                    }
+                    Err(e) => error = Some(e.to_string()),
+                },
+                Err(e) => error = Some(e),
+            }
+        }
+        expert.take_over(&scene);
+    }
     let bodies = stored_bodies(&scene);
     let handles: Vec<_> = bodies.iter().map(|n| scene.handle(n).expect("stored bodies are named")).collect();
     let (w, h) = (DEFAULT_SIZE as usize, DEFAULT_SIZE as usize);
@@ -432,9 +475,10 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
     let mut subtasks: Vec<String> = Vec::new();
     let mut keyframes = Vec::new();
     let mut last_grip: Option<bool> = None;
-    let mut success = false;
-    let mut error = None;
-    for t in 0..instance.max_steps as usize {
+    // A roll-in that diverged records nothing; one that succeeded records the expert's first
+    // tick of staying put (its `finish`).
+    let end = if error.is_some() { start } else { instance.max_steps };
+    for _ in start..end {
         let image = renderer.render(&scene);
         let wrist_image = wrist.render(&scene);
         let p = Proprio::of(&scene);
@@ -475,7 +519,7 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
         };
         ep.cot.push(u16::try_from(idx).map_err(|_| Error::invalid("chain of thought table", idx, "more than 65535 distinct strings in one episode"))?);
         if key {
-            keyframes.push(t);
+            keyframes.push(ep.ticks);
         }
         ep.flags.push(if key { FLAG_KEYFRAME } else { 0 } | if success { FLAG_SUCCESS } else { 0 });
         ep.ticks += 1;
@@ -501,6 +545,7 @@ pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
         hash: format!("{:016x}", scene.trajectory_hash()),
         checksum: String::new(),
         error,
+        rollin: start,
     };
     Ok((ep, meta))
 }
@@ -563,22 +608,47 @@ pub fn check_held_out(meta: &Meta, file: &str) -> Result<()> {
     Ok(())
 }
 
+/// Writes one recorded episode as `episodes/NNNNNN.bin` (`index`) of `dir` and fills in its
+/// metadata's file name and checksum.
+fn write_episode(dir: &Path, index: usize, ep: &Episode, meta: &mut EpisodeMeta) -> Result<()> {
+    let bytes = ep.to_bytes();
+    meta.file = format!("{index:06}.bin");
+    meta.checksum = format!("{:016x}", header_checksum(&bytes));
+    let path = dir.join("episodes").join(&meta.file);
+    std::fs::write(&path, &bytes).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })
+}
+
+fn create_episodes_dir(dir: &Path) -> Result<()> {
+    let ep_dir = dir.join("episodes");
+    std::fs::create_dir_all(&ep_dir).map_err(|e| Error::Data { file: ep_dir.display().to_string(), reason: format!("cannot create: {e}") })
+}
+
+fn write_meta(dir: &Path, meta: &Meta) -> Result<()> {
+    let path = dir.join("dataset.json");
+    let text = serde_json::to_string_pretty(meta).expect("the metadata serialises");
+    std::fs::write(&path, text).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })
+}
+
+fn initial_states_text(inits: impl Iterator<Item = usize> + Clone) -> String {
+    format!(
+        "demonstration states {}–{} of each task, disjoint from the evaluation's 0–{}",
+        inits.clone().min().unwrap_or(tasks::INIT_STATES),
+        inits.max().unwrap_or(tasks::INIT_STATES),
+        tasks::INIT_STATES - 1
+    )
+}
+
 /// Writes the dataset of `jobs` to `dir` with `threads` workers; `progress` sees the count done.
 /// The files and `dataset.json` do not depend on the thread count.
 pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, progress: &(dyn Fn(usize) + Sync)) -> Result<Meta> {
-    let ep_dir = dir.join("episodes");
-    std::fs::create_dir_all(&ep_dir).map_err(|e| Error::Data { file: ep_dir.display().to_string(), reason: format!("cannot create: {e}") })?;
+    create_episodes_dir(dir)?;
     let recorded = crate::par::map_indexed(
         jobs.len(),
         threads,
         &|| Ok(()),
         &|_, i| {
             let (ep, mut meta) = record(&jobs[i])?;
-            let bytes = ep.to_bytes();
-            meta.file = format!("{i:06}.bin");
-            meta.checksum = format!("{:016x}", header_checksum(&bytes));
-            let path = ep_dir.join(&meta.file);
-            std::fs::write(&path, &bytes).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })?;
+            write_episode(dir, i, &ep, &mut meta)?;
             Ok((meta, ep.labels, ep.proprio))
         },
         progress,
@@ -598,12 +668,7 @@ pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, p
         image: [DEFAULT_SIZE as usize; 2],
         wrist: WRIST_SIZE as usize,
         noise: jobs.iter().find(|j| j.mode == Mode::Nominal).map_or(DEFAULT_NOISE, |j| j.noise),
-        initial_states: format!(
-            "demonstration states {}–{} of each task, disjoint from the evaluation's 0–{}",
-            jobs.iter().map(|j| j.init).min().unwrap_or(tasks::INIT_STATES),
-            jobs.iter().map(|j| j.init).max().unwrap_or(tasks::INIT_STATES),
-            tasks::INIT_STATES - 1
-        ),
+        initial_states: initial_states_text(jobs.iter().map(|j| j.init)),
         proprio_dim: PROPRIO_DIM,
         action_dim: ACTION_DIM,
         control_hz: crate::scene::CONTROL_HZ,
@@ -612,9 +677,88 @@ pub fn write(dir: &Path, jobs: &[EpisodeJob], threads: usize, generator: &str, p
         proprio_stats: Stats::of(&proprio, PROPRIO_DIM),
         generator: generator.to_string(),
     };
-    let path = dir.join("dataset.json");
-    let text = serde_json::to_string_pretty(&meta).expect("the metadata serialises");
-    std::fs::write(&path, text).map_err(|e| Error::Data { file: path.display().to_string(), reason: format!("cannot write: {e}") })?;
+    write_meta(dir, &meta)?;
+    Ok(meta)
+}
+
+/// One takeover episode to record: the episode, and how many ticks the policy drives first.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TakeoverJob {
+    /// The episode (a nominal expert's, on a demonstration state).
+    pub job: EpisodeJob,
+    /// Ticks the policy drives before the expert takes over.
+    pub rollin: u32,
+}
+
+/// The takeover episodes of `vla-lab data takeover`: for each task, `per_task` episodes on the
+/// demonstration states `INIT_STATES..` (the layouts a `per_task`-wide [`plan`] records, no new
+/// ones), each with a roll-in drawn uniformly from 8 ticks (one chunk) to `max_rollin` of the
+/// task's step limit, seeded by `seed`. `max_rollin` 0 gives no roll-in: plain demonstrations
+/// with the same seeds, the control that adds as many expert frames without the policy's states.
+pub fn takeover_plan(suites: &[Suite], per_task: usize, seed: u64, noise: f32, max_rollin: f32) -> Result<Vec<TakeoverJob>> {
+    let mut out = Vec::new();
+    for &suite in suites {
+        for task in 0..tasks::TASKS_PER_SUITE {
+            let max_steps = tasks::find(suite, task)?.any_instance(tasks::INIT_STATES)?.max_steps;
+            let hi = (max_steps as f32 * max_rollin) as u32;
+            let lo = hi.min(8);
+            for k in 0..per_task.min(tasks::DEMO_STATES) {
+                let init = tasks::INIT_STATES + k;
+                let s = crate::eval::episode_seed(seed ^ 0xDA66E5, suite, task, init);
+                let rollin = lo + Rng::new(s).split(0x7011).below(u64::from(hi - lo) + 1) as u32;
+                out.push(TakeoverJob { job: EpisodeJob { suite, task, init, mode: Mode::Nominal, seed: s, noise }, rollin });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Writes a takeover dataset to `dir`: every episode of `base` (its files hard-linked, or copied
+/// where a link cannot be made), then the takeover episodes of `jobs` ([`record_takeover`]), each
+/// worker driving its roll-ins with a policy from `make`. The normalisation statistics stay
+/// `base`'s, so the action bins and proprio scaling of a policy trained on `base` still hold and
+/// training can continue from it on the aggregate (`train sft --init`), as DAgger aggregates.
+pub fn write_takeover(
+    dir: &Path,
+    base: &Dataset,
+    jobs: &[TakeoverJob],
+    make: &(dyn Fn() -> Result<Box<dyn crate::eval::Policy>> + Sync),
+    threads: usize,
+    generator: &str,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Meta> {
+    check_held_out(&base.meta, &base.dir.join("dataset.json").display().to_string())?;
+    create_episodes_dir(dir)?;
+    let mut episodes = base.meta.episodes.clone();
+    for (i, e) in episodes.iter_mut().enumerate() {
+        let from = base.dir.join("episodes").join(&e.file);
+        let name = format!("{i:06}.bin");
+        let to = dir.join("episodes").join(&name);
+        if std::fs::hard_link(&from, &to).is_err() {
+            std::fs::copy(&from, &to).map_err(|err| Error::Data { file: from.display().to_string(), reason: format!("cannot copy to {}: {err}", to.display()) })?;
+        }
+        e.file = name;
+    }
+    let offset = episodes.len();
+    let recorded = crate::par::map_indexed(
+        jobs.len(),
+        threads,
+        make,
+        &|policy, i| {
+            let (ep, mut meta) = record_takeover(&jobs[i].job, jobs[i].rollin, policy.as_mut())?;
+            write_episode(dir, offset + i, &ep, &mut meta)?;
+            Ok(meta)
+        },
+        progress,
+    )?;
+    episodes.extend(recorded);
+    let meta = Meta {
+        initial_states: initial_states_text(episodes.iter().map(|e| e.init)),
+        episodes,
+        generator: generator.to_string(),
+        ..base.meta.clone()
+    };
+    write_meta(dir, &meta)?;
     Ok(meta)
 }
 

@@ -97,6 +97,32 @@ pub struct TickView<'a> {
     pub success: bool,
 }
 
+/// The next action of `policy` on `scene`: the front of `queue`, which is refilled with a new
+/// chunk first when it is empty (the views rendered only if the policy reads them). `Err` names
+/// the policy that returned an empty chunk. The evaluation's episodes and the dataset's
+/// policy roll-ins ([`crate::dataset::record_takeover`]) step a policy through this one function.
+pub fn next_action(
+    policy: &mut dyn Policy,
+    renderer: &mut Renderer,
+    wrist: &mut Renderer,
+    scene: &Scene,
+    instruction: &str,
+    tick: u32,
+    queue: &mut std::collections::VecDeque<[f32; 7]>,
+) -> std::result::Result<[f32; 7], String> {
+    if queue.is_empty() {
+        let image = policy.needs_image().then(|| renderer.render(scene));
+        let wrist_image = policy.needs_image().then(|| wrist.render(scene));
+        let obs = Observation { image: image.as_ref(), wrist: wrist_image.as_ref(), proprio: Proprio::of(scene), instruction, tick };
+        let chunk = policy.act(&obs, policy.privileged().then_some(scene));
+        if chunk.actions.is_empty() {
+            return Err(format!("policy `{}` returned an empty action chunk at tick {tick}", policy.name()));
+        }
+        queue.extend(chunk.actions);
+    }
+    Ok(queue.pop_front().expect("the queue is not empty"))
+}
+
 /// Runs one episode of `policy` on `instance` under `perturbation`; `on_tick` sees every tick.
 /// A physics divergence ends the episode as a failure with its message, not the evaluation.
 pub fn run_episode(
@@ -113,23 +139,18 @@ pub fn run_episode(
     let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
     let mut monitor = Monitor::new(instance.goals.clone());
     policy.reset(instance, Rng::new(seed).split(0x9011C7));
-    let mut queue: std::collections::VecDeque<[f32; 7]> = std::collections::VecDeque::new();
+    let mut queue = std::collections::VecDeque::new();
     let mut success = false;
     let mut error = None;
     let mut steps = 0;
     while steps < instance.max_steps {
-        if queue.is_empty() {
-            let image = policy.needs_image().then(|| renderer.render(&scene));
-            let wrist_image = policy.needs_image().then(|| wrist.render(&scene));
-            let obs = Observation { image: image.as_ref(), wrist: wrist_image.as_ref(), proprio: Proprio::of(&scene), instruction: &instance.instruction, tick: steps };
-            let chunk = policy.act(&obs, policy.privileged().then_some(&scene));
-            if chunk.actions.is_empty() {
-                error = Some(format!("policy `{}` returned an empty action chunk at tick {steps}", policy.name()));
+        let action = match next_action(policy, &mut renderer, &mut wrist, &scene, &instance.instruction, steps, &mut queue) {
+            Ok(a) => a,
+            Err(e) => {
+                error = Some(e);
                 break;
             }
-            queue.extend(chunk.actions);
-        }
-        let action = queue.pop_front().expect("the queue was just filled");
+        };
         if let Err(e) = scene.step(&action) {
             error = Some(e.to_string());
             break;

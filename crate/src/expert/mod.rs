@@ -297,6 +297,26 @@ impl Expert {
         self
     }
 
+    /// Starts this (fresh) demonstrator mid-episode, from whatever state another policy left
+    /// `scene` in: the expert half of a DAgger-style takeover (Ross et al. 2011; here the expert
+    /// takes the controls rather than only labelling, so its labels stay those of a plan it
+    /// executes). Skills whose goal already holds are skipped; a pick-and-place whose object is
+    /// already between both closed fingers goes on from the lift, at the hand's present yaw;
+    /// anything else starts its skill from the reach (the open gripper lets go of whatever the
+    /// policy held, the wrong object included).
+    pub fn take_over(&mut self, scene: &Scene) {
+        while self.skill < self.skills.len() && self.skill_goals.get(self.skill).cloned().flatten().is_some_and(|g| g.holds(scene)) {
+            self.skill += 1;
+        }
+        if let Some(Skill::PickPlace { obj, .. }) = self.skills.get(self.skill)
+            && scene.gripper_closed()
+            && scene.fingers_touch(obj)
+        {
+            self.yaw = yaw_of(scene.tcp_pose().rotation);
+            self.phase_index = 3;
+        }
+    }
+
     /// The noiseless command the last [`Expert::act`] computed, before the executed action's
     /// noise: what a demonstration records as the label (DART), so the policy learns the
     /// correction from the state the noise led to, not the noise.
