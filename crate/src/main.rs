@@ -823,7 +823,8 @@ fn data_takeover(flags: &Flags, args: &[String]) -> Result<()> {
     for e in new.iter().filter(|e| e.error.is_some()) {
         eprintln!("episode {} ({} task {} init {}): {}", e.file, e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
     }
-    println!("dataset: {out} ({} episodes: {} from {data}, {} takeovers)", meta.episodes.len(), base.meta.episodes.len(), new.len());
+    let what = if rollin == 0 { "plain demonstrations (no roll-in: the control)" } else { "takeovers" };
+    println!("dataset: {out} ({} episodes: {} from {data}, {} {what})", meta.episodes.len(), base.meta.episodes.len(), new.len());
     Ok(())
 }
 
