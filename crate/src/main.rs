@@ -727,19 +727,13 @@ fn demos(flags: &Flags, args: &[String]) -> Result<()> {
     if per_task > vla_lab::tasks::DEMO_STATES {
         return Err(Error::invalid("--per-task", per_task, format!("at most {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
     }
-    let noise = flags.float("--noise", vla_lab::dataset::DEFAULT_NOISE)?;
-    if !(0.0..=1.0).contains(&noise) {
-        return Err(Error::invalid("--noise", noise, "expected a σ in action units from 0 to 1"));
-    }
+    let noise = noise_flag(flags)?;
     let failures = flags.number::<usize>("--failures-per-task", 6)?;
     if per_task + failures == 0 {
         return Err(Error::invalid("--per-task", 0, "nothing to record (and --failures-per-task is 0)"));
     }
     let out = flags.value("--out").ok_or_else(|| Error::invalid("--out", "", "missing; the directory to write the dataset to"))?;
-    let dir = std::path::Path::new(out);
-    if dir.join("dataset.json").exists() {
-        return Err(Error::invalid("--out", out, "already holds a dataset (dataset.json); choose an empty directory"));
-    }
+    let dir = fresh_dataset_dir(out)?;
     let seed = flags.number::<u64>("--seed", 0)?;
     let threads = threads(flags)?;
     let jobs = vla_lab::dataset::plan(&suites, per_task, failures, seed, noise);
@@ -767,6 +761,24 @@ fn demos(flags: &Flags, args: &[String]) -> Result<()> {
     Ok(())
 }
 
+/// `--noise`: σ of the executed actions' noise, action units, 0 to 1.
+fn noise_flag(flags: &Flags) -> Result<f32> {
+    let noise = flags.float("--noise", vla_lab::dataset::DEFAULT_NOISE)?;
+    if !(0.0..=1.0).contains(&noise) {
+        return Err(Error::invalid("--noise", noise, "expected a σ in action units from 0 to 1"));
+    }
+    Ok(noise)
+}
+
+/// `--out` of a command that writes a dataset: refused if it already holds one.
+fn fresh_dataset_dir(out: &str) -> Result<&std::path::Path> {
+    let dir = std::path::Path::new(out);
+    if dir.join("dataset.json").exists() {
+        return Err(Error::invalid("--out", out, "already holds a dataset (dataset.json); choose an empty directory"));
+    }
+    Ok(dir)
+}
+
 fn dir_bytes(dir: &std::path::Path) -> u64 {
     let mut n = std::fs::metadata(dir.join("dataset.json")).map(|m| m.len()).unwrap_or(0);
     if let Ok(rd) = std::fs::read_dir(dir.join("episodes")) {
@@ -780,14 +792,9 @@ fn dir_bytes(dir: &std::path::Path) -> u64 {
 /// `data takeover`: the base dataset plus takeover episodes (a policy drives, the expert takes
 /// over and is recorded), for DAgger-style training on the states the policy drifts into.
 fn data_takeover(flags: &Flags, args: &[String]) -> Result<()> {
-    let policy = flags.value("--policy").unwrap_or("hybrid");
-    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
     let data = flags.value("--data").ok_or_else(|| Error::invalid("--data", "", "missing: the dataset the takeover episodes are added to"))?;
     let out = flags.value("--out").ok_or_else(|| Error::invalid("--out", "", "missing: the directory to write the aggregate dataset to"))?;
-    let dir = std::path::Path::new(out);
-    if dir.join("dataset.json").exists() {
-        return Err(Error::invalid("--out", out, "already holds a dataset (dataset.json); choose an empty directory"));
-    }
+    let dir = fresh_dataset_dir(out)?;
     let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
     let per_task = flags.number::<usize>("--per-task", 25)?;
     if !(1..=vla_lab::tasks::DEMO_STATES).contains(&per_task) {
@@ -797,12 +804,11 @@ fn data_takeover(flags: &Flags, args: &[String]) -> Result<()> {
     if !(0.0..=1.0).contains(&max_rollin) {
         return Err(Error::invalid("--max-rollin", max_rollin, "expected the longest roll-in as a share of the task's step limit, 0 to 1"));
     }
-    let noise = flags.float("--noise", vla_lab::dataset::DEFAULT_NOISE)?;
-    if !(0.0..=1.0).contains(&noise) {
-        return Err(Error::invalid("--noise", noise, "expected a σ in action units from 0 to 1"));
-    }
+    let noise = noise_flag(flags)?;
     let seed = flags.number::<u64>("--seed", 0)?;
     let threads = threads(flags)?;
+    let policy = flags.value("--policy").unwrap_or("hybrid");
+    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
     let base = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
     let jobs = vla_lab::dataset::takeover_plan(&suites, per_task, seed, noise, max_rollin)?;
     let bar = Progress::new("takeover", jobs.len());
