@@ -32,6 +32,13 @@ usage:
                     [--seed S] [--threads N]
       supervised fine-tuning on a demonstration dataset; writes DIR/weights.bin, DIR/config.json,
       DIR/train_log.csv and a checkpoint each epoch (a rerun resumes)
+  vla-lab train grpo --init WEIGHTS --out DIR [--preset tiny|default] [--suite S] [--task I,J] [--seed S] [--threads N]
+                     [--updates U] [--groups K] [--group G] [--cot-temp T] [--action-temp T] [--beta B] [--lr LR]
+                     [--decisions D] [--minibatch M] [--ppo-epochs E] [--clip-low E] [--clip-high E] [--alpha-s A] [--alpha-f A]
+      DeepThinkVLA's RL stage: GRPO rollouts in the simulator from demonstration initial states,
+      reward success + format, group-standardised advantages, clipped token-level surrogate; writes
+      DIR/weights.bin, DIR/config.json, DIR/train_log.csv, DIR/grpo_log.jsonl and a checkpoint each
+      update (a rerun resumes)
   vla-lab train world-model --data DIR [--out assets/reasoner] [--preset tiny|default] [--seed S] [--threads N]
       the reasoner's learned world model (all episodes, failure rollouts included) and its KDE
       action prior; writes DIR/world_model.bin and DIR/kde.bin
@@ -100,12 +107,23 @@ fn run(args: &[String]) -> Result<()> {
             }
         }
         "train" => {
-            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft, world-model, value"))?;
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft, grpo, world-model, value"))?;
             match what.as_str() {
                 "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--epochs", "--seed", "--threads", "--init"], &[])?, args),
+                "grpo" => train_grpo(
+                    &Flags::parse(
+                        rest,
+                        &[
+                            "--init", "--out", "--preset", "--suite", "--task", "--seed", "--threads", "--updates", "--groups", "--group", "--cot-temp", "--action-temp", "--beta", "--lr", "--decisions",
+                            "--minibatch", "--ppo-epochs", "--clip-low", "--clip-high", "--alpha-s", "--alpha-f",
+                        ],
+                        &[],
+                    )?,
+                    args,
+                ),
                 "world-model" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--preset", "--seed", "--threads"], &[])?, args, true),
                 "value" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--encoder", "--preset", "--seed", "--threads"], &[])?, args, false),
-                other => Err(Error::invalid("train stage", other, "expected: sft, world-model, value")),
+                other => Err(Error::invalid("train stage", other, "expected: sft, grpo, world-model, value")),
             }
         }
         "tasks" => tasks(&Flags::parse(rest, &[], &["--json"])?),
@@ -355,16 +373,7 @@ impl EvalPlan {
         let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", "missing; expected one of: expert, random, noop, hybrid, ar, ar-cot"))?;
         let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?.with_decode(action_decode(flags)?)?;
         let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
-        let task_filter = match flags.value("--task") {
-            None => None,
-            Some(v) => Some(
-                v.split(',')
-                    .map(|t| {
-                        t.trim().parse::<usize>().ok().filter(|&i| i < vla_lab::tasks::TASKS_PER_SUITE).ok_or_else(|| Error::invalid("--task", v, "expected task indices 0–9, comma-separated"))
-                    })
-                    .collect::<Result<Vec<usize>>>()?,
-            ),
-        };
+        let task_filter = task_filter(flags)?;
         let k = flags.number::<usize>("--episodes-per-task", vla_lab::tasks::INIT_STATES)?;
         if k == 0 || k > vla_lab::tasks::INIT_STATES {
             return Err(Error::invalid("--episodes-per-task", k, format!("expected 1–{}", vla_lab::tasks::INIT_STATES)));
@@ -906,6 +915,69 @@ fn bench_expert(flags: &Flags) -> Result<()> {
     let ok = results.iter().filter(|r| r.success).count();
     println!("bench expert: {n} episodes on one thread, {ticks} ticks, {ok} successes");
     println!("episodes_per_s={:.3} ticks_per_s={:.0} ms_per_episode={:.1}", n as f64 / s, ticks as f64 / s, 1000.0 * s / n as f64);
+    Ok(())
+}
+
+/// `--task I,J`: task indices within each suite, or `None` for all.
+fn task_filter(flags: &Flags) -> Result<Option<Vec<usize>>> {
+    let Some(v) = flags.value("--task") else { return Ok(None) };
+    v.split(',')
+        .map(|t| t.trim().parse::<usize>().ok().filter(|&i| i < vla_lab::tasks::TASKS_PER_SUITE).ok_or_else(|| Error::invalid("--task", v, "expected task indices 0–9, comma-separated")))
+        .collect::<Result<Vec<usize>>>()
+        .map(Some)
+}
+
+fn train_grpo(flags: &Flags, args: &[String]) -> Result<()> {
+    use vla_lab::policy::grpo;
+    let init = flags.value("--init").ok_or_else(|| Error::invalid("--init", "", "missing: the SFT weights to start from, e.g. assets/policy/hybrid/weights.bin"))?;
+    let out = flags.value("--out").ok_or_else(|| Error::invalid("--out", "", "missing: the output directory, e.g. assets/policy/hybrid-grpo"))?;
+    let mut p = grpo::Preset::named(flags.value("--preset").unwrap_or("default"))?;
+    p.updates = flags.number("--updates", p.updates)?;
+    p.groups = flags.number("--groups", p.groups)?;
+    p.group = flags.number("--group", p.group)?;
+    p.decisions = flags.number("--decisions", p.decisions)?;
+    p.minibatch = flags.number("--minibatch", p.minibatch)?;
+    p.ppo_epochs = flags.number("--ppo-epochs", p.ppo_epochs)?;
+    p.cot_temp = flags.float("--cot-temp", p.cot_temp)?;
+    p.action_temp = flags.float("--action-temp", p.action_temp)?;
+    p.beta = flags.float("--beta", p.beta)?;
+    p.lr = f64::from(flags.float("--lr", p.lr as f32)?);
+    p.clip_low = flags.float("--clip-low", p.clip_low)?;
+    p.clip_high = flags.float("--clip-high", p.clip_high)?;
+    p.alpha_s = flags.float("--alpha-s", p.alpha_s)?;
+    p.alpha_f = flags.float("--alpha-f", p.alpha_f)?;
+    p.check()?;
+    let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
+    let filter = task_filter(flags)?;
+    let tasks: Vec<(vla_lab::tasks::Suite, usize)> =
+        suites.iter().flat_map(|&s| (0..vla_lab::tasks::TASKS_PER_SUITE).filter(|i| filter.as_ref().is_none_or(|f| f.contains(i))).map(move |i| (s, i))).collect();
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    // The weights are read (and refused by name) before anything is written.
+    let w = vla_lab::policy::weights::Weights::load(std::path::Path::new(init))?;
+    if !w.config.arch.decoder.has_cot() {
+        eprintln!("note: the {} decoder writes no chain of thought: the format reward is 0 for every rollout", w.config.arch.decoder.name());
+    }
+    std::fs::create_dir_all(out).map_err(|e| Error::invalid("--out", out, format!("cannot create: {e}")))?;
+    let command = format!("vla-lab {}", args.join(" "));
+    let t0 = std::time::Instant::now();
+    let job = grpo::Job { init: std::path::Path::new(init), out: std::path::Path::new(out), preset: &p, tasks: &tasks, seed, threads, command: &command };
+    let trained = grpo::train(&job, &mut |s| {
+        println!(
+            "update {}/{} reward {:.3} success {:.3} format {:.3} groups kept {} dropped {} decisions {} loss {:.4} clip {:.3} kl {:.4} entropy {:.3} rollouts {:.0} s train {:.0} s pool {}",
+            s.update, p.updates, s.reward, s.success, s.format, s.kept, s.dropped, s.decisions, s.loss, s.clip_frac, s.kl, s.entropy, s.rollout_s, s.train_s, s.pool
+        );
+    })?;
+    let h = &trained.history;
+    let rollouts: usize = h.len() * p.groups * p.group;
+    let (kept, dropped): (usize, usize) = h.iter().fold((0, 0), |(k, d), s| (k + s.kept, d + s.dropped));
+    println!(
+        "trained grpo ({} updates run, {} in all, {rollouts} rollouts, groups kept {kept} dropped {dropped}) in {:.0} s",
+        trained.updates_run,
+        h.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    println!("weights: {out}/weights.bin");
     Ok(())
 }
 

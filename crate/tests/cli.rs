@@ -101,6 +101,17 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--max-rollin", "2"][..], "invalid --max-rollin `2`"),
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--rollin", "3"][..], "invalid flag `--rollin`"),
         (&["train", "sft", "--epochs", "0"][..], "invalid --epochs `0`"),
+        (&["train", "grpo", "--out", "/tmp/g"][..], "invalid --init"),
+        (&["train", "grpo", "--init", "w.bin"][..], "invalid --out"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--preset", "huge"][..], "invalid --preset `huge`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--group", "1"][..], "invalid --group `1`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--updates", "0"][..], "invalid --updates `0`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--action-temp", "0"][..], "invalid --action-temp `0`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--cot-temp", "hot"][..], "invalid --cot-temp `hot`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--beta", "-1"][..], "invalid --beta `-1`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--clip-high", "1.5"][..], "invalid --clip-high `1.5`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--task", "12"][..], "invalid --task `12`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--kl", "0.1"][..], "invalid flag `--kl`"),
         (&["train", "sft", "--epochs", "many"][..], "invalid --epochs `many`"),
         (&["eval", "--policy", "expert", "--execute", "2"][..], "invalid --execute `2`"),
         (&["eval", "--policy", "hybrid", "--execute", "0"][..], "invalid --execute `0`"),
@@ -114,6 +125,10 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         assert!(stderr.contains(needle), "{args:?}: `{needle}` not in: {stderr}");
         assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
     }
+    // GRPO reads its starting weights before it writes anything, and names the file it cannot use.
+    let (code, _, stderr) = run(&["train", "grpo", "--init", "/no/such/weights.bin", "--out", "/no/such/out"]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("/no/such/weights.bin") && !std::path::Path::new("/no/such/out").exists(), "{stderr}");
     let (code, _, stderr) = run(&["data", "check", "/no/such/dataset"]);
     assert_eq!(code, 1, "{stderr}");
     assert!(stderr.contains("/no/such/dataset/dataset.json") && stderr.contains("cannot read"), "{stderr}");

@@ -446,8 +446,15 @@ impl Engine {
     /// One decision: prefix, CoT per `mode`, action block. `temperature` 0 is greedy decoding of
     /// CoT and actions alike; `on_cot` sees each CoT token as it is produced.
     pub fn decide(&self, x: &Inputs<'_>, mode: CotMode, temperature: f32, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Result<Decision> {
+        self.decide_with(x, mode, temperature, temperature, rng, on_cot)
+    }
+
+    /// [`Engine::decide`] with the CoT sampled at `cot_temperature` and the actions at
+    /// `temperature` (GRPO's rollouts set the two apart).
+    pub fn decide_with(&self, x: &Inputs<'_>, mode: CotMode, cot_temperature: f32, temperature: f32, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Result<Decision> {
         let mut cache = Cache::default();
-        let (mut stepper, mut req) = Stepper::new(self, x, mode, temperature, rng)?;
+        let (stepper, mut req) = Stepper::new(self, x, mode, temperature, rng)?;
+        let mut stepper = stepper.with_cot_temperature(cot_temperature);
         loop {
             let hidden = self.forward(&mut cache, &req.x, &req.roles);
             let logits = match req.head {
@@ -506,6 +513,7 @@ pub struct Request {
 pub struct Stepper {
     mode: CotMode,
     temperature: f32,
+    cot_temperature: f32,
     phase: Phase,
     cot: Vec<u32>,
     bins: Vec<u32>,
@@ -525,7 +533,13 @@ impl Stepper {
     /// Starts a decision; returns the prefix pass to run first.
     pub fn new(e: &Engine, x: &Inputs<'_>, mode: CotMode, temperature: f32, _rng: &mut Rng) -> Result<(Self, Request)> {
         let (emb, roles) = e.embed_prefix(x)?;
-        Ok((Self { mode, temperature, phase: Phase::Prefix, cot: Vec::new(), bins: Vec::new(), probs: Vec::new() }, Request { x: emb, roles, head: Head::None }))
+        Ok((Self { mode, temperature, cot_temperature: temperature, phase: Phase::Prefix, cot: Vec::new(), bins: Vec::new(), probs: Vec::new() }, Request { x: emb, roles, head: Head::None }))
+    }
+
+    /// This stepper sampling the CoT at `t` (the actions keep the temperature it was made with).
+    pub fn with_cot_temperature(mut self, t: f32) -> Self {
+        self.cot_temperature = t;
+        self
     }
 
     fn action_request(&mut self, e: &Engine) -> Request {
@@ -577,7 +591,7 @@ impl Stepper {
                 if self.cot.last() == Some(&e.tags[3]) {
                     return Some(self.action_request(e));
                 }
-                let id = if self.cot.len() + 1 >= a.cot_len { e.tags[3] } else { sample(logits, self.temperature, rng) as u32 };
+                let id = if self.cot.len() + 1 >= a.cot_len { e.tags[3] } else { sample(logits, self.cot_temperature, rng) as u32 };
                 self.cot.push(id);
                 on_cot(id);
                 Some(self.cot_request(e))

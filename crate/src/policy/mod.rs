@@ -5,13 +5,16 @@
 //! - [`weights`]: the configuration and the weight file (all targets).
 //! - `gpu` (wasm only): the same forward pass on WebGPU compute kernels of our own, in the page.
 //! - [`infer`]: the CPU inference engine with a KV cache (natively and in the page).
-//! - `model` and `train` (native only): the same network in burn, and supervised fine-tuning.
+//! - `model`, `train` and `grpo` (native only): the same network in burn, supervised fine-tuning,
+//!   and the RL stage (GRPO in the simulator).
 //! - [`vla`]: the evaluation harness's `Policy` for the trained models.
 //! - [`bench`]: the decoding benchmark, natively and in wasm.
 
 pub mod bench;
 #[cfg(target_arch = "wasm32")]
 pub mod gpu;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod grpo;
 pub mod infer;
 pub mod layout;
 #[cfg(not(target_arch = "wasm32"))]

@@ -8,7 +8,7 @@ use super::infer::LN_EPS;
 use super::layout::{Role, allowed};
 use super::weights::{ModelConfig, PROPRIO_DIM, Weights};
 use crate::Result;
-use burn::module::{Module, Param};
+use burn::module::{Module, Param, ParamId};
 use burn::tensor::{Device, Int, Tensor, TensorData, activation};
 
 /// The trainable tensors, in [`super::weights::specs`] order.
@@ -86,7 +86,13 @@ impl Model {
             .specs()
             .iter()
             .zip(&w.tensors)
-            .map(|(s, t)| Param::from_tensor(Tensor::from_data(TensorData::new(t.clone(), s.shape), device)))
+            .enumerate()
+            .map(|(k, (s, t))| {
+                // A fixed id per tensor (its index), not a fresh random one: the optimiser's saved
+                // state is keyed by parameter id, so a resumed run must find the same ids.
+                let (_, value, mapper) = Param::from_tensor(Tensor::from_data(TensorData::new(t.clone(), s.shape), device)).consume();
+                Param::from_mapped_value(ParamId::from(k as u64), value, mapper)
+            })
             .collect();
         Self { net: Net { params }, config: w.config.clone(), names: w.specs().iter().map(|s| s.name.clone()).collect() }
     }

@@ -90,6 +90,8 @@ pub struct VlaPolicy {
     pub mode: CotMode,
     /// Sampling temperature (0: greedy, the paper's inference setting).
     pub temperature: f32,
+    /// The CoT's sampling temperature where it differs from the actions' (GRPO's rollouts).
+    pub cot_temperature: Option<f32>,
     /// How tokens become actions.
     pub decode: ActionDecode,
     instr: Vec<u32>,
@@ -101,7 +103,7 @@ pub struct VlaPolicy {
 impl VlaPolicy {
     /// A policy over `engine` in `mode`.
     pub fn new(engine: Arc<Engine>, mode: CotMode) -> Self {
-        Self { engine, mode, temperature: 0.0, decode: ActionDecode::Argmax, instr: Vec::new(), rng: Rng::new(0), cot: None, last: None }
+        Self { engine, mode, temperature: 0.0, cot_temperature: None, decode: ActionDecode::Argmax, instr: Vec::new(), rng: Rng::new(0), cot: None, last: None }
     }
 
     /// The engine.
@@ -134,7 +136,8 @@ impl Policy for VlaPolicy {
         let proprio = p.to_array();
         let wrist = self.engine.wrist_input(obs.wrist.map_or(&[], |w| &w.rgb));
         let x = Inputs { image: &image.rgb, wrist, instr: &self.instr, proprio };
-        let dec = match self.engine.decide(&x, self.mode, self.temperature, &mut self.rng, &mut |_| {}) {
+        let cot_t = self.cot_temperature.unwrap_or(self.temperature);
+        let dec = match self.engine.decide_with(&x, self.mode, cot_t, self.temperature, &mut self.rng, &mut |_| {}) {
             Ok(d) => d,
             // The engine refuses only a wrongly sized image: the harness renders the model's size,
             // so this is a programming error; hold still rather than act on garbage.
