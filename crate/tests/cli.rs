@@ -112,6 +112,7 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--clip-high", "1.5"][..], "invalid --clip-high `1.5`"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--task", "12"][..], "invalid --task `12`"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--kl", "0.1"][..], "invalid flag `--kl`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--filter", "none"][..], "invalid --filter `none`"),
         (&["train", "sft", "--epochs", "many"][..], "invalid --epochs `many`"),
         (&["eval", "--policy", "expert", "--execute", "2"][..], "invalid --execute `2`"),
         (&["eval", "--policy", "hybrid", "--execute", "0"][..], "invalid --execute `0`"),

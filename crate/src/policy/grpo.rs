@@ -73,6 +73,16 @@ pub struct Preset {
     pub ppo_epochs: usize,
     /// Learning rate (constant).
     pub lr: f64,
+    /// Which groups dynamic filtering drops: `reward` (no reward variance, the rule) or
+    /// `success` (every rollout of the group succeeded, or none did: DAPO's dynamic sampling, and
+    /// the public code's accuracy filter), where the format reward alone would otherwise steer
+    /// the update.
+    #[serde(default = "reward_filter")]
+    pub filter: String,
+}
+
+fn reward_filter() -> String {
+    "reward".into()
 }
 
 impl Preset {
@@ -97,6 +107,7 @@ impl Preset {
                 minibatch: 4,
                 ppo_epochs: 1,
                 lr: 1e-3,
+                filter: reward_filter(),
             }),
             // The committed run (README: its cost on this machine).
             "default" => Ok(Self {
@@ -116,6 +127,7 @@ impl Preset {
                 minibatch: 32,
                 ppo_epochs: 1,
                 lr: 1e-4,
+                filter: reward_filter(),
             }),
             other => Err(Error::invalid("--preset", other, "expected tiny or default")),
         }
@@ -148,6 +160,9 @@ impl Preset {
         if !(self.lr > 0.0 && self.lr <= 1.0) {
             return Err(Error::invalid("--lr", self.lr, "expected a learning rate above 0 and at most 1"));
         }
+        if !matches!(self.filter.as_str(), "reward" | "success") {
+            return Err(Error::invalid("--filter", &self.filter, "expected reward (drop groups without reward variance) or success (drop groups whose rollouts all succeed or all fail)"));
+        }
         if !(self.alpha_s >= 0.0 && self.alpha_f >= 0.0 && self.alpha_s + self.alpha_f > 0.0) {
             return Err(Error::invalid("--alpha-s/--alpha-f", format!("{}/{}", self.alpha_s, self.alpha_f), "expected non-negative coefficients, not both 0"));
         }
@@ -166,6 +181,16 @@ pub fn advantages(rewards: &[f32]) -> Option<Vec<f32>> {
     }
     let sd = var.sqrt();
     Some(rewards.iter().map(|&r| ((f64::from(r) - mean) / sd) as f32).collect())
+}
+
+/// A group's advantages under dynamic filtering `filter` (see [`Preset::filter`]): `None` when the
+/// group is dropped.
+pub fn group_advantages(filter: &str, rewards: &[f32], successes: &[bool]) -> Option<Vec<f32>> {
+    let flat_success = successes.iter().all(|&s| s == successes[0]);
+    if filter == "success" && flat_success {
+        return None;
+    }
+    advantages(rewards)
 }
 
 /// The format reward of one trajectory: the share of its decisions' chains of thought (token ids
@@ -579,7 +604,8 @@ pub fn train(job: &Job<'_>, on_update: &mut dyn FnMut(&UpdateStats)) -> Result<T
         for (g, spec) in groups.iter().enumerate() {
             let members = &rolls[g * preset.group..(g + 1) * preset.group];
             let rewards: Vec<f32> = members.iter().map(|r| r.reward).collect();
-            let adv = advantages(&rewards);
+            let successes: Vec<bool> = members.iter().map(|r| r.success).collect();
+            let adv = group_advantages(&preset.filter, &rewards, &successes);
             if let Some(p) = ckpt.pool.iter_mut().find(|t| t.suite == spec.suite && t.task == spec.task) {
                 p.rollouts += members.len();
                 p.successes += members.iter().filter(|r| r.success).count();
@@ -748,6 +774,15 @@ mod tests {
         assert_eq!(advantages(&[0.4, 0.4, 0.4]), None, "a group with one reward carries no signal");
         assert_eq!(advantages(&[1.0]), None);
         assert_eq!(advantages(&[1.0, 0.0]), Some(vec![1.0, -1.0]));
+        // Filtering on success drops a group where only the format reward varies; on reward it
+        // keeps it; a group with a success and a failure is kept by both.
+        let format_only = [0.4, 0.39, 0.4, 0.4];
+        assert!(group_advantages("reward", &format_only, &[false; 4]).is_some());
+        assert_eq!(group_advantages("success", &format_only, &[false; 4]), None);
+        assert_eq!(group_advantages("success", &[1.4, 1.4], &[true; 2]), None);
+        let mixed = [1.4, 0.4, 0.39, 0.4];
+        assert_eq!(group_advantages("success", &mixed, &[true, false, false, false]), advantages(&mixed));
+        assert_eq!(group_advantages("reward", &[0.4; 4], &[false; 4]), None);
     }
 
     fn grad_of(logp: f32, old: f32, adv: f32) -> (f32, f32, f32) {
@@ -817,6 +852,7 @@ mod tests {
         Preset::named("default").unwrap().check().unwrap();
         for (p, flag) in [
             (Preset { group: 1, ..base.clone() }, "--group"),
+            (Preset { filter: "none".into(), ..base.clone() }, "--filter"),
             (Preset { action_temp: 0.0, ..base.clone() }, "--action-temp"),
             (Preset { clip_high: 1.5, ..base.clone() }, "--clip-high"),
             (Preset { beta: -1.0, ..base.clone() }, "--beta"),
