@@ -35,7 +35,7 @@ usage:
   vla-lab train grpo --init WEIGHTS --out DIR [--preset tiny|default] [--suite S] [--task I,J] [--seed S] [--threads N]
                      [--updates U] [--groups K] [--group G] [--cot-temp T] [--action-temp T] [--beta B] [--lr LR]
                      [--decisions D] [--minibatch M] [--ppo-epochs E] [--clip-low E] [--clip-high E] [--alpha-s A] [--alpha-f A]
-                     [--filter reward|success]
+                     [--filter reward|success] [--pool-low 0.1] [--pool-high 0.9]
       DeepThinkVLA's RL stage: GRPO rollouts in the simulator from demonstration initial states,
       reward success + format, group-standardised advantages, clipped token-level surrogate; writes
       DIR/weights.bin, DIR/config.json, DIR/train_log.csv, DIR/grpo_log.jsonl and a checkpoint each
@@ -116,7 +116,7 @@ fn run(args: &[String]) -> Result<()> {
                         rest,
                         &[
                             "--init", "--out", "--preset", "--suite", "--task", "--seed", "--threads", "--updates", "--groups", "--group", "--cot-temp", "--action-temp", "--beta", "--lr", "--decisions",
-                            "--minibatch", "--ppo-epochs", "--clip-low", "--clip-high", "--alpha-s", "--alpha-f", "--filter",
+                            "--minibatch", "--ppo-epochs", "--clip-low", "--clip-high", "--alpha-s", "--alpha-f", "--filter", "--pool-low", "--pool-high",
                         ],
                         &[],
                     )?,
@@ -947,6 +947,8 @@ fn train_grpo(flags: &Flags, args: &[String]) -> Result<()> {
     p.clip_high = flags.float("--clip-high", p.clip_high)?;
     p.alpha_s = flags.float("--alpha-s", p.alpha_s)?;
     p.alpha_f = flags.float("--alpha-f", p.alpha_f)?;
+    p.pool_low = flags.float("--pool-low", p.pool_low)?;
+    p.pool_high = flags.float("--pool-high", p.pool_high)?;
     if let Some(f) = flags.value("--filter") {
         p.filter = f.to_string();
     }

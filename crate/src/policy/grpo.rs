@@ -15,9 +15,9 @@
 //!   (`clip_low`, `clip_high`) over the CoT and action tokens, one forward per sample under the
 //!   decoder's mask, as in SFT; plus `beta` × the k3 estimate of the KL to the SFT reference
 //!   (Eq. 5; 0 is the public code's choice and skips the reference's forward).
-//! - **Task pool.** A task whose groups so far (at least two) succeed in under 10 % or over 90 %
-//!   of their rollouts leaves the pool (the public code keeps tasks while their group accuracy is
-//!   between 0.1 and 0.9): its groups would mostly be dropped.
+//! - **Task pool.** A task whose groups so far (at least two) succeed in under `pool_low` (10 %) or
+//!   over `pool_high` (90 %) of their rollouts leaves the pool (the public code keeps tasks while
+//!   their group accuracy is between 0.1 and 0.9): its groups would mostly be dropped.
 //! - A checkpoint after every update (`OUT/checkpoint/`: f32 weights, AdamW state, progress and
 //!   the pool); rerunning the same command resumes from it and ends with the same weights as an
 //!   uninterrupted run. `OUT/train_log.csv` has a row per update and `OUT/grpo_log.jsonl` every
@@ -79,6 +79,21 @@ pub struct Preset {
     /// the update.
     #[serde(default = "reward_filter")]
     pub filter: String,
+    /// A task leaves the pool once it has run at least two groups and its success rate is below
+    /// this (the public code's 0.1)…
+    #[serde(default = "pool_low")]
+    pub pool_low: f32,
+    /// …or above this (0.9).
+    #[serde(default = "pool_high")]
+    pub pool_high: f32,
+}
+
+fn pool_low() -> f32 {
+    0.1
+}
+
+fn pool_high() -> f32 {
+    0.9
 }
 
 fn reward_filter() -> String {
@@ -108,6 +123,8 @@ impl Preset {
                 ppo_epochs: 1,
                 lr: 1e-3,
                 filter: reward_filter(),
+                pool_low: pool_low(),
+                pool_high: pool_high(),
             }),
             // The committed run (README: its cost on this machine).
             "default" => Ok(Self {
@@ -128,6 +145,8 @@ impl Preset {
                 ppo_epochs: 1,
                 lr: 1e-4,
                 filter: reward_filter(),
+                pool_low: pool_low(),
+                pool_high: pool_high(),
             }),
             other => Err(Error::invalid("--preset", other, "expected tiny or default")),
         }
@@ -159,6 +178,9 @@ impl Preset {
         }
         if !(self.lr > 0.0 && self.lr <= 1.0) {
             return Err(Error::invalid("--lr", self.lr, "expected a learning rate above 0 and at most 1"));
+        }
+        if !(0.0..=1.0).contains(&self.pool_low) || !(0.0..=1.0).contains(&self.pool_high) || self.pool_low > self.pool_high {
+            return Err(Error::invalid("--pool-low/--pool-high", format!("{}/{}", self.pool_low, self.pool_high), "expected success rates 0 ≤ low ≤ high ≤ 1"));
         }
         if !matches!(self.filter.as_str(), "reward" | "success") {
             return Err(Error::invalid("--filter", &self.filter, "expected reward (drop groups without reward variance) or success (drop groups whose rollouts all succeed or all fail)"));
@@ -480,10 +502,10 @@ pub struct PoolTask {
 }
 
 impl PoolTask {
-    /// Whether it leaves the pool: at least two groups, and success under 10 % or over 90 %.
-    fn settled(&self) -> bool {
+    /// Whether it leaves the pool: at least two groups, and a success rate outside `low..=high`.
+    fn settled(&self, low: f32, high: f32) -> bool {
         let acc = self.successes as f64 / self.rollouts.max(1) as f64;
-        self.groups >= 2 && !(0.1..=0.9).contains(&acc)
+        self.groups >= 2 && !(f64::from(low)..=f64::from(high)).contains(&acc)
     }
 }
 
@@ -631,7 +653,7 @@ pub fn train(job: &Job<'_>, on_update: &mut dyn FnMut(&UpdateStats)) -> Result<T
             }));
         }
         for p in &mut ckpt.pool {
-            if p.active && p.settled() {
+            if p.active && p.settled(preset.pool_low, preset.pool_high) {
                 p.active = false;
             }
         }
@@ -853,6 +875,7 @@ mod tests {
         for (p, flag) in [
             (Preset { group: 1, ..base.clone() }, "--group"),
             (Preset { filter: "none".into(), ..base.clone() }, "--filter"),
+            (Preset { pool_low: 0.5, pool_high: 0.4, ..base.clone() }, "--pool-low"),
             (Preset { action_temp: 0.0, ..base.clone() }, "--action-temp"),
             (Preset { clip_high: 1.5, ..base.clone() }, "--clip-high"),
             (Preset { beta: -1.0, ..base.clone() }, "--beta"),
