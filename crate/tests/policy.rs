@@ -73,6 +73,19 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     let w = out.join("weights.bin");
     let warm = train(&Job { out: &out2, preset: &short, init: Some(&w), ..job }, &mut |_| {}).unwrap();
     assert!(warm.first_epoch_loss < 0.5 * t.first_epoch_loss, "warm start {} vs fresh {}", warm.first_epoch_loss, t.first_epoch_loss);
+    // A run interrupted mid-way (here: a panic in the second epoch, after the first epoch's
+    // checkpoint) and rerun ends with the uninterrupted run's weights bit for bit: the AdamW
+    // state it saved is the one it resumes with.
+    let out3 = temp_dir("out-interrupted");
+    let job3 = Job { out: &out3, preset: &short, init: Some(&w), ..job };
+    let cut_short = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train(&job3, &mut |s| assert!(s.epoch < 1, "interrupted in epoch 2 (the test's deliberate stop)"))
+    }));
+    assert!(cut_short.is_err(), "the run should have been interrupted");
+    let resumed = train(&job3, &mut |_| {}).unwrap();
+    assert_eq!(2 * resumed.steps_run, warm.steps_run, "the rerun runs the second epoch only");
+    assert_eq!(resumed.weights.tensors, warm.weights.tensors, "the resumed run differs from the uninterrupted one");
+    let _ = std::fs::remove_dir_all(&out3);
     let ar_out = temp_dir("out-init-ar");
     let e = train(&Job { out: &ar_out, decoder: Decoder::Ar, preset: &short, init: Some(&w), ..job }, &mut |_| {}).unwrap_err().to_string();
     assert!(e.contains("weights.bin") && e.contains("--init"), "{e}");
