@@ -222,6 +222,37 @@ test('the reasoner searches around the playing policy live: tree, ghost, latency
   }
 });
 
+test('a link carries the policy stack and the reasoner controls: the page applies them, plays, and keeps them in its URL', async () => {
+  const query = '?suite=goal&task=1&init=3&cot=mask&execute=4&kernels=cpu&play=policy&reasoner=on&alpha=0.4&depth=3&k=3&n=32&world=oracle';
+  const { page, problems, close } = await openPage(query);
+  try {
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
+    assert.equal(await page.inputValue('#cotmode'), 'mask');
+    assert.equal(await page.inputValue('#kernels'), 'cpu');
+    assert.equal(await page.isChecked('#r-on'), true);
+    // play=policy starts the policy once its weights are in, with the link's settings.
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).searches >= 1, null, { timeout: LIMIT });
+    const ps = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
+    assert.equal(ps.playing, true);
+    assert.equal(ps.cot_mode, 'mask');
+    assert.equal(ps.execute, 4);
+    const rs = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
+    assert.equal(rs.settings.world, 'oracle');
+    assert.equal(rs.settings.search.k, 3);
+    assert.equal(rs.tree.parent.length, 1 + 3 * 3, 'depth 3, k 3: the root and k children at each of 3 levels');
+    // The URL still holds every setting (the page rewrites it from its controls).
+    const search = new URLSearchParams(await page.evaluate(() => location.search));
+    for (const [k, v] of new URLSearchParams(query)) assert.equal(search.get(k), v, `URL parameter ${k}`);
+    // A control changed in the page is written back into the link.
+    await page.selectOption('#r-expansion', 'noise');
+    assert.equal(new URLSearchParams(await page.evaluate(() => location.search)).get('expansion'), 'noise');
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
 test('a bad URL parameter is reported in the page, which keeps running', async () => {
   const { page, problems, close } = await openPage('?seed=banana');
   try {

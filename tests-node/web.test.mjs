@@ -29,6 +29,38 @@ test('URL parameters round-trip and omit defaults', () => {
   assert.deepEqual(parseParams(formatParams(t)).params, t);
 });
 
+test('URL parameters carry the policy stack and every reasoner control, and round-trip', () => {
+  const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', cot: 'random', execute: 4, kernels: 'cpu', play: 'policy',
+    reasoner: true, alpha: 0.35, depth: 3, k: 5, n: 100, every: 16, world: 'oracle', expansion: 'noise', value: 'token' };
+  const q = formatParams(p);
+  assert.deepEqual(parseParams(q), { params: p, errors: [] });
+  for (const key of Object.keys(p)) {
+    // Every non-default setting is in the link.
+    if (p[key] !== DEFAULTS[key] && !['suite', 'task', 'init', 'reasoner'].includes(key)) assert.ok(new URLSearchParams(q).has(key), `${key} missing from ${q}`);
+  }
+  // Defaults are left out; the reasoner's switch reads on/off and 1/0.
+  assert.equal(formatParams({ ...DEFAULTS, decoder: 'hybrid', alpha: 0.6 }), '');
+  assert.equal(parseParams('?reasoner=1').params.reasoner, true);
+  assert.equal(parseParams('?reasoner=off').params.reasoner, false);
+  assert.equal(parseParams('?play=expert').params.play, 'expert');
+});
+
+test('bad policy and reasoner URL values are each reported by name and replaced by the default', () => {
+  const { params, errors } = parseParams('?decoder=gpt&cot=some&execute=9&kernels=tpu&play=always&reasoner=maybe&alpha=2&depth=0&k=17&n=x&every=401&world=dream&expansion=wide&value=gut');
+  for (const key of ['decoder', 'cot', 'execute', 'kernels', 'play', 'reasoner', 'alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
+    assert.equal(params[key], DEFAULTS[key], key);
+    assert.ok(errors.some((e) => e.includes(`${key}="`)), `no message names ${key}: ${errors.join(' | ')}`);
+  }
+  assert.equal(errors.length, 14);
+  // N below k: both fall back, with a message saying why.
+  const low = parseParams('?k=8&n=4');
+  assert.equal(low.params.k, DEFAULTS.k);
+  assert.equal(low.params.n, DEFAULTS.n);
+  assert.match(low.errors[0], /N must be at least k/);
+  assert.equal(parseParams('?alpha=0').params.alpha, 0);
+  assert.match(parseParams('?alpha=').errors[0], /alpha="" is not a number from 0 to 1/);
+});
+
 test('task URL parameters: a bad suite, task or initial state is reported and not used', () => {
   const { params, errors } = parseParams('?suite=kitchen&task=10&init=-1');
   assert.equal(params.suite, null);

@@ -2,7 +2,7 @@
 // WebGL2, else none: the page still runs and shows the policy's image), wires keys and buttons,
 // and steps at 20 Hz. Every failure lands in the error panel; the page never goes blank.
 
-import { parseParams, parseSeed, parseInit, formatParams } from './params.js';
+import { parseParams, parseSeed, parseInit, formatParams, DEFAULTS } from './params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
 import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from './views.js';
 
@@ -64,11 +64,33 @@ async function main() {
   const wristView = $('wrist').getContext('2d');
   let cam = { ...DEFAULT_CAMERA };
 
+  // The link carries the whole state: task, seed, pause, the policy stack and every reasoner
+  // control, and what the link starts playing (web/params.js validates each value).
+  function controls() {
+    return {
+      decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0,
+      kernels: params.kernels ? $('kernels').value : null, play: params.play,
+      reasoner: $('r-on').checked, alpha: Number($('r-alpha').value), depth: Number($('r-depth').value), k: Number($('r-k').value),
+      n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, value: $('r-value').value,
+    };
+  }
+  function syncUrl() {
+    history.replaceState(null, '', formatParams({ ...DEFAULTS, ...controls(), seed: lab.seed, paused, ...(taskParams || {}) }) || location.pathname);
+  }
   function setPaused(p) {
     paused = p;
     $('pause').textContent = paused ? 'Play' : 'Pause';
-    history.replaceState(null, '', formatParams({ seed: lab.seed, paused, ...(taskParams || {}) }) || location.pathname);
+    syncUrl();
   }
+  // The URL's settings into the controls, before the weights and the reasoner load and apply them.
+  $('decoder').value = params.decoder;
+  $('cotmode').value = params.cot;
+  $('execute').value = String(params.execute);
+  if (params.kernels) $('kernels').value = params.kernels;
+  $('r-on').checked = params.reasoner;
+  $('r-alpha').value = String(params.alpha);
+  for (const [id, key] of [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-value', 'value']]) $(id).value = String(params[key]);
+  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value']) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -136,6 +158,8 @@ async function main() {
     for (const o of $('decoder').options) o.disabled = !loaded.has(o.value);
     if (!loaded.has($('decoder').value) && loaded.size) $('decoder').value = [...loaded][0];
     applyPolicy();
+    if (params.execute) $('execute').onchange();
+    if (params.play === 'policy' && loaded.size) $('play-policy').click();
   }
   function applyPolicy() {
     const dec = $('decoder').value;
@@ -389,6 +413,7 @@ async function main() {
     }
     requestAnimationFrame(frame);
   }
+  if (params.play === 'expert') $('expert').click();
   requestAnimationFrame(frame);
   window.vlaLab = { lab, gpus, get view() { return view; } };
   document.body.dataset.ready = '1';

@@ -1,7 +1,23 @@
 // URL parameters of the page: the whole state a link can carry. Pure: tested by tests-node/.
 // A bad value never breaks the page: it is replaced by the default and reported.
 
-export const DEFAULTS = Object.freeze({ seed: 0, paused: false, suite: null, task: 0, init: 0 });
+export const DEFAULTS = Object.freeze({
+  seed: 0, paused: false, suite: null, task: 0, init: 0,
+  // The policy stack: decoder, CoT mode, actions per decision (0: the whole chunk), kernels
+  // (null: WebGPU where there is an adapter), and what starts playing once loaded.
+  decoder: 'hybrid', cot: 'full', execute: 0, kernels: null, play: null,
+  // The reasoner's controls (VLA-Reasoner; the CLI's defaults).
+  reasoner: false, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'kde', value: 'image',
+});
+
+/** Choices of the policy stack's and the reasoner's named settings. */
+export const CHOICES = Object.freeze({
+  decoder: ['hybrid', 'ar', 'ar-cot'], cot: ['full', 'mask', 'random'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
+  world: ['learned', 'oracle'], expansion: ['kde', 'noise'], value: ['image', 'token'],
+});
+
+/** Bounds of the whole-number settings (the reasoner's as the form and the Lab check them). */
+export const LIMITS = Object.freeze({ execute: [0, 8], depth: [1, 6], k: [1, 16], n: [1, 4096], every: [1, 400] });
 
 /** The task suites, as `vla-lab tasks` names them. */
 export const SUITES = Object.freeze(['spatial', 'object', 'goal', 'long']);
@@ -46,7 +62,36 @@ export function parseParams(search) {
     if (n === null) errors.push(`URL parameter ${key}="${q.get(key)}" is not a whole number from 0 to ${max}; using ${DEFAULTS[key]}.`);
     else params[key] = n;
   }
-  const known = new Set(['seed', 'paused', 'suite', 'task', 'init']);
+  for (const [key, options] of Object.entries(CHOICES)) {
+    if (!q.has(key)) continue;
+    const v = q.get(key);
+    if (options.includes(v)) params[key] = v;
+    else errors.push(`URL parameter ${key}="${v}" is not one of ${options.join(', ')}; using ${DEFAULTS[key] ?? 'the default'}.`);
+  }
+  for (const [key, [lo, hi]] of Object.entries(LIMITS)) {
+    if (!q.has(key)) continue;
+    const n = wholeIn(q.get(key), hi);
+    if (n === null || n < lo) errors.push(`URL parameter ${key}="${q.get(key)}" is not a whole number from ${lo} to ${hi}; using ${DEFAULTS[key]}.`);
+    else params[key] = n;
+  }
+  if (params.n < params.k) {
+    errors.push(`URL parameters n=${params.n} and k=${params.k}: N must be at least k; using k ${DEFAULTS.k} and N ${DEFAULTS.n}.`);
+    params.k = DEFAULTS.k;
+    params.n = DEFAULTS.n;
+  }
+  if (q.has('reasoner')) {
+    const v = q.get('reasoner');
+    if (v === 'on' || v === '1') params.reasoner = true;
+    else if (v === 'off' || v === '0') params.reasoner = false;
+    else errors.push(`URL parameter reasoner="${v}" is not one of on, off, 1, 0; the reasoner stays off.`);
+  }
+  if (q.has('alpha')) {
+    const v = q.get('alpha');
+    const a = Number(v);
+    if (v.trim() !== '' && Number.isFinite(a) && a >= 0 && a <= 1) params.alpha = a;
+    else errors.push(`URL parameter alpha="${v}" is not a number from 0 to 1; using α ${DEFAULTS.alpha}.`);
+  }
+  const known = new Set(['seed', 'paused', 'suite', 'task', 'init', 'reasoner', 'alpha', ...Object.keys(CHOICES), ...Object.keys(LIMITS)]);
   for (const k of q.keys()) {
     if (!known.has(k)) errors.push(`URL parameter "${k}" is not known here (known: ${[...known].join(', ')}); ignored.`);
   }
@@ -62,6 +107,13 @@ export function formatParams(params) {
     q.set('suite', params.suite);
     q.set('task', String(params.task));
     q.set('init', String(params.init));
+  }
+  for (const key of ['decoder', 'cot', 'execute', 'kernels', 'play']) {
+    if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
+  }
+  if (params.reasoner) q.set('reasoner', 'on');
+  for (const key of ['alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
+    if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
   }
   const s = q.toString();
   return s ? `?${s}` : '';

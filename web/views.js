@@ -1,5 +1,6 @@
 // What the page shows besides the 3D view: the policy's image, the readout, error messages.
 // The formatting functions are pure and tested by tests-node/; the drawing ones take a context.
+import { LIMITS } from './params.js';
 
 /** A readable message from anything thrown (JsError, Error, string). */
 export function errorMessage(e) {
@@ -148,10 +149,10 @@ export function reasonerChanges(form) {
   };
   const alpha = Number(form.alpha);
   if (!(String(form.alpha).trim() !== '' && Number.isFinite(alpha) && alpha >= 0 && alpha <= 1)) return { error: `α "${form.alpha}" is not a number from 0 to 1; the reasoner settings were not changed.` };
-  const depth = whole('depth', form.depth, 1, 6);
-  const k = whole('k', form.k, 1, 16);
-  const n = whole('N', form.n, 1, 4096);
-  const every = whole('every', form.every, 1, 400);
+  const depth = whole('depth', form.depth, ...LIMITS.depth);
+  const k = whole('k', form.k, ...LIMITS.k);
+  const n = whole('N', form.n, ...LIMITS.n);
+  const every = whole('every', form.every, ...LIMITS.every);
   for (const v of [depth, k, n, every]) if (typeof v === 'object') return v;
   if (n < k) return { error: `N (${n}) must be at least k (${k}): the k nearest of N samples are kept; the reasoner settings were not changed.` };
   return { changes: { on: !!form.on, alpha, depth, k, n, every, world: form.world, expansion: form.expansion, value: form.value } };
