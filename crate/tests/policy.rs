@@ -130,4 +130,11 @@ fn the_committed_weights_load_and_decide() {
         assert_eq!(dec.bins.len(), a.chunk * ACTION_DIM);
         assert_eq!(d.has_cot(), !dec.cot.is_empty());
     }
+    // The RL-aligned hybrid beside the SFT one: the same architecture, its GRPO record inside.
+    let rl = vla_lab::policy::vla::load_weights(Decoder::Hybrid, Some(vla_lab::policy::vla::asset_path("assets/policy/hybrid-grpo/weights.bin").to_str().unwrap())).unwrap();
+    assert!(rl.to_bytes().len() <= 4 << 20);
+    assert!(rl.config.training["grpo"]["command"].as_str().unwrap().starts_with("vla-lab train grpo --init "), "{}", rl.config.training);
+    let sft = vla_lab::policy::vla::load_weights(Decoder::Hybrid, Some(vla_lab::policy::vla::asset_path("assets/policy/hybrid-12ep/weights.bin").to_str().unwrap())).unwrap();
+    assert_eq!(rl.config.arch, sft.config.arch);
+    assert_ne!(rl.tensors, sft.tensors);
 }
