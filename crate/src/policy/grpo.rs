@@ -126,28 +126,8 @@ impl Preset {
                 pool_low: pool_low(),
                 pool_high: pool_high(),
             }),
-            // The committed run (README: its cost on this machine).
-            "default" => Ok(Self {
-                name: name.into(),
-                updates: 40,
-                groups: 4,
-                group: 8,
-                horizon: 0,
-                cot_temp: 1.0,
-                action_temp: 1.0,
-                alpha_s: 1.0,
-                alpha_f: 0.4,
-                clip_low: 0.2,
-                clip_high: 0.28,
-                beta: 0.0,
-                decisions: 256,
-                minibatch: 32,
-                ppo_epochs: 1,
-                lr: 1e-4,
-                filter: reward_filter(),
-                pool_low: pool_low(),
-                pool_high: pool_high(),
-            }),
+            // The committed run (README: its cost on this machine): tiny's objective, at scale.
+            "default" => Ok(Self { name: name.into(), updates: 40, groups: 4, group: 8, horizon: 0, decisions: 256, minibatch: 32, lr: 1e-4, ..Self::named("tiny")? }),
             other => Err(Error::invalid("--preset", other, "expected tiny or default")),
         }
     }
@@ -759,12 +739,7 @@ pub fn train(job: &Job<'_>, on_update: &mut dyn FnMut(&UpdateStats)) -> Result<T
         None => training = serde_json::json!({ "sft": training, "grpo": rl }),
     }
     w.config.training = training;
-    w.round_to_f16();
-    w.save_as(&out.join("weights.bin"), super::weights::Dtype::F16)?;
-    let cfg_path = out.join("config.json");
-    let mut shown = serde_json::to_value(&w.config).expect("serialises");
-    shown["parameters"] = serde_json::json!(w.parameters());
-    std::fs::write(&cfg_path, serde_json::to_string_pretty(&shown).expect("serialises")).map_err(|e| io(&cfg_path, e))?;
+    super::train::write_final(&mut w, out)?;
     Ok(Trained { weights: w, history: ckpt.history, updates_run })
 }
 

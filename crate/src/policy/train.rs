@@ -622,13 +622,7 @@ fn finish(mut w: Weights, ckpt: &Checkpoint, command: &str, out: &Path, steps_ru
         "init": ckpt.init,
         "crate_version": env!("CARGO_PKG_VERSION"),
     });
-    // The committed file is f16; round here so the returned weights are exactly what it holds.
-    w.round_to_f16();
-    w.save_as(&out.join("weights.bin"), super::weights::Dtype::F16)?;
-    let cfg_path = out.join("config.json");
-    let mut shown = serde_json::to_value(&w.config).expect("serialises");
-    shown["parameters"] = serde_json::json!(w.parameters());
-    std::fs::write(&cfg_path, serde_json::to_string_pretty(&shown).expect("serialises")).map_err(|e| io(&cfg_path, e))?;
+    write_final(&mut w, out)?;
     Ok(Trained {
         first_epoch_loss: ckpt.epoch_losses.first().copied().unwrap_or(f32::NAN),
         last_epoch_loss: ckpt.epoch_losses.last().copied().unwrap_or(f32::NAN),
@@ -636,6 +630,18 @@ fn finish(mut w: Weights, ckpt: &Checkpoint, command: &str, out: &Path, steps_ru
         samples: ckpt.samples,
         steps_run,
     })
+}
+
+/// Writes a run's final files under `out`: `weights.bin` in f16 (rounding `w` first, so the
+/// caller's weights are exactly what the file holds) and `config.json` (the config, readable, with
+/// the parameter count). SFT and GRPO end the same way.
+pub(crate) fn write_final(w: &mut Weights, out: &Path) -> Result<()> {
+    w.round_to_f16();
+    w.save_as(&out.join("weights.bin"), super::weights::Dtype::F16)?;
+    let cfg_path = out.join("config.json");
+    let mut shown = serde_json::to_value(&w.config).expect("serialises");
+    shown["parameters"] = serde_json::json!(w.parameters());
+    std::fs::write(&cfg_path, serde_json::to_string_pretty(&shown).expect("serialises")).map_err(|e| io(&cfg_path, e))
 }
 
 /// Multiply–adds ×2 of one training sample's forward pass under `config`'s shapes with `cot`
