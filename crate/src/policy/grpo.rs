@@ -23,7 +23,7 @@
 //!   uninterrupted run. `OUT/train_log.csv` has a row per update and `OUT/grpo_log.jsonl` every
 //!   group's (suite, task, init, seeds, rewards, advantages), so the advantages can be recomputed.
 
-use super::infer::{CotMode, Engine, chw, patchify};
+use super::infer::{CotMode, Engine};
 use super::layout::roles;
 use super::model::{Batch, Model, scalar};
 use super::vla::VlaPolicy;
@@ -372,19 +372,7 @@ fn tokens(model: &Model, steps: &[(&Step, &[u32])]) -> Tokens {
     let nc = if a.decoder.has_cot() { steps.iter().map(|(s, _)| s.cot.len().min(a.cot_len)).max().unwrap_or(0) } else { 0 };
     let mut b = Batch { b: steps.len(), cot_len: nc, ..Default::default() };
     for (s, instr) in steps {
-        b.patches.extend(patchify(&s.image, a.image, a.patch));
-        if a.wrist > 0 {
-            b.wrist.extend(patchify(&s.wrist, a.wrist, a.wrist_patch));
-        }
-        for (&side, rgb) in a.keypoint_sides().iter().zip([&s.image, &s.wrist]) {
-            b.planes.extend(chw(rgb, side));
-        }
-        let n_instr = instr.len().min(a.instr_len);
-        b.instr.extend(instr[..n_instr].iter().map(|&v| i64::from(v)));
-        b.instr.extend(std::iter::repeat_n(0, a.instr_len - n_instr));
-        for k in 0..PROPRIO_DIM {
-            b.proprio.push((s.proprio[k] - c.proprio_mean[k]) / c.proprio_std[k].max(1e-6));
-        }
+        let n_instr = super::train::push_prefix(&mut b, c, &s.image, &s.wrist, instr, &s.proprio);
         let cot = &s.cot[..s.cot.len().min(nc)];
         for k in 0..nc {
             b.cot.push(cot.get(k).map_or(0, |&v| i64::from(v)));

@@ -389,19 +389,7 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
     for ((&(e, t), &dropped), cot) in idx.iter().zip(drop).zip(&cots) {
         let d = &samples.demos[e as usize];
         let t = t as usize;
-        b.patches.extend(patchify(d.ep.image(t), a.image, a.patch));
-        if a.wrist > 0 {
-            b.wrist.extend(patchify(d.ep.wrist(t), a.wrist, a.wrist_patch));
-        }
-        for (&side, rgb) in a.keypoint_sides().iter().zip([d.ep.image(t), d.ep.wrist(t)]) {
-            b.planes.extend(chw(rgb, side));
-        }
-        let n_instr = d.instr.len().min(a.instr_len);
-        b.instr.extend(d.instr[..n_instr].iter().map(|&v| i64::from(v)));
-        b.instr.extend(std::iter::repeat_n(0, a.instr_len - n_instr));
-        for k in 0..PROPRIO_DIM {
-            b.proprio.push((d.ep.proprio[t * PROPRIO_DIM + k] - c.proprio_mean[k]) / c.proprio_std[k].max(1e-6));
-        }
+        let n_instr = push_prefix(&mut b, c, d.ep.image(t), d.ep.wrist(t), &d.instr, &d.ep.proprio[t * PROPRIO_DIM..(t + 1) * PROPRIO_DIM]);
         for k in 0..nc {
             b.cot.push(cot.get(k).map_or(0, |&v| i64::from(v)));
             let target = if dropped { None } else { cot.get(k + 1) };
@@ -425,6 +413,25 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
         b.roles.push(roles(a.prefix_len(), &pad, cot.len(), nc - cot.len(), n_act));
     }
     b
+}
+
+/// Appends one sample's prefix inputs to `b` under `c`: the views' patches and keypoint planes,
+/// the instruction ids padded to the slots, the proprio normalised by the dataset's statistics.
+/// Returns the instruction's length in slots. SFT's batches and GRPO's share it.
+pub(crate) fn push_prefix(b: &mut Batch, c: &ModelConfig, image: &[u8], wrist: &[u8], instr: &[u32], proprio: &[f32]) -> usize {
+    let a = &c.arch;
+    b.patches.extend(patchify(image, a.image, a.patch));
+    if a.wrist > 0 {
+        b.wrist.extend(patchify(wrist, a.wrist, a.wrist_patch));
+    }
+    for (&side, rgb) in a.keypoint_sides().iter().zip([image, wrist]) {
+        b.planes.extend(chw(rgb, side));
+    }
+    let n_instr = instr.len().min(a.instr_len);
+    b.instr.extend(instr[..n_instr].iter().map(|&v| i64::from(v)));
+    b.instr.extend(std::iter::repeat_n(0, a.instr_len - n_instr));
+    b.proprio.extend(proprio.iter().zip(&c.proprio_mean).zip(&c.proprio_std).take(PROPRIO_DIM).map(|((&p, m), s)| (p - m) / s.max(1e-6)));
+    n_instr
 }
 
 /// Learning rate at `step` of `total`: linear warm-up, then cosine decay to 10 % of the peak.
