@@ -4,10 +4,13 @@
 // (.ci/test does it); set VLA_SCREENSHOT=path.png to keep a screenshot.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { existsSync } from 'node:fs';
+import { existsSync, readFileSync, mkdtempSync } from 'node:fs';
+import { execFileSync } from 'node:child_process';
+import { tmpdir, homedir } from 'node:os';
+import { join } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
-import { serveDir } from './static-server.mjs';
+import { serveDir, CSP } from './static-server.mjs';
 
 const DIST = fileURLToPath(new URL('../dist/', import.meta.url));
 const ARGS = ['--no-sandbox', '--disable-dev-shm-usage', '--disable-quic', '--no-first-run', '--disable-background-networking',
@@ -27,9 +30,9 @@ async function ticks(page, n) {
   await page.waitForFunction(([t, k]) => window.vlaLab.lab.tick >= t + k, [t0, n], { timeout: LIMIT });
 }
 
-async function openPage(query = '', extraArgs = []) {
+async function openPage(query = '', extraArgs = [], extra = undefined) {
   assert.ok(existsSync(`${DIST}index.html`), 'dist/index.html is missing: run `trunk build --release` first');
-  const { server, url } = await serveDir(DIST);
+  const { server, url } = await serveDir(DIST, extra);
   const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: [...ARGS, ...extraArgs] });
   const page = await browser.newPage({ viewport: { width: 1100, height: 760 } });
   const problems = [];
@@ -38,10 +41,22 @@ async function openPage(query = '', extraArgs = []) {
     if (m.type() === 'warning' && process.env.VLA_E2E_WARNINGS) console.log(`console warning: ${m.text()}`);
   });
   page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
-  await page.goto(url + query);
+  // The page asks nothing of another origin (no CDN): every request stays on the server's.
+  const origin = new URL(url).origin;
+  page.on('request', (r) => {
+    const u = r.url();
+    if (!u.startsWith(origin) && !u.startsWith('data:') && !u.startsWith('blob:') && !u.startsWith(url.replace('127.0.0.1', 'localhost'))) problems.push(`request outside the page's origin: ${u}`);
+  });
+  // Every Content-Security-Policy violation, from the page and its worker, is a problem.
+  await page.addInitScript(() => {
+    window.__cspViolations = [];
+    document.addEventListener('securitypolicyviolation', (e) => window.__cspViolations.push(`${e.violatedDirective} ${e.blockedURI}`));
+  });
+  const response = await page.goto(url + query);
+  page.__csp = response.headers()['content-security-policy'];
   await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: LIMIT });
   const close = async () => { await browser.close(); server.close(); };
-  return { page, problems, close };
+  return { page, problems, close, url };
 }
 
 test('the page loads, draws, obeys teleop keys, and logs no errors', async () => {
@@ -55,7 +70,8 @@ test('the page loads, draws, obeys teleop keys, and logs no errors', async () =>
     // The 3D canvas is not blank: many distinct colours.
     const png = await page.locator('#view').screenshot();
     const viewColours = await page.evaluate(async (b64) => {
-      const img = await createImageBitmap(await (await fetch(`data:image/png;base64,${b64}`)).blob());
+      // Decoded here, not fetched from a data: URL: the page's policy allows no such request.
+      const img = await createImageBitmap(new Blob([Uint8Array.from(atob(b64), (c) => c.charCodeAt(0))], { type: 'image/png' }));
       const c = new OffscreenCanvas(img.width, img.height).getContext('2d');
       c.drawImage(img, 0, 0);
       const d = c.getImageData(0, 0, img.width, img.height).data;
@@ -260,6 +276,155 @@ test('a bad URL parameter is reported in the page, which keeps running', async (
     const msg = await page.textContent('#errors');
     assert.match(msg, /seed="banana" is not a whole number/);
     await ticks(page, 3); // the scene keeps stepping (fails at LIMIT otherwise)
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+// The native CLI (the debug build `cargo test` leaves; .ci/test sets VLA_BIN to it).
+function cli() {
+  const bin = process.env.VLA_BIN || join(process.env.CARGO_TARGET_DIR || join(homedir(), '.cache/vla-lab/target'), 'debug/vla-lab');
+  assert.ok(existsSync(bin), `the native CLI is missing at ${bin}: run cargo build (or set VLA_BIN)`);
+  return bin;
+}
+
+test('the page runs under a strict Content-Security-Policy: header set, no violation, nothing from another origin', async () => {
+  const { page, problems, close } = await openPage('?suite=goal&task=1&init=0');
+  try {
+    assert.equal(page.__csp, CSP);
+    assert.doesNotMatch(CSP, /'unsafe-eval'|'unsafe-inline'/, 'only wasm-unsafe-eval is allowed');
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
+    await ticks(page, 5);
+    assert.deepEqual(await page.evaluate(() => window.__cspViolations), []);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('an evaluation in the worker: progress, a responsive page, cancel, and a report equal to the CLI\'s', async () => {
+  // eval=1 in the link starts it once the weights are in: goal tasks 0 and 1, 3 episodes each.
+  const { page, problems, close } = await openPage('?eval=1&esuite=goal&etasks=0,1&ek=3&eseed=0&kernels=cpu');
+  try {
+    await page.waitForFunction(() => document.body.dataset.evaluating === '1', null, { timeout: LIMIT });
+    // The page stays responsive while the worker runs: the scene steps and a control responds.
+    await ticks(page, 3);
+    const before = await page.textContent('#pause');
+    await page.click('#pause');
+    assert.notEqual(await page.textContent('#pause'), before, 'the pause button did not respond during the evaluation');
+    await page.waitForFunction(() => document.body.dataset.evaluating === '' && window.vlaLab.evaluation.lastReport, null, { timeout: LIMIT });
+    const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
+    assert.equal(web.per_episode.length, 6);
+    assert.match(await page.textContent('#e-progress-text'), /6 episodes in/);
+    assert.equal(await page.locator('#e-table tbody tr').count(), 2 + 1 + 1, 'two task rows, the suite row, the average');
+    // The same run natively: the command the panel shows.
+    const cmd = await page.textContent('#e-cli');
+    assert.match(cmd, /--policy hybrid --cot full --suite goal --task 0,1 --episodes-per-task 3 --seed 0/);
+    const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'report.json');
+    execFileSync(cli(), ['eval', '--policy', 'hybrid', '--cot', 'full', '--suite', 'goal', '--task', '0,1', '--episodes-per-task', '3', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
+    const native = JSON.parse(readFileSync(out, 'utf8'));
+    const strip = (r) => r.per_episode.map(({ seconds, ...rest }) => rest);
+    assert.deepEqual(strip(web), strip(native), 'the worker\'s episodes differ from vla-lab eval\'s');
+    const settings = (r) => ({ ...r.settings, threads: 1 });
+    assert.deepEqual(settings(web), settings(native));
+    assert.deepEqual(web.per_task, native.per_task);
+    assert.deepEqual(web.per_suite, native.per_suite);
+    // The finished run is drawn: one bar per suite plus the average.
+    assert.equal(await page.locator('#e-plot rect').count(), 2);
+    // Cancel: a longer run stops between episodes and keeps what it finished.
+    await page.fill('#e-tasks', '');
+    await page.click('#e-run');
+    await page.waitForFunction(() => Number(document.getElementById('e-progress').value) >= 1, null, { timeout: LIMIT });
+    await page.click('#e-cancel');
+    await page.waitForFunction(() => document.body.dataset.evaluating === '', null, { timeout: LIMIT });
+    assert.match(await page.textContent('#e-progress-text'), /cancelled after \d+ episodes/);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('loaded reports are plotted and compared; a malformed or foreign file is reported and nothing is lost', async () => {
+  const { page, problems, close } = await openPage('');
+  try {
+    const ep = (task, init, success) => ({ suite: 'goal', task, init, seed: 1, success, steps: 10, seconds: 0.1, hash: '00' });
+    const report = (name, wins) => ({ per_episode: [0, 1, 2, 3].map((i) => ep(1, i, i < wins)), settings: { policy: name, extra: {} } });
+    await page.setInputFiles('#e-load', [
+      { name: 'a.json', mimeType: 'application/json', buffer: Buffer.from(JSON.stringify(report('hybrid-full', 1))) },
+      { name: 'b.json', mimeType: 'application/json', buffer: Buffer.from(JSON.stringify(report('hybrid-mask', 3))) },
+    ]);
+    await page.waitForFunction(() => document.querySelectorAll('#e-plot rect').length === 4, null, { timeout: LIMIT });
+    assert.match(await page.textContent('#e-compare'), /b\.json − a\.json: \+50\.0 points .* over 4 shared episodes; 2 won, 0 lost/);
+    await page.setInputFiles('#e-load', [
+      { name: 'broken.json', mimeType: 'application/json', buffer: Buffer.from('{"per_episode": [') },
+      { name: 'foreign.json', mimeType: 'application/json', buffer: Buffer.from('{"hello": "world"}') },
+    ]);
+    await page.waitForFunction(() => document.getElementById('errors').textContent.includes('foreign.json'), null, { timeout: LIMIT });
+    const errors = await page.textContent('#errors');
+    assert.match(errors, /broken\.json is not JSON/);
+    assert.match(errors, /foreign\.json is not an evaluation report: no per_episode list/);
+    assert.equal(await page.locator('#e-plot rect').count(), 4, 'the loaded reports stay');
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('embedded: the host drives the page by postMessage and hears its events; other origins are ignored and said so', async () => {
+  // The host is another origin of the same server (localhost vs 127.0.0.1), framing the lab.
+  let hostOrigin = null;
+  const extra = (path) => (path === '/host.html'
+    ? { type: 'text/html', body: `<!doctype html><title>host</title><link rel="icon" href="data:,"><iframe id="lab" width="900" height="700" src="${hostOrigin.lab}?embed=1&host=${encodeURIComponent(hostOrigin.host)}"></iframe>` }
+    : null);
+  const { page, problems, close, url } = await openPage('?embed=1', [], extra);
+  try {
+    const port = new URL(url).port;
+    hostOrigin = { lab: url, host: `http://localhost:${port}` };
+    // A message from an origin the page was not told to trust: ignored, said so, nothing changes.
+    const paused = await page.textContent('#pause');
+    await page.evaluate(() => window.postMessage({ vla: 1, type: 'pause' }, '*'));
+    await page.waitForFunction(() => document.getElementById('errors').textContent.includes('ignored a message'), null, { timeout: LIMIT });
+    assert.match(await page.textContent('#errors'), /ignored a message from http:\/\/127\.0\.0\.1:\d+: this page trusts no host/);
+    assert.equal(await page.textContent('#pause'), paused);
+    // Embedded: only the view and the compact strip show.
+    assert.equal(await page.isVisible('#view'), true);
+    assert.equal(await page.isVisible('#evaluate'), false);
+    assert.equal(await page.isVisible('.reasoner'), false);
+
+    await page.goto(`${hostOrigin.host}/host.html`);
+    await page.evaluate(() => {
+      window.events = [];
+      addEventListener('message', (e) => window.events.push({ origin: e.origin, ...e.data }));
+    });
+    const frame = await (await page.waitForSelector('#lab')).contentFrame();
+    await frame.waitForFunction(() => document.body.dataset.ready === '1' && document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
+    const send = (m) => page.evaluate((msg) => document.getElementById('lab').contentWindow.postMessage({ vla: 1, ...msg }, '*'), m);
+    const waitEvent = (pred) => page.waitForFunction(pred, null, { timeout: LIMIT });
+    await send({ type: 'loadTask', suite: 'goal', task: 1, init: 2, id: 1 });
+    await waitEvent(() => window.events.some((e) => e.type === 'ack' && e.id === 1));
+    await send({ type: 'settings', settings: { cot: 'mask', execute: 4 }, id: 2 });
+    await waitEvent(() => window.events.some((e) => e.type === 'ack' && e.id === 2));
+    await send({ type: 'settings', settings: { alpha: 7 }, id: 3 });
+    await waitEvent(() => window.events.some((e) => e.type === 'refused' && e.id === 3));
+    await send({ type: 'state', id: 4 });
+    await waitEvent(() => window.events.some((e) => e.type === 'state' && e.id === 4));
+    const state = await page.evaluate(() => window.events.find((e) => e.type === 'state').state);
+    assert.deepEqual(state.task, { suite: 'goal', task: 1, init: 2 });
+    assert.equal(state.cot, 'mask');
+    assert.equal(state.execute, 4);
+    assert.equal(state.alpha, 0.6, 'the refused α changed nothing');
+    // Play the expert: the episode's end comes to the host with its outcome and hash.
+    await send({ type: 'play', who: 'expert', id: 5 });
+    await waitEvent(() => window.events.some((e) => e.type === 'episodeEnd'));
+    const end = await page.evaluate(() => window.events.find((e) => e.type === 'episodeEnd'));
+    assert.equal(end.success, true);
+    assert.match(end.hash, /^[0-9a-f]{16}$/);
+    const origins = await page.evaluate(() => [...new Set(window.events.map((e) => e.origin))]);
+    assert.deepEqual(origins, [new URL(url).origin], 'events come from the lab, to this host only');
+    assert.match(await frame.textContent('#errors'), /alpha="7"/);
     assert.deepEqual(problems, []);
   } finally {
     await close();

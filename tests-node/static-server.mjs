@@ -1,18 +1,29 @@
 // A minimal static file server for the built page (dist/), on 127.0.0.1 and a free port, for the
-// end-to-end test. No dependencies.
+// end-to-end test. No dependencies. Every response carries the strict Content-Security-Policy the
+// page is meant to run under (the README's "Embedding" gives it to hosts): scripts and the worker
+// from this origin only, WebAssembly compiled without `unsafe-eval`, no inline script or style.
 import { createServer } from 'node:http';
 import { readFile } from 'node:fs/promises';
 import { extname, join, normalize } from 'node:path';
 
+export const CSP = "default-src 'self'; script-src 'self' 'wasm-unsafe-eval'; style-src 'self'; img-src 'self' data: blob:; connect-src 'self'; worker-src 'self'; object-src 'none'; base-uri 'none'; form-action 'none'";
+
 const TYPES = { '.html': 'text/html', '.js': 'text/javascript', '.mjs': 'text/javascript', '.wasm': 'application/wasm', '.css': 'text/css', '.json': 'application/json' };
 
-export function serveDir(root) {
+/** Serves `root`; `extra(path)` may return `{ type, body }` for a path outside it (the host page of the embedding test). */
+export function serveDir(root, extra = () => null) {
   const server = createServer(async (req, res) => {
     const path = normalize(decodeURIComponent(new URL(req.url, 'http://x').pathname)).replace(/^(\.\.[/\\])+/, '');
     const file = join(root, path.endsWith('/') ? `${path}index.html` : path);
+    const x = extra(path);
+    if (x) {
+      res.writeHead(200, { 'content-type': x.type });
+      res.end(x.body);
+      return;
+    }
     try {
       const body = await readFile(file);
-      res.writeHead(200, { 'content-type': TYPES[extname(file)] || 'application/octet-stream' });
+      res.writeHead(200, { 'content-type': TYPES[extname(file)] || 'application/octet-stream', 'content-security-policy': CSP });
       res.end(body);
     } catch {
       res.writeHead(404);

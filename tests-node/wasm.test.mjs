@@ -2,7 +2,10 @@
 // native CLI's lines, refuse bad input with messages that name it, and never lose state.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { readFileSync } from 'node:fs';
+import { readFileSync, existsSync, mkdtempSync } from 'node:fs';
+import { execFileSync } from 'node:child_process';
+import { tmpdir, homedir } from 'node:os';
+import { join } from 'node:path';
 import { createRequire } from 'node:module';
 
 const require = createRequire(import.meta.url);
@@ -97,4 +100,33 @@ test('the reasoner in wasm: benchReasoner prints the native line format; the Lab
   assert.equal(lab.reasonerGhost(2).length, 64 * 64 * 4);
   assert.throws(() => lab.reasonerGhost(9), /invalid node `9`/);
   lab.free();
+});
+
+test('an Evaluation in wasm runs the CLI\'s episodes: the same outcomes and hashes as vla-lab eval natively; bad settings are named', () => {
+  const bin = process.env.VLA_BIN || join(process.env.CARGO_TARGET_DIR || join(homedir(), '.cache/vla-lab/target'), 'debug/vla-lab');
+  assert.ok(existsSync(bin), `the native CLI is missing at ${bin}: run cargo build (or set VLA_BIN)`);
+  const none = new Uint8Array(0);
+  const ev = new wasm.Evaluation(JSON.stringify({ policy: 'expert', suite: 'goal,long', tasks: [1], episodes_per_task: 2, seed: 4 }), none, none, none, none);
+  assert.equal(ev.total, 4);
+  const first = JSON.parse(ev.step());
+  assert.equal(ev.done, 1);
+  assert.equal(first.suite, 'goal');
+  while (ev.step() !== undefined);
+  const web = JSON.parse(ev.report());
+  const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'r.json');
+  execFileSync(bin, ['eval', '--policy', 'expert', '--suite', 'goal,long', '--task', '1', '--episodes-per-task', '2', '--seed', '4', '--threads', '1', '--json', out], { stdio: 'pipe' });
+  const native = JSON.parse(readFileSync(out, 'utf8'));
+  const strip = (r) => r.per_episode.map(({ seconds, ...rest }) => rest);
+  assert.deepEqual(strip(web), strip(native));
+  assert.deepEqual(web.settings, native.settings);
+  assert.deepEqual(web.per_task, native.per_task);
+  const bad = (spec, msg) => assert.throws(() => new wasm.Evaluation(JSON.stringify(spec), none, none, none, none), msg);
+  bad({ policy: 'expert', episodes_per_task: 0 }, /episodes_per_task `0`: expected 1–50/);
+  bad({ policy: 'expert', episodes_per_task: 1, tasks: [10] }, /tasks `10`: expected task indices 0–9/);
+  bad({ policy: 'expert', episodes_per_task: 1, suite: 'kitchen' }, /kitchen/);
+  bad({ policy: 'expert', episodes_per_task: 1, colour: 'red' }, /unknown field `colour`/);
+  bad({ policy: 'expert', episodes_per_task: 1, execute: 2 }, /--execute.*trained decoders/);
+  bad({ policy: 'wizard', episodes_per_task: 1 }, /--policy `wizard`/);
+  bad({ policy: 'hybrid', episodes_per_task: 1 }, /hybrid/);
+  bad({ policy: 'expert', episodes_per_task: 1, perturbation: { joint_limit_scale: -1 } }, /joint_limit_scale/);
 });

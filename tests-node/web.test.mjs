@@ -4,6 +4,9 @@ import assert from 'node:assert/strict';
 import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS } from '../web/params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
 import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from '../web/views.js';
+import { wilson95, pairedDiff, parseTasks, evalSpec, checkReport, reportRows, reportLabel, suiteBars } from '../web/evaluate.js';
+import { screenMessage, COMMANDS } from '../web/embed.js';
+import { originOf } from '../web/params.js';
 
 test('URL parameters: good values are taken, bad ones reported and replaced by defaults', () => {
   assert.deepEqual(parseParams('?seed=42&paused=1'), { params: { ...DEFAULTS, seed: 42, paused: true }, errors: [] });
@@ -169,4 +172,87 @@ test('the reasoner line names the settings and splits the latency', () => {
   assert.match(line, /^on · α 0.60 · depth 2 · k 4 · N 64 · every 8 · learned world · kde · image value/);
   assert.match(line, /policy 4.0 \+ world 0.5 \+ value 3.3 \+ search 1.0 ms/);
   assert.match(reasonerLine({ ...s, searches: 0, error: 'boom' }), /boom$/);
+});
+
+test('evaluation settings: the form becomes the CLI\'s flags as one object, and the command that reproduces it', () => {
+  const policy = { decoder: 'hybrid', cot: 'mask', execute: 4, reasoner: false };
+  const { spec, cli } = evalSpec(policy, { suite: 'goal', tasks: '1, 0', k: '3', seed: '7' });
+  assert.deepEqual(spec, { policy: 'hybrid', cot: 'mask', episodes_per_task: 3, seed: 7, suite: 'goal', tasks: [0, 1], execute: 4 });
+  assert.equal(cli, 'vla-lab eval --policy hybrid --cot mask --suite goal --task 0,1 --episodes-per-task 3 --seed 7 --execute 4 --threads 1 --json report.json');
+  // AR writes no CoT: no cot field; the whole chunk (execute 0) is the CLI's default.
+  assert.deepEqual(evalSpec({ decoder: 'ar', cot: 'full', execute: 0 }, { suite: 'all', tasks: '', k: '1', seed: '0' }).spec, { policy: 'ar', episodes_per_task: 1, seed: 0, suite: 'all' });
+  const r = evalSpec({ ...policy, reasoner: true, reasonerChanges: { alpha: 0.4, depth: 3 } }, { suite: 'all', tasks: '', k: '2', seed: '0' });
+  assert.deepEqual(r.spec.reasoner, { alpha: 0.4, depth: 3 });
+  assert.match(r.cli, /--reasoner on --alpha 0.4 --depth 3/);
+  for (const [form, msg] of [
+    [{ suite: 'kitchen', tasks: '', k: '3', seed: '0' }, /suite "kitchen"/],
+    [{ suite: 'goal', tasks: '1,12', k: '3', seed: '0' }, /tasks: "12" is not a task index/],
+    [{ suite: 'goal', tasks: '', k: '0', seed: '0' }, /episodes per task "0"/],
+    [{ suite: 'goal', tasks: '', k: '51', seed: '0' }, /episodes per task "51"/],
+    [{ suite: 'goal', tasks: '', k: '3', seed: '-1' }, /seed "-1"/],
+  ]) assert.match(evalSpec(policy, form).error, msg);
+  assert.deepEqual(parseTasks(''), { tasks: null });
+  assert.deepEqual(parseTasks('3,3,2'), { tasks: [2, 3] });
+});
+
+test('report tables: per task, per suite and the average with Wilson intervals; the paired difference', () => {
+  // Wilson's interval as the CLI's test pins it: 8/10 → [49.0, 94.3], 0/20 → [0, 16.1].
+  const [lo, hi] = wilson95(8, 10);
+  assert.ok(Math.abs(lo - 49.02) < 0.05 && Math.abs(hi - 94.33) < 0.05, `${lo} ${hi}`);
+  assert.ok(wilson95(0, 20)[0] === 0 && Math.abs(wilson95(0, 20)[1] - 16.11) < 0.05);
+  const ep = (suite, task, init, success) => ({ suite, task, init, seed: 0, success, steps: 5, seconds: 0, hash: '0' });
+  const eps = [ep('goal', 1, 0, true), ep('goal', 1, 1, false), ep('goal', 0, 4, true), ep('spatial', 2, 0, false)];
+  const rows = reportRows(eps, (s, t) => `${s}-${t}`);
+  assert.deepEqual(rows.tasks.map((r) => [r.label, r.k, r.n, r.instruction]), [['spatial 2', 0, 1, 'spatial-2'], ['goal 0', 1, 1, 'goal-0'], ['goal 1', 1, 2, 'goal-1']]);
+  assert.deepEqual(rows.suites.map((r) => [r.suite, r.k, r.n]), [['spatial', 0, 1], ['goal', 2, 3]]);
+  assert.equal(rows.average.pc, 50);
+  // Paired over the shared episodes: 10 episodes, 3 won and 1 lost → +20 points, half-width 39.2
+  // (the CLI's paired_diff95 test).
+  const a = { per_episode: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9].map((i) => ep('goal', 0, i, i === 3)) };
+  const b = { per_episode: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10].map((i) => ep('goal', 0, i, i < 3)) };
+  const d = pairedDiff(a, b);
+  assert.equal(d.n, 10, 'episode 10 has no partner');
+  assert.ok(Math.abs(d.diff - 20) < 1e-9 && Math.abs(d.ci[0] + 19.2) < 0.1 && Math.abs(d.ci[1] - 59.2) < 0.1, JSON.stringify(d));
+  assert.deepEqual([d.wins, d.losses], [3, 1]);
+  assert.equal(pairedDiff(a, { per_episode: [ep('long', 0, 0, true)] }).n, 0);
+  // Bars: one per suite and report plus the average, taller for the higher rate.
+  const plot = suiteBars([{ per_episode: eps }, { per_episode: eps.map((e) => ({ ...e, success: true })) }]);
+  assert.deepEqual(plot.groups.map((g) => g.name), ['spatial', 'goal', 'average']);
+  assert.equal(plot.bars.length, 6);
+  const avg = plot.bars.filter((x) => x.label === 'average');
+  assert.ok(avg[1].h > avg[0].h && avg[0].whiskerHigh < avg[0].y && avg[0].whiskerLow > avg[0].y);
+  assert.equal(reportLabel({ settings: { policy: 'hybrid-full', extra: { cot: 'full', reasoner: 'on', alpha: '0.6' } }, per_episode: eps }), 'hybrid-full · full CoT · reasoner α 0.6 · 4 ep');
+});
+
+test('a loaded report is checked: a foreign or malformed JSON says what is missing', () => {
+  const good = { per_episode: [{ suite: 'goal', task: 1, init: 0, seed: 1, success: true, steps: 3, seconds: 0, hash: 'ab' }], settings: { policy: 'expert' } };
+  assert.deepEqual(checkReport(good, 'r.json'), { report: good });
+  for (const [v, msg] of [
+    [null, /not a JSON object/], [[1, 2], /not a JSON object/], [{ hello: 1 }, /no per_episode list/],
+    [{ per_episode: [] }, /no settings.policy/],
+    [{ ...good, per_episode: [{ suite: 'kitchen', task: 1, init: 0, success: true, hash: '' }] }, /per_episode\[0\] lacks/],
+  ]) assert.match(checkReport(v, 'x.json').error, msg);
+  assert.match(checkReport({}, 'x.json').error, /^x\.json is not an evaluation report/);
+});
+
+test('embedding: only the trusted host\'s messages of known types are obeyed; other traffic is skipped', () => {
+  const host = 'https://lab.example.org';
+  assert.deepEqual(screenMessage(host, { vla: 1, type: 'play', who: 'policy' }, host), { command: { vla: 1, type: 'play', who: 'policy' } });
+  assert.deepEqual(screenMessage('https://evil.example', 'not ours', host), { skip: true });
+  assert.deepEqual(screenMessage(host, { type: 'play' }, host), { skip: true }, 'no vla: 1 marker, another script\'s message');
+  assert.match(screenMessage('https://evil.example', { vla: 1, type: 'play' }, host).ignore, /from https:\/\/evil\.example: this page trusts only https:\/\/lab\.example\.org/);
+  assert.match(screenMessage(host, { vla: 1, type: 'play' }, null).ignore, /trusts no host/);
+  assert.match(screenMessage(host, { vla: 1, type: 'format-disk' }, host).ignore, /type "format-disk"/);
+  for (const c of COMMANDS) assert.ok(screenMessage(host, { vla: 1, type: c }, host).command);
+  assert.equal(originOf('https://a.example:8443'), 'https://a.example:8443');
+  assert.equal(originOf('https://a.example/'), 'https://a.example');
+  for (const bad of ['https://a.example/path', 'javascript:alert(1)', 'a.example', '*', 'file:///x']) assert.equal(originOf(bad), null, bad);
+});
+
+test('URL parameters: the evaluation and the embedding round-trip; bad values are named', () => {
+  const p = { ...DEFAULTS, eval: true, esuite: 'goal', etasks: '0,1', ek: 5, eseed: 9, embed: true, host: 'https://host.example' };
+  assert.deepEqual(parseParams(formatParams(p)).params, p);
+  const { errors } = parseParams('?eval=sure&esuite=kitchen&etasks=1,x&ek=99&host=https://h.example/page&embed=2');
+  assert.equal(errors.length, 6);
+  for (const key of ['eval', 'esuite', 'etasks', 'ek', 'host', 'embed']) assert.ok(errors.some((e) => e.includes(`${key}="`)), key);
 });

@@ -1,9 +1,13 @@
-// Boots the page: waits for Trunk's wasm module, builds the scene, the 3D view (WebGPU, else
-// WebGL2, else none: the page still runs and shows the policy's image), wires keys and buttons,
-// and steps at 20 Hz. Every failure lands in the error panel; the page never goes blank.
+// Boots the page: loads the wasm module, builds the scene, the 3D view (WebGPU, else WebGL2,
+// else none: the page still runs and shows the policy's image), wires keys and buttons, the
+// Evaluate panel (eval-panel.js) and the embedding API (embed.js), and steps at 20 Hz. Every
+// failure lands in the error panel; the page never goes blank. No inline script anywhere: the page
+// runs under a strict Content-Security-Policy (README, "Embedding").
 
 import { parseParams, parseSeed, parseInit, formatParams, DEFAULTS } from './params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
+import { setupEvaluate } from './eval-panel.js';
+import { setupEmbed } from './embed.js';
 import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from './views.js';
 
 const $ = (id) => document.getElementById(id);
@@ -14,14 +18,13 @@ function report(msg) {
   console.warn(`vla-lab: ${msg}`);
 }
 
-function wasmBindings() {
-  if (window.wasmBindings) return Promise.resolve(window.wasmBindings);
-  return new Promise((resolve, reject) => {
-    addEventListener('TrunkApplicationStarted', () => resolve(window.wasmBindings), { once: true });
-    // Generous: a busy machine compiles the module slowly, and an error before then is reported at once.
-    setTimeout(() => reject(new Error('the wasm module did not start within 120 s' +
-      (window.__vlaEarlyErrors.length ? `: ${window.__vlaEarlyErrors.join('; ')}` : ''))), 120000);
-  });
+// The wasm module (Trunk builds vla-lab.js and vla-lab_bg.wasm beside index.html; Trunk.toml
+// keeps their names and injects no script, so that no inline script is needed).
+async function wasmBindings() {
+  const bindings = await import('../vla-lab.js');
+  await bindings.default();
+  window.wasmBindings = bindings;
+  return bindings;
 }
 
 // A Rust panic reaches JS as a bare `unreachable`; its message goes to console.error through the
@@ -40,6 +43,7 @@ async function main() {
 
   const { params, errors } = parseParams(location.search);
   errors.forEach(report);
+  if (params.embed) document.body.classList.add('embed');
   const wasm = await wasmBindings();
 
   const lab = new wasm.Lab(params.seed);
@@ -70,6 +74,8 @@ async function main() {
     return {
       decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0,
       kernels: params.kernels ? $('kernels').value : null, play: params.play,
+      eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
+      eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
       reasoner: $('r-on').checked, alpha: Number($('r-alpha').value), depth: Number($('r-depth').value), k: Number($('r-k').value),
       n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, value: $('r-value').value,
     };
@@ -90,7 +96,11 @@ async function main() {
   $('r-on').checked = params.reasoner;
   $('r-alpha').value = String(params.alpha);
   for (const [id, key] of [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-value', 'value']]) $(id).value = String(params[key]);
-  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value']) $(id).addEventListener('change', () => syncUrl());
+  $('e-suite').value = params.esuite;
+  $('e-tasks').value = params.etasks ?? '';
+  $('e-k').value = String(params.ek);
+  $('e-seed').value = String(params.eseed);
+  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value', 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -128,6 +138,7 @@ async function main() {
   // Each decoder runs on WebGPU compute kernels where the browser has an adapter, else on the CPU
   // engine (the same decisions, tested); the kernels select says which.
   const loaded = new Set();
+  const weightBytes = new Map(); // decoder → its weights.bin, for the evaluation worker
   const gpus = new Map();
   let gpuNote = '';
   let pending = null;
@@ -141,6 +152,7 @@ async function main() {
         bytes = new Uint8Array(await res.arrayBuffer());
         lab.loadPolicy(name, bytes);
         loaded.add(name);
+        weightBytes.set(name, bytes);
       } catch (e) {
         report(`The ${name} weights could not be loaded (${errorMessage(e)}); that decoder is unavailable.`);
         continue;
@@ -160,6 +172,8 @@ async function main() {
     applyPolicy();
     if (params.execute) $('execute').onchange();
     if (params.play === 'policy' && loaded.size) $('play-policy').click();
+    policyReady = true;
+    maybeStartEval();
   }
   function applyPolicy() {
     const dec = $('decoder').value;
@@ -185,6 +199,7 @@ async function main() {
   // The reasoner (VLA-Reasoner): its three committed files, served beside the page. Every control
   // applies live, at the next decision; a bad value is reported and changes nothing.
   let reasonerReady = false;
+  let reasonerFiles = null; // world_model, value, kde bytes, for the evaluation worker
   let selected = null; // the tree node whose imagined future is shown
   let drawnSearches = -1;
   async function loadReasoner() {
@@ -195,6 +210,7 @@ async function main() {
         return new Uint8Array(await res.arrayBuffer());
       }));
       lab.loadReasoner(...files);
+      reasonerFiles = files;
       reasonerReady = true;
       applyReasoner();
     } catch (e) {
@@ -202,14 +218,19 @@ async function main() {
       for (const id of ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value']) $(id).disabled = true;
     }
     document.body.dataset.reasoner = reasonerReady ? 'ready' : 'failed';
+    reasonerSettled = true;
+    maybeStartEval();
+  }
+  function reasonerForm() {
+    return reasonerChanges({
+      on: $('r-on').checked, alpha: $('r-alpha').value, depth: $('r-depth').value, k: $('r-k').value, n: $('r-n').value,
+      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, value: $('r-value').value,
+    });
   }
   function applyReasoner() {
     $('r-alpha-out').textContent = Number($('r-alpha').value).toFixed(2);
     if (!reasonerReady) return;
-    const r = reasonerChanges({
-      on: $('r-on').checked, alpha: $('r-alpha').value, depth: $('r-depth').value, k: $('r-k').value, n: $('r-n').value,
-      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, value: $('r-value').value,
-    });
+    const r = reasonerForm();
     if (r.error) { report(r.error); return; }
     try { lab.setReasoner(JSON.stringify(r.changes)); } catch (e) { report(errorMessage(e)); }
   }
@@ -265,6 +286,42 @@ async function main() {
     svg.replaceChildren(...els);
   }
   loadReasoner();
+
+  // The Evaluate panel: the current policy stack, evaluated in a worker on the CLI's episode code.
+  let policyReady = false;
+  let reasonerSettled = false;
+  const instructionOf = (suite, task) => (tasks.find((t) => t.suite === suite && t.task === task) || {}).instruction || '';
+  let post = () => {};
+  const evaluation = setupEvaluate({
+    $, report, instructions: instructionOf,
+    getPolicy: () => {
+      const r = reasonerForm();
+      const changes = r.error ? {} : { ...r.changes };
+      delete changes.on;
+      return { decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, reasoner: $('r-on').checked, reasonerChanges: changes };
+    },
+    getFiles: (spec) => {
+      const weights = weightBytes.get(spec.policy);
+      if (!weights) throw new Error(`the ${spec.policy} weights are not loaded`);
+      if (spec.reasoner && !reasonerFiles) throw new Error('the reasoner is on but its files are not loaded');
+      const [world, value, kde] = spec.reasoner ? reasonerFiles : [new Uint8Array(0), new Uint8Array(0), new Uint8Array(0)];
+      return { weights, world, value, kde };
+    },
+    onEvent: (type, data) => {
+      if (type === 'progress') post('progress', { done: data.done, total: data.total });
+      else if (type === 'done') post('evalDone', { report: data.report });
+      else if (type === 'cancelled') post('evalCancelled', { report: data.report });
+      else if (type === 'error') post('error', { message: data.message });
+    },
+  });
+  // `eval=1` in the link starts the evaluation once the weights (and the reasoner, if on) load.
+  let evalStarted = false;
+  function maybeStartEval() {
+    if (!params.eval || evalStarted || !policyReady || (params.reasoner && !reasonerSettled)) return;
+    evalStarted = true;
+    $('evaluate').open = true;
+    evaluation.run();
+  }
 
   $('suite').onchange = () => fillTasks($('suite').value, 0);
   fillTasks(params.suite || 'goal', params.task);
@@ -364,6 +421,7 @@ async function main() {
   canvas.addEventListener('wheel', (e) => { cam = zoom(cam, e.deltaY); e.preventDefault(); }, { passive: false });
 
   let acc = 0;
+  let endSent = null; // the episode whose end the host was told
   let last = performance.now();
   function frame(now) {
     const due = dueTicks(acc, now - last);
@@ -393,12 +451,22 @@ async function main() {
       const cot = cotParts(streaming ?? (ps.playing || ps.cot ? ps.cot : lab.cot()));
       $('think').textContent = cot.think;
       $('subtask').textContent = cot.subtask;
-      const g = goalLines(JSON.parse(lab.taskState()), lab.tick);
+      const ts = JSON.parse(lab.taskState());
+      const g = goalLines(ts, lab.tick);
       const ul = $('goals');
       if (ul.childElementCount !== g.lines.length || ul.textContent !== g.lines.join('')) {
         ul.replaceChildren(...g.lines.map((l) => { const li = document.createElement('li'); li.textContent = l; li.className = l.startsWith('✓') ? 'ok' : 'no'; return li; }));
       }
       $('verdict').textContent = g.verdict;
+      if (ts && taskParams && (ts.success || lab.tick >= ts.max_steps)) {
+        const key = `${ts.task}@${lab.seed}`;
+        if (endSent !== key) {
+          endSent = key;
+          post('episodeEnd', { task: taskParams, success: ts.success, ticks: lab.tick, hash: lab.hash() });
+        }
+      } else if (ts && lab.tick === 0) {
+        endSent = null;
+      }
       const rs = JSON.parse(lab.reasonerState());
       $('reasoner-info').textContent = reasonerLine(rs);
       if (rs.loaded && rs.searches !== drawnSearches) {
@@ -413,9 +481,49 @@ async function main() {
     }
     requestAnimationFrame(frame);
   }
+  // The embedding API (web/embed.js): the host drives the page; every command goes through the
+  // controls' own checks, and a refusal throws (sent back to the host, shown here).
+  const must = (ok, what) => { if (!ok) throw new Error(what); };
+  post = setupEmbed({
+    host: params.host, report,
+    handlers: {
+      loadTask: (m) => {
+        const i = parseInit(String(m.init ?? 0));
+        if (i.error) throw new Error(i.error);
+        const before = messages.length;
+        must(loadTask(String(m.suite), Number(m.task), i.init), messages.slice(before).join(' ') || 'the task was not loaded');
+      },
+      settings: (m) => {
+        const s = m.settings && typeof m.settings === 'object' ? m.settings : {};
+        const q = new URLSearchParams(Object.entries(s).map(([k, v]) => [k, typeof v === 'boolean' ? (v ? '1' : '0') : String(v)]));
+        const { params: p, errors: errs } = parseParams(`?${q}`);
+        if (errs.length) throw new Error(errs.join(' '));
+        const set = (id, key) => { if (key in s) { $(id).value = String(p[key]); $(id).dispatchEvent(new Event('change')); } };
+        if ('reasoner' in s) { $('r-on').checked = p.reasoner; $('r-on').dispatchEvent(new Event('change')); }
+        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-value', 'value']]) set(id, key);
+      },
+      play: (m) => {
+        must(m.who === 'policy' || m.who === 'expert', `who="${m.who}" is not policy or expert`);
+        const before = messages.length;
+        $(m.who === 'policy' ? 'play-policy' : 'expert').click();
+        must(messages.length === before, messages.slice(before).join(' '));
+      },
+      pause: () => setPaused(true),
+      reset: () => $('reset').click(),
+      state: () => ({ ...controls(), seed: lab.seed, paused, task: taskParams, tick: lab.tick, hash: lab.hash(), taskState: JSON.parse(lab.taskState()), evaluating: evaluation.running }),
+      evaluate: (m) => {
+        const before = messages.length;
+        $('evaluate').open = true;
+        must(evaluation.run({ suite: m.suite ?? 'all', tasks: Array.isArray(m.tasks) ? m.tasks.join(',') : (m.tasks ?? ''), k: m.k ?? 3, seed: m.seed ?? 0 }), messages.slice(before).join(' ') || 'the evaluation did not start');
+      },
+      cancel: () => evaluation.cancel(),
+    },
+  });
+  post('ready', { version: 1 });
+
   if (params.play === 'expert') $('expert').click();
   requestAnimationFrame(frame);
-  window.vlaLab = { lab, gpus, get view() { return view; } };
+  window.vlaLab = { lab, gpus, evaluation, get view() { return view; } };
   document.body.dataset.ready = '1';
 }
 

@@ -8,6 +8,12 @@ export const DEFAULTS = Object.freeze({
   decoder: 'hybrid', cot: 'full', execute: 0, kernels: null, play: null,
   // The reasoner's controls (VLA-Reasoner; the CLI's defaults).
   reasoner: false, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'kde', value: 'image',
+  // An evaluation (the Evaluate panel): `eval` starts it once the weights load; its suite
+  // (`all` or one), tasks (null: all ten), episodes per task and seed.
+  eval: false, esuite: 'all', etasks: null, ek: 3, eseed: 0,
+  // Embedding: the compact layout, and the one origin whose messages the page obeys and to which
+  // it posts its events (web/embed.js); null: no host, every message is ignored.
+  embed: false, host: null,
 });
 
 /** Choices of the policy stack's and the reasoner's named settings. */
@@ -85,13 +91,47 @@ export function parseParams(search) {
     else if (v === 'off' || v === '0') params.reasoner = false;
     else errors.push(`URL parameter reasoner="${v}" is not one of on, off, 1, 0; the reasoner stays off.`);
   }
+  const flag = (key, what) => {
+    if (!q.has(key)) return;
+    const v = q.get(key);
+    if (v === '1' || v === 'true') params[key] = true;
+    else if (v === '0' || v === 'false') params[key] = false;
+    else errors.push(`URL parameter ${key}="${v}" is not one of 1, 0, true, false; ${what}.`);
+  };
+  flag('eval', 'no evaluation starts');
+  flag('embed', 'the full page is shown');
+  if (q.has('esuite')) {
+    const v = q.get('esuite');
+    if (v === 'all' || SUITES.includes(v)) params.esuite = v;
+    else errors.push(`URL parameter esuite="${v}" is not one of all, ${SUITES.join(', ')}; evaluating all.`);
+  }
+  if (q.has('etasks')) {
+    const v = q.get('etasks');
+    const parts = v.split(',').map((t) => t.trim());
+    if (parts.every((t) => /^\d$/.test(t))) params.etasks = [...new Set(parts.map(Number))].sort((a, b) => a - b).join(',');
+    else errors.push(`URL parameter etasks="${v}" is not task indices 0–${TASKS_PER_SUITE - 1}, comma-separated; evaluating all ten.`);
+  }
+  for (const [key, lo, hi] of [['ek', 1, INIT_STATES], ['eseed', 0, Number.MAX_SAFE_INTEGER]]) {
+    if (!q.has(key)) continue;
+    const v = q.get(key).trim();
+    const n = Number(v);
+    if (/^\d+$/.test(v) && Number.isSafeInteger(n) && n >= lo && n <= hi) params[key] = n;
+    else errors.push(`URL parameter ${key}="${q.get(key)}" is not a whole number from ${lo} to ${hi}; using ${DEFAULTS[key]}.`);
+  }
+  if (q.has('host')) {
+    const v = q.get('host');
+    const o = originOf(v);
+    if (o) params.host = o;
+    else errors.push(`URL parameter host="${v}" is not an origin like https://example.org; messages from any page are ignored.`);
+  }
   if (q.has('alpha')) {
     const v = q.get('alpha');
     const a = Number(v);
     if (v.trim() !== '' && Number.isFinite(a) && a >= 0 && a <= 1) params.alpha = a;
     else errors.push(`URL parameter alpha="${v}" is not a number from 0 to 1; using α ${DEFAULTS.alpha}.`);
   }
-  const known = new Set(['seed', 'paused', 'suite', 'task', 'init', 'reasoner', 'alpha', ...Object.keys(CHOICES), ...Object.keys(LIMITS)]);
+  const known = new Set(['seed', 'paused', 'suite', 'task', 'init', 'reasoner', 'alpha', ...Object.keys(CHOICES), ...Object.keys(LIMITS),
+    'eval', 'esuite', 'etasks', 'ek', 'eseed', 'embed', 'host']);
   for (const k of q.keys()) {
     if (!known.has(k)) errors.push(`URL parameter "${k}" is not known here (known: ${[...known].join(', ')}); ignored.`);
   }
@@ -115,8 +155,26 @@ export function formatParams(params) {
   for (const key of ['alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
     if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
   }
+  if (params.eval) q.set('eval', '1');
+  for (const key of ['esuite', 'etasks', 'ek', 'eseed']) {
+    if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
+  }
+  if (params.embed) q.set('embed', '1');
+  if (params.host) q.set('host', params.host);
   const s = q.toString();
   return s ? `?${s}` : '';
+}
+
+/** The origin (`scheme://host[:port]`) `text` names exactly, or null: http(s) only, no path. */
+export function originOf(text) {
+  let u;
+  try {
+    u = new URL(text);
+  } catch {
+    return null;
+  }
+  if (u.protocol !== 'https:' && u.protocol !== 'http:') return null;
+  return u.origin === String(text).replace(/\/$/, '') ? u.origin : null;
 }
 
 /** Validates an initial-state index typed into its box: 0–49, or an error sentence. */

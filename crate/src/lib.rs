@@ -15,6 +15,8 @@
 //!   engine, the page's WebGPU kernels;
 //! - [`reasoner`]: VLA-Reasoner's search around a policy (KDE prior, world models, value, MCTS,
 //!   injection);
+//! - [`run`]: one evaluation run (policy stack, episodes, report settings), shared by the CLI and
+//!   the page's evaluation worker;
 //! - [`dataset`]: the demonstration dataset's on-disk format;
 //! - [`video`]: rollout frames as PNG with the instruction and the chain of thought;
 //! - [`bench`]: figures for the physics benchmark, shared by the CLI and the wasm build.
@@ -40,6 +42,7 @@ pub mod par;
 pub mod policy;
 pub mod reasoner;
 pub mod rng;
+pub mod run;
 pub mod scene;
 pub mod tasks;
 #[cfg(not(target_arch = "wasm32"))]

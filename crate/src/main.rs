@@ -341,125 +341,66 @@ fn action_decode(flags: &Flags) -> Result<vla_lab::policy::vla::ActionDecode> {
 /// (default [`vla_lab::policy::vla::DEFAULT_EXECUTE`], capped at h); `None` for the reference
 /// policies, which it does not apply to.
 fn execute_flag(flags: &Flags, choice: &vla_lab::policy::vla::PolicyChoice) -> Result<Option<usize>> {
-    let Some(e) = choice.engine() else {
-        if let Some(v) = flags.value("--execute") {
-            return Err(Error::invalid("--execute", v, "applies to the trained decoders (hybrid, ar, ar-cot), which predict action chunks"));
-        }
-        return Ok(None);
+    let given = match (choice.engine(), flags.value("--execute")) {
+        (_, None) => None,
+        // For a reference policy the flag is refused as it is, before it is read as a number.
+        (None, Some(v)) => return Err(Error::invalid("--execute", v, "applies to the trained decoders (hybrid, ar, ar-cot), which predict action chunks")),
+        (Some(_), Some(_)) => Some(flags.number::<usize>("--execute", 0)?),
     };
-    let h = e.weights().config.arch.chunk;
-    let m = flags.number::<usize>("--execute", vla_lab::policy::vla::DEFAULT_EXECUTE.min(h))?;
-    if m == 0 || m > h {
-        return Err(Error::invalid("--execute", m, format!("expected 1–{h} (actions per decision, at most the model's chunk of {h})")));
-    }
-    Ok(Some(m))
+    vla_lab::run::Run::execute_for(choice, given)
 }
 
-/// What an evaluation runs: the policy, the episodes, the perturbation.
-struct EvalPlan {
-    choice: vla_lab::policy::vla::PolicyChoice,
-    /// Actions executed per decision (trained decoders only).
-    execute: Option<usize>,
-    suites: Vec<vla_lab::tasks::Suite>,
-    plan: Vec<vla_lab::eval::EpisodeSpec>,
-    k: usize,
-    seed: u64,
-    threads: usize,
-    perturbation: vla_lab::scene::Perturbation,
-    shard: Option<vla_lab::eval::report::Shard>,
+/// The evaluation the flags ask for: the policy, the episodes, the perturbation.
+fn eval_run(flags: &Flags) -> Result<vla_lab::run::Run> {
+    let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", "missing; expected one of: expert, random, noop, hybrid, ar, ar-cot"))?;
+    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?.with_decode(action_decode(flags)?)?;
+    let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
+    let task_filter = task_filter(flags)?;
+    let k = flags.number::<usize>("--episodes-per-task", vla_lab::tasks::INIT_STATES)?;
+    if k == 0 || k > vla_lab::tasks::INIT_STATES {
+        return Err(Error::invalid("--episodes-per-task", k, format!("expected 1–{}", vla_lab::tasks::INIT_STATES)));
+    }
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    let perturbation = perturbation(flags)?;
+    let mut plan = vla_lab::eval::plan(&suites, task_filter.as_deref(), k, seed);
+    let on_demos = match flags.value("--initial-states").unwrap_or("evaluation") {
+        "evaluation" => false,
+        "demonstration" => true,
+        other => return Err(Error::invalid("--initial-states", other, "expected evaluation (the 50 held-out states, the default) or demonstration (the states the default dataset records)")),
+    };
+    if on_demos {
+        plan = vla_lab::eval::on_demonstration_states(&plan, seed);
+    }
+    let execute = execute_flag(flags, &choice)?;
+    let shard = flags.value("--shard").map(vla_lab::eval::report::Shard::parse).transpose()?;
+    if let Some(s) = shard {
+        if s.count > plan.len() {
+            return Err(Error::invalid("--shard", format!("{}/{}", s.index, s.count), format!("more shards than the {} episodes", plan.len())));
+        }
+        plan = s.take(&plan);
+    }
+    Ok(vla_lab::run::Run { choice, execute, suites, plan, k, seed, threads, perturbation, shard })
 }
 
-impl EvalPlan {
-    fn parse(flags: &Flags) -> Result<Self> {
-        let policy = flags.value("--policy").ok_or_else(|| Error::invalid("--policy", "", "missing; expected one of: expert, random, noop, hybrid, ar, ar-cot"))?;
-        let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?.with_decode(action_decode(flags)?)?;
-        let suites = vla_lab::tasks::parse_suites(flags.value("--suite").unwrap_or("all"))?;
-        let task_filter = task_filter(flags)?;
-        let k = flags.number::<usize>("--episodes-per-task", vla_lab::tasks::INIT_STATES)?;
-        if k == 0 || k > vla_lab::tasks::INIT_STATES {
-            return Err(Error::invalid("--episodes-per-task", k, format!("expected 1–{}", vla_lab::tasks::INIT_STATES)));
-        }
-        let seed = flags.number::<u64>("--seed", 0)?;
-        let threads = threads(flags)?;
-        let perturbation = perturbation(flags)?;
-        let mut plan = vla_lab::eval::plan(&suites, task_filter.as_deref(), k, seed);
-        let on_demos = match flags.value("--initial-states").unwrap_or("evaluation") {
-            "evaluation" => false,
-            "demonstration" => true,
-            other => return Err(Error::invalid("--initial-states", other, "expected evaluation (the 50 held-out states, the default) or demonstration (the states the default dataset records)")),
-        };
-        if on_demos {
-            plan = vla_lab::eval::on_demonstration_states(&plan, seed);
-        }
-        let execute = execute_flag(flags, &choice)?;
-        let shard = flags.value("--shard").map(vla_lab::eval::report::Shard::parse).transpose()?;
-        if let Some(s) = shard {
-            if s.count > plan.len() {
-                return Err(Error::invalid("--shard", format!("{}/{}", s.index, s.count), format!("more shards than the {} episodes", plan.len())));
-            }
-            plan = s.take(&plan);
-        }
-        Ok(Self { choice, execute, suites, plan, k, seed, threads, perturbation, shard })
+/// Runs `run` on its threads with a progress bar labelled `label`; episodes that stopped early
+/// are listed on stderr.
+fn run_eval(run: &vla_lab::run::Run, reasoner: Option<&vla_lab::run::ReasonerStack>, label: &'static str) -> Result<vla_lab::eval::Report> {
+    use vla_lab::eval;
+    let probe = run.make(reasoner)?;
+    let bar = Progress::new(label, run.plan.len());
+    let t0 = std::time::Instant::now();
+    let results = eval::run_all(&run.plan, &|| run.make(reasoner), run.perturbation, run.threads, &|n| bar.set(n))?;
+    bar.finish();
+    let report = eval::Report::new(results, run.settings(probe.as_ref(), reasoner.map(|(s, _)| s)), t0.elapsed().as_secs_f64());
+    for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
     }
-
-    /// A fresh policy, wrapped in the reasoner when `reasoner` is given.
-    /// (The reasoner works on whole chunks; `--execute` cuts what it returns.)
-    fn make(&self, reasoner: Option<&(vla_lab::reasoner::Settings, vla_lab::reasoner::Parts)>) -> Result<Box<dyn vla_lab::eval::Policy>> {
-        let base = self.choice.make()?;
-        let p: Box<dyn vla_lab::eval::Policy> = match reasoner {
-            None => base,
-            Some((s, parts)) => {
-                if self.choice.engine().is_none() {
-                    return Err(Error::invalid("--reasoner", "on", format!("needs a trained decoder (hybrid, ar, ar-cot) proposing action chunks, not `{}`", base.name())));
-                }
-                Box::new(vla_lab::reasoner::ReasonerPolicy::new(base, parts.clone(), *s)?)
-            }
-        };
-        match self.execute {
-            Some(m) => Ok(Box::new(vla_lab::eval::Execute::new(p, m)?)),
-            None => Ok(p),
-        }
-    }
-
-    fn run(&self, reasoner: Option<&(vla_lab::reasoner::Settings, vla_lab::reasoner::Parts)>, label: &'static str) -> Result<vla_lab::eval::Report> {
-        use vla_lab::eval;
-        let probe = self.make(reasoner)?;
-        let bar = Progress::new(label, self.plan.len());
-        let t0 = std::time::Instant::now();
-        let results = eval::run_all(&self.plan, &|| self.make(reasoner), self.perturbation, self.threads, &|n| bar.set(n))?;
-        bar.finish();
-        let mut extra: Vec<(String, String)> = self.choice.settings();
-        if self.plan.first().is_some_and(|e| e.init >= vla_lab::tasks::INIT_STATES) {
-            extra.push(("initial_states".into(), "demonstration".into()));
-        }
-        if let Some(m) = self.execute {
-            extra.push(("execute".into(), m.to_string()));
-        }
-        if let Some((s, _)) = reasoner {
-            extra.extend(s.report());
-        }
-        let settings = eval::Settings {
-            policy: probe.name(),
-            privileged: probe.privileged(),
-            suites: self.suites.clone(),
-            episodes_per_task: self.k,
-            seed: self.seed,
-            perturbation: self.perturbation,
-            threads: self.threads,
-            version: env!("CARGO_PKG_VERSION").to_string(),
-            extra: extra.into_iter().map(|(k, v)| (k, serde_json::Value::String(v))).collect(),
-            shard: self.shard,
-        };
-        let report = eval::Report::new(results, settings, t0.elapsed().as_secs_f64());
-        for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
-            eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
-        }
-        Ok(report)
-    }
+    Ok(report)
 }
 
 fn eval(flags: &Flags) -> Result<()> {
-    let plan = EvalPlan::parse(flags)?;
+    let plan = eval_run(flags)?;
     let reasoner = reasoner_settings(flags, false)?;
     plan.make(reasoner.as_ref())?;
     // Check the output paths before spending minutes on episodes.
@@ -473,7 +414,7 @@ fn eval(flags: &Flags) -> Result<()> {
     if video_episodes == 0 {
         return Err(Error::invalid("--video-episodes", 0, "must be at least 1"));
     }
-    let report = plan.run(reasoner.as_ref(), "eval")?;
+    let report = run_eval(&plan, reasoner.as_ref(), "eval")?;
     if let Some(dir) = flags.value("--video") {
         let n = vla_lab::video::write_report_videos(&report, &|| plan.make(reasoner.as_ref()), plan.perturbation, video_episodes, std::path::Path::new(dir))?;
         eprintln!("video: {n} episodes as PNG frames under {dir}");
@@ -526,7 +467,7 @@ fn merge(rest: &[String]) -> Result<()> {
 fn sweep(flags: &Flags, alpha: bool) -> Result<()> {
     use vla_lab::eval::report::{paired_diff95, wilson95};
     use vla_lab::reasoner::{WorldKind, search::Expansion, value::ValueHead};
-    let plan = EvalPlan::parse(flags)?;
+    let plan = eval_run(flags)?;
     let (base, parts) = reasoner_settings(flags, true)?.expect("forced on");
     plan.make(Some(&(base, parts.clone())))?;
     if let Some(out) = flags.value("--json") {
@@ -557,10 +498,10 @@ fn sweep(flags: &Flags, alpha: bool) -> Result<()> {
         variants.push((format!("world={}", s.world.name()), s));
     }
     eprintln!("sweep: {} episodes per run, {} runs", plan.plan.len(), variants.len() + 1);
-    let alone = plan.run(None, "policy")?;
+    let alone = run_eval(&plan, None, "policy")?;
     let mut runs = vec![("policy".to_string(), None, alone)];
     for (name, s) in variants {
-        let r = plan.run(Some(&(s, parts.clone())), "reasoner")?;
+        let r = run_eval(&plan, Some(&(s, parts.clone())), "reasoner")?;
         runs.push((name, Some(s), r));
     }
     let wins = |r: &vla_lab::eval::Report| r.per_episode.iter().map(|e| e.success).collect::<Vec<bool>>();

@@ -778,3 +778,125 @@ impl View {
         self.viewer.render(&lab.scene, yaw, pitch, distance).map_err(js)
     }
 }
+
+/// What the page's evaluation worker runs: `vla-lab eval`'s flags as one JSON object. Unknown
+/// fields are refused by name, as the CLI refuses unknown flags.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EvalSpec {
+    /// `--policy`: expert, random, noop, hybrid, ar, ar-cot.
+    policy: String,
+    /// `--cot`: full, mask, random.
+    #[serde(default)]
+    cot: Option<String>,
+    /// The weights file's name as the report records it (default: the committed file's path, as
+    /// the CLI records it when `--weights` is not given).
+    #[serde(default)]
+    weights: Option<String>,
+    /// `--action-decode`: argmax, mean.
+    #[serde(default)]
+    action_decode: Option<String>,
+    /// `--execute`: actions per decision (default: the whole chunk).
+    #[serde(default)]
+    execute: Option<usize>,
+    /// `--suite`: all, or suites comma-separated.
+    #[serde(default)]
+    suite: Option<String>,
+    /// `--task`: task indices (default: all ten).
+    #[serde(default)]
+    tasks: Option<Vec<usize>>,
+    /// `--episodes-per-task`: 1–50.
+    episodes_per_task: usize,
+    /// `--seed`.
+    #[serde(default)]
+    seed: u64,
+    /// `--joint-limit-scale`, `--mass-scale`, … as the report's `perturbation` object.
+    #[serde(default)]
+    perturbation: crate::scene::Perturbation,
+    /// `--reasoner on` and its settings: the object `Lab.setReasoner` takes (`on` ignored);
+    /// absent: the policy alone.
+    #[serde(default)]
+    reasoner: Option<serde_json::Value>,
+}
+
+impl EvalSpec {
+    fn build(json: &str, weights: &[u8], world: &[u8], value: &[u8], kde: &[u8]) -> Result<(crate::run::Run, Option<crate::run::ReasonerStack>)> {
+        use crate::policy::{vla::{ActionDecode, PolicyChoice}, weights::Weights};
+        let s: EvalSpec = serde_json::from_str(json).map_err(|e| Error::invalid("evaluation settings", json, e.to_string()))?;
+        let label = s.weights.clone();
+        let load = |decoder: crate::policy::layout::Decoder| {
+            let name = label.clone().unwrap_or_else(|| crate::policy::vla::default_weights_path(decoder));
+            Weights::from_bytes(weights, &name)
+        };
+        let decode = s.action_decode.as_deref().map_or(Ok(ActionDecode::Argmax), ActionDecode::parse)?;
+        let choice = PolicyChoice::resolve(&s.policy, s.cot.as_deref(), s.weights.as_deref(), &load)?.with_decode(decode)?;
+        let suites = crate::tasks::parse_suites(s.suite.as_deref().unwrap_or("all"))?;
+        if let Some(t) = s.tasks.as_ref().and_then(|t| t.iter().find(|&&i| i >= crate::tasks::TASKS_PER_SUITE)) {
+            return Err(Error::invalid("tasks", t, "expected task indices 0–9"));
+        }
+        let k = s.episodes_per_task;
+        if k == 0 || k > crate::tasks::INIT_STATES {
+            return Err(Error::invalid("episodes_per_task", k, format!("expected 1–{}", crate::tasks::INIT_STATES)));
+        }
+        s.perturbation.check()?;
+        let execute = crate::run::Run::execute_for(&choice, s.execute)?;
+        let plan = crate::eval::plan(&suites, s.tasks.as_deref(), k, s.seed);
+        let run = crate::run::Run { choice, execute, suites, plan, k, seed: s.seed, threads: 1, perturbation: s.perturbation, shard: None };
+        let reasoner = match &s.reasoner {
+            None => None,
+            Some(r) => {
+                let parts = crate::reasoner::Parts::from_bytes(world, value, kde, ["world_model.bin", "value.bin", "kde.bin"])?;
+                let (settings, _) = crate::reasoner::Settings::default().with_changes(&r.to_string())?;
+                Some((settings, parts))
+            }
+        };
+        Ok((run, reasoner))
+    }
+}
+
+/// An evaluation stepped one episode at a time: the page's worker runs it, reporting progress
+/// and stopping between episodes when asked. The same episodes, policy stack and report as
+/// `vla-lab eval` with the same settings on one thread (the report's outcomes and trajectory
+/// hashes are equal; tested against the CLI's golden report).
+#[wasm_bindgen]
+#[derive(Debug)]
+pub struct Evaluation {
+    stepper: crate::run::Stepper,
+}
+
+#[wasm_bindgen]
+impl Evaluation {
+    /// `spec`: the settings as JSON (`{"policy", "cot", "weights", "action_decode", "execute",
+    /// "suite", "tasks", "episodes_per_task", "seed", "perturbation", "reasoner"}`, the CLI's
+    /// flags); `weights`: the trained decoder's `weights.bin` bytes (empty for a reference
+    /// policy); `world`, `value`, `kde`: the reasoner's files (empty without the reasoner). A bad
+    /// setting or file throws naming it, before any episode.
+    #[wasm_bindgen(constructor)]
+    pub fn new(spec: &str, weights: &[u8], world: &[u8], value: &[u8], kde: &[u8]) -> Result<Evaluation, JsError> {
+        let (run, reasoner) = EvalSpec::build(spec, weights, world, value, kde).map_err(js)?;
+        Ok(Self { stepper: crate::run::Stepper::new(run, reasoner.as_ref()).map_err(js)? })
+    }
+
+    /// Episodes in the evaluation.
+    #[wasm_bindgen(getter)]
+    pub fn total(&self) -> usize {
+        self.stepper.total()
+    }
+
+    /// Episodes finished.
+    #[wasm_bindgen(getter)]
+    pub fn done(&self) -> usize {
+        self.stepper.done()
+    }
+
+    /// Runs the next episode and returns its outcome as the report's `per_episode` entry (JSON);
+    /// `undefined` once every episode has run.
+    pub fn step(&mut self) -> Option<String> {
+        self.stepper.step().map(|r| serde_json::to_string(r).expect("an episode result serialises"))
+    }
+
+    /// The report of the episodes run so far, in `vla-lab eval --json`'s schema.
+    pub fn report(&self) -> String {
+        serde_json::to_string_pretty(&self.stepper.report()).expect("the report serialises")
+    }
+}

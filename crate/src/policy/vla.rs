@@ -2,7 +2,6 @@
 
 use super::infer::{CotMode, Engine, Inputs};
 use super::layout::Decoder;
-#[cfg(not(target_arch = "wasm32"))]
 use super::weights::Weights;
 use crate::eval::policy::{ActionDistribution, Chunk, Observation, Policy};
 use crate::rng::Rng;
@@ -169,9 +168,9 @@ impl Policy for VlaPolicy {
     }
 }
 
-/// A `--policy` choice on the command line: a reference policy by name, or a trained decoder
-/// with its CoT mode and weights (loaded once, shared by every evaluation thread).
-#[cfg(not(target_arch = "wasm32"))]
+/// A `--policy` choice on the command line (or in the page's evaluation): a reference policy by
+/// name, or a trained decoder with its CoT mode and weights (loaded once, shared by every
+/// evaluation thread).
 #[derive(Debug, Clone)]
 pub struct PolicyChoice {
     name: String,
@@ -179,12 +178,19 @@ pub struct PolicyChoice {
     decode: ActionDecode,
 }
 
-#[cfg(not(target_arch = "wasm32"))]
 impl PolicyChoice {
     /// `policy` is `expert`, `random`, `noop`, `hybrid`, `ar` or `ar-cot`; `cot` (`full`, `mask`,
     /// `random`; default `full`) applies to the CoT decoders; `weights` defaults to the committed
     /// file of the decoder.
+    #[cfg(not(target_arch = "wasm32"))]
     pub fn parse(policy: &str, cot: Option<&str>, weights: Option<&str>) -> Result<Self> {
+        Self::resolve(policy, cot, weights, &|decoder| load_weights(decoder, weights))
+    }
+
+    /// [`Self::parse`] with the weights of a trained decoder from `load` (the page hands over the
+    /// bytes it fetched); `weights` is the file's name as the report records it (default: the
+    /// committed file's path).
+    pub fn resolve(policy: &str, cot: Option<&str>, weights: Option<&str>, load: &dyn Fn(Decoder) -> Result<Weights>) -> Result<Self> {
         let Some(decoder) = Decoder::parse(policy) else {
             crate::eval::make_policy(policy).map_err(|_| {
                 let all: Vec<&str> = crate::eval::policy::POLICIES.iter().copied().chain(Decoder::ALL.iter().map(|d| d.name())).collect();
@@ -206,7 +212,10 @@ impl PolicyChoice {
             return Err(Error::invalid("--cot", cot.unwrap_or(""), "the ar decoder writes no chain of thought"));
         }
         let path = weights.map_or_else(|| default_weights_path(decoder), str::to_string);
-        let w = load_weights(decoder, weights)?;
+        let w = load(decoder)?;
+        if w.config.arch.decoder != decoder {
+            return Err(Error::Data { file: path, reason: format!("holds a `{}` model, not `{}`", w.config.arch.decoder.name(), decoder.name()) });
+        }
         Ok(Self { name: policy.to_string(), learned: Some((Arc::new(Engine::new(w)), mode, path)), decode: ActionDecode::Argmax })
     }
 

@@ -1,0 +1,200 @@
+//! One evaluation run: the policy stack (a policy, the reasoner around it, the actions executed per
+//! decision), the episodes, and the settings its report records. `vla-lab eval` and the page's
+//! evaluation worker (`web::Evaluation`) both build a [`Run`] and step it through
+//! [`crate::eval::run_episode`], so for the same settings they write the same report: the same
+//! episodes, outcomes and trajectory hashes (tested).
+
+use crate::eval::{self, EpisodeResult, EpisodeSpec, Policy, Report};
+use crate::policy::vla::PolicyChoice;
+use crate::reasoner::{self, Parts, ReasonerPolicy};
+use crate::scene::Perturbation;
+use crate::tasks::{self, Instance, Suite};
+use crate::{Error, Result};
+
+/// The reasoner's settings and its three files.
+pub type ReasonerStack = (reasoner::Settings, Parts);
+
+/// What an evaluation runs: the policy, the episodes, the perturbation.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// The policy (a reference policy or a trained decoder with its weights).
+    pub choice: PolicyChoice,
+    /// Actions executed per decision (trained decoders only).
+    pub execute: Option<usize>,
+    /// Suites run (the report's rows).
+    pub suites: Vec<Suite>,
+    /// The episodes, in report order.
+    pub plan: Vec<EpisodeSpec>,
+    /// Initial states per task.
+    pub k: usize,
+    /// Evaluation seed.
+    pub seed: u64,
+    /// Worker threads (results do not depend on it).
+    pub threads: usize,
+    /// Perturbations.
+    pub perturbation: Perturbation,
+    /// The slice of the episode list run (`--shard`), if any.
+    pub shard: Option<eval::report::Shard>,
+}
+
+impl Run {
+    /// The actions per decision of `choice` when `execute` is given (`None`: the default, the
+    /// whole chunk): `Err` names `--execute` and the range. `None` for the reference policies,
+    /// where giving it is an error.
+    pub fn execute_for(choice: &PolicyChoice, execute: Option<usize>) -> Result<Option<usize>> {
+        let Some(e) = choice.engine() else {
+            return match execute {
+                Some(v) => Err(Error::invalid("--execute", v, "applies to the trained decoders (hybrid, ar, ar-cot), which predict action chunks")),
+                None => Ok(None),
+            };
+        };
+        let h = e.weights().config.arch.chunk;
+        let m = execute.unwrap_or(crate::policy::vla::DEFAULT_EXECUTE.min(h));
+        if m == 0 || m > h {
+            return Err(Error::invalid("--execute", m, format!("expected 1–{h} (actions per decision, at most the model's chunk of {h})")));
+        }
+        Ok(Some(m))
+    }
+
+    /// A fresh policy stack, wrapped in the reasoner when `reasoner` is given (the reasoner works
+    /// on whole chunks; `execute` cuts what it returns).
+    pub fn make(&self, reasoner: Option<&ReasonerStack>) -> Result<Box<dyn Policy>> {
+        let base = self.choice.make()?;
+        let p: Box<dyn Policy> = match reasoner {
+            None => base,
+            Some((s, parts)) => {
+                if self.choice.engine().is_none() {
+                    return Err(Error::invalid("--reasoner", "on", format!("needs a trained decoder (hybrid, ar, ar-cot) proposing action chunks, not `{}`", base.name())));
+                }
+                Box::new(ReasonerPolicy::new(base, parts.clone(), *s)?)
+            }
+        };
+        match self.execute {
+            Some(m) => Ok(Box::new(eval::Execute::new(p, m)?)),
+            None => Ok(p),
+        }
+    }
+
+    /// The settings the report of this run records (`probe`: a policy from [`Self::make`]).
+    pub fn settings(&self, probe: &dyn Policy, reasoner: Option<&reasoner::Settings>) -> eval::Settings {
+        let mut extra: Vec<(String, String)> = self.choice.settings();
+        if self.plan.first().is_some_and(|e| e.init >= tasks::INIT_STATES) {
+            extra.push(("initial_states".into(), "demonstration".into()));
+        }
+        if let Some(m) = self.execute {
+            extra.push(("execute".into(), m.to_string()));
+        }
+        if let Some(s) = reasoner {
+            extra.extend(s.report());
+        }
+        eval::Settings {
+            policy: probe.name(),
+            privileged: probe.privileged(),
+            suites: self.suites.clone(),
+            episodes_per_task: self.k,
+            seed: self.seed,
+            perturbation: self.perturbation,
+            threads: self.threads,
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            extra: extra.into_iter().map(|(k, v)| (k, serde_json::Value::String(v))).collect(),
+            shard: self.shard,
+        }
+    }
+
+    /// The task instances of the plan, resolved before any episode runs (a bad task fails first).
+    pub fn instances(&self) -> Result<Vec<Instance>> {
+        self.plan.iter().map(|e| tasks::find(e.suite, e.task)?.any_instance(e.init)).collect()
+    }
+}
+
+/// A run stepped one episode at a time on one policy stack (the page's worker: it reports
+/// progress and can stop between episodes). On one thread it gives exactly what
+/// [`eval::run_all`] gives on any number.
+pub struct Stepper {
+    run: Run,
+    instances: Vec<Instance>,
+    policy: Box<dyn Policy>,
+    settings: eval::Settings,
+    results: Vec<EpisodeResult>,
+    started_ms: f64,
+}
+
+impl std::fmt::Debug for Stepper {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Stepper").field("episodes", &self.run.plan.len()).field("done", &self.results.len()).finish()
+    }
+}
+
+impl Stepper {
+    /// Builds the stack and resolves every episode (errors name what is wrong, before any work).
+    pub fn new(run: Run, reasoner: Option<&ReasonerStack>) -> Result<Self> {
+        let instances = run.instances()?;
+        let policy = run.make(reasoner)?;
+        let settings = run.settings(policy.as_ref(), reasoner.map(|(s, _)| s));
+        Ok(Self { run, instances, policy, settings, results: Vec::new(), started_ms: crate::clock::now_ms() })
+    }
+
+    /// Episodes in the run.
+    pub fn total(&self) -> usize {
+        self.run.plan.len()
+    }
+
+    /// Episodes finished.
+    pub fn done(&self) -> usize {
+        self.results.len()
+    }
+
+    /// The next episode of the plan, if any.
+    pub fn next_spec(&self) -> Option<&EpisodeSpec> {
+        self.run.plan.get(self.results.len())
+    }
+
+    /// Runs the next episode; `None` when all have run.
+    pub fn step(&mut self) -> Option<&EpisodeResult> {
+        let i = self.results.len();
+        let spec = *self.run.plan.get(i)?;
+        let r = eval::run_episode(&self.instances[i], self.policy.as_mut(), self.run.perturbation, spec.seed, &mut |_| {});
+        self.results.push(r);
+        self.results.last()
+    }
+
+    /// The report of the episodes run so far (all of them once [`Self::step`] returned `None`).
+    pub fn report(&self) -> Report {
+        Report::new(self.results.clone(), self.settings.clone(), (crate::clock::now_ms() - self.started_ms) / 1000.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn expert_run(threads: usize) -> Run {
+        let choice = PolicyChoice::resolve("expert", None, None, &|_| unreachable!("no weights for the expert")).unwrap();
+        let suites = vec![Suite::Goal];
+        Run { execute: None, plan: eval::plan(&suites, Some(&[3]), 2, 5), choice, suites, k: 2, seed: 5, threads, perturbation: Perturbation::default(), shard: None }
+    }
+
+    #[test]
+    fn stepping_one_episode_at_a_time_gives_the_harness_report() {
+        let run = expert_run(1);
+        let whole = eval::run_all(&run.plan, &|| run.make(None), run.perturbation, 2, &|_| {}).unwrap();
+        let mut s = Stepper::new(run, None).unwrap();
+        assert_eq!(s.total(), 2);
+        while s.step().is_some() {}
+        let r = s.report();
+        assert_eq!(r.per_episode.len(), 2);
+        for (a, b) in r.per_episode.iter().zip(&whole) {
+            assert_eq!((a.init, a.seed, a.success, a.steps, &a.hash), (b.init, b.seed, b.success, b.steps, &b.hash));
+        }
+        assert_eq!(r.settings.policy, "expert");
+        assert!(r.settings.extra.is_empty());
+    }
+
+    #[test]
+    fn execute_is_refused_for_a_reference_policy_by_name() {
+        let run = expert_run(1);
+        let e = Run::execute_for(&run.choice, Some(4)).unwrap_err().to_string();
+        assert!(e.contains("--execute") && e.contains("trained decoders"), "{e}");
+        assert_eq!(Run::execute_for(&run.choice, None).unwrap(), None);
+    }
+}

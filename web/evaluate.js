@@ -1,0 +1,173 @@
+// The Evaluate panel's pure parts: the evaluation settings from the form (the CLI's flags as one
+// object, `web::Evaluation`'s spec), the tables of a report in the papers' layout with Wilson
+// intervals, a loaded report's check, the paired comparison of two reports, and the bars of the
+// per-suite plot. Tested by tests-node/web.test.mjs; eval-panel.js draws them.
+import { SUITES, TASKS_PER_SUITE, INIT_STATES } from './params.js';
+
+/** 95 % Wilson score interval of `k` successes in `n`, percent `[low, high]` (as the CLI's). */
+export function wilson95(k, n) {
+  if (n === 0) return [0, 100];
+  const z = 1.959964;
+  const p = k / n;
+  const denom = 1 + (z * z) / n;
+  const centre = (p + (z * z) / (2 * n)) / denom;
+  const half = (z * Math.sqrt((p * (1 - p)) / n + (z * z) / (4 * n * n))) / denom;
+  return [100 * Math.max(0, centre - half), 100 * Math.min(1, centre + half)];
+}
+
+/**
+ * The paired difference `b − a` in percentage points over the episodes both reports ran (matched
+ * by suite, task and initial state), with a 95 % normal interval of the mean difference (the
+ * CLI's `paired_diff95`). `{ n, diff, ci, wins, losses }`; `n` 0 when no episode matches.
+ */
+export function pairedDiff(a, b) {
+  const key = (e) => `${e.suite}/${e.task}/${e.init}`;
+  const byKey = new Map(a.per_episode.map((e) => [key(e), e]));
+  const d = [];
+  for (const e of b.per_episode) {
+    const x = byKey.get(key(e));
+    if (x) d.push(Number(e.success) - Number(x.success));
+  }
+  const n = d.length;
+  if (n === 0) return { n: 0, diff: 0, ci: [-100, 100], wins: 0, losses: 0 };
+  const mean = d.reduce((s, v) => s + v, 0) / n;
+  const variance = n > 1 ? d.reduce((s, v) => s + (v - mean) ** 2, 0) / (n - 1) : 0;
+  const half = 1.959964 * Math.sqrt(variance / n);
+  return { n, diff: 100 * mean, ci: [100 * (mean - half), 100 * (mean + half)], wins: d.filter((v) => v > 0).length, losses: d.filter((v) => v < 0).length };
+}
+
+/**
+ * Parses the tasks box: empty for all ten, else comma-separated indices 0–9.
+ * `{ tasks: number[] | null }` or `{ error }` naming the bad entry.
+ */
+export function parseTasks(text) {
+  const t = String(text ?? '').trim();
+  if (t === '' || t === 'all') return { tasks: null };
+  const out = [];
+  for (const part of t.split(',')) {
+    const p = part.trim();
+    if (!/^\d$/.test(p) || Number(p) >= TASKS_PER_SUITE) return { error: `tasks: "${p}" is not a task index from 0 to ${TASKS_PER_SUITE - 1} (give them comma-separated, or leave the box empty for all)` };
+    if (!out.includes(Number(p))) out.push(Number(p));
+  }
+  return { tasks: out.sort((x, y) => x - y) };
+}
+
+/**
+ * The evaluation's settings (`web::Evaluation`'s JSON spec, `vla-lab eval`'s flags) from the
+ * policy controls and the Evaluate form; `{ spec, cli }` (`cli`: the command that reproduces it)
+ * or `{ error }`.
+ * `policy`: `{ decoder, cot, execute, reasoner, reasonerChanges }`; `form`: `{ suite, tasks, k, seed }`.
+ */
+export function evalSpec(policy, form) {
+  const suite = String(form.suite);
+  if (suite !== 'all' && !SUITES.includes(suite)) return { error: `suite "${suite}" is not one of all, ${SUITES.join(', ')}` };
+  const t = parseTasks(form.tasks);
+  if (t.error) return t;
+  const k = String(form.k).trim();
+  if (!/^\d+$/.test(k) || Number(k) < 1 || Number(k) > INIT_STATES) return { error: `episodes per task "${k}" is not a whole number from 1 to ${INIT_STATES}` };
+  const seed = String(form.seed).trim();
+  if (!/^\d+$/.test(seed) || !Number.isSafeInteger(Number(seed))) return { error: `seed "${seed}" is not a whole number ≥ 0` };
+  const spec = { policy: policy.decoder, episodes_per_task: Number(k), seed: Number(seed), suite };
+  const cli = ['vla-lab eval', `--policy ${policy.decoder}`];
+  if (policy.decoder !== 'ar') {
+    spec.cot = policy.cot;
+    cli.push(`--cot ${policy.cot}`);
+  }
+  cli.push(`--suite ${suite}`);
+  if (t.tasks) {
+    spec.tasks = t.tasks;
+    cli.push(`--task ${t.tasks.join(',')}`);
+  }
+  cli.push(`--episodes-per-task ${spec.episodes_per_task}`, `--seed ${spec.seed}`);
+  if (policy.execute > 0) {
+    spec.execute = policy.execute;
+    cli.push(`--execute ${policy.execute}`);
+  }
+  if (policy.reasoner) {
+    spec.reasoner = policy.reasonerChanges || {};
+    cli.push('--reasoner on');
+    const flag = { alpha: '--alpha', depth: '--depth', k: '--k', n: '--n', every: '--every', world: '--world-model', expansion: '--expansion', value: '--value', gate: '--gate' };
+    for (const [key, v] of Object.entries(spec.reasoner)) if (flag[key]) cli.push(`${flag[key]} ${v}`);
+  }
+  cli.push('--threads 1 --json report.json');
+  return { spec, cli: cli.join(' ') };
+}
+
+/**
+ * Checks that `value` (a parsed JSON file) is an evaluation report in `vla-lab eval --json`'s
+ * schema; `{ report }` or `{ error }` saying what is missing. `name` names the file.
+ */
+export function checkReport(value, name = 'the file') {
+  const bad = (why) => ({ error: `${name} is not an evaluation report: ${why}` });
+  if (value === null || typeof value !== 'object' || Array.isArray(value)) return bad('not a JSON object');
+  if (!Array.isArray(value.per_episode)) return bad('no per_episode list');
+  if (!value.settings || typeof value.settings !== 'object' || typeof value.settings.policy !== 'string') return bad('no settings.policy');
+  for (const [i, e] of value.per_episode.entries()) {
+    if (!e || !SUITES.includes(e.suite) || !Number.isInteger(e.task) || !Number.isInteger(e.init) || typeof e.success !== 'boolean' || typeof e.hash !== 'string') {
+      return bad(`per_episode[${i}] lacks suite, task, init, success or hash`);
+    }
+  }
+  return { report: value };
+}
+
+/**
+ * The tables of a report (or of the episodes finished so far): per task, per suite and the
+ * average, each `{ label, k, n, pc, ci }`, in the papers' order (suites as listed, tasks by index).
+ * `instructions`: `(suite, task) → instruction` for the task rows.
+ */
+export function reportRows(perEpisode, instructions = () => '') {
+  const row = (label, eps) => {
+    const k = eps.filter((e) => e.success).length;
+    return { label, k, n: eps.length, pc: eps.length ? (100 * k) / eps.length : 0, ci: wilson95(k, eps.length) };
+  };
+  const tasks = [];
+  const suites = [];
+  for (const suite of SUITES) {
+    const inSuite = perEpisode.filter((e) => e.suite === suite);
+    if (!inSuite.length) continue;
+    for (let t = 0; t < TASKS_PER_SUITE; t++) {
+      const eps = inSuite.filter((e) => e.task === t);
+      if (eps.length) tasks.push({ ...row(`${suite} ${t}`, eps), suite, task: t, instruction: instructions(suite, t) });
+    }
+    suites.push({ ...row(suite, inSuite), suite });
+  }
+  return { tasks, suites, average: row('average', perEpisode) };
+}
+
+/** A short name of a report for legends: policy, CoT, reasoner α, episodes. */
+export function reportLabel(report) {
+  const s = report.settings || {};
+  const x = s.extra || {};
+  const parts = [s.policy];
+  if (x.cot && x.cot !== 'none') parts.push(`${x.cot} CoT`);
+  if (x.reasoner === 'on' || x.alpha !== undefined) parts.push(`reasoner α ${x.alpha ?? '?'}`);
+  parts.push(`${report.per_episode.length} ep`);
+  return parts.join(' · ');
+}
+
+/**
+ * Bars of the per-suite plot for several reports side by side: `{ bars, groups, width, height }`,
+ * each bar `{ x, y, w, h, whiskerLow, whiskerHigh, report, label, pc }` in SVG units (y down; 0 %
+ * at the bottom). Groups are the suites any report ran, then the average.
+ */
+export function suiteBars(reports, width = 480, height = 180) {
+  const pad = { left: 30, right: 8, top: 8, bottom: 22 };
+  const rows = reports.map((r) => reportRows(r.per_episode));
+  const names = SUITES.filter((s) => rows.some((r) => r.suites.some((x) => x.suite === s)));
+  names.push('average');
+  const plotH = height - pad.top - pad.bottom;
+  const groupW = (width - pad.left - pad.right) / names.length;
+  const barW = Math.max(2, (groupW * 0.8) / Math.max(1, reports.length));
+  const yOf = (pc) => pad.top + plotH * (1 - pc / 100);
+  const bars = [];
+  names.forEach((name, g) => {
+    rows.forEach((r, i) => {
+      const cell = name === 'average' ? r.average : r.suites.find((x) => x.suite === name);
+      if (!cell || !cell.n) return;
+      const x = pad.left + g * groupW + groupW * 0.1 + i * barW;
+      bars.push({ x, y: yOf(cell.pc), w: barW * 0.9, h: yOf(0) - yOf(cell.pc), whiskerLow: yOf(cell.ci[0]), whiskerHigh: yOf(cell.ci[1]), report: i, label: name, pc: cell.pc });
+    });
+  });
+  const groups = names.map((name, g) => ({ name, x: pad.left + (g + 0.5) * groupW }));
+  return { bars, groups, width, height, yOf, pad };
+}
