@@ -430,3 +430,49 @@ test('embedded: the host drives the page by postMessage and hears its events; ot
     await close();
   }
 });
+
+test('a first visit shows the lab working: the committed policy solves the demo task as vla-lab does, framed at laptop and desktop sizes', async () => {
+  // The demo episode natively: its success tick and hash.
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '21', '--seed', '0'], { encoding: 'utf8' });
+  const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
+  assert.ok(m, `the demo episode no longer succeeds natively (pick another in web/params.js DEMO): ${line}`);
+  for (const [width, height] of [[1366, 768], [1920, 1080]]) {
+    const { page, problems, close } = await openPage('');
+    try {
+      await page.setViewportSize({ width, height });
+      await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
+      const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
+      assert.equal(ts.task, 'goal 2 init 21');
+      assert.deepEqual([ts.success_at, ts.success_hash], [Number(m[1]), m[2]], 'the page\'s episode is not the CLI\'s');
+      assert.match(await page.textContent('#verdict'), /success at tick/);
+      // The view, the instruction, the chain of thought and the play controls fit the window.
+      for (const sel of ['#view', '#instruction', '#think', '#play-policy', '#pause', '.about']) {
+        const b = await page.locator(sel).boundingBox();
+        assert.ok(b && b.y >= 0 && b.y + b.height <= height + 1 && b.x + b.width <= width + 1, `${sel} is outside the ${width}×${height} window: ${JSON.stringify(b)}`);
+      }
+      // The task's objects are in the view's pixels: the red cube, the bowl's cream and the table.
+      const png = await page.locator('#view').screenshot();
+      if (process.env.VLA_SCREENSHOT_DIR) await page.screenshot({ path: join(process.env.VLA_SCREENSHOT_DIR, `first-visit-${width}x${height}.png`) });
+      const counts = await page.evaluate(async (b64) => {
+        const img = await createImageBitmap(new Blob([Uint8Array.from(atob(b64), (c) => c.charCodeAt(0))], { type: 'image/png' }));
+        const c = new OffscreenCanvas(img.width, img.height).getContext('2d');
+        c.drawImage(img, 0, 0);
+        const d = c.getImageData(0, 0, img.width, img.height).data;
+        let red = 0, table = 0;
+        for (let i = 0; i < d.length; i += 4) {
+          const [r, g, b] = [d[i], d[i + 1], d[i + 2]];
+          if (r > 140 && g < 60 && b < 60) red++;
+          if (r > 100 && r < 170 && g > 70 && g < 120 && b > 40 && b < 90 && r - b > 40) table++;
+        }
+        return { red, table, total: d.length / 4 };
+      }, png.toString('base64'));
+      assert.ok(counts.red > 40, `the red cube is not in the view (${counts.red} red pixels)`);
+      assert.ok(counts.table > 0.2 * counts.total, `the table fills only ${counts.table} of ${counts.total} pixels: the workspace is not framed`);
+      assert.match(await page.textContent('#policy-info'), /CPU engine|ms per decision/);
+      assert.doesNotMatch(await page.textContent('#policy-info'), /not requested/, 'the raw adapter error belongs behind the toggle');
+      assert.deepEqual(problems, []);
+    } finally {
+      await close();
+    }
+  }
+});

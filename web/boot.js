@@ -4,7 +4,7 @@
 // failure lands in the error panel; the page never goes blank. No inline script anywhere: the page
 // runs under a strict Content-Security-Policy (README, "Embedding").
 
-import { parseParams, parseSeed, parseInit, formatParams, DEFAULTS } from './params.js';
+import { parseParams, parseSeed, parseInit, formatParams, DEFAULTS, DEMO } from './params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
 import { setupEvaluate } from './eval-panel.js';
 import { setupEmbed } from './embed.js';
@@ -43,6 +43,9 @@ async function main() {
 
   const { params, errors } = parseParams(location.search);
   errors.forEach(report);
+  // A first visit (no parameters) shows the lab working: the committed policy playing a task it
+  // solves from that initial state (web/params.js DEMO; the e2e test checks that it succeeds).
+  if (!new URLSearchParams(location.search).toString()) Object.assign(params, DEMO);
   if (params.embed) document.body.classList.add('embed');
   const wasm = await wasmBindings();
 
@@ -157,12 +160,15 @@ async function main() {
         report(`The ${name} weights could not be loaded (${errorMessage(e)}); that decoder is unavailable.`);
         continue;
       }
-      if (!navigator.gpu) { gpuNote = 'no WebGPU in this browser: CPU kernels'; continue; }
+      // In plain words in the policy line; the raw error behind the "why" toggle.
+      if (!navigator.gpu) { gpuNote = 'this browser has no WebGPU: the policy runs on the CPU engine'; continue; }
       try {
         gpus.set(name, await wasm.createPolicyGpu(name, bytes));
       } catch (e) {
-        gpuNote = `WebGPU kernels unavailable for ${name} (${errorMessage(e)}): CPU kernels`;
-        console.warn(`vla-lab: ${gpuNote}`);
+        gpuNote = 'no WebGPU adapter here: the policy runs on the CPU engine';
+        $('gpu-raw').textContent = `${name}: ${errorMessage(e)}`;
+        $('gpu-why').hidden = false;
+        console.warn(`vla-lab: WebGPU kernels unavailable for ${name}: ${errorMessage(e)}`);
       }
     }
     if (!gpus.size) { $('kernels').value = 'cpu'; $('kernels').options[0].disabled = true; }
@@ -171,7 +177,12 @@ async function main() {
     if (!loaded.has($('decoder').value) && loaded.size) $('decoder').value = [...loaded][0];
     applyPolicy();
     if (params.execute) $('execute').onchange();
-    if (params.play === 'policy' && loaded.size) $('play-policy').click();
+    // A link's play=policy starts from the task's initial state (the scene stepped while the
+    // weights loaded), so that it is the episode `vla-lab eval` runs, tick for tick.
+    if (params.play === 'policy' && loaded.size) {
+      if (taskParams) loadTask(taskParams.suite, taskParams.task, taskParams.init);
+      $('play-policy').click();
+    }
     policyReady = true;
     maybeStartEval();
   }
@@ -458,11 +469,12 @@ async function main() {
         ul.replaceChildren(...g.lines.map((l) => { const li = document.createElement('li'); li.textContent = l; li.className = l.startsWith('✓') ? 'ok' : 'no'; return li; }));
       }
       $('verdict').textContent = g.verdict;
-      if (ts && taskParams && (ts.success || lab.tick >= ts.max_steps)) {
+      if (ts && taskParams && (ts.success_at != null || lab.tick >= ts.max_steps)) {
         const key = `${ts.task}@${lab.seed}`;
         if (endSent !== key) {
           endSent = key;
-          post('episodeEnd', { task: taskParams, success: ts.success, ticks: lab.tick, hash: lab.hash() });
+          // At a success, the tick and hash of the success (where `vla-lab eval` stops the episode).
+          post('episodeEnd', { task: taskParams, success: ts.success_at != null, ticks: ts.success_at ?? lab.tick, hash: ts.success_hash ?? lab.hash() });
         }
       } else if (ts && lab.tick === 0) {
         endSent = null;

@@ -30,7 +30,7 @@ export function actionFromKeys(pressed, gripClosed) {
 }
 
 /** Default orbit camera: yaw and pitch in radians, distance in metres. */
-export const DEFAULT_CAMERA = Object.freeze({ yaw: 0.8, pitch: 0.5, distance: 1.75 });
+export const DEFAULT_CAMERA = Object.freeze({ yaw: -0.45, pitch: 0.62, distance: 1.7 });
 
 /** The camera after a drag of (dx, dy) pixels; pitch stays between 5° and 85°. */
 export function orbit(cam, dx, dy) {

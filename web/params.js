@@ -16,6 +16,13 @@ export const DEFAULTS = Object.freeze({
   embed: false, host: null,
 });
 
+/**
+ * What a first visit (a link with no parameters) shows: the committed hybrid policy putting the
+ * red cube in the bowl (goal task 2, initial state 21: a success in its 400-episode evaluation,
+ * README "Results"). Pinned to the committed weights: the e2e test fails if it stops succeeding.
+ */
+export const DEMO = Object.freeze({ suite: 'goal', task: 2, init: 21, play: 'policy' });
+
 /** Choices of the policy stack's and the reasoner's named settings. */
 export const CHOICES = Object.freeze({
   decoder: ['hybrid', 'ar', 'ar-cot'], cot: ['full', 'mask', 'random'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],

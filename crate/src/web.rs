@@ -94,6 +94,9 @@ struct LoadedTask {
     cot: Option<String>,
     /// Tick at which all goals first held.
     success_at: Option<u64>,
+    /// The trajectory hash at that tick: `vla-lab eval`'s and `vla-lab episode`'s hash of the
+    /// same episode, which stops there.
+    success_hash: Option<String>,
 }
 
 /// The trained decoders loaded into the page and the one driving the arm.
@@ -341,7 +344,7 @@ impl Lab {
             // The oracle value reads the task's goals (its scales set afresh for the episode).
             r.reasoner.set_goals(instance.goals.clone());
         }
-        self.task = Some(LoadedTask { instance, monitor, expert: None, cot: None, success_at: None });
+        self.task = Some(LoadedTask { instance, monitor, expert: None, cot: None, success_at: None, success_hash: None });
         Ok(())
     }
 
@@ -398,7 +401,8 @@ impl Lab {
     }
 
     /// The success predicate's state as JSON: `{"task": "goal 3 init 0", "max_steps", "goals":
-    /// [{"goal", "holds"}], "success", "success_at"}`, or `null` with no task loaded.
+    /// [{"goal", "holds"}], "success", "success_at", "success_hash"}`, or `null` with no task
+    /// loaded.
     #[wasm_bindgen(js_name = taskState)]
     pub fn task_state(&self) -> String {
         let Some(t) = &self.task else { return "null".into() };
@@ -409,6 +413,7 @@ impl Lab {
             "goals": goals,
             "success": t.monitor.success(),
             "success_at": t.success_at,
+            "success_hash": t.success_hash,
         })
         .to_string()
     }
@@ -676,6 +681,7 @@ impl Lab {
         if let Some(t) = self.task.as_mut() {
             if t.monitor.update(&self.scene) && t.success_at.is_none() {
                 t.success_at = Some(self.scene.tick());
+                t.success_hash = Some(format!("{:016x}", self.scene.trajectory_hash()));
             }
         }
         Ok(())
