@@ -476,3 +476,29 @@ test('a first visit shows the lab working: the committed policy solves the demo 
     }
   }
 });
+
+test('an α sweep in the page: the policy alone and the reasoner at α = 1 and 0.2 on the same episodes; α = 1 is the policy alone, hash for hash', async () => {
+  const { page, problems, close } = await openPage('?suite=goal&task=1&init=0&kernels=cpu&paused=1');
+  try {
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
+    await page.evaluate(() => { document.getElementById('evaluate').open = true; });
+    await page.selectOption('#e-suite', 'goal');
+    await page.fill('#e-tasks', '1');
+    await page.fill('#e-k', '2');
+    await page.fill('#e-alphas', '1, 0.2');
+    await page.click('#e-sweep-run');
+    await page.waitForFunction(() => document.getElementById('e-progress-text').textContent.startsWith('α sweep done'), null, { timeout: LIMIT });
+    const { alone, runs } = await page.evaluate(() => window.vlaLab.evaluation.sweepReports);
+    assert.deepEqual(runs.map((r) => r.alpha), [1, 0.2]);
+    assert.equal(runs[0].report.settings.extra.alpha, '1');
+    assert.deepEqual(runs[0].report.per_episode.map((e) => e.hash), alone.per_episode.map((e) => e.hash), 'α = 1 changed a trajectory');
+    assert.equal(alone.settings.extra.reasoner, undefined, 'the first run is the policy alone');
+    assert.equal(await page.locator('#e-sweep circle').count(), 2);
+    assert.equal(await page.locator('#e-sweep line.alone').count(), 1);
+    assert.match(await page.textContent('#e-sweep-rows'), /α 1: .* paired Δ vs the policy alone \+0\.0 \(0\.0…0\.0\) over 2 episodes/);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});

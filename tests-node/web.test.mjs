@@ -4,7 +4,7 @@ import assert from 'node:assert/strict';
 import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS } from '../web/params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
 import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from '../web/views.js';
-import { wilson95, pairedDiff, parseTasks, evalSpec, checkReport, reportRows, reportLabel, suiteBars } from '../web/evaluate.js';
+import { wilson95, pairedDiff, parseTasks, evalSpec, checkReport, reportRows, reportLabel, suiteBars, parseAlphas, sweepPoints, sweepLayout } from '../web/evaluate.js';
 import { screenMessage, COMMANDS } from '../web/embed.js';
 import { originOf } from '../web/params.js';
 
@@ -255,4 +255,20 @@ test('URL parameters: the evaluation and the embedding round-trip; bad values ar
   const { errors } = parseParams('?eval=sure&esuite=kitchen&etasks=1,x&ek=99&host=https://h.example/page&embed=2');
   assert.equal(errors.length, 6);
   for (const key of ['eval', 'esuite', 'etasks', 'ek', 'host', 'embed']) assert.ok(errors.some((e) => e.includes(`${key}="`)), key);
+});
+
+test('the α sweep: values parsed and named when bad; points paired against the policy alone; the plot in α order', () => {
+  assert.deepEqual(parseAlphas('1, 0.6,0.6,0'), { alphas: [1, 0.6, 0] });
+  for (const bad of ['', '1,,0', '1.5', '-0.1', 'a']) assert.match(parseAlphas(bad).error, /α sweep: ".*" is not a number from 0 to 1/, bad);
+  const ep = (init, success) => ({ suite: 'goal', task: 1, init, seed: 0, success, steps: 5, seconds: 0, hash: '0' });
+  const alone = { per_episode: [ep(0, true), ep(1, false), ep(2, false), ep(3, false)] };
+  const runs = [{ alpha: 0.2, report: { per_episode: [ep(0, false), ep(1, false), ep(2, false), ep(3, false)] } },
+    { alpha: 1, report: alone }, { alpha: 0.6, report: { per_episode: [ep(0, true), ep(1, true), ep(2, true), ep(3, false)] } }];
+  const pts = sweepPoints(alone, runs);
+  assert.deepEqual(pts.map((p) => [p.alpha, p.pc, p.diff]), [[0.2, 0, -25], [1, 25, 0], [0.6, 75, 50]]);
+  assert.deepEqual(pts[1].diffCi, [0, 0], 'α = 1 is the policy alone: no difference, no spread');
+  const g = sweepLayout(pts, 25);
+  assert.deepEqual(g.points.map((p) => p.alpha), [0.2, 0.6, 1]);
+  assert.ok(g.points[0].x < g.points[1].x && g.points[1].y < g.points[0].y, 'x grows with α, y up with success');
+  assert.equal(g.aloneY, g.yOf(25));
 });

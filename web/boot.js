@@ -323,6 +323,7 @@ async function main() {
       else if (type === 'done') post('evalDone', { report: data.report });
       else if (type === 'cancelled') post('evalCancelled', { report: data.report });
       else if (type === 'error') post('error', { message: data.message });
+      else if (type === 'sweepDone') post('sweepDone', {});
     },
   });
   // `eval=1` in the link starts the evaluation once the weights (and the reasoner, if on) load.
@@ -527,6 +528,12 @@ async function main() {
         const before = messages.length;
         $('evaluate').open = true;
         must(evaluation.run({ suite: m.suite ?? 'all', tasks: Array.isArray(m.tasks) ? m.tasks.join(',') : (m.tasks ?? ''), k: m.k ?? 3, seed: m.seed ?? 0 }), messages.slice(before).join(' ') || 'the evaluation did not start');
+      },
+      sweep: (m) => {
+        const before = messages.length;
+        $('evaluate').open = true;
+        for (const [id, v] of [['e-suite', m.suite ?? 'all'], ['e-tasks', Array.isArray(m.tasks) ? m.tasks.join(',') : (m.tasks ?? '')], ['e-k', m.k ?? 3], ['e-seed', m.seed ?? 0]]) $(id).value = String(v);
+        must(evaluation.runSweep(Array.isArray(m.alphas) ? m.alphas.join(',') : String(m.alphas ?? '1,0.8,0.6,0.4,0.2,0')), messages.slice(before).join(' ') || 'the sweep did not start');
       },
       cancel: () => evaluation.cancel(),
     },

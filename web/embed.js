@@ -6,14 +6,14 @@
 // Host → lab: `{ vla: 1, type, id?, … }` with type one of
 //   `loadTask` { suite, task, init }       `settings` { settings: { decoder, cot, …, value } }
 //   `play` { who: 'policy' | 'expert' }    `pause`   `reset`   `state`
-//   `evaluate` { suite, tasks, k, seed }   `cancel`
+//   `evaluate` { suite, tasks, k, seed }   `sweep` { alphas, suite, tasks, k, seed }   `cancel`
 // Lab → host: `{ vla: 1, type, … }`: `ready`, `ack` { id }, `refused` { id, message },
 //   `state` { id, state }, `episodeEnd` { task, success, ticks, hash }, `progress` { done,
-//   total }, `evalDone` { report } (the CLI's JSON text), `evalCancelled` { report }, `error`
-//   { message }.
+//   total }, `evalDone` { report } (the CLI's JSON text; one per run of a sweep), `evalCancelled`
+//   { report }, `sweepDone`, `error` { message }.
 
 /** Message types the page accepts from its host. */
-export const COMMANDS = Object.freeze(['loadTask', 'settings', 'play', 'pause', 'reset', 'state', 'evaluate', 'cancel']);
+export const COMMANDS = Object.freeze(['loadTask', 'settings', 'play', 'pause', 'reset', 'state', 'evaluate', 'sweep', 'cancel']);
 
 /**
  * Checks one incoming message against the trusted `host` origin; pure (tested). Returns

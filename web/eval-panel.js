@@ -2,7 +2,7 @@
 // (eval-worker.js: the CLI's episode code), fills the per-task table as episodes finish, shows
 // progress and time left, cancels, downloads the report (the CLI's JSON), loads reports (native
 // or page) and draws them side by side with their intervals, and the paired difference of two.
-import { evalSpec, checkReport, reportRows, reportLabel, suiteBars, pairedDiff } from './evaluate.js';
+import { evalSpec, checkReport, reportRows, reportLabel, suiteBars, pairedDiff, parseAlphas, sweepPoints, sweepLayout } from './evaluate.js';
 import { errorMessage } from './views.js';
 
 const NS = 'http://www.w3.org/2000/svg';
@@ -26,10 +26,14 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
   let results = [];
   let lastReport = null; // the JSON text of the last finished (or cancelled) run
   const loaded = []; // reports shown in the plot: { report, name }
+  // The α sweep in progress (Fig. 5): the values still to run, the policy alone's report, and
+  // each reasoner run's; every run on the same episodes, so the differences are paired.
+  let sweep = null;
 
   function setRunning(r) {
     running = r;
     $('e-run').disabled = r;
+    $('e-sweep-run').disabled = r;
     $('e-cancel').disabled = !r;
     document.body.dataset.evaluating = r ? '1' : '';
   }
@@ -136,12 +140,70 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
     return true;
   }
 
+  function drawSweep() {
+    const svg = $('e-sweep');
+    if (!sweep || !sweep.alone) {
+      svg.replaceChildren();
+      return;
+    }
+    const pts = sweepPoints(sweep.alone, sweep.runs);
+    const alonePc = reportRows(sweep.alone.per_episode).average.pc;
+    const g = sweepLayout(pts, alonePc);
+    svg.setAttribute('viewBox', `0 0 ${g.width} ${g.height}`);
+    const el = (name, attrs, text) => {
+      const e = document.createElementNS(NS, name);
+      for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, typeof v === 'number' ? v.toFixed(1) : v);
+      if (text != null) e.textContent = text;
+      return e;
+    };
+    const els = [];
+    for (const pc of [0, 25, 50, 75, 100]) els.push(el('line', { x1: g.pad.left, x2: g.width - g.pad.right, y1: g.yOf(pc), y2: g.yOf(pc), class: 'grid' }), el('text', { x: g.pad.left - 4, y: g.yOf(pc) + 3, 'text-anchor': 'end' }, String(pc)));
+    for (const a of [0, 0.2, 0.4, 0.6, 0.8, 1]) els.push(el('text', { x: g.xOf(a), y: g.height - 8, 'text-anchor': 'middle' }, `α ${a}`));
+    els.push(el('line', { x1: g.pad.left, x2: g.width - g.pad.right, y1: g.aloneY, y2: g.aloneY, class: 'alone' }));
+    if (g.points.length > 1) els.push(el('polyline', { points: g.points.map((p) => `${p.x.toFixed(1)},${p.y.toFixed(1)}`).join(' '), class: 'sweep' }));
+    for (const p of g.points) {
+      els.push(el('line', { x1: p.x, x2: p.x, y1: p.low, y2: p.high, class: 'whisker' }));
+      const c = el('circle', { cx: p.x, cy: p.y, r: 3, class: 'point' });
+      c.append(el('title', {}, `α ${p.alpha}: ${p.pc.toFixed(1)} % (${p.ci[0].toFixed(1)}–${p.ci[1].toFixed(1)}); paired Δ ${p.diff >= 0 ? '+' : ''}${p.diff.toFixed(1)} (${p.diffCi[0].toFixed(1)}…${p.diffCi[1].toFixed(1)})`));
+      els.push(c);
+    }
+    svg.replaceChildren(...els);
+    $('e-sweep-rows').replaceChildren(...pts.map((p) => {
+      const li = document.createElement('li');
+      li.textContent = `α ${p.alpha}: ${p.pc.toFixed(1)} % (${p.ci[0].toFixed(1)}–${p.ci[1].toFixed(1)}), paired Δ vs the policy alone ${p.diff >= 0 ? '+' : ''}${p.diff.toFixed(1)} (${p.diffCi[0].toFixed(1)}…${p.diffCi[1].toFixed(1)}) over ${p.n} episodes`;
+      return li;
+    }));
+  }
+
   function finish(type, text) {
     setRunning(false);
     lastReport = text;
     $('e-download').disabled = !text;
-    if (text) load(text, type === 'done' ? 'this run' : 'this run (cancelled)');
+    if (text) load(text, sweep ? sweep.label : type === 'done' ? 'this run' : 'this run (cancelled)');
     onEvent(type, { report: text });
+    if (!sweep) return;
+    if (type !== 'done') {
+      sweep = { ...sweep, todo: [] };
+      return;
+    }
+    const r = JSON.parse(text);
+    if (sweep.current == null) sweep.alone = r;
+    else sweep.runs.push({ alpha: sweep.current, report: r });
+    drawSweep();
+    nextSweepRun();
+  }
+
+  function nextSweepRun() {
+    if (!sweep.todo.length) {
+      $('e-progress-text').textContent = `α sweep done: the policy alone and ${sweep.runs.length} reasoner runs on the same ${sweep.alone.per_episode.length} episodes`;
+      onEvent('sweepDone', {});
+      return;
+    }
+    const alpha = sweep.todo.shift();
+    sweep.current = alpha;
+    sweep.label = `α ${alpha}`;
+    const base = sweep.policy;
+    run(sweep.form, { ...base, reasoner: true, reasonerChanges: { ...base.reasonerChanges, alpha } });
   }
 
   function onMessage(m) {
@@ -164,6 +226,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
       finish(m.type, m.report);
     } else if (m.type === 'error') {
       report(`the evaluation stopped: ${m.message}`);
+      if (sweep) sweep.todo = [];
       setRunning(false);
       onEvent('error', { message: m.message });
     }
@@ -186,15 +249,18 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
     return { suite: $('e-suite').value, tasks: $('e-tasks').value, k: $('e-k').value, seed: $('e-seed').value };
   }
 
-  /** Starts an evaluation (form values overridden by `overrides`); false, with a message, if it cannot. */
-  function run(overrides = {}) {
+  /**
+   * Starts an evaluation (form values overridden by `overrides`, the policy stack by `policy`);
+   * false, with a message, if it cannot.
+   */
+  function run(overrides = {}, policy = null) {
     if (running) {
       report('an evaluation is already running: cancel it first');
       return false;
     }
     const f = { ...form(), ...overrides };
     for (const [id, key] of [['e-suite', 'suite'], ['e-tasks', 'tasks'], ['e-k', 'k'], ['e-seed', 'seed']]) $(id).value = String(f[key] ?? '');
-    const s = evalSpec(getPolicy(), f);
+    const s = evalSpec(policy || getPolicy(), f);
     if (s.error) {
       report(s.error);
       return false;
@@ -219,7 +285,25 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
     if (running && worker) worker.postMessage({ type: 'cancel' });
   }
 
-  $('e-run').onclick = () => run();
+  /** The α sweep (Fig. 5): the policy alone, then the reasoner at each α, on the same episodes. */
+  function runSweep(text) {
+    const a = parseAlphas(text ?? $('e-alphas').value);
+    if (a.error) {
+      report(a.error);
+      return false;
+    }
+    const policy = { ...getPolicy(), reasoner: false };
+    sweep = { todo: a.alphas, current: null, label: 'policy alone', alone: null, runs: [], policy, form: form() };
+    drawSweep();
+    if (!run(sweep.form, policy)) {
+      sweep = null;
+      return false;
+    }
+    return true;
+  }
+
+  $('e-run').onclick = () => { sweep = null; run(); };
+  $('e-sweep-run').onclick = () => runSweep();
   $('e-cancel').onclick = cancel;
   $('e-download').onclick = () => {
     if (!lastReport) return;
@@ -240,5 +324,6 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
     $('e-load').value = '';
   };
   setRunning(false);
-  return { run, cancel, load, get running() { return running; }, get lastReport() { return lastReport; } };
+  return { run, runSweep, cancel, load, get running() { return running; }, get lastReport() { return lastReport; }, get sweeping() { return Boolean(sweep && (running || sweep.todo.length)); },
+    get sweepReports() { return sweep && { alone: sweep.alone, runs: sweep.runs }; } };
 }

@@ -171,3 +171,47 @@ export function suiteBars(reports, width = 480, height = 180) {
   const groups = names.map((name, g) => ({ name, x: pad.left + (g + 0.5) * groupW }));
   return { bars, groups, width, height, yOf, pad };
 }
+
+/**
+ * Parses the α sweep's values: comma-separated numbers in [0, 1], at least one.
+ * `{ alphas }` (in the order given, duplicates dropped) or `{ error }` naming the bad entry.
+ */
+export function parseAlphas(text) {
+  const out = [];
+  for (const part of String(text ?? '').split(',')) {
+    const p = part.trim();
+    const a = Number(p);
+    if (p === '' || !Number.isFinite(a) || a < 0 || a > 1) return { error: `α sweep: "${p}" is not a number from 0 to 1 (give the values comma-separated, e.g. 1,0.8,0.6,0.4,0.2,0)` };
+    if (!out.includes(a)) out.push(a);
+  }
+  return { alphas: out };
+}
+
+/**
+ * The α sweep's points (Fig. 5): for each reasoner run, its α, success with the Wilson interval,
+ * and the paired difference against the policy alone on the same episodes.
+ */
+export function sweepPoints(alone, runs) {
+  return runs.map(({ alpha, report }) => {
+    const k = report.per_episode.filter((e) => e.success).length;
+    const n = report.per_episode.length;
+    const d = pairedDiff(alone, report);
+    return { alpha, pc: n ? (100 * k) / n : 0, ci: wilson95(k, n), n, diff: d.diff, diffCi: d.ci };
+  });
+}
+
+/**
+ * The sweep plot's geometry: α on x (0 to 1), success on y (0 to 100 %, y down); the points in
+ * α order with their whiskers, and the policy alone's level. `{ points, aloneY, xOf, yOf, width, height, pad }`.
+ */
+export function sweepLayout(points, alonePc, width = 480, height = 180) {
+  const pad = { left: 30, right: 10, top: 8, bottom: 24 };
+  const xOf = (a) => pad.left + a * (width - pad.left - pad.right);
+  const yOf = (pc) => pad.top + (height - pad.top - pad.bottom) * (1 - pc / 100);
+  const sorted = [...points].sort((p, q) => p.alpha - q.alpha);
+  return {
+    points: sorted.map((p) => ({ ...p, x: xOf(p.alpha), y: yOf(p.pc), low: yOf(p.ci[0]), high: yOf(p.ci[1]) })),
+    aloneY: alonePc == null ? null : yOf(alonePc),
+    xOf, yOf, width, height, pad,
+  };
+}
