@@ -367,6 +367,13 @@ test('loaded reports are plotted and compared; a malformed or foreign file is re
     assert.match(errors, /broken\.json is not JSON/);
     assert.match(errors, /foreign\.json is not an evaluation report: no per_episode list/);
     assert.equal(await page.locator('#e-plot rect').count(), 4, 'the loaded reports stay');
+    // A committed report from the menu (results/page/): all four suites and the average.
+    await page.evaluate(() => { document.getElementById('evaluate').open = true; });
+    await page.waitForFunction(() => document.getElementById('e-committed').options.length > 1, null, { timeout: LIMIT });
+    await page.selectOption('#e-committed', '0');
+    await page.click('#e-committed-load');
+    await page.waitForFunction(() => document.querySelectorAll('#e-plot rect').length === 4 + 5, null, { timeout: LIMIT });
+    assert.match(await page.textContent('#e-legend'), /eval_hybrid_full\.json: hybrid-full · full CoT · 400 ep/);
     assert.deepEqual(problems, []);
   } finally {
     await close();

@@ -272,3 +272,18 @@ test('the α sweep: values parsed and named when bad; points paired against the 
   assert.ok(g.points[0].x < g.points[1].x && g.points[1].y < g.points[0].y, 'x grows with α, y up with success');
   assert.equal(g.aloneY, g.yOf(25));
 });
+
+test('the committed reports the page offers: each listed file is a report with the listed figures, and every file is listed', async () => {
+  const { readFileSync, readdirSync } = await import('node:fs');
+  const dir = new URL('../results/page/', import.meta.url);
+  const idx = JSON.parse(readFileSync(new URL('index.json', dir), 'utf8'));
+  const files = readdirSync(dir).filter((f) => f !== 'index.json').sort();
+  assert.deepEqual(idx.reports.map((r) => r.file).sort(), files);
+  for (const r of idx.reports) {
+    const c = checkReport(JSON.parse(readFileSync(new URL(r.file, dir), 'utf8')), r.file);
+    assert.ok(c.report, c.error);
+    assert.equal(c.report.per_episode.length, r.episodes, r.file);
+    assert.equal(Math.round(c.report.aggregated.pc_success * 100) / 100, r.pc_success, r.file);
+    assert.match(r.command, /^vla-lab eval /);
+  }
+});

@@ -323,7 +323,41 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
     }
     $('e-load').value = '';
   };
+  // The committed reports (results/page/index.json, served beside the page): a menu to load them.
+  let committed = [];
+  fetch('results/index.json')
+    .then((r) => { if (!r.ok) throw new Error(`HTTP ${r.status}`); return r.json(); })
+    .then((idx) => {
+      committed = Array.isArray(idx.reports) ? idx.reports : [];
+      $('e-committed').replaceChildren(...committed.map((c, i) => {
+        const o = document.createElement('option');
+        o.value = String(i);
+        o.textContent = `${c.label} (${c.pc_success} % of ${c.episodes})`;
+        o.title = c.command;
+        return o;
+      }));
+    })
+    .catch((e) => {
+      $('e-committed').replaceChildren();
+      $('e-committed').disabled = true;
+      $('e-committed-load').disabled = true;
+      report(`the committed reports could not be listed (${errorMessage(e)}); Load JSON still works`);
+    });
+  async function loadCommitted(i) {
+    const c = committed[i];
+    if (!c) return false;
+    try {
+      const r = await fetch(`results/${c.file}`);
+      if (!r.ok) throw new Error(`HTTP ${r.status}`);
+      return load(await r.text(), c.file);
+    } catch (e) {
+      report(`results/${c.file} could not be fetched (${errorMessage(e)})`);
+      return false;
+    }
+  }
+  $('e-committed-load').onclick = () => loadCommitted(Number($('e-committed').value));
+
   setRunning(false);
-  return { run, runSweep, cancel, load, get running() { return running; }, get lastReport() { return lastReport; }, get sweeping() { return Boolean(sweep && (running || sweep.todo.length)); },
+  return { loadCommitted, run, runSweep, cancel, load, get running() { return running; }, get lastReport() { return lastReport; }, get sweeping() { return Boolean(sweep && (running || sweep.todo.length)); },
     get sweepReports() { return sweep && { alone: sweep.alone, runs: sweep.runs }; } };
 }
