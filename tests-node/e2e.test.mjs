@@ -333,6 +333,15 @@ test('an evaluation in the worker: progress, a responsive page, cancel, and a re
     assert.deepEqual(web.per_suite, native.per_suite);
     // The finished run is drawn: one bar per suite plus the average.
     assert.equal(await page.locator('#e-plot rect').count(), 2);
+    // Watch: a task row replays its first episode of the run live, hash for hash.
+    await page.click('#e-table tbody tr:nth-child(2) button.watch');
+    const ep = web.per_episode.find((e) => e.task === 1);
+    await page.waitForFunction((t) => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.task === t, `goal 1 init ${ep.init}`, { timeout: LIMIT });
+    if (ep.success) {
+      await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState()).success_at != null, null, { timeout: LIMIT });
+      const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
+      assert.deepEqual([ts.success_at, ts.success_hash], [ep.steps, ep.hash], 'the watched episode is not the report\'s');
+    }
     // Cancel: a longer run stops between episodes and keeps what it finished.
     await page.fill('#e-tasks', '');
     await page.click('#e-run');
@@ -503,6 +512,24 @@ test('an α sweep in the page: the policy alone and the reasoner at α = 1 and 0
     assert.equal(await page.locator('#e-sweep circle').count(), 2);
     assert.equal(await page.locator('#e-sweep line.alone').count(), 1);
     assert.match(await page.textContent('#e-sweep-rows'), /α 1: .* paired Δ vs the policy alone \+0\.0 \(0\.0…0\.0\) over 2 episodes/);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('Record writes the view with the instruction and the chain of thought to a WebM video', async () => {
+  const { page, problems, close } = await openPage('?suite=goal&task=1&init=0&play=expert');
+  try {
+    await page.click('#record');
+    assert.equal(await page.textContent('#record'), 'Stop recording');
+    await ticks(page, 20);
+    const download = page.waitForEvent('download', { timeout: LIMIT });
+    await page.click('#record');
+    const d = await download;
+    assert.equal(d.suggestedFilename(), 'goal-1-init0.webm');
+    await page.waitForFunction(() => Number(document.body.dataset.recorded) > 1000, null, { timeout: LIMIT });
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
     assert.deepEqual(problems, []);
   } finally {

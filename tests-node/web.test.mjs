@@ -287,3 +287,11 @@ test('the committed reports the page offers: each listed file is a report with t
     assert.match(r.command, /^vla-lab eval /);
   }
 });
+
+test('the video overlay: the instruction, the CoT parts and the status, wrapped at spaces', async () => {
+  const { overlayLines, wrap } = await import('../web/record.js');
+  assert.deepEqual(overlayLines({ instruction: 'press the button', think: 'the gripper is open.', subtask: '', status: 'tick 3' }), ['press the button', 'think: the gripper is open.', 'tick 3']);
+  assert.deepEqual(wrap('aa bb cc dd', 5), ['aa bb', 'cc dd']);
+  assert.deepEqual(wrap('averyveryverylongword x', 5), ['averyveryverylongword', 'x']);
+  assert.deepEqual(wrap('', 5), []);
+});

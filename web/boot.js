@@ -8,6 +8,7 @@ import { parseParams, parseSeed, parseInit, formatParams, DEFAULTS, DEMO } from 
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
 import { setupEvaluate } from './eval-panel.js';
 import { setupEmbed } from './embed.js';
+import { createRecorder } from './record.js';
 import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from './views.js';
 
 const $ = (id) => document.getElementById(id);
@@ -305,6 +306,11 @@ async function main() {
   let post = () => {};
   const evaluation = setupEvaluate({
     $, report, instructions: instructionOf,
+    // Watch one of the run's episodes live: its task and initial state, seeded as the run seeded it.
+    watch: ({ suite, task, init, seed }) => {
+      if (!loadTask(suite, task, init)) return;
+      try { lab.playPolicy(seed); setPaused(false); } catch (e) { report(errorMessage(e)); }
+    },
     getPolicy: () => {
       const r = reasonerForm();
       const changes = r.error ? {} : { ...r.changes };
@@ -421,6 +427,25 @@ async function main() {
   addEventListener('keyup', (e) => pressed.delete(e.code));
   addEventListener('blur', () => pressed.clear());
 
+  // Record: the view with the instruction and the CoT over it, to WebM (web/record.js).
+  const recorder = createRecorder();
+  $('record').onclick = async () => {
+    if (!recorder.recording) {
+      try { recorder.start(); } catch (e) { report(errorMessage(e)); return; }
+      $('record').textContent = 'Stop recording';
+      return;
+    }
+    $('record').textContent = 'Record';
+    const blob = await recorder.stop();
+    if (!blob || !blob.size) { report('the recording is empty'); return; }
+    document.body.dataset.recorded = String(blob.size);
+    const a = document.createElement('a');
+    a.href = URL.createObjectURL(blob);
+    a.download = `${taskParams ? `${taskParams.suite}-${taskParams.task}-init${taskParams.init}` : `seed${lab.seed}`}.webm`;
+    a.click();
+    setTimeout(() => URL.revokeObjectURL(a.href), 1000);
+  };
+
   const canvas = $('view');
   let drag = null;
   canvas.addEventListener('pointerdown', (e) => { drag = { x: e.clientX, y: e.clientY }; canvas.setPointerCapture(e.pointerId); });
@@ -470,6 +495,7 @@ async function main() {
         ul.replaceChildren(...g.lines.map((l) => { const li = document.createElement('li'); li.textContent = l; li.className = l.startsWith('✓') ? 'ok' : 'no'; return li; }));
       }
       $('verdict').textContent = g.verdict;
+      if (recorder.recording) recorder.frame(view ? canvas : $('obs'), { instruction: lab.instruction, think: cot.think, subtask: cot.subtask, status: `tick ${lab.tick} · ${g.verdict}` });
       if (ts && taskParams && (ts.success_at != null || lab.tick >= ts.max_steps)) {
         const key = `${ts.task}@${lab.seed}`;
         if (endSent !== key) {

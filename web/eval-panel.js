@@ -20,10 +20,11 @@ function seconds(s) {
  * data)` hears `progress`, `done`, `cancelled`, `error` (the embedding API forwards them).
  * Returns `{ run(formOverrides), cancel(), load(json, name), get running() }`.
  */
-export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, onEvent = () => {} }) {
+export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, watch = () => {}, onEvent = () => {} }) {
   let worker = null;
   let running = false;
   let results = [];
+  let runSeed = 0; // the evaluation seed of the run in the table (its episodes replay live with it)
   let lastReport = null; // the JSON text of the last finished (or cancelled) run
   const loaded = []; // reports shown in the plot: { report, name }
   // The α sweep in progress (Fig. 5): the values still to run, the policy alone's report, and
@@ -51,8 +52,24 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
       return el;
     };
     const fmt = (r) => [`${r.pc.toFixed(1)} %`, `${r.ci[0].toFixed(1)}–${r.ci[1].toFixed(1)}`, `${r.k}/${r.n}`];
+    const watchButton = (r) => {
+      const first = perEpisode.find((e) => e.suite === r.suite && e.task === r.task);
+      const b = document.createElement('button');
+      b.type = 'button';
+      b.textContent = 'watch';
+      b.className = 'watch';
+      b.title = `play this task's first episode of the run in the view (initial state ${first.init}, seed ${runSeed}) with the policy controls above`;
+      b.onclick = () => watch({ suite: r.suite, task: r.task, init: first.init, seed: runSeed });
+      const td = document.createElement('td');
+      td.append(b);
+      return td;
+    };
     const body = [
-      ...rows.tasks.map((r) => tr([r.suite, String(r.task), ...fmt(r), r.instruction])),
+      ...rows.tasks.map((r) => {
+        const row = tr([r.suite, String(r.task), ...fmt(r), r.instruction]);
+        row.append(watchButton(r));
+        return row;
+      }),
       ...rows.suites.map((r) => tr([r.suite, 'all', ...fmt(r), 'suite'], 'suite')),
     ];
     if (perEpisode.length) body.push(tr(['average', '', ...fmt(rows.average), ''], 'average'));
@@ -273,6 +290,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, on
       return false;
     }
     results = [];
+    runSeed = s.spec.seed;
     drawTable(results);
     $('e-cli').textContent = s.cli;
     setRunning(true);

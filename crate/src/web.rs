@@ -476,17 +476,19 @@ impl Lab {
         Ok(())
     }
 
-    /// Starts the chosen decoder on the loaded task, from the current state (seeded as `vla-lab
-    /// eval` seeds episodes with evaluation seed 0). Stops the expert.
+    /// Starts the chosen decoder on the loaded task, from the current state, seeded as `vla-lab
+    /// eval --seed S` seeds the episode (`eval_seed` S, default 0): from the initial state it is
+    /// that evaluation's episode. Stops the expert.
     #[wasm_bindgen(js_name = playPolicy)]
-    pub fn play_policy(&mut self) -> Result<(), JsError> {
+    pub fn play_policy(&mut self, eval_seed: Option<f64>) -> Result<(), JsError> {
+        let eval_seed = whole("evaluation seed", eval_seed.unwrap_or(0.0), 9_007_199_254_740_991.0).map_err(js)? as u64;
         let t = self.task.as_mut().ok_or_else(|| js(Error::invalid("policy", "", "load a task first")))?;
         if self.policy.engine().is_none() {
             return Err(js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")));
         }
         t.expert = None;
         self.pick = None;
-        let seed = crate::eval::episode_seed(0, t.instance.suite, t.instance.task, t.instance.init);
+        let seed = crate::eval::episode_seed(eval_seed, t.instance.suite, t.instance.task, t.instance.init);
         self.policy.rng = crate::rng::Rng::new(seed).split(0x9011C7);
         self.policy.queue.clear();
         self.policy.playing = true;
