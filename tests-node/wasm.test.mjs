@@ -7,6 +7,7 @@ import { execFileSync } from 'node:child_process';
 import { tmpdir, homedir } from 'node:os';
 import { join } from 'node:path';
 import { createRequire } from 'node:module';
+import { fileURLToPath } from 'node:url';
 
 const require = createRequire(import.meta.url);
 const wasm = require('./pkg/vla_lab.js');
@@ -129,4 +130,11 @@ test('an Evaluation in wasm runs the CLI\'s episodes: the same outcomes and hash
   bad({ policy: 'wizard', episodes_per_task: 1 }, /--policy `wizard`/);
   bad({ policy: 'hybrid', episodes_per_task: 1 }, /hybrid/);
   bad({ policy: 'expert', episodes_per_task: 1, perturbation: { joint_limit_scale: -1 } }, /joint_limit_scale/);
+});
+
+test('native == wasm on a subset: expert, hybrid Full and Mask CoT, and the reasoner at its defaults give identical episodes (tests-node/native-wasm.mjs)', () => {
+  const bin = process.env.VLA_BIN || join(process.env.CARGO_TARGET_DIR || join(homedir(), '.cache/vla-lab/target'), 'debug/vla-lab');
+  assert.ok(existsSync(bin), `the native CLI is missing at ${bin}: run cargo build (or set VLA_BIN)`);
+  const out = execFileSync(process.execPath, [fileURLToPath(new URL('./native-wasm.mjs', import.meta.url)), '1', 'goal', '1,2'], { env: { ...process.env, VLA_RELEASE_BIN: bin }, encoding: 'utf8' });
+  assert.match(out, /native_eq_wasm=8\/8 configs=4 inits=1 /, out);
 });
