@@ -28,7 +28,7 @@ usage:
       first action has the clean label's sign, its mean error, the gripper's agreement
   vla-lab tasks [--json]
       the suites, tasks, instructions and step limits
-  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default|long|film|aux|aux-long] [--init WEIGHTS]
+  vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default|long|film|aux|aux-long|wide] [--init WEIGHTS]
                     [--seed S] [--threads N]
       supervised fine-tuning on a demonstration dataset; writes DIR/weights.bin, DIR/config.json,
       DIR/train_log.csv and a checkpoint each epoch (a rerun resumes)
