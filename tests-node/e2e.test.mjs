@@ -536,3 +536,29 @@ test('Record writes the view with the instruction and the chain of thought to a 
     await close();
   }
 });
+
+test('WebGPU device loss mid-episode: the page says so, goes on on the CPU engine, and the episode ends as the CLI\'s does', async () => {
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '21', '--seed', '0'], { encoding: 'utf8' });
+  const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
+  assert.ok(m, line);
+  const { page, problems, close } = await openPage('?suite=goal&task=2&init=21&play=policy&kernels=webgpu', [WEBGPU]);
+  try {
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decisions >= 2, null, { timeout: LIMIT });
+    const ps = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
+    assert.equal(ps.backend, 'webgpu', 'the policy did not start on the WebGPU kernels');
+    // Destroy the device between two decisions (loseDevice refuses while one runs).
+    await page.waitForFunction(() => {
+      try { window.vlaLab.gpus.get('hybrid').loseDevice(); return true; } catch { return false; }
+    }, null, { timeout: LIMIT, polling: 5 });
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState()).success_at != null, null, { timeout: LIMIT });
+    const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
+    assert.deepEqual([ts.success_at, ts.success_hash], [Number(m[1]), m[2]], 'the episode did not go on as it would have');
+    assert.match(await page.textContent('#errors'), /The WebGPU kernels failed \(.*lost.*\); the policy goes on on the CPU engine/);
+    assert.equal(await page.inputValue('#kernels'), 'cpu');
+    assert.match(await page.evaluate(() => window.vlaLab.gpus.get('hybrid').lost || ''), /Destroyed|Unknown/, 'the device\'s lost promise was not handled');
+    assert.equal(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).backend, 'cpu');
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});

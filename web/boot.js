@@ -360,7 +360,14 @@ async function main() {
         const req = lab.policyRequest();
         pending = gpu.decide(req, (text) => { streaming = text; })
           .then((d) => lab.policyApply(d, performance.now() - t0))
-          .catch((e) => { report(`WebGPU decision failed (${errorMessage(e)}); switching to the CPU kernels`); $('kernels').value = 'cpu'; })
+          .catch((e) => {
+            // A lost device (or any GPU failure): the same decision is made again on the CPU
+            // engine (the request did not advance the seed stream), so the episode goes on as it
+            // would have.
+            report(`The WebGPU kernels failed (${errorMessage(e)}); the policy goes on on the CPU engine, with the same decisions.`);
+            $('kernels').value = 'cpu';
+            document.body.dataset.gpuFallback = '1';
+          })
           .finally(() => { pending = null; streaming = null; });
         return;
       }

@@ -24,6 +24,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, wa
   let worker = null;
   let running = false;
   let results = [];
+  let memorySamples = []; // { done, seconds, wasmBytes } per episode of the run (the soak reads them)
   let runSeed = 0; // the evaluation seed of the run in the table (its episodes replay live with it)
   let lastReport = null; // the JSON text of the last finished (or cancelled) run
   const loaded = []; // reports shown in the plot: { report, name }
@@ -232,7 +233,8 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, wa
       results.push(m.result);
       const rate = m.done / Math.max(1e-9, m.seconds);
       $('e-progress').value = m.done;
-      $('e-progress-text').textContent = `${m.done} / ${m.total} episodes · ${rate.toFixed(2)} episodes/s · ${seconds((m.total - m.done) / rate)} left`;
+      $('e-progress-text').textContent = `${m.done} / ${m.total} episodes · ${rate.toFixed(2)} episodes/s · ${seconds((m.total - m.done) / rate)} left · worker memory ${(m.wasmBytes / 1e6).toFixed(0)} MB`;
+      memorySamples.push({ done: m.done, seconds: m.seconds, wasmBytes: m.wasmBytes });
       drawTable(results);
       onEvent('progress', { done: m.done, total: m.total, result: m.result });
     } else if (m.type === 'done' || m.type === 'cancelled') {
@@ -290,6 +292,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, wa
       return false;
     }
     results = [];
+    memorySamples = [];
     runSeed = s.spec.seed;
     drawTable(results);
     $('e-cli').textContent = s.cli;
@@ -377,5 +380,6 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, wa
 
   setRunning(false);
   return { loadCommitted, run, runSweep, cancel, load, get running() { return running; }, get lastReport() { return lastReport; }, get sweeping() { return Boolean(sweep && (running || sweep.todo.length)); },
+    get memorySamples() { return memorySamples; },
     get sweepReports() { return sweep && { alone: sweep.alone, runs: sweep.runs }; } };
 }

@@ -5,12 +5,15 @@
 //
 // Messages in: { type: 'start', spec, weights, world, value, kde } (spec: the CLI's flags as one
 // object; the files as Uint8Array, empty where unused), { type: 'cancel' }.
-// Messages out: { type: 'started', total }, { type: 'episode', result, done, total, seconds },
+// Messages out: { type: 'started', total }, { type: 'episode', result, done, total, seconds,
+// wasmBytes (the worker's wasm memory) },
 // { type: 'done', report } or { type: 'cancelled', report } (report: the JSON text, the CLI's
 // schema), { type: 'error', message }.
 import init, { Evaluation } from '../vla-lab.js';
 
+// The module's exports (its memory: the soak watches it grow or not).
 const ready = init();
+let memory = null;
 let cancelled = false;
 let running = false;
 const empty = new Uint8Array(0);
@@ -30,7 +33,7 @@ self.onmessage = async (e) => {
   cancelled = false;
   let ev = null;
   try {
-    await ready;
+    memory = (await ready).memory;
     ev = new Evaluation(JSON.stringify(m.spec), m.weights || empty, m.world || empty, m.value || empty, m.kde || empty);
     self.postMessage({ type: 'started', total: ev.total });
     const t0 = performance.now();
@@ -46,7 +49,7 @@ self.onmessage = async (e) => {
         self.postMessage({ type: 'done', report: ev.report() });
         break;
       }
-      self.postMessage({ type: 'episode', result: JSON.parse(r), done: ev.done, total: ev.total, seconds: (performance.now() - t0) / 1000 });
+      self.postMessage({ type: 'episode', result: JSON.parse(r), done: ev.done, total: ev.total, seconds: (performance.now() - t0) / 1000, wasmBytes: memory ? memory.buffer.byteLength : 0 });
     }
   } catch (err) {
     self.postMessage({ type: 'error', message: String((err && err.message) || err) });

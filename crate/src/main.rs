@@ -54,6 +54,7 @@ usage:
   vla-lab sweep ablation [eval and reasoner flags] [--json OUT]
       the policy alone, the reasoner, and the reasoner with noise expansion, the token value head,
       the oracle world model (Fig. 6) on the same episodes
+  vla-lab bench soak [--episodes 10000] [--policy hybrid] [--cot full] [--weights W]
   vla-lab bench train [--steps N] [--decoder hybrid|ar|ar-cot] [--batch B]
       training samples per second of the default preset (committed model's shapes) and the same
       backend's 1024³ f32 matmul; last line `samples_per_s=<x> fraction_of_matmul_peak=<f>`
@@ -97,14 +98,15 @@ fn run(args: &[String]) -> Result<()> {
     match cmd.as_str() {
         "scene" => scene(&Flags::parse(rest, &["--scenario", "--seed", "--ticks"], &["--hash"])?),
         "bench" => {
-            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert, decode, reasoner, train"))?;
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("bench target", "", "missing; expected: physics, expert, decode, reasoner, train, soak"))?;
             match what.as_str() {
                 "physics" => bench_physics(&Flags::parse(rest, &["--ticks"], &[])?),
                 "expert" => bench_expert(&Flags::parse(rest, &["--episodes"], &[])?),
                 "decode" => bench_decode(&Flags::parse(rest, &["--decisions"], &[])?),
                 "reasoner" => bench_reasoner(&Flags::parse(rest, &["--decisions"], &[])?),
                 "train" => bench_train(&Flags::parse(rest, &["--steps", "--decoder", "--batch"], &[])?),
-                other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode, reasoner, train")),
+                "soak" => bench_soak(&Flags::parse(rest, &["--episodes", "--policy", "--cot", "--weights"], &[])?),
+                other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode, reasoner, train, soak")),
             }
         }
         "train" => {
@@ -857,6 +859,56 @@ fn bench_expert(flags: &Flags) -> Result<()> {
     let ok = results.iter().filter(|r| r.success).count();
     println!("bench expert: {n} episodes on one thread, {ticks} ticks, {ok} successes");
     println!("episodes_per_s={:.3} ticks_per_s={:.0} ms_per_episode={:.1}", n as f64 / s, ticks as f64 / s, 1000.0 * s / n as f64);
+    Ok(())
+}
+
+/// Resident memory of this process, bytes (Linux `/proc/self/statm`; 0 where it cannot be read).
+fn rss_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/statm").ok().and_then(|s| s.split_whitespace().nth(1).and_then(|p| p.parse::<u64>().ok())).map_or(0, |pages| pages * 4096)
+}
+
+/// `vla-lab bench soak [--episodes 10000] [--policy hybrid] [--cot full] [--weights W]`: many
+/// episodes in one process on one policy stack (as the page's worker runs them), the plan cycling
+/// through every task and initial state (then the next evaluation seed). Per tenth: episodes/s and
+/// resident memory. Last line: `rss_growth=<g> slowdown=<s> episodes=<n> recorded=<k>` (growth
+/// of the RSS from the end of the first tenth, the warm-up, to the end; the last tenth's episodes/s
+/// over the second tenth's). A bench, not a test.
+fn bench_soak(flags: &Flags) -> Result<()> {
+    use vla_lab::eval;
+    let n = flags.number::<usize>("--episodes", 10_000)?;
+    if n < 10 {
+        return Err(Error::invalid("--episodes", n, "must be at least 10 (the report is per tenth)"));
+    }
+    let policy = flags.value("--policy").unwrap_or("hybrid");
+    let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
+    let mut p = choice.make()?;
+    let per_seed = eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, 0).len();
+    let mut plan = Vec::with_capacity(n);
+    for seed in 0.. {
+        if plan.len() >= n {
+            break;
+        }
+        plan.extend(eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, seed).into_iter().take(n - plan.len()));
+    }
+    println!("bench soak: {n} episodes of `{}` in one process on one thread ({per_seed} per evaluation seed)", p.name());
+    println!("{:>5} {:>9} {:>11} {:>8} {:>9}", "tenth", "episodes", "episodes/s", "rss_MB", "successes");
+    let tenth = n / 10;
+    let (mut rates, mut rss, mut recorded, mut ok) = (Vec::new(), Vec::new(), 0usize, 0usize);
+    let mut t0 = std::time::Instant::now();
+    for (i, spec) in plan.iter().enumerate() {
+        let instance = vla_lab::tasks::find(spec.suite, spec.task)?.instance(spec.init)?;
+        let r = eval::run_episode(&instance, p.as_mut(), Default::default(), spec.seed, &mut |_| {});
+        recorded += usize::from(r.suite == spec.suite && r.task == spec.task && r.init == spec.init && !r.hash.is_empty());
+        ok += usize::from(r.success);
+        if (i + 1) % tenth == 0 && rates.len() < 10 {
+            rates.push(tenth as f64 / t0.elapsed().as_secs_f64());
+            rss.push(rss_bytes());
+            println!("{:>5} {:>9} {:>11.2} {:>8.1} {:>9}", rates.len(), i + 1, rates[rates.len() - 1], rss[rss.len() - 1] as f64 / 1e6, ok);
+            t0 = std::time::Instant::now();
+        }
+    }
+    let growth = if rss[0] > 0 { (rss[9] as f64 - rss[0] as f64) / rss[0] as f64 } else { f64::NAN };
+    println!("rss_growth={growth:.4} slowdown={:.3} episodes={n} recorded={recorded}", rates[9] / rates[1]);
     Ok(())
 }
 

@@ -183,12 +183,16 @@ impl Lab {
             instr: cfg.instr_vocab.encode(&instruction),
             proprio,
             mode: self.policy.mode,
-            seed: self.policy.rng.next_u64(),
+            // Drawn without advancing the stream: `apply` advances it when the decision lands,
+            // so a GPU decision that fails (a lost device) is redone on the CPU with the same
+            // seed, and the episode goes on as it would have.
+            seed: self.policy.rng.clone().next_u64(),
         }
     }
 
     fn apply(&mut self, engine: &crate::policy::infer::Engine, dec: &crate::policy::infer::Decision, ms: f64, backend: &'static str) {
         let cfg = &engine.weights().config;
+        self.policy.rng.next_u64(); // the seed `policy_request_inner` drew for this decision
         self.policy.last_ms = ms;
         self.policy.backend = backend;
         self.policy.decisions += 1;
@@ -287,6 +291,21 @@ impl PolicyGpu {
     #[wasm_bindgen(getter)]
     pub fn adapter(&self) -> String {
         self.adapter.clone()
+    }
+
+    /// Why the device was lost, if it was (`undefined` while it works).
+    #[wasm_bindgen(getter)]
+    pub fn lost(&self) -> Option<String> {
+        self.gpu.try_borrow().ok().and_then(|g| g.lost())
+    }
+
+    /// Destroys the device: the fault-injection hook of the device-loss test (a decision after
+    /// it fails; the page goes on on the CPU engine).
+    #[wasm_bindgen(js_name = loseDevice)]
+    pub fn lose_device(&self) -> Result<(), JsError> {
+        let g = self.gpu.try_borrow().map_err(|_| JsError::new("a GPU decision is running: lose the device between decisions"))?;
+        g.destroy_device();
+        Ok(())
     }
 
     /// Decides on the GPU: a promise of a [`PolicyDecision`]. `on_cot`, if a function, is called

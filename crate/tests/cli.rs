@@ -31,6 +31,8 @@ fn bad_input_exits_2_with_a_message_that_names_it() {
         (&["fly"][..], "invalid command `fly`"),
         (&["bench", "gpu"][..], "invalid bench target `gpu`"),
         (&["bench", "physics", "--ticks", "0"][..], "must be at least 1"),
+        (&["bench", "soak", "--episodes", "5"][..], "must be at least 10"),
+        (&["bench", "soak", "--episodes", "10", "--policy", "wizard"][..], "invalid --policy `wizard`"),
     ] {
         let (code, _, stderr) = run(args);
         assert_eq!(code, 2, "{args:?} exited {code}: {stderr}");
@@ -168,4 +170,14 @@ fn eval_video_writes_png_frames_with_the_replayed_episode() {
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert_eq!(u32::from_be_bytes(png[16..20].try_into().unwrap()), 320);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bench_soak_reports_every_tenth_and_records_every_episode() {
+    let (code, stdout, stderr) = run(&["bench", "soak", "--episodes", "10", "--policy", "expert"]);
+    assert_eq!(code, 0, "{stderr}");
+    let rows = stdout.lines().filter(|l| l.split_whitespace().next().is_some_and(|w| w.parse::<u32>().is_ok())).count();
+    assert_eq!(rows, 10, "one row per tenth:\n{stdout}");
+    let last = stdout.lines().last().unwrap_or_default();
+    assert!(last.starts_with("rss_growth=") && last.contains(" slowdown=") && last.ends_with(" episodes=10 recorded=10"), "{last}");
 }

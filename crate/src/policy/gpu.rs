@@ -69,6 +69,14 @@ struct Context {
     device: wgpu::Device,
     queue: wgpu::Queue,
     adapter: String,
+    /// Why the device was lost (its `lost` promise resolved), once it was.
+    lost: Arc<std::sync::Mutex<Option<String>>>,
+}
+
+impl Context {
+    fn lost(&self) -> Option<String> {
+        self.lost.lock().ok().and_then(|l| l.clone())
+    }
 }
 
 thread_local! {
@@ -78,7 +86,8 @@ thread_local! {
 /// The shared device, created on first use. An adapter request can fail transiently while
 /// another one (the 3D view's) is in flight, so it is tried three times.
 async fn context() -> Result<std::rc::Rc<Context>> {
-    if let Some(c) = CONTEXT.with(|c| c.borrow().clone()) {
+    // A lost device is dropped, and a new one requested.
+    if let Some(c) = CONTEXT.with(|c| c.borrow().clone()).filter(|c| c.lost().is_none()) {
         return Ok(c);
     }
     let instance = webgpu_instance();
@@ -105,7 +114,14 @@ async fn context() -> Result<std::rc::Rc<Context>> {
     device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
         web_sys::console::error_1(&format!("vla-lab policy kernels: GPU error: {e}").into());
     }));
-    let c = std::rc::Rc::new(Context { _instance: instance, device, queue, adapter: format!("{} ({:?})", info.name, info.device_type) });
+    let lost = Arc::new(std::sync::Mutex::new(None));
+    let on_lost = lost.clone();
+    device.set_device_lost_callback(move |reason, message| {
+        if let Ok(mut l) = on_lost.lock() {
+            *l = Some(format!("{reason:?}{}", if message.is_empty() { String::new() } else { format!(": {message}") }));
+        }
+    });
+    let c = std::rc::Rc::new(Context { _instance: instance, device, queue, adapter: format!("{} ({:?})", info.name, info.device_type), lost });
     CONTEXT.with(|slot| *slot.borrow_mut() = Some(c.clone()));
     Ok(c)
 }
@@ -238,6 +254,17 @@ impl GpuEngine {
         &self.adapter
     }
 
+    /// Why the device was lost, once it was: every later decision fails with it (the page then
+    /// decides on the CPU engine, which gives the same decisions).
+    pub fn lost(&self) -> Option<String> {
+        self._ctx.lost()
+    }
+
+    /// Destroys the device (a fault injected by the tests: its `lost` promise resolves).
+    pub fn destroy_device(&self) {
+        self.device.destroy();
+    }
+
     /// The CPU engine whose weights this holds.
     pub fn engine(&self) -> &Arc<Engine> {
         &self.cpu
@@ -251,6 +278,9 @@ impl GpuEngine {
     /// Runs one request over the cache and returns the logits it asks for (empty for
     /// [`Head::None`]).
     pub async fn forward(&mut self, req: &Request) -> Result<Vec<f32>> {
+        if let Some(why) = self.lost() {
+            return Err(Error::Graphics(format!("the WebGPU device was lost ({why})")));
+        }
         let a = self.cpu.weights().config.arch.clone();
         let d = a.d_model as u32;
         let n = req.roles.len();
