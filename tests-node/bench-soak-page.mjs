@@ -1,10 +1,11 @@
 // The soak in the page (issue 16, part 2): EPISODES episodes of the page's default policy stack
 // (hybrid, Full CoT) in the evaluation worker in headless Chromium, the worker's wasm memory read
 // after every episode and the page's JS heap sampled every 10 s. Prints per tenth: episodes/s,
-// wasm memory, JS heap; last line:
+// control ticks/s, wasm memory, JS heap; last line:
 //   wasm_growth=<g> heap_growth=<h> slowdown=<s> episodes=<n> recorded=<k>
-// (growth from the end of the first tenth, the warm-up, to the end; the last tenth's episodes/s
-// over the second tenth's). Needs `trunk build --release` (dist/).
+// (growth from the end of the first tenth, the warm-up, to the end; the last tenth's ticks/s over
+// the second tenth's: ticks, as the tenths hold different tasks, whose episodes differ in
+// length). Needs `trunk build --release` (dist/).
 //   node tests-node/bench-soak-page.mjs [EPISODES]    (default 2000: all 40 tasks × 50 states)
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
@@ -35,11 +36,13 @@ try {
     const end = samples[t * tenth - 1];
     const start = t === 1 ? { seconds: 0 } : samples[(t - 1) * tenth - 1];
     const h = heap.filter((x) => x.done <= t * tenth).pop() || heap[0];
-    rows.push({ t, done: end.done, rate: tenth / (end.seconds - start.seconds), wasm: end.wasmBytes, heap: h.heap });
+    const ticks = report.per_episode.slice((t - 1) * tenth, t * tenth).reduce((a, e) => a + e.steps, 0);
+    const s = end.seconds - start.seconds;
+    rows.push({ t, done: end.done, eps: tenth / s, rate: ticks / s, wasm: end.wasmBytes, heap: h.heap });
   }
   console.log(`soak in the page: ${total} episodes of ${report.settings.policy} in the worker`);
-  console.log('tenth  episodes  episodes/s  wasm_MB  heap_MB');
-  for (const r of rows) console.log(`${String(r.t).padStart(5)} ${String(r.done).padStart(9)} ${r.rate.toFixed(2).padStart(11)} ${(r.wasm / 1e6).toFixed(1).padStart(8)} ${(r.heap / 1e6).toFixed(1).padStart(8)}`);
+  console.log('tenth  episodes  episodes/s  ticks/s  wasm_MB  heap_MB');
+  for (const r of rows) console.log(`${String(r.t).padStart(5)} ${String(r.done).padStart(9)} ${r.eps.toFixed(2).padStart(11)} ${r.rate.toFixed(0).padStart(8)} ${(r.wasm / 1e6).toFixed(1).padStart(8)} ${(r.heap / 1e6).toFixed(1).padStart(8)}`);
   const recorded = report.per_episode.filter((e) => typeof e.hash === 'string' && e.hash.length === 16).length;
   console.log(`wasm_growth=${((rows[9].wasm - rows[0].wasm) / rows[0].wasm).toFixed(4)} heap_growth=${rows[0].heap ? ((rows[9].heap - rows[0].heap) / rows[0].heap).toFixed(4) : 'n/a'} slowdown=${(rows[9].rate / rows[1].rate).toFixed(3)} episodes=${total} recorded=${recorded}`);
 } finally {

@@ -869,10 +869,11 @@ fn rss_bytes() -> u64 {
 
 /// `vla-lab bench soak [--episodes 10000] [--policy hybrid] [--cot full] [--weights W]`: many
 /// episodes in one process on one policy stack (as the page's worker runs them), the plan cycling
-/// through every task and initial state (then the next evaluation seed). Per tenth: episodes/s and
-/// resident memory. Last line: `rss_growth=<g> slowdown=<s> episodes=<n> recorded=<k>` (growth
-/// of the RSS from the end of the first tenth, the warm-up, to the end; the last tenth's episodes/s
-/// over the second tenth's). A bench, not a test.
+/// through every task and initial state (then the next evaluation seed). Per tenth: episodes/s,
+/// control ticks/s and resident memory. Last line: `rss_growth=<g> slowdown=<s> episodes=<n>
+/// recorded=<k>` (growth of the RSS from the end of the first tenth, the warm-up, to the end; the
+/// last tenth's ticks/s over the second tenth's: ticks, since the tenths hold different tasks, whose
+/// episodes differ in length). A bench, not a test.
 fn bench_soak(flags: &Flags) -> Result<()> {
     use vla_lab::eval;
     let n = flags.number::<usize>("--episodes", 10_000)?;
@@ -891,20 +892,23 @@ fn bench_soak(flags: &Flags) -> Result<()> {
         plan.extend(eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, seed).into_iter().take(n - plan.len()));
     }
     println!("bench soak: {n} episodes of `{}` in one process on one thread ({per_seed} per evaluation seed)", p.name());
-    println!("{:>5} {:>9} {:>11} {:>8} {:>9}", "tenth", "episodes", "episodes/s", "rss_MB", "successes");
+    println!("{:>5} {:>9} {:>11} {:>9} {:>8} {:>9}", "tenth", "episodes", "episodes/s", "ticks/s", "rss_MB", "successes");
     let tenth = n / 10;
-    let (mut rates, mut rss, mut recorded, mut ok) = (Vec::new(), Vec::new(), 0usize, 0usize);
+    let (mut rates, mut rss, mut recorded, mut ok, mut ticks) = (Vec::new(), Vec::new(), 0usize, 0usize, 0u64);
     let mut t0 = std::time::Instant::now();
     for (i, spec) in plan.iter().enumerate() {
         let instance = vla_lab::tasks::find(spec.suite, spec.task)?.instance(spec.init)?;
         let r = eval::run_episode(&instance, p.as_mut(), Default::default(), spec.seed, &mut |_| {});
         recorded += usize::from(r.suite == spec.suite && r.task == spec.task && r.init == spec.init && !r.hash.is_empty());
         ok += usize::from(r.success);
+        ticks += u64::from(r.steps);
         if (i + 1) % tenth == 0 && rates.len() < 10 {
-            rates.push(tenth as f64 / t0.elapsed().as_secs_f64());
+            let s = t0.elapsed().as_secs_f64();
+            rates.push(ticks as f64 / s);
             rss.push(rss_bytes());
-            println!("{:>5} {:>9} {:>11.2} {:>8.1} {:>9}", rates.len(), i + 1, rates[rates.len() - 1], rss[rss.len() - 1] as f64 / 1e6, ok);
+            println!("{:>5} {:>9} {:>11.2} {:>9.0} {:>8.1} {:>9}", rates.len(), i + 1, tenth as f64 / s, rates[rates.len() - 1], rss[rss.len() - 1] as f64 / 1e6, ok);
             t0 = std::time::Instant::now();
+            ticks = 0;
         }
     }
     let growth = if rss[0] > 0 { (rss[9] as f64 - rss[0] as f64) / rss[0] as f64 } else { f64::NAN };
