@@ -1,0 +1,117 @@
+// The reasoner panel (VLA-Reasoner): loads its three committed files (served beside the page),
+// applies every control live (the next decision uses them; a bad value is reported and changes
+// nothing), and draws the last search's tree and the imagined future (the ghost) of the node
+// clicked. The tree's layout is views.js's `treeLayout` (tested by node:test).
+import { errorMessage, drawImage, reasonerLine, treeLayout, valueColour, reasonerChanges } from './views.js';
+
+const CONTROLS = ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value'];
+
+/**
+ * Wires the panel to `lab`. `onSettled()` runs once the files loaded or failed. Returns
+ * `{ form(), frame(), get files(), get ready() }`: the controls as changes for the Lab (or an
+ * error), the per-frame redraw, and the files' bytes (for the evaluation worker).
+ */
+export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
+  let reasonerReady = false;
+  let reasonerFiles = null; // world_model, value, kde bytes, for the evaluation worker
+  let selected = null; // the tree node whose imagined future is shown
+  let drawnSearches = -1;
+  async function loadReasoner() {
+    try {
+      const files = await Promise.all(['world_model', 'value', 'kde'].map(async (n) => {
+        const res = await fetch(`reasoner/${n}.bin`);
+        if (!res.ok) throw new Error(`reasoner/${n}.bin: HTTP ${res.status}`);
+        return new Uint8Array(await res.arrayBuffer());
+      }));
+      lab.loadReasoner(...files);
+      reasonerFiles = files;
+      reasonerReady = true;
+      applyReasoner();
+    } catch (e) {
+      report(`The reasoner could not be loaded (${errorMessage(e)}); the policy runs without it.`);
+      for (const id of CONTROLS) $(id).disabled = true;
+    }
+    document.body.dataset.reasoner = reasonerReady ? 'ready' : 'failed';
+    onSettled();
+  }
+  function reasonerForm() {
+    return reasonerChanges({
+      on: $('r-on').checked, alpha: $('r-alpha').value, depth: $('r-depth').value, k: $('r-k').value, n: $('r-n').value,
+      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, value: $('r-value').value,
+    });
+  }
+  function applyReasoner() {
+    $('r-alpha-out').textContent = Number($('r-alpha').value).toFixed(2);
+    if (!reasonerReady) return;
+    const r = reasonerForm();
+    if (r.error) { report(r.error); return; }
+    try { lab.setReasoner(JSON.stringify(r.changes)); } catch (e) { report(errorMessage(e)); }
+  }
+  for (const id of ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value']) $(id).addEventListener('change', applyReasoner);
+  $('r-alpha').addEventListener('input', () => { $('r-alpha-out').textContent = Number($('r-alpha').value).toFixed(2); });
+  const ghost = $('ghost').getContext('2d');
+  function showGhost() {
+    if (selected == null) return;
+    try {
+      drawImage(ghost, lab.reasonerGhost(selected), 64, 64);
+      const st = JSON.parse(lab.reasonerState());
+      const t = st.tree;
+      $('ghost-caption').textContent = `node ${selected} (depth ${t.depth[selected]}): value ${t.value[selected].toFixed(3)}, Q ${t.q[selected].toFixed(3)}, N ${t.visits[selected].toFixed(2)}${t.chosen === selected ? ' · the chosen child' : ''}`;
+    } catch (e) {
+      selected = null;
+      report(errorMessage(e));
+    }
+  }
+  function drawTree(state) {
+    const svg = $('tree');
+    const ns = 'http://www.w3.org/2000/svg';
+    const nodes = treeLayout(state.tree);
+    const byId = new Map(nodes.map((n) => [n.i, n]));
+    const els = [];
+    for (const n of nodes) {
+      const p = byId.get(n.parent);
+      if (!p) continue;
+      const line = document.createElementNS(ns, 'line');
+      for (const [k, v] of [['x1', p.x], ['y1', p.y], ['x2', n.x], ['y2', n.y]]) line.setAttribute(k, v.toFixed(1));
+      if (n.onPath && p.onPath) line.setAttribute('class', 'path');
+      els.push(line);
+    }
+    for (const n of nodes) {
+      const c = document.createElementNS(ns, 'circle');
+      c.setAttribute('cx', n.x.toFixed(1));
+      c.setAttribute('cy', n.y.toFixed(1));
+      c.setAttribute('r', (4 + 2 * Math.sqrt(Math.max(0, n.visits))).toFixed(1));
+      c.setAttribute('fill', valueColour(n.value));
+      c.setAttribute('class', [n.chosen ? 'chosen' : '', selected === n.i ? 'selected' : ''].join(' ').trim());
+      c.dataset.node = String(n.i);
+      const title = document.createElementNS(ns, 'title');
+      title.textContent = `node ${n.i}: value ${n.value.toFixed(3)}, Q ${n.q.toFixed(3)}, N ${n.visits.toFixed(2)}`;
+      c.append(title);
+      c.addEventListener('click', () => { selected = n.i; drawnSearches = -1; showGhost(); });
+      els.push(c);
+      const label = document.createElementNS(ns, 'text');
+      label.setAttribute('x', n.x.toFixed(1));
+      label.setAttribute('y', (n.y + 7 + 2 * Math.sqrt(Math.max(0, n.visits)) + 7).toFixed(1));
+      label.setAttribute('text-anchor', 'middle');
+      label.textContent = `Q${n.q.toFixed(2)} N${n.visits.toFixed(1)}`;
+      els.push(label);
+    }
+    svg.replaceChildren(...els);
+  }
+
+  for (const id of CONTROLS) $(id).addEventListener('change', applyReasoner);
+  $('r-alpha').addEventListener('input', () => { $('r-alpha-out').textContent = Number($('r-alpha').value).toFixed(2); });
+  loadReasoner();
+
+  function frame() {
+    const rs = JSON.parse(lab.reasonerState());
+    $('reasoner-info').textContent = reasonerLine(rs);
+    if (rs.loaded && rs.searches !== drawnSearches) {
+      drawnSearches = rs.searches;
+      if (selected != null && selected >= rs.tree.parent.length) selected = null;
+      drawTree(rs);
+      showGhost();
+    }
+  }
+  return { form: reasonerForm, frame, get files() { return reasonerFiles; }, get ready() { return reasonerReady; } };
+}
