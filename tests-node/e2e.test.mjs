@@ -562,3 +562,30 @@ test('WebGPU device loss mid-episode: the page says so, goes on on the CPU engin
     await close();
   }
 });
+
+test('a truncated weight file and a missing reasoner file: each named in the page, the rest working', async () => {
+  const good = readFileSync(new URL('../dist/policy/hybrid/weights.bin', import.meta.url));
+  const extra = (path) => {
+    if (path === '/policy/hybrid/weights.bin') return { type: 'application/octet-stream', body: good.subarray(0, 1000) };
+    if (path === '/reasoner/value.bin') return { type: 'text/html', body: 'not here', status: 404 };
+    return null;
+  };
+  const { page, problems, close } = await openPage('?suite=goal&task=1&init=0&decoder=ar', [], extra);
+  try {
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner, null, { timeout: LIMIT });
+    const errors = await page.textContent('#errors');
+    assert.match(errors, /The hybrid weights could not be loaded \(.*\); that decoder is unavailable/);
+    assert.match(errors, /The reasoner could not be loaded \(reasoner\/value\.bin: HTTP 404\)/);
+    assert.equal(await page.evaluate(() => document.body.dataset.reasoner), 'failed');
+    assert.equal(await page.isDisabled('#r-on'), true);
+    assert.equal(await page.evaluate(() => document.querySelector('#decoder option[value=hybrid]').disabled), true);
+    // The rest works: the AR decoder plays the task.
+    await page.click('#play-policy');
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decisions >= 2, null, { timeout: LIMIT });
+    await ticks(page, 5);
+    // The browser itself logs the 404 as a console error; nothing else may.
+    assert.deepEqual(problems.filter((p) => !/status of 404/.test(p)), []);
+  } finally {
+    await close();
+  }
+});

@@ -10,14 +10,17 @@ export const CSP = "default-src 'self'; script-src 'self' 'wasm-unsafe-eval'; st
 
 const TYPES = { '.html': 'text/html', '.js': 'text/javascript', '.mjs': 'text/javascript', '.wasm': 'application/wasm', '.css': 'text/css', '.json': 'application/json' };
 
-/** Serves `root`; `extra(path)` may return `{ type, body }` for a path outside it (the host page of the embedding test). */
+/**
+ * Serves `root`; `extra(path)` may return `{ type, body, status? }` to answer a path otherwise (the
+ * host page of the embedding test, a broken weight file of the fault test).
+ */
 export function serveDir(root, extra = () => null) {
   const server = createServer(async (req, res) => {
     const path = normalize(decodeURIComponent(new URL(req.url, 'http://x').pathname)).replace(/^(\.\.[/\\])+/, '');
     const file = join(root, path.endsWith('/') ? `${path}index.html` : path);
     const x = extra(path);
     if (x) {
-      res.writeHead(200, { 'content-type': x.type });
+      res.writeHead(x.status || 200, { 'content-type': x.type });
       res.end(x.body);
       return;
     }
