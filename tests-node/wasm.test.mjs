@@ -138,3 +138,32 @@ test('native == wasm on a subset: expert, hybrid Full and Mask CoT, and the reas
   const out = execFileSync(process.execPath, [fileURLToPath(new URL('./native-wasm.mjs', import.meta.url)), '1', 'goal', '1,2'], { env: { ...process.env, VLA_RELEASE_BIN: bin }, encoding: 'utf8' });
   assert.match(out, /native_eq_wasm=8\/8 configs=4 inits=1 /, out);
 });
+
+test('the page\'s shards: two workers\' Evaluations joined by mergeReports are the unsharded run; reportFrom tables a partial run; bad joins named', () => {
+  const none = new Uint8Array(0);
+  const spec = { policy: 'expert', suite: 'goal', tasks: [1, 3], episodes_per_task: 2, seed: 2 };
+  const runAll = (s) => {
+    const ev = new wasm.Evaluation(JSON.stringify(s), none, none, none, none);
+    while (ev.step() !== undefined);
+    const r = JSON.parse(ev.report());
+    ev.free();
+    return r;
+  };
+  const whole = runAll(spec);
+  const parts = [0, 1].map((i) => runAll({ ...spec, shard: `${i}/2` }));
+  assert.deepEqual(parts.map((p) => p.per_episode.length), [2, 2]);
+  const merged = JSON.parse(wasm.mergeReports(JSON.stringify(parts)));
+  const strip = (r) => r.per_episode.map(({ seconds, ...rest }) => rest);
+  assert.deepEqual(strip(merged), strip(whole));
+  assert.deepEqual(merged.per_task, whole.per_task);
+  assert.equal(merged.settings.threads, 2);
+  assert.equal(merged.settings.shard, undefined);
+  assert.throws(() => wasm.mergeReports(JSON.stringify([parts[0], parts[0]])), /worker 1.*is shard 0\/2 again/);
+  assert.throws(() => wasm.mergeReports('{"a": 1}'), /not a list of evaluation reports/);
+  assert.throws(() => new wasm.Evaluation(JSON.stringify({ ...spec, shard: '5/4' }), none, none, none, none), /--shard `5\/4`/);
+  const partial = JSON.parse(wasm.reportFrom(JSON.stringify([parts[1].per_episode[0], parts[0].per_episode[0]]), JSON.stringify(parts[0].settings), 1.5));
+  assert.equal(partial.per_episode.length, 2);
+  assert.equal(partial.aggregated.n_episodes, 2);
+  assert.equal(partial.settings.shard, undefined);
+  assert.deepEqual(partial.per_episode.map((e) => [e.task, e.init]), [...partial.per_episode].sort((a, b) => a.task - b.task || a.init - b.init).map((e) => [e.task, e.init]));
+});

@@ -220,6 +220,11 @@ async function main() {
   let post = () => {};
   const evaluation = setupEvaluate({
     $, report, instructions: instructionOf,
+    // The workers' shard reports joined as `vla-lab merge` joins them (web::mergeReports), and a
+    // cancelled run's finished episodes tabled (web::reportFrom).
+    merge: (json) => wasm.mergeReports(json),
+    partial: (eps, settings, evalS) => wasm.reportFrom(eps, settings, evalS),
+    maxWorkers: () => navigator.hardwareConcurrency || 1,
     // Watch one of the run's episodes live: its task and initial state, seeded as the run seeded it.
     watch: ({ suite, task, init, seed }) => {
       if (!loadTask(suite, task, init)) return;

@@ -1,5 +1,6 @@
-// The Evaluate panel: runs an evaluation of the current policy stack in a Web Worker
-// (eval-worker.js: the CLI's episode code), fills the per-task table as episodes finish, shows
+// The Evaluate panel: runs an evaluation of the current policy stack in Web Workers
+// (eval-worker.js: the CLI's episode code; the episodes sharded over the cores and the shards'
+// reports joined as `vla-lab merge` joins them), fills the per-task table as episodes finish, shows
 // progress and time left, cancels, downloads the report (the CLI's JSON), loads reports (native
 // or page) and draws them side by side with their intervals, and the paired difference of two.
 import { evalSpec, checkReport, reportRows, reportLabel, suiteBars, pairedDiff, parseAlphas, sweepPoints, sweepLayout } from './evaluate.js';
@@ -17,11 +18,13 @@ function seconds(s) {
  * Wires the panel. `getPolicy()` gives the policy controls (`{ decoder, cot, execute, reasoner,
  * reasonerChanges }`); `getFiles(spec)` the weights and reasoner files (Uint8Array) or throws;
  * `instructions(suite, task)` a task's instruction; `report(msg)` shows an error; `onEvent(type,
- * data)` hears `progress`, `done`, `cancelled`, `error` (the embedding API forwards them).
- * Returns `{ run(formOverrides), cancel(), load(json, name), get running() }`.
+ * data)` hears `progress`, `done`, `cancelled`, `error` (the embedding API forwards them);
+ * `merge(reportsJson)` joins the workers' shard reports (`web::mergeReports`), `partial(episodes,
+ * settings, evalS)` tables a cancelled run's finished episodes (`web::reportFrom`); `maxWorkers()`
+ * caps the workers (default: the browser's cores); `watch(episode)` plays one live.
+ * Returns `{ run(formOverrides), runSweep(alphas), cancel(), load(json, name), get running() }`.
  */
-export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, watch = () => {}, onEvent = () => {} }) {
-  let worker = null;
+export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, merge, partial, maxWorkers = () => navigator.hardwareConcurrency || 1, watch = () => {}, onEvent = () => {} }) {
   let running = false;
   let results = [];
   let memorySamples = []; // { done, seconds, wasmBytes } per episode of the run (the soak reads them)
@@ -224,26 +227,62 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, wa
     run(sweep.form, { ...base, reasoner: true, reasonerChanges: { ...base.reasonerChanges, alpha } });
   }
 
-  function onMessage(m) {
+  // The run's workers: the episodes are split into shards (`vla-lab eval --shard i/n`), one per
+  // worker, up to the machine's cores; their reports are joined as `vla-lab merge` joins them, so
+  // the report is the unsharded run's.
+  let pool = []; // Worker
+  let shards = []; // { done, total, report, state } per worker of the current run
+  let t0 = 0;
+  let joinShards = null; // (reports) => the whole run's report text; set per run
+
+  function progress() {
+    const done = shards.reduce((a, x) => a + x.done, 0);
+    const total = shards.reduce((a, x) => a + x.total, 0);
+    return { done, total };
+  }
+
+  function onMessage(w, m) {
+    const sh = shards[w];
+    if (!sh || sh.state !== 'running') return;
     if (m.type === 'started') {
-      $('e-progress').max = m.total;
-      $('e-progress').value = 0;
-      $('e-progress-text').textContent = `0 / ${m.total} episodes`;
+      sh.total = m.total;
+      const p = progress();
+      $('e-progress').max = Math.max(1, p.total);
+      $('e-progress').value = p.done;
+      $('e-progress-text').textContent = `0 / ${p.total} episodes`;
     } else if (m.type === 'episode') {
+      sh.done = m.done;
       results.push(m.result);
-      const rate = m.done / Math.max(1e-9, m.seconds);
-      $('e-progress').value = m.done;
-      $('e-progress-text').textContent = `${m.done} / ${m.total} episodes · ${rate.toFixed(2)} episodes/s · ${seconds((m.total - m.done) / rate)} left · worker memory ${(m.wasmBytes / 1e6).toFixed(0)} MB`;
-      memorySamples.push({ done: m.done, seconds: m.seconds, wasmBytes: m.wasmBytes });
+      const p = progress();
+      const secs = (performance.now() - t0) / 1000;
+      const rate = p.done / Math.max(1e-9, secs);
+      $('e-progress').value = p.done;
+      $('e-progress-text').textContent = `${p.done} / ${p.total} episodes · ${rate.toFixed(2)} episodes/s · ${seconds((p.total - p.done) / rate)} left · ${shards.length} worker${shards.length > 1 ? 's' : ''}, ${(m.wasmBytes / 1e6).toFixed(0)} MB each`;
+      memorySamples.push({ done: p.done, seconds: secs, wasmBytes: m.wasmBytes });
       drawTable(results);
-      onEvent('progress', { done: m.done, total: m.total, result: m.result });
+      onEvent('progress', { done: p.done, total: p.total, result: m.result });
     } else if (m.type === 'done' || m.type === 'cancelled') {
-      const r = JSON.parse(m.report);
-      $('e-progress-text').textContent = m.type === 'done'
-        ? `${r.per_episode.length} episodes in ${r.aggregated.eval_s.toFixed(1)} s (${r.aggregated.episodes_per_s.toFixed(2)} episodes/s, CPU engine in a worker)`
+      sh.state = m.type;
+      sh.report = m.report;
+      if (shards.some((x) => x.state === 'running')) return;
+      const type = shards.every((x) => x.state === 'done') ? 'done' : 'cancelled';
+      let text;
+      try {
+        text = joinShards(shards.map((x) => JSON.parse(x.report)), type, (performance.now() - t0) / 1000);
+      } catch (e) {
+        report(`the workers' reports could not be joined: ${errorMessage(e)}`);
+        setRunning(false);
+        onEvent('error', { message: errorMessage(e) });
+        return;
+      }
+      const r = JSON.parse(text);
+      $('e-progress-text').textContent = type === 'done'
+        ? `${r.per_episode.length} episodes in ${r.aggregated.eval_s.toFixed(1)} s (${r.aggregated.episodes_per_s.toFixed(2)} episodes/s, the CPU engine in ${shards.length} worker${shards.length > 1 ? 's' : ''})`
         : `cancelled after ${r.per_episode.length} episodes`;
-      finish(m.type, m.report);
+      finish(type, text);
     } else if (m.type === 'error') {
+      for (const x of shards) x.state = 'failed';
+      for (const wk of pool) wk.postMessage({ type: 'cancel' });
       report(`the evaluation stopped: ${m.message}`);
       if (sweep) sweep.todo = [];
       setRunning(false);
@@ -251,17 +290,21 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, wa
     }
   }
 
-  function ensureWorker() {
-    if (worker) return worker;
-    worker = new Worker(new URL('./eval-worker.js', import.meta.url), { type: 'module' });
-    worker.onmessage = (e) => onMessage(e.data);
-    worker.onerror = (e) => {
-      report(`the evaluation worker failed: ${errorMessage(e.message || e)}`);
-      worker = null;
-      setRunning(false);
-      onEvent('error', { message: String(e.message || e) });
-    };
-    return worker;
+  function ensureWorkers(n) {
+    while (pool.length < n) {
+      const w = pool.length;
+      const worker = new Worker(new URL('./eval-worker.js', import.meta.url), { type: 'module' });
+      worker.onmessage = (e) => onMessage(w, e.data);
+      worker.onerror = (e) => {
+        report(`an evaluation worker failed: ${errorMessage(e.message || e)}`);
+        pool = [];
+        for (const x of shards) x.state = 'failed';
+        setRunning(false);
+        onEvent('error', { message: String(e.message || e) });
+      };
+      pool.push(worker);
+    }
+    return pool.slice(0, n);
   }
 
   function form() {
@@ -297,13 +340,26 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, wa
     drawTable(results);
     $('e-cli').textContent = s.cli;
     setRunning(true);
-    // Copies: the page keeps its own bytes.
-    ensureWorker().postMessage({ type: 'start', spec: s.spec, ...Object.fromEntries(Object.entries(files).map(([k, v]) => [k, v.slice()])) });
+    // As many workers as cores (at most 4 and the episodes); one worker runs the plan unsharded.
+    const episodes = (s.spec.suite === 'all' ? 4 : 1) * (s.spec.tasks ? s.spec.tasks.length : 10) * s.spec.episodes_per_task;
+    const n = Math.max(1, Math.min(maxWorkers(), 4, episodes));
+    shards = Array.from({ length: n }, () => ({ done: 0, total: 0, report: null, state: 'running' }));
+    joinShards = (reports, type, evalS) => {
+      if (n === 1) return JSON.stringify(reports[0], null, 2);
+      if (type === 'done') return merge(JSON.stringify(reports));
+      return partial(JSON.stringify(reports.flatMap((r) => r.per_episode)), JSON.stringify(reports[0].settings), evalS);
+    };
+    t0 = performance.now();
+    ensureWorkers(n).forEach((w, i) => {
+      const spec = n === 1 ? s.spec : { ...s.spec, shard: `${i}/${n}` };
+      // Copies: the page keeps its own bytes.
+      w.postMessage({ type: 'start', spec, ...Object.fromEntries(Object.entries(files).map(([k, v]) => [k, v.slice()])) });
+    });
     return true;
   }
 
   function cancel() {
-    if (running && worker) worker.postMessage({ type: 'cancel' });
+    if (running) for (const w of pool) w.postMessage({ type: 'cancel' });
   }
 
   /** The α sweep (Fig. 5): the policy alone, then the reasoner at each α, on the same episodes. */

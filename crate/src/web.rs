@@ -844,6 +844,10 @@ struct EvalSpec {
     /// absent: the policy alone.
     #[serde(default)]
     reasoner: Option<serde_json::Value>,
+    /// `--shard i/n`: this worker's slice of the episodes (the page splits a run over workers and
+    /// joins their reports with [`merge_reports`], as `vla-lab merge` does).
+    #[serde(default)]
+    shard: Option<String>,
 }
 
 impl EvalSpec {
@@ -867,8 +871,15 @@ impl EvalSpec {
         }
         s.perturbation.check()?;
         let execute = crate::run::Run::execute_for(&choice, s.execute)?;
-        let plan = crate::eval::plan(&suites, s.tasks.as_deref(), k, s.seed);
-        let run = crate::run::Run { choice, execute, suites, plan, k, seed: s.seed, threads: 1, perturbation: s.perturbation, shard: None };
+        let mut plan = crate::eval::plan(&suites, s.tasks.as_deref(), k, s.seed);
+        let shard = s.shard.as_deref().map(crate::eval::report::Shard::parse).transpose()?;
+        if let Some(sh) = shard {
+            if sh.count > plan.len() {
+                return Err(Error::invalid("shard", format!("{}/{}", sh.index, sh.count), format!("more shards than the {} episodes", plan.len())));
+            }
+            plan = sh.take(&plan);
+        }
+        let run = crate::run::Run { choice, execute, suites, plan, k, seed: s.seed, threads: 1, perturbation: s.perturbation, shard };
         let reasoner = match &s.reasoner {
             None => None,
             Some(r) => {
@@ -926,4 +937,28 @@ impl Evaluation {
     pub fn report(&self) -> String {
         serde_json::to_string_pretty(&self.stepper.report()).expect("the report serialises")
     }
+}
+
+/// Joins the reports of the shards of one evaluation (a JSON array of reports, one per worker)
+/// into the report of the whole run: `vla-lab merge`'s [`crate::eval::Report::merge`], so the
+/// result is the unsharded run's (the same episodes in plan order, the same tables). A shard
+/// missing, repeated or run with other settings throws naming it.
+#[wasm_bindgen(js_name = mergeReports)]
+pub fn merge_reports(reports: &str) -> Result<String, JsError> {
+    let parts: Vec<crate::eval::Report> = serde_json::from_str(reports).map_err(|e| js(Error::invalid("reports", "", format!("not a list of evaluation reports: {e}"))))?;
+    let names: Vec<String> = (0..parts.len()).map(|i| format!("worker {i}")).collect();
+    let r = crate::eval::Report::merge(&parts, &names).map_err(js)?;
+    Ok(serde_json::to_string_pretty(&r).expect("the report serialises"))
+}
+
+/// A report of the episodes `per_episode` (JSON list, any order: they are put in plan order by
+/// suite, task and initial state) under `settings` (a report's `settings`, its `shard` dropped):
+/// the tables of a cancelled run's finished episodes, across its workers.
+#[wasm_bindgen(js_name = reportFrom)]
+pub fn report_from(per_episode: &str, settings: &str, eval_s: f64) -> Result<String, JsError> {
+    let mut eps: Vec<crate::eval::EpisodeResult> = serde_json::from_str(per_episode).map_err(|e| js(Error::invalid("per_episode", "", e.to_string())))?;
+    let mut s: crate::eval::Settings = serde_json::from_str(settings).map_err(|e| js(Error::invalid("settings", "", e.to_string())))?;
+    s.shard = None;
+    eps.sort_by_key(|e| (e.suite as usize, e.task, e.init));
+    Ok(serde_json::to_string_pretty(&crate::eval::Report::new(eps, s, eval_s)).expect("the report serialises"))
 }
