@@ -164,7 +164,7 @@ impl Preset {
             "aux" => Ok(Self { name: name.into(), aux: AUX_OBJECTS, aux_weight: 1.0, ..Self::named("default")? }),
             // The auxiliary loss and the long schedule together (6 epochs).
             "aux-long" => Ok(Self { name: name.into(), epochs: 6, ..Self::named("aux")? }),
-            // A wider network (d_model 96, d_ff 192: 2.1× the parameters): the lever issue 12
+            // A wider network (d_model 96, d_ff 192): the lever issue 12
             // names after the aux head showed that capacity binds at d_model 64. Native only
             // until the page fetches weights lazily (the page's size budget).
             "wide" => Ok(Self { name: name.into(), d_model: 96, d_ff: 192, ..Self::named("default")? }),
