@@ -377,10 +377,7 @@ fn eval_run(flags: &Flags) -> Result<vla_lab::run::Run> {
     let execute = execute_flag(flags, &choice)?;
     let shard = flags.value("--shard").map(vla_lab::eval::report::Shard::parse).transpose()?;
     if let Some(s) = shard {
-        if s.count > plan.len() {
-            return Err(Error::invalid("--shard", format!("{}/{}", s.index, s.count), format!("more shards than the {} episodes", plan.len())));
-        }
-        plan = s.take(&plan);
+        plan = s.take_checked(&plan, "--shard")?;
     }
     Ok(vla_lab::run::Run { choice, execute, suites, plan, k, seed, threads, perturbation, shard })
 }
@@ -882,7 +879,6 @@ fn bench_soak(flags: &Flags) -> Result<()> {
     }
     let policy = flags.value("--policy").unwrap_or("hybrid");
     let choice = vla_lab::policy::vla::PolicyChoice::parse(policy, flags.value("--cot"), flags.value("--weights"))?;
-    let mut p = choice.make()?;
     let per_seed = eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, 0).len();
     let mut plan = Vec::with_capacity(n);
     for seed in 0.. {
@@ -891,14 +887,17 @@ fn bench_soak(flags: &Flags) -> Result<()> {
         }
         plan.extend(eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, seed).into_iter().take(n - plan.len()));
     }
-    println!("bench soak: {n} episodes of `{}` in one process on one thread ({per_seed} per evaluation seed)", p.name());
+    // One policy stack stepped through the plan: the page worker's loop (`run::Stepper`).
+    let run = vla_lab::run::Run { choice, execute: None, suites: vla_lab::tasks::Suite::ALL.to_vec(), plan, k: vla_lab::tasks::INIT_STATES, seed: 0, threads: 1, perturbation: Default::default(), shard: None };
+    let mut stepper = vla_lab::run::Stepper::new(run, None)?;
+    println!("bench soak: {n} episodes of `{}` in one process on one thread ({per_seed} per evaluation seed)", stepper.report().settings.policy);
     println!("{:>5} {:>9} {:>11} {:>9} {:>8} {:>9}", "tenth", "episodes", "episodes/s", "ticks/s", "rss_MB", "successes");
     let tenth = n / 10;
     let (mut rates, mut rss, mut recorded, mut ok, mut ticks) = (Vec::new(), Vec::new(), 0usize, 0usize, 0u64);
     let mut t0 = std::time::Instant::now();
-    for (i, spec) in plan.iter().enumerate() {
-        let instance = vla_lab::tasks::find(spec.suite, spec.task)?.instance(spec.init)?;
-        let r = eval::run_episode(&instance, p.as_mut(), Default::default(), spec.seed, &mut |_| {});
+    for i in 0..n {
+        let spec = *stepper.next_spec().expect("n episodes planned");
+        let r = stepper.step().expect("n episodes planned");
         recorded += usize::from(r.suite == spec.suite && r.task == spec.task && r.init == spec.init && !r.hash.is_empty());
         ok += usize::from(r.success);
         ticks += u64::from(r.steps);

@@ -874,10 +874,7 @@ impl EvalSpec {
         let mut plan = crate::eval::plan(&suites, s.tasks.as_deref(), k, s.seed);
         let shard = s.shard.as_deref().map(crate::eval::report::Shard::parse).transpose()?;
         if let Some(sh) = shard {
-            if sh.count > plan.len() {
-                return Err(Error::invalid("shard", format!("{}/{}", sh.index, sh.count), format!("more shards than the {} episodes", plan.len())));
-            }
-            plan = sh.take(&plan);
+            plan = sh.take_checked(&plan, "shard")?;
         }
         let run = crate::run::Run { choice, execute, suites, plan, k, seed: s.seed, threads: 1, perturbation: s.perturbation, shard };
         let reasoner = match &s.reasoner {

@@ -83,6 +83,14 @@ impl Shard {
     pub fn take<T: Clone>(&self, plan: &[T]) -> Vec<T> {
         plan.iter().skip(self.index).step_by(self.count).cloned().collect()
     }
+
+    /// [`Self::take`], refusing more shards than `plan` has episodes (`what` names the setting).
+    pub fn take_checked<T: Clone>(&self, plan: &[T], what: &str) -> crate::Result<Vec<T>> {
+        if self.count > plan.len() {
+            return Err(crate::Error::invalid(what, format!("{}/{}", self.index, self.count), format!("more shards than the {} episodes", plan.len())));
+        }
+        Ok(self.take(plan))
+    }
 }
 
 /// Success of one task.
