@@ -46,6 +46,9 @@ usage:
   vla-lab train value --data DIR [--out assets/reasoner] [--encoder FILE] [--preset tiny|default] [--seed S]
       the reasoner's progress value (image head and token head) over the hybrid policy's frozen
       patch encoder; writes DIR/value.bin
+  vla-lab train kde --data DIR [--out assets/reasoner] [--per-task P] [--seed S] [--threads N]
+      the reasoner's KDE action prior from the nominal demonstrations' clean labels, P chunks per
+      task (default 51) with each point's task id (for --kde-scope task); writes DIR/kde.bin
   vla-lab bench reasoner [--decisions N]
       reasoner decision latency vs the policy's, batched vs one-at-a-time leaf evaluation,
       simulations per second; last line `reasoner_over_policy=<r> batched_speedup=<s> sims_per_s=<n>`
@@ -67,12 +70,14 @@ usage:
                [--video DIR [--video-episodes N]]
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
                [--reasoner on|off] [--alpha A] [--depth D] [--k K] [--n N] [--every M] [--c C]
-               [--world-model learned|oracle] [--expansion kde|noise] [--value image|token|oracle] [--bandwidth B] [--gate off|inf|D]
+               [--world-model learned|oracle] [--expansion kde|residual|noise] [--kde-scope task|all] [--value image|token|oracle]
+               [--bandwidth B] [--gate off|inf|D]
                [--world-weights FILE] [--value-weights FILE] [--kde FILE] [--shard I/N]
       run episodes on the fixed (held-out) initial states, or with --initial-states demonstration on
       the first demonstration states (training fit); prints the per-task table, writes the JSON report;
       --reasoner on wraps a trained decoder in VLA-Reasoner's search (defaults: α 0.6, depth 2,
-      k 4, N 64, every 8 ticks, c 1/√2, learned world model, KDE expansion, image value);
+      k 4, N 64, every 8 ticks, c 1/√2, learned world model, KDE expansion over the task's chunks,
+      image value);
       --shard I/N runs only shard I of N (counted from 0) of the episode list, for sharded runs
   vla-lab merge REPORT... [--json OUT]
       join the reports of every shard of one evaluation into the report the unsharded run writes
@@ -103,14 +108,14 @@ fn run(args: &[String]) -> Result<()> {
                 "physics" => bench_physics(&Flags::parse(rest, &["--ticks"], &[])?),
                 "expert" => bench_expert(&Flags::parse(rest, &["--episodes"], &[])?),
                 "decode" => bench_decode(&Flags::parse(rest, &["--decisions"], &[])?),
-                "reasoner" => bench_reasoner(&Flags::parse(rest, &["--decisions"], &[])?),
+                "reasoner" => bench_reasoner(&Flags::parse(rest, &["--decisions", "--expansion", "--kde-scope", "--bandwidth", "--n"], &[])?),
                 "train" => bench_train(&Flags::parse(rest, &["--steps", "--decoder", "--batch"], &[])?),
                 "soak" => bench_soak(&Flags::parse(rest, &["--episodes", "--policy", "--cot", "--weights"], &[])?),
                 other => Err(Error::invalid("bench target", other, "expected: physics, expert, decode, reasoner, train, soak")),
             }
         }
         "train" => {
-            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft, grpo, world-model, value"))?;
+            let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft, grpo, world-model, value, kde"))?;
             match what.as_str() {
                 "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--epochs", "--seed", "--threads", "--init"], &[])?, args),
                 "grpo" => train_grpo(
@@ -126,7 +131,8 @@ fn run(args: &[String]) -> Result<()> {
                 ),
                 "world-model" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--preset", "--seed", "--threads"], &[])?, args, true),
                 "value" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--encoder", "--preset", "--seed", "--threads"], &[])?, args, false),
-                other => Err(Error::invalid("train stage", other, "expected: sft, grpo, world-model, value")),
+                "kde" => train_kde(&Flags::parse(rest, &["--data", "--out", "--per-task", "--seed", "--threads"], &[])?, args),
+                other => Err(Error::invalid("train stage", other, "expected: sft, grpo, world-model, value, kde")),
             }
         }
         "tasks" => tasks(&Flags::parse(rest, &[], &["--json"])?),
@@ -277,6 +283,7 @@ const REASONER_FLAGS: &[&str] = &[
     "--c",
     "--world-model",
     "--expansion",
+    "--kde-scope",
     "--value",
     "--bandwidth",
     "--gate",
@@ -315,6 +322,9 @@ fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reas
     }
     if let Some(v) = flags.value("--expansion") {
         s.search.expansion = Expansion::parse(v)?;
+    }
+    if let Some(v) = flags.value("--kde-scope") {
+        s.search.scope = vla_lab::reasoner::search::KdeScope::parse(v)?;
     }
     if let Some(v) = flags.value("--world-model") {
         s.world = WorldKind::parse(v)?;
@@ -597,6 +607,21 @@ fn train_reasoner(flags: &Flags, args: &[String], world: bool) -> Result<()> {
     Ok(())
 }
 
+fn train_kde(flags: &Flags, args: &[String]) -> Result<()> {
+    let (data, out) = training_dirs(flags, Some("assets/reasoner"))?;
+    let per_task = flags.number::<usize>("--per-task", 51)?;
+    if !(1..=1000).contains(&per_task) {
+        return Err(Error::invalid("--per-task", per_task, "must be 1 to 1000 chunks per task"));
+    }
+    let seed = flags.number::<u64>("--seed", 0)?;
+    let threads = threads(flags)?;
+    let t0 = std::time::Instant::now();
+    let command = format!("vla-lab {}", args.join(" "));
+    let (points, episodes) = vla_lab::reasoner::train::train_kde(std::path::Path::new(data), std::path::Path::new(out), 8, per_task, seed, threads, &command)?;
+    println!("KDE prior: {points} chunks (at most {per_task} per task, with task ids) from {episodes} demonstrations' clean labels, in {:.0} s: {out}/kde.bin", t0.elapsed().as_secs_f64());
+    Ok(())
+}
+
 fn bench_reasoner(flags: &Flags) -> Result<()> {
     use vla_lab::policy::{infer::Engine, layout::Decoder, vla};
     let n = flags.number::<usize>("--decisions", 20)?;
@@ -605,7 +630,19 @@ fn bench_reasoner(flags: &Flags) -> Result<()> {
     }
     let policy = Engine::new(vla::load_weights(Decoder::Hybrid, None)?);
     let parts = vla_lab::reasoner::Parts::load(None, None, None)?;
-    for line in vla_lab::reasoner::bench::run(&policy, &parts, n, "native")? {
+    let d = vla_lab::reasoner::search::Config::default();
+    let mut search = vla_lab::reasoner::search::Config { bandwidth: flags.float("--bandwidth", d.bandwidth)?, n: flags.number("--n", d.n)?, ..d };
+    if let Some(v) = flags.value("--expansion") {
+        search.expansion = vla_lab::reasoner::search::Expansion::parse(v)?;
+    }
+    if let Some(v) = flags.value("--kde-scope") {
+        search.scope = vla_lab::reasoner::search::KdeScope::parse(v)?;
+    }
+    search.check().map_err(|e| match e {
+        Error::InvalidArgument { what, value, reason } => Error::invalid(format!("--{what}"), value, reason),
+        other => other,
+    })?;
+    for line in vla_lab::reasoner::bench::run(&policy, &parts, n, "native", search)? {
         println!("{line}");
     }
     Ok(())

@@ -74,7 +74,7 @@ pub fn bench_reasoner(hybrid: &[u8], world: &[u8], value: &[u8], kde: &[u8], dec
     let n = whole("decisions", decisions, 10_000.0).map_err(js)?.max(1.0) as usize;
     let e = Engine::new(Weights::from_bytes(hybrid, "hybrid weights").map_err(js)?);
     let parts = crate::reasoner::Parts::from_bytes(world, value, kde, ["world_model.bin", "value.bin", "kde.bin"]).map_err(js)?;
-    crate::reasoner::bench::run(&e, &parts, n, "wasm").map_err(js)
+    crate::reasoner::bench::run(&e, &parts, n, "wasm", crate::reasoner::search::Config::default()).map_err(js)
 }
 
 #[wasm_bindgen(js_name = tasksJson)]
@@ -362,6 +362,8 @@ impl Lab {
         if let Some(r) = self.reasoner.as_mut() {
             // The oracle value reads the task's goals (its scales set afresh for the episode).
             r.reasoner.set_goals(instance.goals.clone());
+            // The task-scoped KDE prior (a file without task ids says so on the next search).
+            r.error = r.reasoner.set_task(instance.suite.task_id(instance.task)).err().map(|e| e.to_string());
         }
         self.task = Some(LoadedTask { instance, monitor, expert: None, cot: None, success_at: None, success_hash: None });
         Ok(())
@@ -537,6 +539,8 @@ impl Lab {
         let mut reasoner = Reasoner::new(parts, Settings::default()).map_err(js)?;
         if let Some(t) = &self.task {
             reasoner.set_goals(t.instance.goals.clone());
+            // A file without task ids serves `kde_scope: "all"` only; the search says so.
+            let _ = reasoner.set_task(t.instance.suite.task_id(t.instance.task));
         }
         self.reasoner = Some(ReasonerLive { reasoner, on: false, rng: self.policy.rng.split(crate::reasoner::RNG_STREAM), last_search: None, latency: Default::default(), searches: 0, error: None, ghost: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE) });
         Ok(summary)
@@ -544,7 +548,7 @@ impl Lab {
 
     /// Changes the reasoner's settings live (the next decision uses them): a JSON object with any
     /// of `on`, `alpha`, `depth`, `k`, `n`, `every`, `c`, `world` (`learned`/`oracle`),
-    /// `expansion` (`kde`/`noise`), `value` (`image`/`token`/`oracle`), `bandwidth`, `gate` (`off`, `inf` or
+    /// `expansion` (`kde`/`residual`/`noise`), `kde_scope` (`task`/`all`), `value` (`image`/`token`/`oracle`), `bandwidth`, `gate` (`off`, `inf` or
     /// a margin). A bad value throws
     /// naming the field, and nothing changes.
     #[wasm_bindgen(js_name = setReasoner)]

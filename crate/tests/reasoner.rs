@@ -73,6 +73,27 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     }
     let paths = ["world_model.bin", "value.bin", "kde.bin"].map(|n| out.join(n).display().to_string());
     let parts = Parts::load(Some(&paths[0]), Some(&paths[1]), Some(&paths[2])).unwrap();
+    let ids: Vec<usize> = jobs.iter().map(|j| j.suite.task_id(j.task)).collect();
+    let tasks = parts.kde_tasks.as_ref().expect("train world-model writes each point's task");
+    assert!(tasks.iter().all(|t| ids.contains(&usize::from(*t))), "{tasks:?}");
+
+    // `train kde`: the clean labels of the nominal demonstrations, each task's share capped.
+    let kde_out = temp_dir("kde");
+    let (points, episodes) = vla_lab::reasoner::train::train_kde(&data, &kde_out, 8, 5, 0, 2, "test").unwrap();
+    assert_eq!((points, episodes), (15, 3), "5 chunks of each of the 3 tasks");
+    let k = Parts::load(Some(&paths[0]), Some(&paths[1]), Some(kde_out.join("kde.bin").to_str().unwrap())).unwrap();
+    let kt = k.kde_tasks.as_ref().unwrap();
+    for id in &ids {
+        assert_eq!(kt.iter().filter(|t| usize::from(**t) == *id).count(), 5, "task {id}");
+    }
+    // Every point is a run of 8 consecutive clean labels of that task's demonstration.
+    let ds = dataset::Dataset::open(&data).unwrap();
+    for (c, t) in k.kde_points.chunks_exact(8 * ACTION_DIM).zip(kt.iter()) {
+        let e = ds.meta.episodes.iter().position(|m| m.suite.task_id(m.task) == usize::from(*t)).unwrap();
+        let ep = ds.episode(e).unwrap();
+        let found = (0..ep.ticks - 8).any(|s| ep.labels[s * ACTION_DIM..(s + 8) * ACTION_DIM].iter().zip(c).all(|(a, b)| (a - b).abs() < 2e-3));
+        assert!(found, "a KDE point of task {t} is not 8 clean labels of its demonstration");
+    }
 
     // α = 1: the executed actions are the policy's, bit for bit, though the search runs.
     let inst = find(Suite::Object, 0).unwrap().instance(4).unwrap();
@@ -159,6 +180,7 @@ fn with_the_gate_the_proposal_child_under_the_oracle_is_the_policys_own_outcome(
         let mut s = Settings { world: WorldKind::Oracle, ..Settings::default() };
         s.search.gate = Some(gate);
         let mut r = Reasoner::new(parts.clone(), s).unwrap();
+        r.set_task(inst.suite.task_id(inst.task)).unwrap();
         let executed = r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(5)).unwrap();
         let t = &r.tree;
         let p = t.proposal_child.expect("the proposal is a child of the root");
@@ -285,4 +307,90 @@ fn the_oracle_value_is_one_when_the_goal_holds_and_grows_with_each_term() {
     // Without goals it refuses, by name.
     let e = OracleValue::default().evaluate(&scene, &bodies, &inst.instruction, &[&s0]).unwrap_err().to_string();
     assert!(e.contains("oracle value"), "{e}");
+}
+
+#[test]
+fn the_task_scoped_kde_never_proposes_a_chunk_of_another_task() {
+    use vla_lab::reasoner::Reasoner;
+    use vla_lab::reasoner::search::{Expansion, KdeScope};
+    let mut parts = Parts::load(None, None, None).unwrap();
+    let dim = parts.chunk * ACTION_DIM;
+    // Task a's chunks all about +0.5, task b's about −0.5 (20 each, a little spread).
+    let (a, b) = (Suite::Goal.task_id(1), Suite::Goal.task_id(2));
+    let mut rng = Rng::new(3);
+    let (mut pts, mut ids) = (Vec::new(), Vec::new());
+    for i in 0..40 {
+        let (centre, id) = if i % 2 == 0 { (0.5, a) } else { (-0.5, b) };
+        pts.extend((0..dim).map(|_| centre + 0.05 * rng.normal()));
+        ids.push(id as u16);
+    }
+    parts.kde_points = std::sync::Arc::new(pts);
+    parts.kde_tasks = Some(std::sync::Arc::new(ids));
+    let inst = find(Suite::Goal, 1).unwrap().instance(0).unwrap();
+    let scene = Scene::with_layout(inst.layout.clone());
+    // The proposal sits by task b's chunks: the pooled prior's nearest candidates are b's, the
+    // task's prior (task a) offers only a's.
+    let proposal = vec![-0.4f32; dim];
+    for (scope, near) in [(KdeScope::Task, 0.5f32), (KdeScope::All, -0.5)] {
+        let mut s = Settings::default();
+        s.search.scope = scope;
+        s.search.expansion = Expansion::Kde;
+        let mut r = Reasoner::new(parts.clone(), s).unwrap();
+        r.set_task(a).unwrap();
+        for seed in 0..5 {
+            r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(seed)).unwrap();
+            let t = &r.tree;
+            for c in 1..t.len() {
+                let mean = t.action_of(c).iter().sum::<f32>() / dim as f32;
+                // The task's chunks are tight (σ 0.05); the pooled kernel spans both groups, so
+                // its candidates are only on b's side of zero.
+                let ok = if scope == KdeScope::Task { (mean - near).abs() < 0.15 } else { mean < 0.0 };
+                assert!(ok, "{scope:?} seed {seed} node {c}: mean action {mean}, expected about {near}");
+            }
+        }
+    }
+    // A task the file has no chunks of, and a file without task ids, are named; the pooled
+    // scope still works with the latter.
+    let mut r = Reasoner::new(parts.clone(), Settings::default()).unwrap();
+    let e = r.set_task(Suite::Long.task_id(3)).unwrap_err().to_string();
+    assert!(e.contains("0 chunks of task 33"), "{e}");
+    parts.kde_tasks = None;
+    let mut r = Reasoner::new(parts.clone(), Settings::default()).unwrap();
+    let e = r.set_task(a).unwrap_err().to_string();
+    assert!(e.contains("no task ids") && e.contains("vla-lab train kde"), "{e}");
+    let e = r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(0)).unwrap_err().to_string();
+    assert!(e.contains("no task ids"), "{e}");
+    let mut s = Settings::default();
+    s.search.scope = KdeScope::All;
+    let mut r = Reasoner::new(parts, s).unwrap();
+    r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(0)).unwrap();
+}
+
+#[test]
+fn residual_candidates_are_the_proposal_moved_by_one_offset_per_chunk() {
+    use vla_lab::reasoner::Reasoner;
+    use vla_lab::reasoner::search::Expansion;
+    let parts = Parts::load(None, None, None).unwrap();
+    let inst = find(Suite::Spatial, 4).unwrap().instance(1).unwrap();
+    let scene = Scene::with_layout(inst.layout.clone());
+    let proposal: Vec<f32> = (0..parts.chunk * ACTION_DIM).map(|i| ((i % ACTION_DIM) as f32 - 3.0) / 10.0).collect();
+    let mut s = Settings::default();
+    s.search.expansion = Expansion::Residual;
+    s.search.bandwidth = 0.3;
+    let mut r = Reasoner::new(parts, s).unwrap();
+    r.set_task(inst.suite.task_id(inst.task)).unwrap();
+    r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(2)).unwrap();
+    let t = &r.tree;
+    for c in t.children_of(0) {
+        let a = t.action_of(c);
+        let first: Vec<f32> = (0..ACTION_DIM).map(|d| a[d] - proposal[d]).collect();
+        assert!(first.iter().any(|v| v.abs() > 1e-4), "child {c} moved");
+        // Every tick is offset alike (in units of its dimension's bandwidth, which differs by tick).
+        for tick in 1..8 {
+            for d in 0..ACTION_DIM {
+                let (x, y) = (a[tick * ACTION_DIM + d] - proposal[tick * ACTION_DIM + d], first[d]);
+                assert!(x.signum() == y.signum() || x.abs() < 1e-4, "child {c} tick {tick} dim {d}: {x} vs {y}");
+            }
+        }
+    }
 }

@@ -26,7 +26,7 @@ fn a_refused_action_leaves_the_scene_unchanged() {
 
 #[wasm_bindgen_test]
 fn the_reasoners_golden_tree_is_the_native_one() {
-    assert_eq!(vla_lab::reasoner::search::fake::golden_q(), "0.5984 0.6081 0.6116 0.5955 0.5851 0.5753 0.5831 0.5874 0.5861");
+    assert_eq!(vla_lab::reasoner::search::fake::golden_q(), "0.6165 0.6504 0.5993 0.6020 0.5674 0.6523 0.6355 0.6854 0.6508");
 }
 
 #[wasm_bindgen_test]

@@ -5,7 +5,10 @@
 //! 2. leaf evaluation batched vs one at a time: a node's k children through the world model and
 //!    the value heads in one call each, vs k calls each (target ≥ 4×). The states' rendering and
 //!    encoding are the same work either way and are timed apart, as `render_ms`;
-//! 3. simulations (imagined states) per second of search.
+//! 3. simulations (imagined states) per second of search;
+//! 4. what the search proposes (issue 13, part 3): the root's candidates' mean distance to the
+//!    policy's proposal (L2 over the chunk, action units) and their prior's spread (the largest
+//!    visit-count prior over the smallest).
 
 use super::search::Config;
 use super::state::{Bodies, WorldState};
@@ -19,8 +22,9 @@ use crate::scene::{ACTION_DIM, Scene};
 
 /// The benchmark's printed lines; the last is
 /// `reasoner_over_policy=<r> batched_speedup=<s> sims_per_s=<n>`.
-pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str) -> Result<Vec<String>> {
-    let settings = Settings { search: Config { depth: 2, k: 4, ..Config::default() }, ..Settings::default() };
+/// `search` sets the expansion, the KDE's scope and its bandwidth (depth 2 and k 4 always).
+pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Config) -> Result<Vec<String>> {
+    let settings = Settings { search: Config { depth: 2, k: 4, ..search }, ..Settings::default() };
     let mut reasoner = Reasoner::new(parts.clone(), settings)?;
     // Observations: the first frame of task 0 of each suite, a few ticks in.
     let mut scenes = Vec::new();
@@ -30,15 +34,17 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str) -> Result<Vec
         for _ in 0..4 {
             scene.step(&[0.2, 0.0, -0.2, 0.0, 0.0, 0.0, -1.0])?;
         }
-        scenes.push((scene, inst.instruction.clone()));
+        scenes.push((scene, inst.instruction.clone(), suite.task_id(0)));
     }
     let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
     let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
     let mut rng = Rng::new(0);
     let bins = &policy.weights().config.action_bins;
     let (mut policy_ms, mut search_ms, mut sims, mut world_ms, mut value_ms) = (0.0, 0.0, 0u64, 0.0, 0.0);
+    let (mut distance, mut spread) = (0.0f64, 0.0f64);
     for i in 0..=n {
-        let (scene, instr) = &scenes[i % scenes.len()];
+        let (scene, instr, task) = &scenes[i % scenes.len()];
+        reasoner.set_task(*task)?;
         let t0 = crate::clock::now_ms();
         let img = renderer.render(scene);
         let w = wrist.render(scene);
@@ -55,6 +61,11 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str) -> Result<Vec
             sims += u64::from(reasoner.timing.simulations);
             world_ms += reasoner.timing.world_ms;
             value_ms += reasoner.timing.value_ms;
+            let t = &reasoner.tree;
+            let kids: Vec<usize> = t.children_of(super::search::ROOT).filter(|&c| Some(c) != t.proposal_child).collect();
+            distance += kids.iter().map(|&c| f64::from(t.action_of(c).iter().zip(&proposal).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt())).sum::<f64>() / kids.len() as f64;
+            let (lo, hi) = kids.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &c| (lo.min(t.prior[c]), hi.max(t.prior[c])));
+            spread += f64::from(hi / lo.max(1e-12));
         }
     }
     let (p, s) = (policy_ms / n as f64, search_ms / n as f64);
@@ -66,7 +77,7 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str) -> Result<Vec
     let value = parts.value.as_ref();
     let reps = n.max(1) * 4;
     for r in 0..reps {
-        let (scene, instr) = &scenes[r % scenes.len()];
+        let (scene, instr, _) = &scenes[r % scenes.len()];
         let bodies = Bodies::of(scene);
         let root = WorldState::of(scene, &bodies);
         let acts: Vec<f32> = (0..k * parts.chunk * ACTION_DIM).map(|j| ((j * 7919 + r) % 200) as f32 / 100.0 - 1.0).collect();
@@ -103,7 +114,15 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str) -> Result<Vec
     let speedup = single / batched.max(1e-9);
     let sims_per_s = sims as f64 / (search_ms / 1e3).max(1e-9);
     Ok(vec![
-        format!("bench reasoner ({where_}, one thread): {n} decisions; depth 2, k 4, N 64, learned world model, image value; {} KDE points", parts.kde_points.len() / (parts.chunk * ACTION_DIM)),
+        format!(
+            "bench reasoner ({where_}, one thread): {n} decisions; depth 2, k 4, N {}, learned world model, image value; {} expansion, KDE over {} ({} points in the file), bandwidth ×{}",
+            settings.search.n,
+            settings.search.expansion.name(),
+            if settings.search.scope == super::search::KdeScope::Task { "the task's chunks" } else { "all tasks' chunks" },
+            parts.kde_points.len() / (parts.chunk * ACTION_DIM),
+            settings.search.bandwidth
+        ),
+        format!("root candidates: {:.3} from the proposal (L2 over the chunk, action units), prior spread max/min {:.3}", distance / n as f64, spread / n as f64),
         format!("policy (hybrid full-cot, with its render): {p:.2} ms/decision"),
         format!("reasoner search: {s:.2} ms/decision (world model {:.2}, value {:.2} incl. rendering, the rest {:.2})", world_ms / n as f64, value_ms / n as f64, s - (world_ms + value_ms) / n as f64),
         format!("leaf evaluation of k=4 children: batched {:.4} ms, one at a time {:.4} ms; rendering + encoding the 4 states {:.3} ms either way", batched / reps as f64, single / reps as f64, render_ms / reps as f64),

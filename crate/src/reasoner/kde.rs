@@ -4,6 +4,10 @@
 //! Sampling picks a point uniformly and adds kernel noise; the log-density is the log of the mean
 //! kernel value (log-sum-exp for stability). The paper sets a visit-count prior `N(a) ∝ p(a)` from
 //! it and expands nodes with the k nearest of N samples.
+//!
+//! Kernel noise is drawn per **block** ([`Kde::with_block`]): for action chunks the block is one
+//! action (7 values), so one offset moves every tick of a chunk the same way (a chunk shifted
+//! as a whole, not 8 independent jitters); the density stays the product kernel's.
 
 use crate::rng::Rng;
 use crate::{Error, Result};
@@ -12,7 +16,9 @@ use crate::{Error, Result};
 #[derive(Debug, Clone, PartialEq)]
 pub struct Kde {
     dim: usize,
+    block: usize,
     points: Vec<f32>,
+    sigma: Vec<f32>,
     bandwidth: Vec<f32>,
 }
 
@@ -31,14 +37,41 @@ impl Kde {
         let n = points.len() / dim;
         let scott = libm::pow(n as f64, -1.0 / (dim as f64 + 4.0));
         let mut bandwidth = Vec::with_capacity(dim);
+        let mut sigmas = Vec::with_capacity(dim);
         for d in 0..dim {
             let mean = (0..n).map(|i| f64::from(points[i * dim + d])).sum::<f64>() / n as f64;
             let var = (0..n).map(|i| (f64::from(points[i * dim + d]) - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
             // A constant dimension (the gripper in a short demo) still gets a usable width.
             let sigma = var.sqrt().max(1e-3);
+            sigmas.push(sigma as f32);
             bandwidth.push((sigma * scott * f64::from(multiplier)) as f32);
         }
-        Ok(Self { dim, points, bandwidth })
+        Ok(Self { dim, block: dim, points, sigma: sigmas, bandwidth })
+    }
+
+    /// The same density with kernel noise drawn once per `block` values and repeated over the
+    /// point's blocks (`block` = 7 for action chunks: one offset per chunk, not per tick).
+    pub fn with_block(mut self, block: usize) -> Result<Self> {
+        if block == 0 || !self.dim.is_multiple_of(block) {
+            return Err(Error::invalid("KDE noise block", block, format!("must divide the dimension {}", self.dim)));
+        }
+        self.block = block;
+        Ok(self)
+    }
+
+    /// Points.
+    pub fn len(&self) -> usize {
+        self.points.len() / self.dim
+    }
+
+    /// Whether it has no point (never: `fit` refuses that).
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// The data's standard deviation per dimension (the unit of standardised distances).
+    pub fn sigma(&self) -> &[f32] {
+        &self.sigma
     }
 
     /// Dimensions.
@@ -56,8 +89,15 @@ impl Kde {
         let n = self.points.len() / self.dim;
         let i = rng.below(n as u64) as usize;
         let point = &self.points[i * self.dim..(i + 1) * self.dim];
-        for ((o, &p), &h) in out.iter_mut().zip(point).zip(&self.bandwidth) {
-            *o = p + h * rng.normal();
+        self.offset(rng, point, out);
+    }
+
+    /// `centre` plus one draw of the kernel's noise (one offset per block), into `out`: the
+    /// residual expansion around the policy's proposal.
+    pub fn offset(&self, rng: &mut Rng, centre: &[f32], out: &mut [f32]) {
+        let z: Vec<f32> = (0..self.block).map(|_| rng.normal()).collect();
+        for (d, ((o, &p), &h)) in out.iter_mut().zip(centre).zip(&self.bandwidth).enumerate() {
+            *o = p + h * z[d % self.block];
         }
     }
 
@@ -140,6 +180,25 @@ mod tests {
             assert!((got / expected - 1.0).abs() < 0.03, "dim {d}: variance {got} vs {expected}");
         }
         assert!(kde.bandwidth()[0] > Kde::fit(data, 2, 1.0).unwrap().bandwidth()[0], "the multiplier widens the kernel");
+    }
+
+    #[test]
+    fn one_offset_per_block_moves_every_block_alike() {
+        // Two 2-D "ticks" per point: with a block of 2 both ticks get the same offset.
+        let mut rng = Rng::new(4);
+        let pts: Vec<f32> = (0..400).map(|_| rng.normal()).collect();
+        let kde = Kde::fit(pts, 4, 1.0).unwrap().with_block(2).unwrap();
+        let centre = [0.1, 0.2, 0.1, 0.2];
+        let mut out = [0.0f32; 4];
+        for _ in 0..20 {
+            kde.offset(&mut rng, &centre, &mut out);
+            for d in 0..2 {
+                let (a, b) = ((out[d] - centre[d]) / kde.bandwidth()[d], (out[d + 2] - centre[d + 2]) / kde.bandwidth()[d + 2]);
+                assert!((a - b).abs() < 1e-4, "tick offsets {a} vs {b}");
+            }
+        }
+        assert_eq!(kde.len(), 100);
+        assert!(Kde::fit(vec![0.0; 8], 4, 1.0).unwrap().with_block(3).unwrap_err().to_string().contains("divide"));
     }
 
     #[test]

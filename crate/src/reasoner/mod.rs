@@ -108,6 +108,7 @@ impl Settings {
             ("every".into(), s.every.to_string()),
             ("c".into(), format!("{:.4}", s.c)),
             ("expansion".into(), s.expansion.name().into()),
+            ("kde_scope".into(), s.scope.name().into()),
             ("bandwidth".into(), s.bandwidth.to_string()),
             ("gate".into(), s.gate_name()),
             ("world_model".into(), self.world.name().into()),
@@ -141,8 +142,10 @@ pub struct Changes {
     pub c: Option<f32>,
     /// `learned` or `oracle`.
     pub world: Option<String>,
-    /// `kde` or `noise`.
+    /// `kde`, `residual` or `noise`.
     pub expansion: Option<String>,
+    /// `task` or `all`.
+    pub kde_scope: Option<String>,
     /// `image`, `token` or `oracle`.
     pub value: Option<String>,
     /// KDE bandwidth multiplier.
@@ -186,7 +189,10 @@ impl Settings {
             s.world = WorldKind::parse(v).map_err(|_| Error::invalid("world", v, "expected learned or oracle"))?;
         }
         if let Some(v) = &c.expansion {
-            s.search.expansion = search::Expansion::parse(v).map_err(|_| Error::invalid("expansion", v, "expected kde or noise"))?;
+            s.search.expansion = search::Expansion::parse(v).map_err(|_| Error::invalid("expansion", v, "expected kde, residual or noise"))?;
+        }
+        if let Some(v) = &c.kde_scope {
+            s.search.scope = search::KdeScope::parse(v).map_err(|_| Error::invalid("kde_scope", v, "expected task or all"))?;
         }
         if let Some(v) = &c.value {
             s.oracle_value = v == "oracle";
@@ -204,6 +210,9 @@ impl Settings {
 pub struct Parts {
     /// The KDE's points, `[n][chunk × 7]`.
     pub kde_points: Arc<Vec<f32>>,
+    /// Each point's task ([`crate::tasks::Suite::task_id`]), where the file stores them (older
+    /// files do not: they serve `--kde-scope all` only).
+    pub kde_tasks: Option<Arc<Vec<u16>>>,
     /// Actions per chunk.
     pub chunk: usize,
     /// The learned world model.
@@ -226,7 +235,13 @@ impl Parts {
         if chunk != w.chunk {
             return Err(Error::Data { file: names[0].into(), reason: format!("predicts {}-action chunks, the KDE prior holds {chunk}-action chunks", w.chunk) });
         }
-        Ok(Self { kde_points: Arc::new(t.data.clone()), chunk, world: Arc::new(w), value: Arc::new(v) })
+        let n = t.shape[0];
+        let tasks = match k.tensors.iter().find(|t| t.name == "task") {
+            None => None,
+            Some(tt) if tt.shape == [n, 1] && tt.data.iter().all(|&v| v >= 0.0 && v.fract() == 0.0 && (v as usize) < crate::tasks::TASKS) => Some(Arc::new(tt.data.iter().map(|&v| v as u16).collect())),
+            Some(tt) => return Err(Error::Data { file: names[2].into(), reason: format!("tensor `task` of shape {:?}: expected [{n}, 1] whole task ids below {}", tt.shape, crate::tasks::TASKS) }),
+        };
+        Ok(Self { kde_points: Arc::new(t.data.clone()), kde_tasks: tasks, chunk, world: Arc::new(w), value: Arc::new(v) })
     }
 
     /// The committed files (found from the repository root or from this crate's directory), or
@@ -276,7 +291,10 @@ impl Evaluator for ImageValue {
 pub struct Reasoner {
     parts: Parts,
     settings: Settings,
+    /// The pooled KDE (`--kde-scope all`).
     kde: Kde,
+    /// The current task's id and KDE (`--kde-scope task`), set by [`Reasoner::set_task`].
+    task_kde: Option<(usize, Kde)>,
     world: Box<dyn WorldModel>,
     value: ImageValue,
     oracle: value::OracleValue,
@@ -296,10 +314,22 @@ impl Reasoner {
     /// A reasoner over `parts` with `settings`.
     pub fn new(parts: Parts, settings: Settings) -> Result<Self> {
         settings.search.check()?;
-        let kde = Kde::fit(parts.kde_points.as_ref().clone(), parts.chunk * ACTION_DIM, settings.search.bandwidth)?;
+        let kde = fit_kde(&parts, None, settings.search.bandwidth)?;
         let world = make_world(&parts, settings.world);
         let value = ImageValue::new(parts.value.clone(), settings.value);
-        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, world, value, oracle: value::OracleValue::default(), timing: Timing::default() })
+        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, task_kde: None, world, value, oracle: value::OracleValue::default(), timing: Timing::default() })
+    }
+
+    /// The episode's task (its [`crate::tasks::Suite::task_id`]): `--kde-scope task` fits the
+    /// KDE on that task's points. An error names a file without task ids, or a task it has no
+    /// points of; the pooled KDE is unaffected.
+    pub fn set_task(&mut self, task: usize) -> Result<()> {
+        if self.task_kde.as_ref().is_some_and(|(t, _)| *t == task) {
+            return Ok(());
+        }
+        self.task_kde = None;
+        self.task_kde = Some((task, fit_kde(&self.parts, Some(task), self.settings.search.bandwidth)?));
+        Ok(())
     }
 
     /// The task's goals, for the oracle value (a new episode: its scales are set afresh).
@@ -322,7 +352,12 @@ impl Reasoner {
     pub fn set(&mut self, settings: Settings) -> Result<()> {
         settings.search.check()?;
         if settings.search.bandwidth != self.settings.search.bandwidth {
-            self.kde = Kde::fit(self.parts.kde_points.as_ref().clone(), self.parts.chunk * ACTION_DIM, settings.search.bandwidth)?;
+            let task = match &self.task_kde {
+                Some((t, _)) => Some((*t, fit_kde(&self.parts, Some(*t), settings.search.bandwidth)?)),
+                None => None,
+            };
+            self.kde = fit_kde(&self.parts, None, settings.search.bandwidth)?;
+            self.task_kde = task;
         }
         if settings.world != self.settings.world {
             self.world = make_world(&self.parts, settings.world);
@@ -337,8 +372,14 @@ impl Reasoner {
     pub fn decide(&mut self, scene: &Scene, instruction: &str, proposal: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
         let bodies = Bodies::of(scene);
         let now = Present { scene, bodies: &bodies, instruction, proposal };
+        let kde = match (self.settings.search.scope, &self.task_kde, &self.parts.kde_tasks) {
+            (search::KdeScope::All, _, _) => &self.kde,
+            (search::KdeScope::Task, _, None) => return Err(no_task_ids()),
+            (search::KdeScope::Task, None, _) => return Err(Error::invalid("kde scope", "task", "no task set for this search (Reasoner::set_task)")),
+            (search::KdeScope::Task, Some((_, k)), _) => k,
+        };
         let value: &mut dyn search::Evaluator = if self.settings.oracle_value { &mut self.oracle } else { &mut self.value };
-        self.timing = search::search(&self.settings.search, &self.kde, self.world.as_mut(), value, &now, rng, &mut self.tree)?;
+        self.timing = search::search(&self.settings.search, kde, self.world.as_mut(), value, &now, rng, &mut self.tree)?;
         let chosen = self.tree.chosen.ok_or_else(|| Error::invalid("search", "tree", "no child of the root was expanded"))?;
         if let (Some(gate), Some(p)) = (self.settings.search.gate, self.tree.proposal_child) {
             // The gate: the blend runs only when its child beats the proposal's by the margin.
@@ -373,6 +414,7 @@ pub fn golden_line(parts: &Parts) -> Result<String> {
     let mut action = crate::scene::hash::TrajectoryHash::new();
     for world in [WorldKind::Learned, WorldKind::Oracle] {
         let mut r = Reasoner::new(parts.clone(), Settings { world, ..Settings::default() })?;
+        r.set_task(inst.suite.task_id(inst.task))?;
         let a = r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(11))?;
         for v in a {
             action.add_bytes(&v.to_le_bytes());
@@ -381,6 +423,27 @@ pub fn golden_line(parts: &Parts) -> Result<String> {
     }
     out.push(format!("action={:016x}", action.value()));
     Ok(out.join(" "))
+}
+
+fn no_task_ids() -> Error {
+    Error::invalid("kde scope", "task", "the KDE file stores no task ids (an older file): retrain it with `vla-lab train kde`, or use --kde-scope all")
+}
+
+/// The KDE over `parts`' points of `task` (all points for `None`), one noise offset per chunk.
+fn fit_kde(parts: &Parts, task: Option<usize>, bandwidth: f32) -> Result<Kde> {
+    let dim = parts.chunk * ACTION_DIM;
+    let points = match (task, &parts.kde_tasks) {
+        (None, _) => parts.kde_points.as_ref().clone(),
+        (Some(_), None) => return Err(no_task_ids()),
+        (Some(t), Some(ids)) => {
+            let p: Vec<f32> = ids.iter().zip(parts.kde_points.chunks_exact(dim)).filter(|(id, _)| usize::from(**id) == t).flat_map(|(_, c)| c.iter().copied()).collect();
+            if p.len() < 2 * dim {
+                return Err(Error::invalid("kde scope", "task", format!("the KDE file holds {} chunks of task {t}; at least 2 are needed", p.len() / dim)));
+            }
+            p
+        }
+    };
+    Kde::fit(points, dim, bandwidth)?.with_block(ACTION_DIM)
 }
 
 fn make_world(parts: &Parts, kind: WorldKind) -> Box<dyn WorldModel> {
@@ -446,6 +509,13 @@ impl Policy for ReasonerPolicy {
         self.last_search = None;
         self.searches = 0;
         self.error = None;
+        if let Err(e) = self.reasoner.set_task(instance.suite.task_id(instance.task)) {
+            // Task-scoped searches then fail with this message and the policy's chunks run
+            // alone; pooled ones are unaffected.
+            if self.reasoner.settings.search.scope == search::KdeScope::Task {
+                self.error = Some(e.to_string());
+            }
+        }
     }
     fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
         let t0 = crate::clock::now_ms();

@@ -36,15 +36,21 @@ pub const NO_PARENT: usize = usize::MAX;
 pub enum Expansion {
     /// N samples of the KDE prior, the k nearest kept (Eq. 2).
     Kde,
-    /// N Gaussian perturbations of the node's action, the k nearest kept (the ablation).
+    /// N residuals around the node's action: the node's action plus one draw of the KDE's
+    /// kernel noise per chunk (the same offset on every tick), the k nearest kept and scored by
+    /// the KDE's density (issue 13, part 3: candidates near the proposal).
+    Residual,
+    /// N Gaussian perturbations of the node's action, independent per tick, the k nearest kept
+    /// (the ablation).
     Noise,
 }
 
 impl Expansion {
-    /// `kde` or `noise`.
+    /// `kde`, `residual` or `noise`.
     pub fn name(self) -> &'static str {
         match self {
             Self::Kde => "kde",
+            Self::Residual => "residual",
             Self::Noise => "noise",
         }
     }
@@ -52,8 +58,37 @@ impl Expansion {
     pub fn parse(s: &str) -> Result<Self> {
         match s {
             "kde" => Ok(Self::Kde),
+            "residual" => Ok(Self::Residual),
             "noise" => Ok(Self::Noise),
-            _ => Err(Error::invalid("--expansion", s, "expected kde or noise")),
+            _ => Err(Error::invalid("--expansion", s, "expected kde, residual or noise")),
+        }
+    }
+}
+
+/// Which demonstration chunks the KDE prior is fitted on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KdeScope {
+    /// The chunks of the episode's own task (the file stores a task id per point).
+    Task,
+    /// Every task's chunks pooled (the paper's prior as the lab first had it; the ablation).
+    All,
+}
+
+impl KdeScope {
+    /// `task` or `all`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Task => "task",
+            Self::All => "all",
+        }
+    }
+    /// Parses `--kde-scope`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "task" => Ok(Self::Task),
+            "all" => Ok(Self::All),
+            _ => Err(Error::invalid("--kde-scope", s, "expected task or all")),
         }
     }
 }
@@ -78,6 +113,8 @@ pub struct Config {
     pub c: f32,
     /// How children are proposed.
     pub expansion: Expansion,
+    /// Which chunks the KDE is fitted on. Default `task`.
+    pub scope: KdeScope,
     /// Multiplier on the KDE's Scott bandwidth. Default 1.
     pub bandwidth: f32,
     /// The gate (`--gate D`): `None` is Algorithm 1 as the paper runs it (the root's children
@@ -92,7 +129,7 @@ pub struct Config {
 
 impl Default for Config {
     fn default() -> Self {
-        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Kde, bandwidth: 1.0, gate: None }
+        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Kde, scope: KdeScope::Task, bandwidth: 1.0, gate: None }
     }
 }
 
@@ -302,10 +339,11 @@ pub fn ucb(q: f32, visits: f32, parent_visits: f32, c: f32) -> f32 {
     q + c * (crate::mathx::ln(parent_visits.max(1.0)) / (1.0 + visits)).sqrt()
 }
 
-/// The indices of the `k` points of `candidates` (`[n][dim]`) nearest to `centre`, nearest first
-/// (ties to the lower index).
-pub fn nearest(candidates: &[f32], dim: usize, centre: &[f32], k: usize) -> Vec<usize> {
-    let mut d: Vec<(f32, usize)> = candidates.chunks_exact(dim).enumerate().map(|(i, c)| (c.iter().zip(centre).map(|(a, b)| (a - b) * (a - b)).sum(), i)).collect();
+/// The indices of the `k` points of `candidates` (`[n][dim]`) nearest to `centre` in units of
+/// `scale` per dimension (the data's σ: standardised, so the gripper's ±1 counts as much as a
+/// motion's), nearest first (ties to the lower index).
+pub fn nearest(candidates: &[f32], dim: usize, centre: &[f32], k: usize, scale: &[f32]) -> Vec<usize> {
+    let mut d: Vec<(f32, usize)> = candidates.chunks_exact(dim).enumerate().map(|(i, c)| (c.iter().zip(centre).zip(scale).map(|((a, b), s)| ((a - b) / s).powi(2)).sum(), i)).collect();
     d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     d.into_iter().take(k).map(|(_, i)| i).collect()
 }
@@ -384,6 +422,7 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
         for s in samples.chunks_exact_mut(dim) {
             match cfg.expansion {
                 Expansion::Kde => kde.sample(rng, s),
+                Expansion::Residual => kde.offset(rng, &centre, s),
                 Expansion::Noise => {
                     for ((o, c), h) in s.iter_mut().zip(&centre).zip(kde.bandwidth()) {
                         *o = c + h * rng.normal();
@@ -392,7 +431,7 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
             }
             s.iter_mut().for_each(|v| *v = v.clamp(-1.0, 1.0));
         }
-        let keep = nearest(&samples, dim, &centre, cfg.k);
+        let keep = nearest(&samples, dim, &centre, cfg.k, kde.sigma());
         // The prior N(a) ∝ p(a)^(1/D), k visits shared among the k children.
         let logp: Vec<f32> = keep.iter().map(|&i| (kde.log_density(&samples[i * dim..(i + 1) * dim]) / dim as f64) as f32).collect();
         let top = logp.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -524,7 +563,7 @@ pub mod fake {
     pub fn small_kde() -> Kde {
         let mut r = Rng::new(5);
         let pts: Vec<f32> = (0..200 * 56).map(|i| if i % 7 == 6 { if r.unit() < 0.5 { -1.0 } else { 1.0 } } else { r.range(-0.6, 0.6) }).collect();
-        Kde::fit(pts, 56, 1.0).unwrap()
+        Kde::fit(pts, 56, 1.0).unwrap().with_block(ACTION_DIM).unwrap()
     }
 
     /// The search with the fakes on task 1 of the object suite, initial state 2, around a fixed
@@ -619,7 +658,7 @@ pub(crate) mod tests {
         assert_ne!(a.state[1], a.state[0]);
         // Golden Q per node (the fake world and value; print `golden` to regenerate if the search
         // changes on purpose). The wasm tests check the same figures.
-        assert_eq!(super::fake::golden_q(), "0.5984 0.6081 0.6116 0.5955 0.5851 0.5753 0.5831 0.5874 0.5861");
+        assert_eq!(super::fake::golden_q(), "0.6165 0.6504 0.5993 0.6020 0.5674 0.6523 0.6355 0.6854 0.6508");
         assert!(a.q.iter().all(|q| (0.0..=1.0).contains(q)));
     }
 

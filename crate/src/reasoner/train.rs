@@ -9,8 +9,11 @@
 //!   linear interpolation over the down-sampled sequence (frame `i` of `m` gets `i / (m − 1)`),
 //!   encoded once by the frozen encoder and standardised; the image head is fit with MSE through a sigmoid, the token
 //!   head with cross-entropy over the progress buckets.
-//! - **KDE prior**: the successful episodes' action chunks at every `chunk`-th tick, a seeded
-//!   subsample of at most `kde_points`.
+//! - **KDE prior**: action chunks at every `chunk`-th tick, each with its task id, a seeded
+//!   subsample of at most `kde_points` spread evenly over the tasks (so that `--kde-scope task`
+//!   has every task's share): `train world-model` takes the successful episodes' executed
+//!   actions; `train kde` the nominal demonstrations' clean labels (what the policy learns to
+//!   propose), from an offset drawn per episode.
 //!
 //! All seeded: the same data, recipe and seed give the same files.
 
@@ -321,8 +324,9 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
             }
         }
         if ds.meta.episodes[i].success {
+            let m = &ds.meta.episodes[i];
             for t in (0..ep.ticks).step_by(chunk) {
-                kde.push(chunk_at(ep, t, chunk));
+                kde.push((m.suite.task_id(m.task), chunk_at(ep, t, chunk)));
             }
         }
     }
@@ -350,20 +354,83 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
     let training = serde_json::json!({ "command": command, "recipe": r, "seed": seed, "data": data.display().to_string(), "episodes": eps.len(), "rows": rows, "fit": fit });
     let file = model.to_file(training.clone());
     file.save(&out.join("world_model.bin"), Dtype::F16)?;
-    // The KDE prior's points: a seeded subsample of the successful chunks.
-    let mut rng = Rng::new(seed).split(0x4DE);
-    for i in (1..kde.len()).rev() {
-        kde.swap(i, rng.below(i as u64 + 1) as usize);
-    }
-    kde.truncate(r.kde_points.max(2));
-    if kde.len() < 2 {
-        return Err(Error::Data { file: data.display().to_string(), reason: "fewer than 2 successful action chunks for the KDE prior".into() });
-    }
-    let pts: Vec<f32> = kde.concat();
-    let kf = TensorFile { kind: super::KDE_KIND.into(), meta: serde_json::json!({ "chunk": chunk, "training": training }), tensors: vec![super::file::Tensor { name: "points".into(), shape: [kde.len(), chunk * ACTION_DIM], data: pts }] };
+    // The KDE prior's points: a seeded subsample of the successful chunks, even over the tasks.
+    let kf = kde_file(kde, r.kde_points, usize::MAX, chunk, seed, serde_json::json!({ "chunk": chunk, "training": training, "actions": "executed" }), data)?;
     kf.save(&out.join("kde.bin"), Dtype::F16)?;
     let parameters = file.parameters();
     Ok(Trained { episodes: eps.len(), rows, parameters, fits: vec![("world".into(), fit)], held_out: (err / m) as f32, baseline: (base / m) as f32 })
+}
+
+/// The KDE file of `chunks` (`(task id, chunk)`): each task's chunks shuffled (seeded) and cut to
+/// `per_task`, then taken a round at a time, one per task, until `cap` points (so each task keeps
+/// an equal share as far as it has chunks); tensors `points` `[n, chunk × 7]` and `task` `[n, 1]`.
+fn kde_file(chunks: Vec<(usize, Vec<f32>)>, cap: usize, per_task: usize, chunk: usize, seed: u64, meta: serde_json::Value, data: &Path) -> Result<TensorFile> {
+    let mut rng = Rng::new(seed).split(0x4DE);
+    let mut by_task: Vec<Vec<Vec<f32>>> = vec![Vec::new(); crate::tasks::TASKS];
+    for (t, c) in chunks {
+        by_task[t].push(c);
+    }
+    for group in &mut by_task {
+        for i in (1..group.len()).rev() {
+            group.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        group.truncate(per_task);
+        group.reverse();
+    }
+    let cap = cap.max(2);
+    let (mut points, mut tasks) = (Vec::new(), Vec::new());
+    while tasks.len() < cap && by_task.iter().any(|g| !g.is_empty()) {
+        for (t, group) in by_task.iter_mut().enumerate() {
+            if tasks.len() < cap
+                && let Some(c) = group.pop()
+            {
+                points.extend(c);
+                tasks.push(t as f32);
+            }
+        }
+    }
+    if tasks.len() < 2 {
+        return Err(Error::Data { file: data.display().to_string(), reason: "fewer than 2 successful action chunks for the KDE prior".into() });
+    }
+    let n = tasks.len();
+    Ok(TensorFile {
+        kind: super::KDE_KIND.into(),
+        meta,
+        tensors: vec![super::file::Tensor { name: "points".into(), shape: [n, chunk * ACTION_DIM], data: points }, super::file::Tensor { name: "task".into(), shape: [n, 1], data: tasks }],
+    })
+}
+
+/// `vla-lab train kde`: writes `out/kde.bin` from the nominal demonstrations' clean labels (the
+/// expert's noiseless commands, what the policy is trained to propose), `chunk`-action chunks
+/// every `chunk` ticks from an offset drawn per episode, `per_task` points per task at most.
+/// Returns (points, episodes read).
+pub fn train_kde(data: &Path, out: &Path, chunk: usize, per_task: usize, seed: u64, threads: usize, command: &str) -> Result<(usize, usize)> {
+    let ds = Dataset::open(data)?;
+    crate::dataset::check_held_out(&ds.meta, &data.join("dataset.json").display().to_string())?;
+    let chosen = crate::dataset::demonstrations(&ds.meta, 0);
+    if chosen.is_empty() {
+        return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: "no successful nominal demonstration to fit the KDE on".into() });
+    }
+    let mut rng = Rng::new(seed).split(0x4DF);
+    let offsets: Vec<usize> = chosen.iter().map(|_| rng.below(chunk as u64) as usize).collect();
+    let per_episode = crate::par::map_indexed(
+        chosen.len(),
+        threads,
+        &|| Ok(()),
+        &|_, i| {
+            let ep = ds.episode(chosen[i])?;
+            let m = &ds.meta.episodes[chosen[i]];
+            let labels = Episode { actions: ep.labels.clone(), ..ep };
+            Ok((offsets[i]..labels.ticks.saturating_sub(chunk)).step_by(chunk).map(|t| (m.suite.task_id(m.task), chunk_at(&labels, t, chunk))).collect::<Vec<_>>())
+        },
+        &|_| {},
+    )?;
+    let chunks: Vec<(usize, Vec<f32>)> = per_episode.into_iter().flatten().collect();
+    let meta = serde_json::json!({ "chunk": chunk, "actions": "clean labels", "training": { "command": command, "seed": seed, "data": data.display().to_string(), "episodes": chosen.len(), "per_task": per_task } });
+    let kf = kde_file(chunks, usize::MAX, per_task, chunk, seed, meta, data)?;
+    std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
+    kf.save(&out.join("kde.bin"), Dtype::F16)?;
+    Ok((kf.tensors[1].shape[0], chosen.len()))
 }
 
 /// `vla-lab train value`: writes `out/value.bin`, its encoder taken from the policy `encoder`.

@@ -36,6 +36,8 @@ pub const INIT_STATES: usize = 50;
 pub const DEMO_STATES: usize = 1000;
 /// Tasks per suite.
 pub const TASKS_PER_SUITE: usize = 10;
+/// Tasks in all suites.
+pub const TASKS: usize = TASKS_PER_SUITE * Suite::ALL.len();
 
 /// A task suite.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
@@ -54,6 +56,12 @@ pub enum Suite {
 impl Suite {
     /// All suites, in report order.
     pub const ALL: [Suite; 4] = [Suite::Spatial, Suite::Object, Suite::Goal, Suite::Long];
+
+    /// Task `task`'s index over all suites, `0..TASKS` (suites in report order): the id the
+    /// reasoner's KDE file stores per point.
+    pub fn task_id(self, task: usize) -> usize {
+        Suite::ALL.iter().position(|&s| s == self).expect("every suite is in ALL") * TASKS_PER_SUITE + task
+    }
 
     /// The suite's name on the command line and in reports.
     pub fn name(self) -> &'static str {
