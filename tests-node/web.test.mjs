@@ -142,7 +142,7 @@ test('readout rows and error messages are readable', () => {
 
 test('reasoner form values: good ones become changes, a bad one is named and nothing is sent', () => {
   const form = { on: true, alpha: '0.6', depth: '2', k: '4', n: '64', every: '8', world: 'learned', expansion: 'kde', value: 'image' };
-  assert.deepEqual(reasonerChanges(form).changes, { on: true, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'kde', value: 'image' });
+  assert.deepEqual(reasonerChanges(form).changes, { on: true, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'kde', kde_scope: 'task', value: 'image' });
   for (const [field, bad, says] of [['alpha', '1.2', /α "1.2"/], ['alpha', '', /α ""/], ['depth', '0', /depth "0"/], ['k', '2.5', /k "2.5"/], ['n', 'x', /N "x"/], ['every', '500', /every "500"/], ['n', '3', /N \(3\) must be at least k \(4\)/]]) {
     const r = reasonerChanges({ ...form, [field]: bad });
     assert.equal(r.changes, undefined, `${field}=${bad}`);
@@ -167,9 +167,9 @@ test('the tree view lays nodes out by depth and marks the chosen child and the p
 
 test('the reasoner line names the settings and splits the latency', () => {
   assert.equal(reasonerLine({ loaded: false }), 'reasoner files not loaded');
-  const s = { loaded: true, on: true, searches: 3, error: null, settings: { search: { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, expansion: 'kde' }, world: 'learned', value: 'image' }, latency: { policy_ms: 4, world_ms: 0.5, value_ms: 3.25, search_ms: 1 } };
+  const s = { loaded: true, on: true, searches: 3, error: null, settings: { search: { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, expansion: 'kde', scope: 'task' }, world: 'learned', value: 'image' }, latency: { policy_ms: 4, world_ms: 0.5, value_ms: 3.25, search_ms: 1 } };
   const line = reasonerLine(s);
-  assert.match(line, /^on · α 0.60 · depth 2 · k 4 · N 64 · every 8 · learned world · kde · image value/);
+  assert.match(line, /^on · α 0.60 · depth 2 · k 4 · N 64 · every 8 · learned world · kde · KDE over the task · image value/);
   assert.match(line, /policy 4.0 \+ world 0.5 \+ value 3.3 \+ search 1.0 ms/);
   assert.match(reasonerLine({ ...s, searches: 0, error: 'boom' }), /boom$/);
 });

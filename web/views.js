@@ -94,7 +94,7 @@ export function policyLine(state, loadedCount) {
 export function reasonerLine(state) {
   if (!state || !state.loaded) return 'reasoner files not loaded';
   const s = state.settings;
-  const what = `${state.on ? 'on' : 'off'} · α ${s.search.alpha.toFixed(2)} · depth ${s.search.depth} · k ${s.search.k} · N ${s.search.n} · every ${s.search.every} · ${s.world} world · ${s.search.expansion} · ${s.value} value`;
+  const what = `${state.on ? 'on' : 'off'} · α ${s.search.alpha.toFixed(2)} · depth ${s.search.depth} · k ${s.search.k} · N ${s.search.n} · every ${s.search.every} · ${s.world} world · ${s.search.expansion} · KDE over ${s.search.scope === 'all' ? 'all tasks' : 'the task'} · ${s.value} value`;
   if (!state.searches) return `${what}${state.error ? ` · ${state.error}` : ''}`;
   const l = state.latency;
   const ms = (v) => v.toFixed(1);
@@ -155,5 +155,5 @@ export function reasonerChanges(form) {
   const every = whole('every', form.every, ...LIMITS.every);
   for (const v of [depth, k, n, every]) if (typeof v === 'object') return v;
   if (n < k) return { error: `N (${n}) must be at least k (${k}): the k nearest of N samples are kept; the reasoner settings were not changed.` };
-  return { changes: { on: !!form.on, alpha, depth, k, n, every, world: form.world, expansion: form.expansion, value: form.value } };
+  return { changes: { on: !!form.on, alpha, depth, k, n, every, world: form.world, expansion: form.expansion, kde_scope: form.scope || 'task', value: form.value } };
 }

@@ -71,13 +71,13 @@ usage:
                [--joint-limit-scale F] [--mass-scale F] [--friction-scale F] [--action-noise F] [--camera-shift M]
                [--reasoner on|off] [--alpha A] [--depth D] [--k K] [--n N] [--every M] [--c C]
                [--world-model learned|oracle] [--expansion kde|residual|noise] [--kde-scope task|all] [--value image|token|oracle]
-               [--bandwidth B] [--gate off|inf|D]
+               [--bandwidth B] [--gripper vote|policy] [--gate off|inf|D]
                [--world-weights FILE] [--value-weights FILE] [--kde FILE] [--shard I/N]
       run episodes on the fixed (held-out) initial states, or with --initial-states demonstration on
       the first demonstration states (training fit); prints the per-task table, writes the JSON report;
       --reasoner on wraps a trained decoder in VLA-Reasoner's search (defaults: α 0.6, depth 2,
-      k 4, N 64, every 8 ticks, c 1/√2, learned world model, KDE expansion over the task's chunks,
-      image value);
+      k 4, N 64, every 8 ticks, c 1/√2, learned world model, residual expansion ×0.3 of the task's
+      KDE bandwidth, image value, no gate);
       --shard I/N runs only shard I of N (counted from 0) of the episode list, for sharded runs
   vla-lab merge REPORT... [--json OUT]
       join the reports of every shard of one evaluation into the report the unsharded run writes
@@ -284,6 +284,7 @@ const REASONER_FLAGS: &[&str] = &[
     "--world-model",
     "--expansion",
     "--kde-scope",
+    "--gripper",
     "--value",
     "--bandwidth",
     "--gate",
@@ -325,6 +326,9 @@ fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reas
     }
     if let Some(v) = flags.value("--kde-scope") {
         s.search.scope = vla_lab::reasoner::search::KdeScope::parse(v)?;
+    }
+    if let Some(v) = flags.value("--gripper") {
+        s.search.gripper = vla_lab::reasoner::search::Gripper::parse(v)?;
     }
     if let Some(v) = flags.value("--world-model") {
         s.world = WorldKind::parse(v)?;

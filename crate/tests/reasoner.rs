@@ -199,13 +199,13 @@ fn with_the_gate_the_proposal_child_under_the_oracle_is_the_policys_own_outcome(
         let inject = best != p && t.q[best] > t.q[p] + gate;
         assert_eq!(t.injected, Some(inject), "gate {gate}");
         if inject {
-            assert_eq!(executed, vla_lab::reasoner::search::inject(s.search.alpha, &proposal, t.action_of(best)));
+            assert_eq!(executed, s.search.inject(&proposal, t.action_of(best)));
         } else {
             assert_eq!(executed, proposal);
         }
         // Every other root child was simulated as its blend with the proposal.
         for c in t.children_of(0).filter(|&c| c != p) {
-            let blend = vla_lab::reasoner::search::inject(s.search.alpha, &proposal, t.action_of(c));
+            let blend = s.search.inject(&proposal, t.action_of(c));
             let mut sim = Scene::with_layout(inst.layout.clone());
             sim.restore(&scene.snapshot());
             for a in blend.chunks_exact(ACTION_DIM) {

@@ -26,7 +26,7 @@ fn a_refused_action_leaves_the_scene_unchanged() {
 
 #[wasm_bindgen_test]
 fn the_reasoners_golden_tree_is_the_native_one() {
-    assert_eq!(vla_lab::reasoner::search::fake::golden_q(), "0.6165 0.6504 0.5993 0.6020 0.5674 0.6523 0.6355 0.6854 0.6508");
+    assert_eq!(vla_lab::reasoner::search::fake::golden_q(), "0.6004 0.5896 0.5992 0.5801 0.6077 0.5950 0.5814 0.5755 0.6048");
 }
 
 #[wasm_bindgen_test]

@@ -110,6 +110,7 @@ impl Settings {
             ("expansion".into(), s.expansion.name().into()),
             ("kde_scope".into(), s.scope.name().into()),
             ("bandwidth".into(), s.bandwidth.to_string()),
+            ("gripper".into(), s.gripper.name().into()),
             ("gate".into(), s.gate_name()),
             ("world_model".into(), self.world.name().into()),
             ("value".into(), if self.oracle_value { "oracle".into() } else { self.value.name().into() }),
@@ -146,6 +147,8 @@ pub struct Changes {
     pub expansion: Option<String>,
     /// `task` or `all`.
     pub kde_scope: Option<String>,
+    /// `vote` or `policy`.
+    pub gripper: Option<String>,
     /// `image`, `token` or `oracle`.
     pub value: Option<String>,
     /// KDE bandwidth multiplier.
@@ -190,6 +193,9 @@ impl Settings {
         }
         if let Some(v) = &c.expansion {
             s.search.expansion = search::Expansion::parse(v).map_err(|_| Error::invalid("expansion", v, "expected kde, residual or noise"))?;
+        }
+        if let Some(v) = &c.gripper {
+            s.search.gripper = search::Gripper::parse(v).map_err(|_| Error::invalid("gripper", v, "expected vote or policy"))?;
         }
         if let Some(v) = &c.kde_scope {
             s.search.scope = search::KdeScope::parse(v).map_err(|_| Error::invalid("kde_scope", v, "expected task or all"))?;
@@ -389,7 +395,7 @@ impl Reasoner {
                 return Ok(proposal.to_vec());
             }
         }
-        Ok(search::inject(self.settings.search.alpha, proposal, self.tree.action_of(chosen)))
+        Ok(self.settings.search.inject(proposal, self.tree.action_of(chosen)))
     }
 
     /// The imagined state of node `i` of the last tree, drawn (the page's ghost overlay).

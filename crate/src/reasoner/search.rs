@@ -65,6 +65,34 @@ impl Expansion {
     }
 }
 
+/// What the executed gripper command is (issue 13, part 6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Gripper {
+    /// Eq. 1's α-weighted vote between the policy's and the reasoner's signs (see the module doc).
+    Vote,
+    /// The policy's own command, always: the search moves the hand, never opens or closes it.
+    Policy,
+}
+
+impl Gripper {
+    /// `vote` or `policy`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Vote => "vote",
+            Self::Policy => "policy",
+        }
+    }
+    /// Parses `--gripper`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "vote" => Ok(Self::Vote),
+            "policy" => Ok(Self::Policy),
+            _ => Err(Error::invalid("--gripper", s, "expected vote or policy")),
+        }
+    }
+}
+
 /// Which demonstration chunks the KDE prior is fitted on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -111,12 +139,16 @@ pub struct Config {
     pub every: u32,
     /// Eq. 5's exploration constant. Default 1/√2 (the paper's example).
     pub c: f32,
-    /// How children are proposed.
+    /// How children are proposed. Default `residual` (the measured best: README, "Results:
+    /// task-aware candidates"); `kde` is the paper's.
     pub expansion: Expansion,
     /// Which chunks the KDE is fitted on. Default `task`.
     pub scope: KdeScope,
-    /// Multiplier on the KDE's Scott bandwidth. Default 1.
+    /// Multiplier on the KDE's Scott bandwidth. Default 0.3 (measured with the residual
+    /// expansion; the paper's KDE at Scott's own width is `--bandwidth 1`).
     pub bandwidth: f32,
+    /// The executed gripper command. Default `vote`.
+    pub gripper: Gripper,
     /// The gate (`--gate D`): `None` is Algorithm 1 as the paper runs it (the root's children
     /// are KDE candidates only, the best always injected). `Some(D)`: the policy's proposal is
     /// a child of the root like any candidate, every root child is simulated as what would
@@ -129,7 +161,7 @@ pub struct Config {
 
 impl Default for Config {
     fn default() -> Self {
-        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Kde, scope: KdeScope::Task, bandwidth: 1.0, gate: None }
+        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Residual, scope: KdeScope::Task, bandwidth: 0.3, gripper: Gripper::Vote, gate: None }
     }
 }
 
@@ -184,6 +216,17 @@ impl Config {
             Some(g) if g.is_infinite() => "inf".into(),
             Some(g) => g.to_string(),
         }
+    }
+
+    /// Eq. 1 on one chunk with these settings' α and gripper rule.
+    pub fn inject(&self, policy: &[f32], reasoner: &[f32]) -> Vec<f32> {
+        let mut a = inject(self.alpha, policy, reasoner);
+        if self.gripper == Gripper::Policy {
+            for (o, p) in a.chunks_exact_mut(ACTION_DIM).zip(policy.chunks_exact(ACTION_DIM)) {
+                o[ACTION_DIM - 1] = p[ACTION_DIM - 1];
+            }
+        }
+        a
     }
 
     /// The node budget: the root and k children per level (and the proposal's child with the gate).
@@ -463,7 +506,7 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
         // children are simulated as what would execute: Eq. 1's blend with the proposal.
         let t0 = crate::clock::now_ms();
         let acts: Vec<f32> = if gated {
-            kids.iter().flat_map(|&c| inject(cfg.alpha, proposal, tree.action_of(c))).collect()
+            kids.iter().flat_map(|&c| cfg.inject(proposal, tree.action_of(c))).collect()
         } else {
             kids.iter().flat_map(|&c| tree.action_of(c).to_vec()).collect()
         };
@@ -626,6 +669,12 @@ pub(crate) mod tests {
         assert!((a[0] - 0.36).abs() < 1e-6);
         assert_eq!(a[6], -0.3, "α = 0.6 > 0.5: the policy's gripper command");
         assert_eq!(inject(0.4, &p1, &r1)[6], 0.9, "α = 0.4: the reasoner's");
+        // `--gripper policy`: the policy's command whatever α, the other dimensions blended.
+        let keep = Config { alpha: 0.0, gripper: Gripper::Policy, ..Config::default() };
+        let k = keep.inject(&p1, &r1);
+        assert_eq!((k[0], k[6]), (0.6, -0.3));
+        assert_eq!(Config { alpha: 0.4, ..Config::default() }.inject(&p1, &r1), inject(0.4, &p1, &r1), "vote: Eq. 1 as it was");
+        assert!(Gripper::parse("sometimes").unwrap_err().to_string().contains("vote or policy"));
     }
 
     #[test]
@@ -658,7 +707,7 @@ pub(crate) mod tests {
         assert_ne!(a.state[1], a.state[0]);
         // Golden Q per node (the fake world and value; print `golden` to regenerate if the search
         // changes on purpose). The wasm tests check the same figures.
-        assert_eq!(super::fake::golden_q(), "0.6165 0.6504 0.5993 0.6020 0.5674 0.6523 0.6355 0.6854 0.6508");
+        assert_eq!(super::fake::golden_q(), "0.6004 0.5896 0.5992 0.5801 0.6077 0.5950 0.5814 0.5755 0.6048");
         assert!(a.q.iter().all(|q| (0.0..=1.0).contains(q)));
     }
 
@@ -666,7 +715,7 @@ pub(crate) mod tests {
     fn noise_expansion_stays_near_the_proposal_and_bad_settings_are_named() {
         let cfg = Config { expansion: Expansion::Noise, ..Config::default() };
         let t = run(3, &cfg);
-        let kde_t = run(3, &Config::default());
+        let kde_t = run(3, &Config { expansion: Expansion::Kde, bandwidth: 1.0, ..Config::default() });
         let dist = |tr: &Tree, c: usize| tr.action_of(c).iter().zip(tr.action_of(ROOT)).map(|(a, b)| (a - b).powi(2)).sum::<f32>();
         let noise_d: f32 = t.children_of(ROOT).map(|c| dist(&t, c)).sum();
         let kde_d: f32 = kde_t.children_of(ROOT).map(|c| dist(&kde_t, c)).sum();
