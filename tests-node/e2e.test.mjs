@@ -9,6 +9,7 @@ import { execFileSync } from 'node:child_process';
 import { tmpdir, homedir } from 'node:os';
 import { join } from 'node:path';
 import { fileURLToPath } from 'node:url';
+import { gzipSync } from 'node:zlib';
 import { chromium } from 'playwright-core';
 import { serveDir, CSP } from './static-server.mjs';
 
@@ -160,9 +161,9 @@ for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
     const { page, problems, close } = await openPage('?suite=goal&task=8&init=0', args);
     try {
       assert.equal(await page.evaluate(() => document.body.dataset.ready), '1', await page.textContent('#errors'));
-      // The weights load asynchronously; the decoder options enable once they have.
+      // The weights load asynchronously, the selected decoder's first; the others when selected.
       await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
-      assert.deepEqual(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).loaded, ['hybrid', 'ar', 'ar-cot']);
+      assert.deepEqual(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).loaded, ['hybrid']);
       if (kernels === 'cpu') assert.equal(await page.inputValue('#kernels'), 'cpu', 'without an adapter the page falls back to the CPU kernels');
       await page.click('#play-policy');
       await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decisions >= 2, null, { timeout: LIMIT });
@@ -199,8 +200,11 @@ for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
 test('the reasoner searches around the playing policy live: tree, ghost, latency split, bad values refused', async () => {
   const { page, problems, close } = await openPage('?suite=goal&task=1&init=0');
   try {
-    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
+    // The reasoner's files are fetched when it is first switched on, not before.
+    assert.equal(await page.evaluate(() => document.body.dataset.reasoner), undefined);
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
     await page.check('#r-on');
+    await page.waitForFunction(() => document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
     await page.click('#play-policy');
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).searches >= 2, null, { timeout: LIMIT });
     let st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
@@ -294,7 +298,9 @@ test('the page runs under a strict Content-Security-Policy: header set, no viola
   try {
     assert.equal(page.__csp, CSP);
     assert.doesNotMatch(CSP, /'unsafe-eval'|'unsafe-inline'/, 'only wasm-unsafe-eval is allowed');
-    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
+    await page.check('#r-on');
+    await page.waitForFunction(() => document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
     await ticks(page, 5);
     assert.deepEqual(await page.evaluate(() => window.__cspViolations), []);
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
@@ -447,6 +453,35 @@ test('embedded: the host drives the page by postMessage and hears its events; ot
   }
 });
 
+test('the first download is the module and its shell (at most 2 MB gzipped); the weights and the reasoner come when needed', async () => {
+  const { page, problems, close } = await openPage('');
+  try {
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
+    const { entries, readyMs } = await page.evaluate(() => ({
+      entries: performance.getEntriesByType('resource').map((e) => ({ path: new URL(e.name).pathname, start: e.startTime })),
+      readyMs: Number(document.body.dataset.readyMs),
+    }));
+    // gzipped as the size budget counts it (tests-node/size.test.mjs); the page itself is fetched first.
+    const gz = (path) => gzipSync(readFileSync(join(DIST, path === '/' ? 'index.html' : path.slice(1))), { level: 9 }).length;
+    const initial = [{ path: '/', start: 0 }, ...entries.filter((e) => e.start < readyMs)];
+    const initialBytes = initial.reduce((a, e) => a + gz(e.path), 0);
+    assert.ok(initial.every((e) => !/^\/(policy|reasoner)\//.test(e.path)), `weights fetched before the page was interactive: ${initial.map((e) => e.path)}`);
+    const later = entries.filter((e) => e.start >= readyMs).map((e) => e.path);
+    assert.ok(later.includes('/policy/hybrid/weights.bin'), `the demo's decoder was not fetched: ${later}`);
+    assert.ok(!later.some((p) => /^\/policy\/(ar|ar-cot)\/|^\/reasoner\//.test(p)), `fetched before it was needed: ${later}`);
+    const weights = gz('/policy/hybrid/weights.bin');
+    console.log(`page load: interactive at ${readyMs} ms; initial download ${(initialBytes / 1e6).toFixed(2)} MB gzipped in ${initial.length} files; then the hybrid weights ${(weights / 1e6).toFixed(2)} MB`);
+    assert.ok(initialBytes <= 2e6, `the initial download is ${initialBytes} bytes gzipped, over 2 MB: ${initial.map((e) => e.path)}`);
+    // Another decoder is fetched when selected.
+    await page.selectOption('#decoder', 'ar');
+    await page.waitForFunction(() => performance.getEntriesByType('resource').some((e) => e.name.endsWith('/policy/ar/weights.bin')), null, { timeout: LIMIT });
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decoder === 'ar', null, { timeout: LIMIT });
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
 test('a first visit shows the lab working: the committed policy solves the demo task as vla-lab does, framed at laptop and desktop sizes', async () => {
   // The demo episode natively: its success tick and hash.
   const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '21', '--seed', '0'], { encoding: 'utf8' });
@@ -496,7 +531,8 @@ test('a first visit shows the lab working: the committed policy solves the demo 
 test('an α sweep in the page: the policy alone and the reasoner at α = 1 and 0.2 on the same episodes; α = 1 is the policy alone, hash for hash', async () => {
   const { page, problems, close } = await openPage('?suite=goal&task=1&init=0&kernels=cpu&paused=1');
   try {
-    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
+    // The reasoner is off: the sweep fetches its files itself before its reasoner runs.
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
     await page.evaluate(() => { document.getElementById('evaluate').open = true; });
     await page.selectOption('#e-suite', 'goal');
     await page.fill('#e-tasks', '1');
@@ -572,7 +608,13 @@ test('a truncated weight file and a missing reasoner file: each named in the pag
   };
   const { page, problems, close } = await openPage('?suite=goal&task=1&init=0&decoder=ar', [], extra);
   try {
-    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner, null, { timeout: LIMIT });
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
+    // Each is fetched when first needed: the hybrid when selected, the reasoner when switched on.
+    await page.selectOption('#decoder', 'hybrid');
+    await page.waitForFunction(() => /The hybrid weights could not be loaded/.test(document.getElementById('errors').textContent), null, { timeout: LIMIT });
+    assert.equal(await page.inputValue('#decoder'), 'ar', 'back to the decoder that loaded');
+    await page.check('#r-on');
+    await page.waitForFunction(() => ['ready', 'failed'].includes(document.body.dataset.reasoner), null, { timeout: LIMIT });
     const errors = await page.textContent('#errors');
     assert.match(errors, /The hybrid weights could not be loaded \(.*\); that decoder is unavailable/);
     assert.match(errors, /The reasoner could not be loaded \(reasoner\/value\.bin: HTTP 404\)/);

@@ -82,7 +82,7 @@ async function main() {
       eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
       eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
       reasoner: $('r-on').checked, alpha: Number($('r-alpha').value), depth: Number($('r-depth').value), k: Number($('r-k').value),
-      n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, value: $('r-value').value,
+      n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, value: $('r-value').value,
     };
   }
   function syncUrl() {
@@ -100,12 +100,12 @@ async function main() {
   if (params.kernels) $('kernels').value = params.kernels;
   $('r-on').checked = params.reasoner;
   $('r-alpha').value = String(params.alpha);
-  for (const [id, key] of [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-value', 'value']]) $(id).value = String(params[key]);
+  for (const [id, key] of [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-value', 'value']]) $(id).value = String(params[key]);
   $('e-suite').value = params.esuite;
   $('e-tasks').value = params.etasks ?? '';
   $('e-k').value = String(params.ek);
   $('e-seed').value = String(params.eseed);
-  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value', 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
+  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-value', 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -139,31 +139,37 @@ async function main() {
     return true;
   }
 
-  // The trained decoders: committed weights, served beside the page (Trunk copies assets/policy).
+  // The trained decoders: committed weights, served beside the page (Trunk copies assets/policy),
+  // each fetched when first needed (the selected decoder at start, another when it is selected
+  // or an evaluation runs it), so the page's first download is the module and its shell.
   // Each decoder runs on WebGPU compute kernels where the browser has an adapter, else on the CPU
   // engine (the same decisions, tested); the kernels select says which.
   const loaded = new Set();
   const weightBytes = new Map(); // decoder → its weights.bin, for the evaluation worker
+  const loading = new Map(); // decoder → the promise of its load (true once it is in)
   const gpus = new Map();
   let gpuNote = '';
   let pending = null;
   let streaming = null; // the CoT so far while the GPU decides
-  async function loadPolicies() {
-    for (const name of ['hybrid', 'ar', 'ar-cot']) {
-      let bytes;
-      try {
-        const res = await fetch(`policy/${name}/weights.bin`);
-        if (!res.ok) throw new Error(`HTTP ${res.status}`);
-        bytes = new Uint8Array(await res.arrayBuffer());
-        lab.loadPolicy(name, bytes);
-        loaded.add(name);
-        weightBytes.set(name, bytes);
-      } catch (e) {
-        report(`The ${name} weights could not be loaded (${errorMessage(e)}); that decoder is unavailable.`);
-        continue;
-      }
-      // In plain words in the policy line; the raw error behind the "why" toggle.
-      if (!navigator.gpu) { gpuNote = 'this browser has no WebGPU: the policy runs on the CPU engine'; continue; }
+  async function loadDecoder(name) {
+    let bytes;
+    try {
+      const res = await fetch(`policy/${name}/weights.bin`);
+      if (!res.ok) throw new Error(`HTTP ${res.status}`);
+      bytes = new Uint8Array(await res.arrayBuffer());
+      lab.loadPolicy(name, bytes);
+      loaded.add(name);
+      weightBytes.set(name, bytes);
+    } catch (e) {
+      report(`The ${name} weights could not be loaded (${errorMessage(e)}); that decoder is unavailable.`);
+      const o = [...$('decoder').options].find((x) => x.value === name);
+      if (o) o.disabled = true;
+      return false;
+    }
+    // In plain words in the policy line; the raw error behind the "why" toggle.
+    if (!navigator.gpu) {
+      gpuNote = 'this browser has no WebGPU: the policy runs on the CPU engine';
+    } else {
       try {
         gpus.set(name, await wasm.createPolicyGpu(name, bytes));
       } catch (e) {
@@ -173,10 +179,25 @@ async function main() {
         console.warn(`vla-lab: WebGPU kernels unavailable for ${name}: ${errorMessage(e)}`);
       }
     }
-    if (!gpus.size) { $('kernels').value = 'cpu'; $('kernels').options[0].disabled = true; }
+    $('kernels').options[0].disabled = !gpus.size;
+    if (!gpus.size) $('kernels').value = 'cpu';
+    return true;
+  }
+  /** The decoder's weights, fetched once (a promise of whether they loaded). */
+  const ensureDecoder = (name) => {
+    if (!loading.has(name)) loading.set(name, loadDecoder(name));
+    return loading.get(name);
+  };
+  async function loadPolicies() {
+    // The link's decoder (or the default); if it fails, the first other one that loads.
+    let first = $('decoder').value;
+    if (!(await ensureDecoder(first))) {
+      for (const name of ['hybrid', 'ar', 'ar-cot']) {
+        if (name !== first && (await ensureDecoder(name))) { first = name; break; }
+      }
+    }
     document.body.dataset.policy = 'ready';
-    for (const o of $('decoder').options) o.disabled = !loaded.has(o.value);
-    if (!loaded.has($('decoder').value) && loaded.size) $('decoder').value = [...loaded][0];
+    if (loaded.has(first)) $('decoder').value = first;
     applyPolicy();
     if (params.execute) $('execute').onchange();
     // A link's play=policy starts from the task's initial state (the scene stepped while the
@@ -191,7 +212,15 @@ async function main() {
   function applyPolicy() {
     const dec = $('decoder').value;
     $('cotmode').disabled = dec === 'ar';
-    if (!loaded.has(dec)) return;
+    if (!loaded.has(dec)) {
+      // Not fetched yet: fetch it, then apply (or say why not and go back to a loaded one).
+      if (document.body.dataset.policy === 'ready') {
+        ensureDecoder(dec).then((ok) => {
+          if (ok) { if ($('decoder').value === dec) applyPolicy(); } else if (loaded.size) { $('decoder').value = [...loaded][0]; applyPolicy(); }
+        });
+      }
+      return;
+    }
     try { lab.setPolicy(dec, $('cotmode').value); } catch (e) { report(errorMessage(e)); }
   }
   $('execute').onchange = () => {
@@ -207,7 +236,6 @@ async function main() {
     try { lab.playPolicy(); setPaused(false); } catch (e) { report(errorMessage(e)); }
   };
   $('stop-policy').onclick = () => lab.stopPolicy();
-  loadPolicies();
 
   // The reasoner panel (web/reasoner-panel.js): its files, its live controls, the tree and ghost.
   const reasoner = setupReasoner({ $, lab, report, onSettled: () => { reasonerSettled = true; maybeStartEval(); } });
@@ -235,6 +263,11 @@ async function main() {
       const changes = r.error ? {} : { ...r.changes };
       delete changes.on;
       return { decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, reasoner: $('r-on').checked, reasonerChanges: changes };
+    },
+    // Before a run: the decoder's weights and, where the run uses it, the reasoner's files.
+    prepare: async (spec) => {
+      if (!(await ensureDecoder(spec.policy))) throw new Error(`the ${spec.policy} weights could not be loaded`);
+      if (spec.reasoner && !(await reasoner.ensure())) throw new Error('the reasoner\'s files could not be loaded');
     },
     getFiles: (spec) => {
       const weights = weightBytes.get(spec.policy);
@@ -458,7 +491,7 @@ async function main() {
         if (errs.length) throw new Error(errs.join(' '));
         const set = (id, key) => { if (key in s) { $(id).value = String(p[key]); $(id).dispatchEvent(new Event('change')); } };
         if ('reasoner' in s) { $('r-on').checked = p.reasoner; $('r-on').dispatchEvent(new Event('change')); }
-        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-value', 'value']]) set(id, key);
+        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-value', 'value']]) set(id, key);
       },
       play: (m) => {
         must(m.who === 'policy' || m.who === 'expert', `who="${m.who}" is not policy or expert`);
@@ -488,7 +521,11 @@ async function main() {
   if (params.play === 'expert') $('expert').click();
   requestAnimationFrame(frame);
   window.vlaLab = { lab, gpus, evaluation, get view() { return view; } };
+  // Interactive: the first frame is on its way and every control is live (milliseconds since the
+  // navigation started, for the load-time figure of the e2e run). The weights come after.
+  document.body.dataset.readyMs = String(Math.round(performance.now()));
   document.body.dataset.ready = '1';
+  loadPolicies();
 }
 
 main().catch((e) => {

@@ -16,7 +16,9 @@ function seconds(s) {
 
 /**
  * Wires the panel. `getPolicy()` gives the policy controls (`{ decoder, cot, execute, reasoner,
- * reasonerChanges }`); `getFiles(spec)` the weights and reasoner files (Uint8Array) or throws;
+ * reasonerChanges }`); `prepare(spec)` fetches what a run needs (a promise; a rejection is
+ * reported and the run does not start); `getFiles(spec)` the weights and reasoner files
+ * (Uint8Array) or throws;
  * `instructions(suite, task)` a task's instruction; `report(msg)` shows an error; `onEvent(type,
  * data)` hears `progress`, `done`, `cancelled`, `error` (the embedding API forwards them);
  * `merge(reportsJson)` joins the workers' shard reports (`web::mergeReports`), `partial(episodes,
@@ -24,7 +26,7 @@ function seconds(s) {
  * caps the workers (default: the browser's cores); `watch(episode)` plays one live.
  * Returns `{ run(formOverrides), runSweep(alphas), cancel(), load(json, name), get running() }`.
  */
-export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, merge, partial, maxWorkers = () => navigator.hardwareConcurrency || 1, watch = () => {}, onEvent = () => {} }) {
+export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}, instructions, report, merge, partial, maxWorkers = () => navigator.hardwareConcurrency || 1, watch = () => {}, onEvent = () => {} }) {
   let running = false;
   let results = [];
   let memorySamples = []; // { done, seconds, wasmBytes } per episode of the run (the soak reads them)
@@ -327,13 +329,19 @@ export function setupEvaluate({ $, getPolicy, getFiles, instructions, report, me
       report(s.error);
       return false;
     }
-    let files;
-    try {
-      files = getFiles(s.spec);
-    } catch (e) {
+    // The files the run needs are fetched first where they are not in yet (a moment, once).
+    running = true;
+    $('e-cli').textContent = s.cli;
+    prepare(s.spec).then(() => start(s, getFiles(s.spec))).catch((e) => {
+      running = false;
+      sweep = null;
       report(`cannot evaluate: ${errorMessage(e)}`);
-      return false;
-    }
+      setRunning(false);
+    });
+    return true;
+  }
+
+  function start(s, files) {
     results = [];
     memorySamples = [];
     runSeed = s.spec.seed;

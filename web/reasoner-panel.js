@@ -1,22 +1,27 @@
-// The reasoner panel (VLA-Reasoner): loads its three committed files (served beside the page),
+// The reasoner panel (VLA-Reasoner): loads its three committed files (served beside the page)
+// when first needed (the reasoner switched on, a link or an evaluation that uses it: `ensure()`),
 // applies every control live (the next decision uses them; a bad value is reported and changes
 // nothing), and draws the last search's tree and the imagined future (the ghost) of the node
 // clicked. The tree's layout is views.js's `treeLayout` (tested by node:test).
 import { errorMessage, drawImage, reasonerLine, treeLayout, valueColour, reasonerChanges } from './views.js';
 
-const CONTROLS = ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value'];
+const CONTROLS = ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-value'];
 
 /**
  * Wires the panel to `lab`. `onSettled()` runs once the files loaded or failed. Returns
- * `{ form(), frame(), get files(), get ready() }`: the controls as changes for the Lab (or an
- * error), the per-frame redraw, and the files' bytes (for the evaluation worker).
+ * `{ form(), frame(), ensure(), get files(), get ready() }`: the controls as changes for the Lab
+ * (or an error), the per-frame redraw, the files' load (a promise, started once, resolving to
+ * whether they loaded), and the files' bytes (for the evaluation worker).
  */
 export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
   let reasonerReady = false;
   let reasonerFiles = null; // world_model, value, kde bytes, for the evaluation worker
   let selected = null; // the tree node whose imagined future is shown
   let drawnSearches = -1;
+  let loading = null;
   async function loadReasoner() {
+    document.body.dataset.reasoner = 'loading';
+    $('reasoner-info').textContent = 'loading the reasoner…';
     try {
       const files = await Promise.all(['world_model', 'value', 'kde'].map(async (n) => {
         const res = await fetch(`reasoner/${n}.bin`);
@@ -33,11 +38,13 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
     }
     document.body.dataset.reasoner = reasonerReady ? 'ready' : 'failed';
     onSettled();
+    return reasonerReady;
   }
+  const ensure = () => (loading ??= loadReasoner());
   function reasonerForm() {
     return reasonerChanges({
       on: $('r-on').checked, alpha: $('r-alpha').value, depth: $('r-depth').value, k: $('r-k').value, n: $('r-n').value,
-      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, value: $('r-value').value,
+      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, value: $('r-value').value,
     });
   }
   function applyReasoner() {
@@ -47,7 +54,7 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
     if (r.error) { report(r.error); return; }
     try { lab.setReasoner(JSON.stringify(r.changes)); } catch (e) { report(errorMessage(e)); }
   }
-  for (const id of ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-value']) $(id).addEventListener('change', applyReasoner);
+  for (const id of ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-value']) $(id).addEventListener('change', applyReasoner);
   $('r-alpha').addEventListener('input', () => { $('r-alpha-out').textContent = Number($('r-alpha').value).toFixed(2); });
   const ghost = $('ghost').getContext('2d');
   function showGhost() {
@@ -101,9 +108,13 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
 
   for (const id of CONTROLS) $(id).addEventListener('change', applyReasoner);
   $('r-alpha').addEventListener('input', () => { $('r-alpha-out').textContent = Number($('r-alpha').value).toFixed(2); });
-  loadReasoner();
+  // Fetched when first needed: switched on here, or on from the start (a link's reasoner=on).
+  $('r-on').addEventListener('change', () => { if ($('r-on').checked) ensure(); });
+  if ($('r-on').checked) ensure();
+  else $('reasoner-info').textContent = 'off: its files (world model, value, KDE prior) load when it is switched on';
 
   function frame() {
+    if (!reasonerReady) return;
     const rs = JSON.parse(lab.reasonerState());
     $('reasoner-info').textContent = reasonerLine(rs);
     if (rs.loaded && rs.searches !== drawnSearches) {
@@ -113,5 +124,5 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
       showGhost();
     }
   }
-  return { form: reasonerForm, frame, get files() { return reasonerFiles; }, get ready() { return reasonerReady; } };
+  return { form: reasonerForm, frame, ensure, get files() { return reasonerFiles; }, get ready() { return reasonerReady; } };
 }
