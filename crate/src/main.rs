@@ -44,8 +44,11 @@ usage:
       the reasoner's learned world model (all episodes, failure rollouts included) and its KDE
       action prior; writes DIR/world_model.bin and DIR/kde.bin
   vla-lab train value --data DIR [--out assets/reasoner] [--encoder FILE] [--preset tiny|default] [--seed S]
-      the reasoner's progress value (image head and token head) over the hybrid policy's frozen
-      patch encoder; writes DIR/value.bin
+               [--value-labels progress|return|outcome]
+      the reasoner's value (image head and token head) over the hybrid policy's frozen patch
+      encoder, on linear progress (successes), Monte-Carlo returns or the outcome (successes and
+      failures);
+      writes DIR/value.bin
   vla-lab train kde --data DIR [--out assets/reasoner] [--per-task P] [--seed S] [--threads N]
       the reasoner's KDE action prior from the nominal demonstrations' clean labels, P chunks per
       task (default 51) with each point's task id (for --kde-scope task); writes DIR/kde.bin
@@ -130,7 +133,7 @@ fn run(args: &[String]) -> Result<()> {
                     args,
                 ),
                 "world-model" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--preset", "--seed", "--threads"], &[])?, args, true),
-                "value" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--encoder", "--preset", "--seed", "--threads"], &[])?, args, false),
+                "value" => train_reasoner(&Flags::parse(rest, &["--data", "--out", "--encoder", "--preset", "--seed", "--threads", "--value-labels"], &[])?, args, false),
                 "kde" => train_kde(&Flags::parse(rest, &["--data", "--out", "--per-task", "--seed", "--threads"], &[])?, args),
                 other => Err(Error::invalid("train stage", other, "expected: sft, grpo, world-model, value, kde")),
             }
@@ -582,7 +585,10 @@ fn training_dirs<'a>(flags: &'a Flags, default_out: Option<&'a str>) -> Result<(
 fn train_reasoner(flags: &Flags, args: &[String], world: bool) -> Result<()> {
     use vla_lab::reasoner::train;
     let preset = flags.value("--preset").unwrap_or("default");
-    let recipe = if world { train::Recipe::world(preset)? } else { train::Recipe::value(preset)? };
+    let mut recipe = if world { train::Recipe::world(preset)? } else { train::Recipe::value(preset)? };
+    if let Some(v) = flags.value("--value-labels") {
+        recipe.labels = train::ValueLabels::parse(v)?;
+    }
     let seed = flags.number::<u64>("--seed", 0)?;
     let threads = threads(flags)?;
     let (data, out) = training_dirs(flags, Some("assets/reasoner"))?;
@@ -605,7 +611,11 @@ fn train_reasoner(flags: &Flags, args: &[String], world: bool) -> Result<()> {
         println!("held out: hand position error after one chunk {:.4} m (no-motion baseline {:.4} m)", t.held_out, t.baseline);
         println!("trained world model ({} parameters) on {} episodes, {} rows, in {:.0} s: {out}/world_model.bin, {out}/kde.bin", t.parameters, t.episodes, t.rows, t0.elapsed().as_secs_f64());
     } else {
-        println!("held out: mean absolute progress error {:.4} (constant-0.5 baseline {:.4})", t.held_out, t.baseline);
+        println!("held out: mean absolute error {:.4} against its {:?} labels (constant-0.5 baseline {:.4})", t.held_out, recipe.labels, t.baseline);
+        match t.auc {
+            Some((a, pairs)) => println!("held out: success-vs-failure AUC at equal t {a:.3} over {pairs} frame pairs"),
+            None => println!("held out: no success and failure frames at the same tick to compare"),
+        }
         println!("trained value ({} values, frozen encoder included) on {} episodes, {} frames, in {:.0} s: {out}/value.bin", t.parameters, t.episodes, t.rows, t0.elapsed().as_secs_f64());
     }
     Ok(())

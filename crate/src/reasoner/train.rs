@@ -53,22 +53,56 @@ pub struct Recipe {
     pub max_episodes: usize,
     /// KDE points kept at most (world-model runs write the prior).
     pub kde_points: usize,
+    /// The value's labels (value runs only).
+    #[serde(default)]
+    pub labels: ValueLabels,
+}
+
+/// What the value is trained to predict (`train value --value-labels`, issue 13 part 4).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ValueLabels {
+    /// The paper's linear progress `i / (m − 1)` over a successful episode's frames (successes only).
+    #[default]
+    Progress,
+    /// The Monte-Carlo return `γ^(T−1−t)` of a successful episode's tick t (T its ticks) and 0 on
+    /// every frame of a failure: successes and failure rollouts alike.
+    Return,
+    /// The episode's outcome on every frame (the return with γ = 1: 1 for a success, 0 for a
+    /// failure), so the value estimates the chance of success from here.
+    Outcome,
+}
+
+/// The return's discount per control tick: 0.995 (a state 140 ticks, 7 s, before the end of a
+/// success is worth one half).
+pub const RETURN_GAMMA: f64 = 0.995;
+
+impl ValueLabels {
+    /// Parses `--value-labels`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "progress" => Ok(Self::Progress),
+            "return" => Ok(Self::Return),
+            "outcome" => Ok(Self::Outcome),
+            _ => Err(Error::invalid("--value-labels", s, "expected progress, return or outcome")),
+        }
+    }
 }
 
 impl Recipe {
     /// The world model's recipe `name`.
     pub fn world(name: &str) -> Result<Self> {
         match name {
-            "default" => Ok(Self { name: name.into(), hidden: vec![128, 128], epochs: 4, batch: 512, lr: 2e-3, weight_decay: 1e-4, stride: 2, max_episodes: 0, kde_points: 2048 }),
-            "tiny" => Ok(Self { name: name.into(), hidden: vec![32], epochs: 30, batch: 64, lr: 5e-3, weight_decay: 0.0, stride: 4, max_episodes: 3, kde_points: 64 }),
+            "default" => Ok(Self { name: name.into(), hidden: vec![128, 128], epochs: 4, batch: 512, lr: 2e-3, weight_decay: 1e-4, stride: 2, max_episodes: 0, kde_points: 2048, labels: ValueLabels::Progress }),
+            "tiny" => Ok(Self { name: name.into(), hidden: vec![32], epochs: 30, batch: 64, lr: 5e-3, weight_decay: 0.0, stride: 4, max_episodes: 3, kde_points: 64, labels: ValueLabels::Progress }),
             _ => Err(Error::invalid("--preset", name, "expected tiny or default")),
         }
     }
     /// The value's recipe `name`.
     pub fn value(name: &str) -> Result<Self> {
         match name {
-            "default" => Ok(Self { name: name.into(), hidden: vec![64], epochs: 30, batch: 256, lr: 1e-3, weight_decay: 1e-4, stride: 4, max_episodes: 0, kde_points: 0 }),
-            "tiny" => Ok(Self { name: name.into(), hidden: vec![16], epochs: 100, batch: 32, lr: 3e-3, weight_decay: 0.0, stride: 8, max_episodes: 3, kde_points: 0 }),
+            "default" => Ok(Self { name: name.into(), hidden: vec![64], epochs: 30, batch: 256, lr: 1e-3, weight_decay: 1e-4, stride: 4, max_episodes: 0, kde_points: 0, labels: ValueLabels::Progress }),
+            "tiny" => Ok(Self { name: name.into(), hidden: vec![16], epochs: 100, batch: 32, lr: 3e-3, weight_decay: 0.0, stride: 8, max_episodes: 3, kde_points: 0, labels: ValueLabels::Progress }),
             _ => Err(Error::invalid("--preset", name, "expected tiny or default")),
         }
     }
@@ -268,6 +302,10 @@ pub struct Trained {
     /// The baseline the held-out figure compares with (world model: predicting no motion; value:
     /// predicting 0.5).
     pub baseline: f32,
+    /// Value runs: the held-out episodes' success-vs-failure AUC at equal t (the probability that
+    /// a success's frame scores above a failure's frame at the same tick) and the pairs it is over;
+    /// `None` where the held-out episodes hold no such pair.
+    pub auc: Option<(f32, usize)>,
 }
 
 fn io(p: &Path, e: std::io::Error) -> Error {
@@ -358,7 +396,7 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
     let kf = kde_file(kde, r.kde_points, usize::MAX, chunk, seed, serde_json::json!({ "chunk": chunk, "training": training, "actions": "executed" }), data)?;
     kf.save(&out.join("kde.bin"), Dtype::F16)?;
     let parameters = file.parameters();
-    Ok(Trained { episodes: eps.len(), rows, parameters, fits: vec![("world".into(), fit)], held_out: (err / m) as f32, baseline: (base / m) as f32 })
+    Ok(Trained { episodes: eps.len(), rows, parameters, fits: vec![("world".into(), fit)], held_out: (err / m) as f32, baseline: (base / m) as f32, auc: None })
 }
 
 /// The KDE file of `chunks` (`(task id, chunk)`): each task's chunks shuffled (seeded) and cut to
@@ -440,21 +478,45 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
     if ds.meta.image != [encoder.config.arch.image; 2] {
         return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: format!("images {:?}, the encoder reads {}×{}", ds.meta.image, encoder.config.arch.image, encoder.config.arch.image) });
     }
-    let chosen = pick(&ds, true, r.max_episodes);
-    if chosen.is_empty() {
+    // Every episode is read: progress labels train on the successes, return labels on all; every
+    // 10th episode is held out either way (the AUC compares successes with failures there).
+    let chosen = pick(&ds, false, r.max_episodes);
+    if !chosen.iter().any(|&i| ds.meta.episodes[i].success) {
         return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: "no successful episode to learn from".into() });
     }
     let eps = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode(chosen[i]), &|_| {})?;
+    let mut held_frames: Vec<(usize, bool)> = Vec::new(); // (tick, success) per held-out frame
+    let mut held_trained: Vec<bool> = Vec::new(); // whether the frame is of the kind trained on
     let hidden = r.hidden.first().copied().unwrap_or(64);
     let enc = ValueModel::new(encoder, Mlp { layers: vec![], widths: vec![0, hidden, 1] }, Mlp { layers: vec![], widths: vec![0, hidden, BUCKETS] }, (vec![], vec![]))?;
     let fw = enc.feature_width();
     let (mut x, mut y, mut hx, mut hy) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (k, (ep, &i)) in eps.iter().zip(&chosen).enumerate() {
         let held = chosen.len() >= 10 && k % 10 == 9;
+        let success = ds.meta.episodes[i].success;
+        let trained = success || r.labels != ValueLabels::Progress;
+        if !trained && !held {
+            continue;
+        }
         let frames: Vec<usize> = (0..ep.ticks).step_by(r.stride.max(1)).collect();
         let m = frames.len();
         for (j, &t) in frames.iter().enumerate() {
-            let label = if m > 1 { j as f32 / (m - 1) as f32 } else { 1.0 };
+            let label = match (r.labels, success) {
+                (ValueLabels::Progress, _) => {
+                    if m > 1 {
+                        j as f32 / (m - 1) as f32
+                    } else {
+                        1.0
+                    }
+                }
+                (ValueLabels::Return, true) => libm::pow(RETURN_GAMMA, (ep.ticks - 1 - t) as f64) as f32,
+                (ValueLabels::Return | ValueLabels::Outcome, false) => 0.0,
+                (ValueLabels::Outcome, true) => 1.0,
+            };
+            if held {
+                held_frames.push((t, success));
+                held_trained.push(trained);
+            }
             let (xs, ys) = if held { (&mut hx, &mut hy) } else { (&mut x, &mut y) };
             enc.features(ep.image(t), &ds.meta.episodes[i].instruction, xs);
             ys.push(label);
@@ -468,24 +530,69 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
     let (tmlp, tfit) = fit(&x, &classes, &[fw, hidden, BUCKETS], Loss::CrossEntropy, r, seed.wrapping_add(1), on_epoch)?;
     let model = ValueModel::new(encoder, vmlp, tmlp, (fm, fs))?;
     let n = hy.len();
-    let (mut err, mut base) = (0.0f64, 0.0f64);
+    let (mut err, mut base, mut counted) = (0.0f64, 0.0f64, 0usize);
+    let mut auc = None;
     if n > 0 {
         let v = model.score(&hx, n, super::value::ValueHead::Image);
-        for (p, t) in v.iter().zip(&hy) {
-            err += f64::from((p - t).abs());
-            base += f64::from((0.5 - t).abs());
+        for ((p, t), &tr) in v.iter().zip(&hy).zip(&held_trained) {
+            if tr {
+                err += f64::from((p - t).abs());
+                base += f64::from((0.5 - t).abs());
+                counted += 1;
+            }
         }
+        auc = equal_t_auc(&held_frames, &v);
     }
+    let n = counted;
     std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
     let training = serde_json::json!({ "command": command, "recipe": r, "seed": seed, "data": data.display().to_string(), "episodes": eps.len(), "rows": rows, "image_head": vfit, "token_head": tfit });
     let file = model.to_file(training);
     file.save(&out.join("value.bin"), Dtype::F16)?;
-    Ok(Trained { episodes: eps.len(), rows, parameters: file.parameters(), fits: vec![("image".into(), vfit), ("token".into(), tfit)], held_out: (err / n.max(1) as f64) as f32, baseline: (base / n.max(1) as f64) as f32 })
+    Ok(Trained { episodes: eps.len(), rows, parameters: file.parameters(), fits: vec![("image".into(), vfit), ("token".into(), tfit)], held_out: (err / n.max(1) as f64) as f32, baseline: (base / n.max(1) as f64) as f32, auc })
+}
+
+/// The probability that a success's frame scores above a failure's frame at the same tick (ties
+/// count half), over every such pair of `frames` (`(tick, success)`, scored `values`); `None`
+/// without a pair.
+pub fn equal_t_auc(frames: &[(usize, bool)], values: &[f32]) -> Option<(f32, usize)> {
+    let mut by_t: std::collections::BTreeMap<usize, (Vec<f32>, Vec<f32>)> = std::collections::BTreeMap::new();
+    for (&(t, s), &v) in frames.iter().zip(values) {
+        let e = by_t.entry(t).or_default();
+        if s { e.0.push(v) } else { e.1.push(v) }
+    }
+    let (mut wins, mut pairs) = (0.0f64, 0usize);
+    for (succ, fail) in by_t.values() {
+        for a in succ {
+            for b in fail {
+                wins += if a > b { 1.0 } else if a == b { 0.5 } else { 0.0 };
+                pairs += 1;
+            }
+        }
+    }
+    (pairs > 0).then(|| ((wins / pairs as f64) as f32, pairs))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_equal_t_auc_compares_successes_with_failures_at_the_same_tick_only() {
+        // Tick 0: success 0.9 vs failures 0.5 and 0.9 (one win, one tie); tick 4: success 0.2 vs
+        // failure 0.3 (a loss). A failure at tick 8 has no success to meet. (1 + 0.5 + 0) / 3.
+        let frames = [(0, true), (0, false), (0, false), (4, true), (4, false), (8, false)];
+        let values = [0.9, 0.5, 0.9, 0.2, 0.3, 0.0];
+        let (auc, pairs) = equal_t_auc(&frames, &values).unwrap();
+        assert_eq!(pairs, 3);
+        assert!((auc - 0.5).abs() < 1e-6, "{auc}");
+        // A value that ranks every success above every failure at its tick: 1, whatever the ticks'
+        // levels (a clock that rises with t would not help here).
+        let frames = [(0, true), (0, false), (5, true), (5, false)];
+        assert_eq!(equal_t_auc(&frames, &[0.2, 0.1, 0.9, 0.8]), Some((1.0, 2)));
+        assert_eq!(equal_t_auc(&[(0, true), (1, false)], &[0.5, 0.5]), None);
+        assert!(ValueLabels::parse("progress").is_ok() && ValueLabels::parse("outcome").is_ok());
+        assert!(ValueLabels::parse("reward").unwrap_err().to_string().contains("progress, return or outcome"));
+    }
 
     #[test]
     fn fitting_lowers_the_loss_of_each_kind() {
