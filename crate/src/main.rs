@@ -29,9 +29,10 @@ usage:
   vla-lab tasks [--json]
       the suites, tasks, instructions and step limits
   vla-lab train sft --data DIR --out DIR [--decoder hybrid|ar|ar-cot] [--preset tiny|default|long|film|aux|aux-long|wide] [--init WEIGHTS]
-                    [--seed S] [--threads N]
+                    [--seed S] [--threads N] [--checkpoint-every STEPS]
       supervised fine-tuning on a demonstration dataset; writes DIR/weights.bin, DIR/config.json,
-      DIR/train_log.csv and a checkpoint each epoch (a rerun resumes)
+      DIR/train_log.csv and a checkpoint each epoch and every STEPS steps within one (default 500;
+      0: per epoch only); a rerun of the same command resumes, mid-epoch too
   vla-lab train grpo --init WEIGHTS --out DIR [--preset tiny|default] [--suite S] [--task I,J] [--seed S] [--threads N]
                      [--updates U] [--groups K] [--group G] [--cot-temp T] [--action-temp T] [--beta B] [--lr LR]
                      [--decisions D] [--minibatch M] [--ppo-epochs E] [--clip-low E] [--clip-high E] [--alpha-s A] [--alpha-f A]
@@ -120,7 +121,7 @@ fn run(args: &[String]) -> Result<()> {
         "train" => {
             let (what, rest) = rest.split_first().ok_or_else(|| Error::invalid("train stage", "", "missing; expected: sft, grpo, world-model, value, kde"))?;
             match what.as_str() {
-                "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--epochs", "--seed", "--threads", "--init"], &[])?, args),
+                "sft" => train_sft(&Flags::parse(rest, &["--data", "--out", "--decoder", "--preset", "--epochs", "--seed", "--threads", "--init", "--checkpoint-every"], &[])?, args),
                 "grpo" => train_grpo(
                     &Flags::parse(
                         rest,
@@ -1053,7 +1054,10 @@ fn train_sft(flags: &Flags, args: &[String]) -> Result<()> {
     let t0 = std::time::Instant::now();
     let mut bar: Option<Progress> = None;
     let mut last_print = std::time::Instant::now();
-    let job = train::Job { data: std::path::Path::new(data), out: std::path::Path::new(out), decoder, preset: &preset, seed, threads, command: &command, init: flags.value("--init").map(std::path::Path::new) };
+    // Mid-epoch checkpoints (default every 500 steps: 6–12 minutes of two cores), so a run on a
+    // shared machine keeps its progress when a session ends inside an epoch.
+    let checkpoint_every = flags.number::<usize>("--checkpoint-every", 500)?;
+    let job = train::Job { data: std::path::Path::new(data), out: std::path::Path::new(out), decoder, preset: &preset, seed, threads, command: &command, init: flags.value("--init").map(std::path::Path::new), checkpoint_every };
     let trained = train::train(&job, &mut |s| {
         let b = bar.get_or_insert_with(|| Progress::new("train", s.total));
         b.set_with(s.step, &format!("loss {:.3} (cot {:.3}, action {:.3}) epoch {}", s.loss, s.cot, s.act, s.epoch + 1));

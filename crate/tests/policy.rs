@@ -30,7 +30,7 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");
     let preset = Preset::named("tiny").unwrap();
-    let job = Job { data: &data, out: &out, decoder: Decoder::Hybrid, preset: &preset, seed: 0, threads: 2, command: "test", init: None };
+    let job = Job { data: &data, out: &out, decoder: Decoder::Hybrid, preset: &preset, seed: 0, threads: 2, command: "test", init: None, checkpoint_every: 0 };
     let t = train(&job, &mut |_| {}).unwrap();
     assert!(t.last_epoch_loss < 0.5 * t.first_epoch_loss, "loss {} -> {}", t.first_epoch_loss, t.last_epoch_loss);
     assert!(out.join("weights.bin").exists() && out.join("config.json").exists() && out.join("train_log.csv").exists());
@@ -86,6 +86,22 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     assert_eq!(2 * resumed.steps_run, warm.steps_run, "the rerun runs the second epoch only");
     assert_eq!(resumed.weights.tensors, warm.weights.tensors, "the resumed run differs from the uninterrupted one");
     let _ = std::fs::remove_dir_all(&out3);
+    // Interrupted inside an epoch, after a mid-epoch checkpoint (one every step here): the rerun
+    // skips the batches that epoch already took and again ends bit for bit as the uninterrupted run.
+    let spe = warm.steps_run / 2;
+    assert!(spe >= 2, "the test needs epochs of at least 2 steps, has {spe}");
+    let out4 = temp_dir("out-mid-epoch");
+    let job4 = Job { out: &out4, preset: &short, init: Some(&w), checkpoint_every: 1, ..job };
+    let stop = spe + 1; // the first step of the second epoch, checkpointed before the stop
+    let cut_short = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| train(&job4, &mut |s| assert!(s.step < stop, "interrupted mid-epoch (the test's deliberate stop)"))));
+    assert!(cut_short.is_err(), "the run should have been interrupted");
+    let resumed = train(&job4, &mut |_| {}).unwrap();
+    assert_eq!(resumed.steps_run, 2 * spe - stop, "the rerun runs only the steps after the mid-epoch checkpoint");
+    assert_eq!(resumed.weights.tensors, warm.weights.tensors, "the run resumed mid-epoch differs from the uninterrupted one");
+    assert_eq!(resumed.last_epoch_loss, warm.last_epoch_loss, "the resumed epoch's mean loss counts the steps before the checkpoint");
+    let log = std::fs::read_to_string(out4.join("train_log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 1 + 2 * spe, "one log line per step, none twice: {log}");
+    let _ = std::fs::remove_dir_all(&out4);
     let ar_out = temp_dir("out-init-ar");
     let e = train(&Job { out: &ar_out, decoder: Decoder::Ar, preset: &short, init: Some(&w), ..job }, &mut |_| {}).unwrap_err().to_string();
     assert!(e.contains("weights.bin") && e.contains("--init"), "{e}");

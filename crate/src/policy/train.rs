@@ -11,8 +11,11 @@
 //!   carries no CoT loss, so that Mask CoT is in-distribution.
 //! - AdamW, linear warm-up then cosine decay, gradient-norm clipping at 1, seeded: the same data,
 //!   preset and seed give the same weights.
-//! - A checkpoint after every epoch under `OUT/checkpoint/` (weights, optimiser state, progress);
-//!   a rerun of the same command resumes from it.
+//! - A checkpoint after every epoch under `OUT/checkpoint/` (weights, optimiser state, progress),
+//!   and every `checkpoint_every` steps within one; a rerun of the same command resumes from it,
+//!   mid-epoch too (an epoch's sample order and CoT dropout are drawn from the seed and the
+//!   epoch, so the resumed run skips the batches already taken and ends with the uninterrupted
+//!   run's weights bit for bit).
 
 use super::infer::{chw, patchify};
 use super::layout::{Decoder, roles};
@@ -488,6 +491,10 @@ struct Checkpoint {
     seed: u64,
     data: String,
     epoch_losses: Vec<f32>,
+    /// A mid-epoch checkpoint: the sum of this epoch's step losses so far (`step` counts the
+    /// steps done in all).
+    #[serde(default)]
+    epoch_sum: f64,
     /// Samples per epoch and episodes used (for the final record when a finished run is rerun).
     #[serde(default)]
     samples: usize,
@@ -523,12 +530,15 @@ pub struct Job<'a> {
     /// Weights to start from instead of a fresh initialisation (`--init`: training continued
     /// under a new schedule); their architecture must be the one the data and preset imply.
     pub init: Option<&'a Path>,
+    /// Also checkpoint every this many steps within an epoch (0: at the epoch's end only), so a
+    /// run on a shared machine keeps its progress across sessions.
+    pub checkpoint_every: usize,
 }
 
 /// Trains `job.decoder` with `job.preset` on `job.data`, writing to `job.out`. Resumes from
 /// `out/checkpoint/` when it holds a run of the same settings.
 pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Trained> {
-    let Job { data, out, decoder, preset, seed, threads, command, init } = *job;
+    let Job { data, out, decoder, preset, seed, threads, command, init, checkpoint_every } = *job;
     let init_name = init.map(|p| p.display().to_string());
     let ckpt_dir = out.join("checkpoint");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| io(&ckpt_dir, e))?;
@@ -559,7 +569,7 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
     let steps_per_epoch = n.div_ceil(preset.batch);
     let total = steps_per_epoch * preset.epochs;
     let mut optim = AdamWConfig::new().with_weight_decay(preset.weight_decay).with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init();
-    let mut ckpt = Checkpoint { epoch: 0, step: 0, preset: preset.clone(), decoder, seed, data: data_name.clone(), epoch_losses: Vec::new(), samples: n, episodes: samples.episodes, init: init_name.clone() };
+    let mut ckpt = Checkpoint { epoch: 0, step: 0, preset: preset.clone(), decoder, seed, data: data_name.clone(), epoch_losses: Vec::new(), epoch_sum: 0.0, samples: n, episodes: samples.episodes, init: init_name.clone() };
     let mut weights = Weights::init(samples.config.clone(), &mut Rng::new(seed))?;
     if let Some(p) = init {
         let w = Weights::load(p)?;
@@ -576,18 +586,32 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         }
         weights = w;
         optim = optim.load(ckpt_dir.join("optim.bin")).map_err(|e| Error::Data { file: ckpt_dir.join("optim.bin").display().to_string(), reason: format!("{e:?}") })?;
-        eprintln!("resuming from {} (epoch {} of {})", ckpt_dir.display(), old.epoch, preset.epochs);
+        eprintln!("resuming from {} (epoch {} of {}, step {} of {total})", ckpt_dir.display(), old.epoch, preset.epochs, old.step);
         ckpt = Checkpoint { samples: n, episodes: samples.episodes, ..old };
     }
     let mut model = Model::from_weights(&weights, &device);
     let mut steps_run = 0;
     let mut log = String::new();
+    let log_path = out.join("train_log.csv");
+    let optim_path = ckpt_dir.join("optim.bin");
+    let optim_error = |e: &dyn std::fmt::Debug| Error::Data { file: optim_path.display().to_string(), reason: format!("{e:?}") };
+    // The weights, the progress and the log lines so far (the optimiser's state is saved first).
+    let save = |model: &Model, ckpt: &Checkpoint, log: &mut String| -> Result<()> {
+        model.to_weights()?.save(&ckpt_dir.join("weights.bin"))?;
+        std::fs::write(&state_path, serde_json::to_string_pretty(ckpt).expect("serialises")).map_err(|e| io(&state_path, e))?;
+        let mut prev = std::fs::read_to_string(&log_path).unwrap_or_else(|_| "step,epoch,lr,loss,cot_loss,action_loss\n".into());
+        prev.push_str(log);
+        log.clear();
+        std::fs::write(&log_path, prev).map_err(|e| io(&log_path, e))
+    };
     for epoch in ckpt.epoch..preset.epochs {
         let mut rng = Rng::new(seed).split(1 + epoch as u64);
         let order = samples.epoch(preset, &mut rng);
         let drop: Vec<bool> = (0..n).map(|_| decoder.has_cot() && rng.unit() < preset.cot_dropout).collect();
-        let mut sum = 0.0f64;
-        for (k, (idx, dr)) in order.chunks(preset.batch).zip(drop.chunks(preset.batch)).enumerate() {
+        // Resumed mid-epoch: the batches this epoch already took are skipped.
+        let done = ckpt.step.saturating_sub(epoch * steps_per_epoch).min(steps_per_epoch);
+        let mut sum = if done > 0 { ckpt.epoch_sum } else { 0.0f64 };
+        for (k, (idx, dr)) in order.chunks(preset.batch).zip(drop.chunks(preset.batch)).enumerate().skip(done) {
             let step = epoch * steps_per_epoch + k;
             let b = batch(&samples, idx, dr);
             let (loss, cot, act) = model.loss(&b, preset.aux_weight, &device);
@@ -601,19 +625,20 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
             sum += f64::from(value);
             steps_run += 1;
             log.push_str(&format!("{step},{epoch},{lr:.6},{value:.5},{cot:.5},{act:.5}\n"));
+            if checkpoint_every > 0 && (k + 1) % checkpoint_every == 0 && k + 1 < steps_per_epoch {
+                ckpt.step = step + 1;
+                ckpt.epoch_sum = sum;
+                optim.save(optim_path.clone()).map_err(|e| optim_error(&e))?;
+                save(&model, &ckpt, &mut log)?;
+            }
             on_step(&StepInfo { step: step + 1, total, epoch, loss: value, cot, act });
         }
         ckpt.epoch_losses.push((sum / steps_per_epoch as f64) as f32);
         ckpt.epoch = epoch + 1;
         ckpt.step = (epoch + 1) * steps_per_epoch;
-        model.to_weights()?.save(&ckpt_dir.join("weights.bin"))?;
-        optim.save(ckpt_dir.join("optim.bin")).map_err(|e| Error::Data { file: ckpt_dir.join("optim.bin").display().to_string(), reason: format!("{e:?}") })?;
-        std::fs::write(&state_path, serde_json::to_string_pretty(&ckpt).expect("serialises")).map_err(|e| io(&state_path, e))?;
-        let log_path = out.join("train_log.csv");
-        let mut prev = std::fs::read_to_string(&log_path).unwrap_or_else(|_| "step,epoch,lr,loss,cot_loss,action_loss\n".into());
-        prev.push_str(&log);
-        log.clear();
-        std::fs::write(&log_path, prev).map_err(|e| io(&log_path, e))?;
+        ckpt.epoch_sum = 0.0;
+        optim.save(optim_path.clone()).map_err(|e| optim_error(&e))?;
+        save(&model, &ckpt, &mut log)?;
     }
     finish(model.to_weights()?, &ckpt, command, out, steps_run)
 }
