@@ -505,7 +505,14 @@ fn sweep(flags: &Flags, alpha: bool) -> Result<()> {
     } else {
         variants.push(("reasoner".into(), base));
         let mut s = base;
-        s.search.expansion = if base.search.expansion == Expansion::Kde { Expansion::Noise } else { Expansion::Kde };
+        // Fig. 6's expansion row: the paper's KDE (at Scott's own width) against the base's
+        // candidates, or noise against a KDE base.
+        if base.search.expansion == Expansion::Kde {
+            s.search.expansion = Expansion::Noise;
+        } else {
+            s.search.expansion = Expansion::Kde;
+            s.search.bandwidth = 1.0;
+        }
         variants.push((format!("expansion={}", s.search.expansion.name()), s));
         let mut s = base;
         s.value = if base.value == ValueHead::Image { ValueHead::Token } else { ValueHead::Image };
