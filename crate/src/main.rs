@@ -59,8 +59,9 @@ usage:
   vla-lab sweep alpha --values 1.0,0.8,0.6,0.4,0.2 [eval and reasoner flags] [--json OUT]
       the policy alone and the reasoner at each α on the same episodes (Fig. 5): a table per suite
   vla-lab sweep ablation [eval and reasoner flags] [--json OUT]
-      the policy alone, the reasoner, and the reasoner with noise expansion, the token value head,
-      the oracle world model (Fig. 6) on the same episodes
+      the policy alone, the reasoner, and the reasoner with the other expansion (the paper's KDE
+      at bandwidth 1; noise when the base is KDE), the token value head, the oracle world model
+      (Fig. 6) on the same episodes
   vla-lab bench soak [--episodes 10000] [--policy hybrid] [--cot full] [--weights W]
   vla-lab bench train [--steps N] [--decoder hybrid|ar|ar-cot] [--batch B]
       training samples per second of the default preset (committed model's shapes) and the same
