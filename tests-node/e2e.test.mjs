@@ -227,6 +227,10 @@ test('the reasoner searches around the playing policy live: tree, ghost, latency
     st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
     assert.equal(st.settings.world, 'oracle');
     assert.equal(st.error, null);
+    // The gate, live: the proposal's node is marked in the tree and the verdict shown.
+    await page.selectOption('#r-gate', '0');
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).tree.proposal_child != null, null, { timeout: LIMIT });
+    await page.waitForFunction(() => document.querySelectorAll('#tree circle.proposal').length === 1 && /gate 0: the (blend ran|proposal kept)/.test(document.getElementById('reasoner-info').textContent), null, { timeout: LIMIT });
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
     // A bad value is reported and changes nothing.
     await page.fill('#r-k', '0');

@@ -142,6 +142,7 @@ test('readout rows and error messages are readable', () => {
 
 test('reasoner form values: good ones become changes, a bad one is named and nothing is sent', () => {
   const form = { on: true, alpha: '0.6', depth: '2', k: '4', n: '64', every: '8', world: 'learned', expansion: 'kde', value: 'image' };
+  assert.equal(reasonerChanges({ ...form, gate: '0.02' }).changes.gate, '0.02');
   assert.deepEqual(reasonerChanges(form).changes, { on: true, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'kde', kde_scope: 'task', value: 'image' });
   for (const [field, bad, says] of [['alpha', '1.2', /α "1.2"/], ['alpha', '', /α ""/], ['depth', '0', /depth "0"/], ['k', '2.5', /k "2.5"/], ['n', 'x', /N "x"/], ['every', '500', /every "500"/], ['n', '3', /N \(3\) must be at least k \(4\)/]]) {
     const r = reasonerChanges({ ...form, [field]: bad });
@@ -172,6 +173,13 @@ test('the reasoner line names the settings and splits the latency', () => {
   assert.match(line, /^on · α 0.60 · depth 2 · k 4 · N 64 · every 8 · learned world · kde · KDE over the task · image value/);
   assert.match(line, /policy 4.0 \+ world 0.5 \+ value 3.3 \+ search 1.0 ms/);
   assert.match(reasonerLine({ ...s, searches: 0, error: 'boom' }), /boom$/);
+  // With the gate: the verdict of the last search (an infinite margin arrives as null).
+  assert.doesNotMatch(line, /gate/);
+  const gated = { ...s, settings: { ...s.settings, search: { ...s.settings.search, gate: 0.02 } }, tree: { injected: false, proposal_child: 1 } };
+  assert.match(reasonerLine(gated), /ms · gate 0.02: the proposal kept$/);
+  assert.match(reasonerLine({ ...gated, settings: s.settings, tree: { injected: true } }), /gate inf: the blend ran$/);
+  const nodes = treeLayout({ parent: [-1, 0, 0], depth: [0, 1, 1], value: [0.5, 0.4, 0.6], q: [0.5, 0.4, 0.6], visits: [2, 1, 1], path: [0, 2], chosen: 2, proposal_child: 1 });
+  assert.deepEqual(nodes.map((n) => n.proposal), [false, true, false]);
 });
 
 test('evaluation settings: the form becomes the CLI\'s flags as one object, and the command that reproduces it', () => {

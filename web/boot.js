@@ -82,7 +82,7 @@ async function main() {
       eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
       eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
       reasoner: $('r-on').checked, alpha: Number($('r-alpha').value), depth: Number($('r-depth').value), k: Number($('r-k').value),
-      n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, value: $('r-value').value,
+      n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, gate: $('r-gate').value, value: $('r-value').value,
     };
   }
   function syncUrl() {
@@ -100,12 +100,12 @@ async function main() {
   if (params.kernels) $('kernels').value = params.kernels;
   $('r-on').checked = params.reasoner;
   $('r-alpha').value = String(params.alpha);
-  for (const [id, key] of [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-value', 'value']]) $(id).value = String(params[key]);
+  for (const [id, key] of [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-gate', 'gate'], ['r-value', 'value']]) $(id).value = String(params[key]);
   $('e-suite').value = params.esuite;
   $('e-tasks').value = params.etasks ?? '';
   $('e-k').value = String(params.ek);
   $('e-seed').value = String(params.eseed);
-  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-value', 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
+  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-gate', 'r-value', 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -491,7 +491,7 @@ async function main() {
         if (errs.length) throw new Error(errs.join(' '));
         const set = (id, key) => { if (key in s) { $(id).value = String(p[key]); $(id).dispatchEvent(new Event('change')); } };
         if ('reasoner' in s) { $('r-on').checked = p.reasoner; $('r-on').dispatchEvent(new Event('change')); }
-        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-value', 'value']]) set(id, key);
+        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-gate', 'gate'], ['r-value', 'value']]) set(id, key);
       },
       play: (m) => {
         must(m.who === 'policy' || m.who === 'expert', `who="${m.who}" is not policy or expert`);

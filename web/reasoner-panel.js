@@ -5,7 +5,7 @@
 // clicked. The tree's layout is views.js's `treeLayout` (tested by node:test).
 import { errorMessage, drawImage, reasonerLine, treeLayout, valueColour, reasonerChanges } from './views.js';
 
-const CONTROLS = ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-value'];
+const CONTROLS = ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-gate', 'r-value'];
 
 /**
  * Wires the panel to `lab`. `onSettled()` runs once the files loaded or failed. Returns
@@ -44,7 +44,7 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
   function reasonerForm() {
     return reasonerChanges({
       on: $('r-on').checked, alpha: $('r-alpha').value, depth: $('r-depth').value, k: $('r-k').value, n: $('r-n').value,
-      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, value: $('r-value').value,
+      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, gate: $('r-gate').value, value: $('r-value').value,
     });
   }
   function applyReasoner() {
@@ -54,7 +54,7 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
     if (r.error) { report(r.error); return; }
     try { lab.setReasoner(JSON.stringify(r.changes)); } catch (e) { report(errorMessage(e)); }
   }
-  for (const id of ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-value']) $(id).addEventListener('change', applyReasoner);
+  for (const id of ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-gate', 'r-value']) $(id).addEventListener('change', applyReasoner);
   $('r-alpha').addEventListener('input', () => { $('r-alpha-out').textContent = Number($('r-alpha').value).toFixed(2); });
   const ghost = $('ghost').getContext('2d');
   function showGhost() {
@@ -89,10 +89,10 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
       c.setAttribute('cy', n.y.toFixed(1));
       c.setAttribute('r', (4 + 2 * Math.sqrt(Math.max(0, n.visits))).toFixed(1));
       c.setAttribute('fill', valueColour(n.value));
-      c.setAttribute('class', [n.chosen ? 'chosen' : '', selected === n.i ? 'selected' : ''].join(' ').trim());
+      c.setAttribute('class', [n.chosen ? 'chosen' : '', n.proposal ? 'proposal' : '', selected === n.i ? 'selected' : ''].join(' ').trim());
       c.dataset.node = String(n.i);
       const title = document.createElementNS(ns, 'title');
-      title.textContent = `node ${n.i}: value ${n.value.toFixed(3)}, Q ${n.q.toFixed(3)}, N ${n.visits.toFixed(2)}`;
+      title.textContent = `node ${n.i}${n.proposal ? ' (the policy\'s proposal)' : ''}: value ${n.value.toFixed(3)}, Q ${n.q.toFixed(3)}, N ${n.visits.toFixed(2)}`;
       c.append(title);
       c.addEventListener('click', () => { selected = n.i; drawnSearches = -1; showGhost(); });
       els.push(c);

@@ -98,7 +98,10 @@ export function reasonerLine(state) {
   if (!state.searches) return `${what}${state.error ? ` · ${state.error}` : ''}`;
   const l = state.latency;
   const ms = (v) => v.toFixed(1);
-  return `${what} · ${state.searches} searches · last decision: policy ${ms(l.policy_ms)} + world ${ms(l.world_ms)} + value ${ms(l.value_ms)} + search ${ms(l.search_ms)} ms${state.error ? ` · ${state.error}` : ''}`;
+  const t = state.tree || {};
+  // With the gate (the JSON carries an infinite margin as null), the last search's verdict.
+  const gate = t.injected == null ? '' : ` · gate ${s.search.gate ?? 'inf'}: ${t.injected ? 'the blend ran' : 'the proposal kept'}`;
+  return `${what} · ${state.searches} searches · last decision: policy ${ms(l.policy_ms)} + world ${ms(l.world_ms)} + value ${ms(l.value_ms)} + search ${ms(l.search_ms)} ms${gate}${state.error ? ` · ${state.error}` : ''}`;
 }
 
 /**
@@ -124,7 +127,7 @@ export function treeLayout(tree, width = 320, height = 150) {
         i, parent: tree.parent[i], value: tree.value[i], q: tree.q[i], visits: tree.visits[i],
         x: ((j + 0.5) / idx.length) * width,
         y: 12 + (depths > 1 ? (d / (depths - 1)) * (height - 40) : 0),
-        chosen: tree.chosen === i, onPath: path.has(i),
+        chosen: tree.chosen === i, onPath: path.has(i), proposal: tree.proposal_child === i,
       });
     });
   }
@@ -155,5 +158,7 @@ export function reasonerChanges(form) {
   const every = whole('every', form.every, ...LIMITS.every);
   for (const v of [depth, k, n, every]) if (typeof v === 'object') return v;
   if (n < k) return { error: `N (${n}) must be at least k (${k}): the k nearest of N samples are kept; the reasoner settings were not changed.` };
-  return { changes: { on: !!form.on, alpha, depth, k, n, every, world: form.world, expansion: form.expansion, kde_scope: form.scope || 'task', value: form.value } };
+  const changes = { on: !!form.on, alpha, depth, k, n, every, world: form.world, expansion: form.expansion, kde_scope: form.scope || 'task', value: form.value };
+  if (form.gate != null) changes.gate = String(form.gate);
+  return { changes };
 }

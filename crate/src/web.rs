@@ -564,7 +564,8 @@ impl Lab {
 
     /// The reasoner as JSON: `{"loaded", "on", "settings", "searches", "error", "latency":
     /// {"policy_ms", "world_ms", "value_ms", "search_ms"}, "tree": {"parent", "depth", "value",
-    /// "q", "visits", "prior", "path", "chosen"}}` (the last search's tree).
+    /// "q", "visits", "prior", "path", "chosen", "proposal_child", "injected"}}` (the last search's
+    /// tree; with the gate, the policy's proposal's node and whether the blend ran).
     #[wasm_bindgen(js_name = reasonerState)]
     pub fn reasoner_state(&self) -> String {
         let Some(r) = self.reasoner.as_ref() else { return serde_json::json!({"loaded": false}).to_string() };
@@ -580,6 +581,7 @@ impl Lab {
             "tree": {
                 "parent": t.parent.iter().map(|&p| if p == crate::reasoner::search::NO_PARENT { -1 } else { p as i64 }).collect::<Vec<_>>(),
                 "depth": t.depth, "value": t.value, "q": t.q, "visits": t.visits, "prior": t.prior, "path": t.path, "chosen": t.chosen,
+                "proposal_child": t.proposal_child, "injected": t.injected,
             },
         })
         .to_string()
