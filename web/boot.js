@@ -12,6 +12,9 @@ import { createRecorder } from './record.js';
 import { setupReasoner } from './reasoner-panel.js';
 import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines, policyLine } from './views.js';
 
+/** The reasoner's named and whole-number controls and the URL keys they carry. */
+const REASONER_FIELDS = [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-gate', 'gate'], ['r-value', 'value']];
+
 const $ = (id) => document.getElementById(id);
 const messages = [];
 function report(msg) {
@@ -100,12 +103,12 @@ async function main() {
   if (params.kernels) $('kernels').value = params.kernels;
   $('r-on').checked = params.reasoner;
   $('r-alpha').value = String(params.alpha);
-  for (const [id, key] of [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-gate', 'gate'], ['r-value', 'value']]) $(id).value = String(params[key]);
+  for (const [id, key] of REASONER_FIELDS) $(id).value = String(params[key]);
   $('e-suite').value = params.esuite;
   $('e-tasks').value = params.etasks ?? '';
   $('e-k').value = String(params.ek);
   $('e-seed').value = String(params.eseed);
-  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-gate', 'r-value', 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
+  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -491,7 +494,7 @@ async function main() {
         if (errs.length) throw new Error(errs.join(' '));
         const set = (id, key) => { if (key in s) { $(id).value = String(p[key]); $(id).dispatchEvent(new Event('change')); } };
         if ('reasoner' in s) { $('r-on').checked = p.reasoner; $('r-on').dispatchEvent(new Event('change')); }
-        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-gate', 'gate'], ['r-value', 'value']]) set(id, key);
+        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS]) set(id, key);
       },
       play: (m) => {
         must(m.who === 'policy' || m.who === 'expert', `who="${m.who}" is not policy or expert`);

@@ -346,7 +346,6 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     memorySamples = [];
     runSeed = s.spec.seed;
     drawTable(results);
-    $('e-cli').textContent = s.cli;
     setRunning(true);
     // As many workers as cores (at most 4 and the episodes); one worker runs the plan unsharded.
     const episodes = (s.spec.suite === 'all' ? 4 : 1) * (s.spec.tasks ? s.spec.tasks.length : 10) * s.spec.episodes_per_task;

@@ -54,8 +54,6 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
     if (r.error) { report(r.error); return; }
     try { lab.setReasoner(JSON.stringify(r.changes)); } catch (e) { report(errorMessage(e)); }
   }
-  for (const id of ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-gate', 'r-value']) $(id).addEventListener('change', applyReasoner);
-  $('r-alpha').addEventListener('input', () => { $('r-alpha-out').textContent = Number($('r-alpha').value).toFixed(2); });
   const ghost = $('ghost').getContext('2d');
   function showGhost() {
     if (selected == null) return;

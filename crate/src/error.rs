@@ -54,4 +54,13 @@ impl Error {
     pub fn invalid(what: impl Into<String>, value: impl ToString, reason: impl Into<String>) -> Self {
         Self::InvalidArgument { what: what.into(), value: value.to_string(), reason: reason.into() }
     }
+
+    /// An [`Error::InvalidArgument`] renamed `what(old name)` (a setting's field named as the CLI
+    /// flag or the page's key that set it); any other error unchanged.
+    pub fn renamed(self, what: impl Fn(&str) -> String) -> Self {
+        match self {
+            Self::InvalidArgument { what: w, value, reason } => Self::InvalidArgument { what: what(&w), value, reason },
+            other => other,
+        }
+    }
 }

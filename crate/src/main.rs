@@ -262,10 +262,7 @@ fn perturbation(flags: &Flags) -> Result<vla_lab::scene::Perturbation> {
         action_noise: flags.float("--action-noise", d.action_noise)?,
         camera_shift: flags.float("--camera-shift", d.camera_shift)?,
     };
-    p.check().map_err(|e| match e {
-        Error::InvalidArgument { what, value, reason } => Error::invalid(format!("--{}", what.replace('_', "-")), value, reason),
-        other => other,
-    })?;
+    p.check().map_err(|e| e.renamed(as_flag))?;
     Ok(p)
 }
 
@@ -298,10 +295,46 @@ const REASONER_FLAGS: &[&str] = &[
     "--kde",
 ];
 
+/// A setting's field as the CLI flag that sets it (`camera_shift` → `--camera-shift`).
+fn as_flag(what: &str) -> String {
+    format!("--{}", what.replace('_', "-"))
+}
+
+/// The search's settings from whichever of its flags were given (defaults elsewhere), checked,
+/// an out-of-range value named by its flag (`eval`/`sweep` and `bench reasoner` read them alike).
+fn search_config(flags: &Flags) -> Result<vla_lab::reasoner::search::Config> {
+    use vla_lab::reasoner::search::{Config, Expansion, Gripper, KdeScope};
+    let d = Config::default();
+    let mut c = Config {
+        alpha: flags.float("--alpha", d.alpha)?,
+        depth: flags.number("--depth", d.depth)?,
+        k: flags.number("--k", d.k)?,
+        n: flags.number("--n", d.n)?,
+        every: flags.number("--every", d.every)?,
+        c: flags.float("--c", d.c)?,
+        bandwidth: flags.float("--bandwidth", d.bandwidth)?,
+        ..d
+    };
+    if let Some(v) = flags.value("--gate") {
+        c.gate = Config::parse_gate(v).map_err(|_| Error::invalid("--gate", v, "expected off, inf, or a margin ≥ 0"))?;
+    }
+    if let Some(v) = flags.value("--expansion") {
+        c.expansion = Expansion::parse(v)?;
+    }
+    if let Some(v) = flags.value("--kde-scope") {
+        c.scope = KdeScope::parse(v)?;
+    }
+    if let Some(v) = flags.value("--gripper") {
+        c.gripper = Gripper::parse(v)?;
+    }
+    c.check().map_err(|e| e.renamed(as_flag))?;
+    Ok(c)
+}
+
 /// The reasoner's settings from the flags (defaults where absent); `None` when `--reasoner` is
 /// off (then no other reasoner flag may be given) unless `force`.
 fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reasoner::Settings, vla_lab::reasoner::Parts)>> {
-    use vla_lab::reasoner::{Parts, Settings, WorldKind, search::Expansion, value::ValueHead};
+    use vla_lab::reasoner::{Parts, Settings, WorldKind, value::ValueHead};
     let on = match flags.value("--reasoner") {
         None => force,
         Some("on") => true,
@@ -314,27 +347,7 @@ fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reas
         }
         return Ok(None);
     }
-    let d = Settings::default();
-    let mut s = d;
-    s.search.alpha = flags.float("--alpha", d.search.alpha)?;
-    s.search.depth = flags.number("--depth", d.search.depth)?;
-    s.search.k = flags.number("--k", d.search.k)?;
-    s.search.n = flags.number("--n", d.search.n)?;
-    s.search.every = flags.number("--every", d.search.every)?;
-    s.search.c = flags.float("--c", d.search.c)?;
-    s.search.bandwidth = flags.float("--bandwidth", d.search.bandwidth)?;
-    if let Some(v) = flags.value("--gate") {
-        s.search.gate = vla_lab::reasoner::search::Config::parse_gate(v).map_err(|_| Error::invalid("--gate", v, "expected off, inf, or a margin ≥ 0"))?;
-    }
-    if let Some(v) = flags.value("--expansion") {
-        s.search.expansion = Expansion::parse(v)?;
-    }
-    if let Some(v) = flags.value("--kde-scope") {
-        s.search.scope = vla_lab::reasoner::search::KdeScope::parse(v)?;
-    }
-    if let Some(v) = flags.value("--gripper") {
-        s.search.gripper = vla_lab::reasoner::search::Gripper::parse(v)?;
-    }
+    let mut s = Settings { search: search_config(flags)?, ..Settings::default() };
     if let Some(v) = flags.value("--world-model") {
         s.world = WorldKind::parse(v)?;
     }
@@ -345,10 +358,6 @@ fn reasoner_settings(flags: &Flags, force: bool) -> Result<Option<(vla_lab::reas
             s.value = ValueHead::parse(v).map_err(|_| Error::invalid("--value", v, "expected image, token or oracle"))?;
         }
     }
-    s.search.check().map_err(|e| match e {
-        Error::InvalidArgument { what, value, reason } => Error::invalid(format!("--{what}"), value, reason),
-        other => other,
-    })?;
     let parts = Parts::load(flags.value("--world-weights"), flags.value("--value-weights"), flags.value("--kde"))?;
     Ok(Some((s, parts)))
 }
@@ -653,19 +662,7 @@ fn bench_reasoner(flags: &Flags) -> Result<()> {
     }
     let policy = Engine::new(vla::load_weights(Decoder::Hybrid, None)?);
     let parts = vla_lab::reasoner::Parts::load(None, None, None)?;
-    let d = vla_lab::reasoner::search::Config::default();
-    let mut search = vla_lab::reasoner::search::Config { bandwidth: flags.float("--bandwidth", d.bandwidth)?, n: flags.number("--n", d.n)?, ..d };
-    if let Some(v) = flags.value("--expansion") {
-        search.expansion = vla_lab::reasoner::search::Expansion::parse(v)?;
-    }
-    if let Some(v) = flags.value("--kde-scope") {
-        search.scope = vla_lab::reasoner::search::KdeScope::parse(v)?;
-    }
-    search.check().map_err(|e| match e {
-        Error::InvalidArgument { what, value, reason } => Error::invalid(format!("--{what}"), value, reason),
-        other => other,
-    })?;
-    for line in vla_lab::reasoner::bench::run(&policy, &parts, n, "native", search)? {
+    for line in vla_lab::reasoner::bench::run(&policy, &parts, n, "native", search_config(flags)?)? {
         println!("{line}");
     }
     Ok(())

@@ -189,16 +189,16 @@ impl Settings {
             s.search.gate = search::Config::parse_gate(&text)?;
         }
         if let Some(v) = &c.world {
-            s.world = WorldKind::parse(v).map_err(|_| Error::invalid("world", v, "expected learned or oracle"))?;
+            s.world = WorldKind::parse(v).map_err(|e| e.renamed(|_| "world".into()))?;
         }
         if let Some(v) = &c.expansion {
-            s.search.expansion = search::Expansion::parse(v).map_err(|_| Error::invalid("expansion", v, "expected kde, residual or noise"))?;
+            s.search.expansion = search::Expansion::parse(v).map_err(|e| e.renamed(|_| "expansion".into()))?;
         }
         if let Some(v) = &c.gripper {
-            s.search.gripper = search::Gripper::parse(v).map_err(|_| Error::invalid("gripper", v, "expected vote or policy"))?;
+            s.search.gripper = search::Gripper::parse(v).map_err(|e| e.renamed(|_| "gripper".into()))?;
         }
         if let Some(v) = &c.kde_scope {
-            s.search.scope = search::KdeScope::parse(v).map_err(|_| Error::invalid("kde_scope", v, "expected task or all"))?;
+            s.search.scope = search::KdeScope::parse(v).map_err(|e| e.renamed(|_| "kde_scope".into()))?;
         }
         if let Some(v) = &c.value {
             s.oracle_value = v == "oracle";
@@ -358,12 +358,10 @@ impl Reasoner {
     pub fn set(&mut self, settings: Settings) -> Result<()> {
         settings.search.check()?;
         if settings.search.bandwidth != self.settings.search.bandwidth {
-            let task = match &self.task_kde {
-                Some((t, _)) => Some((*t, fit_kde(&self.parts, Some(*t), settings.search.bandwidth)?)),
-                None => None,
-            };
+            let task = self.task_kde.as_ref().map(|(t, _)| *t);
+            let task_kde = task.map(|t| fit_kde(&self.parts, Some(t), settings.search.bandwidth).map(|k| (t, k))).transpose()?;
             self.kde = fit_kde(&self.parts, None, settings.search.bandwidth)?;
-            self.task_kde = task;
+            self.task_kde = task_kde;
         }
         if settings.world != self.settings.world {
             self.world = make_world(&self.parts, settings.world);

@@ -253,10 +253,13 @@ fn state_at(ep: &Episode, t: usize) -> WorldState {
     WorldState { poses: (0..nb).map(|b| ep.poses[(t * nb + b) * 7..(t * nb + b + 1) * 7].try_into().expect("7 values")).collect() }
 }
 
-fn chunk_at(ep: &Episode, t: usize, chunk: usize) -> Vec<f32> {
+/// The `chunk` actions of `rows` (`[ticks][7]`: an episode's executed actions or its labels)
+/// from tick `t`, the last repeated past the end.
+fn chunk_at(rows: &[f32], t: usize, chunk: usize) -> Vec<f32> {
+    let ticks = rows.len() / ACTION_DIM;
     (0..chunk).flat_map(|k| {
-        let tt = (t + k).min(ep.ticks - 1);
-        ep.actions[tt * ACTION_DIM..(tt + 1) * ACTION_DIM].to_vec()
+        let tt = (t + k).min(ticks - 1);
+        rows[tt * ACTION_DIM..(tt + 1) * ACTION_DIM].to_vec()
     }).collect()
 }
 
@@ -351,7 +354,7 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
         let held = chosen.len() >= 10 && k % 10 == 9;
         for t in (0..ep.ticks.saturating_sub(chunk)).step_by(r.stride.max(1)) {
             let (s, s2) = (state_at(ep, t), state_at(ep, t + chunk));
-            let a = chunk_at(ep, t, chunk);
+            let a = chunk_at(&ep.actions, t, chunk);
             if held {
                 held_hand.push((bodies.clone(), s, a, s2));
                 continue;
@@ -364,7 +367,7 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
         if ds.meta.episodes[i].success {
             let m = &ds.meta.episodes[i];
             for t in (0..ep.ticks).step_by(chunk) {
-                kde.push((m.suite.task_id(m.task), chunk_at(ep, t, chunk)));
+                kde.push((m.suite.task_id(m.task), chunk_at(&ep.actions, t, chunk)));
             }
         }
     }
@@ -413,19 +416,14 @@ fn kde_file(chunks: Vec<(usize, Vec<f32>)>, cap: usize, per_task: usize, chunk: 
             group.swap(i, rng.below(i as u64 + 1) as usize);
         }
         group.truncate(per_task);
-        group.reverse();
     }
-    let cap = cap.max(2);
+    // Round r takes every task's r-th chunk, until `cap` points.
+    let rounds = by_task.iter().map(Vec::len).max().unwrap_or(0);
+    let picked = (0..rounds).flat_map(|r| by_task.iter().enumerate().filter_map(move |(t, g)| g.get(r).map(|c| (t, c))));
     let (mut points, mut tasks) = (Vec::new(), Vec::new());
-    while tasks.len() < cap && by_task.iter().any(|g| !g.is_empty()) {
-        for (t, group) in by_task.iter_mut().enumerate() {
-            if tasks.len() < cap
-                && let Some(c) = group.pop()
-            {
-                points.extend(c);
-                tasks.push(t as f32);
-            }
-        }
+    for (t, c) in picked.take(cap.max(2)) {
+        points.extend_from_slice(c);
+        tasks.push(t as f32);
     }
     if tasks.len() < 2 {
         return Err(Error::Data { file: data.display().to_string(), reason: "fewer than 2 successful action chunks for the KDE prior".into() });
@@ -458,8 +456,7 @@ pub fn train_kde(data: &Path, out: &Path, chunk: usize, per_task: usize, seed: u
         &|_, i| {
             let ep = ds.episode(chosen[i])?;
             let m = &ds.meta.episodes[chosen[i]];
-            let labels = Episode { actions: ep.labels.clone(), ..ep };
-            Ok((offsets[i]..labels.ticks.saturating_sub(chunk)).step_by(chunk).map(|t| (m.suite.task_id(m.task), chunk_at(&labels, t, chunk))).collect::<Vec<_>>())
+            Ok((offsets[i]..ep.ticks.saturating_sub(chunk)).step_by(chunk).map(|t| (m.suite.task_id(m.task), chunk_at(&ep.labels, t, chunk))).collect::<Vec<_>>())
         },
         &|_| {},
     )?;
@@ -543,12 +540,11 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
         }
         auc = equal_t_auc(&held_frames, &v);
     }
-    let n = counted;
     std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
     let training = serde_json::json!({ "command": command, "recipe": r, "seed": seed, "data": data.display().to_string(), "episodes": eps.len(), "rows": rows, "image_head": vfit, "token_head": tfit });
     let file = model.to_file(training);
     file.save(&out.join("value.bin"), Dtype::F16)?;
-    Ok(Trained { episodes: eps.len(), rows, parameters: file.parameters(), fits: vec![("image".into(), vfit), ("token".into(), tfit)], held_out: (err / n.max(1) as f64) as f32, baseline: (base / n.max(1) as f64) as f32, auc })
+    Ok(Trained { episodes: eps.len(), rows, parameters: file.parameters(), fits: vec![("image".into(), vfit), ("token".into(), tfit)], held_out: (err / counted.max(1) as f64) as f32, baseline: (base / counted.max(1) as f64) as f32, auc })
 }
 
 /// The probability that a success's frame scores above a failure's frame at the same tick (ties
