@@ -1,5 +1,6 @@
 //! The command line's interface: the lines other work relies on, and bad input answered with a
-//! message naming it and exit status 2, never a panic.
+//! message naming it and exit status 2, never a panic (clap's messages for what it parses: an
+//! unknown flag, a missing one, a value of the wrong type; the lab's for the values it checks).
 #![cfg(not(target_arch = "wasm32"))]
 
 use std::process::Command;
@@ -23,13 +24,13 @@ fn scene_prints_the_hash_line_that_the_golden_file_holds() {
 fn bad_input_exits_2_with_a_message_that_names_it() {
     for (args, needle) in [
         (&["scene", "--scenario", "juggle"][..], "invalid scenario `juggle`"),
-        (&["scene", "--scenario", "pick", "--seed", "-1"][..], "invalid --seed `-1`"),
-        (&["scene", "--scenario", "pick", "--ticks", "ten"][..], "invalid --ticks `ten`"),
-        (&["scene", "--scenario", "pick", "--colour", "red"][..], "invalid flag `--colour`"),
-        (&["scene", "--seed", "3"][..], "invalid --scenario"),
-        (&["scene", "--scenario"][..], "needs a value"),
-        (&["fly"][..], "invalid command `fly`"),
-        (&["bench", "gpu"][..], "invalid bench target `gpu`"),
+        (&["scene", "--scenario", "pick", "--seed", "-1"][..], "invalid value '-1' for '--seed"),
+        (&["scene", "--scenario", "pick", "--ticks", "ten"][..], "invalid value 'ten' for '--ticks"),
+        (&["scene", "--scenario", "pick", "--colour", "red"][..], "unexpected argument '--colour'"),
+        (&["scene", "--seed", "3"][..], "required arguments were not provided:\n  --scenario"),
+        (&["scene", "--scenario"][..], "a value is required for '--scenario"),
+        (&["fly"][..], "unrecognized subcommand 'fly'"),
+        (&["bench", "gpu"][..], "unrecognized subcommand 'gpu'"),
         (&["bench", "physics", "--ticks", "0"][..], "must be at least 1"),
         (&["bench", "soak", "--episodes", "5"][..], "must be at least 10"),
         (&["bench", "soak", "--episodes", "10", "--policy", "wizard"][..], "invalid --policy `wizard`"),
@@ -90,38 +91,38 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["eval", "--policy", "expert", "--task", "12"][..], "invalid --task `12`"),
         (&["eval", "--policy", "expert", "--threads", "0"][..], "invalid --threads `0`"),
         (&["eval", "--policy", "expert", "--mass-scale", "-1"][..], "invalid --mass-scale `-1`"),
-        (&["eval", "--policy", "expert", "--joint-limit-scale", "x"][..], "invalid --joint-limit-scale `x`"),
+        (&["eval", "--policy", "expert", "--joint-limit-scale", "x"][..], "invalid value 'x' for '--joint-limit-scale"),
         (&["eval", "--policy", "expert", "--json", "/no/such/dir/r.json"][..], "does not exist"),
         (&["eval", "--policy", "expert", "--video-episodes", "2"][..], "needs --video DIR"),
         (&["eval", "--policy", "expert", "--video", "/tmp/v", "--video-episodes", "0"][..], "invalid --video-episodes `0`"),
-        (&["demos", "--per-task", "3"][..], "invalid --out"),
+        (&["demos", "--per-task", "3"][..], "required arguments were not provided:\n  --out"),
         (&["demos", "--per-task", "1001", "--out", "/tmp/x"][..], "invalid --per-task `1001`"),
         (&["demos", "--per-task", "1", "--noise", "2", "--out", "/tmp/x"][..], "invalid --noise `2`"),
-        (&["data", "takeover", "--out", "/tmp/x"][..], "invalid --data"),
-        (&["data", "takeover", "--data", "/tmp/x"][..], "invalid --out"),
+        (&["data", "takeover", "--out", "/tmp/x"][..], "required arguments were not provided:\n  --data"),
+        (&["data", "takeover", "--data", "/tmp/x"][..], "required arguments were not provided:\n  --out"),
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--per-task", "0"][..], "invalid --per-task `0`"),
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--max-rollin", "2"][..], "invalid --max-rollin `2`"),
-        (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--rollin", "3"][..], "invalid flag `--rollin`"),
+        (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--rollin", "3"][..], "unexpected argument '--rollin'"),
         (&["train", "sft", "--epochs", "0"][..], "invalid --epochs `0`"),
-        (&["train", "grpo", "--out", "/tmp/g"][..], "invalid --init"),
-        (&["train", "grpo", "--init", "w.bin"][..], "invalid --out"),
+        (&["train", "grpo", "--out", "/tmp/g"][..], "required arguments were not provided:\n  --init"),
+        (&["train", "grpo", "--init", "w.bin"][..], "required arguments were not provided:\n  --out"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--preset", "huge"][..], "invalid --preset `huge`"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--group", "1"][..], "invalid --group `1`"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--updates", "0"][..], "invalid --updates `0`"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--action-temp", "0"][..], "invalid --action-temp `0`"),
-        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--cot-temp", "hot"][..], "invalid --cot-temp `hot`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--cot-temp", "hot"][..], "invalid value 'hot' for '--cot-temp"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--beta", "-1"][..], "invalid --beta `-1`"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--clip-high", "1.5"][..], "invalid --clip-high `1.5`"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--task", "12"][..], "invalid --task `12`"),
-        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--kl", "0.1"][..], "invalid flag `--kl`"),
+        (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--kl", "0.1"][..], "unexpected argument '--kl'"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--filter", "none"][..], "invalid --filter `none`"),
-        (&["train", "sft", "--epochs", "many"][..], "invalid --epochs `many`"),
+        (&["train", "sft", "--epochs", "many"][..], "invalid value 'many' for '--epochs"),
         (&["eval", "--policy", "expert", "--execute", "2"][..], "invalid --execute `2`"),
         (&["eval", "--policy", "hybrid", "--execute", "0"][..], "invalid --execute `0`"),
         (&["eval", "--policy", "hybrid", "--execute", "9"][..], "expected 1–8"),
-        (&["episode", "--policy", "hybrid", "--suite", "goal", "--execute", "x"][..], "invalid --execute `x`"),
-        (&["data"][..], "invalid data command"),
-        (&["data", "check"][..], "expected exactly one directory"),
+        (&["episode", "--policy", "hybrid", "--suite", "goal", "--execute", "x"][..], "invalid value 'x' for '--execute"),
+        (&["data"][..], "'vla-lab data' requires a subcommand"),
+        (&["data", "check"][..], "required arguments were not provided:\n  <DIR>"),
     ] {
         let (code, _, stderr) = run(args);
         assert_eq!(code, 2, "{args:?} exited {code}: {stderr}");
@@ -180,4 +181,38 @@ fn bench_soak_reports_every_tenth_and_records_every_episode() {
     assert_eq!(rows, 10, "one row per tenth:\n{stdout}");
     let last = stdout.lines().last().unwrap_or_default();
     assert!(last.starts_with("rss_growth=") && last.contains(" slowdown=") && last.ends_with(" episodes=10 recorded=10"), "{last}");
+}
+
+#[test]
+fn every_command_has_help_and_flags_parse_as_documented() {
+    // Every command and command group answers --help with its usage (exit 0).
+    for path in [
+        &["scene"][..], &["golden"], &["tasks"], &["episode"], &["eval"], &["merge"], &["demos"],
+        &["bench", "physics"], &["bench", "expert"], &["bench", "decode"], &["bench", "reasoner"], &["bench", "train"], &["bench", "soak"],
+        &["sweep", "alpha"], &["sweep", "ablation"], &["data", "check"], &["data", "probe"], &["data", "takeover"],
+        &["train", "sft"], &["train", "grpo"], &["train", "world-model"], &["train", "value"], &["train", "kde"],
+    ] {
+        let args: Vec<&str> = path.iter().copied().chain(["--help"]).collect();
+        let (code, stdout, stderr) = run(&args);
+        assert_eq!(code, 0, "{args:?}: {stderr}");
+        assert!(stdout.contains(&format!("Usage: vla-lab {}", path.join(" "))), "{args:?}:\n{stdout}");
+    }
+    // `--flag=value` is the same flag; a flag given twice keeps the last value.
+    let (code, stdout, stderr) = run(&["scene", "--scenario=pick", "--seed", "9", "--seed=1", "--ticks=200", "--hash"]);
+    assert_eq!(code, 0, "{stderr}");
+    let golden = include_str!("golden/pick_hashes.txt");
+    assert!(golden.contains(&format!("pick seed=1 ticks=200 {}", stdout.lines().last().unwrap_or_default())), "{stdout}");
+    // The reasoner's flags need it on, and sweep alpha takes --values, not --alpha: both named.
+    for (args, needle) in [
+        (&["eval", "--policy", "hybrid", "--depth", "3"][..], "invalid --depth `3`: needs --reasoner on"),
+        (&["eval", "--policy", "hybrid", "--reasoner", "maybe"][..], "invalid --reasoner `maybe`"),
+        (&["sweep", "alpha", "--policy", "hybrid", "--alpha", "0.5"][..], "invalid --alpha `0.5`: sweep alpha takes --values instead"),
+        (&["sweep", "alpha", "--policy", "hybrid", "--values", "0.5,2"][..], "invalid --values `0.5,2`"),
+        (&["bench", "reasoner", "--expansion", "lasso"][..], "lasso"),
+        (&["train", "value", "--data", "/tmp/x", "--value-labels", "vibes"][..], "vibes"),
+    ] {
+        let (code, _, stderr) = run(args);
+        assert_eq!(code, 2, "{args:?} exited {code}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: `{needle}` not in: {stderr}");
+    }
 }

@@ -1,0 +1,184 @@
+//! `vla-lab bench ...`: benchmarks that print figures (never timed tests: the machines are
+//! shared). Each one's last line is the interface other work reads.
+
+use crate::args::{PolicyArgs, SearchArgs, at_least_one};
+use vla_lab::{Error, Result};
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Bench {
+    /// milliseconds per control tick of the default scene; last line `ms_per_tick=<x> ticks_per_s=<y>`
+    Physics {
+        #[arg(long, value_name = "N", default_value_t = 2000)]
+        ticks: u64,
+    },
+    /// expert episodes per second natively (the cost later policies are stated against)
+    Expert {
+        #[arg(long, value_name = "N", default_value_t = 40)]
+        episodes: usize,
+    },
+    /// latency of one decision: hybrid Mask/Full CoT, AR, AR-CoT (committed weights); last line
+    /// `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
+    Decode {
+        #[arg(long, value_name = "N", default_value_t = 20)]
+        decisions: usize,
+    },
+    /// reasoner decision latency vs the policy's, batched vs one-at-a-time leaf evaluation,
+    /// simulations per second; last line `reasoner_over_policy=<r> batched_speedup=<s> sims_per_s=<n>`
+    Reasoner {
+        #[arg(long, value_name = "N", default_value_t = 20)]
+        decisions: usize,
+        #[command(flatten)]
+        search: SearchArgs,
+    },
+    /// training samples per second of the default preset (committed model's shapes) and the same
+    /// backend's 1024³ f32 matmul; last line `samples_per_s=<x> fraction_of_matmul_peak=<f>`
+    Train {
+        #[arg(long, value_name = "N", default_value_t = 20)]
+        steps: usize,
+        /// hybrid, ar or ar-cot
+        #[arg(long, value_name = "D", default_value = "hybrid")]
+        decoder: String,
+        /// samples per step (default: the default preset's)
+        #[arg(long, value_name = "B")]
+        batch: Option<usize>,
+    },
+    /// many episodes in one process on one policy stack (as the page's worker runs them): per
+    /// tenth episodes/s, ticks/s and resident memory; last line `rss_growth=<g> slowdown=<s>
+    /// episodes=<n> recorded=<k>`
+    Soak {
+        #[arg(long, value_name = "N", default_value_t = 10_000)]
+        episodes: usize,
+        #[command(flatten)]
+        policy: PolicyArgs,
+    },
+}
+
+pub fn run(b: &Bench) -> Result<()> {
+    match b {
+        Bench::Physics { ticks } => physics(*ticks),
+        Bench::Expert { episodes } => expert(*episodes),
+        Bench::Decode { decisions } => decode(*decisions),
+        Bench::Reasoner { decisions, search } => reasoner(*decisions, search),
+        Bench::Train { steps, decoder, batch } => train(*steps, decoder, *batch),
+        Bench::Soak { episodes, policy } => soak(*episodes, policy),
+    }
+}
+
+fn physics(ticks: u64) -> Result<()> {
+    if ticks == 0 {
+        return Err(Error::invalid("--ticks", 0, "must be at least 1"));
+    }
+    let b = vla_lab::bench::physics(ticks)?;
+    println!("bench physics: {} ticks, {} sub-steps each, enhanced-determinism={}", b.ticks, vla_lab::scene::SUBSTEPS, b.enhanced_determinism);
+    println!("real-time factor: {:.1}x", b.ticks_per_s / f64::from(vla_lab::scene::CONTROL_HZ));
+    println!("{}", b.line());
+    Ok(())
+}
+
+fn expert(n: usize) -> Result<()> {
+    use vla_lab::eval;
+    let n = at_least_one("--episodes", n)?;
+    // One episode per task in turn (initial states 0, 1, ...), on one thread: the cost of one
+    // decision stream, comparable with a learned policy's.
+    let all = eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, 0);
+    let per_task: Vec<Vec<eval::EpisodeSpec>> = (0..40).map(|t| all.iter().filter(|e| e.suite as usize * 10 + e.task == t).copied().collect()).collect();
+    let plan: Vec<eval::EpisodeSpec> = (0..n).map(|i| per_task[i % 40][(i / 40) % vla_lab::tasks::INIT_STATES]).collect();
+    let t0 = std::time::Instant::now();
+    let results = eval::run_all(&plan, &|| eval::make_policy("expert"), Default::default(), 1, &|_| {})?;
+    let s = t0.elapsed().as_secs_f64();
+    let ticks: u64 = results.iter().map(|r| u64::from(r.steps)).sum();
+    let ok = results.iter().filter(|r| r.success).count();
+    println!("bench expert: {n} episodes on one thread, {ticks} ticks, {ok} successes");
+    println!("episodes_per_s={:.3} ticks_per_s={:.0} ms_per_episode={:.1}", n as f64 / s, ticks as f64 / s, 1000.0 * s / n as f64);
+    Ok(())
+}
+
+fn decode(n: usize) -> Result<()> {
+    use vla_lab::policy::{infer::Engine, layout::Decoder, vla};
+    let n = at_least_one("--decisions", n)?;
+    let load = |d: Decoder| vla::load_weights(d, None).map(Engine::new);
+    let (h, ar, ar_cot) = (load(Decoder::Hybrid)?, load(Decoder::Ar)?, load(Decoder::ArCot)?);
+    for line in vla_lab::policy::bench::run(&h, &ar, &ar_cot, n, "native")? {
+        println!("{line}");
+    }
+    Ok(())
+}
+
+fn reasoner(n: usize, search: &SearchArgs) -> Result<()> {
+    use vla_lab::policy::{infer::Engine, layout::Decoder, vla};
+    let n = at_least_one("--decisions", n)?;
+    let config = search.config()?;
+    let policy = Engine::new(vla::load_weights(Decoder::Hybrid, None)?);
+    let parts = vla_lab::reasoner::Parts::load(None, None, None)?;
+    for line in vla_lab::reasoner::bench::run(&policy, &parts, n, "native", config)? {
+        println!("{line}");
+    }
+    Ok(())
+}
+
+/// The training loop's speed against the machine's matmul peak, on the committed model's shapes.
+fn train(steps: usize, decoder: &str, batch: Option<usize>) -> Result<()> {
+    use vla_lab::policy::{layout::Decoder, train, vla};
+    let steps = at_least_one("--steps", steps)?;
+    let decoder = Decoder::parse(decoder).ok_or_else(|| Error::invalid("--decoder", decoder, "expected hybrid, ar or ar-cot"))?;
+    let config = vla::load_weights(decoder, None)?.config;
+    let mut preset = train::Preset::named("default")?;
+    preset.batch = at_least_one("--batch", batch.unwrap_or(preset.batch))?;
+    for line in train::bench(&config, &preset, steps)? {
+        println!("{line}");
+    }
+    Ok(())
+}
+
+/// Resident memory of this process, bytes (Linux `/proc/self/statm`; 0 where it cannot be read).
+fn rss_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/statm").ok().and_then(|s| s.split_whitespace().nth(1).and_then(|p| p.parse::<u64>().ok())).map_or(0, |pages| pages * 4096)
+}
+
+/// Many episodes in one process on one policy stack (as the page's worker runs them), the plan
+/// cycling through every task and initial state (then the next evaluation seed). Per tenth:
+/// episodes/s, control ticks/s and resident memory. The last line's `rss_growth` is the RSS's
+/// growth from the end of the first tenth (the warm-up) to the end; `slowdown` the last tenth's
+/// ticks/s over the second tenth's (ticks, since the tenths hold different tasks, whose episodes
+/// differ in length). A bench, not a test.
+fn soak(n: usize, policy: &PolicyArgs) -> Result<()> {
+    use vla_lab::eval;
+    if n < 10 {
+        return Err(Error::invalid("--episodes", n, "must be at least 10 (the report is per tenth)"));
+    }
+    let choice = policy.choice(Some("hybrid"))?;
+    let per_seed = eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, 0).len();
+    let mut plan = Vec::with_capacity(n);
+    for seed in 0.. {
+        if plan.len() >= n {
+            break;
+        }
+        plan.extend(eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, seed).into_iter().take(n - plan.len()));
+    }
+    // One policy stack stepped through the plan: the page worker's loop (`run::Stepper`).
+    let run = vla_lab::run::Run { choice, execute: None, suites: vla_lab::tasks::Suite::ALL.to_vec(), plan, k: vla_lab::tasks::INIT_STATES, seed: 0, threads: 1, perturbation: Default::default(), shard: None };
+    let mut stepper = vla_lab::run::Stepper::new(run, None)?;
+    println!("bench soak: {n} episodes of `{}` in one process on one thread ({per_seed} per evaluation seed)", stepper.report().settings.policy);
+    println!("{:>5} {:>9} {:>11} {:>9} {:>8} {:>9}", "tenth", "episodes", "episodes/s", "ticks/s", "rss_MB", "successes");
+    let tenth = n / 10;
+    let (mut rates, mut rss, mut recorded, mut ok, mut ticks) = (Vec::new(), Vec::new(), 0usize, 0usize, 0u64);
+    let mut t0 = std::time::Instant::now();
+    for i in 0..n {
+        let spec = *stepper.next_spec().expect("n episodes planned");
+        let r = stepper.step().expect("n episodes planned");
+        recorded += usize::from(r.suite == spec.suite && r.task == spec.task && r.init == spec.init && !r.hash.is_empty());
+        ok += usize::from(r.success);
+        ticks += u64::from(r.steps);
+        if (i + 1) % tenth == 0 && rates.len() < 10 {
+            let s = t0.elapsed().as_secs_f64();
+            rates.push(ticks as f64 / s);
+            rss.push(rss_bytes());
+            println!("{:>5} {:>9} {:>11.2} {:>9.0} {:>8.1} {:>9}", rates.len(), i + 1, tenth as f64 / s, rates[rates.len() - 1], rss[rss.len() - 1] as f64 / 1e6, ok);
+            t0 = std::time::Instant::now();
+            ticks = 0;
+        }
+    }
+    let growth = if rss[0] > 0 { (rss[9] as f64 - rss[0] as f64) / rss[0] as f64 } else { f64::NAN };
+    println!("rss_growth={growth:.4} slowdown={:.3} episodes={n} recorded={recorded}", rates[9] / rates[1]);
+    Ok(())
+}

@@ -1,0 +1,241 @@
+//! `vla-lab demos` and `vla-lab data ...`: the demonstration dataset, its check, the open-loop
+//! probe of a decoder on it, and the takeover (DAgger) episodes.
+
+use crate::args::{PolicyArgs, Progress, at_least_one, command_line, threads};
+use vla_lab::{Error, Result};
+
+/// `vla-lab demos`.
+#[derive(Debug, clap::Args)]
+pub struct DemosArgs {
+    /// spatial, object, goal, long or all (default), comma-separated
+    #[arg(long, value_name = "S")]
+    suite: Option<String>,
+    /// demonstrations per task (default 50), on the demonstration initial states
+    #[arg(long, value_name = "K")]
+    per_task: Option<usize>,
+    /// failure rollouts per task (perturbed, early release, ...)
+    #[arg(long, value_name = "F", default_value_t = 6)]
+    failures_per_task: usize,
+    /// σ of the noise added to the executed actions (DART), action units, 0 to 1
+    #[arg(long, value_name = "σ", value_parser = crate::args::finite)]
+    noise: Option<f32>,
+    /// the directory to write the dataset to (refused if it already holds one)
+    #[arg(long, value_name = "DIR", required = true)]
+    out: String,
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// worker threads (default: every core); the dataset does not depend on it
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+}
+
+pub fn demos(a: &DemosArgs) -> Result<()> {
+    let suites = vla_lab::tasks::parse_suites(a.suite.as_deref().unwrap_or("all"))?;
+    let per_task = a.per_task.unwrap_or(vla_lab::tasks::INIT_STATES);
+    if per_task > vla_lab::tasks::DEMO_STATES {
+        return Err(Error::invalid("--per-task", per_task, format!("at most {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
+    }
+    let noise = noise(a.noise)?;
+    if per_task + a.failures_per_task == 0 {
+        return Err(Error::invalid("--per-task", 0, "nothing to record (and --failures-per-task is 0)"));
+    }
+    let dir = fresh_dataset_dir(&a.out)?;
+    let threads = threads(a.threads)?;
+    let jobs = vla_lab::dataset::plan(&suites, per_task, a.failures_per_task, a.seed, noise);
+    let bar = Progress::new("demos", jobs.len());
+    let t0 = std::time::Instant::now();
+    let generator = format!("{} ({})", command_line(), env!("CARGO_PKG_VERSION"));
+    let meta = vla_lab::dataset::write(dir, &jobs, threads, &generator, &|n| bar.set(n))?;
+    bar.finish();
+    let ok = meta.episodes.iter().filter(|e| e.success).count();
+    let nominal = meta.episodes.iter().filter(|e| e.mode == vla_lab::expert::Mode::Nominal).count();
+    let nominal_ok = meta.episodes.iter().filter(|e| e.mode == vla_lab::expert::Mode::Nominal && e.success).count();
+    let ticks: usize = meta.episodes.iter().map(|e| e.ticks).sum();
+    let bytes = dir_bytes(dir);
+    println!(
+        "demos: {} episodes ({nominal_ok}/{nominal} demonstrations succeeded, {} failure rollouts), {ticks} frames, {:.1} MB, {:.0} s",
+        meta.episodes.len(),
+        meta.episodes.len() - nominal,
+        bytes as f64 / 1e6,
+        t0.elapsed().as_secs_f64()
+    );
+    for e in meta.episodes.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} ({} task {} init {}, {}): {}", e.file, e.suite.name(), e.task, e.init, e.mode.name(), e.error.as_deref().unwrap_or(""));
+    }
+    println!("dataset: {} ({ok} successful episodes)", a.out);
+    Ok(())
+}
+
+/// `--noise`: σ of the executed actions' noise, action units, 0 to 1.
+fn noise(given: Option<f32>) -> Result<f32> {
+    let noise = given.unwrap_or(vla_lab::dataset::DEFAULT_NOISE);
+    if !(0.0..=1.0).contains(&noise) {
+        return Err(Error::invalid("--noise", noise, "expected a σ in action units from 0 to 1"));
+    }
+    Ok(noise)
+}
+
+/// `--out` of a command that writes a dataset: refused if it already holds one.
+fn fresh_dataset_dir(out: &str) -> Result<&std::path::Path> {
+    let dir = std::path::Path::new(out);
+    if dir.join("dataset.json").exists() {
+        return Err(Error::invalid("--out", out, "already holds a dataset (dataset.json); choose an empty directory"));
+    }
+    Ok(dir)
+}
+
+fn dir_bytes(dir: &std::path::Path) -> u64 {
+    let mut n = std::fs::metadata(dir.join("dataset.json")).map(|m| m.len()).unwrap_or(0);
+    if let Ok(rd) = std::fs::read_dir(dir.join("episodes")) {
+        for e in rd.flatten() {
+            n += e.metadata().map(|m| m.len()).unwrap_or(0);
+        }
+    }
+    n
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Data {
+    /// validate a dataset (every file, checksum and CoT schema) and print its counts
+    Check {
+        /// the dataset directory
+        dir: String,
+    },
+    /// a trained decoder open loop on the dataset's frames: per phase (subtask verb), how often
+    /// its first action has the clean label's sign, its mean error, the gripper's agreement
+    Probe(ProbeArgs),
+    /// the base dataset plus takeover episodes (a policy drives, the expert takes over and is
+    /// recorded), for DAgger-style training on the states the policy drifts into
+    Takeover(TakeoverArgs),
+}
+
+pub fn run(d: &Data) -> Result<()> {
+    match d {
+        Data::Check { dir } => check(dir),
+        Data::Probe(a) => probe(a),
+        Data::Takeover(a) => takeover(a),
+    }
+}
+
+fn check(dir: &str) -> Result<()> {
+    let ds = vla_lab::dataset::Dataset::open(std::path::Path::new(dir))?;
+    let bar = Progress::new("check", ds.meta.episodes.len());
+    let c = ds.check()?;
+    bar.finish();
+    println!("dataset {dir}: format {} v{}, {}x{} images", ds.meta.format, ds.meta.version, ds.meta.image[0], ds.meta.image[1]);
+    for suite in vla_lab::tasks::Suite::ALL {
+        let eps: Vec<_> = ds.meta.episodes.iter().filter(|e| e.suite == suite).collect();
+        if !eps.is_empty() {
+            let ok = eps.iter().filter(|e| e.success).count();
+            println!("  {:<8} {} episodes, {ok} successful", suite.name(), eps.len());
+        }
+    }
+    println!(
+        "episodes={} successes={} failures={} failure_rollouts={} frames={} keyframes={} bytes={}",
+        c.episodes, c.successes, c.failures, c.failure_rollouts, c.ticks, c.keyframes, c.bytes
+    );
+    Ok(())
+}
+
+/// `vla-lab data probe`.
+#[derive(Debug, clap::Args)]
+pub struct ProbeArgs {
+    /// the trained decoder: hybrid (default), ar or ar-cot
+    #[arg(long, value_name = "P", default_value = "hybrid")]
+    policy: String,
+    /// its weights file (default: the committed ones)
+    #[arg(long, value_name = "FILE")]
+    weights: Option<String>,
+    /// the dataset directory
+    #[arg(long, value_name = "DIR", required = true)]
+    data: String,
+    /// demonstrations probed
+    #[arg(long, value_name = "N", default_value_t = 40)]
+    episodes: usize,
+    /// every STRIDE-th frame
+    #[arg(long, value_name = "STRIDE", default_value_t = 4)]
+    stride: usize,
+}
+
+fn probe(a: &ProbeArgs) -> Result<()> {
+    use vla_lab::policy::layout::Decoder;
+    let decoder = Decoder::parse(&a.policy).ok_or_else(|| Error::invalid("--policy", &a.policy, "expected a trained decoder: hybrid, ar or ar-cot"))?;
+    let (episodes, stride) = (at_least_one("--episodes", a.episodes)?, at_least_one("--stride", a.stride)?);
+    let w = vla_lab::policy::vla::load_weights(decoder, a.weights.as_deref())?;
+    let ds = vla_lab::dataset::Dataset::open(std::path::Path::new(&a.data))?;
+    let engine = vla_lab::policy::infer::Engine::new(w);
+    let rows = vla_lab::policy::probe::open_loop(&engine, &ds, episodes, stride)?;
+    println!("open loop on {}: {episodes} demonstrations, every {stride}th frame; first action vs the clean label (sign where |label| > {})", a.data, vla_lab::policy::probe::SIGN_MIN);
+    for r in &rows {
+        println!("{}", vla_lab::policy::probe::line(r));
+    }
+    Ok(())
+}
+
+/// `vla-lab data takeover`.
+#[derive(Debug, clap::Args)]
+pub struct TakeoverArgs {
+    #[command(flatten)]
+    policy: PolicyArgs,
+    /// the dataset the takeover episodes are added to
+    #[arg(long, value_name = "DIR", required = true)]
+    data: String,
+    /// the directory to write the aggregate dataset to
+    #[arg(long, value_name = "DIR", required = true)]
+    out: String,
+    /// spatial, object, goal, long or all (default), comma-separated
+    #[arg(long, value_name = "S")]
+    suite: Option<String>,
+    /// takeover episodes per task, on its demonstration initial states
+    #[arg(long, value_name = "K", default_value_t = 25)]
+    per_task: usize,
+    /// the longest roll-in, as a share of the task's step limit (0: plain demonstrations, the control)
+    #[arg(long, value_name = "F", default_value_t = 0.5, value_parser = crate::args::finite)]
+    max_rollin: f32,
+    /// σ of the noise added to the expert's executed actions (DART)
+    #[arg(long, value_name = "σ", value_parser = crate::args::finite)]
+    noise: Option<f32>,
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// worker threads (default: every core); the dataset does not depend on it
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+}
+
+fn takeover(a: &TakeoverArgs) -> Result<()> {
+    let dir = fresh_dataset_dir(&a.out)?;
+    let suites = vla_lab::tasks::parse_suites(a.suite.as_deref().unwrap_or("all"))?;
+    if !(1..=vla_lab::tasks::DEMO_STATES).contains(&a.per_task) {
+        return Err(Error::invalid("--per-task", a.per_task, format!("expected 1 to {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
+    }
+    if !(0.0..=1.0).contains(&a.max_rollin) {
+        return Err(Error::invalid("--max-rollin", a.max_rollin, "expected the longest roll-in as a share of the task's step limit, 0 to 1"));
+    }
+    let noise = noise(a.noise)?;
+    let threads = threads(a.threads)?;
+    let choice = a.policy.choice(Some("hybrid"))?;
+    let data = &a.data;
+    let base = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
+    let jobs = vla_lab::dataset::takeover_plan(&suites, a.per_task, a.seed, noise, a.max_rollin)?;
+    let bar = Progress::new("takeover", jobs.len());
+    let t0 = std::time::Instant::now();
+    let generator = format!("{} ({}); the episodes of {data} first", command_line(), env!("CARGO_PKG_VERSION"));
+    let meta = vla_lab::dataset::write_takeover(dir, &base, &jobs, &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
+    bar.finish();
+    let new = &meta.episodes[base.meta.episodes.len()..];
+    let ok = new.iter().filter(|e| e.success).count();
+    let by_policy = new.iter().filter(|e| e.success && e.ticks <= 1).count();
+    let ticks: usize = new.iter().map(|e| e.ticks).sum();
+    let rollin: u64 = new.iter().map(|e| u64::from(e.rollin)).sum();
+    println!(
+        "takeover: {} episodes ({ok} succeeded, {by_policy} of them already done by the policy), {rollin} policy ticks unrecorded, {ticks} expert frames recorded, {:.0} s",
+        new.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    for e in new.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} ({} task {} init {}): {}", e.file, e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
+    }
+    let what = if rollin == 0 { "plain demonstrations (no roll-in: the control)" } else { "takeovers" };
+    println!("dataset: {} ({} episodes: {} from {data}, {} {what})", a.out, meta.episodes.len(), base.meta.episodes.len(), new.len());
+    Ok(())
+}

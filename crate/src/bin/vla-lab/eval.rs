@@ -1,0 +1,405 @@
+//! `vla-lab eval`, `sweep`, `merge` and `episode`: policies (alone or inside the reasoner) on the
+//! benchmark's held-out initial states, and the reports they write.
+
+use crate::args::{DecodeArgs, PerturbArgs, PolicyArgs, Progress, ReasonerArgs, check_writable, task_filter, threads, write_out};
+use vla_lab::{Error, Result};
+
+/// The episodes of an evaluation and the policy stack that plays them (`eval` and `sweep` alike).
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    policy: PolicyArgs,
+    #[command(flatten)]
+    decode: DecodeArgs,
+    /// spatial, object, goal, long or all (default), comma-separated
+    #[arg(long, value_name = "S")]
+    suite: Option<String>,
+    /// task indices within each suite, comma-separated (default: every task)
+    #[arg(long, value_name = "I,J")]
+    task: Option<String>,
+    /// initial states per task, 1 to 50 (default 50)
+    #[arg(long, value_name = "K")]
+    episodes_per_task: Option<usize>,
+    /// the evaluation seed: which initial states are taken and each episode's seed
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// worker threads (default: every core); the results do not depend on it
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// evaluation (the 50 held-out states, the default) or demonstration (the states the default
+    /// dataset records: the training fit)
+    #[arg(long, value_name = "WHICH")]
+    initial_states: Option<String>,
+    #[command(flatten)]
+    perturb: PerturbArgs,
+    /// write the JSON report here
+    #[arg(long, value_name = "OUT")]
+    json: Option<String>,
+}
+
+impl RunArgs {
+    /// The evaluation the flags ask for: the policy, the episodes, the perturbation.
+    fn run(&self, shard: Option<&str>) -> Result<vla_lab::run::Run> {
+        let (choice, execute) = self.decode.apply(self.policy.choice(None)?)?;
+        let suites = vla_lab::tasks::parse_suites(self.suite.as_deref().unwrap_or("all"))?;
+        let task_filter = task_filter(self.task.as_deref())?;
+        let k = self.episodes_per_task.unwrap_or(vla_lab::tasks::INIT_STATES);
+        if k == 0 || k > vla_lab::tasks::INIT_STATES {
+            return Err(Error::invalid("--episodes-per-task", k, format!("expected 1–{}", vla_lab::tasks::INIT_STATES)));
+        }
+        let threads = threads(self.threads)?;
+        let perturbation = self.perturb.perturbation()?;
+        let mut plan = vla_lab::eval::plan(&suites, task_filter.as_deref(), k, self.seed);
+        let on_demos = match self.initial_states.as_deref().unwrap_or("evaluation") {
+            "evaluation" => false,
+            "demonstration" => true,
+            other => return Err(Error::invalid("--initial-states", other, "expected evaluation (the 50 held-out states, the default) or demonstration (the states the default dataset records)")),
+        };
+        if on_demos {
+            plan = vla_lab::eval::on_demonstration_states(&plan, self.seed);
+        }
+        let shard = shard.map(vla_lab::eval::report::Shard::parse).transpose()?;
+        if let Some(s) = shard {
+            plan = s.take_checked(&plan, "--shard")?;
+        }
+        if let Some(out) = &self.json {
+            check_writable(out, "--json")?;
+        }
+        Ok(vla_lab::run::Run { choice, execute, suites, plan, k, seed: self.seed, threads, perturbation, shard })
+    }
+}
+
+/// `vla-lab eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    run: RunArgs,
+    /// wrap the trained decoder in VLA-Reasoner's search: on or off (default)
+    #[arg(long, value_name = "on|off")]
+    reasoner: Option<String>,
+    #[command(flatten)]
+    search: ReasonerArgs,
+    /// write the first episodes' frames as PNG files under DIR
+    #[arg(long, value_name = "DIR")]
+    video: Option<String>,
+    /// how many episodes --video records (default 1)
+    #[arg(long, value_name = "N")]
+    video_episodes: Option<usize>,
+    /// run only shard I of N (counted from 0) of the episode list, for sharded runs
+    #[arg(long, value_name = "I/N")]
+    shard: Option<String>,
+}
+
+/// Runs `run` on its threads with a progress bar labelled `label`; episodes that stopped early
+/// are listed on stderr.
+fn run_eval(run: &vla_lab::run::Run, reasoner: Option<&vla_lab::run::ReasonerStack>, label: &'static str) -> Result<vla_lab::eval::Report> {
+    use vla_lab::eval;
+    let probe = run.make(reasoner)?;
+    let bar = Progress::new(label, run.plan.len());
+    let t0 = std::time::Instant::now();
+    let results = eval::run_all(&run.plan, &|| run.make(reasoner), run.perturbation, run.threads, &|n| bar.set(n))?;
+    bar.finish();
+    let report = eval::Report::new(results, run.settings(probe.as_ref(), reasoner.map(|(s, _)| s)), t0.elapsed().as_secs_f64());
+    for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
+    }
+    Ok(report)
+}
+
+/// The report as JSON in the file `--json` names, and the line saying so.
+fn write_report(report: &impl serde::Serialize, out: &str) -> Result<()> {
+    write_out(out, "--json", &serde_json::to_string_pretty(report).expect("the report serialises"))?;
+    println!("report: {out}");
+    Ok(())
+}
+
+pub fn eval(a: &EvalArgs) -> Result<()> {
+    let plan = a.run.run(a.shard.as_deref())?;
+    let on = match a.reasoner.as_deref() {
+        None | Some("off") => false,
+        Some("on") => true,
+        Some(v) => return Err(Error::invalid("--reasoner", v, "expected on or off")),
+    };
+    let reasoner = if on {
+        Some(a.search.settings()?)
+    } else {
+        if let Some((flag, v)) = a.search.first_given() {
+            return Err(Error::invalid(flag, v, "needs --reasoner on"));
+        }
+        None
+    };
+    plan.make(reasoner.as_ref())?;
+    let video_episodes = a.video_episodes.unwrap_or(1);
+    if a.video_episodes.is_some() && a.video.is_none() {
+        return Err(Error::invalid("--video-episodes", video_episodes, "needs --video DIR"));
+    }
+    if video_episodes == 0 {
+        return Err(Error::invalid("--video-episodes", 0, "must be at least 1"));
+    }
+    let report = run_eval(&plan, reasoner.as_ref(), "eval")?;
+    if let Some(dir) = &a.video {
+        let n = vla_lab::video::write_report_videos(&report, &|| plan.make(reasoner.as_ref()), plan.perturbation, video_episodes, std::path::Path::new(dir))?;
+        eprintln!("video: {n} episodes as PNG frames under {dir}");
+    }
+    print!("{}", report.table());
+    if let Some(out) = &a.run.json {
+        write_report(&report, out)?;
+    }
+    Ok(())
+}
+
+/// `vla-lab merge REPORT... [--json OUT]`.
+#[derive(Debug, clap::Args)]
+pub struct MergeArgs {
+    /// one report per shard (`eval --shard I/N --json ...`)
+    #[arg(value_name = "REPORT", required = true)]
+    files: Vec<String>,
+    /// write the merged report here
+    #[arg(long, value_name = "OUT")]
+    json: Option<String>,
+}
+
+pub fn merge(a: &MergeArgs) -> Result<()> {
+    if let Some(o) = &a.json {
+        check_writable(o, "--json")?;
+    }
+    let reports = a
+        .files
+        .iter()
+        .map(|f| {
+            let text = std::fs::read_to_string(f).map_err(|e| Error::Data { file: f.clone(), reason: format!("cannot read: {e}") })?;
+            serde_json::from_str::<vla_lab::eval::Report>(&text).map_err(|e| Error::Data { file: f.clone(), reason: format!("not an evaluation report: {e}") })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let report = vla_lab::eval::Report::merge(&reports, &a.files)?;
+    print!("{}", report.table());
+    if let Some(o) = &a.json {
+        write_report(&report, o)?;
+    }
+    Ok(())
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Sweep {
+    /// the policy alone and the reasoner at each α on the same episodes (Fig. 5): a table per suite
+    Alpha {
+        /// the α values, comma-separated
+        #[arg(long, value_name = "A,B", default_value = "1.0,0.8,0.6,0.4,0.2")]
+        values: String,
+        #[command(flatten)]
+        args: SweepArgs,
+    },
+    /// the policy alone, the reasoner, and the reasoner with the other expansion (the paper's KDE
+    /// at bandwidth 1; noise when the base is KDE), the token value head, the oracle world model
+    /// (Fig. 6) on the same episodes
+    Ablation {
+        #[command(flatten)]
+        args: SweepArgs,
+    },
+}
+
+/// A sweep's episodes and its base reasoner.
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    #[command(flatten)]
+    run: RunArgs,
+    #[command(flatten)]
+    search: ReasonerArgs,
+}
+
+/// The policy alone and reasoner variants on the same episodes (same initial states, same
+/// episode seeds), so the differences are paired.
+pub fn sweep(s: &Sweep) -> Result<()> {
+    use vla_lab::eval::report::{paired_diff95, wilson95};
+    use vla_lab::reasoner::{WorldKind, search::Expansion, value::ValueHead};
+    let (a, values) = match s {
+        Sweep::Alpha { values, args } => (args, Some(values.as_str())),
+        Sweep::Ablation { args } => (args, None),
+    };
+    let alpha = values.is_some();
+    let plan = a.run.run(None)?;
+    let (base, parts) = a.search.settings()?;
+    plan.make(Some(&(base, parts.clone())))?;
+    let mut variants: Vec<(String, vla_lab::reasoner::Settings)> = Vec::new();
+    if let Some(values) = values {
+        if let Some(given) = a.search.search.alpha {
+            return Err(Error::invalid("--alpha", given, "sweep alpha takes --values instead"));
+        }
+        for v in values.split(',') {
+            let x = v.trim().parse::<f32>().ok().filter(|x| (0.0..=1.0).contains(x)).ok_or_else(|| Error::invalid("--values", values, "expected α values in [0, 1], comma-separated"))?;
+            let mut s = base;
+            s.search.alpha = x;
+            variants.push((format!("α={x}"), s));
+        }
+    } else {
+        variants.push(("reasoner".into(), base));
+        let mut s = base;
+        // Fig. 6's expansion row: the paper's KDE (at Scott's own width) against the base's
+        // candidates, or noise against a KDE base.
+        if base.search.expansion == Expansion::Kde {
+            s.search.expansion = Expansion::Noise;
+        } else {
+            s.search.expansion = Expansion::Kde;
+            s.search.bandwidth = 1.0;
+        }
+        variants.push((format!("expansion={}", s.search.expansion.name()), s));
+        let mut s = base;
+        s.value = if base.value == ValueHead::Image { ValueHead::Token } else { ValueHead::Image };
+        variants.push((format!("value={}", s.value.name()), s));
+        let mut s = base;
+        s.world = if base.world == WorldKind::Learned { WorldKind::Oracle } else { WorldKind::Learned };
+        variants.push((format!("world={}", s.world.name()), s));
+    }
+    eprintln!("sweep: {} episodes per run, {} runs", plan.plan.len(), variants.len() + 1);
+    let alone = run_eval(&plan, None, "policy")?;
+    let mut runs = vec![("policy".to_string(), None, alone)];
+    for (name, s) in variants {
+        let r = run_eval(&plan, Some(&(s, parts.clone())), "reasoner")?;
+        runs.push((name, Some(s), r));
+    }
+    let wins = |r: &vla_lab::eval::Report| r.per_episode.iter().map(|e| e.success).collect::<Vec<bool>>();
+    let base_wins = wins(&runs[0].2);
+    let mut table = format!("{:<10}", "suite");
+    for (name, _, _) in &runs {
+        table.push_str(&format!(" {name:>16}"));
+    }
+    table.push('\n');
+    for (i, suite) in plan.suites.iter().enumerate() {
+        table.push_str(&format!("{:<10}", suite.name()));
+        for (_, _, r) in &runs {
+            table.push_str(&format!(" {:>15.1}%", r.per_suite.get(i).map_or(0.0, |s| s.pc_success)));
+        }
+        table.push('\n');
+    }
+    table.push_str(&format!("{:<10}", "average"));
+    for (_, _, r) in &runs {
+        let a = &r.aggregated;
+        table.push_str(&format!(" {:>16}", format!("{:.1} ({:.1}–{:.1})", a.pc_success, a.ci95[0], a.ci95[1])));
+    }
+    table.push('\n');
+    table.push_str(&format!("{:<10}", "Δ paired"));
+    let mut json_runs = Vec::new();
+    for (name, s, r) in &runs {
+        let (d, ci) = paired_diff95(&base_wins, &wins(r));
+        table.push_str(&format!(" {:>16}", if s.is_none() { "-".to_string() } else { format!("{d:+.1} ({:+.1}–{:+.1})", ci[0], ci[1]) }));
+        let k = r.per_episode.iter().filter(|e| e.success).count();
+        json_runs.push(serde_json::json!({
+            "name": name,
+            "settings": s,
+            "per_suite": r.per_suite,
+            "aggregated": r.aggregated,
+            "ci95": wilson95(k, r.per_episode.len()),
+            "paired_diff_pp": d,
+            "paired_diff_ci95": ci,
+            "successes": wins(r),
+            "hashes": r.per_episode.iter().map(|e| e.hash.clone()).collect::<Vec<_>>(),
+            "episode_errors": r.per_episode.iter().filter(|e| e.error.is_some()).count(),
+        }));
+    }
+    table.push('\n');
+    let kind = if alpha { "alpha" } else { "ablation" };
+    println!("sweep {kind} on {} ({} episodes per run, seed {}; Δ is each run minus the policy alone on the same episodes, percentage points, 95% CI)", plan.choice.make()?.name(), plan.plan.len(), plan.seed);
+    print!("{table}");
+    if let Some(out) = &a.run.json {
+        let doc = serde_json::json!({ "sweep": kind, "policy": plan.choice.make()?.name(), "episodes": plan.plan.len(), "seed": plan.seed, "episodes_per_task": plan.k, "runs": json_runs });
+        write_report(&doc, out)?;
+    }
+    Ok(())
+}
+
+/// `vla-lab episode`.
+#[derive(Debug, clap::Args)]
+pub struct EpisodeArgs {
+    #[command(flatten)]
+    policy: PolicyArgs,
+    #[command(flatten)]
+    decode: DecodeArgs,
+    /// spatial, object, goal or long
+    #[arg(long, value_name = "S", required = true)]
+    suite: String,
+    /// the task's index in its suite, 0–9
+    #[arg(long, value_name = "I", default_value_t = 0)]
+    task: usize,
+    /// the held-out initial state, 0–49
+    #[arg(long, value_name = "J", default_value_t = 0)]
+    init: usize,
+    /// the evaluation seed (the episode's own seed is derived from it as `eval` derives it)
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// print every tick: command, hand, action, gripper, contacts, objects, goals, subtask
+    #[arg(long)]
+    trace: bool,
+}
+
+pub fn episode(a: &EpisodeArgs) -> Result<()> {
+    use vla_lab::eval;
+    let (choice, execute) = a.decode.apply(a.policy.choice(Some("expert"))?)?;
+    let mut p = choice.make()?;
+    if let Some(m) = execute {
+        p = Box::new(eval::Execute::new(p, m)?);
+    }
+    let suite = vla_lab::tasks::Suite::parse(&a.suite)?;
+    let task = vla_lab::tasks::find(suite, a.task)?;
+    let instance = task.instance(a.init)?;
+    let seed = eval::episode_seed(a.seed, suite, task.index, a.init);
+    println!("{} / task {} / init {}: {}", suite.name(), task.index, a.init, instance.instruction);
+    let r = eval::run_episode(&instance, p.as_mut(), Default::default(), seed, &mut |v| {
+        if a.trace {
+            trace(v, &instance);
+        }
+    });
+    if let Some(e) = &r.error {
+        println!("error: {e}");
+    }
+    println!("success={} steps={} hash={}", r.success, r.steps, r.hash);
+    Ok(())
+}
+
+/// One tick of `episode --trace`.
+fn trace(v: &vla_lab::eval::TickView<'_>, instance: &vla_lab::tasks::Instance) {
+    let t = v.scene.tcp_pose().translation;
+    let a = v.action;
+    let named = v.scene.named_bodies();
+    let mut touching = Vec::new();
+    for x in named.iter().filter(|b| b.name.starts_with("link") || b.name.starts_with("finger")) {
+        for y in named.iter().filter(|b| b.kind.is_some() || b.name == "table") {
+            if v.scene.touching(x.handle, y.handle) {
+                touching.push(format!("{}-{}", x.name, y.name));
+            }
+        }
+    }
+    if !touching.is_empty() {
+        println!("     contacts: {}", touching.join(" "));
+    }
+    let objs: Vec<String> = named
+        .iter()
+        .filter(|b| matches!(b.kind, Some(vla_lab::scene::layout::ObjectKind::Cube | vla_lab::scene::layout::ObjectKind::Can)))
+        .map(|b| {
+            let p = v.scene.bodies()[b.handle].translation();
+            format!("{}=({:.3},{:.3},{:.3})", b.name, p.x, p.y, p.z)
+        })
+        .collect();
+    println!("     objects: {}", objs.join(" "));
+    let goals: Vec<String> = instance.goals.iter().map(|g| format!("{}={}", g.describe(), g.holds(v.scene))).collect();
+    println!("     goals: {}", goals.join(", "));
+    let cmd = v.scene.commanded_tcp().translation;
+    println!(
+        "{:>4} cmd=({:.3},{:.3},{:.3}) tcp=({:.3},{:.3},{:.3}) a=({:+.2},{:+.2},{:+.2},{:+.0}) w={:.3} drawer={:.3} button={:.4} ok={} {}",
+        v.scene.tick(),
+        cmd.x,
+        cmd.y,
+        cmd.z,
+        t.x,
+        t.y,
+        t.z,
+        a[0],
+        a[1],
+        a[2],
+        a[6],
+        v.scene.finger_positions().iter().sum::<f32>(),
+        vla_lab::tasks::predicate::drawer_extension(v.scene),
+        vla_lab::tasks::predicate::button_depth(v.scene),
+        v.success,
+        v.cot.and_then(|c| c.split("<subtask>").nth(1)).unwrap_or("")
+    );
+}
