@@ -34,7 +34,7 @@ test('URL parameters round-trip and omit defaults', () => {
 
 test('URL parameters carry the policy stack and every reasoner control, and round-trip', () => {
   const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', cot: 'random', execute: 4, kernels: 'cpu', play: 'policy',
-    reasoner: true, alpha: 0.35, depth: 3, k: 5, n: 100, every: 16, world: 'oracle', expansion: 'noise', value: 'token' };
+    reasoner: true, alpha: 0.35, depth: 3, k: 5, n: 100, every: 16, world: 'oracle', expansion: 'noise', sims: '16', value: 'token' };
   const q = formatParams(p);
   assert.deepEqual(parseParams(q), { params: p, errors: [] });
   for (const key of Object.keys(p)) {
@@ -143,6 +143,7 @@ test('readout rows and error messages are readable', () => {
 test('reasoner form values: good ones become changes, a bad one is named and nothing is sent', () => {
   const form = { on: true, alpha: '0.6', depth: '2', k: '4', n: '64', every: '8', world: 'learned', expansion: 'kde', value: 'image' };
   assert.equal(reasonerChanges({ ...form, gate: '0.02' }).changes.gate, '0.02');
+  assert.equal(reasonerChanges({ ...form, sims: '8' }).changes.sims, '8');
   assert.deepEqual(reasonerChanges(form).changes, { on: true, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'kde', kde_scope: 'task', value: 'image' });
   for (const [field, bad, says] of [['alpha', '1.2', /α "1.2"/], ['alpha', '', /α ""/], ['depth', '0', /depth "0"/], ['k', '2.5', /k "2.5"/], ['n', 'x', /N "x"/], ['every', '500', /every "500"/], ['n', '3', /N \(3\) must be at least k \(4\)/]]) {
     const r = reasonerChanges({ ...form, [field]: bad });

@@ -13,7 +13,7 @@ import { setupReasoner } from './reasoner-panel.js';
 import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines, policyLine } from './views.js';
 
 /** The reasoner's named and whole-number controls and the URL keys they carry. */
-const REASONER_FIELDS = [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-gate', 'gate'], ['r-value', 'value']];
+const REASONER_FIELDS = [['r-depth', 'depth'], ['r-k', 'k'], ['r-n', 'n'], ['r-every', 'every'], ['r-world', 'world'], ['r-expansion', 'expansion'], ['r-scope', 'scope'], ['r-gate', 'gate'], ['r-sims', 'sims'], ['r-value', 'value']];
 
 const $ = (id) => document.getElementById(id);
 const messages = [];
@@ -85,7 +85,7 @@ async function main() {
       eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
       eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
       reasoner: $('r-on').checked, alpha: Number($('r-alpha').value), depth: Number($('r-depth').value), k: Number($('r-k').value),
-      n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, gate: $('r-gate').value, value: $('r-value').value,
+      n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, gate: $('r-gate').value, sims: $('r-sims').value, value: $('r-value').value,
     };
   }
   function syncUrl() {

@@ -86,7 +86,7 @@ export function evalSpec(policy, form) {
   if (policy.reasoner) {
     spec.reasoner = policy.reasonerChanges || {};
     cli.push('--reasoner on');
-    const flag = { alpha: '--alpha', depth: '--depth', k: '--k', n: '--n', every: '--every', world: '--world-model', expansion: '--expansion', kde_scope: '--kde-scope', value: '--value', bandwidth: '--bandwidth', gate: '--gate' };
+    const flag = { alpha: '--alpha', depth: '--depth', k: '--k', n: '--n', every: '--every', world: '--world-model', expansion: '--expansion', kde_scope: '--kde-scope', value: '--value', bandwidth: '--bandwidth', gate: '--gate', sims: '--sims' };
     for (const [key, v] of Object.entries(spec.reasoner)) if (flag[key]) cli.push(`${flag[key]} ${v}`);
   }
   cli.push('--threads 1 --json report.json');

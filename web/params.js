@@ -7,7 +7,7 @@ export const DEFAULTS = Object.freeze({
   // (null: WebGPU where there is an adapter), and what starts playing once loaded.
   decoder: 'hybrid', cot: 'full', execute: 0, kernels: null, play: null,
   // The reasoner's controls (VLA-Reasoner; the CLI's defaults).
-  reasoner: false, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'residual', scope: 'task', gate: 'off', value: 'image',
+  reasoner: false, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'residual', scope: 'task', gate: 'off', sims: 'off', value: 'image',
   // An evaluation (the Evaluate panel): `eval` starts it once the weights load; its suite
   // (`all` or one), tasks (null: all ten), episodes per task and seed.
   eval: false, esuite: 'all', etasks: null, ek: 3, eseed: 0,
@@ -26,7 +26,7 @@ export const DEMO = Object.freeze({ suite: 'goal', task: 2, init: 21, play: 'pol
 /** Choices of the policy stack's and the reasoner's named settings. */
 export const CHOICES = Object.freeze({
   decoder: ['hybrid', 'ar', 'ar-cot'], cot: ['full', 'mask', 'random'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
-  world: ['learned', 'oracle'], expansion: ['kde', 'residual', 'noise'], scope: ['task', 'all'], gate: ['off', '0', '0.02', '0.05', 'inf'], value: ['image', 'token'],
+  world: ['learned', 'oracle'], expansion: ['kde', 'residual', 'noise'], scope: ['task', 'all'], gate: ['off', '0', '0.02', '0.05', 'inf'], sims: ['off', '4', '8', '16', '32'], value: ['image', 'token'],
 });
 
 /** Bounds of the whole-number settings (the reasoner's as the form and the Lab check them). */
@@ -159,7 +159,7 @@ export function formatParams(params) {
     if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
   }
   if (params.reasoner) q.set('reasoner', 'on');
-  for (const key of ['alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'scope', 'gate', 'value']) {
+  for (const key of ['alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'scope', 'gate', 'sims', 'value']) {
     if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
   }
   if (params.eval) q.set('eval', '1');

@@ -5,7 +5,7 @@
 // clicked. The tree's layout is views.js's `treeLayout` (tested by node:test).
 import { errorMessage, drawImage, reasonerLine, treeLayout, valueColour, reasonerChanges } from './views.js';
 
-const CONTROLS = ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-gate', 'r-value'];
+const CONTROLS = ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-gate', 'r-sims', 'r-value'];
 
 /**
  * Wires the panel to `lab`. `onSettled()` runs once the files loaded or failed. Returns
@@ -44,7 +44,7 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
   function reasonerForm() {
     return reasonerChanges({
       on: $('r-on').checked, alpha: $('r-alpha').value, depth: $('r-depth').value, k: $('r-k').value, n: $('r-n').value,
-      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, gate: $('r-gate').value, value: $('r-value').value,
+      every: $('r-every').value, world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, gate: $('r-gate').value, sims: $('r-sims').value, value: $('r-value').value,
     });
   }
   function applyReasoner() {

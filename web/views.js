@@ -160,5 +160,6 @@ export function reasonerChanges(form) {
   if (n < k) return { error: `N (${n}) must be at least k (${k}): the k nearest of N samples are kept; the reasoner settings were not changed.` };
   const changes = { on: !!form.on, alpha, depth, k, n, every, world: form.world, expansion: form.expansion, kde_scope: form.scope || 'task', value: form.value };
   if (form.gate != null) changes.gate = String(form.gate);
+  if (form.sims != null) changes.sims = String(form.sims);
   return { changes };
 }

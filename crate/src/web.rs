@@ -549,7 +549,7 @@ impl Lab {
     /// Changes the reasoner's settings live (the next decision uses them): a JSON object with any
     /// of `on`, `alpha`, `depth`, `k`, `n`, `every`, `c`, `world` (`learned`/`oracle`),
     /// `expansion` (`kde`/`residual`/`noise`), `kde_scope` (`task`/`all`), `value` (`image`/`token`/`oracle`), `bandwidth`, `gate` (`off`, `inf` or
-    /// a margin). A bad value throws
+    /// a margin), `sims` (`off` or a count of simulations). A bad value throws
     /// naming the field, and nothing changes.
     #[wasm_bindgen(js_name = setReasoner)]
     pub fn set_reasoner(&mut self, json: &str) -> Result<(), JsError> {

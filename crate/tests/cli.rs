@@ -206,6 +206,8 @@ fn every_command_has_help_and_flags_parse_as_documented() {
     for (args, needle) in [
         (&["eval", "--policy", "hybrid", "--depth", "3"][..], "invalid --depth `3`: needs --reasoner on"),
         (&["eval", "--policy", "hybrid", "--reasoner", "maybe"][..], "invalid --reasoner `maybe`"),
+        (&["eval", "--policy", "hybrid", "--reasoner", "on", "--sims", "65"][..], "invalid --sims `65`: expected off (one pass) or 1 to 64"),
+        (&["eval", "--policy", "hybrid", "--sims", "8"][..], "invalid --sims `8`: needs --reasoner on"),
         (&["sweep", "alpha", "--policy", "hybrid", "--alpha", "0.5"][..], "invalid --alpha `0.5`: sweep alpha takes --values instead"),
         (&["sweep", "alpha", "--policy", "hybrid", "--values", "0.5,2"][..], "invalid --values `0.5,2`"),
         (&["bench", "reasoner", "--expansion", "lasso"][..], "lasso"),

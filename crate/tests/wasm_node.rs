@@ -30,6 +30,11 @@ fn the_reasoners_golden_tree_is_the_native_one() {
 }
 
 #[wasm_bindgen_test]
+fn the_iterated_searchs_golden_tree_is_the_native_one() {
+    assert_eq!(vla_lab::reasoner::search::fake::golden_iterated(), "0.5709/10 0.5607/2 0.5569/2 0.5777/2 0.5435/1 0.5920/2 0.5425/0 0.5323/0 0.5308/0 0.5243/0 0.5788/0 0.5669/1 0.5746/0 0.5805/0 0.5541/0 0.5492/0 0.5703/0 0.5504/1 0.5689/0 0.5486/0 0.5150/1 0.5897/0 0.5948/0 0.5942/0 0.5690/0 0.5995/1 0.5590/0 0.5482/0 0.5759/0 0.5662/0 0.6034/0 0.5936/0 0.5958/0 0.6038/0 0.5397/0 0.5357/0 0.5533/0 0.5507/0 0.5147/0 0.4957/0 0.5116/0 0.4948/0");
+}
+
+#[wasm_bindgen_test]
 fn a_search_with_the_committed_reasoner_files_is_bit_identical_to_native() {
     let parts = vla_lab::reasoner::Parts::from_bytes(
         include_bytes!("../../assets/reasoner/world_model.bin"),

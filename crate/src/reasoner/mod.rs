@@ -99,7 +99,7 @@ impl Settings {
     /// `(key, value)` pairs for a report's `settings.extra`.
     pub fn report(&self) -> Vec<(String, String)> {
         let s = &self.search;
-        vec![
+        let mut out: Vec<(String, String)> = vec![
             ("reasoner".into(), "on".into()),
             ("alpha".into(), s.alpha.to_string()),
             ("depth".into(), s.depth.to_string()),
@@ -115,7 +115,12 @@ impl Settings {
             ("world_model".into(), self.world.name().into()),
             ("value".into(), if self.oracle_value { "oracle".into() } else { self.value.name().into() }),
             ("root_state".into(), "simulator (no state estimator)".into()),
-        ]
+        ];
+        if s.sims.is_some() {
+            // Only when iterated, so that one-pass reports stay as they were.
+            out.insert(12, ("sims".into(), s.sims_name()));
+        }
+        out
     }
 }
 
@@ -155,6 +160,8 @@ pub struct Changes {
     pub bandwidth: Option<f32>,
     /// The gate: `"off"`, `"inf"` or a margin as a string or a number.
     pub gate: Option<serde_json::Value>,
+    /// Simulations per search: `"off"` (one pass) or a count, as a string or a number.
+    pub sims: Option<serde_json::Value>,
 }
 
 impl Settings {
@@ -187,6 +194,10 @@ impl Settings {
         if let Some(v) = &c.gate {
             let text = v.as_str().map_or_else(|| v.to_string(), str::to_string);
             s.search.gate = search::Config::parse_gate(&text)?;
+        }
+        if let Some(v) = &c.sims {
+            let text = v.as_str().map_or_else(|| v.to_string(), str::to_string);
+            s.search.sims = search::Config::parse_sims(&text)?;
         }
         if let Some(v) = &c.world {
             s.world = WorldKind::parse(v).map_err(|e| e.renamed(|_| "world".into()))?;
@@ -559,12 +570,20 @@ mod tests {
         let s = Settings::default();
         let (t, on) = s.with_changes(r#"{"alpha": 0.4, "depth": 3, "world": "oracle", "on": true}"#).unwrap();
         assert_eq!((t.search.alpha, t.search.depth, t.world, on), (0.4, 3, WorldKind::Oracle, Some(true)));
+        // `sims` as the page sends it (a string) or as a number; `off` is the one pass.
+        assert_eq!(s.with_changes(r#"{"sims": "16"}"#).unwrap().0.search.sims, Some(16));
+        assert_eq!(s.with_changes(r#"{"sims": 8}"#).unwrap().0.search.sims, Some(8));
+        assert_eq!(t.with_changes(r#"{"sims": "off"}"#).unwrap().0.search.sims, None);
+        let iterated = s.with_changes(r#"{"sims": 8}"#).unwrap().0.report();
+        assert!(iterated.contains(&("sims".into(), "8".into())) && !s.report().iter().any(|(k, _)| k == "sims"), "the one pass's report is as it was");
         assert_eq!(t.search.k, s.search.k);
         for (json, says) in [
             (r#"{"alpha": 1.5}"#, "invalid alpha `1.5`"),
             (r#"{"k": 0}"#, "invalid k `0`"),
             (r#"{"n": 2}"#, "invalid n `2`"),
             (r#"{"world": "dream"}"#, "invalid world `dream`"),
+            (r#"{"sims": 0}"#, "invalid sims `0`"),
+            (r#"{"sims": "many"}"#, "invalid sims `many`"),
             (r#"{"depth": "deep"}"#, "reasoner settings"),
             (r#"{"temperature": 1}"#, "unknown field `temperature`"),
         ] {

@@ -27,6 +27,8 @@ use crate::{Error, Result};
 
 /// The root's index.
 pub const ROOT: usize = 0;
+/// The most simulations one iterated search may run (`--sims`).
+pub const MAX_SIMS: usize = 64;
 /// The root's parent.
 pub const NO_PARENT: usize = usize::MAX;
 
@@ -157,11 +159,19 @@ pub struct Config {
     /// alone.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gate: Option<f32>,
+    /// `--sims S` (issue 13, part 5): `None` is Algorithm 1's one pass (`depth` expansions down
+    /// the UCB path, the paper's search and the default). `Some(S)`: S simulations, each a
+    /// selection by Eq. 5 from the root, one expansion of the leaf it reaches (if it is above the
+    /// maximum depth), and a backup by Eq. 4 along its path, with visit counts that grow by one
+    /// per simulation (see [`search`]); with enough simulations every root child is expanded
+    /// to the same depth, so the Q values compared are alike.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sims: Option<usize>,
 }
 
 impl Default for Config {
     fn default() -> Self {
-        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Residual, scope: KdeScope::Task, bandwidth: 0.3, gripper: Gripper::Vote, gate: None }
+        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Residual, scope: KdeScope::Task, bandwidth: 0.3, gripper: Gripper::Vote, gate: None, sims: None }
     }
 }
 
@@ -194,6 +204,11 @@ impl Config {
         {
             return Err(Error::invalid("gate", g, "must be a margin ≥ 0 (inf: the policy alone), or off"));
         }
+        if let Some(n) = self.sims
+            && !(1..=MAX_SIMS).contains(&n)
+        {
+            return Err(Error::invalid("sims", n, format!("must be 1 to {MAX_SIMS} simulations per search")));
+        }
         Ok(())
     }
 
@@ -205,6 +220,17 @@ impl Config {
             _ => match s.parse::<f32>() {
                 Ok(g) if g >= 0.0 => Ok(Some(g)),
                 _ => Err(Error::invalid("gate", s, "expected off, inf, or a margin ≥ 0")),
+            },
+        }
+    }
+
+    /// Parses `--sims`: `off` (one pass) or a count of simulations.
+    pub fn parse_sims(s: &str) -> Result<Option<usize>> {
+        match s {
+            "off" => Ok(None),
+            _ => match s.parse::<usize>() {
+                Ok(n) if (1..=MAX_SIMS).contains(&n) => Ok(Some(n)),
+                _ => Err(Error::invalid("sims", s, format!("expected off (one pass) or 1 to {MAX_SIMS} simulations"))),
             },
         }
     }
@@ -229,9 +255,15 @@ impl Config {
         a
     }
 
-    /// The node budget: the root and k children per level (and the proposal's child with the gate).
+    /// The node budget: the root and k children per expansion (and the proposal's child with
+    /// the gate); an expansion per level in one pass, at most one per simulation when iterated.
     pub fn nodes(&self) -> usize {
-        1 + self.depth * self.k + usize::from(self.gate.is_some())
+        1 + self.sims.unwrap_or(self.depth) * self.k + usize::from(self.gate.is_some())
+    }
+
+    /// `--sims` as the report spells it: `off` (one pass) or the count.
+    pub fn sims_name(&self) -> String {
+        self.sims.map_or_else(|| "off".into(), |n| n.to_string())
     }
 }
 
@@ -262,6 +294,10 @@ pub struct Tree {
     pub visits: Vec<f32>,
     /// The prior count `N(a_i)` of the action into the node.
     pub prior: Vec<f32>,
+    /// Iterated search only: the simulations that went through the node (its visits are its
+    /// prior plus these); empty after a one-pass search.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub sims: Vec<u32>,
     /// First child's index, where expanded (children are contiguous).
     pub first_child: Vec<Option<usize>>,
     /// Children per expanded node.
@@ -342,6 +378,7 @@ impl Tree {
         self.q.clear();
         self.visits.clear();
         self.prior.clear();
+        self.sims.clear();
         self.first_child.clear();
         self.children.clear();
         self.path.clear();
@@ -442,6 +479,16 @@ pub struct Present<'a> {
 
 /// Algorithm 1: builds `tree` around the policy's proposal `now.proposal` (one chunk) and returns
 /// the stage timings. The reasoner's action is `tree.action_of(tree.chosen)`.
+///
+/// One pass (`cfg.sims` `None`, the paper's): `depth` times, expand the node, back up to the root
+/// (a node's `N(o_i)` is the sum of its children's prior counts), select its child by Eq. 5.
+///
+/// Iterated (`Some(S)`): the first simulation expands the root; each further one descends from
+/// the root by Eq. 5 (the parent's visits are the sum of its children's) to a node without
+/// children, expands it if it is above the maximum depth, and backs up along its path. A node's
+/// visits are its prior count plus the simulations through it, and its own value counts once in
+/// Eq. 4 (`Q = (v + Σ N(o_j)·Q(o_j)) / (1 + Σ N(o_j))`), so a subtree's Q is the visit-weighted
+/// mean of what was imagined in it.
 pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut dyn Evaluator, now: &Present<'_>, rng: &mut Rng, tree: &mut Tree) -> Result<Timing> {
     cfg.check()?;
     let proposal = now.proposal;
@@ -456,13 +503,86 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
     let root = tree.push(NO_PARENT, 0, proposal, 0.0);
     tree.state[root] = WorldState::of(now.scene, now.bodies);
     tree.path.push(root);
-    let mut samples = vec![0.0f32; cfg.n * dim];
-    let mut predicted = Vec::new();
-    let mut node = root;
-    for d in 0..cfg.depth {
+    let mut x = Expander { cfg, kde, world, value, now, samples: vec![0.0f32; cfg.n * dim], predicted: Vec::new(), timing: &mut timing };
+    match cfg.sims {
+        None => {
+            let mut node = root;
+            for _ in 0..cfg.depth {
+                x.expand(tree, node, rng)?;
+                // Backpropagation (Eq. 4), from the expanded node up to the root.
+                let mut up = node;
+                while up != NO_PARENT {
+                    let kids = tree.children_of(up);
+                    tree.visits[up] = kids.clone().map(|c| tree.prior[c]).sum();
+                    let pairs: Vec<(f32, f32)> = kids.map(|c| (tree.visits[c], tree.q[c])).collect();
+                    tree.q[up] = backup(tree.visits[up], tree.value[up], &pairs);
+                    up = tree.parent[up];
+                }
+                // Selection (Eq. 5).
+                node = select(tree, node, tree.visits[node], cfg.c);
+                tree.path.push(node);
+            }
+        }
+        Some(sims) => {
+            tree.sims.push(0);
+            for _ in 0..sims {
+                tree.path.clear();
+                tree.path.push(root);
+                let mut node = root;
+                while tree.first_child[node].is_some() {
+                    let parent_visits: f32 = tree.children_of(node).map(|c| tree.visits[c]).sum();
+                    node = select(tree, node, parent_visits, cfg.c);
+                    tree.path.push(node);
+                }
+                if (tree.depth[node] as usize) < cfg.depth {
+                    let before = tree.len();
+                    x.expand(tree, node, rng)?;
+                    tree.sims.resize(tree.len(), 0);
+                    debug_assert!(tree.len() > before);
+                }
+                for &i in tree.path.iter().rev() {
+                    tree.sims[i] += 1;
+                    tree.visits[i] = tree.prior[i] + tree.sims[i] as f32;
+                    let pairs: Vec<(f32, f32)> = tree.children_of(i).map(|c| (tree.visits[c], tree.q[c])).collect();
+                    tree.q[i] = backup(1.0, tree.value[i], &pairs);
+                }
+            }
+        }
+    }
+    // The reasoner's action: the root's child of highest Q (ties to the lower index).
+    tree.chosen = tree.children_of(root).max_by(|&a, &b| tree.q[a].total_cmp(&tree.q[b]).then(b.cmp(&a)));
+    timing.search_ms = (crate::clock::now_ms() - t_start - timing.world_ms - timing.value_ms).max(0.0);
+    Ok(timing)
+}
+
+/// Eq. 5: the child of `node` with the highest UCB score (ties to the lower index).
+fn select(tree: &Tree, node: usize, parent_visits: f32, c: f32) -> usize {
+    tree.children_of(node).max_by(|&a, &b| ucb(tree.q[a], tree.visits[a], parent_visits, c).total_cmp(&ucb(tree.q[b], tree.visits[b], parent_visits, c)).then(b.cmp(&a))).expect("an expanded node has k ≥ 1 children")
+}
+
+/// One expansion of a search: candidates, their prior, their simulation and their values.
+struct Expander<'a, 'b> {
+    cfg: &'a Config,
+    kde: &'a Kde,
+    world: &'a mut dyn WorldModel,
+    value: &'a mut dyn Evaluator,
+    now: &'a Present<'b>,
+    samples: Vec<f32>,
+    predicted: Vec<WorldState>,
+    timing: &'a mut Timing,
+}
+
+impl Expander<'_, '_> {
+    /// Expands `node`: k children (and with the gate, at the root, the proposal's), each
+    /// simulated and valued (the root valued too, on its first expansion); each child's Q is its
+    /// value and its visits its prior.
+    fn expand(&mut self, tree: &mut Tree, node: usize, rng: &mut Rng) -> Result<()> {
+        let (cfg, kde, proposal) = (self.cfg, self.kde, self.now.proposal);
+        let dim = kde.dim();
+        let d = tree.depth[node] as usize;
         // Expansion (Eq. 2): N candidates, the k nearest the node's action.
         let centre = tree.action_of(node).to_vec();
-        for s in samples.chunks_exact_mut(dim) {
+        for s in self.samples.chunks_exact_mut(dim) {
             match cfg.expansion {
                 Expansion::Kde => kde.sample(rng, s),
                 Expansion::Residual => kde.offset(rng, &centre, s),
@@ -474,7 +594,8 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
             }
             s.iter_mut().for_each(|v| *v = v.clamp(-1.0, 1.0));
         }
-        let keep = nearest(&samples, dim, &centre, cfg.k, kde.sigma());
+        let samples = &self.samples;
+        let keep = nearest(samples, dim, &centre, cfg.k, kde.sigma());
         // The prior N(a) ∝ p(a)^(1/D), k visits shared among the k children.
         let logp: Vec<f32> = keep.iter().map(|&i| (kde.log_density(&samples[i * dim..(i + 1) * dim]) / dim as f64) as f32).collect();
         let top = logp.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -511,22 +632,22 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
             kids.iter().flat_map(|&c| tree.action_of(c).to_vec()).collect()
         };
         let from = tree.state[node].clone();
-        world.predict(node, &from, &kids, &acts, &mut predicted)?;
-        if predicted.len() != kids.len() {
-            return Err(Error::invalid("world model", world.name(), format!("returned {} states for {} children", predicted.len(), kids.len())));
+        self.world.predict(node, &from, &kids, &acts, &mut self.predicted)?;
+        if self.predicted.len() != kids.len() {
+            return Err(Error::invalid("world model", self.world.name(), format!("returned {} states for {} children", self.predicted.len(), kids.len())));
         }
-        for (&c, s) in kids.iter().zip(predicted.drain(..)) {
+        for (&c, s) in kids.iter().zip(self.predicted.drain(..)) {
             tree.state[c] = s;
         }
-        timing.world_ms += crate::clock::now_ms() - t0;
-        timing.world_calls += 1;
-        timing.simulations += kids.len() as u32;
+        self.timing.world_ms += crate::clock::now_ms() - t0;
+        self.timing.world_calls += 1;
+        self.timing.simulations += kids.len() as u32;
 
-        // Evaluation: every child (and at depth 0 the root) in one value call.
+        // Evaluation: every child (and at the root's expansion the root) in one value call.
         let t0 = crate::clock::now_ms();
-        let scored: Vec<usize> = if d == 0 { std::iter::once(root).chain(kids.iter().copied()).collect() } else { kids.clone() };
+        let scored: Vec<usize> = if node == ROOT { std::iter::once(ROOT).chain(kids.iter().copied()).collect() } else { kids.clone() };
         let states: Vec<&WorldState> = scored.iter().map(|&i| &tree.state[i]).collect();
-        let v = value.evaluate(now.scene, now.bodies, now.instruction, &states)?;
+        let v = self.value.evaluate(self.now.scene, self.now.bodies, self.now.instruction, &states)?;
         if v.len() != scored.len() || v.iter().any(|x| !x.is_finite()) {
             return Err(Error::invalid("value estimate", format!("{v:?}"), format!("expected {} finite values", scored.len())));
         }
@@ -534,28 +655,10 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
             tree.value[i] = x;
             tree.q[i] = x;
         }
-        timing.value_ms += crate::clock::now_ms() - t0;
-        timing.value_calls += 1;
-
-        // Backpropagation (Eq. 4), from the expanded node up to the root.
-        let mut up = node;
-        while up != NO_PARENT {
-            let kids = tree.children_of(up);
-            tree.visits[up] = kids.clone().map(|c| tree.prior[c]).sum();
-            let pairs: Vec<(f32, f32)> = kids.map(|c| (tree.visits[c], tree.q[c])).collect();
-            tree.q[up] = backup(tree.visits[up], tree.value[up], &pairs);
-            up = tree.parent[up];
-        }
-
-        // Selection (Eq. 5).
-        let parent_visits = tree.visits[node];
-        node = tree.children_of(node).max_by(|&a, &b| ucb(tree.q[a], tree.visits[a], parent_visits, cfg.c).total_cmp(&ucb(tree.q[b], tree.visits[b], parent_visits, cfg.c)).then(b.cmp(&a))).expect("k ≥ 1 children");
-        tree.path.push(node);
+        self.timing.value_ms += crate::clock::now_ms() - t0;
+        self.timing.value_calls += 1;
+        Ok(())
     }
-    // The reasoner's action: the root's child of highest Q (ties to the lower index).
-    tree.chosen = tree.children_of(root).max_by(|&a, &b| tree.q[a].total_cmp(&tree.q[b]).then(b.cmp(&a)));
-    timing.search_ms = (crate::clock::now_ms() - t_start - timing.world_ms - timing.value_ms).max(0.0);
-    Ok(timing)
 }
 
 /// Deterministic stand-ins for the world model and the value, and the golden tree they give: the
@@ -625,6 +728,18 @@ pub mod fake {
     /// The golden tree's Q per node, 4 decimals, space-separated (seed 7, default settings).
     pub fn golden_q() -> String {
         run(7, &Config::default()).q.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(" ")
+    }
+
+    /// The iterated search's settings in its golden tree: 10 simulations, depth 3, with the gate.
+    pub fn iterated_config() -> Config {
+        Config { sims: Some(10), depth: 3, gate: Some(0.0), ..Config::default() }
+    }
+
+    /// The iterated golden tree (seed 7, [`iterated_config`]): each node's Q (4 decimals) and
+    /// simulation count, `q/sims`, space-separated.
+    pub fn golden_iterated() -> String {
+        let t = run(7, &iterated_config());
+        t.q.iter().zip(&t.sims).map(|(q, n)| format!("{q:.4}/{n}")).collect::<Vec<_>>().join(" ")
     }
 }
 
@@ -710,6 +825,53 @@ pub(crate) mod tests {
         assert_eq!(super::fake::golden_q(), "0.6004 0.5896 0.5992 0.5801 0.6077 0.5950 0.5814 0.5755 0.6048");
         assert!(a.q.iter().all(|q| (0.0..=1.0).contains(q)));
     }
+
+    #[test]
+    fn the_iterated_search_selects_from_the_root_each_time_and_backs_up_by_eq4() {
+        let cfg = super::fake::iterated_config();
+        let t = run(7, &cfg);
+        assert_eq!(t, run(7, &cfg), "deterministic");
+        let sims = cfg.sims.unwrap();
+        // Every simulation went through the root; the root's children share them, one each at
+        // least (the first simulation expanded the root only).
+        assert_eq!(t.sims[ROOT], sims as u32);
+        let kids = t.children_of(ROOT);
+        assert_eq!(kids.len(), cfg.k + 1, "k candidates and the proposal's child (the gate)");
+        assert_eq!(kids.clone().map(|c| t.sims[c]).sum::<u32>(), sims as u32 - 1);
+        // At most one expansion per simulation, never below the maximum depth.
+        assert!(t.len() <= cfg.nodes());
+        assert!(t.depth.iter().all(|&d| d as usize <= cfg.depth));
+        assert!((0..t.len()).filter(|&i| t.first_child[i].is_some()).all(|i| (t.depth[i] as usize) < cfg.depth));
+        for i in 0..t.len() {
+            // Visits are the prior plus the simulations through the node, and a node's
+            // simulations are its own expansion's (1 if it has children) plus its children's.
+            assert!((t.visits[i] - (t.prior[i] + t.sims[i] as f32)).abs() < 1e-6, "node {i}");
+            let through: u32 = t.children_of(i).map(|c| t.sims[c]).sum();
+            assert_eq!(t.sims[i], through + u32::from(t.first_child[i].is_some()), "node {i}");
+            // Eq. 4 with the node's own value counted once.
+            let pairs: Vec<(f32, f32)> = t.children_of(i).map(|c| (t.visits[c], t.q[c])).collect();
+            assert!((t.q[i] - backup(1.0, t.value[i], &pairs)).abs() < 1e-6, "node {i}");
+        }
+        // More than one root child got a second level (the one-pass search gives one exactly),
+        // and the last path starts at the root.
+        assert!(kids.clone().filter(|&c| t.first_child[c].is_some()).count() >= 2, "{:?}", t.sims);
+        assert_eq!(t.path[0], ROOT);
+        let best = kids.map(|c| t.q[c]).fold(f32::NEG_INFINITY, f32::max);
+        assert_eq!(t.q[t.chosen.unwrap()], best);
+        // One simulation is the root's expansion alone; the one-pass tree is unchanged by the
+        // new field, and its digest by the empty counts.
+        let one = run(7, &Config { sims: Some(1), ..Config::default() });
+        assert_eq!((one.len(), one.sims[ROOT]), (1 + Config::default().k, 1));
+        assert!(run(7, &Config::default()).sims.is_empty());
+        // Golden q/sims per node; the wasm tests check the same figures.
+        assert_eq!(super::fake::golden_iterated(), GOLDEN_ITERATED);
+        let e = Config { sims: Some(0), ..Config::default() }.check().unwrap_err().to_string();
+        assert!(e.contains("invalid sims `0`"), "{e}");
+        assert!(Config { sims: Some(MAX_SIMS + 1), ..Config::default() }.check().is_err());
+    }
+
+    /// `fake::golden_iterated()` as committed (regenerate by printing it, if the search changes on purpose).
+    pub const GOLDEN_ITERATED: &str = "0.5709/10 0.5607/2 0.5569/2 0.5777/2 0.5435/1 0.5920/2 0.5425/0 0.5323/0 0.5308/0 0.5243/0 0.5788/0 0.5669/1 0.5746/0 0.5805/0 0.5541/0 0.5492/0 0.5703/0 0.5504/1 0.5689/0 0.5486/0 0.5150/1 0.5897/0 0.5948/0 0.5942/0 0.5690/0 0.5995/1 0.5590/0 0.5482/0 0.5759/0 0.5662/0 0.6034/0 0.5936/0 0.5958/0 0.6038/0 0.5397/0 0.5357/0 0.5533/0 0.5507/0 0.5147/0 0.4957/0 0.5116/0 0.4948/0";
 
     #[test]
     fn noise_expansion_stays_near_the_proposal_and_bad_settings_are_named() {

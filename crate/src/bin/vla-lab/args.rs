@@ -120,6 +120,10 @@ pub struct SearchArgs {
     /// inject only when the best child beats the proposal by D: off (default), inf or D ≥ 0
     #[arg(long, value_name = "D")]
     pub gate: Option<String>,
+    /// simulations per search: off (Algorithm 1's one pass, the default) or 1 to 64, each a
+    /// selection from the root, an expansion and a backup
+    #[arg(long, value_name = "S")]
+    pub sims: Option<String>,
     /// candidates: kde (samples of the prior), residual (the proposal plus kernel offsets, the
     /// default) or noise
     #[arg(long, value_name = "E")]
@@ -150,6 +154,9 @@ impl SearchArgs {
         };
         if let Some(v) = &self.gate {
             c.gate = Config::parse_gate(v).map_err(|_| Error::invalid("--gate", v, "expected off, inf, or a margin ≥ 0"))?;
+        }
+        if let Some(v) = &self.sims {
+            c.sims = Config::parse_sims(v).map_err(|e| e.renamed(as_flag))?;
         }
         if let Some(v) = &self.expansion {
             c.expansion = Expansion::parse(v)?;
@@ -207,6 +214,7 @@ impl ReasonerArgs {
             ("--value", self.value.clone()),
             ("--bandwidth", float(s.bandwidth)),
             ("--gate", s.gate.clone()),
+            ("--sims", s.sims.clone()),
             ("--world-weights", self.world_weights.clone()),
             ("--value-weights", self.value_weights.clone()),
             ("--kde", self.kde.clone()),
