@@ -96,13 +96,47 @@ impl Cache {
 }
 
 /// `out[n×m] = x[n×k] · w[k×m] + b[m]`.
+///
+/// Each output starts at its bias and adds `x[i][kk] · w[kk][j]` for kk in order, a zero input
+/// skipped. Rows go four at a time, so a row of `w` is read once for four rows of `x` (the
+/// one-pass action block and the prefix are such blocks; an AR token is one row): the same
+/// additions in the same order per output, so bit for bit the row-at-a-time result (tested).
 pub fn matmul(x: &[f32], n: usize, k: usize, w: &[f32], m: usize, b: Option<&[f32]>) -> Vec<f32> {
     let mut out = vec![0.0f32; n * m];
-    for i in 0..n {
-        let o = &mut out[i * m..(i + 1) * m];
-        if let Some(b) = b {
+    if let Some(b) = b {
+        for o in out.chunks_exact_mut(m) {
             o.copy_from_slice(b);
         }
+    }
+    let quads = n / 4;
+    for (q, block) in out.chunks_exact_mut(4 * m).take(quads).enumerate() {
+        let (o0, rest) = block.split_at_mut(m);
+        let (o1, rest) = rest.split_at_mut(m);
+        let (o2, o3) = rest.split_at_mut(m);
+        let xs = &x[4 * q * k..4 * (q + 1) * k];
+        for kk in 0..k {
+            let a = [xs[kk], xs[k + kk], xs[2 * k + kk], xs[3 * k + kk]];
+            let wr = &w[kk * m..(kk + 1) * m];
+            if a.iter().all(|&v| v != 0.0) {
+                for ((((j0, j1), j2), j3), &wj) in o0.iter_mut().zip(o1.iter_mut()).zip(o2.iter_mut()).zip(o3.iter_mut()).zip(wr) {
+                    *j0 += a[0] * wj;
+                    *j1 += a[1] * wj;
+                    *j2 += a[2] * wj;
+                    *j3 += a[3] * wj;
+                }
+            } else {
+                for (o, &av) in [&mut *o0, &mut *o1, &mut *o2, &mut *o3].into_iter().zip(&a) {
+                    if av != 0.0 {
+                        for (oj, wj) in o.iter_mut().zip(wr) {
+                            *oj += av * wj;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for i in 4 * quads..n {
+        let o = &mut out[i * m..(i + 1) * m];
         for (kk, &a) in x[i * k..(i + 1) * k].iter().enumerate() {
             if a != 0.0 {
                 for (oj, wj) in o.iter_mut().zip(&w[kk * m..(kk + 1) * m]) {
@@ -653,30 +687,48 @@ pub fn chw(rgb: &[u8], side: usize) -> Vec<f32> {
 
 /// A 2-D convolution of `x` (`[cin][h][w]`) with kernels `w` (`[cout][cin][k][k]`) and biases
 /// `b`, zero padding `k / 2`, stride `s`: `[cout][h / s][w / s]`.
+///
+/// Each output starts at its bias and adds `w · x` tap by tap in (channel, row, column) order,
+/// the taps outside the image skipped. The loops run a whole output row per tap (the columns a
+/// tap reaches worked out once, so the inner loop has no bounds test and vectorises), which keeps
+/// every output's sequence of additions, so the result is bit for bit that of the per-pixel loop
+/// it replaced (`conv2d_reference` in the tests; 4–5× faster, README "Decoding speed").
 fn conv2d(x: &[f32], (cin, h): (usize, usize), (w, b): (&[f32], &[f32]), cout: usize, k: usize, s: usize) -> Vec<f32> {
-    let (oh, pad) = (h / s, (k / 2) as isize);
+    let (oh, pad) = (h / s, k / 2);
+    // For tap column kx, the output columns whose input column ox·s + kx − pad is inside.
+    let cols: Vec<(usize, usize)> = (0..k)
+        .map(|kx| {
+            let lo = if kx >= pad { 0 } else { (pad - kx).div_ceil(s) };
+            let hi = if h + pad > kx { ((h - 1 + pad - kx) / s + 1).min(oh) } else { 0 };
+            (lo, hi.max(lo))
+        })
+        .collect();
     let mut out = vec![0.0; cout * oh * oh];
-    for o in 0..cout {
+    for (o, plane) in out.chunks_exact_mut(oh * oh).enumerate() {
         let ko = &w[o * cin * k * k..(o + 1) * cin * k * k];
-        for oy in 0..oh {
-            for ox in 0..oh {
-                let mut acc = b[o];
-                for c in 0..cin {
-                    for ky in 0..k {
-                        let iy = (oy * s) as isize + ky as isize - pad;
-                        if iy < 0 || iy >= h as isize {
+        for (oy, acc) in plane.chunks_exact_mut(oh).enumerate() {
+            acc.fill(b[o]);
+            for c in 0..cin {
+                for ky in 0..k {
+                    let Some(iy) = (oy * s + ky).checked_sub(pad).filter(|&iy| iy < h) else { continue };
+                    let row = &x[(c * h + iy) * h..(c * h + iy + 1) * h];
+                    for (kx, &(lo, hi)) in cols.iter().enumerate() {
+                        let wv = ko[(c * k + ky) * k + kx];
+                        if lo == hi {
                             continue;
                         }
-                        let row = &x[(c * h + iy as usize) * h..];
-                        for kx in 0..k {
-                            let ix = (ox * s) as isize + kx as isize - pad;
-                            if ix >= 0 && ix < h as isize {
-                                acc += ko[(c * k + ky) * k + kx] * row[ix as usize];
+                        let first = lo * s + kx - pad;
+                        if s == 1 {
+                            for (a, &xv) in acc[lo..hi].iter_mut().zip(&row[first..first + (hi - lo)]) {
+                                *a += wv * xv;
+                            }
+                        } else {
+                            for (a, &xv) in acc[lo..hi].iter_mut().zip(row[first..].iter().step_by(s)) {
+                                *a += wv * xv;
                             }
                         }
                     }
                 }
-                out[(o * oh + oy) * oh + ox] = acc;
             }
         }
     }
@@ -914,6 +966,68 @@ mod tests {
             let [x, y] = keypoints(&chw(&rgb, side), side, [&w1, &b1, &w2, &b2], None, 1)[0];
             let (ex, ey) = ((2 * px + 1) as f32 / side as f32 - 1.0, (2 * py + 1) as f32 / side as f32 - 1.0);
             assert!((x - ex).abs() < 0.05 && (y - ey).abs() < 0.05, "pixel ({px}, {py}): keypoint ({x}, {y}), expected about ({ex}, {ey})");
+        }
+    }
+
+    /// The per-pixel convolution `conv2d` replaced: the reference it must equal bit for bit.
+    fn conv2d_reference(x: &[f32], (cin, h): (usize, usize), (w, b): (&[f32], &[f32]), cout: usize, k: usize, s: usize) -> Vec<f32> {
+        let (oh, pad) = (h / s, (k / 2) as isize);
+        let mut out = vec![0.0; cout * oh * oh];
+        for o in 0..cout {
+            let ko = &w[o * cin * k * k..(o + 1) * cin * k * k];
+            for oy in 0..oh {
+                for ox in 0..oh {
+                    let mut acc = b[o];
+                    for c in 0..cin {
+                        for ky in 0..k {
+                            let iy = (oy * s) as isize + ky as isize - pad;
+                            if iy < 0 || iy >= h as isize {
+                                continue;
+                            }
+                            let row = &x[(c * h + iy as usize) * h..];
+                            for kx in 0..k {
+                                let ix = (ox * s) as isize + kx as isize - pad;
+                                if ix >= 0 && ix < h as isize {
+                                    acc += ko[(c * k + ky) * k + kx] * row[ix as usize];
+                                }
+                            }
+                        }
+                    }
+                    out[(o * oh + oy) * oh + ox] = acc;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_four_row_matmul_is_the_row_at_a_time_one_bit_for_bit() {
+        let mut r = Rng::new(4);
+        for (n, k, m) in [(1, 7, 5), (4, 64, 192), (7, 64, 64), (56, 64, 192), (9, 192, 64), (3, 3, 3)] {
+            // Zeros sprinkled in: the skip of a zero input is part of the order kept.
+            let x: Vec<f32> = (0..n * k).map(|i| if i % 5 == 0 { 0.0 } else { r.range(-1.0, 1.0) }).collect();
+            let w: Vec<f32> = (0..k * m).map(|_| r.range(-1.0, 1.0)).collect();
+            let b: Vec<f32> = (0..m).map(|_| r.range(-1.0, 1.0)).collect();
+            for bias in [Some(&b[..]), None] {
+                let rows: Vec<f32> = (0..n).flat_map(|i| matmul(&x[i * k..(i + 1) * k], 1, k, &w, m, bias)).collect();
+                let all = matmul(&x, n, k, &w, m, bias);
+                assert!(all.iter().zip(&rows).all(|(a, b)| a.to_bits() == b.to_bits()), "n {n} k {k} m {m}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_row_convolution_is_the_per_pixel_one_bit_for_bit() {
+        let mut r = Rng::new(3);
+        // The stem's two shapes (5×5 stride 2 on 64 px, 5×5 stride 1 on 32 px, 3×3 on the maps)
+        // and odd ones (a side not a multiple of the stride, a kernel wider than the image).
+        for (cin, h, cout, k, s) in [(3, 64, 16, 5, 2), (3, 32, 16, 5, 1), (16, 32, 16, 3, 1), (2, 7, 3, 5, 2), (1, 3, 2, 7, 1), (2, 9, 2, 3, 3)] {
+            let x: Vec<f32> = (0..cin * h * h).map(|_| r.range(-1.0, 1.0)).collect();
+            let w: Vec<f32> = (0..cout * cin * k * k).map(|_| r.range(-1.0, 1.0)).collect();
+            let b: Vec<f32> = (0..cout).map(|_| r.range(-1.0, 1.0)).collect();
+            let (fast, slow) = (conv2d(&x, (cin, h), (&w, &b), cout, k, s), conv2d_reference(&x, (cin, h), (&w, &b), cout, k, s));
+            assert_eq!(fast.len(), slow.len());
+            assert!(fast.iter().zip(&slow).all(|(a, b)| a.to_bits() == b.to_bits()), "cin {cin} h {h} cout {cout} k {k} s {s}");
         }
     }
 
