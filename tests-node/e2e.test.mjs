@@ -231,6 +231,12 @@ test('the reasoner searches around the playing policy live: tree, ghost, latency
     await page.selectOption('#r-gate', '0');
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).tree.proposal_child != null, null, { timeout: LIMIT });
     await page.waitForFunction(() => document.querySelectorAll('#tree circle.proposal').length === 1 && /gate 0: the (blend ran|proposal kept)/.test(document.getElementById('reasoner-info').textContent), null, { timeout: LIMIT });
+    // The iterated search, live: 8 simulations, each through the root; the tree view draws every
+    // node, and the link carries the setting.
+    await page.selectOption('#r-sims', '8');
+    await page.waitForFunction(() => { const t = JSON.parse(window.vlaLab.lab.reasonerState()).tree; return t.sims && t.sims[0] === 8 && t.parent.length > 14; }, null, { timeout: LIMIT });
+    await page.waitForFunction(() => document.querySelectorAll('#tree circle').length === JSON.parse(window.vlaLab.lab.reasonerState()).tree.parent.length, null, { timeout: LIMIT });
+    assert.match(page.url(), /[?&]sims=8(&|$)/);
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
     // A bad value is reported and changes nothing.
     await page.fill('#r-k', '0');
