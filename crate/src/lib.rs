@@ -36,6 +36,7 @@ pub mod dataset;
 pub mod error;
 pub mod eval;
 pub mod expert;
+pub mod golden;
 pub mod mathx;
 pub mod observe;
 pub mod par;

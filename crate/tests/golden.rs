@@ -5,9 +5,9 @@
 #[test]
 fn native_matches_the_golden_file() {
     let want = include_str!("golden/pick_hashes.txt");
-    let got = vla_lab::scene::scripted::golden_text().unwrap();
+    let got = vla_lab::golden::pick_file().unwrap();
     for (i, (w, g)) in want.lines().zip(got.lines()).enumerate() {
-        assert_eq!(w, g, "line {} differs; if the change is intended, regenerate with the command in the file's header", i + 1);
+        assert_eq!(w, g, "line {} differs; if the change is intended, regenerate with `cargo run -p vla-lab -- golden --write`", i + 1);
     }
     assert_eq!(want.lines().count(), got.lines().count());
 }

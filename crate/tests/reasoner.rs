@@ -221,27 +221,17 @@ fn with_the_gate_the_proposal_child_under_the_oracle_is_the_policys_own_outcome(
 
 #[test]
 fn a_search_with_the_committed_files_matches_the_golden_file() {
-    let got = vla_lab::reasoner::golden_line(&Parts::load(None, None, None).unwrap()).unwrap();
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/reasoner.txt");
-    if std::env::var_os("VLA_REGENERATE").is_some() {
-        let text = format!("# vla_lab::reasoner::golden_line over assets/reasoner/*.bin (regenerate: VLA_REGENERATE=1 cargo test --test reasoner golden); wasm_node checks the same line\n{got}\n");
-        std::fs::write(path, text).unwrap();
-    }
-    let want = std::fs::read_to_string(path).unwrap();
-    let want = want.lines().find(|l| !l.starts_with('#')).unwrap();
-    assert_eq!(got, want, "the search changed; if on purpose (new files or search), regenerate with VLA_REGENERATE=1");
+    let got = vla_lab::golden::reasoner_line(&Parts::load(None, None, None).unwrap()).unwrap();
+    let want = include_str!("golden/reasoner.txt");
+    assert_eq!(got, vla_lab::golden::line(want), "the search changed; if on purpose (new files or search), regenerate with `cargo run -p vla-lab -- golden --write`");
 }
 
 #[test]
 fn the_hybrid_policys_decisions_match_the_golden_file() {
     let e = vla_lab::policy::infer::Engine::new(vla_lab::policy::vla::load_weights(Decoder::Hybrid, None).unwrap());
-    let got = vla_lab::policy::bench::decision_digest(&e).unwrap();
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/policy_decisions.txt");
-    if std::env::var_os("VLA_REGENERATE").is_some() {
-        std::fs::write(path, format!("# vla_lab::policy::bench::decision_digest over assets/policy/hybrid (regenerate: VLA_REGENERATE=1 cargo test --test reasoner decisions); wasm_node checks the same line\n{got}\n")).unwrap();
-    }
-    let want = std::fs::read_to_string(path).unwrap();
-    assert_eq!(got, want.lines().find(|l| !l.starts_with('#')).unwrap());
+    let got = vla_lab::golden::decisions_line(&e).unwrap();
+    let want = include_str!("golden/policy_decisions.txt");
+    assert_eq!(got, vla_lab::golden::line(want), "the decisions changed; if on purpose (new weights), regenerate with `cargo run -p vla-lab -- golden --write`");
 }
 
 #[test]

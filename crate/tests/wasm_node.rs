@@ -8,7 +8,7 @@ const GOLDEN: &str = include_str!("golden/pick_hashes.txt");
 
 #[wasm_bindgen_test]
 fn wasm_matches_the_native_golden_file() {
-    let got = vla_lab::scene::scripted::golden_text().expect("the golden runs should not fail");
+    let got = vla_lab::golden::pick_file().expect("the golden runs should not fail");
     for (i, (w, g)) in GOLDEN.lines().zip(got.lines()).enumerate() {
         assert_eq!(w, g, "line {}: wasm differs from native", i + 1);
     }
@@ -44,7 +44,7 @@ fn a_search_with_the_committed_reasoner_files_is_bit_identical_to_native() {
     )
     .expect("the committed reasoner files load");
     let want = include_str!("golden/reasoner.txt").lines().find(|l| !l.starts_with('#')).expect("a golden line");
-    assert_eq!(vla_lab::reasoner::golden_line(&parts).expect("the golden search runs"), want, "wasm differs from native");
+    assert_eq!(vla_lab::golden::reasoner_line(&parts).expect("the golden search runs"), want, "wasm differs from native");
 }
 
 #[wasm_bindgen_test]
@@ -52,5 +52,5 @@ fn the_hybrid_policys_decisions_are_bit_identical_to_native() {
     let w = vla_lab::policy::weights::Weights::from_bytes(include_bytes!("../../assets/policy/hybrid/weights.bin"), "hybrid").expect("the committed weights load");
     let e = vla_lab::policy::infer::Engine::new(w);
     let want = include_str!("golden/policy_decisions.txt").lines().find(|l| !l.starts_with('#')).expect("a golden line");
-    assert_eq!(vla_lab::policy::bench::decision_digest(&e).expect("decides"), want, "wasm decides differently from native");
+    assert_eq!(vla_lab::golden::decisions_line(&e).expect("decides"), want, "wasm decides differently from native");
 }

@@ -72,22 +72,3 @@ pub fn run(hybrid: &Engine, ar: &Engine, ar_cot: &Engine, n: usize, where_: &str
     ])
 }
 
-/// A digest of `e`'s decisions (CoT ids, action bins, and every probability's bits) in each CoT mode
-/// on [`observations`]: the native and the wasm tests compare it with a golden line, so the
-/// decisions are bit-identical on both.
-pub fn decision_digest(e: &Engine) -> Result<String> {
-    let mut h = crate::scene::hash::TrajectoryHash::new();
-    for (img, wrist, instr, proprio) in observations()? {
-        let ids = e.weights().config.instr_vocab.encode(&instr);
-        for mode in [CotMode::Full, CotMode::Mask, CotMode::Random] {
-            let d = e.decide(&Inputs { image: &img, wrist: e.wrist_input(&wrist), instr: &ids, proprio }, mode, 0.0, &mut crate::rng::Rng::new(3), &mut |_| {})?;
-            for v in d.cot.iter().chain(&d.bins) {
-                h.add_bytes(&v.to_le_bytes());
-            }
-            for p in &d.probs {
-                h.add_bytes(&p.to_le_bytes());
-            }
-        }
-    }
-    Ok(format!("{}={:016x}", e.decoder().name(), h.value()))
-}

@@ -414,32 +414,6 @@ impl Reasoner {
     }
 }
 
-/// One search with `parts` and default settings, learned and oracle world models, on task 1 of
-/// the goal suite (initial state 0, four ticks in) around a fixed proposal: `learned=<tree
-/// digest> oracle=<tree digest> action=<hash of the executed chunk>`. The native and the wasm
-/// tests compare it with the golden file `crate/tests/golden/reasoner.txt`.
-pub fn golden_line(parts: &Parts) -> Result<String> {
-    let inst = crate::tasks::find(crate::tasks::Suite::Goal, 1)?.instance(0)?;
-    let mut scene = Scene::with_layout(inst.layout.clone());
-    for _ in 0..4 {
-        scene.step(&[0.3, 0.1, -0.2, 0.0, 0.0, 0.0, -1.0])?;
-    }
-    let proposal: Vec<f32> = (0..parts.chunk * ACTION_DIM).map(|i| ((i * 37 % 19) as f32 - 9.0) / 10.0).collect();
-    let mut out = Vec::new();
-    let mut action = crate::scene::hash::TrajectoryHash::new();
-    for world in [WorldKind::Learned, WorldKind::Oracle] {
-        let mut r = Reasoner::new(parts.clone(), Settings { world, ..Settings::default() })?;
-        r.set_task(inst.suite.task_id(inst.task))?;
-        let a = r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(11))?;
-        for v in a {
-            action.add_bytes(&v.to_le_bytes());
-        }
-        out.push(format!("{}={:016x}", world.name(), r.tree.digest()));
-    }
-    out.push(format!("action={:016x}", action.value()));
-    Ok(out.join(" "))
-}
-
 fn no_task_ids() -> Error {
     Error::invalid("kde scope", "task", "the KDE file stores no task ids (an older file): retrain it with `vla-lab train kde`, or use --kde-scope all")
 }

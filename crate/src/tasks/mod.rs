@@ -520,23 +520,6 @@ pub fn initial_states_hash() -> Result<u64> {
     Ok(h.value())
 }
 
-/// Expert episodes in the golden file: (suite, task, initial state), one per suite.
-pub const GOLDEN_EPISODES: [(Suite, usize, usize); 4] = [(Suite::Spatial, 0, 0), (Suite::Object, 3, 1), (Suite::Goal, 0, 2), (Suite::Long, 7, 3)];
-
-/// The golden file's task lines: the initial-states hash, and for each of [`GOLDEN_EPISODES`] the
-/// expert's outcome and trajectory hash (evaluation seed 0).
-pub fn golden_lines() -> Result<String> {
-    let mut out = format!("inits tasks=40 per_task={INIT_STATES} fnv={:016x}\n", initial_states_hash()?);
-    for (suite, task, init) in GOLDEN_EPISODES {
-        let inst = find(suite, task)?.instance(init)?;
-        let mut p = crate::eval::make_policy("expert")?;
-        let seed = crate::eval::episode_seed(0, suite, task, init);
-        let r = crate::eval::run_episode(&inst, p.as_mut(), crate::scene::Perturbation::default(), seed, &mut |_| {});
-        out.push_str(&format!("expert {} task={task} init={init} success={} steps={} hash={}\n", suite.name(), r.success, r.steps, r.hash));
-    }
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

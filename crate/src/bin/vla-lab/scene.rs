@@ -31,16 +31,26 @@ pub fn scene(a: &SceneArgs) -> Result<()> {
     Ok(())
 }
 
-/// `vla-lab golden [--out FILE]`.
+/// `vla-lab golden [--out FILE] [--write]`.
 #[derive(Debug, clap::Args)]
 pub struct GoldenArgs {
-    /// write the file here instead of stdout
-    #[arg(long, value_name = "FILE")]
+    /// write the pick file here instead of stdout
+    #[arg(long, value_name = "FILE", conflicts_with = "write")]
     out: Option<String>,
+    /// regenerate all three golden files under crate/tests/golden/ (pick hashes, the reasoner's
+    /// search, the hybrid's decisions) from the committed weights
+    #[arg(long)]
+    write: bool,
 }
 
 pub fn golden(a: &GoldenArgs) -> Result<()> {
-    let text = scripted::golden_text()?;
+    if a.write {
+        for path in vla_lab::golden::write_all(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))? {
+            println!("wrote {}", path.display());
+        }
+        return Ok(());
+    }
+    let text = vla_lab::golden::pick_file()?;
     match &a.out {
         Some(path) => crate::args::write_out(path, "--out", &text)?,
         None => print!("{text}"),
