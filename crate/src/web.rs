@@ -582,6 +582,8 @@ impl Lab {
                 "parent": t.parent.iter().map(|&p| if p == crate::reasoner::search::NO_PARENT { -1 } else { p as i64 }).collect::<Vec<_>>(),
                 "depth": t.depth, "value": t.value, "q": t.q, "visits": t.visits, "prior": t.prior, "path": t.path, "chosen": t.chosen,
                 "proposal_child": t.proposal_child, "injected": t.injected,
+                // Iterated search only (`sims`): the simulations through each node; else null.
+                "sims": (!t.sims.is_empty()).then_some(&t.sims),
             },
         })
         .to_string()
