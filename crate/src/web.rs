@@ -143,11 +143,8 @@ impl PolicyState {
 struct ReasonerLive {
     reasoner: crate::reasoner::Reasoner,
     on: bool,
-    rng: crate::rng::Rng,
-    last_search: Option<u64>,
-    latency: crate::reasoner::Latency,
-    searches: u64,
-    error: Option<String>,
+    /// When it searches (the CLI's [`crate::reasoner::ReasonerPolicy`] decides through the same).
+    schedule: crate::reasoner::Schedule,
     ghost: Renderer,
 }
 
@@ -214,27 +211,14 @@ impl Lab {
     /// shown in the reasoner's state.
     fn reason(&mut self, policy_ms: f64) {
         let Some(r) = self.reasoner.as_mut() else { return };
-        r.latency = crate::reasoner::Latency { policy_ms, search: Default::default() };
-        let tick = self.scene.tick();
-        let every = u64::from(r.reasoner.settings().search.every);
-        if !r.on || r.last_search.is_some_and(|t| tick.saturating_sub(t) < every) {
+        if !r.on {
+            r.schedule.latency = crate::reasoner::Latency { policy_ms, search: Default::default() };
             return;
         }
         let proposal: Vec<f32> = self.policy.queue.iter().flatten().copied().collect();
-        if self.policy.queue.len() != r.reasoner.chunk() {
-            r.error = Some(format!("the policy proposed {} actions; the reasoner works on {}-action chunks", self.policy.queue.len(), r.reasoner.chunk()));
-            return;
-        }
-        let instruction = self.task.as_ref().map(|t| t.instance.instruction.clone()).unwrap_or_default();
-        match r.reasoner.decide(&self.scene, &instruction, &proposal, &mut r.rng) {
-            Ok(a) => {
-                self.policy.queue = a.chunks_exact(crate::scene::ACTION_DIM).map(<[f32]>::to_vec).collect();
-                r.latency.search = r.reasoner.timing;
-                r.last_search = Some(tick);
-                r.searches += 1;
-                r.error = None;
-            }
-            Err(e) => r.error = Some(e.to_string()),
+        let instruction = self.task.as_ref().map(|t| t.instance.instruction.as_str()).unwrap_or_default();
+        if let Some(a) = r.schedule.decide(&mut r.reasoner, Some(&self.scene), instruction, self.scene.tick(), &proposal, policy_ms) {
+            self.policy.queue = a.chunks_exact(crate::scene::ACTION_DIM).map(<[f32]>::to_vec).collect();
         }
     }
 }
@@ -363,7 +347,7 @@ impl Lab {
             // The oracle value reads the task's goals (its scales set afresh for the episode).
             r.reasoner.set_goals(instance.goals.clone());
             // The task-scoped KDE prior (a file without task ids says so on the next search).
-            r.error = r.reasoner.set_task(instance.suite.task_id(instance.task)).err().map(|e| e.to_string());
+            r.schedule.error = r.reasoner.set_task(instance.suite.task_id(instance.task)).err().map(|e| e.to_string());
         }
         self.task = Some(LoadedTask { instance, monitor, expert: None, cot: None, success_at: None, success_hash: None });
         Ok(())
@@ -514,10 +498,7 @@ impl Lab {
         self.policy.queue.clear();
         self.policy.playing = true;
         if let Some(r) = self.reasoner.as_mut() {
-            r.rng = self.policy.rng.split(crate::reasoner::RNG_STREAM);
-            r.last_search = None;
-            r.searches = 0;
-            r.error = None;
+            r.schedule = crate::reasoner::Schedule::new(&self.policy.rng);
         }
         Ok(())
     }
@@ -542,7 +523,7 @@ impl Lab {
             // A file without task ids serves `kde_scope: "all"` only; the search says so.
             let _ = reasoner.set_task(t.instance.suite.task_id(t.instance.task));
         }
-        self.reasoner = Some(ReasonerLive { reasoner, on: false, rng: self.policy.rng.split(crate::reasoner::RNG_STREAM), last_search: None, latency: Default::default(), searches: 0, error: None, ghost: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE) });
+        self.reasoner = Some(ReasonerLive { reasoner, on: false, schedule: crate::reasoner::Schedule::new(&self.policy.rng), ghost: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE) });
         Ok(summary)
     }
 
@@ -570,13 +551,13 @@ impl Lab {
     pub fn reasoner_state(&self) -> String {
         let Some(r) = self.reasoner.as_ref() else { return serde_json::json!({"loaded": false}).to_string() };
         let t = &r.reasoner.tree;
-        let l = &r.latency;
+        let l = &r.schedule.latency;
         serde_json::json!({
             "loaded": true,
             "on": r.on,
             "settings": r.reasoner.settings(),
-            "searches": r.searches,
-            "error": r.error,
+            "searches": r.schedule.searches,
+            "error": r.schedule.error,
             "latency": {"policy_ms": l.policy_ms, "world_ms": l.search.world_ms, "value_ms": l.search.value_ms, "search_ms": l.search.search_ms},
             "tree": {
                 "parent": t.parent.iter().map(|&p| if p == crate::reasoner::search::NO_PARENT { -1 } else { p as i64 }).collect::<Vec<_>>(),

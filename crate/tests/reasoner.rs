@@ -102,7 +102,7 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     s.search.alpha = 1.0;
     let mut with = ReasonerPolicy::new(base, parts.clone(), s).unwrap();
     let b = run_episode(&inst, &mut with, Default::default(), 9, &mut |_| {});
-    assert!(with.searches > 0 && with.error.is_none(), "searches {} error {:?}", with.searches, with.error);
+    assert!(with.schedule.searches > 0 && with.schedule.error.is_none(), "searches {} error {:?}", with.schedule.searches, with.schedule.error);
     assert_eq!(with.reasoner.tree.len(), s.search.nodes());
     // The policy alone, seeded the same (the reasoner draws from a stream split off, so the
     // policy's own draws do not change).
@@ -116,7 +116,7 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     s.search.gate = Some(f32::INFINITY);
     let mut gated = ReasonerPolicy::new(Box::new(Proposer { rng: Rng::new(0) }), parts.clone(), s).unwrap();
     let g = run_episode(&inst, &mut gated, Default::default(), 9, &mut |_| {});
-    assert!(gated.searches > 0 && gated.error.is_none(), "{:?}", gated.error);
+    assert!(gated.schedule.searches > 0 && gated.schedule.error.is_none(), "{:?}", gated.schedule.error);
     let t = &gated.reasoner.tree;
     assert_eq!(t.len(), s.search.nodes());
     assert_eq!((t.proposal_child.is_some(), t.injected), (true, Some(false)));
@@ -127,7 +127,7 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     s2.search.alpha = 0.2;
     let mut other = ReasonerPolicy::new(Box::new(Proposer { rng: Rng::new(0) }), parts.clone(), s2).unwrap();
     let d = run_episode(&inst, &mut other, Default::default(), 9, &mut |_| {});
-    assert!(other.searches > 0 && other.error.is_none(), "{:?}", other.error);
+    assert!(other.schedule.searches > 0 && other.schedule.error.is_none(), "{:?}", other.schedule.error);
     assert_ne!(d.hash, b.hash);
 
     // Bad files are refused by name: swapped, corrupted, truncated.
@@ -158,11 +158,11 @@ fn the_committed_reasoner_files_load_and_search_around_the_hybrid_policy() {
     let inst = find(Suite::Goal, 1).unwrap().instance(0).unwrap();
     let mut ticks = 0;
     let r = run_episode(&inst, &mut p, Default::default(), 3, &mut |_| ticks += 1);
-    assert!(r.error.is_none() && p.error.is_none(), "{r:?} {:?}", p.error);
-    assert!(p.searches as usize >= ticks / 8, "{} searches in {ticks} ticks", p.searches);
+    assert!(r.error.is_none() && p.schedule.error.is_none(), "{r:?} {:?}", p.schedule.error);
+    assert!(p.schedule.searches as usize >= ticks / 8, "{} searches in {ticks} ticks", p.schedule.searches);
     let t = &p.reasoner.tree;
     assert!(t.value.iter().chain(&t.q).all(|v| (0.0..=1.0).contains(v)));
-    assert!(p.latency.policy_ms > 0.0);
+    assert!(p.schedule.latency.policy_ms > 0.0);
 }
 
 #[test]

@@ -451,22 +451,73 @@ pub struct Latency {
     pub search: Timing,
 }
 
+/// When the reasoner searches around a policy's chunks, and what it last did: a search at an
+/// episode's first decision, then at the first decision at least `every` ticks after the last
+/// search, its executed chunk (Eq. 1's blend) replacing the proposal. [`ReasonerPolicy`] (the CLI
+/// and the page's worker) and the page's live loop both decide through it, so the searches fall
+/// on the same ticks with the same draws in either.
+#[derive(Debug, Clone)]
+pub struct Schedule {
+    /// The search's stream, split off the episode's policy stream by [`RNG_STREAM`].
+    pub rng: Rng,
+    /// The tick of this episode's last search.
+    pub last_search: Option<u64>,
+    /// The last decision's latency.
+    pub latency: Latency,
+    /// Searches this episode.
+    pub searches: u32,
+    /// The last search's error (the policy's chunk ran instead); a search that works clears it.
+    pub error: Option<String>,
+}
+
+impl Schedule {
+    /// An episode's schedule, its stream split off the episode's policy stream `policy_rng`.
+    pub fn new(policy_rng: &Rng) -> Self {
+        Self { rng: policy_rng.split(RNG_STREAM), last_search: None, latency: Latency::default(), searches: 0, error: None }
+    }
+
+    /// Whether a decision at `tick` is searched around.
+    pub fn due(&self, reasoner: &Reasoner, tick: u64) -> bool {
+        self.last_search.is_none_or(|t| tick.saturating_sub(t) >= u64::from(reasoner.settings.search.every))
+    }
+
+    /// The decision at `tick` (the policy's proposal, one chunk flattened, decided in
+    /// `policy_ms`), in `scene` (`None`: no privileged state, no search): the executed chunk when
+    /// a search was due and ran, else `None` (the proposal runs; a wrong-sized proposal or a
+    /// failed search is kept in [`Schedule::error`]).
+    pub fn decide(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, proposal: &[f32], policy_ms: f64) -> Option<Vec<f32>> {
+        self.latency = Latency { policy_ms, search: Timing::default() };
+        let scene = scene.filter(|_| self.due(reasoner, tick))?;
+        if proposal.len() != reasoner.chunk() * ACTION_DIM {
+            self.error = Some(format!("the policy proposed {} actions; the reasoner works on {}-action chunks", proposal.len() / ACTION_DIM, reasoner.chunk()));
+            return None;
+        }
+        match reasoner.decide(scene, instruction, proposal, &mut self.rng) {
+            Ok(a) => {
+                self.latency.search = reasoner.timing;
+                self.last_search = Some(tick);
+                self.searches += 1;
+                self.error = None;
+                Some(a)
+            }
+            Err(e) => {
+                self.error = Some(e.to_string());
+                None
+            }
+        }
+    }
+}
+
 /// A policy with the reasoner around it: the policy proposes a chunk; every `every` ticks the
 /// search runs around it and the executed chunk is Eq. 1's blend; between searches the policy's
-/// chunks run alone.
+/// chunks run alone ([`Schedule`]).
 pub struct ReasonerPolicy {
     base: Box<dyn Policy>,
     /// The reasoner.
     pub reasoner: Reasoner,
     instruction: String,
-    rng: Rng,
-    last_search: Option<u32>,
-    /// The last decision's latency.
-    pub latency: Latency,
-    /// Searches this episode.
-    pub searches: u32,
-    /// The last search error (the policy's chunk ran instead), if any.
-    pub error: Option<String>,
+    /// When it searched, its latency and its last error.
+    pub schedule: Schedule,
 }
 
 impl std::fmt::Debug for ReasonerPolicy {
@@ -478,7 +529,7 @@ impl std::fmt::Debug for ReasonerPolicy {
 impl ReasonerPolicy {
     /// `base` with a reasoner over `parts` and `settings`.
     pub fn new(base: Box<dyn Policy>, parts: Parts, settings: Settings) -> Result<Self> {
-        Ok(Self { base, reasoner: Reasoner::new(parts, settings)?, instruction: String::new(), rng: Rng::new(0), last_search: None, latency: Latency::default(), searches: 0, error: None })
+        Ok(Self { base, reasoner: Reasoner::new(parts, settings)?, instruction: String::new(), schedule: Schedule::new(&Rng::new(0)) })
     }
 }
 
@@ -491,42 +542,27 @@ impl Policy for ReasonerPolicy {
         true
     }
     fn reset(&mut self, instance: &Instance, rng: Rng) {
-        self.rng = rng.split(RNG_STREAM);
+        self.schedule = Schedule::new(&rng);
         self.base.reset(instance, rng);
         self.instruction = instance.instruction.clone();
         self.reasoner.set_goals(instance.goals.clone());
-        self.last_search = None;
-        self.searches = 0;
-        self.error = None;
         if let Err(e) = self.reasoner.set_task(instance.suite.task_id(instance.task)) {
             // Task-scoped searches then fail with this message and the policy's chunks run
             // alone; pooled ones are unaffected.
             if self.reasoner.settings.search.scope == search::KdeScope::Task {
-                self.error = Some(e.to_string());
+                self.schedule.error = Some(e.to_string());
             }
         }
     }
     fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
         let t0 = crate::clock::now_ms();
         let mut chunk = self.base.act(obs, None);
-        self.latency = Latency { policy_ms: crate::clock::now_ms() - t0, search: Timing::default() };
-        let due = self.last_search.is_none_or(|t| obs.tick.saturating_sub(t) >= self.reasoner.settings.search.every);
-        let Some(scene) = scene.filter(|_| due) else { return chunk };
-        if chunk.actions.len() != self.reasoner.chunk() {
-            self.error = Some(format!("policy `{}` proposed {} actions; the reasoner works on {}-action chunks", self.base.name(), chunk.actions.len(), self.reasoner.chunk()));
-            return chunk;
-        }
+        let policy_ms = crate::clock::now_ms() - t0;
         let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
-        match self.reasoner.decide(scene, &self.instruction, &proposal, &mut self.rng) {
-            Ok(a) => {
-                for (dst, src) in chunk.actions.iter_mut().zip(a.chunks_exact(ACTION_DIM)) {
-                    dst.copy_from_slice(src);
-                }
-                self.latency.search = self.reasoner.timing;
-                self.last_search = Some(obs.tick);
-                self.searches += 1;
+        if let Some(a) = self.schedule.decide(&mut self.reasoner, scene, &self.instruction, u64::from(obs.tick), &proposal, policy_ms) {
+            for (dst, src) in chunk.actions.iter_mut().zip(a.chunks_exact(ACTION_DIM)) {
+                dst.copy_from_slice(src);
             }
-            Err(e) => self.error = Some(e.to_string()),
         }
         chunk
     }
