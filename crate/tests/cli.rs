@@ -208,6 +208,11 @@ fn every_command_has_help_and_flags_parse_as_documented() {
         (&["eval", "--policy", "hybrid", "--reasoner", "maybe"][..], "invalid --reasoner `maybe`"),
         (&["eval", "--policy", "hybrid", "--reasoner", "on", "--sims", "65"][..], "invalid --sims `65`: expected off (one pass) or 1 to 64"),
         (&["eval", "--policy", "hybrid", "--sims", "8"][..], "invalid --sims `8`: needs --reasoner on"),
+        // The reasoner's settings are read by the page's own reading (Settings::with), the error
+        // renamed to the flag: `world` is `--world-model`, `kde_scope` `--kde-scope`.
+        (&["eval", "--policy", "hybrid", "--reasoner", "on", "--world-model", "dream"][..], "invalid --world-model `dream`"),
+        (&["eval", "--policy", "hybrid", "--reasoner", "on", "--kde-scope", "x"][..], "invalid --kde-scope `x`"),
+        (&["eval", "--policy", "hybrid", "--reasoner", "on", "--n", "2"][..], "invalid --n `2`: must be at least k (4)"),
         (&["sweep", "alpha", "--policy", "hybrid", "--alpha", "0.5"][..], "invalid --alpha `0.5`: sweep alpha takes --values instead"),
         (&["sweep", "alpha", "--policy", "hybrid", "--values", "0.5,2"][..], "invalid --values `0.5,2`"),
         (&["bench", "reasoner", "--expansion", "lasso"][..], "lasso"),

@@ -169,6 +169,13 @@ impl Settings {
     /// wrong type or an out-of-range value is an error naming it, and nothing changes.
     pub fn with_changes(&self, json: &str) -> Result<(Self, Option<bool>)> {
         let c: Changes = serde_json::from_str(json).map_err(|e| Error::invalid("reasoner settings", json, e.to_string()))?;
+        Ok((self.with(&c)?, c.on))
+    }
+
+    /// These settings with `c`'s changes, checked: the one reading of the reasoner's settings for
+    /// the page, its worker and the CLI (whose flags fill a [`Changes`]). An error names the field
+    /// as [`Changes`] spells it ([`flag_of`] gives the CLI's flag), and nothing changes.
+    pub fn with(&self, c: &Changes) -> Result<Self> {
         let mut s = *self;
         if let Some(v) = c.alpha {
             s.search.alpha = v;
@@ -218,7 +225,16 @@ impl Settings {
             }
         }
         s.search.check()?;
-        Ok((s, c.on))
+        Ok(s)
+    }
+}
+
+/// A [`Changes`] field (or a setting's field) as the CLI flag that sets it: `kde_scope` →
+/// `--kde-scope`, `world` → `--world-model`.
+pub fn flag_of(field: &str) -> String {
+    match field {
+        "world" => "--world-model".into(),
+        f => format!("--{}", f.replace('_', "-")),
     }
 }
 

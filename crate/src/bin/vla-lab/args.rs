@@ -137,38 +137,30 @@ pub struct SearchArgs {
 }
 
 impl SearchArgs {
-    /// The search's settings from whichever flags were given (defaults elsewhere), checked, an
-    /// out-of-range value named by its flag.
+    /// The flags given, as the page's live changes spell them.
+    fn changes(&self) -> vla_lab::reasoner::Changes {
+        let text = |v: &Option<String>| v.clone().map(serde_json::Value::String);
+        vla_lab::reasoner::Changes {
+            alpha: self.alpha,
+            depth: self.depth,
+            k: self.k,
+            n: self.n,
+            every: self.every,
+            c: self.c,
+            bandwidth: self.bandwidth,
+            gate: text(&self.gate),
+            sims: text(&self.sims),
+            expansion: self.expansion.clone(),
+            kde_scope: self.kde_scope.clone(),
+            gripper: self.gripper.clone(),
+            ..Default::default()
+        }
+    }
+
+    /// The search's settings from whichever flags were given (defaults elsewhere), checked by the
+    /// reasoner's own reading ([`vla_lab::reasoner::Settings::with`]), a bad value named by its flag.
     pub fn config(&self) -> Result<vla_lab::reasoner::search::Config> {
-        use vla_lab::reasoner::search::{Config, Expansion, Gripper, KdeScope};
-        let d = Config::default();
-        let mut c = Config {
-            alpha: self.alpha.unwrap_or(d.alpha),
-            depth: self.depth.unwrap_or(d.depth),
-            k: self.k.unwrap_or(d.k),
-            n: self.n.unwrap_or(d.n),
-            every: self.every.unwrap_or(d.every),
-            c: self.c.unwrap_or(d.c),
-            bandwidth: self.bandwidth.unwrap_or(d.bandwidth),
-            ..d
-        };
-        if let Some(v) = &self.gate {
-            c.gate = Config::parse_gate(v).map_err(|_| Error::invalid("--gate", v, "expected off, inf, or a margin ≥ 0"))?;
-        }
-        if let Some(v) = &self.sims {
-            c.sims = Config::parse_sims(v).map_err(|e| e.renamed(as_flag))?;
-        }
-        if let Some(v) = &self.expansion {
-            c.expansion = Expansion::parse(v)?;
-        }
-        if let Some(v) = &self.kde_scope {
-            c.scope = KdeScope::parse(v)?;
-        }
-        if let Some(v) = &self.gripper {
-            c.gripper = Gripper::parse(v)?;
-        }
-        c.check().map_err(|e| e.renamed(as_flag))?;
-        Ok(c)
+        Ok(vla_lab::reasoner::Settings::default().with(&self.changes()).map_err(|e| e.renamed(vla_lab::reasoner::flag_of))?.search)
     }
 }
 
@@ -225,19 +217,9 @@ impl ReasonerArgs {
 
     /// The reasoner's settings (defaults where a flag is absent) and its loaded parts.
     pub fn settings(&self) -> Result<(vla_lab::reasoner::Settings, vla_lab::reasoner::Parts)> {
-        use vla_lab::reasoner::{Parts, Settings, WorldKind, value::ValueHead};
-        let mut s = Settings { search: self.search.config()?, ..Settings::default() };
-        if let Some(v) = &self.world_model {
-            s.world = WorldKind::parse(v)?;
-        }
-        if let Some(v) = &self.value {
-            if v == "oracle" {
-                s.oracle_value = true;
-            } else {
-                s.value = ValueHead::parse(v).map_err(|_| Error::invalid("--value", v, "expected image, token or oracle"))?;
-            }
-        }
-        let parts = Parts::load(self.world_weights.as_deref(), self.value_weights.as_deref(), self.kde.as_deref())?;
+        let changes = vla_lab::reasoner::Changes { world: self.world_model.clone(), value: self.value.clone(), ..self.search.changes() };
+        let s = vla_lab::reasoner::Settings::default().with(&changes).map_err(|e| e.renamed(vla_lab::reasoner::flag_of))?;
+        let parts = vla_lab::reasoner::Parts::load(self.world_weights.as_deref(), self.value_weights.as_deref(), self.kde.as_deref())?;
         Ok((s, parts))
     }
 }
