@@ -72,6 +72,11 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
     const ns = 'http://www.w3.org/2000/svg';
     const nodes = treeLayout(state.tree);
     const byId = new Map(nodes.map((n) => [n.i, n]));
+    // An iterated search's deep rows hold many nodes: their labels (Q, N) only where a row has
+    // room (the tooltip and the ghost caption give every node's figures), the radius capped.
+    const perRow = new Map();
+    for (const n of nodes) perRow.set(n.y, (perRow.get(n.y) || 0) + 1);
+    const radius = (n) => Math.min(10, 4 + 2 * Math.sqrt(Math.max(0, n.visits)));
     const els = [];
     for (const n of nodes) {
       const p = byId.get(n.parent);
@@ -85,7 +90,7 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
       const c = document.createElementNS(ns, 'circle');
       c.setAttribute('cx', n.x.toFixed(1));
       c.setAttribute('cy', n.y.toFixed(1));
-      c.setAttribute('r', (4 + 2 * Math.sqrt(Math.max(0, n.visits))).toFixed(1));
+      c.setAttribute('r', radius(n).toFixed(1));
       c.setAttribute('fill', valueColour(n.value));
       c.setAttribute('class', [n.chosen ? 'chosen' : '', n.proposal ? 'proposal' : '', selected === n.i ? 'selected' : ''].join(' ').trim());
       c.dataset.node = String(n.i);
@@ -94,9 +99,10 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
       c.append(title);
       c.addEventListener('click', () => { selected = n.i; drawnSearches = -1; showGhost(); });
       els.push(c);
+      if (perRow.get(n.y) > 6) continue;
       const label = document.createElementNS(ns, 'text');
       label.setAttribute('x', n.x.toFixed(1));
-      label.setAttribute('y', (n.y + 7 + 2 * Math.sqrt(Math.max(0, n.visits)) + 7).toFixed(1));
+      label.setAttribute('y', (n.y + 3 + radius(n) + 7).toFixed(1));
       label.setAttribute('text-anchor', 'middle');
       label.textContent = `Q${n.q.toFixed(2)} N${n.visits.toFixed(1)}`;
       els.push(label);
