@@ -229,8 +229,8 @@ impl Settings {
     }
 }
 
-/// A [`Changes`] field (or a setting's field) as the CLI flag that sets it: `kde_scope` →
-/// `--kde-scope`, `world` → `--world-model`.
+/// A setting's field as the CLI flag that sets it: `kde_scope` → `--kde-scope`, `camera_shift` →
+/// `--camera-shift`, and the one exception, the reasoner's `world` → `--world-model`.
 pub fn flag_of(field: &str) -> String {
     match field {
         "world" => "--world-model".into(),

@@ -88,7 +88,7 @@ impl PerturbArgs {
             action_noise: self.action_noise.unwrap_or(d.action_noise),
             camera_shift: self.camera_shift.unwrap_or(d.camera_shift),
         };
-        p.check().map_err(|e| e.renamed(as_flag))?;
+        p.check().map_err(|e| e.renamed(vla_lab::reasoner::flag_of))?;
         Ok(p)
     }
 }
@@ -248,11 +248,6 @@ pub fn at_least_one(flag: &str, n: usize) -> Result<usize> {
         return Err(Error::invalid(flag, 0, "must be at least 1"));
     }
     Ok(n)
-}
-
-/// A setting's field as the CLI flag that sets it (`camera_shift` → `--camera-shift`).
-pub fn as_flag(what: &str) -> String {
-    format!("--{}", what.replace('_', "-"))
 }
 
 /// An output file's directory exists (checked before minutes are spent computing what goes in it).
