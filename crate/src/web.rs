@@ -215,7 +215,8 @@ impl Lab {
             r.schedule.latency = crate::reasoner::Latency { policy_ms, search: Default::default() };
             return;
         }
-        let proposal: Vec<f32> = self.policy.queue.iter().flatten().copied().collect();
+        let queue = &self.policy.queue;
+        let proposal = || queue.iter().flatten().copied().collect();
         let instruction = self.task.as_ref().map(|t| t.instance.instruction.as_str()).unwrap_or_default();
         if let Some(a) = r.schedule.decide(&mut r.reasoner, Some(&self.scene), instruction, self.scene.tick(), &proposal, policy_ms) {
             self.policy.queue = a.chunks_exact(crate::scene::ACTION_DIM).map(<[f32]>::to_vec).collect();

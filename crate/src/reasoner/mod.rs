@@ -497,18 +497,19 @@ impl Schedule {
         self.last_search.is_none_or(|t| tick.saturating_sub(t) >= u64::from(reasoner.settings.search.every))
     }
 
-    /// The decision at `tick` (the policy's proposal, one chunk flattened, decided in
-    /// `policy_ms`), in `scene` (`None`: no privileged state, no search): the executed chunk when
-    /// a search was due and ran, else `None` (the proposal runs; a wrong-sized proposal or a
-    /// failed search is kept in [`Schedule::error`]).
-    pub fn decide(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, proposal: &[f32], policy_ms: f64) -> Option<Vec<f32>> {
+    /// The decision at `tick` (the policy's proposal, one chunk flattened by `proposal` only when
+    /// a search is due, decided in `policy_ms`), in `scene` (`None`: no privileged state, no
+    /// search): the executed chunk when a search was due and ran, else `None` (the proposal runs;
+    /// a wrong-sized proposal or a failed search is kept in [`Schedule::error`]).
+    pub fn decide(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, proposal: &dyn Fn() -> Vec<f32>, policy_ms: f64) -> Option<Vec<f32>> {
         self.latency = Latency { policy_ms, search: Timing::default() };
         let scene = scene.filter(|_| self.due(reasoner, tick))?;
+        let proposal = proposal();
         if proposal.len() != reasoner.chunk() * ACTION_DIM {
             self.error = Some(format!("the policy proposed {} actions; the reasoner works on {}-action chunks", proposal.len() / ACTION_DIM, reasoner.chunk()));
             return None;
         }
-        match reasoner.decide(scene, instruction, proposal, &mut self.rng) {
+        match reasoner.decide(scene, instruction, &proposal, &mut self.rng) {
             Ok(a) => {
                 self.latency.search = reasoner.timing;
                 self.last_search = Some(tick);
@@ -574,7 +575,8 @@ impl Policy for ReasonerPolicy {
         let t0 = crate::clock::now_ms();
         let mut chunk = self.base.act(obs, None);
         let policy_ms = crate::clock::now_ms() - t0;
-        let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
+        let actions = &chunk.actions;
+        let proposal = || actions.iter().flatten().copied().collect();
         if let Some(a) = self.schedule.decide(&mut self.reasoner, scene, &self.instruction, u64::from(obs.tick), &proposal, policy_ms) {
             for (dst, src) in chunk.actions.iter_mut().zip(a.chunks_exact(ACTION_DIM)) {
                 dst.copy_from_slice(src);

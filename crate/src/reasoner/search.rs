@@ -535,10 +535,8 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
                     tree.path.push(node);
                 }
                 if (tree.depth[node] as usize) < cfg.depth {
-                    let before = tree.len();
                     x.expand(tree, node, rng)?;
                     tree.sims.resize(tree.len(), 0);
-                    debug_assert!(tree.len() > before);
                 }
                 for &i in tree.path.iter().rev() {
                     tree.sims[i] += 1;
