@@ -21,6 +21,10 @@
 //! - [`video`]: rollout frames as PNG with the instruction and the chain of thought;
 //! - [`bench`]: figures for the physics benchmark, shared by the CLI and the wasm build.
 
+// The library has no unsafe code and may not gain any (the workspace only denies it, for the
+// binary's one allocator option).
+#![forbid(unsafe_code)]
+
 #[cfg(not(any(feature = "determinism", feature = "allow-nondeterminism")))]
 compile_error!(
     "vla-lab needs rapier's enhanced-determinism (the default feature `determinism`): the same seed \

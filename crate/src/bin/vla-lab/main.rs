@@ -7,6 +7,25 @@ use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use std::process::ExitCode;
 use vla_lab::{Error, Result};
 
+/// mimalloc, told never to hand freed memory back to the kernel: a training step frees and
+/// reallocates the same large tensors every step, and glibc's malloc (or mimalloc's default
+/// purge) gave them back and paid a page fault per 4 KB to get them again, a fifth of the step
+/// (README, *Training speed*). The process keeps its peak footprint instead.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// `mi_option_purge_delay` in mimalloc v3's mimalloc.h (the 16th option; libmimalloc-sys names no
+/// constant for it). A test checks the index by its default, 1000 ms.
+const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Turns mimalloc's purging off (`MIMALLOC_PURGE_DELAY=-1`, without needing the variable set).
+#[allow(unsafe_code)]
+fn keep_freed_memory() {
+    // SAFETY: mi_option_set only stores an integer in mimalloc's option table; it is safe to call
+    // at any time from any thread, and this runs first thing in main.
+    unsafe { libmimalloc_sys::mi_option_set(PURGE_DELAY, -1) };
+}
+
 mod args;
 mod bench;
 mod data;
@@ -104,6 +123,7 @@ fn usage(cmd: &mut clap::Command, matches: &clap::ArgMatches) -> String {
 }
 
 fn main() -> ExitCode {
+    keep_freed_memory();
     let mut cmd = command();
     cmd.build();
     let matches = cmd.clone().try_get_matches().unwrap_or_else(|e| e.exit());
@@ -118,5 +138,18 @@ fn main() -> ExitCode {
             eprintln!("vla-lab: {e}");
             ExitCode::from(1)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    #[allow(unsafe_code)]
+    fn the_allocator_option_set_is_the_purge_delay_and_it_is_off() {
+        // SAFETY: reading an option is an integer load from mimalloc's table.
+        let get = || unsafe { libmimalloc_sys::mi_option_get(super::PURGE_DELAY) };
+        assert_eq!(get(), 1000, "option {} is not mimalloc v3's purge delay (default 1000 ms)", super::PURGE_DELAY);
+        super::keep_freed_memory();
+        assert_eq!(get(), -1);
     }
 }
