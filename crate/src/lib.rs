@@ -19,7 +19,9 @@
 //!   the page's evaluation worker;
 //! - [`dataset`]: the demonstration dataset's on-disk format;
 //! - [`video`]: rollout frames as PNG with the instruction and the chain of thought;
-//! - [`bench`]: figures for the physics benchmark, shared by the CLI and the wasm build.
+//! - [`bench`]: figures for the physics benchmark, shared by the CLI and the wasm build;
+//! - [`numeric`] and [`mathx`]: what the policy and the reasoner share (the sealed tensor file,
+//!   half precision, activations, image patches) and the platform-independent transcendentals.
 
 // The library has no unsafe code and may not gain any (the workspace only denies it, for the
 // binary's one allocator option).
@@ -42,6 +44,7 @@ pub mod eval;
 pub mod expert;
 pub mod golden;
 pub mod mathx;
+pub mod numeric;
 pub mod observe;
 pub mod par;
 pub mod policy;

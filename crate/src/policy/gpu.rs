@@ -271,8 +271,7 @@ impl GpuEngine {
     }
 
     fn w(&self, name: &str) -> u32 {
-        let i = self.cpu.weights().specs().iter().position(|s| s.name == name).unwrap_or_else(|| panic!("no tensor `{name}`"));
-        self.offsets[i]
+        self.offsets[self.cpu.weights().index(name)]
     }
 
     /// Runs one request over the cache and returns the logits it asks for (empty for

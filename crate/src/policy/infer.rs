@@ -10,6 +10,7 @@
 use super::layout::{Decoder, Role, allowed};
 use super::tokens::{COT_TAGS, Vocab};
 use super::weights::{PROPRIO_DIM, Weights, kp_prefix};
+use crate::numeric::{argmax, patchify, silu, softmax};
 use crate::rng::Rng;
 use crate::{Error, Result};
 
@@ -162,35 +163,6 @@ pub fn layer_norm(x: &[f32], d: usize, g: &[f32], b: &[f32]) -> Vec<f32> {
     out
 }
 
-/// SiLU, `x·σ(x)`.
-pub fn silu(x: f32) -> f32 {
-    x / (1.0 + crate::mathx::exp(-x))
-}
-
-/// Softmax of `v` in place.
-pub fn softmax(v: &mut [f32]) {
-    let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut sum = 0.0;
-    for x in v.iter_mut() {
-        *x = crate::mathx::exp(*x - max);
-        sum += *x;
-    }
-    for x in v.iter_mut() {
-        *x /= sum;
-    }
-}
-
-/// Index of the largest value (the first of ties).
-pub fn argmax(v: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &x) in v.iter().enumerate() {
-        if x > v[best] {
-            best = i;
-        }
-    }
-    best
-}
-
 /// Draws from softmax(`logits` / `temperature`); the argmax at temperature 0.
 pub fn sample(logits: &[f32], temperature: f32, rng: &mut Rng) -> usize {
     if temperature <= 0.0 {
@@ -241,7 +213,7 @@ impl std::fmt::Debug for Engine {
 impl Engine {
     /// An engine over `weights`.
     pub fn new(weights: Weights) -> Self {
-        let idx = |n: &str| weights.specs().iter().position(|s| s.name == n).unwrap_or_else(|| panic!("no tensor `{n}`"));
+        let idx = |n: &str| weights.index(n);
         let layers = (0..weights.config.arch.n_layers)
             .map(|l| {
                 let i = |s: &str| idx(&format!("l{l}.{s}"));
@@ -653,24 +625,6 @@ impl Stepper {
     pub fn finish(self) -> Decision {
         Decision { cot: self.cot, bins: self.bins, probs: self.probs }
     }
-}
-
-/// The image's patches, row-major over the patch grid, each `patch × patch × 3` values
-/// `pixel / 255 − 0.5` in (row, column, channel) order.
-pub fn patchify(rgb: &[u8], image: usize, patch: usize) -> Vec<f32> {
-    let g = image / patch;
-    let mut out = Vec::with_capacity(rgb.len());
-    for py in 0..g {
-        for px in 0..g {
-            for y in 0..patch {
-                let row = (py * patch + y) * image + px * patch;
-                for &v in &rgb[row * 3..(row + patch) * 3] {
-                    out.push(f32::from(v) / 255.0 - 0.5);
-                }
-            }
-        }
-    }
-    out
 }
 
 /// The image as planes, `[3][side][side]`, each value `pixel / 255 − 0.5` (as [`patchify`]).

@@ -109,7 +109,7 @@ impl Model {
     }
 
     fn p(&self, name: &str) -> Tensor<2> {
-        let i = self.names.iter().position(|n| n == name).unwrap_or_else(|| panic!("no tensor `{name}`"));
+        let i = crate::numeric::index_of(self.names.iter().map(String::as_str), name);
         self.net.params[i].val()
     }
 
@@ -291,7 +291,8 @@ pub fn scalar(t: &Tensor<1>) -> f32 {
 
 #[cfg(test)]
 mod tests {
-    use super::super::infer::{Cache, CotMode, Engine, Inputs, chw, patchify, softmax};
+    use super::super::infer::{Cache, CotMode, Engine, Inputs, chw};
+    use crate::numeric::{patchify, softmax};
     use super::super::layout::{Decoder, roles};
     use super::super::weights::tests::{test_config, test_wrist};
     use super::*;

@@ -17,7 +17,8 @@
 //!   epoch, so the resumed run skips the batches already taken and ends with the uninterrupted
 //!   run's weights bit for bit).
 
-use super::infer::{chw, patchify};
+use super::infer::chw;
+use crate::numeric::patchify;
 use super::layout::{Decoder, roles};
 use super::model::{Batch, Model};
 use super::tokens::{ActionBins, COT_TAGS, Vocab};
@@ -673,7 +674,7 @@ fn finish(mut w: Weights, ckpt: &Checkpoint, command: &str, out: &Path, steps_ru
 /// the parameter count). SFT and GRPO end the same way.
 pub(crate) fn write_final(w: &mut Weights, out: &Path) -> Result<()> {
     w.round_to_f16();
-    w.save_as(&out.join("weights.bin"), super::weights::Dtype::F16)?;
+    w.save_as(&out.join("weights.bin"), crate::numeric::Dtype::F16)?;
     let cfg_path = out.join("config.json");
     let mut shown = serde_json::to_value(&w.config).expect("serialises");
     shown["parameters"] = serde_json::json!(w.parameters());

@@ -1,5 +1,6 @@
 //! The reasoner's files (world model, value, KDE prior): one small container of named 2-D tensors
-//! with a JSON header, in the policy weight file's layout (`policy::weights`) under its own magic.
+//! with a JSON header, in the policy weight file's layout (`policy::weights`) under its own magic,
+//! sealed and read with the same parts (`crate::numeric`).
 //!
 //! ```text
 //! "VLARSN\0\0" | version u32 | dtype u32 (0 f32, 1 f16) | kind: len u16 + utf-8
@@ -10,7 +11,7 @@
 //! A file names its kind (`world-model`, `value`, `kde`), so loading one in place of another says
 //! so; each consumer then checks the names and shapes it needs against its own expectations.
 
-use crate::policy::weights::{Dtype, Reader, f16_to_f32, f32_to_f16, seal, unseal};
+use crate::numeric::{Dtype, Reader, f16_to_f32, f32_to_f16, seal, unseal};
 use crate::{Error, Result};
 
 /// The file's first bytes.
@@ -188,7 +189,7 @@ impl Mlp {
             h = matmul_rows(&h, n, io[0], w, io[1], b);
             if i < last {
                 for v in &mut h {
-                    *v = crate::policy::infer::silu(*v);
+                    *v = crate::numeric::silu(*v);
                 }
             }
         }

@@ -113,7 +113,7 @@ impl ValueModel {
     pub fn features(&self, rgb: &[u8], instruction: &str, out: &mut Vec<f32>) {
         let m = &self.meta;
         let g = m.image / m.patch;
-        let patches = crate::policy::infer::patchify(rgb, m.image, m.patch);
+        let patches = crate::numeric::patchify(rgb, m.image, m.patch);
         let pd = m.patch * m.patch * 3;
         let mut e = super::file::matmul_rows(&patches, g * g, pd, &self.patch_w, m.d, &self.patch_b);
         for (v, p) in e.iter_mut().zip(&self.patch_pos) {
@@ -143,7 +143,7 @@ impl ValueModel {
         let features = &x;
         match head {
             ValueHead::Image => self.value.forward(features, n).into_iter().map(|z| 1.0 / (1.0 + crate::mathx::exp(-z))).collect(),
-            ValueHead::Token => self.token.forward(features, n).chunks_exact(BUCKETS).map(|l| bucket_value(crate::policy::infer::argmax(l))).collect(),
+            ValueHead::Token => self.token.forward(features, n).chunks_exact(BUCKETS).map(|l| bucket_value(crate::numeric::argmax(l))).collect(),
         }
     }
 
