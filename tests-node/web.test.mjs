@@ -1,7 +1,8 @@
 // The pure JS modules of web/, imported directly (no browser).
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS } from '../web/params.js';
+import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS, LIMITS, CHOICES, SUITES, TASKS_PER_SUITE, INIT_STATES } from '../web/params.js';
+import { readFileSync } from 'node:fs';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
 import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from '../web/views.js';
 import { wilson95, pairedDiff, parseTasks, evalSpec, checkReport, reportRows, reportLabel, suiteBars, parseAlphas, sweepPoints, sweepLayout } from '../web/evaluate.js';
@@ -303,4 +304,56 @@ test('the video overlay: the instruction, the CoT parts and the status, wrapped 
   assert.deepEqual(wrap('aa bb cc dd', 5), ['aa bb', 'cc dd']);
   assert.deepEqual(wrap('averyveryverylongword x', 5), ['averyveryverylongword', 'x']);
   assert.deepEqual(wrap('', 5), []);
+});
+
+// The page keeps copies of what the Rust side accepts (params.js parses the URL before the wasm
+// loads; index.html's controls carry min/max and options). crate/tests/golden/settings.json is
+// written from the Rust bounds and tested there against what the reasoner accepts; here, the
+// copies against it, so that neither side can change alone.
+test('the page\'s settings bounds, defaults and choices are the Rust ones (golden settings.json)', () => {
+  const rust = JSON.parse(readFileSync(new URL('../crate/tests/golden/settings.json', import.meta.url), 'utf8'));
+  const html = readFileSync(new URL('../index.html', import.meta.url), 'utf8');
+  const r = rust.reasoner;
+  const control = (id) => {
+    const m = html.match(new RegExp(`<(input|select) id="${id}"([^>]*)>([\\s\\S]*?)(?=</label>)`));
+    assert.ok(m, `index.html has a control #${id}`);
+    const attr = (name) => (m[2].match(new RegExp(`\\b${name}="([^"]*)"`)) || [])[1];
+    const options = [...m[3].matchAll(/<option value="([^"]*)"/g)].map((o) => o[1]);
+    return { min: attr('min'), max: attr('max'), value: attr('value'), options };
+  };
+  for (const key of ['depth', 'k', 'n', 'every']) {
+    assert.deepEqual(LIMITS[key], r.limits[key], `params.js LIMITS.${key}`);
+    assert.equal(DEFAULTS[key], r.defaults[key], `params.js DEFAULTS.${key}`);
+    const c = control(`r-${key}`);
+    assert.deepEqual([Number(c.min), Number(c.max)], r.limits[key], `index.html #r-${key} min/max`);
+    assert.equal(Number(c.value), r.defaults[key], `index.html #r-${key} value`);
+  }
+  assert.equal(DEFAULTS.alpha, r.defaults.alpha);
+  const alpha = control('r-alpha');
+  assert.deepEqual([Number(alpha.min), Number(alpha.max)], r.limits.alpha);
+  assert.equal(Number(alpha.value), r.defaults.alpha);
+  // Every named choice the page offers is one the Lab accepts, and for world, expansion and KDE
+  // scope the page offers them all.
+  for (const [page, key] of [['world', 'world'], ['expansion', 'expansion'], ['scope', 'scope']]) {
+    assert.deepEqual(CHOICES[page], r.choices[key], `params.js CHOICES.${page}`);
+    assert.deepEqual(control(`r-${page}`).options, r.choices[key], `index.html #r-${page} options`);
+    assert.equal(DEFAULTS[page], r.defaults[key], `params.js DEFAULTS.${page}`);
+  }
+  for (const v of [...CHOICES.value, ...control('r-value').options]) assert.ok(r.choices.value.includes(v), `value ${v}`);
+  assert.equal(DEFAULTS.value, r.defaults.value);
+  for (const v of [...CHOICES.gate, ...control('r-gate').options]) assert.ok(v === 'off' || v === 'inf' || Number(v) >= 0, `gate ${v}`);
+  for (const v of [...CHOICES.sims, ...control('r-sims').options]) {
+    assert.ok(v === 'off' || (Number.isInteger(Number(v)) && Number(v) >= r.limits.sims[0] && Number(v) <= r.limits.sims[1]), `sims ${v}`);
+  }
+  assert.equal(DEFAULTS.gate, r.defaults.gate);
+  assert.equal(DEFAULTS.sims, r.defaults.sims);
+  // The policy stack and the tasks.
+  assert.deepEqual(CHOICES.decoder, rust.policy.decoders);
+  assert.deepEqual(CHOICES.cot, rust.policy.cot);
+  assert.deepEqual(LIMITS.execute, rust.policy.execute);
+  const ex = control('execute');
+  assert.deepEqual([Number(ex.min), Number(ex.max)], rust.policy.execute);
+  assert.deepEqual(SUITES, rust.tasks.suites);
+  assert.equal(TASKS_PER_SUITE, rust.tasks.tasks_per_suite);
+  assert.equal(INIT_STATES, rust.tasks.init_states);
 });

@@ -1,13 +1,15 @@
 //! The cross-platform golden files under `crate/tests/golden/`: what this build produces, bit for
 //! bit, for the native and the wasm tests to compare against (so together they show native and
 //! wasm give the same trajectories, images, searches and decisions). Generated here, not in the
-//! domain modules they exercise; `vla-lab golden --write` regenerates all three.
+//! domain modules they exercise; `vla-lab golden --write` regenerates all four.
 //!
 //! - `pick_hashes.txt` ([`pick_file`]): scripted pick rollouts, the policy's images (agent and
 //!   wrist views), the tasks' initial states and one expert episode per suite;
 //! - `reasoner.txt` ([`reasoner_file`]): one search over the committed reasoner files, learned and
 //!   oracle world models;
-//! - `policy_decisions.txt` ([`decisions_file`]): the committed hybrid's decisions in each CoT mode.
+//! - `policy_decisions.txt` ([`decisions_file`]): the committed hybrid's decisions in each CoT mode;
+//! - `settings.json` ([`settings_file`]): the settings' defaults, bounds and choices, which the
+//!   page's own copies (`web/params.js`, `index.html`'s controls) are tested against in node.
 
 use crate::Result;
 use crate::policy::infer::{CotMode, Engine, Inputs};
@@ -24,8 +26,10 @@ pub const PICK_PATH: &str = "tests/golden/pick_hashes.txt";
 pub const REASONER_PATH: &str = "tests/golden/reasoner.txt";
 /// See [`PICK_PATH`].
 pub const DECISIONS_PATH: &str = "tests/golden/policy_decisions.txt";
+/// See [`PICK_PATH`].
+pub const SETTINGS_PATH: &str = "tests/golden/settings.json";
 
-const REGENERATE: &str = "regenerate all three: cargo run -p vla-lab -- golden --write";
+const REGENERATE: &str = "regenerate all four: cargo run -p vla-lab -- golden --write";
 
 /// The (seed, ticks) pairs of the pick rollouts.
 pub const PICK_RUNS: [(u64, u32); 3] = [(0, 200), (1, 200), (7, 120)];
@@ -139,13 +143,51 @@ pub fn decisions_file(e: &Engine) -> Result<String> {
     Ok(format!("# vla_lab::golden::decisions_line over assets/policy/hybrid ({REGENERATE}); wasm_node checks the same line\n{}\n", decisions_line(e)?))
 }
 
-/// Writes all three files under `crate_dir` (the crate's directory) from the committed weights
+/// The text of `settings.json`: what the CLI and the Lab accept, for the page's copies to be
+/// checked against (`tests-node/web.test.mjs`): the reasoner's defaults ([`Settings::default`]),
+/// the bounds [`crate::reasoner::search::Config::check`] enforces, every named choice, and the
+/// policy's `execute` range (0 for the whole chunk, up to `chunk`, the committed hybrid's).
+pub fn settings_file(chunk: usize) -> String {
+    use crate::reasoner::search::{self, Expansion, Gripper, KdeScope};
+    use crate::reasoner::value::ValueHead;
+    let d = Settings::default();
+    let s = &d.search;
+    let names = |v: &[&str]| v.iter().map(|n| serde_json::Value::from(*n)).collect::<Vec<_>>();
+    let json = serde_json::json!({
+        "comment": format!("vla_lab::golden::settings_file ({REGENERATE}); the page's copies are tested against it"),
+        "reasoner": {
+            "defaults": {
+                "alpha": s.alpha.to_string().parse::<f64>().expect("a number"), "depth": s.depth, "k": s.k, "n": s.n, "every": s.every,
+                "world": d.world.name(), "expansion": s.expansion.name(), "scope": s.scope.name(),
+                "gripper": s.gripper.name(), "gate": s.gate_name(), "sims": s.sims_name(), "value": d.value.name(),
+            },
+            "limits": { "alpha": [0.0, 1.0], "depth": search::DEPTH, "k": search::K, "n": search::N, "every": search::EVERY, "sims": [1, search::MAX_SIMS] },
+            "choices": {
+                "world": names(&WorldKind::ALL.map(WorldKind::name)),
+                "expansion": names(&Expansion::ALL.map(Expansion::name)),
+                "scope": names(&KdeScope::ALL.map(KdeScope::name)),
+                "gripper": names(&Gripper::ALL.map(Gripper::name)),
+                "value": names(&[ValueHead::ALL.map(ValueHead::name).as_slice(), &["oracle"]].concat()),
+            },
+        },
+        "policy": {
+            "decoders": names(&crate::policy::layout::Decoder::ALL.map(crate::policy::layout::Decoder::name)),
+            "cot": names(&CotMode::ALL.map(CotMode::name)),
+            "execute": [0, chunk],
+        },
+        "tasks": { "suites": names(&Suite::ALL.map(Suite::name)), "tasks_per_suite": crate::tasks::TASKS_PER_SUITE, "init_states": INIT_STATES },
+    });
+    serde_json::to_string_pretty(&json).expect("plain JSON") + "\n"
+}
+
+/// Writes all four files under `crate_dir` (the crate's directory) from the committed weights
 /// and reasoner files; returns the paths written.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn write_all(crate_dir: &std::path::Path) -> Result<Vec<std::path::PathBuf>> {
     let engine = Engine::new(crate::policy::vla::load_weights(crate::policy::layout::Decoder::Hybrid, None)?);
     let parts = Parts::load(None, None, None)?;
-    let files = [(PICK_PATH, pick_file()?), (REASONER_PATH, reasoner_file(&parts)?), (DECISIONS_PATH, decisions_file(&engine)?)];
+    let settings = settings_file(engine.weights().config.arch.chunk);
+    let files = [(PICK_PATH, pick_file()?), (REASONER_PATH, reasoner_file(&parts)?), (DECISIONS_PATH, decisions_file(&engine)?), (SETTINGS_PATH, settings)];
     files
         .into_iter()
         .map(|(rel, text)| {

@@ -58,6 +58,8 @@ pub enum WorldKind {
 }
 
 impl WorldKind {
+    /// Both world models.
+    pub const ALL: [Self; 2] = [Self::Learned, Self::Oracle];
     /// `learned` or `oracle`.
     pub fn name(self) -> &'static str {
         match self {

@@ -29,6 +29,16 @@ use crate::{Error, Result};
 pub const ROOT: usize = 0;
 /// The most simulations one iterated search may run (`--sims`).
 pub const MAX_SIMS: usize = 64;
+/// The whole-number settings' bounds, inclusive, as [`Config::check`] enforces them (the page's
+/// copies are tested against them through `golden::settings_file`): the depth in chunks,
+/// children per expansion, samples per expansion (also at least `k`), ticks between searches.
+pub const DEPTH: [usize; 2] = [1, 6];
+/// See [`DEPTH`].
+pub const K: [usize; 2] = [1, 16];
+/// See [`DEPTH`].
+pub const N: [usize; 2] = [1, 4096];
+/// See [`DEPTH`].
+pub const EVERY: [u32; 2] = [1, 400];
 /// The root's parent.
 pub const NO_PARENT: usize = usize::MAX;
 
@@ -48,6 +58,8 @@ pub enum Expansion {
 }
 
 impl Expansion {
+    /// Every expansion, in the order the flag's help names them.
+    pub const ALL: [Self; 3] = [Self::Kde, Self::Residual, Self::Noise];
     /// `kde`, `residual` or `noise`.
     pub fn name(self) -> &'static str {
         match self {
@@ -78,6 +90,8 @@ pub enum Gripper {
 }
 
 impl Gripper {
+    /// Both gripper rules.
+    pub const ALL: [Self; 2] = [Self::Vote, Self::Policy];
     /// `vote` or `policy`.
     pub fn name(self) -> &'static str {
         match self {
@@ -106,6 +120,8 @@ pub enum KdeScope {
 }
 
 impl KdeScope {
+    /// Both scopes.
+    pub const ALL: [Self; 2] = [Self::Task, Self::All];
     /// `task` or `all`.
     pub fn name(self) -> &'static str {
         match self {
@@ -181,17 +197,20 @@ impl Config {
         if !(self.alpha.is_finite() && (0.0..=1.0).contains(&self.alpha)) {
             return Err(Error::invalid("alpha", self.alpha, "must be in [0, 1] (Eq. 1's injection strength)"));
         }
-        if !(1..=6).contains(&self.depth) {
-            return Err(Error::invalid("depth", self.depth, "must be 1 to 6"));
+        let [lo, hi] = DEPTH;
+        if !(lo..=hi).contains(&self.depth) {
+            return Err(Error::invalid("depth", self.depth, format!("must be {lo} to {hi}")));
         }
-        if !(1..=16).contains(&self.k) {
-            return Err(Error::invalid("k", self.k, "must be 1 to 16"));
+        let [lo, hi] = K;
+        if !(lo..=hi).contains(&self.k) {
+            return Err(Error::invalid("k", self.k, format!("must be {lo} to {hi}")));
         }
-        if self.n < self.k || self.n > 4096 {
-            return Err(Error::invalid("n", self.n, format!("must be at least k ({}) and at most 4096", self.k)));
+        if self.n < self.k.max(N[0]) || self.n > N[1] {
+            return Err(Error::invalid("n", self.n, format!("must be at least k ({}) and at most {}", self.k, N[1])));
         }
-        if !(1..=400).contains(&self.every) {
-            return Err(Error::invalid("every", self.every, "must be 1 to 400 control ticks"));
+        let [lo, hi] = EVERY;
+        if !(lo..=hi).contains(&self.every) {
+            return Err(Error::invalid("every", self.every, format!("must be {lo} to {hi} control ticks")));
         }
         if !(self.c.is_finite() && self.c >= 0.0) {
             return Err(Error::invalid("c", self.c, "must be a non-negative number (Eq. 5)"));

@@ -38,6 +38,8 @@ pub enum ValueHead {
 }
 
 impl ValueHead {
+    /// Both heads.
+    pub const ALL: [Self; 2] = [Self::Image, Self::Token];
     /// `image` or `token`.
     pub fn name(self) -> &'static str {
         match self {

@@ -47,7 +47,7 @@ enum Command {
     /// run a scripted scenario; with --hash the last line is `hash=<hex> lifted=<true|false>`
     Scene(scene::SceneArgs),
     /// the cross-platform golden files the native and wasm tests check: prints the pick file;
-    /// --write regenerates all three
+    /// --write regenerates all four
     Golden(scene::GoldenArgs),
     /// the suites, tasks, instructions and step limits
     Tasks(scene::TasksArgs),

@@ -37,8 +37,8 @@ pub struct GoldenArgs {
     /// write the pick file here instead of stdout
     #[arg(long, value_name = "FILE", conflicts_with = "write")]
     out: Option<String>,
-    /// regenerate all three golden files under crate/tests/golden/ (pick hashes, the reasoner's
-    /// search, the hybrid's decisions) from the committed weights
+    /// regenerate all four golden files under crate/tests/golden/ (pick hashes, the reasoner's
+    /// search, the hybrid's decisions, the settings' bounds) from the committed weights
     #[arg(long)]
     write: bool,
 }
