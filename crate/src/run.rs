@@ -21,6 +21,9 @@ pub struct Run {
     pub choice: PolicyChoice,
     /// Actions executed per decision (trained decoders only).
     pub execute: Option<usize>,
+    /// ACT's temporal ensembling of the chunks ([`eval::Execute::ensembled`]), its weight
+    /// exponent; only with `execute` below the chunk ([`Run::ensemble_for`]).
+    pub ensemble: Option<f32>,
     /// Suites run (the report's rows).
     pub suites: Vec<Suite>,
     /// The episodes, in report order.
@@ -56,6 +59,25 @@ impl Run {
         Ok(Some(m))
     }
 
+    /// `ensemble` checked against the execution it blends (`execute`, from [`Self::execute_for`]):
+    /// it needs chunks that overlap, so actions per decision below the chunk; `Err` names
+    /// `--ensemble`.
+    pub fn ensemble_for(choice: &PolicyChoice, execute: Option<usize>, ensemble: Option<f32>) -> Result<Option<f32>> {
+        let Some(k) = ensemble else { return Ok(None) };
+        let Some(e) = choice.engine() else {
+            return Err(Error::invalid("--ensemble", k, "applies to the trained decoders (hybrid, ar, ar-cot), which predict action chunks"));
+        };
+        let h = e.weights().config.arch.chunk;
+        match execute {
+            Some(m) if m < h => Ok(Some(eval::policy::check_ensemble(k)?)),
+            m => Err(Error::invalid(
+                "--ensemble",
+                k,
+                format!("blends overlapping chunks, and with {} of {h} actions executed per decision none overlap: give --execute below {h} (ACT decides every tick: --execute 1)", m.unwrap_or(h)),
+            )),
+        }
+    }
+
     /// A fresh policy stack, wrapped in the reasoner when `reasoner` is given (the reasoner works
     /// on whole chunks; `execute` cuts what it returns).
     pub fn make(&self, reasoner: Option<&ReasonerStack>) -> Result<Box<dyn Policy>> {
@@ -69,9 +91,10 @@ impl Run {
                 Box::new(ReasonerPolicy::new(base, parts.clone(), *s)?)
             }
         };
-        match self.execute {
-            Some(m) => Ok(Box::new(eval::Execute::new(p, m)?)),
-            None => Ok(p),
+        match (self.execute, self.ensemble) {
+            (Some(m), Some(k)) => Ok(Box::new(eval::Execute::new(p, m)?.ensembled(k)?)),
+            (Some(m), None) => Ok(Box::new(eval::Execute::new(p, m)?)),
+            (None, _) => Ok(p),
         }
     }
 
@@ -83,6 +106,9 @@ impl Run {
         }
         if let Some(m) = self.execute {
             extra.push(("execute".into(), m.to_string()));
+        }
+        if let Some(k) = self.ensemble {
+            extra.push(("ensemble".into(), k.to_string()));
         }
         if let Some(s) = reasoner {
             extra.extend(s.report());
@@ -171,7 +197,7 @@ mod tests {
     fn expert_run(threads: usize) -> Run {
         let choice = PolicyChoice::resolve("expert", None, None, &|_| unreachable!("no weights for the expert")).unwrap();
         let suites = vec![Suite::Goal];
-        Run { execute: None, plan: eval::plan(&suites, Some(&[3]), 2, 5), choice, suites, k: 2, seed: 5, threads, perturbation: Perturbation::default(), shard: None }
+        Run { execute: None, ensemble: None, plan: eval::plan(&suites, Some(&[3]), 2, 5), choice, suites, k: 2, seed: 5, threads, perturbation: Perturbation::default(), shard: None }
     }
 
     #[test]

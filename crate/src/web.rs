@@ -816,6 +816,9 @@ struct EvalSpec {
     /// `--execute`: actions per decision (default: the whole chunk).
     #[serde(default)]
     execute: Option<usize>,
+    /// `--ensemble`: ACT's temporal ensembling's weight exponent (default off).
+    #[serde(default)]
+    ensemble: Option<f32>,
     /// `--suite`: all, or suites comma-separated.
     #[serde(default)]
     suite: Option<String>,
@@ -861,12 +864,13 @@ impl EvalSpec {
         }
         s.perturbation.check()?;
         let execute = crate::run::Run::execute_for(&choice, s.execute)?;
+        let ensemble = crate::run::Run::ensemble_for(&choice, execute, s.ensemble)?;
         let mut plan = crate::eval::plan(&suites, s.tasks.as_deref(), k, s.seed);
         let shard = s.shard.as_deref().map(crate::eval::report::Shard::parse).transpose()?;
         if let Some(sh) = shard {
             plan = sh.take_checked(&plan, "shard")?;
         }
-        let run = crate::run::Run { choice, execute, suites, plan, k, seed: s.seed, threads: 1, perturbation: s.perturbation, shard };
+        let run = crate::run::Run { choice, execute, ensemble, suites, plan, k, seed: s.seed, threads: 1, perturbation: s.perturbation, shard };
         let reasoner = match &s.reasoner {
             None => None,
             Some(r) => {
@@ -892,7 +896,7 @@ pub struct Evaluation {
 #[wasm_bindgen]
 impl Evaluation {
     /// `spec`: the settings as JSON (`{"policy", "cot", "weights", "action_decode", "execute",
-    /// "suite", "tasks", "episodes_per_task", "seed", "perturbation", "reasoner"}`, the CLI's
+    /// "ensemble", "suite", "tasks", "episodes_per_task", "seed", "perturbation", "reasoner"}`, the CLI's
     /// flags); `weights`: the trained decoder's `weights.bin` bytes (empty for a reference
     /// policy); `world`, `value`, `kde`: the reasoner's files (empty without the reasoner). A bad
     /// setting or file throws naming it, before any episode.

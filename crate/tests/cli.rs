@@ -121,6 +121,10 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["eval", "--policy", "hybrid", "--execute", "0"][..], "invalid --execute `0`"),
         (&["eval", "--policy", "hybrid", "--execute", "9"][..], "expected 1–8"),
         (&["episode", "--policy", "hybrid", "--suite", "goal", "--execute", "x"][..], "invalid value 'x' for '--execute"),
+        (&["eval", "--policy", "hybrid", "--ensemble", "0.5"][..], "give --execute below 8"),
+        (&["eval", "--policy", "hybrid", "--execute", "8", "--ensemble", "0.5"][..], "with 8 of 8 actions executed per decision none overlap"),
+        (&["eval", "--policy", "hybrid", "--execute", "1", "--ensemble", "-1"][..], "invalid --ensemble `-1`"),
+        (&["episode", "--policy", "expert", "--suite", "goal", "--ensemble", "0"][..], "invalid --ensemble `0`"),
         (&["data"][..], "'vla-lab data' requires a subcommand"),
         (&["data", "check"][..], "required arguments were not provided:\n  <DIR>"),
     ] {

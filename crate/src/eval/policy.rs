@@ -153,14 +153,24 @@ impl Policy for NoopPolicy {
 /// inner policy proposes, then asks it again from the new observation (ACT and Diffusion Policy
 /// execute a prefix of every predicted chunk; closing the loop sooner corrects drift sooner, at
 /// the cost of more decisions). `m` at least the chunk length is open-loop execution.
+///
+/// With [`Execute::ensembled`] (`--ensemble K`), ACT's temporal ensembling (Zhao et al. 2023,
+/// *Learning fine-grained bimanual manipulation with low-cost hardware*, §3.3): every chunk
+/// predicted so far that covers a tick votes on that tick's action, the i-th oldest of them with
+/// weight `exp(−K·i)` (K = 0: a plain mean; larger K: the newest prediction counts less), so
+/// consecutive decisions blend into one smooth command instead of the hand hesitating between
+/// them. The gripper's command is averaged too (the scene acts on its sign).
 pub struct Execute {
     inner: Box<dyn Policy>,
     m: usize,
+    ensemble: Option<f32>,
+    /// The chunks still covering a future tick: (the tick it was predicted at, its actions), oldest first.
+    history: std::collections::VecDeque<(u32, Vec<[f32; ACTION_DIM]>)>,
 }
 
 impl std::fmt::Debug for Execute {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Execute").field("inner", &self.inner.name()).field("m", &self.m).finish()
+        f.debug_struct("Execute").field("inner", &self.inner.name()).field("m", &self.m).field("ensemble", &self.ensemble).finish()
     }
 }
 
@@ -170,8 +180,45 @@ impl Execute {
         if m == 0 {
             return Err(Error::invalid("--execute", 0, "must be at least 1"));
         }
-        Ok(Self { inner, m })
+        Ok(Self { inner, m, ensemble: None, history: Default::default() })
     }
+
+    /// This execution with temporal ensembling of weight exponent `k` (0 to [`MAX_ENSEMBLE`]).
+    pub fn ensembled(mut self, k: f32) -> Result<Self> {
+        self.ensemble = Some(check_ensemble(k)?);
+        Ok(self)
+    }
+
+    /// The next `n` actions from tick `t` on, each the weighted mean of the kept chunks covering it.
+    fn blend(&self, t: u32, n: usize, k: f32) -> Vec<[f32; ACTION_DIM]> {
+        (0..n as u32)
+            .map(|j| {
+                let tau = t + j;
+                let (mut sum, mut weights, mut i) = ([0.0f32; ACTION_DIM], 0.0f32, 0.0f32);
+                for (start, actions) in &self.history {
+                    let Some(a) = tau.checked_sub(*start).and_then(|o| actions.get(o as usize)) else { continue };
+                    let w = crate::mathx::exp(-k * i);
+                    i += 1.0;
+                    weights += w;
+                    for (s, v) in sum.iter_mut().zip(a) {
+                        *s += w * v;
+                    }
+                }
+                sum.map(|s| s / weights)
+            })
+            .collect()
+    }
+}
+
+/// The largest `--ensemble` weight exponent (at 10 the newest prediction weighs e⁻¹⁰ of the oldest).
+pub const MAX_ENSEMBLE: f32 = 10.0;
+
+/// `k` if it is a temporal ensemble's weight exponent (0 to [`MAX_ENSEMBLE`]); `Err` names `--ensemble`.
+pub fn check_ensemble(k: f32) -> Result<f32> {
+    if !(k.is_finite() && (0.0..=MAX_ENSEMBLE).contains(&k)) {
+        return Err(Error::invalid("--ensemble", k, format!("must be a number from 0 to {MAX_ENSEMBLE} (the i-th oldest prediction weighs exp(-K·i))")));
+    }
+    Ok(k)
 }
 
 impl Policy for Execute {
@@ -185,10 +232,19 @@ impl Policy for Execute {
         self.inner.needs_image()
     }
     fn reset(&mut self, instance: &Instance, rng: Rng) {
+        self.history.clear();
         self.inner.reset(instance, rng);
     }
     fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
         let mut c = self.inner.act(obs, scene);
+        if let Some(k) = self.ensemble {
+            let t = obs.tick;
+            self.history.retain(|(start, actions)| start + actions.len() as u32 > t);
+            let n = self.m.min(c.actions.len());
+            self.history.push_back((t, c.actions));
+            // The executed actions are no one decision's: no distribution goes with them.
+            return Chunk { actions: self.blend(t, n, k), dist: None };
+        }
         if c.actions.len() > self.m {
             c.actions.truncate(self.m);
             if let Some(d) = c.dist.as_mut() {
@@ -212,5 +268,76 @@ pub fn make_policy(name: &str) -> Result<Box<dyn Policy>> {
         "random" => Ok(Box::new(RandomPolicy { rng: Rng::new(0) })),
         "noop" => Ok(Box::new(NoopPolicy)),
         other => Err(Error::invalid("--policy", other, format!("expected one of: {}", POLICIES.join(", ")))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::observe::Proprio;
+
+    /// A chunked policy whose action at tick τ predicted at tick t is `[τ, t, 0, …, −1]`: which
+    /// prediction voted for which tick can be read off the blend.
+    struct Ramp(usize);
+
+    impl Policy for Ramp {
+        fn name(&self) -> String {
+            "ramp".into()
+        }
+        fn needs_image(&self) -> bool {
+            false
+        }
+        fn reset(&mut self, _instance: &Instance, _rng: Rng) {}
+        fn act(&mut self, obs: &Observation<'_>, _scene: Option<&Scene>) -> Chunk {
+            let t = obs.tick as f32;
+            Chunk { actions: (0..self.0).map(|j| [t + j as f32, t, 0.0, 0.0, 0.0, 0.0, -1.0]).collect(), dist: None }
+        }
+    }
+
+    fn at(tick: u32) -> Observation<'static> {
+        let proprio = Proprio { ee_pos: [0.0; 3], ee_quat: [0.0, 0.0, 0.0, 1.0], gripper_width: 0.0 };
+        Observation { image: None, wrist: None, proprio, instruction: "", tick }
+    }
+
+    #[test]
+    fn temporal_ensembling_averages_every_chunk_covering_a_tick_oldest_first() {
+        let instance = crate::tasks::find(crate::tasks::Suite::Goal, 0).unwrap().instance(0).unwrap();
+        // K = 0, one action per decision, chunks of 4: tick τ's action is the mean over the
+        // decisions at τ−3 … τ that exist; its time part is τ whoever predicted it.
+        let mut e = Execute::new(Box::new(Ramp(4)), 1).unwrap().ensembled(0.0).unwrap();
+        e.reset(&instance, Rng::new(0));
+        for tick in 0..8u32 {
+            let c = e.act(&at(tick), None);
+            assert_eq!(c.actions.len(), 1);
+            let a = c.actions[0];
+            let first = tick.saturating_sub(3);
+            let mean_t = (first..=tick).map(|t| t as f32).sum::<f32>() / (tick - first + 1) as f32;
+            assert_eq!(a[0], tick as f32, "tick {tick}");
+            assert!((a[1] - mean_t).abs() < 1e-5, "tick {tick}: the predictions of ticks {first}..={tick} vote equally, got {}", a[1]);
+            assert_eq!(a[6], -1.0);
+            assert!(c.dist.is_none());
+        }
+        // A large K: the oldest prediction covering the tick decides.
+        let mut e = Execute::new(Box::new(Ramp(4)), 2).unwrap().ensembled(MAX_ENSEMBLE).unwrap();
+        e.reset(&instance, Rng::new(0));
+        let _ = e.act(&at(0), None);
+        let c = e.act(&at(2), None);
+        assert_eq!(c.actions.len(), 2);
+        assert!((c.actions[0][1] - 0.0).abs() < 1e-3 && (c.actions[1][1] - 0.0).abs() < 1e-3, "ticks 2 and 3: tick 0's prediction, {:?}", c.actions);
+        // A reset forgets the last episode's chunks.
+        e.reset(&instance, Rng::new(0));
+        assert_eq!(e.act(&at(5), None).actions[0][1], 5.0);
+        // Without ensembling, the prefix of the newest chunk, as before.
+        let mut e = Execute::new(Box::new(Ramp(4)), 2).unwrap();
+        let _ = e.act(&at(0), None);
+        assert_eq!(e.act(&at(2), None).actions.iter().map(|a| a[1]).collect::<Vec<_>>(), [2.0, 2.0]);
+    }
+
+    #[test]
+    fn a_bad_ensemble_weight_is_refused_by_name() {
+        for k in [-0.1, 10.5, f32::NAN, f32::INFINITY] {
+            let e = Execute::new(Box::new(Ramp(4)), 1).unwrap().ensembled(k).unwrap_err().to_string();
+            assert!(e.contains("--ensemble") && e.contains("from 0 to 10"), "{e}");
+        }
     }
 }

@@ -39,22 +39,28 @@ pub struct DecodeArgs {
     /// actions executed per decision of a trained decoder, 1 to its chunk length (default 8)
     #[arg(long, value_name = "M")]
     pub execute: Option<usize>,
+    /// ACT's temporal ensembling: every chunk covering a tick votes on its action, the i-th oldest
+    /// with weight exp(-K·i), K from 0 to 10 (needs --execute below the chunk; default off)
+    #[arg(long, value_name = "K")]
+    pub ensemble: Option<f32>,
     /// how an action token becomes a value: argmax (default) or mean
     #[arg(long, value_name = "D")]
     pub action_decode: Option<String>,
 }
 
 impl DecodeArgs {
-    /// `choice` with the flags' decoding, and the `--execute` it runs under: `None` for the
-    /// reference policies, which the flag does not apply to (refused, as given, if it is named).
-    pub fn apply(&self, choice: PolicyChoice) -> Result<(PolicyChoice, Option<usize>)> {
+    /// `choice` with the flags' decoding, the `--execute` it runs under (`None` for the
+    /// reference policies, which the flag does not apply to: refused, as given, if it is named)
+    /// and the `--ensemble` (checked against that execution).
+    pub fn apply(&self, choice: PolicyChoice) -> Result<(PolicyChoice, Option<usize>, Option<f32>)> {
         let decode = self.action_decode.as_deref().map_or(Ok(ActionDecode::Argmax), ActionDecode::parse)?;
         let choice = choice.with_decode(decode)?;
         if let (None, Some(m)) = (choice.engine(), self.execute) {
             return Err(Error::invalid("--execute", m, "applies to the trained decoders (hybrid, ar, ar-cot), which predict action chunks"));
         }
         let execute = vla_lab::run::Run::execute_for(&choice, self.execute)?;
-        Ok((choice, execute))
+        let ensemble = vla_lab::run::Run::ensemble_for(&choice, execute, self.ensemble)?;
+        Ok((choice, execute, ensemble))
     }
 }
 

@@ -156,7 +156,7 @@ fn soak(n: usize, policy: &PolicyArgs) -> Result<()> {
         plan.extend(eval::plan(&vla_lab::tasks::Suite::ALL, None, vla_lab::tasks::INIT_STATES, seed).into_iter().take(n - plan.len()));
     }
     // One policy stack stepped through the plan: the page worker's loop (`run::Stepper`).
-    let run = vla_lab::run::Run { choice, execute: None, suites: vla_lab::tasks::Suite::ALL.to_vec(), plan, k: vla_lab::tasks::INIT_STATES, seed: 0, threads: 1, perturbation: Default::default(), shard: None };
+    let run = vla_lab::run::Run { choice, execute: None, ensemble: None, suites: vla_lab::tasks::Suite::ALL.to_vec(), plan, k: vla_lab::tasks::INIT_STATES, seed: 0, threads: 1, perturbation: Default::default(), shard: None };
     let mut stepper = vla_lab::run::Stepper::new(run, None)?;
     println!("bench soak: {n} episodes of `{}` in one process on one thread ({per_seed} per evaluation seed)", stepper.report().settings.policy);
     println!("{:>5} {:>9} {:>11} {:>9} {:>8} {:>9}", "tenth", "episodes", "episodes/s", "ticks/s", "rss_MB", "successes");

@@ -40,7 +40,7 @@ pub struct RunArgs {
 impl RunArgs {
     /// The evaluation the flags ask for: the policy, the episodes, the perturbation.
     fn run(&self, shard: Option<&str>) -> Result<vla_lab::run::Run> {
-        let (choice, execute) = self.decode.apply(self.policy.choice(None)?)?;
+        let (choice, execute, ensemble) = self.decode.apply(self.policy.choice(None)?)?;
         let suites = vla_lab::tasks::parse_suites(self.suite.as_deref().unwrap_or("all"))?;
         let task_filter = task_filter(self.task.as_deref())?;
         let k = self.episodes_per_task.unwrap_or(vla_lab::tasks::INIT_STATES);
@@ -65,7 +65,7 @@ impl RunArgs {
         if let Some(out) = &self.json {
             check_writable(out, "--json")?;
         }
-        Ok(vla_lab::run::Run { choice, execute, suites, plan, k, seed: self.seed, threads, perturbation, shard })
+        Ok(vla_lab::run::Run { choice, execute, ensemble, suites, plan, k, seed: self.seed, threads, perturbation, shard })
     }
 }
 
@@ -333,10 +333,14 @@ pub struct EpisodeArgs {
 
 pub fn episode(a: &EpisodeArgs) -> Result<()> {
     use vla_lab::eval;
-    let (choice, execute) = a.decode.apply(a.policy.choice(Some("expert"))?)?;
+    let (choice, execute, ensemble) = a.decode.apply(a.policy.choice(Some("expert"))?)?;
     let mut p = choice.make()?;
     if let Some(m) = execute {
-        p = Box::new(eval::Execute::new(p, m)?);
+        let e = eval::Execute::new(p, m)?;
+        p = Box::new(match ensemble {
+            Some(k) => e.ensembled(k)?,
+            None => e,
+        });
     }
     let suite = vla_lab::tasks::Suite::parse(&a.suite)?;
     let task = vla_lab::tasks::find(suite, a.task)?;
