@@ -163,41 +163,47 @@ impl Policy for NoopPolicy {
 pub struct Execute {
     inner: Box<dyn Policy>,
     m: usize,
-    ensemble: Option<f32>,
-    /// The chunks still covering a future tick: (the tick it was predicted at, its actions), oldest first.
+    ensemble: Option<TemporalEnsemble>,
+}
+
+/// ACT's temporal ensemble of action chunks (see [`Execute`]): the chunks still covering a tick,
+/// and the weight exponent. The page's live play keeps one as [`Execute`] does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TemporalEnsemble {
+    k: f32,
+    /// (the tick a chunk was predicted at, its actions), oldest first.
     history: std::collections::VecDeque<(u32, Vec<[f32; ACTION_DIM]>)>,
 }
 
-impl std::fmt::Debug for Execute {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Execute").field("inner", &self.inner.name()).field("m", &self.m).field("ensemble", &self.ensemble).finish()
-    }
-}
-
-impl Execute {
-    /// `inner`, executing at most `m` (≥ 1) actions per decision.
-    pub fn new(inner: Box<dyn Policy>, m: usize) -> Result<Self> {
-        if m == 0 {
-            return Err(Error::invalid("--execute", 0, "must be at least 1"));
-        }
-        Ok(Self { inner, m, ensemble: None, history: Default::default() })
+impl TemporalEnsemble {
+    /// An empty ensemble of weight exponent `k` ([`check_ensemble`]).
+    pub fn new(k: f32) -> Result<Self> {
+        Ok(Self { k: check_ensemble(k)?, history: Default::default() })
     }
 
-    /// This execution with temporal ensembling of weight exponent `k` (0 to [`MAX_ENSEMBLE`]).
-    pub fn ensembled(mut self, k: f32) -> Result<Self> {
-        self.ensemble = Some(check_ensemble(k)?);
-        Ok(self)
+    /// The weight exponent.
+    pub fn k(&self) -> f32 {
+        self.k
     }
 
-    /// The next `n` actions from tick `t` on, each the weighted mean of the kept chunks covering it.
-    fn blend(&self, t: u32, n: usize, k: f32) -> Vec<[f32; ACTION_DIM]> {
+    /// Forgets every chunk (a new episode).
+    pub fn clear(&mut self) {
+        self.history.clear();
+    }
+
+    /// Adds the chunk predicted at tick `t` (dropping those that end before it) and returns the
+    /// `n` actions from `t` on, each the weighted mean of the kept chunks covering its tick.
+    pub fn add(&mut self, t: u32, actions: Vec<[f32; ACTION_DIM]>, n: usize) -> Vec<[f32; ACTION_DIM]> {
+        self.history.retain(|(start, a)| start + a.len() as u32 > t);
+        let n = n.min(actions.len());
+        self.history.push_back((t, actions));
         (0..n as u32)
             .map(|j| {
                 let tau = t + j;
                 let (mut sum, mut weights, mut i) = ([0.0f32; ACTION_DIM], 0.0f32, 0.0f32);
                 for (start, actions) in &self.history {
                     let Some(a) = tau.checked_sub(*start).and_then(|o| actions.get(o as usize)) else { continue };
-                    let w = crate::mathx::exp(-k * i);
+                    let w = crate::mathx::exp(-self.k * i);
                     i += 1.0;
                     weights += w;
                     for (s, v) in sum.iter_mut().zip(a) {
@@ -207,6 +213,28 @@ impl Execute {
                 sum.map(|s| s / weights)
             })
             .collect()
+    }
+}
+
+impl std::fmt::Debug for Execute {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Execute").field("inner", &self.inner.name()).field("m", &self.m).field("ensemble", &self.ensemble.as_ref().map(TemporalEnsemble::k)).finish()
+    }
+}
+
+impl Execute {
+    /// `inner`, executing at most `m` (≥ 1) actions per decision.
+    pub fn new(inner: Box<dyn Policy>, m: usize) -> Result<Self> {
+        if m == 0 {
+            return Err(Error::invalid("--execute", 0, "must be at least 1"));
+        }
+        Ok(Self { inner, m, ensemble: None })
+    }
+
+    /// This execution with temporal ensembling of weight exponent `k` (0 to [`MAX_ENSEMBLE`]).
+    pub fn ensembled(mut self, k: f32) -> Result<Self> {
+        self.ensemble = Some(TemporalEnsemble::new(k)?);
+        Ok(self)
     }
 }
 
@@ -232,18 +260,16 @@ impl Policy for Execute {
         self.inner.needs_image()
     }
     fn reset(&mut self, instance: &Instance, rng: Rng) {
-        self.history.clear();
+        if let Some(e) = self.ensemble.as_mut() {
+            e.clear();
+        }
         self.inner.reset(instance, rng);
     }
     fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
         let mut c = self.inner.act(obs, scene);
-        if let Some(k) = self.ensemble {
-            let t = obs.tick;
-            self.history.retain(|(start, actions)| start + actions.len() as u32 > t);
-            let n = self.m.min(c.actions.len());
-            self.history.push_back((t, c.actions));
+        if let Some(e) = self.ensemble.as_mut() {
             // The executed actions are no one decision's: no distribution goes with them.
-            return Chunk { actions: self.blend(t, n, k), dist: None };
+            return Chunk { actions: e.add(obs.tick, c.actions, self.m), dist: None };
         }
         if c.actions.len() > self.m {
             c.actions.truncate(self.m);
