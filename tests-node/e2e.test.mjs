@@ -253,7 +253,7 @@ test('the reasoner searches around the playing policy live: tree, ghost, latency
 });
 
 test('a link carries the policy stack and the reasoner controls: the page applies them, plays, and keeps them in its URL', async () => {
-  const query = '?suite=goal&task=1&init=3&cot=mask&execute=4&kernels=cpu&play=policy&reasoner=on&alpha=0.4&depth=3&k=3&n=32&world=oracle';
+  const query = '?suite=goal&task=1&init=3&cot=mask&execute=4&ensemble=0.5&kernels=cpu&play=policy&reasoner=on&alpha=0.4&depth=3&k=3&n=32&world=oracle';
   const { page, problems, close } = await openPage(query);
   try {
     await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
@@ -266,6 +266,7 @@ test('a link carries the policy stack and the reasoner controls: the page applie
     assert.equal(ps.playing, true);
     assert.equal(ps.cot_mode, 'mask');
     assert.equal(ps.execute, 4);
+    assert.equal(ps.ensemble, 0.5);
     const rs = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
     assert.equal(rs.settings.world, 'oracle');
     assert.equal(rs.settings.search.k, 3);
@@ -277,6 +278,23 @@ test('a link carries the policy stack and the reasoner controls: the page applie
     await page.selectOption('#r-expansion', 'noise');
     assert.equal(new URLSearchParams(await page.evaluate(() => location.search)).get('expansion'), 'noise');
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('temporal ensembling in the page plays the episode vla-lab plays with --execute 2 --ensemble 0, hash for hash', async () => {
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '21', '--seed', '0', '--execute', '2', '--ensemble', '0'], { encoding: 'utf8' });
+  const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
+  assert.ok(m, `the ensembled demo episode no longer succeeds natively: ${line}`);
+  const { page, problems, close } = await openPage('?suite=goal&task=2&init=21&execute=2&ensemble=0&kernels=cpu&play=policy');
+  try {
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
+    const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
+    assert.deepEqual([ts.success_at, ts.success_hash], [Number(m[1]), m[2]], 'the page\'s ensembled episode is not the CLI\'s');
+    const ps = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
+    assert.deepEqual([ps.execute, ps.ensemble], [2, 0]);
     assert.deepEqual(problems, []);
   } finally {
     await close();

@@ -34,7 +34,7 @@ test('URL parameters round-trip and omit defaults', () => {
 });
 
 test('URL parameters carry the policy stack and every reasoner control, and round-trip', () => {
-  const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', cot: 'random', execute: 4, kernels: 'cpu', play: 'policy',
+  const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', cot: 'random', execute: 4, ensemble: '0.5', kernels: 'cpu', play: 'policy',
     reasoner: true, alpha: 0.35, depth: 3, k: 5, n: 100, every: 16, world: 'oracle', expansion: 'noise', sims: '16', value: 'token' };
   const q = formatParams(p);
   assert.deepEqual(parseParams(q), { params: p, errors: [] });
@@ -186,6 +186,12 @@ test('the reasoner line names the settings and splits the latency', () => {
 
 test('evaluation settings: the form becomes the CLI\'s flags as one object, and the command that reproduces it', () => {
   const policy = { decoder: 'hybrid', cot: 'mask', execute: 4, reasoner: false };
+  // Ensembling goes with an execute below the chunk, and is left out at the whole chunk.
+  const ens = evalSpec({ ...policy, ensemble: '0.5' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' });
+  assert.equal(ens.spec.ensemble, 0.5);
+  assert.match(ens.cli, /--execute 4 --ensemble 0\.5/);
+  assert.equal(evalSpec({ ...policy, execute: 8, ensemble: '0.5' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' }).spec.ensemble, undefined);
+  assert.equal(evalSpec({ ...policy, ensemble: 'off' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' }).spec.ensemble, undefined);
   const { spec, cli } = evalSpec(policy, { suite: 'goal', tasks: '1, 0', k: '3', seed: '7' });
   assert.deepEqual(spec, { policy: 'hybrid', cot: 'mask', episodes_per_task: 3, seed: 7, suite: 'goal', tasks: [0, 1], execute: 4 });
   assert.equal(cli, 'vla-lab eval --policy hybrid --cot mask --suite goal --task 0,1 --episodes-per-task 3 --seed 7 --execute 4 --threads 1 --json report.json');
@@ -351,6 +357,10 @@ test('the page\'s settings bounds, defaults and choices are the Rust ones (golde
   assert.deepEqual(CHOICES.decoder, rust.policy.decoders);
   assert.deepEqual(CHOICES.cot, rust.policy.cot);
   assert.deepEqual(LIMITS.execute, rust.policy.execute);
+  for (const v of [...CHOICES.ensemble, ...control('ensemble').options]) {
+    assert.ok(v === 'off' || (Number(v) >= rust.policy.ensemble[0] && Number(v) <= rust.policy.ensemble[1]), `ensemble ${v}`);
+  }
+  assert.equal(DEFAULTS.ensemble, 'off');
   const ex = control('execute');
   assert.deepEqual([Number(ex.min), Number(ex.max)], rust.policy.execute);
   assert.deepEqual(SUITES, rust.tasks.suites);

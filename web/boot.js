@@ -80,7 +80,7 @@ async function main() {
   // control, and what the link starts playing (web/params.js validates each value).
   function controls() {
     return {
-      decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0,
+      decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value,
       kernels: params.kernels ? $('kernels').value : null, play: params.play,
       eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
       eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
@@ -100,6 +100,7 @@ async function main() {
   $('decoder').value = params.decoder;
   $('cotmode').value = params.cot;
   $('execute').value = String(params.execute);
+  $('ensemble').value = params.ensemble;
   if (params.kernels) $('kernels').value = params.kernels;
   $('r-on').checked = params.reasoner;
   $('r-alpha').value = String(params.alpha);
@@ -108,7 +109,7 @@ async function main() {
   $('e-tasks').value = params.etasks ?? '';
   $('e-k').value = String(params.ek);
   $('e-seed').value = String(params.eseed);
-  for (const id of ['decoder', 'cotmode', 'execute', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
+  for (const id of ['decoder', 'cotmode', 'execute', 'ensemble', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -203,6 +204,7 @@ async function main() {
     if (loaded.has(first)) $('decoder').value = first;
     applyPolicy();
     if (params.execute) $('execute').onchange();
+    if (params.ensemble !== DEFAULTS.ensemble) $('ensemble').onchange();
     // A link's play=policy starts from the task's initial state (the scene stepped while the
     // weights loaded), so that it is the episode `vla-lab eval` runs, tick for tick.
     if (params.play === 'policy' && loaded.size) {
@@ -231,6 +233,9 @@ async function main() {
     const v = $('execute').value.trim();
     if (!/^\d+$/.test(v)) { report(`execute "${v}" is not a whole number from 0 to the chunk length`); return; }
     try { lab.setExecute(Number(v)); } catch (e) { report(errorMessage(e)); }
+  };
+  $('ensemble').onchange = () => {
+    try { lab.setEnsemble($('ensemble').value); } catch (e) { report(errorMessage(e)); }
   };
   $('decoder').onchange = applyPolicy;
   $('cotmode').onchange = applyPolicy;
@@ -265,7 +270,7 @@ async function main() {
       const r = reasonerForm();
       const changes = r.error ? {} : { ...r.changes };
       delete changes.on;
-      return { decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, reasoner: $('r-on').checked, reasonerChanges: changes };
+      return { decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value, reasoner: $('r-on').checked, reasonerChanges: changes };
     },
     // Before a run: the decoder's weights and, where the run uses it, the reasoner's files.
     prepare: async (spec) => {
@@ -494,7 +499,7 @@ async function main() {
         if (errs.length) throw new Error(errs.join(' '));
         const set = (id, key) => { if (key in s) { $(id).value = String(p[key]); $(id).dispatchEvent(new Event('change')); } };
         if ('reasoner' in s) { $('r-on').checked = p.reasoner; $('r-on').dispatchEvent(new Event('change')); }
-        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS]) set(id, key);
+        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['ensemble', 'ensemble'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS]) set(id, key);
       },
       play: (m) => {
         must(m.who === 'policy' || m.who === 'expert', `who="${m.who}" is not policy or expert`);

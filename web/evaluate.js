@@ -2,7 +2,7 @@
 // object, `web::Evaluation`'s spec), the tables of a report in the papers' layout with Wilson
 // intervals, a loaded report's check, the paired comparison of two reports, and the bars of the
 // per-suite plot. Tested by tests-node/web.test.mjs; eval-panel.js draws them.
-import { SUITES, TASKS_PER_SUITE, INIT_STATES } from './params.js';
+import { SUITES, TASKS_PER_SUITE, INIT_STATES, LIMITS } from './params.js';
 
 /** 95 % Wilson score interval of `k` successes in `n`, percent `[low, high]` (as the CLI's). */
 export function wilson95(k, n) {
@@ -56,7 +56,9 @@ export function parseTasks(text) {
  * The evaluation's settings (`web::Evaluation`'s JSON spec, `vla-lab eval`'s flags) from the
  * policy controls and the Evaluate form; `{ spec, cli }` (`cli`: the command that reproduces it)
  * or `{ error }`.
- * `policy`: `{ decoder, cot, execute, reasoner, reasonerChanges }`; `form`: `{ suite, tasks, k, seed }`.
+ * `policy`: `{ decoder, cot, execute, ensemble, reasoner, reasonerChanges }` (`ensemble`: 'off' or
+ * K as text; it goes with an `execute` below the chunk, where chunks overlap, and is left out
+ * otherwise, as it changes nothing there); `form`: `{ suite, tasks, k, seed }`.
  */
 export function evalSpec(policy, form) {
   const suite = String(form.suite);
@@ -82,6 +84,10 @@ export function evalSpec(policy, form) {
   if (policy.execute > 0) {
     spec.execute = policy.execute;
     cli.push(`--execute ${policy.execute}`);
+    if (policy.ensemble != null && policy.ensemble !== 'off' && policy.execute < LIMITS.execute[1]) {
+      spec.ensemble = Number(policy.ensemble);
+      cli.push(`--ensemble ${policy.ensemble}`);
+    }
   }
   if (policy.reasoner) {
     spec.reasoner = policy.reasonerChanges || {};

@@ -5,7 +5,7 @@ export const DEFAULTS = Object.freeze({
   seed: 0, paused: false, suite: null, task: 0, init: 0,
   // The policy stack: decoder, CoT mode, actions per decision (0: the whole chunk), kernels
   // (null: WebGPU where there is an adapter), and what starts playing once loaded.
-  decoder: 'hybrid', cot: 'full', execute: 0, kernels: null, play: null,
+  decoder: 'hybrid', cot: 'full', execute: 0, ensemble: 'off', kernels: null, play: null,
   // The reasoner's controls (VLA-Reasoner; the CLI's defaults).
   reasoner: false, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'residual', scope: 'task', gate: 'off', sims: 'off', value: 'image',
   // An evaluation (the Evaluate panel): `eval` starts it once the weights load; its suite
@@ -25,7 +25,7 @@ export const DEMO = Object.freeze({ suite: 'goal', task: 2, init: 21, play: 'pol
 
 /** Choices of the policy stack's and the reasoner's named settings. */
 export const CHOICES = Object.freeze({
-  decoder: ['hybrid', 'ar', 'ar-cot'], cot: ['full', 'mask', 'random'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
+  decoder: ['hybrid', 'ar', 'ar-cot'], cot: ['full', 'mask', 'random'], ensemble: ['off', '0', '0.5', '1'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
   world: ['learned', 'oracle'], expansion: ['kde', 'residual', 'noise'], scope: ['task', 'all'], gate: ['off', '0', '0.02', '0.05', 'inf'], sims: ['off', '4', '8', '16', '32'], value: ['image', 'token'],
 });
 
@@ -155,7 +155,7 @@ export function formatParams(params) {
     q.set('task', String(params.task));
     q.set('init', String(params.init));
   }
-  for (const key of ['decoder', 'cot', 'execute', 'kernels', 'play']) {
+  for (const key of ['decoder', 'cot', 'execute', 'ensemble', 'kernels', 'play']) {
     if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
   }
   if (params.reasoner) q.set('reasoner', 'on');

@@ -146,7 +146,8 @@ pub fn decisions_file(e: &Engine) -> Result<String> {
 /// The text of `settings.json`: what the CLI and the Lab accept, for the page's copies to be
 /// checked against (`tests-node/web.test.mjs`): the reasoner's defaults ([`Settings::default`]),
 /// the bounds [`crate::reasoner::search::Config::check`] enforces, every named choice, and the
-/// policy's `execute` range (0 for the whole chunk, up to `chunk`, the committed hybrid's).
+/// policy's `execute` range (0 for the whole chunk, up to `chunk`, the committed hybrid's) and
+/// `ensemble`'s.
 pub fn settings_file(chunk: usize) -> String {
     use crate::reasoner::search::{self, Expansion, Gripper, KdeScope};
     use crate::reasoner::value::ValueHead;
@@ -174,6 +175,7 @@ pub fn settings_file(chunk: usize) -> String {
             "decoders": names(&crate::policy::layout::Decoder::ALL.map(crate::policy::layout::Decoder::name)),
             "cot": names(&CotMode::ALL.map(CotMode::name)),
             "execute": [0, chunk],
+            "ensemble": [0.0, crate::eval::policy::MAX_ENSEMBLE],
         },
         "tasks": { "suites": names(&Suite::ALL.map(Suite::name)), "tasks_per_suite": crate::tasks::TASKS_PER_SUITE, "init_states": INIT_STATES },
     });

@@ -113,6 +113,8 @@ struct PolicyState {
     backend: &'static str,
     /// Actions executed per decision (`--execute` of `vla-lab eval`); `None`: the whole chunk.
     execute: Option<usize>,
+    /// ACT's temporal ensemble of the chunks (`--ensemble`), when on.
+    ensemble: Option<crate::eval::policy::TemporalEnsemble>,
 }
 
 impl Default for PolicyState {
@@ -129,11 +131,20 @@ impl Default for PolicyState {
             rng: crate::rng::Rng::new(0),
             backend: "cpu",
             execute: None,
+            ensemble: None,
         }
     }
 }
 
 impl PolicyState {
+    /// Empties the queue and forgets the chunks the ensemble holds (a new episode or policy).
+    fn clear(&mut self) {
+        self.queue.clear();
+        if let Some(e) = self.ensemble.as_mut() {
+            e.clear();
+        }
+    }
+
     fn engine(&self) -> Option<&std::sync::Arc<crate::policy::infer::Engine>> {
         self.engines.iter().find(|e| e.decoder() == self.decoder)
     }
@@ -202,7 +213,15 @@ impl Lab {
         // Receding horizon, after the reasoner (which works on whole chunks), as `vla-lab eval
         // --execute` does (crate::eval::Execute).
         if let Some(m) = self.policy.execute {
-            self.policy.queue.truncate(m);
+            match self.policy.ensemble.as_mut() {
+                // As `vla-lab eval --execute M --ensemble K` does (crate::eval::Execute): the
+                // episode's ticks count from 0 at the task's load, as the scene's do.
+                Some(e) => {
+                    let chunk: Vec<[f32; crate::scene::ACTION_DIM]> = self.policy.queue.iter().map(|a| std::array::from_fn(|i| a[i])).collect();
+                    self.policy.queue = e.add(self.scene.tick() as u32, chunk, m).into_iter().map(|a| a.to_vec()).collect();
+                }
+                None => self.policy.queue.truncate(m),
+            }
         }
     }
 
@@ -341,7 +360,7 @@ impl Lab {
         self.seed = instance.layout.seed;
         self.pick = None;
         self.policy.playing = false;
-        self.policy.queue.clear();
+        self.policy.clear();
         self.policy.cot = None;
         let monitor = crate::tasks::Monitor::new(instance.goals.clone());
         if let Some(r) = self.reasoner.as_mut() {
@@ -465,7 +484,7 @@ impl Lab {
         }
         self.policy.decoder = d;
         self.policy.mode = m;
-        self.policy.queue.clear();
+        self.policy.clear();
         Ok(())
     }
 
@@ -479,6 +498,22 @@ impl Lab {
             return Err(js(Error::invalid("execute", m, format!("expected a whole number of actions from 1 to the chunk's {chunk}, or 0 for the whole chunk"))));
         }
         self.policy.execute = (m > 0.0).then_some(m as usize);
+        Ok(())
+    }
+
+    /// ACT's temporal ensembling (`vla-lab eval --ensemble K`): `"off"`, or the weight exponent K
+    /// from 0 to 10 as text; live, from the next decision, and only where fewer actions than the
+    /// chunk are executed per decision (at the whole chunk no two chunks overlap). Throws on a
+    /// bad value, changing nothing.
+    #[wasm_bindgen(js_name = setEnsemble)]
+    pub fn set_ensemble(&mut self, k: &str) -> Result<(), JsError> {
+        self.policy.ensemble = match k.trim() {
+            "off" => None,
+            t => {
+                let v: f32 = t.parse().map_err(|_| js(Error::invalid("ensemble", t, "expected off or a number from 0 to 10")))?;
+                Some(crate::eval::policy::TemporalEnsemble::new(v).map_err(|e| js(e.renamed(|_| "ensemble".into())))?)
+            }
+        };
         Ok(())
     }
 
@@ -496,7 +531,7 @@ impl Lab {
         self.pick = None;
         let seed = crate::eval::episode_seed(eval_seed, t.instance.suite, t.instance.task, t.instance.init);
         self.policy.rng = crate::rng::Rng::new(seed).split(0x9011C7);
-        self.policy.queue.clear();
+        self.policy.clear();
         self.policy.playing = true;
         if let Some(r) = self.reasoner.as_mut() {
             r.schedule = crate::reasoner::Schedule::new(&self.policy.rng);
@@ -601,7 +636,7 @@ impl Lab {
     #[wasm_bindgen(js_name = stopPolicy)]
     pub fn stop_policy(&mut self) {
         self.policy.playing = false;
-        self.policy.queue.clear();
+        self.policy.clear();
     }
 
     /// Whether a policy is playing.
@@ -679,6 +714,7 @@ impl Lab {
             "decisions": p.decisions,
             "backend": p.backend,
             "execute": p.execute,
+            "ensemble": p.ensemble.as_ref().map(crate::eval::policy::TemporalEnsemble::k),
             "loaded": p.engines.iter().map(|e| e.decoder().name()).collect::<Vec<_>>(),
         })
         .to_string()
