@@ -9,6 +9,7 @@ import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY
 import { setupEvaluate } from './eval-panel.js';
 import { setupEmbed } from './embed.js';
 import { createRecorder } from './record.js';
+import { setupPolicy } from './policy-panel.js';
 import { setupReasoner } from './reasoner-panel.js';
 import { errorMessage, readoutRows, renderReadout, drawImage, showErrors, taskOptions, cotParts, goalLines, policyLine } from './views.js';
 
@@ -143,102 +144,21 @@ async function main() {
     return true;
   }
 
-  // The trained decoders: committed weights, served beside the page (Trunk copies assets/policy),
-  // each fetched when first needed (the selected decoder at start, another when it is selected
-  // or an evaluation runs it), so the page's first download is the module and its shell.
-  // Each decoder runs on WebGPU compute kernels where the browser has an adapter, else on the CPU
-  // engine (the same decisions, tested); the kernels select says which.
-  const loaded = new Set();
-  const weightBytes = new Map(); // decoder → its weights.bin, for the evaluation worker
-  const loading = new Map(); // decoder → the promise of its load (true once it is in)
-  const gpus = new Map();
-  let gpuNote = '';
+  // The policy panel (web/policy-panel.js): the decoders' weights, kernels and live controls.
+  const policy = setupPolicy({ $, lab, wasm, report });
   let pending = null;
   let streaming = null; // the CoT so far while the GPU decides
-  async function loadDecoder(name) {
-    let bytes;
-    try {
-      const res = await fetch(`policy/${name}/weights.bin`);
-      if (!res.ok) throw new Error(`HTTP ${res.status}`);
-      bytes = new Uint8Array(await res.arrayBuffer());
-      lab.loadPolicy(name, bytes);
-      loaded.add(name);
-      weightBytes.set(name, bytes);
-    } catch (e) {
-      report(`The ${name} weights could not be loaded (${errorMessage(e)}); that decoder is unavailable.`);
-      const o = [...$('decoder').options].find((x) => x.value === name);
-      if (o) o.disabled = true;
-      return false;
-    }
-    // In plain words in the policy line; the raw error behind the "why" toggle.
-    if (!navigator.gpu) {
-      gpuNote = 'this browser has no WebGPU: the policy runs on the CPU engine';
-    } else {
-      try {
-        gpus.set(name, await wasm.createPolicyGpu(name, bytes));
-      } catch (e) {
-        gpuNote = 'no WebGPU adapter here: the policy runs on the CPU engine';
-        $('gpu-raw').textContent = `${name}: ${errorMessage(e)}`;
-        $('gpu-why').hidden = false;
-        console.warn(`vla-lab: WebGPU kernels unavailable for ${name}: ${errorMessage(e)}`);
-      }
-    }
-    $('kernels').options[0].disabled = !gpus.size;
-    if (!gpus.size) $('kernels').value = 'cpu';
-    return true;
-  }
-  /** The decoder's weights, fetched once (a promise of whether they loaded). */
-  const ensureDecoder = (name) => {
-    if (!loading.has(name)) loading.set(name, loadDecoder(name));
-    return loading.get(name);
-  };
   async function loadPolicies() {
-    // The link's decoder (or the default); if it fails, the first other one that loads.
-    let first = $('decoder').value;
-    if (!(await ensureDecoder(first))) {
-      for (const name of ['hybrid', 'ar', 'ar-cot']) {
-        if (name !== first && (await ensureDecoder(name))) { first = name; break; }
-      }
-    }
-    document.body.dataset.policy = 'ready';
-    if (loaded.has(first)) $('decoder').value = first;
-    applyPolicy();
-    if (params.execute) $('execute').onchange();
-    if (params.ensemble !== DEFAULTS.ensemble) $('ensemble').onchange();
+    await policy.start(params);
     // A link's play=policy starts from the task's initial state (the scene stepped while the
     // weights loaded), so that it is the episode `vla-lab eval` runs, tick for tick.
-    if (params.play === 'policy' && loaded.size) {
+    if (params.play === 'policy' && policy.loaded.size) {
       if (taskParams) loadTask(taskParams.suite, taskParams.task, taskParams.init);
       $('play-policy').click();
     }
     policyReady = true;
     maybeStartEval();
   }
-  function applyPolicy() {
-    const dec = $('decoder').value;
-    $('cotmode').disabled = dec === 'ar';
-    if (!loaded.has(dec)) {
-      // Not fetched yet: fetch it, then apply (or say why not and go back to a loaded one).
-      if (document.body.dataset.policy === 'ready') {
-        ensureDecoder(dec).then((ok) => {
-          if (ok) { if ($('decoder').value === dec) applyPolicy(); } else if (loaded.size) { $('decoder').value = [...loaded][0]; applyPolicy(); }
-        });
-      }
-      return;
-    }
-    try { lab.setPolicy(dec, $('cotmode').value); } catch (e) { report(errorMessage(e)); }
-  }
-  $('execute').onchange = () => {
-    // A bad value is reported and changes nothing (the Lab refuses it, naming it).
-    const v = $('execute').value.trim();
-    if (!/^\d+$/.test(v)) { report(`execute "${v}" is not a whole number from 0 to the chunk length`); return; }
-    try { lab.setExecute(Number(v)); } catch (e) { report(errorMessage(e)); }
-  };
-  $('ensemble').onchange = () => {
-    try { lab.setEnsemble($('ensemble').value); } catch (e) { report(errorMessage(e)); }
-  };
-  $('decoder').onchange = applyPolicy;
-  $('cotmode').onchange = applyPolicy;
   $('play-policy').onclick = () => {
     if (!taskParams && !loadTask($('suite').value, Number($('task').value), 0)) return;
     try { lab.playPolicy(); setPaused(false); } catch (e) { report(errorMessage(e)); }
@@ -274,11 +194,11 @@ async function main() {
     },
     // Before a run: the decoder's weights and, where the run uses it, the reasoner's files.
     prepare: async (spec) => {
-      if (!(await ensureDecoder(spec.policy))) throw new Error(`the ${spec.policy} weights could not be loaded`);
+      if (!(await policy.ensure(spec.policy))) throw new Error(`the ${spec.policy} weights could not be loaded`);
       if (spec.reasoner && !(await reasoner.ensure())) throw new Error('the reasoner\'s files could not be loaded');
     },
     getFiles: (spec) => {
-      const weights = weightBytes.get(spec.policy);
+      const weights = policy.weightBytes.get(spec.policy);
       if (!weights) throw new Error(`the ${spec.policy} weights are not loaded`);
       if (spec.reasoner && !reasoner.files) throw new Error('the reasoner is on but its files are not loaded');
       const [world, value, kde] = spec.reasoner ? reasoner.files : [new Uint8Array(0), new Uint8Array(0), new Uint8Array(0)];
@@ -313,7 +233,7 @@ async function main() {
       const a = lab.expertAction();
       if (a) action = Array.from(a);
     } else if (lab.policyPlaying) {
-      const gpu = $('kernels').value === 'webgpu' ? gpus.get($('decoder').value) : null;
+      const gpu = $('kernels').value === 'webgpu' ? policy.gpus.get($('decoder').value) : null;
       if (pending) return; // the scene waits while the GPU decides
       if (gpu && lab.policyNeedsDecision) {
         const t0 = performance.now();
@@ -451,7 +371,7 @@ async function main() {
       }));
       $('status').textContent = `${taskParams ? `${taskParams.suite} ${taskParams.task} · init ${taskParams.init}` : `seed ${lab.seed}`} · ${paused ? 'paused' : 'running'}`;
       const ps = JSON.parse(lab.policyState());
-      $('policy-info').textContent = policyLine(ps, loaded.size) + (gpuNote && $('kernels').value === 'cpu' ? ` · ${gpuNote}` : '');
+      $('policy-info').textContent = policyLine(ps, policy.loaded.size) + (policy.gpuNote && $('kernels').value === 'cpu' ? ` · ${policy.gpuNote}` : '');
       const cot = cotParts(streaming ?? (ps.playing || ps.cot ? ps.cot : lab.cot()));
       $('think').textContent = cot.think;
       $('subtask').textContent = cot.subtask;
@@ -528,7 +448,7 @@ async function main() {
 
   if (params.play === 'expert') $('expert').click();
   requestAnimationFrame(frame);
-  window.vlaLab = { lab, gpus, evaluation, get view() { return view; } };
+  window.vlaLab = { lab, gpus: policy.gpus, evaluation, get view() { return view; } };
   // Interactive: the first frame is on its way and every control is live (milliseconds since the
   // navigation started, for the load-time figure of the e2e run). The weights come after.
   document.body.dataset.readyMs = String(Math.round(performance.now()));
