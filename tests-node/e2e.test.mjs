@@ -368,8 +368,11 @@ test('an evaluation in the worker: progress, a responsive page, cancel, and a re
     // The finished run is drawn: one bar per suite plus the average.
     assert.equal(await page.locator('#e-plot rect').count(), 2);
     // Watch: a task row replays its first episode of the run live, hash for hash.
-    await page.click('#e-table tbody tr:nth-child(2) button.watch');
+    // The report's first episode of task 1, whatever order the workers finished their episodes in.
     const ep = web.per_episode.find((e) => e.task === 1);
+    const watchTitle = await page.getAttribute('#e-table tbody tr:nth-child(2) button.watch', 'title');
+    assert.match(watchTitle, new RegExp(`initial state ${ep.init}, seed 0\\)`), 'the watch button does not play the report\'s first episode of the task');
+    await page.click('#e-table tbody tr:nth-child(2) button.watch');
     await page.waitForFunction((t) => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.task === t, `goal 1 init ${ep.init}`, { timeout: LIMIT });
     if (ep.success) {
       await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState()).success_at != null, null, { timeout: LIMIT });

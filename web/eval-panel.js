@@ -278,6 +278,11 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
         return;
       }
       const r = JSON.parse(text);
+      // The finished table is the report's, in the plan's episode order (the workers' episodes
+      // arrive in whatever order their shards run): a task's "watch" plays the report's first
+      // episode of that task, the one `vla-lab eval` lists first.
+      results = r.per_episode;
+      drawTable(results);
       $('e-progress-text').textContent = type === 'done'
         ? `${r.per_episode.length} episodes in ${r.aggregated.eval_s.toFixed(1)} s (${r.aggregated.episodes_per_s.toFixed(2)} episodes/s, the CPU engine in ${shards.length} worker${shards.length > 1 ? 's' : ''})`
         : `cancelled after ${r.per_episode.length} episodes`;
