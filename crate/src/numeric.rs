@@ -13,6 +13,89 @@ pub enum Dtype {
     F32,
     /// 2 bytes per value, IEEE half precision (the committed weights).
     F16,
+    /// 1 byte per value: each row of a matrix as signed bytes times its own scale (an f32 before
+    /// the row: the row's largest magnitude over 127); a one-row tensor (a bias, a norm's gain) is
+    /// stored as f16. About a quarter of f32, for the page's download.
+    I8,
+}
+
+impl Dtype {
+    /// What the codes in a file's header mean, for error messages.
+    pub const CODES: &'static str = "0 is f32, 1 is f16, 2 is int8 with a scale per row";
+
+    /// The dtype of a file's header code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        [Self::F32, Self::F16, Self::I8].into_iter().find(|d| *d as u32 == code)
+    }
+
+    /// The dtype named on a command line (`f32`, `f16`, `i8`).
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "f32" => Some(Self::F32),
+            "f16" => Some(Self::F16),
+            "i8" | "int8" => Some(Self::I8),
+            _ => None,
+        }
+    }
+
+    /// Bytes a `[rows, cols]` tensor takes (none if that overflows).
+    pub fn stored_len(self, [rows, cols]: [usize; 2]) -> Option<usize> {
+        let n = rows.checked_mul(cols)?;
+        match self {
+            Self::F32 => n.checked_mul(4),
+            Self::F16 => n.checked_mul(2),
+            Self::I8 if rows == 1 => cols.checked_mul(2),
+            Self::I8 => rows.checked_mul(cols.checked_add(4)?),
+        }
+    }
+
+    /// Appends a `[rows, cols]` tensor's values (row-major) as this dtype.
+    pub fn encode(self, [rows, cols]: [usize; 2], values: &[f32], out: &mut Vec<u8>) {
+        debug_assert_eq!(values.len(), rows * cols);
+        match self {
+            Self::F32 => values.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes())),
+            Self::I8 if rows > 1 => {
+                for row in (0..rows).map(|r| &values[r * cols..(r + 1) * cols]) {
+                    let scale = i8_scale(row);
+                    out.extend_from_slice(&scale.to_le_bytes());
+                    out.extend(row.iter().map(|&v| i8_code(v, scale) as u8));
+                }
+            }
+            Self::F16 | Self::I8 => values.iter().for_each(|&v| out.extend_from_slice(&f32_to_f16(v).to_le_bytes())),
+        }
+    }
+
+    /// A `[rows, cols]` tensor's values from its [`Self::stored_len`] bytes.
+    pub fn decode(self, [rows, cols]: [usize; 2], raw: &[u8]) -> Vec<f32> {
+        match self {
+            Self::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
+            Self::I8 if rows > 1 => raw
+                .chunks_exact(cols + 4)
+                .flat_map(|row| {
+                    let scale = f32::from_le_bytes(row[..4].try_into().expect("4 bytes"));
+                    row[4..].iter().map(move |&q| f32::from(q as i8) * scale)
+                })
+                .collect(),
+            Self::F16 | Self::I8 => raw.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes(c.try_into().expect("2 bytes")))).collect(),
+        }
+    }
+
+    /// What a `[rows, cols]` tensor's values read back as after a round trip through this dtype.
+    pub fn round(self, shape: [usize; 2], values: &mut [f32]) {
+        let mut b = Vec::with_capacity(values.len() * 4);
+        self.encode(shape, values, &mut b);
+        values.copy_from_slice(&self.decode(shape, &b));
+    }
+}
+
+/// An int8 row's scale: its largest magnitude over 127 (0 for an all-zero row).
+fn i8_scale(row: &[f32]) -> f32 {
+    row.iter().fold(0.0f32, |m, v| m.max(v.abs())) / 127.0
+}
+
+/// The signed byte nearest `v / scale` (ties away from zero), within ±127.
+fn i8_code(v: f32, scale: f32) -> i8 {
+    if scale == 0.0 { 0 } else { (v / scale).round().clamp(-127.0, 127.0) as i8 }
 }
 
 /// The nearest IEEE half-precision value of `x` (ties to even; overflow to infinity).
@@ -202,4 +285,38 @@ mod tests {
         assert!(f16_to_f32(f32_to_f16(f32::NAN)).is_nan());
     }
 
+    #[test]
+    fn int8_rows_keep_their_extremes_and_their_stored_length() {
+        // Three rows: a row's largest magnitude comes back (±127 steps, to f32 rounding), an all-zero row stays zero,
+        // and every value is within half its own row's step.
+        let v = [0.5, -1.0, 0.25, 0.0, 0.0, 0.0, 3e-3, 2e-3, -1e-3];
+        let mut b = Vec::new();
+        Dtype::I8.encode([3, 3], &v, &mut b);
+        assert_eq!(Some(b.len()), Dtype::I8.stored_len([3, 3]));
+        assert_eq!(b.len(), 3 * (4 + 3));
+        let back = Dtype::I8.decode([3, 3], &b);
+        assert!((back[1] + 1.0).abs() <= 1e-6 && (back[6] - 3e-3).abs() <= 1e-8, "{back:?}");
+        assert_eq!(&back[3..6], &[0.0; 3]);
+        for (row, r) in v.chunks(3).zip(back.chunks(3)) {
+            let step = row.iter().fold(0.0f32, |m, x| m.max(x.abs())) / 127.0;
+            assert!(row.iter().zip(r).all(|(x, y)| (x - y).abs() <= step * 0.5001), "{row:?} -> {r:?}");
+        }
+        // A one-row tensor is f16; empty rows still carry their scale.
+        let mut b = Vec::new();
+        Dtype::I8.encode([1, 3], &v[..3], &mut b);
+        assert_eq!(b.len(), 6);
+        assert_eq!(Dtype::I8.decode([1, 3], &b), v[..3].iter().map(|&x| f16_to_f32(f32_to_f16(x))).collect::<Vec<_>>());
+        let mut b = Vec::new();
+        Dtype::I8.encode([2, 0], &[], &mut b);
+        assert_eq!(Some(b.len()), Dtype::I8.stored_len([2, 0]));
+        assert!(Dtype::I8.decode([2, 0], &b).is_empty());
+        // Codes and names.
+        for d in [Dtype::F32, Dtype::F16, Dtype::I8] {
+            assert_eq!(Dtype::from_code(d as u32), Some(d));
+        }
+        assert_eq!(Dtype::from_code(3), None);
+        assert_eq!(Dtype::parse("i8"), Some(Dtype::I8));
+        assert_eq!(Dtype::parse("bf16"), None);
+        assert_eq!(Dtype::I8.stored_len([usize::MAX, 2]), None);
+    }
 }

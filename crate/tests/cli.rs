@@ -188,6 +188,35 @@ fn bench_soak_reports_every_tenth_and_records_every_episode() {
 }
 
 #[test]
+fn weights_convert_writes_an_int8_copy_that_loads_and_refuses_bad_input() {
+    let input = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/policy/hybrid/weights.bin");
+    let dir = std::env::temp_dir().join(format!("vla-convert-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("i8.bin");
+    let (code, stdout, stderr) = run(&["weights", "convert", input, "--out", out.to_str().unwrap(), "--dtype", "i8"]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("largest change") && stdout.contains("bytes"), "{stdout}");
+    let (f16, i8) = (std::fs::metadata(input).unwrap().len(), std::fs::metadata(&out).unwrap().len());
+    assert!(i8 * 10 < f16 * 6, "the int8 copy is {i8} bytes of the f16 file's {f16}");
+    let (a, b) = (vla_lab::policy::weights::Weights::load(std::path::Path::new(input)).unwrap(), vla_lab::policy::weights::Weights::load(&out).unwrap());
+    assert_eq!(a.config, b.config, "the copy keeps the config");
+    assert_ne!(a.tensors, b.tensors, "int8 rounds the values");
+    for (args, needle) in [
+        (vec!["weights", "convert", input, "--out", out.to_str().unwrap(), "--dtype", "f8"], "invalid --dtype `f8`: expected f32, f16 or i8"),
+        (vec!["weights", "convert", input, "--out", input, "--dtype", "i8"], "is the input file"),
+        (vec!["weights", "convert", input, "--dtype", "i8"], "required arguments were not provided:\n  --out"),
+    ] {
+        let (code, _, stderr) = run(&args);
+        assert_eq!(code, 2, "{args:?} exited {code}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: `{needle}` not in: {stderr}");
+    }
+    let (code, _, stderr) = run(&["weights", "convert", "/no/such/w.bin", "--out", out.to_str().unwrap(), "--dtype", "i8"]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("/no/such/w.bin"), "{stderr}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn every_command_has_help_and_flags_parse_as_documented() {
     // Every command and command group answers --help with its usage (exit 0).
     for path in [
@@ -195,6 +224,7 @@ fn every_command_has_help_and_flags_parse_as_documented() {
         &["bench", "physics"], &["bench", "expert"], &["bench", "decode"], &["bench", "reasoner"], &["bench", "train"], &["bench", "soak"],
         &["sweep", "alpha"], &["sweep", "ablation"], &["data", "check"], &["data", "probe"], &["data", "takeover"],
         &["train", "sft"], &["train", "grpo"], &["train", "world-model"], &["train", "value"], &["train", "kde"],
+        &["weights", "convert"],
     ] {
         let args: Vec<&str> = path.iter().copied().chain(["--help"]).collect();
         let (code, stdout, stderr) = run(&args);

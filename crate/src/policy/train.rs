@@ -673,7 +673,7 @@ fn finish(mut w: Weights, ckpt: &Checkpoint, command: &str, out: &Path, steps_ru
 /// caller's weights are exactly what the file holds) and `config.json` (the config, readable, with
 /// the parameter count). SFT and GRPO end the same way.
 pub(crate) fn write_final(w: &mut Weights, out: &Path) -> Result<()> {
-    w.round_to_f16();
+    w.round_to(crate::numeric::Dtype::F16);
     w.save_as(&out.join("weights.bin"), crate::numeric::Dtype::F16)?;
     let cfg_path = out.join("config.json");
     let mut shown = serde_json::to_value(&w.config).expect("serialises");

@@ -3,12 +3,14 @@
 //!
 //! Format v1 (little-endian):
 //! ```text
-//! magic "VLAWGT\0\0" | version u32 | dtype u32 (0 f32, 1 f16) | config length u32 | config JSON
+//! magic "VLAWGT\0\0" | version u32 | dtype u32 (0 f32, 1 f16, 2 int8) | config length u32 | config JSON
 //! tensor count u32 | per tensor: name length u16, name, rows u32, cols u32, values[rows × cols]
+//! (int8: per row an f32 scale then the row's signed bytes; a one-row tensor as f16)
 //! FNV-1a 64 of every byte before it
 //! ```
 //! Final weights are stored as f16 (round to nearest even; half the page's download), checkpoints
-//! as f32 (training resumes exactly). Loading converts to f32, so every consumer sees the same
+//! as f32 (training resumes exactly); `vla-lab weights convert --dtype i8` makes an int8 copy (a
+//! quarter of f32) for the page. Loading converts to f32, so every consumer sees the same
 //! numbers: what is committed is what is evaluated.
 //! Every tensor is 2-D (a bias is `[1, n]`). Loading checks the magic, version, checksum, the JSON,
 //! and every tensor's name and shape against what the config implies, and names the file and the
@@ -16,7 +18,7 @@
 
 use super::layout::Decoder;
 use super::tokens::{ActionBins, Vocab};
-use crate::numeric::{Dtype, Reader, f16_to_f32, f32_to_f16, seal, unseal};
+use crate::numeric::{Dtype, Reader, seal, unseal};
 use crate::rng::Rng;
 use crate::scene::ACTION_DIM;
 use crate::{Error, Result};
@@ -381,12 +383,10 @@ impl Weights {
         self.tensors.iter().map(Vec::len).sum()
     }
 
-    /// Rounds every value to half precision in place (what an f16 file stores).
-    pub fn round_to_f16(&mut self) {
-        for t in &mut self.tensors {
-            for v in t.iter_mut() {
-                *v = f16_to_f32(f32_to_f16(*v));
-            }
+    /// Rounds every value in place to what a `dtype` file stores (and loads back).
+    pub fn round_to(&mut self, dtype: Dtype) {
+        for (s, t) in self.names.iter().zip(&mut self.tensors) {
+            dtype.round(s.shape, t);
         }
     }
 
@@ -410,12 +410,7 @@ impl Weights {
             b.extend_from_slice(s.name.as_bytes());
             b.extend_from_slice(&(s.shape[0] as u32).to_le_bytes());
             b.extend_from_slice(&(s.shape[1] as u32).to_le_bytes());
-            for &v in t {
-                match dtype {
-                    Dtype::F32 => b.extend_from_slice(&v.to_le_bytes()),
-                    Dtype::F16 => b.extend_from_slice(&f32_to_f16(v).to_le_bytes()),
-                }
-            }
+            dtype.encode(s.shape, t, &mut b);
         }
         seal(&mut b);
         b
@@ -426,12 +421,8 @@ impl Weights {
         let bad = |reason: String| Error::Data { file: file.to_string(), reason };
         let body = unseal(bytes, &MAGIC, VERSION, 8 + 4 + 4 + 4 + 8, "weight file", file)?;
         let mut r = Reader { b: body, at: 12 };
-        let dtype = match r.u32() {
-            Some(0) => Dtype::F32,
-            Some(1) => Dtype::F16,
-            other => return Err(bad(format!("unknown value type {other:?} (0 is f32, 1 is f16)"))),
-        };
-        let width = if dtype == Dtype::F32 { 4 } else { 2 };
+        let code = r.u32();
+        let dtype = code.and_then(Dtype::from_code).ok_or_else(|| bad(format!("unknown value type {code:?} ({})", Dtype::CODES)))?;
         let json_len = r.u32().ok_or_else(|| bad("truncated config".into()))? as usize;
         let json = r.take(json_len).ok_or_else(|| bad("truncated config".into()))?;
         let config: ModelConfig = serde_json::from_slice(json).map_err(|e| bad(format!("config: {e}")))?;
@@ -452,11 +443,8 @@ impl Weights {
             if shape != s.shape {
                 return Err(bad(format!("tensor `{name}`: expected shape {:?}, found {shape:?}", s.shape)));
             }
-            let raw = r.take(shape[0] * shape[1] * width).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?;
-            tensors.push(match dtype {
-                Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect::<Vec<f32>>(),
-                Dtype::F16 => raw.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes(c.try_into().expect("2 bytes")))).collect(),
-            });
+            let raw = dtype.stored_len(shape).and_then(|n| r.take(n)).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?;
+            tensors.push(dtype.decode(shape, raw));
         }
         if r.at != body.len() {
             return Err(bad(format!("{} bytes after the last tensor", body.len() - r.at)));
@@ -546,10 +534,40 @@ pub(crate) mod tests {
         let e = Weights::from_bytes(b"PK\x03\x04 not weights at all, a zip", "x.zip").unwrap_err().to_string();
         assert!(e.contains("x.zip") && e.contains("magic"), "{e}");
         let mut half = w.clone();
-        half.round_to_f16();
+        half.round_to(Dtype::F16);
         let hb = w.to_bytes_as(Dtype::F16);
         assert!(hb.len() < bytes.len() * 6 / 10, "f16 files are about half the size");
         assert_eq!(Weights::from_bytes(&hb, "h.bin").unwrap(), half, "an f16 file loads as the rounded weights");
+        // int8: a quarter of f32 and more, loaded as the rounded weights, each value within half
+        // its row's step of the original; written again, the same bytes.
+        let mut quarter = w.clone();
+        quarter.round_to(Dtype::I8);
+        let qb = w.to_bytes_as(Dtype::I8);
+        // (A third here: the test model's rows are short, so their scales and its one-row f16
+        // tensors weigh more than in a real model, where int8 is 52 % of the f16 file.)
+        assert!(qb.len() * 100 < bytes.len() * 35, "int8 files are about a quarter of f32: {} of {}", qb.len(), bytes.len());
+        let q = Weights::from_bytes(&qb, "q.bin").unwrap();
+        assert_eq!(q, quarter, "an int8 file loads as the rounded weights");
+        assert_eq!(q.to_bytes_as(Dtype::I8), qb, "int8 rounding is idempotent");
+        for ((s, a), b) in w.names.iter().zip(&w.tensors).zip(&q.tensors) {
+            for (ra, rb) in a.chunks_exact(s.shape[1]).zip(b.chunks_exact(s.shape[1])) {
+                if s.shape[0] == 1 {
+                    let f16 = |x: f32| crate::numeric::f16_to_f32(crate::numeric::f32_to_f16(x));
+                    assert!(ra.iter().zip(rb).all(|(x, y)| f16(*x) == *y), "tensor {}: a one-row tensor is stored as f16", s.name);
+                } else {
+                    let step = ra.iter().fold(0.0f32, |m, v| m.max(v.abs())) / 127.0;
+                    assert!(ra.iter().zip(rb).all(|(x, y)| (x - y).abs() <= step * 0.5001), "tensor {}: a value moved more than half a step", s.name);
+                }
+            }
+        }
+        let mut code = qb.clone();
+        code[12] = 7;
+        let n = code.len() - 8;
+        let mut h = crate::scene::hash::TrajectoryHash::new();
+        h.add_bytes(&code[..n]);
+        code[n..].copy_from_slice(&h.value().to_le_bytes());
+        let e = Weights::from_bytes(&code, "c.bin").unwrap_err().to_string();
+        assert!(e.contains("c.bin") && e.contains("unknown value type Some(7)") && e.contains("2 is int8"), "{e}");
         // A version 1 file (before the wrist camera) is refused by its version.
         let mut v1 = bytes.clone();
         v1[8] = 1;

@@ -11,7 +11,7 @@
 //! A file names its kind (`world-model`, `value`, `kde`), so loading one in place of another says
 //! so; each consumer then checks the names and shapes it needs against its own expectations.
 
-use crate::numeric::{Dtype, Reader, f16_to_f32, f32_to_f16, seal, unseal};
+use crate::numeric::{Dtype, Reader, seal, unseal};
 use crate::{Error, Result};
 
 /// The file's first bytes.
@@ -73,12 +73,7 @@ impl TensorFile {
             b.extend_from_slice(t.name.as_bytes());
             b.extend_from_slice(&(t.shape[0] as u32).to_le_bytes());
             b.extend_from_slice(&(t.shape[1] as u32).to_le_bytes());
-            for &v in &t.data {
-                match dtype {
-                    Dtype::F32 => b.extend_from_slice(&v.to_le_bytes()),
-                    Dtype::F16 => b.extend_from_slice(&f32_to_f16(v).to_le_bytes()),
-                }
-            }
+            dtype.encode(t.shape, &t.data, &mut b);
         }
         seal(&mut b);
         b
@@ -90,11 +85,8 @@ impl TensorFile {
         let body = unseal(bytes, &MAGIC, VERSION, 8 + 4 + 4 + 2 + 4 + 4 + 8, &format!("reasoner file; expected a {kind} file"), file)?;
         let mut r = Reader { b: body, at: 12 };
         let short = || bad("truncated".into());
-        let dtype = match r.u32() {
-            Some(0) => Dtype::F32,
-            Some(1) => Dtype::F16,
-            other => return Err(bad(format!("unknown value type {other:?} (0 is f32, 1 is f16)"))),
-        };
+        let code = r.u32();
+        let dtype = code.and_then(Dtype::from_code).ok_or_else(|| bad(format!("unknown value type {code:?} ({})", Dtype::CODES)))?;
         let n = r.u16().ok_or_else(short)? as usize;
         let found = r.take(n).and_then(|s| std::str::from_utf8(s).ok()).ok_or_else(short)?.to_string();
         if found != kind {
@@ -103,17 +95,13 @@ impl TensorFile {
         let n = r.u32().ok_or_else(short)? as usize;
         let meta: serde_json::Value = serde_json::from_slice(r.take(n).ok_or_else(short)?).map_err(|e| bad(format!("header: {e}")))?;
         let count = r.u32().ok_or_else(short)? as usize;
-        let width = if dtype == Dtype::F32 { 4 } else { 2 };
         let mut tensors = Vec::with_capacity(count.min(64));
         for _ in 0..count {
             let n = r.u16().ok_or_else(short)? as usize;
             let name = r.take(n).and_then(|s| std::str::from_utf8(s).ok()).ok_or_else(short)?.to_string();
             let shape = [r.u32().ok_or_else(short)? as usize, r.u32().ok_or_else(short)? as usize];
-            let raw = shape[0].checked_mul(shape[1]).and_then(|v| v.checked_mul(width)).and_then(|v| r.take(v)).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?;
-            let data: Vec<f32> = match dtype {
-                Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
-                Dtype::F16 => raw.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes(c.try_into().expect("2 bytes")))).collect(),
-            };
+            let raw = dtype.stored_len(shape).and_then(|v| r.take(v)).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?;
+            let data = dtype.decode(shape, raw);
             if data.iter().any(|v| !v.is_finite()) {
                 return Err(bad(format!("tensor `{name}` holds a NaN or infinity")));
             }

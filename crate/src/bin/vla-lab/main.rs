@@ -1,5 +1,5 @@
 //! The native command line, `vla-lab <command> [flags]`, on clap: one file per command group
-//! beside this one (`scene`, `bench`, `eval`, `data`, `train`), the shared flag groups in `args`.
+//! beside this one (`scene`, `bench`, `eval`, `data`, `train`, `weights`), the shared flag groups in `args`.
 //! A flag clap cannot parse, or a value the lab refuses, prints a message naming the flag and
 //! exits with status 2; any other failure exits 1; nothing panics on user input.
 
@@ -32,6 +32,7 @@ mod data;
 mod eval;
 mod scene;
 mod train;
+mod weights;
 
 /// vla-lab: a small vision-language-action policy on a simulated tabletop arm, DeepThinkVLA's
 /// hybrid decoder and VLA-Reasoner's test-time search; training, evaluation and benchmarks.
@@ -78,6 +79,9 @@ enum Command {
     /// train the policy (sft, grpo) or the reasoner's parts (world-model, value, kde)
     #[command(subcommand)]
     Train(train::Train),
+    /// a decoder's weight file: convert it to another value type (the page's int8 copy)
+    #[command(subcommand)]
+    Weights(weights::WeightsCmd),
 }
 
 /// The parser: every flag that takes a value takes a negative number too (so `--seed -1` is
@@ -105,6 +109,7 @@ fn run(command: &Command) -> Result<()> {
         Command::Demos(a) => data::demos(a),
         Command::Data(d) => data::run(d),
         Command::Train(t) => train::run(t),
+        Command::Weights(w) => weights::run(w),
     }
 }
 

@@ -1,0 +1,61 @@
+//! `vla-lab weights convert`: a decoder's weight file in another value type (the page's int8
+//! copy of a trained model; the training run's f16 file stays beside it).
+
+use vla_lab::numeric::Dtype;
+use vla_lab::policy::weights::Weights;
+use vla_lab::{Error, Result};
+
+#[derive(Debug, clap::Subcommand)]
+pub enum WeightsCmd {
+    /// write FILE's weights as --dtype (f32, f16, or i8: a scale per row, a quarter of f32) to
+    /// --out; prints both sizes and the largest change per tensor, relative to its largest value
+    Convert(ConvertArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ConvertArgs {
+    /// the weight file to read (any value type)
+    #[arg(value_name = "FILE")]
+    input: String,
+    /// the file to write (refused if it is FILE)
+    #[arg(long, value_name = "FILE", required = true)]
+    out: String,
+    /// the value type to write: f32, f16 or i8
+    #[arg(long, value_name = "TYPE", required = true)]
+    dtype: String,
+}
+
+pub fn run(w: &WeightsCmd) -> Result<()> {
+    match w {
+        WeightsCmd::Convert(a) => convert(a),
+    }
+}
+
+fn convert(a: &ConvertArgs) -> Result<()> {
+    let dtype = Dtype::parse(&a.dtype).ok_or_else(|| Error::invalid("--dtype", &a.dtype, "expected f32, f16 or i8"))?;
+    let (from, to) = (std::path::Path::new(&a.input), std::path::Path::new(&a.out));
+    if from.canonicalize().ok().is_some_and(|f| to.canonicalize().ok() == Some(f)) {
+        return Err(Error::invalid("--out", &a.out, "is the input file; write the copy elsewhere"));
+    }
+    let w = Weights::load(from)?;
+    let mut rounded = w.clone();
+    rounded.round_to(dtype);
+    rounded.save_as(to, dtype)?;
+    let back = Weights::load(to)?;
+    if back != rounded {
+        return Err(Error::Data { file: a.out.clone(), reason: "does not read back as the rounded weights".into() });
+    }
+    let size = |p: &std::path::Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+    let worst = w
+        .specs()
+        .iter()
+        .zip(w.tensors.iter().zip(&back.tensors))
+        .map(|(s, (x, y))| {
+            let top = x.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(f32::MIN_POSITIVE);
+            (x.iter().zip(y).fold(0.0f32, |m, (p, q)| m.max((p - q).abs())) / top, s.name.clone())
+        })
+        .fold((0.0f32, String::new()), |a, b| if b.0 > a.0 { b } else { a });
+    println!("{}: {} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, size(from), a.out, size(to), 100.0 * size(to) as f64 / size(from).max(1) as f64, w.parameters());
+    println!("largest change {:.4} of a tensor's largest value (tensor `{}`)", worst.0, worst.1);
+    Ok(())
+}
