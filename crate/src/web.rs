@@ -380,7 +380,7 @@ impl Lab {
         let t = self.task.as_mut().ok_or_else(|| js(Error::invalid("expert", "", "load a task first")))?;
         let (suite, task, init) = (t.instance.suite, t.instance.task, t.instance.init);
         let seed = crate::eval::episode_seed(0, suite, task, init);
-        t.expert = Some(crate::expert::Expert::new(&t.instance, crate::expert::Mode::Nominal, crate::rng::Rng::new(seed).split(0x9011C7)));
+        t.expert = Some(crate::expert::Expert::new(&t.instance, crate::expert::Mode::Nominal, crate::rng::Rng::new(seed).split(crate::eval::POLICY_STREAM)));
         self.pick = None;
         Ok(())
     }
@@ -530,7 +530,7 @@ impl Lab {
         t.expert = None;
         self.pick = None;
         let seed = crate::eval::episode_seed(eval_seed, t.instance.suite, t.instance.task, t.instance.init);
-        self.policy.rng = crate::rng::Rng::new(seed).split(0x9011C7);
+        self.policy.rng = crate::rng::Rng::new(seed).split(crate::eval::POLICY_STREAM);
         self.policy.clear();
         self.policy.playing = true;
         if let Some(r) = self.reasoner.as_mut() {

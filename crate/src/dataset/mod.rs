@@ -425,34 +425,25 @@ pub fn record_takeover(job: &EpisodeJob, rollin: u32, policy: &mut dyn crate::ev
 fn record_with(job: &EpisodeJob, rollin: Option<(u32, &mut dyn crate::eval::Policy)>) -> Result<(Episode, EpisodeMeta)> {
     let task = tasks::find(job.suite, job.task)?;
     let instance = task.any_instance(job.init)?;
-    let mut scene = Scene::with_layout(instance.layout.clone());
-    let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
-    let mut wrist = Renderer::wrist(WRIST_SIZE);
-    let mut expert = Expert::new(&instance, job.mode, Rng::new(job.seed).split(0x9011C7));
+    let mut expert = Expert::new(&instance, job.mode, Rng::new(job.seed).split(crate::eval::POLICY_STREAM));
     if job.mode == Mode::Nominal {
         expert = expert.with_noise(job.noise);
     }
-    let mut monitor = Monitor::new(instance.goals.clone());
-    let mut success = false;
-    let mut error = None;
-    let mut start = 0u32;
-    if let Some((ticks, policy)) = rollin {
-        policy.reset(&instance, Rng::new(job.seed).split(0xDA66E5));
-        let mut queue = std::collections::VecDeque::new();
-        while start < ticks.min(instance.max_steps) && !success && error.is_none() {
-            match crate::eval::next_action(policy, &mut renderer, &mut wrist, &scene, &instance.instruction, start, &mut queue) {
-                Ok(a) => match scene.step(&a) {
-                    Ok(()) => {
-                        start += 1;
-                        success = monitor.update(&scene);
-                    }
-                    Err(e) => error = Some(e.to_string()),
-                },
-                Err(e) => error = Some(e),
-            }
+    // The roll-in: the policy's episode (the evaluation's engine, its own seed stream) for up to
+    // `ticks` ticks, stopping early where it succeeds or fails; the expert takes over from there.
+    let (mut scene, mut monitor, mut success, mut error, start) = match rollin {
+        Some((ticks, policy)) => {
+            let mut ep = crate::eval::Episode::new(&instance, crate::scene::Perturbation::default(), job.seed, crate::eval::episode::ROLLIN_STREAM, policy);
+            ep.run(policy, ticks, &mut |_, _| {});
+            let (success, error, start) = (ep.success(), ep.error().map(str::to_string), ep.steps());
+            let (scene, monitor) = ep.into_parts();
+            expert.take_over(&scene);
+            (scene, monitor, success, error, start)
         }
-        expert.take_over(&scene);
-    }
+        None => (Scene::with_layout(instance.layout.clone()), Monitor::new(instance.goals.clone()), false, None, 0u32),
+    };
+    let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
+    let mut wrist = Renderer::wrist(WRIST_SIZE);
     let bodies = stored_bodies(&scene);
     let handles: Vec<_> = bodies.iter().map(|n| scene.handle(n).expect("stored bodies are named")).collect();
     let (w, h) = (DEFAULT_SIZE as usize, DEFAULT_SIZE as usize);
@@ -704,7 +695,7 @@ pub fn takeover_plan(suites: &[Suite], per_task: usize, seed: u64, noise: f32, m
             let lo = hi.min(8);
             for k in 0..per_task.min(tasks::DEMO_STATES) {
                 let init = tasks::INIT_STATES + k;
-                let s = crate::eval::episode_seed(seed ^ 0xDA66E5, suite, task, init);
+                let s = crate::eval::episode_seed(seed ^ crate::eval::episode::ROLLIN_STREAM, suite, task, init);
                 let rollin = lo + Rng::new(s).split(0x7011).below(u64::from(hi - lo) + 1) as u32;
                 out.push(TakeoverJob { job: EpisodeJob { suite, task, init, mode: Mode::Nominal, seed: s, noise }, rollin });
             }

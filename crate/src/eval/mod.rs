@@ -6,17 +6,18 @@
 //! seeded from (eval seed, suite, task, initial state) alone, and the report lists episodes in a
 //! fixed order.
 
+pub mod episode;
 pub mod policy;
 pub mod report;
 
+pub use episode::{Episode, POLICY_STREAM};
 pub use policy::{Chunk, Execute, Observation, Policy, make_policy};
 pub use report::{EpisodeResult, Report, Settings};
 
-use crate::observe::{Proprio, Renderer};
 use crate::rng::Rng;
 use crate::scene::hash::TrajectoryHash;
 use crate::scene::{Perturbation, Scene};
-use crate::tasks::{self, INIT_STATES, Instance, Monitor, Suite};
+use crate::tasks::{self, INIT_STATES, Instance, Suite};
 use crate::Result;
 
 /// One episode to run.
@@ -97,34 +98,9 @@ pub struct TickView<'a> {
     pub success: bool,
 }
 
-/// The next action of `policy` on `scene`: the front of `queue`, which is refilled with a new
-/// chunk first when it is empty (the views rendered only if the policy reads them). `Err` names
-/// the policy that returned an empty chunk. The evaluation's episodes and the dataset's
-/// policy roll-ins ([`crate::dataset::record_takeover`]) step a policy through this one function.
-pub fn next_action(
-    policy: &mut dyn Policy,
-    renderer: &mut Renderer,
-    wrist: &mut Renderer,
-    scene: &Scene,
-    instruction: &str,
-    tick: u32,
-    queue: &mut std::collections::VecDeque<[f32; 7]>,
-) -> std::result::Result<[f32; 7], String> {
-    if queue.is_empty() {
-        let image = policy.needs_image().then(|| renderer.render(scene));
-        let wrist_image = policy.needs_image().then(|| wrist.render(scene));
-        let obs = Observation { image: image.as_ref(), wrist: wrist_image.as_ref(), proprio: Proprio::of(scene), instruction, tick };
-        let chunk = policy.act(&obs, policy.privileged().then_some(scene));
-        if chunk.actions.is_empty() {
-            return Err(format!("policy `{}` returned an empty action chunk at tick {tick}", policy.name()));
-        }
-        queue.extend(chunk.actions);
-    }
-    Ok(queue.pop_front().expect("the queue is not empty"))
-}
-
-/// Runs one episode of `policy` on `instance` under `perturbation`; `on_tick` sees every tick.
-/// A physics divergence ends the episode as a failure with its message, not the evaluation.
+/// Runs one episode of `policy` on `instance` under `perturbation` ([`Episode`], seeded with
+/// [`POLICY_STREAM`]); `on_tick` sees every tick. A physics divergence ends the episode as a
+/// failure with its message, not the evaluation.
 pub fn run_episode(
     instance: &Instance,
     policy: &mut dyn Policy,
@@ -132,48 +108,12 @@ pub fn run_episode(
     seed: u64,
     on_tick: &mut dyn FnMut(&TickView<'_>),
 ) -> EpisodeResult {
-    let t0 = crate::clock::now_ms();
-    let mut scene = Scene::with_perturbation(instance.layout.clone(), perturbation);
-    let mut renderer = Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE);
-    renderer.camera_mut().eye.y += perturbation.camera_shift;
-    let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
-    let mut monitor = Monitor::new(instance.goals.clone());
-    policy.reset(instance, Rng::new(seed).split(0x9011C7));
-    let mut queue = std::collections::VecDeque::new();
-    let mut success = false;
-    let mut error = None;
-    let mut steps = 0;
-    while steps < instance.max_steps {
-        let action = match next_action(policy, &mut renderer, &mut wrist, &scene, &instance.instruction, steps, &mut queue) {
-            Ok(a) => a,
-            Err(e) => {
-                error = Some(e);
-                break;
-            }
-        };
-        if let Err(e) = scene.step(&action) {
-            error = Some(e.to_string());
-            break;
-        }
-        steps += 1;
-        success = monitor.update(&scene);
+    let mut ep = Episode::new(instance, perturbation, seed, POLICY_STREAM, policy);
+    while let Some(t) = ep.tick(policy) {
         let cot = policy.cot();
-        on_tick(&TickView { scene: &scene, action, cot: cot.as_deref(), success });
-        if success {
-            break;
-        }
+        on_tick(&TickView { scene: ep.scene(), action: t.action, cot: cot.as_deref(), success: t.success });
     }
-    EpisodeResult {
-        suite: instance.suite,
-        task: instance.task,
-        init: instance.init,
-        seed,
-        success,
-        steps,
-        seconds: (crate::clock::now_ms() - t0) / 1000.0,
-        hash: format!("{:016x}", scene.trajectory_hash()),
-        error,
-    }
+    ep.result()
 }
 
 /// Runs `episodes` with policies from `make` on `threads` threads (natively; one in wasm).

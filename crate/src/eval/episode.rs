@@ -1,0 +1,167 @@
+//! One episode of a policy on a task, tick by tick: the engine every caller steps — the
+//! evaluation ([`super::run_episode`]), `vla-lab episode` and its `--trace`, the videos, GRPO's
+//! rollouts and the dataset's policy roll-ins ([`crate::dataset::record_takeover`]).
+//!
+//! An [`Episode`] owns the scene, the policy's two cameras, the goal monitor and the queue of the
+//! current chunk's actions; the policy is lent to each [`Episode::tick`] (so a caller keeps its
+//! own policy stack, and the roll-in hands the scene on to the expert afterwards). A tick is one
+//! verb: the queue's next action (a new decision first when the chunk is used up), one physics
+//! step, the goals checked. A physics divergence or a policy's empty chunk ends the episode as a
+//! failure with its message.
+
+use super::policy::{Observation, Policy};
+use super::report::EpisodeResult;
+use crate::observe::{Proprio, Renderer};
+use crate::rng::Rng;
+use crate::scene::{Perturbation, Scene};
+use crate::tasks::{Instance, Monitor};
+use std::collections::VecDeque;
+
+/// The stream of an episode's seed that seeds its policy (and the page's expert): the same in the
+/// evaluation, `vla-lab episode` and the page, so one episode is one trajectory everywhere.
+pub const POLICY_STREAM: u64 = 0x9011C7;
+/// The stream that seeds the policy of a dataset's takeover roll-in (kept apart from the
+/// expert's [`POLICY_STREAM`], which the same episode seed also feeds).
+pub const ROLLIN_STREAM: u64 = 0xDA66E5;
+
+/// What one tick did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tick {
+    /// The action executed.
+    pub action: [f32; 7],
+    /// Whether the task's goals all hold after it.
+    pub success: bool,
+}
+
+/// One episode in progress.
+#[derive(Debug)]
+pub struct Episode {
+    instance: Instance,
+    scene: Scene,
+    renderer: Renderer,
+    wrist: Renderer,
+    monitor: Monitor,
+    queue: VecDeque<[f32; 7]>,
+    steps: u32,
+    success: bool,
+    error: Option<String>,
+    seed: u64,
+    t0: f64,
+}
+
+impl Episode {
+    /// The episode of `instance` under `perturbation` with episode seed `seed`; `policy` is reset
+    /// for it with the seed's `stream` ([`POLICY_STREAM`] for an evaluation's episode).
+    pub fn new(instance: &Instance, perturbation: Perturbation, seed: u64, stream: u64, policy: &mut dyn Policy) -> Self {
+        let t0 = crate::clock::now_ms();
+        let mut renderer = Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE);
+        renderer.camera_mut().eye.y += perturbation.camera_shift;
+        policy.reset(instance, Rng::new(seed).split(stream));
+        Self {
+            instance: instance.clone(),
+            scene: Scene::with_perturbation(instance.layout.clone(), perturbation),
+            renderer,
+            wrist: Renderer::wrist(crate::observe::WRIST_SIZE),
+            monitor: Monitor::new(instance.goals.clone()),
+            queue: VecDeque::new(),
+            steps: 0,
+            success: false,
+            error: None,
+            seed,
+            t0,
+        }
+    }
+
+    /// Whether it has ended: the goals hold, the step limit is reached, or it failed with an error.
+    pub fn done(&self) -> bool {
+        self.success || self.error.is_some() || self.steps >= self.instance.max_steps
+    }
+
+    /// Whether the next tick starts with a decision (the current chunk is used up).
+    pub fn needs_decision(&self) -> bool {
+        !self.done() && self.queue.is_empty()
+    }
+
+    /// One tick with `policy`: `None` once the episode has ended (this tick included, if it ended
+    /// it with an error: [`Self::error`] says why).
+    pub fn tick(&mut self, policy: &mut dyn Policy) -> Option<Tick> {
+        if self.done() {
+            return None;
+        }
+        if self.queue.is_empty() {
+            let image = policy.needs_image().then(|| self.renderer.render(&self.scene));
+            let wrist = policy.needs_image().then(|| self.wrist.render(&self.scene));
+            let obs = Observation { image: image.as_ref(), wrist: wrist.as_ref(), proprio: Proprio::of(&self.scene), instruction: &self.instance.instruction, tick: self.steps };
+            let chunk = policy.act(&obs, policy.privileged().then_some(&self.scene));
+            if chunk.actions.is_empty() {
+                self.error = Some(format!("policy `{}` returned an empty action chunk at tick {}", policy.name(), self.steps));
+                return None;
+            }
+            self.queue.extend(chunk.actions);
+        }
+        let action = self.queue.pop_front().expect("the queue is not empty");
+        if let Err(e) = self.scene.step(&action) {
+            self.error = Some(e.to_string());
+            return None;
+        }
+        self.steps += 1;
+        self.success = self.monitor.update(&self.scene);
+        Some(Tick { action, success: self.success })
+    }
+
+    /// Ticks with `policy` until the episode ends or `ticks` more have run.
+    pub fn run(&mut self, policy: &mut dyn Policy, ticks: u32, on_tick: &mut dyn FnMut(&Self, &Tick)) {
+        for _ in 0..ticks {
+            match self.tick(policy) {
+                Some(t) => on_tick(self, &t),
+                None => break,
+            }
+        }
+    }
+
+    /// The scene.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The task instance.
+    pub fn instance(&self) -> &Instance {
+        &self.instance
+    }
+
+    /// Ticks run.
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+
+    /// Whether the goals held after the last tick.
+    pub fn success(&self) -> bool {
+        self.success
+    }
+
+    /// Why it ended early, if it did.
+    pub fn error(&self) -> Option<&str> {
+        self.error.as_deref()
+    }
+
+    /// The scene and the goal monitor, for whoever carries on from where the policy left them (the
+    /// takeover's expert).
+    pub fn into_parts(self) -> (Scene, Monitor) {
+        (self.scene, self.monitor)
+    }
+
+    /// The outcome so far, as the report records it.
+    pub fn result(&self) -> EpisodeResult {
+        EpisodeResult {
+            suite: self.instance.suite,
+            task: self.instance.task,
+            init: self.instance.init,
+            seed: self.seed,
+            success: self.success,
+            steps: self.steps,
+            seconds: (crate::clock::now_ms() - self.t0) / 1000.0,
+            hash: format!("{:016x}", self.scene.trajectory_hash()),
+            error: self.error.clone(),
+        }
+    }
+}
