@@ -165,3 +165,64 @@ impl Episode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::policy::{Chunk, ExpertPolicy, NoopPolicy};
+    use crate::tasks::{Suite, find};
+
+    /// A policy that gives up: an empty chunk.
+    struct Mute;
+    impl Policy for Mute {
+        fn name(&self) -> String {
+            "mute".into()
+        }
+        fn needs_image(&self) -> bool {
+            false
+        }
+        fn reset(&mut self, _instance: &Instance, _rng: Rng) {}
+        fn act(&mut self, _obs: &Observation<'_>, _scene: Option<&Scene>) -> Chunk {
+            Chunk { actions: Vec::new(), dist: None }
+        }
+    }
+
+    #[test]
+    fn an_episode_ticks_to_its_end_the_same_in_pieces_and_says_why_it_stopped() {
+        let inst = find(Suite::Goal, 0).unwrap().instance(2).unwrap();
+        let seed = crate::eval::episode_seed(0, Suite::Goal, 0, 2);
+        // The expert solves it; stepped in pieces (a roll-in, then the rest) the episode is the
+        // one run_episode runs, tick for tick.
+        let whole = crate::eval::run_episode(&inst, &mut ExpertPolicy::default(), Perturbation::default(), seed, &mut |_| {});
+        assert!(whole.success, "{whole:?}");
+        let mut expert = ExpertPolicy::default();
+        let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut expert);
+        let mut seen = 0;
+        ep.run(&mut expert, 40, &mut |e, t| {
+            seen += 1;
+            assert_eq!(e.steps(), seen);
+            assert!(!t.success);
+        });
+        assert_eq!((ep.steps(), ep.done()), (40, false));
+        while ep.tick(&mut expert).is_some() {}
+        let r = ep.result();
+        assert_eq!((r.success, r.steps, &r.hash), (whole.success, whole.steps, &whole.hash));
+        assert!(ep.done() && ep.tick(&mut expert).is_none(), "an ended episode does not tick");
+        assert_eq!(ep.steps(), whole.steps);
+
+        // Holding still runs out the step limit, a failure without an error.
+        let mut noop = NoopPolicy;
+        let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut noop);
+        while ep.tick(&mut noop).is_some() {}
+        assert_eq!((ep.steps(), ep.success(), ep.error()), (inst.max_steps, false, None));
+
+        // An empty chunk ends it at once, named.
+        let mut mute = Mute;
+        let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut mute);
+        assert!(ep.needs_decision());
+        assert!(ep.tick(&mut mute).is_none());
+        assert!(ep.done() && !ep.needs_decision());
+        assert_eq!(ep.error(), Some("policy `mute` returned an empty action chunk at tick 0"));
+        assert_eq!(ep.result().error.as_deref(), ep.error());
+    }
+}
