@@ -189,7 +189,7 @@ fn bench_soak_reports_every_tenth_and_records_every_episode() {
 
 #[test]
 fn weights_convert_writes_an_int8_copy_that_loads_and_refuses_bad_input() {
-    let input = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/policy/hybrid/weights.bin");
+    let input = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/policy/hybrid-takeover-long/weights.bin");
     let dir = std::env::temp_dir().join(format!("vla-convert-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("i8.bin");

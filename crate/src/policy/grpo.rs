@@ -851,9 +851,16 @@ mod tests {
         assert!(Preset::named("huge").unwrap_err().to_string().contains("--preset"));
     }
 
-    /// The committed hybrid (a real model: its rollouts write well-formed CoTs most of the time).
+    /// A committed hybrid, the takeover-long model (a real model whose rollouts write well-formed
+    /// CoTs most of the time, but not always at the test's hot CoT temperature, so that groups
+    /// differ in their format reward). Not the default: the 9-epoch wide default writes its CoT
+    /// well-formed even at 1.6, and its groups carry no signal in these short rollouts.
     fn committed() -> Weights {
-        super::super::vla::load_weights(super::super::layout::Decoder::Hybrid, None).unwrap()
+        super::super::vla::load_weights(super::super::layout::Decoder::Hybrid, Some(&committed_path())).unwrap()
+    }
+
+    fn committed_path() -> String {
+        super::super::vla::asset_path("assets/policy/hybrid-takeover-long/weights.bin").display().to_string()
     }
 
     /// Short rollouts with a hot CoT, so that groups differ in their format reward.
@@ -928,7 +935,7 @@ mod tests {
 
     #[test]
     fn a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one() {
-        let init = super::super::vla::asset_path(&super::super::vla::default_weights_path(super::super::layout::Decoder::Hybrid));
+        let init = std::path::PathBuf::from(committed_path());
         let base = std::env::temp_dir().join(format!("vla-lab-grpo-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&base);
         let tasks = [(Suite::Goal, 1), (Suite::Goal, 0)];
