@@ -38,14 +38,11 @@ fn convert(a: &ConvertArgs) -> Result<()> {
         return Err(Error::invalid("--out", &a.out, "is the input file; write the copy elsewhere"));
     }
     let w = Weights::load(from)?;
-    let mut rounded = w.clone();
-    rounded.round_to(dtype);
-    rounded.save_as(to, dtype)?;
-    let back = Weights::load(to)?;
-    if back != rounded {
-        return Err(Error::Data { file: a.out.clone(), reason: "does not read back as the rounded weights".into() });
-    }
-    let size = |p: &std::path::Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+    // One encoding: the bytes written are the ones read back to measure the change.
+    let bytes = w.to_bytes_as(dtype);
+    let back = Weights::from_bytes(&bytes, &a.out)?;
+    std::fs::write(to, &bytes).map_err(|e| Error::Data { file: a.out.clone(), reason: e.to_string() })?;
+    let size = std::fs::metadata(from).map_or(0, |m| m.len());
     let worst = w
         .specs()
         .iter()
@@ -55,7 +52,7 @@ fn convert(a: &ConvertArgs) -> Result<()> {
             (x.iter().zip(y).fold(0.0f32, |m, (p, q)| m.max((p - q).abs())) / top, s.name.clone())
         })
         .fold((0.0f32, String::new()), |a, b| if b.0 > a.0 { b } else { a });
-    println!("{}: {} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, size(from), a.out, size(to), 100.0 * size(to) as f64 / size(from).max(1) as f64, w.parameters());
+    println!("{}: {size} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, a.out, bytes.len(), 100.0 * bytes.len() as f64 / size.max(1) as f64, w.parameters());
     println!("largest change {:.4} of a tensor's largest value (tensor `{}`)", worst.0, worst.1);
     Ok(())
 }
