@@ -198,7 +198,9 @@ for (const [kernels, args] of [['webgpu', [WEBGPU]], ['cpu', []]]) {
 }
 
 test('the reasoner searches around the playing policy live: tree, ghost, latency split, bad values refused', async () => {
-  const { page, problems, close } = await openPage('?suite=goal&task=1&init=0');
+  // A task the committed policy does not solve (280 ticks natively): the episode, which ends at
+  // success as the CLI's does, outlasts the test's searches.
+  const { page, problems, close } = await openPage('?suite=object&task=0&init=0');
   try {
     // The reasoner's files are fetched when it is first switched on, not before.
     assert.equal(await page.evaluate(() => document.body.dataset.reasoner), undefined);
@@ -253,7 +255,8 @@ test('the reasoner searches around the playing policy live: tree, ghost, latency
 });
 
 test('a link carries the policy stack and the reasoner controls: the page applies them, plays, and keeps them in its URL', async () => {
-  const query = '?suite=goal&task=1&init=3&cot=mask&execute=4&ensemble=0.5&kernels=cpu&play=policy&reasoner=on&alpha=0.4&depth=3&k=3&n=32&world=oracle';
+  // (A task the policy does not solve in these settings: the episode is still playing when read.)
+  const query = '?suite=object&task=0&init=3&cot=mask&execute=4&ensemble=0.5&kernels=cpu&play=policy&reasoner=on&alpha=0.4&depth=3&k=3&n=32&world=oracle';
   const { page, problems, close } = await openPage(query);
   try {
     await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });

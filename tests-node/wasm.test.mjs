@@ -94,7 +94,11 @@ test('the reasoner in wasm: benchReasoner prints the native line format; the Lab
   lab.setPolicy('hybrid', 'mask');
   lab.loadTask('goal', 1, 0);
   lab.playPolicy();
-  for (let i = 0; i < 10; i++) lab.step(lab.policyAction());
+  for (let i = 0; i < 10; i++) assert.equal(lab.policyTick().length, 7);
+  // The policy's episode steps the scene: teleop is refused while it plays, and nothing moves.
+  const [tick, hash] = [lab.tick, lab.hash()];
+  assert.throws(() => lab.step(new Float32Array(7)), /the policy plays: stop it first/);
+  assert.deepEqual([lab.tick, lab.hash()], [tick, hash]);
   const after = JSON.parse(lab.reasonerState());
   assert.ok(after.searches >= 1, JSON.stringify(after));
   assert.equal(after.tree.parent.length, 1 + 1 * 3);

@@ -251,13 +251,15 @@ async function main() {
           .finally(() => { pending = null; streaming = null; });
         return;
       }
+      // The policy's episode steps the scene itself (web::Lab::policyTick, the CLI's episode
+      // engine); when it ends, teleop takes over.
       try {
-        const a = lab.policyAction();
-        if (a) action = Array.from(a);
+        lab.policyTick();
       } catch (e) {
-        lab.stopPolicy();
-        report(`the policy stopped: ${errorMessage(e)}`);
+        stopped = errorMessage(e);
+        report(`the policy's episode ended: ${stopped} (press Reset)`);
       }
+      return;
     } else if (script) {
       const a = lab.scriptedAction();
       if (a) action = Array.from(a);

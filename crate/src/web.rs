@@ -2,7 +2,10 @@
 //! [`crate::Error`] becomes a `JsError` here, in one place. `web/` holds the plain JS modules that
 //! drive these exports.
 
+use crate::eval::Episode;
+use crate::eval::live::{LiveReasoner, LiveStack};
 use crate::observe::{DEFAULT_SIZE, Proprio, Renderer};
+use crate::tasks::Monitor;
 use crate::scene::Scene;
 use crate::scene::scripted::{self, Scenario};
 use crate::viewer::Viewer;
@@ -86,10 +89,9 @@ pub fn tasks_json() -> String {
     serde_json::json!({ "tasks": rows }).to_string()
 }
 
-/// A task loaded into the page: its instance, the goal monitor, and the expert if it plays.
+/// A task loaded into the page: its instance, the expert if it plays, and when it first succeeded.
 struct LoadedTask {
     instance: crate::tasks::Instance,
-    monitor: crate::tasks::Monitor,
     expert: Option<crate::expert::Expert>,
     cot: Option<String>,
     /// Tick at which all goals first held.
@@ -99,77 +101,39 @@ struct LoadedTask {
     success_hash: Option<String>,
 }
 
-/// The trained decoders loaded into the page and the one driving the arm.
-struct PolicyState {
-    engines: Vec<std::sync::Arc<crate::policy::infer::Engine>>,
-    decoder: crate::policy::layout::Decoder,
-    mode: crate::policy::infer::CotMode,
-    playing: bool,
-    queue: std::collections::VecDeque<Vec<f32>>,
-    cot: Option<String>,
-    last_ms: f64,
-    decisions: u64,
-    rng: crate::rng::Rng,
-    backend: &'static str,
-    /// Actions executed per decision (`--execute` of `vla-lab eval`); `None`: the whole chunk.
-    execute: Option<usize>,
-    /// ACT's temporal ensemble of the chunks (`--ensemble`), when on.
-    ensemble: Option<crate::eval::policy::TemporalEnsemble>,
+/// Where the scene is: free (teleop, the expert, the scripted pick step it, with the loaded
+/// task's goal monitor) or inside the policy's [`Episode`], the evaluation's engine.
+enum Stage {
+    Free { scene: Box<Scene>, monitor: Option<Monitor> },
+    Playing(Box<Episode>),
+    /// Only inside a method that moves the scene from one stage to the other.
+    Moving,
 }
 
-impl Default for PolicyState {
-    fn default() -> Self {
-        Self {
-            engines: Vec::new(),
-            decoder: crate::policy::layout::Decoder::Hybrid,
-            mode: crate::policy::infer::CotMode::Full,
-            playing: false,
-            queue: Default::default(),
-            cot: None,
-            last_ms: 0.0,
-            decisions: 0,
-            rng: crate::rng::Rng::new(0),
-            backend: "cpu",
-            execute: None,
-            ensemble: None,
+impl Stage {
+    fn scene(&self) -> &Scene {
+        match self {
+            Stage::Free { scene, .. } => scene,
+            Stage::Playing(ep) => ep.scene(),
+            Stage::Moving => unreachable!("the scene is between stages only inside a method"),
         }
     }
 }
 
-impl PolicyState {
-    /// Empties the queue and forgets the chunks the ensemble holds (a new episode or policy).
-    fn clear(&mut self) {
-        self.queue.clear();
-        if let Some(e) = self.ensemble.as_mut() {
-            e.clear();
-        }
-    }
-
-    fn engine(&self) -> Option<&std::sync::Arc<crate::policy::infer::Engine>> {
-        self.engines.iter().find(|e| e.decoder() == self.decoder)
-    }
-}
-
-/// The reasoner in the page: around whichever decoder plays, on the CPU.
-struct ReasonerLive {
-    reasoner: crate::reasoner::Reasoner,
-    on: bool,
-    /// When it searches (the CLI's [`crate::reasoner::ReasonerPolicy`] decides through the same).
-    schedule: crate::reasoner::Schedule,
-    ghost: Renderer,
-}
-
-/// One live scene for the page: physics, the policy's view, proprioception, and a loaded task.
+/// One live scene for the page: physics, the policy's view, proprioception, a loaded task, and
+/// the live policy stack. The policy plays an [`Episode`] (the engine of `vla-lab eval` and
+/// `vla-lab episode`) with a [`LiveStack`] (the CLI's stack, changeable between decisions): a
+/// figure seen in the page is the command line's, hash for hash.
 #[wasm_bindgen]
 pub struct Lab {
-    scene: Scene,
+    stage: Stage,
     seed: u64,
     renderer: Renderer,
     wrist: Renderer,
+    ghost: Renderer,
     pick: Option<scripted::PickScript>,
     task: Option<LoadedTask>,
-    policy: PolicyState,
-    reasoner: Option<ReasonerLive>,
+    stack: LiveStack,
 }
 
 impl std::fmt::Debug for Lab {
@@ -179,71 +143,46 @@ impl std::fmt::Debug for Lab {
 }
 
 impl Lab {
-    fn policy_request_inner(&mut self, engine: &crate::policy::infer::Engine) -> PolicyRequest {
-        let cfg = &engine.weights().config;
-        let instruction = self.task.as_ref().map(|t| t.instance.instruction.clone()).unwrap_or_default();
-        let p = Proprio::of(&self.scene);
-        let proprio = p.to_array();
-        PolicyRequest {
-            decoder: engine.decoder(),
-            image: self.renderer.render(&self.scene).rgb,
-            wrist: if cfg.arch.wrist == 0 { Vec::new() } else { self.wrist.render(&self.scene).rgb },
-            instr: cfg.instr_vocab.encode(&instruction),
-            proprio,
-            mode: self.policy.mode,
-            // Drawn without advancing the stream: `apply` advances it when the decision lands,
-            // so a GPU decision that fails (a lost device) is redone on the CPU with the same
-            // seed, and the episode goes on as it would have.
-            seed: self.policy.rng.clone().next_u64(),
+    fn scene(&self) -> &Scene {
+        self.stage.scene()
+    }
+
+    /// Ends the policy's episode, if one plays: the scene and the monitor go back to the free
+    /// stage as the episode left them.
+    fn stop_episode(&mut self) {
+        if let Stage::Playing(_) = self.stage {
+            let Stage::Playing(ep) = std::mem::replace(&mut self.stage, Stage::Moving) else { unreachable!() };
+            let (scene, monitor) = ep.into_parts();
+            self.stage = Stage::Free { scene: Box::new(scene), monitor: Some(monitor) };
         }
     }
 
-    fn apply(&mut self, engine: &crate::policy::infer::Engine, dec: &crate::policy::infer::Decision, ms: f64, backend: &'static str) {
-        let cfg = &engine.weights().config;
-        self.policy.rng.next_u64(); // the seed `policy_request_inner` drew for this decision
-        self.policy.last_ms = ms;
-        self.policy.backend = backend;
-        self.policy.decisions += 1;
-        self.policy.cot = (!dec.cot.is_empty()).then(|| cfg.cot_vocab.decode_cot(&dec.cot));
-        self.policy.queue.clear();
-        for b in dec.bins.chunks_exact(crate::scene::ACTION_DIM) {
-            self.policy.queue.push_back(cfg.action_bins.decode(b));
-        }
-        self.reason(ms);
-        // Receding horizon, after the reasoner (which works on whole chunks), as `vla-lab eval
-        // --execute` does (crate::eval::Execute).
-        if let Some(m) = self.policy.execute {
-            match self.policy.ensemble.as_mut() {
-                // As `vla-lab eval --execute M --ensemble K` does (crate::eval::Execute): the
-                // episode's ticks count from 0 at the task's load, as the scene's do.
-                Some(e) => {
-                    let chunk: Vec<[f32; crate::scene::ACTION_DIM]> = self.policy.queue.iter().map(|a| std::array::from_fn(|i| a[i])).collect();
-                    self.policy.queue = e.add(self.scene.tick() as u32, chunk, m).into_iter().map(|a| a.to_vec()).collect();
-                }
-                None => self.policy.queue.truncate(m),
-            }
+    fn episode(&mut self) -> Option<&mut Episode> {
+        match &mut self.stage {
+            Stage::Playing(ep) => Some(ep),
+            _ => None,
         }
     }
 
-    /// Runs the reasoner around the chunk just queued when it is on and due (every `every` ticks),
-    /// replacing the queue with Eq. 1's blend. A search error leaves the policy's chunk and is
-    /// shown in the reasoner's state.
-    fn reason(&mut self, policy_ms: f64) {
-        let Some(r) = self.reasoner.as_mut() else { return };
-        if !r.on {
-            r.schedule.latency = crate::reasoner::Latency { policy_ms, search: Default::default() };
-            return;
+    /// Records the first tick at which the goals all hold, with the trajectory hash there.
+    fn note_success(&mut self, success: bool) {
+        let (tick, hash) = (self.scene().tick(), format!("{:016x}", self.scene().trajectory_hash()));
+        if let Some(t) = self.task.as_mut()
+            && success
+            && t.success_at.is_none()
+        {
+            t.success_at = Some(tick);
+            t.success_hash = Some(hash);
         }
-        let queue = &self.policy.queue;
-        let proposal = || queue.iter().flatten().copied().collect();
-        let instruction = self.task.as_ref().map(|t| t.instance.instruction.as_str()).unwrap_or_default();
-        if let Some(a) = r.schedule.decide(&mut r.reasoner, Some(&self.scene), instruction, self.scene.tick(), &proposal, policy_ms) {
-            self.policy.queue = a.chunks_exact(crate::scene::ACTION_DIM).map(<[f32]>::to_vec).collect();
-        }
+    }
+
+    fn unloaded(&self) -> JsError {
+        js(Error::invalid("policy", self.stack.decoder().name(), "its weights are not loaded"))
     }
 }
 
-/// The inputs of one decision, captured from the scene for the GPU path.
+/// The inputs of one decision, captured from the scene for the GPU path, with the stream the
+/// decision draws from.
 #[wasm_bindgen]
 #[derive(Debug, Clone)]
 pub struct PolicyRequest {
@@ -253,7 +192,9 @@ pub struct PolicyRequest {
     instr: Vec<u32>,
     proprio: [f32; 8],
     mode: crate::policy::infer::CotMode,
-    seed: u64,
+    rng: crate::rng::Rng,
+    /// The episode tick it was made at: a decision for another tick is stale.
+    tick: u32,
 }
 
 impl PolicyRequest {
@@ -262,12 +203,14 @@ impl PolicyRequest {
     }
 }
 
-/// A decision made on the GPU.
+/// A decision made on the GPU, and the stream as it left it.
 #[wasm_bindgen]
 #[derive(Debug, Clone)]
 pub struct PolicyDecision {
     decoder: crate::policy::layout::Decoder,
     decision: crate::policy::infer::Decision,
+    rng: crate::rng::Rng,
+    tick: u32,
 }
 
 /// A decoder's weights on a WebGPU device: the page's GPU path.
@@ -332,8 +275,11 @@ impl PolicyGpu {
                     let _ = f.call1(&JsValue::NULL, &JsValue::from_str(&engine.weights().config.cot_vocab.decode_cot(&ids)));
                 }
             };
-            let d = g.decide(&req.inputs(), req.mode, 0.0, &mut crate::rng::Rng::new(req.seed), &mut stream).await.map_err(|e| JsValue::from_str(&e.to_string()))?;
-            Ok(PolicyDecision { decoder: req.decoder, decision: d }.into())
+            // The request's stream, advanced as the CPU engine would advance it; the decision
+            // carries it back to the episode.
+            let mut rng = req.rng.clone();
+            let d = g.decide(&req.inputs(), req.mode, 0.0, &mut rng, &mut stream).await.map_err(|e| JsValue::from_str(&e.to_string()))?;
+            Ok(PolicyDecision { decoder: req.decoder, decision: d, rng, tick: req.tick }.into())
         })
     }
 }
@@ -344,7 +290,16 @@ impl Lab {
     #[wasm_bindgen(constructor)]
     pub fn new(seed: f64) -> Result<Lab, JsError> {
         let seed = whole("seed", seed, 9_007_199_254_740_991.0).map_err(js)? as u64;
-        Ok(Self { scene: Scene::new(seed), seed, renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), wrist: Renderer::wrist(crate::observe::WRIST_SIZE), pick: None, task: None, policy: PolicyState::default(), reasoner: None })
+        Ok(Self {
+            stage: Stage::Free { scene: Box::new(Scene::new(seed)), monitor: None },
+            seed,
+            renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE),
+            wrist: Renderer::wrist(crate::observe::WRIST_SIZE),
+            ghost: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE),
+            pick: None,
+            task: None,
+            stack: LiveStack::default(),
+        })
     }
 
     /// Resets the scene to initial state `init` (0–49) of task `task` (0–9) of `suite`
@@ -356,28 +311,28 @@ impl Lab {
         let task = whole("task", task, 9.0).map_err(js)? as usize;
         let init = whole("initial state", init, (crate::tasks::INIT_STATES - 1) as f64).map_err(js)? as usize;
         let instance = crate::tasks::find(suite, task).and_then(|t| t.instance(init)).map_err(js)?;
-        self.scene = Scene::with_layout(instance.layout.clone());
+        self.stage = Stage::Free { scene: Box::new(Scene::with_layout(instance.layout.clone())), monitor: Some(Monitor::new(instance.goals.clone())) };
         self.seed = instance.layout.seed;
         self.pick = None;
-        self.policy.playing = false;
-        self.policy.clear();
-        self.policy.cot = None;
-        let monitor = crate::tasks::Monitor::new(instance.goals.clone());
-        if let Some(r) = self.reasoner.as_mut() {
+        if let Some(r) = self.stack.reasoner.as_mut() {
             // The oracle value reads the task's goals (its scales set afresh for the episode).
             r.reasoner.set_goals(instance.goals.clone());
             // The task-scoped KDE prior (a file without task ids says so on the next search).
             r.schedule.error = r.reasoner.set_task(instance.suite.task_id(instance.task)).err().map(|e| e.to_string());
         }
-        self.task = Some(LoadedTask { instance, monitor, expert: None, cot: None, success_at: None, success_hash: None });
+        self.task = Some(LoadedTask { instance, expert: None, cot: None, success_at: None, success_hash: None });
         Ok(())
     }
 
     /// Starts the scripted expert on the loaded task, from the current state (its noise seeded
-    /// as `vla-lab eval` seeds it with evaluation seed 0).
+    /// as `vla-lab eval` seeds it with evaluation seed 0). Stops the policy.
     #[wasm_bindgen(js_name = playExpert)]
     pub fn play_expert(&mut self) -> Result<(), JsError> {
-        let t = self.task.as_mut().ok_or_else(|| js(Error::invalid("expert", "", "load a task first")))?;
+        if self.task.is_none() {
+            return Err(js(Error::invalid("expert", "", "load a task first")));
+        }
+        self.stop_episode();
+        let t = self.task.as_mut().expect("checked above");
         let (suite, task, init) = (t.instance.suite, t.instance.task, t.instance.init);
         let seed = crate::eval::episode_seed(0, suite, task, init);
         t.expert = Some(crate::expert::Expert::new(&t.instance, crate::expert::Mode::Nominal, crate::rng::Rng::new(seed).split(crate::eval::POLICY_STREAM)));
@@ -397,14 +352,15 @@ impl Lab {
     /// when it does not play or has finished.
     #[wasm_bindgen(js_name = expertAction)]
     pub fn expert_action(&mut self) -> Option<Vec<f32>> {
+        let Stage::Free { scene, .. } = &self.stage else { return None };
         let t = self.task.as_mut()?;
         let e = t.expert.as_mut()?;
         if e.done() {
             t.expert = None;
             return None;
         }
-        let a = e.act(&self.scene);
-        t.cot = Some(e.cot(&self.scene));
+        let a = e.act(scene);
+        t.cot = Some(e.cot(scene));
         Some(a.to_vec())
     }
 
@@ -431,25 +387,29 @@ impl Lab {
     #[wasm_bindgen(js_name = taskState)]
     pub fn task_state(&self) -> String {
         let Some(t) = &self.task else { return "null".into() };
-        let goals: Vec<serde_json::Value> = t.monitor.state().map(|(g, ok)| serde_json::json!({"goal": g.describe(), "holds": ok})).collect();
+        let monitor = match &self.stage {
+            Stage::Free { monitor, .. } => monitor.as_ref(),
+            Stage::Playing(ep) => Some(ep.monitor()),
+            Stage::Moving => None,
+        };
+        let goals: Vec<serde_json::Value> = monitor.into_iter().flat_map(Monitor::state).map(|(g, ok)| serde_json::json!({"goal": g.describe(), "holds": ok})).collect();
         serde_json::json!({
             "task": format!("{} {} init {}", t.instance.suite.name(), t.instance.task, t.instance.init),
             "max_steps": t.instance.max_steps,
             "goals": goals,
-            "success": t.monitor.success(),
+            "success": monitor.is_some_and(Monitor::success),
             "success_at": t.success_at,
             "success_hash": t.success_hash,
         })
         .to_string()
     }
 
-    /// Rebuilds the scene with the layout of `seed` (no task); loaded policies stay loaded.
+    /// Rebuilds the scene with the layout of `seed` (no task); the loaded policies, the reasoner
+    /// and the live settings stay.
     pub fn reset(&mut self, seed: f64) -> Result<(), JsError> {
-        let policy = std::mem::take(&mut self.policy);
-        let reasoner = self.reasoner.take();
-        *self = Self::new(seed)?;
-        self.policy = PolicyState { engines: policy.engines, decoder: policy.decoder, mode: policy.mode, ..Default::default() };
-        self.reasoner = reasoner;
+        let fresh = Self::new(seed)?;
+        let stack = std::mem::take(&mut self.stack);
+        *self = Self { stack, ..fresh };
         Ok(())
     }
 
@@ -466,8 +426,10 @@ impl Lab {
         }
         let a = w.config.arch.clone();
         let summary = serde_json::json!({"decoder": name, "parameters": w.parameters(), "d_model": a.d_model, "layers": a.n_layers, "chunk": a.chunk, "bins": a.bins}).to_string();
-        self.policy.engines.retain(|e| e.decoder() != decoder);
-        self.policy.engines.push(std::sync::Arc::new(Engine::new(w)));
+        if self.stack.decoder() == decoder {
+            self.stop_episode();
+        }
+        self.stack.load(std::sync::Arc::new(Engine::new(w)));
         Ok(summary)
     }
 
@@ -479,12 +441,12 @@ impl Lab {
         use crate::policy::{infer::CotMode, layout::Decoder};
         let d = Decoder::parse(decoder).ok_or_else(|| js(Error::invalid("decoder", decoder, "expected hybrid, ar or ar-cot")))?;
         let m = CotMode::parse(cot).ok_or_else(|| js(Error::invalid("CoT mode", cot, "expected full, mask or random")))?;
-        if !self.policy.engines.iter().any(|e| e.decoder() == d) {
+        if !self.stack.choose(d, m) {
             return Err(js(Error::invalid("decoder", decoder, "its weights are not loaded")));
         }
-        self.policy.decoder = d;
-        self.policy.mode = m;
-        self.policy.clear();
+        if let Some(ep) = self.episode() {
+            ep.discard_chunk();
+        }
         Ok(())
     }
 
@@ -493,11 +455,11 @@ impl Lab {
     /// changing nothing.
     #[wasm_bindgen(js_name = setExecute)]
     pub fn set_execute(&mut self, m: f64) -> Result<(), JsError> {
-        let chunk = self.policy.engine().map_or(crate::policy::layout::DEFAULT_CHUNK, |e| e.weights().config.arch.chunk);
+        let chunk = self.stack.engine().map_or(crate::policy::layout::DEFAULT_CHUNK, |e| e.weights().config.arch.chunk);
         if m.fract() != 0.0 || !(0.0..=chunk as f64).contains(&m) {
             return Err(js(Error::invalid("execute", m, format!("expected a whole number of actions from 1 to the chunk's {chunk}, or 0 for the whole chunk"))));
         }
-        self.policy.execute = (m > 0.0).then_some(m as usize);
+        self.stack.set_execute((m > 0.0).then_some(m as usize));
         Ok(())
     }
 
@@ -507,35 +469,36 @@ impl Lab {
     /// bad value, changing nothing.
     #[wasm_bindgen(js_name = setEnsemble)]
     pub fn set_ensemble(&mut self, k: &str) -> Result<(), JsError> {
-        self.policy.ensemble = match k.trim() {
+        let e = match k.trim() {
             "off" => None,
             t => {
                 let v: f32 = t.parse().map_err(|_| js(Error::invalid("ensemble", t, "expected off or a number from 0 to 10")))?;
                 Some(crate::eval::policy::TemporalEnsemble::new(v).map_err(|e| js(e.renamed(|_| "ensemble".into())))?)
             }
         };
+        self.stack.set_ensemble(e);
         Ok(())
     }
 
-    /// Starts the chosen decoder on the loaded task, from the current state, seeded as `vla-lab
-    /// eval --seed S` seeds the episode (`eval_seed` S, default 0): from the initial state it is
-    /// that evaluation's episode. Stops the expert.
+    /// Starts the chosen decoder on the loaded task, from the current state, as an episode of
+    /// `vla-lab eval --seed S` (`eval_seed` S, default 0): from the initial state it is that
+    /// evaluation's episode, tick for tick. Stops the expert, and a policy episode under way.
     #[wasm_bindgen(js_name = playPolicy)]
     pub fn play_policy(&mut self, eval_seed: Option<f64>) -> Result<(), JsError> {
         let eval_seed = whole("evaluation seed", eval_seed.unwrap_or(0.0), 9_007_199_254_740_991.0).map_err(js)? as u64;
-        let t = self.task.as_mut().ok_or_else(|| js(Error::invalid("policy", "", "load a task first")))?;
-        if self.policy.engine().is_none() {
-            return Err(js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")));
+        let Some(t) = self.task.as_mut() else { return Err(js(Error::invalid("policy", "", "load a task first"))) };
+        if self.stack.engine().is_none() {
+            return Err(self.unloaded());
         }
         t.expert = None;
+        let instance = t.instance.clone();
         self.pick = None;
-        let seed = crate::eval::episode_seed(eval_seed, t.instance.suite, t.instance.task, t.instance.init);
-        self.policy.rng = crate::rng::Rng::new(seed).split(crate::eval::POLICY_STREAM);
-        self.policy.clear();
-        self.policy.playing = true;
-        if let Some(r) = self.reasoner.as_mut() {
-            r.schedule = crate::reasoner::Schedule::new(&self.policy.rng);
-        }
+        self.stop_episode();
+        let seed = crate::eval::episode_seed(eval_seed, instance.suite, instance.task, instance.init);
+        let Stage::Free { scene, monitor } = std::mem::replace(&mut self.stage, Stage::Moving) else { unreachable!("stopped above") };
+        let monitor = monitor.unwrap_or_else(|| Monitor::new(instance.goals.clone()));
+        let ep = Episode::resume(&instance, *scene, monitor, seed, crate::eval::POLICY_STREAM, &mut self.stack);
+        self.stage = Stage::Playing(Box::new(ep));
         Ok(())
     }
 
@@ -559,7 +522,8 @@ impl Lab {
             // A file without task ids serves `kde_scope: "all"` only; the search says so.
             let _ = reasoner.set_task(t.instance.suite.task_id(t.instance.task));
         }
-        self.reasoner = Some(ReasonerLive { reasoner, on: false, schedule: crate::reasoner::Schedule::new(&self.policy.rng), ghost: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE) });
+        let schedule = crate::reasoner::Schedule::new(&crate::rng::Rng::new(0));
+        self.stack.reasoner = Some(LiveReasoner { reasoner, on: false, schedule });
         Ok(summary)
     }
 
@@ -570,7 +534,7 @@ impl Lab {
     /// naming the field, and nothing changes.
     #[wasm_bindgen(js_name = setReasoner)]
     pub fn set_reasoner(&mut self, json: &str) -> Result<(), JsError> {
-        let r = self.reasoner.as_mut().ok_or_else(|| js(Error::invalid("reasoner", "", "its files are not loaded")))?;
+        let r = self.stack.reasoner.as_mut().ok_or_else(|| js(Error::invalid("reasoner", "", "its files are not loaded")))?;
         let (s, on) = r.reasoner.settings().with_changes(json).map_err(js)?;
         r.reasoner.set(s).map_err(js)?;
         if let Some(on) = on {
@@ -585,7 +549,7 @@ impl Lab {
     /// tree; with the gate, the policy's proposal's node and whether the blend ran).
     #[wasm_bindgen(js_name = reasonerState)]
     pub fn reasoner_state(&self) -> String {
-        let Some(r) = self.reasoner.as_ref() else { return serde_json::json!({"loaded": false}).to_string() };
+        let Some(r) = self.stack.reasoner.as_ref() else { return serde_json::json!({"loaded": false}).to_string() };
         let t = &r.reasoner.tree;
         let l = &r.schedule.latency;
         serde_json::json!({
@@ -611,14 +575,15 @@ impl Lab {
     /// does not exist.
     #[wasm_bindgen(js_name = reasonerGhost)]
     pub fn reasoner_ghost(&mut self, node: f64) -> Result<Vec<u8>, JsError> {
-        let r = self.reasoner.as_mut().ok_or_else(|| js(Error::invalid("reasoner", "", "its files are not loaded")))?;
+        let r = self.stack.reasoner.as_ref().ok_or_else(|| js(Error::invalid("reasoner", "", "its files are not loaded")))?;
         let n = r.reasoner.tree.len();
         if n == 0 {
             return Err(js(Error::invalid("node", node, "no search has run yet")));
         }
         let i = whole("node", node, (n - 1) as f64).map_err(js)? as usize;
-        let now = r.ghost.render(&self.scene);
-        let imagined = r.reasoner.render_node(&self.scene, i, &mut r.ghost).ok_or_else(|| js(Error::invalid("node", node, "no state")))?;
+        let scene = self.stage.scene();
+        let now = self.ghost.render(scene);
+        let imagined = r.reasoner.render_node(scene, i, &mut self.ghost).ok_or_else(|| js(Error::invalid("node", node, "no state")))?;
         let mut out = Vec::with_capacity(now.rgb.len() / 3 * 4);
         for (a, b) in now.rgb.chunks_exact(3).zip(imagined.rgb.chunks_exact(3)) {
             let differs = a.iter().zip(b).any(|(x, y)| x.abs_diff(*y) > 6);
@@ -632,105 +597,105 @@ impl Lab {
         Ok(out)
     }
 
-    /// Stops the policy.
+    /// Stops the policy: its episode ends where it is, and teleop takes over.
     #[wasm_bindgen(js_name = stopPolicy)]
     pub fn stop_policy(&mut self) {
-        self.policy.playing = false;
-        self.policy.clear();
+        self.stop_episode();
     }
 
     /// Whether a policy is playing.
     #[wasm_bindgen(getter, js_name = policyPlaying)]
     pub fn policy_playing(&self) -> bool {
-        self.policy.playing
+        matches!(self.stage, Stage::Playing(_))
     }
 
-    /// The policy's next action: from the current chunk, or from a new decision (image, proprio,
-    /// instruction → CoT → chunk) when the chunk is used up. `undefined` when no policy plays or
-    /// the task's step limit is reached.
-    #[wasm_bindgen(js_name = policyAction)]
-    pub fn policy_action(&mut self) -> Result<Option<Vec<f32>>, JsError> {
-        if !self.policy.playing {
-            return Ok(None);
+    /// One tick of the policy's episode ([`Episode::tick`]: the chunk's next action, a new
+    /// decision first, on the CPU engine, when the chunk is used up, or the GPU's decision handed
+    /// over by [`Lab::policy_apply`]; one physics step; the goals checked). Returns the action
+    /// executed, or `undefined` when no policy plays. When the episode ends (the goals hold, the
+    /// step limit is reached, or the physics failed: then this throws with the message) the
+    /// policy stops and teleop takes over.
+    #[wasm_bindgen(js_name = policyTick)]
+    pub fn policy_tick(&mut self) -> Result<Option<Vec<f32>>, JsError> {
+        let Stage::Playing(ep) = &mut self.stage else { return Ok(None) };
+        let tick = ep.tick(&mut self.stack);
+        let (done, success, error) = (ep.done(), ep.success(), ep.error().map(str::to_string));
+        self.note_success(success);
+        if done {
+            self.stop_episode();
         }
-        let Some(t) = self.task.as_ref() else { return Ok(None) };
-        if self.scene.tick() >= u64::from(t.instance.max_steps) {
-            self.policy.playing = false;
-            return Ok(None);
+        match (tick, error) {
+            (_, Some(e)) => Err(JsError::new(&e)),
+            (t, None) => Ok(t.map(|t| t.action.to_vec())),
         }
-        if self.policy.queue.is_empty() {
-            let engine = self.policy.engine().cloned().ok_or_else(|| js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")))?;
-            let req = self.policy_request_inner(&engine);
-            let t0 = crate::clock::now_ms();
-            let dec = engine.decide(&req.inputs(), req.mode, 0.0, &mut crate::rng::Rng::new(req.seed), &mut |_| {}).map_err(js)?;
-            self.apply(&engine, &dec, crate::clock::now_ms() - t0, "cpu");
-        }
-        Ok(self.policy.queue.pop_front())
     }
 
     /// Whether the playing policy needs a new decision before its next action (its chunk is used
     /// up): the page then runs [`PolicyGpu::decide`] on [`Lab::policy_request`] and hands the
-    /// result to [`Lab::policy_apply`]; without a GPU, [`Lab::policy_action`] decides on the CPU.
+    /// result to [`Lab::policy_apply`]; without a GPU, [`Lab::policy_tick`] decides on the CPU.
     #[wasm_bindgen(getter, js_name = policyNeedsDecision)]
     pub fn policy_needs_decision(&self) -> bool {
-        self.policy.playing && self.policy.queue.is_empty() && self.task.as_ref().is_some_and(|t| self.scene.tick() < u64::from(t.instance.max_steps))
+        matches!(&self.stage, Stage::Playing(ep) if ep.needs_decision()) && !self.stack.decision_waiting()
     }
 
-    /// What the next decision reads (image, proprio, instruction, CoT mode, seed), for the GPU
+    /// What the next decision reads (image, proprio, instruction, CoT mode, stream), for the GPU
     /// path. Throws when no policy plays.
     #[wasm_bindgen(js_name = policyRequest)]
     pub fn policy_request(&mut self) -> Result<PolicyRequest, JsError> {
-        if !self.policy.playing {
-            return Err(js(Error::invalid("policy", "", "no policy plays")));
-        }
-        let engine = self.policy.engine().cloned().ok_or_else(|| js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")))?;
-        Ok(self.policy_request_inner(&engine))
+        let Stage::Playing(ep) = &mut self.stage else { return Err(js(Error::invalid("policy", "", "no policy plays"))) };
+        let (image, wrist, proprio) = ep.observe();
+        let tick = ep.steps();
+        let instruction = ep.instance().instruction.clone();
+        let obs = crate::eval::Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &instruction, tick };
+        let decoder = self.stack.decoder();
+        let Some((x, mode, rng)) = self.stack.request(&obs) else { return Err(self.unloaded()) };
+        Ok(PolicyRequest { decoder, image: x.image.to_vec(), wrist: x.wrist.to_vec(), instr: x.instr.to_vec(), proprio: x.proprio, mode, rng: rng.clone(), tick })
     }
 
     /// Takes a decision made on the GPU (for the request of [`Lab::policy_request`]) and the time
-    /// it took; the next ticks execute its chunk.
+    /// it took: the next [`Lab::policy_tick`] executes it as the episode's own. A stale decision
+    /// (the decoder switched, or the episode moved on, while the GPU decided) is dropped.
     #[wasm_bindgen(js_name = policyApply)]
     pub fn policy_apply(&mut self, decision: &PolicyDecision, ms: f64) -> Result<(), JsError> {
-        let engine = self.policy.engine().cloned().ok_or_else(|| js(Error::invalid("policy", self.policy.decoder.name(), "its weights are not loaded")))?;
-        if decision.decoder != engine.decoder() {
-            // The decoder was switched while the GPU decided: drop the stale decision.
+        let Stage::Playing(ep) = &self.stage else { return Ok(()) };
+        if decision.decoder != self.stack.decoder() || !ep.needs_decision() || ep.steps() != decision.tick || self.stack.decision_waiting() {
             return Ok(());
         }
-        self.apply(&engine, &decision.decision, ms, "webgpu");
+        self.stack.inject(decision.decision.clone(), decision.rng.clone(), ms, "webgpu");
         Ok(())
     }
 
     /// The policy's state as JSON: `{"decoder", "cot_mode", "playing", "cot", "decision_ms",
-    /// "decisions", "backend", "loaded": [names]}`.
+    /// "decisions", "backend", "execute", "ensemble", "loaded": [names]}`.
     #[wasm_bindgen(js_name = policyState)]
     pub fn policy_state(&self) -> String {
-        let p = &self.policy;
+        let s = &self.stack;
         serde_json::json!({
-            "decoder": p.decoder.name(),
-            "cot_mode": p.mode.name(),
-            "playing": p.playing,
-            "cot": p.cot,
-            "decision_ms": p.last_ms,
-            "decisions": p.decisions,
-            "backend": p.backend,
-            "execute": p.execute,
-            "ensemble": p.ensemble.as_ref().map(crate::eval::policy::TemporalEnsemble::k),
-            "loaded": p.engines.iter().map(|e| e.decoder().name()).collect::<Vec<_>>(),
+            "decoder": s.decoder().name(),
+            "cot_mode": s.mode().name(),
+            "playing": self.policy_playing(),
+            "cot": s.last_cot(),
+            "decision_ms": s.last_ms,
+            "decisions": s.decisions,
+            "backend": s.backend,
+            "execute": s.execute(),
+            "ensemble": s.ensemble().map(crate::eval::policy::TemporalEnsemble::k),
+            "loaded": s.loaded().map(|d| d.name()).collect::<Vec<_>>(),
         })
         .to_string()
     }
 
-    /// One control tick with a 7-D action `[dx, dy, dz, droll, dpitch, dyaw, grip]` in [-1, 1].
-    /// A bad action, or physics that blew up, throws with a message; the scene is unchanged by a
-    /// refused action.
+    /// One control tick with a 7-D action `[dx, dy, dz, droll, dpitch, dyaw, grip]` in [-1, 1]
+    /// (teleop, the expert, the scripted pick). A bad action, or physics that blew up, throws
+    /// with a message; the scene is unchanged by a refused action. While the policy plays its
+    /// episode steps the scene ([`Lab::policy_tick`]): this throws, changing nothing.
     pub fn step(&mut self, action: &[f32]) -> Result<(), JsError> {
-        self.scene.step(action).map_err(js)?;
-        if let Some(t) = self.task.as_mut() {
-            if t.monitor.update(&self.scene) && t.success_at.is_none() {
-                t.success_at = Some(self.scene.tick());
-                t.success_hash = Some(format!("{:016x}", self.scene.trajectory_hash()));
-            }
-        }
+        let Stage::Free { scene, monitor } = &mut self.stage else {
+            return Err(js(Error::invalid("step", "", "the policy plays: stop it first")));
+        };
+        scene.step(action).map_err(js)?;
+        let success = monitor.as_mut().is_some_and(|m| m.update(scene));
+        self.note_success(success);
         Ok(())
     }
 
@@ -743,40 +708,42 @@ impl Lab {
     /// Control ticks since the last reset.
     #[wasm_bindgen(getter)]
     pub fn tick(&self) -> f64 {
-        self.scene.tick() as f64
+        self.scene().tick() as f64
     }
 
     /// Wall time of the last tick's physics, milliseconds.
     #[wasm_bindgen(getter, js_name = physicsMs)]
     pub fn physics_ms(&self) -> f64 {
-        self.scene.last_physics_ms()
+        self.scene().last_physics_ms()
     }
 
     /// The trajectory hash so far, as 16 hex digits.
     pub fn hash(&self) -> String {
-        format!("{:016x}", self.scene.trajectory_hash())
+        format!("{:016x}", self.scene().trajectory_hash())
     }
 
     /// The policy's 64×64 view as RGBA bytes (for a canvas `ImageData`).
     pub fn observation(&mut self) -> Vec<u8> {
-        self.renderer.render(&self.scene).to_rgba()
+        self.renderer.render(self.stage.scene()).to_rgba()
     }
 
     /// The wrist camera's view ([`crate::observe::WRIST_SIZE`] square) as RGBA bytes.
     #[wasm_bindgen(js_name = wristObservation)]
     pub fn wrist_observation(&mut self) -> Vec<u8> {
-        self.wrist.render(&self.scene).to_rgba()
+        self.wrist.render(self.stage.scene()).to_rgba()
     }
 
     /// Proprioception: `[x, y, z, qx, qy, qz, qw, gripper_width]`, metres.
     pub fn proprio(&self) -> Vec<f32> {
-        Proprio::of(&self.scene).to_array().to_vec()
+        Proprio::of(self.scene()).to_array().to_vec()
     }
 
-    /// Starts the scripted pick-and-lift of the red cube from the current state.
+    /// Starts the scripted pick-and-lift of the red cube from the current state (stopping the
+    /// policy).
     #[wasm_bindgen(js_name = startPick)]
     pub fn start_pick(&mut self) -> Result<(), JsError> {
-        self.pick = Some(scripted::PickScript::new(&self.scene, "red_cube").map_err(js)?);
+        self.stop_episode();
+        self.pick = Some(scripted::PickScript::new(self.scene(), "red_cube").map_err(js)?);
         Ok(())
     }
 
@@ -784,7 +751,7 @@ impl Lab {
     /// its hold phase).
     #[wasm_bindgen(js_name = scriptedAction)]
     pub fn scripted_action(&mut self) -> Option<Vec<f32>> {
-        let tcp = self.scene.tcp_pose();
+        let tcp = self.scene().tcp_pose();
         let script = self.pick.as_mut()?;
         if script.phase == scripted::Phase::Hold && script.ticks_in_phase() > 40 {
             self.pick = None;
@@ -796,7 +763,7 @@ impl Lab {
     /// Height of the red cube's centre above the table, metres (for the page's status line).
     #[wasm_bindgen(js_name = objectHeight)]
     pub fn object_height(&self, name: &str) -> Result<f32, JsError> {
-        self.scene.body(name).map(|b| b.translation().z).ok_or_else(|| js(Error::invalid("object", name, "not in this scene")))
+        self.scene().body(name).map(|b| b.translation().z).ok_or_else(|| js(Error::invalid("object", name, "not in this scene")))
     }
 }
 
@@ -828,7 +795,7 @@ impl View {
 
     /// Draws `lab`'s scene from an orbit camera: yaw and pitch in radians, distance in metres.
     pub fn render(&mut self, lab: &Lab, yaw: f32, pitch: f32, distance: f32) -> Result<(), JsError> {
-        self.viewer.render(&lab.scene, yaw, pitch, distance).map_err(js)
+        self.viewer.render(lab.scene(), yaw, pitch, distance).map_err(js)
     }
 }
 

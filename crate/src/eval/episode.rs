@@ -72,6 +72,30 @@ impl Episode {
         }
     }
 
+    /// The episode of `instance` carried on from `scene` and `monitor` as they are (the page's
+    /// policy taking over mid-task, after teleop or the expert), under the default perturbation:
+    /// its steps count from the scene's tick, so the step limit is the task's. From the task's
+    /// initial state it is [`Episode::new`]'s episode, tick for tick.
+    pub fn resume(instance: &Instance, scene: Scene, monitor: Monitor, seed: u64, stream: u64, policy: &mut dyn Policy) -> Self {
+        let t0 = crate::clock::now_ms();
+        policy.reset(instance, Rng::new(seed).split(stream));
+        let steps = u32::try_from(scene.tick()).unwrap_or(u32::MAX);
+        let success = monitor.success();
+        Self {
+            instance: instance.clone(),
+            scene,
+            renderer: Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE),
+            wrist: Renderer::wrist(crate::observe::WRIST_SIZE),
+            monitor,
+            queue: VecDeque::new(),
+            steps,
+            success,
+            error: None,
+            seed,
+            t0,
+        }
+    }
+
     /// Whether it has ended: the goals hold, the step limit is reached, or it failed with an error.
     pub fn done(&self) -> bool {
         self.success || self.error.is_some() || self.steps >= self.instance.max_steps
@@ -80,6 +104,18 @@ impl Episode {
     /// Whether the next tick starts with a decision (the current chunk is used up).
     pub fn needs_decision(&self) -> bool {
         !self.done() && self.queue.is_empty()
+    }
+
+    /// The two views the next decision would read, rendered now (the page's GPU path builds its
+    /// request from them), and the proprioception.
+    pub fn observe(&mut self) -> (crate::observe::Image, crate::observe::Image, Proprio) {
+        (self.renderer.render(&self.scene), self.wrist.render(&self.scene), Proprio::of(&self.scene))
+    }
+
+    /// Drops what is left of the current chunk, so that the next tick decides afresh (the page's
+    /// live controls changed the policy mid-episode).
+    pub fn discard_chunk(&mut self) {
+        self.queue.clear();
     }
 
     /// One tick with `policy`: `None` once the episode has ended (this tick included, if it ended
@@ -122,6 +158,11 @@ impl Episode {
     /// The scene.
     pub fn scene(&self) -> &Scene {
         &self.scene
+    }
+
+    /// The goal monitor.
+    pub fn monitor(&self) -> &Monitor {
+        &self.monitor
     }
 
     /// The task instance.

@@ -238,6 +238,23 @@ impl Execute {
     }
 }
 
+/// What [`Execute`] runs of chunk `c`, decided at tick `tick`: with `ensemble`, the ensemble's
+/// blend of the `m` actions from `tick` on; without, the chunk's first `m` actions. The page's
+/// live stack ([`super::live::LiveStack`]) executes through the same.
+pub fn execute_prefix(ensemble: Option<&mut TemporalEnsemble>, m: usize, tick: u32, mut c: Chunk) -> Chunk {
+    if let Some(e) = ensemble {
+        // The executed actions are no one decision's: no distribution goes with them.
+        return Chunk { actions: e.add(tick, c.actions, m), dist: None };
+    }
+    if c.actions.len() > m {
+        c.actions.truncate(m);
+        if let Some(d) = c.dist.as_mut() {
+            d.probs.truncate(m * ACTION_DIM * d.bins);
+        }
+    }
+    c
+}
+
 /// The largest `--ensemble` weight exponent (at 10 the newest prediction weighs e⁻¹⁰ of the oldest).
 pub const MAX_ENSEMBLE: f32 = 10.0;
 
@@ -266,18 +283,8 @@ impl Policy for Execute {
         self.inner.reset(instance, rng);
     }
     fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
-        let mut c = self.inner.act(obs, scene);
-        if let Some(e) = self.ensemble.as_mut() {
-            // The executed actions are no one decision's: no distribution goes with them.
-            return Chunk { actions: e.add(obs.tick, c.actions, self.m), dist: None };
-        }
-        if c.actions.len() > self.m {
-            c.actions.truncate(self.m);
-            if let Some(d) = c.dist.as_mut() {
-                d.probs.truncate(self.m * ACTION_DIM * d.bins);
-            }
-        }
-        c
+        let c = self.inner.act(obs, scene);
+        execute_prefix(self.ensemble.as_mut(), self.m, obs.tick, c)
     }
     fn cot(&self) -> Option<String> {
         self.inner.cot()

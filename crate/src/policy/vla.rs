@@ -81,6 +81,14 @@ pub fn mean_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32>
         .collect()
 }
 
+/// What a decision of `engine` reads from `obs` (`None` without an image), `instr` the encoded
+/// instruction.
+fn inputs_of<'a>(engine: &Engine, instr: &'a [u32], obs: &Observation<'a>) -> Option<Inputs<'a>> {
+    let image = obs.image?;
+    let wrist = engine.wrist_input(obs.wrist.map_or(&[], |w| &w.rgb));
+    Some(Inputs { image: &image.rgb, wrist, instr, proprio: obs.proprio.to_array() })
+}
+
 /// A trained decoder driving the arm: one decision per chunk, executed open-loop.
 #[derive(Debug)]
 pub struct VlaPolicy {
@@ -97,12 +105,14 @@ pub struct VlaPolicy {
     rng: Rng,
     cot: Option<String>,
     last: Option<super::infer::Decision>,
+    /// A decision made elsewhere for the next [`Policy::act`], and the stream as it left it.
+    injected: Option<(super::infer::Decision, Rng)>,
 }
 
 impl VlaPolicy {
     /// A policy over `engine` in `mode`.
     pub fn new(engine: Arc<Engine>, mode: CotMode) -> Self {
-        Self { engine, mode, temperature: 0.0, cot_temperature: None, decode: ActionDecode::Argmax, instr: Vec::new(), rng: Rng::new(0), cot: None, last: None }
+        Self { engine, mode, temperature: 0.0, cot_temperature: None, decode: ActionDecode::Argmax, instr: Vec::new(), rng: Rng::new(0), cot: None, last: None, injected: None }
     }
 
     /// The engine.
@@ -113,6 +123,31 @@ impl VlaPolicy {
     /// The last decision (CoT ids, bins, probabilities).
     pub fn last_decision(&self) -> Option<&super::infer::Decision> {
         self.last.as_ref()
+    }
+
+    /// The inputs the next decision reads from `obs` (`None` without an image), and the stream it
+    /// draws from: what a decision made elsewhere (the page's WebGPU kernels) needs to be this
+    /// policy's own (see [`VlaPolicy::inject`]).
+    pub fn inputs<'a>(&'a self, obs: &Observation<'a>) -> Option<(Inputs<'a>, &'a Rng)> {
+        Some((inputs_of(&self.engine, &self.instr, obs)?, &self.rng))
+    }
+
+    /// The stream the next decision draws from.
+    pub fn rng(&self) -> &Rng {
+        &self.rng
+    }
+
+    /// Hands the next [`Policy::act`] a decision `d` made elsewhere on [`VlaPolicy::inputs`]'s
+    /// inputs, with `rng` the stream as that decision left it: the act executes it as its own, so
+    /// an episode decided on the GPU is the episode decided on the CPU (the kernels and the CPU
+    /// engine decode identically: tested).
+    pub fn inject(&mut self, d: super::infer::Decision, rng: Rng) {
+        self.injected = Some((d, rng));
+    }
+
+    /// Drops an injected decision not yet acted on (the settings it was made under changed).
+    pub fn discard_injected(&mut self) {
+        self.injected = None;
     }
 }
 
@@ -126,21 +161,23 @@ impl Policy for VlaPolicy {
         self.rng = rng;
         self.cot = None;
         self.last = None;
+        self.injected = None;
     }
     fn act(&mut self, obs: &Observation<'_>, _scene: Option<&Scene>) -> Chunk {
-        let Some(image) = obs.image else {
-            return Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None };
-        };
-        let p = obs.proprio;
-        let proprio = p.to_array();
-        let wrist = self.engine.wrist_input(obs.wrist.map_or(&[], |w| &w.rgb));
-        let x = Inputs { image: &image.rgb, wrist, instr: &self.instr, proprio };
-        let cot_t = self.cot_temperature.unwrap_or(self.temperature);
-        let dec = match self.engine.decide_with(&x, self.mode, cot_t, self.temperature, &mut self.rng, &mut |_| {}) {
-            Ok(d) => d,
-            // The engine refuses only a wrongly sized image: the harness renders the model's size,
-            // so this is a programming error; hold still rather than act on garbage.
-            Err(_) => return Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None },
+        let dec = if let Some((d, rng)) = self.injected.take() {
+            self.rng = rng;
+            d
+        } else {
+            let Some(x) = inputs_of(&self.engine, &self.instr, obs) else {
+                return Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None };
+            };
+            let cot_t = self.cot_temperature.unwrap_or(self.temperature);
+            match self.engine.decide_with(&x, self.mode, cot_t, self.temperature, &mut self.rng, &mut |_| {}) {
+                Ok(d) => d,
+                // The engine refuses only a wrongly sized image: the harness renders the model's
+                // size, so this is a programming error; hold still rather than act on garbage.
+                Err(_) => return Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None },
+            }
         };
         let cfg = &self.engine.weights().config;
         let bins = &cfg.action_bins;

@@ -525,6 +525,19 @@ impl Schedule {
             }
         }
     }
+
+    /// [`Schedule::decide`] around `chunk`, the policy's proposal: when a search ran, Eq. 1's
+    /// blend is written over its actions. [`ReasonerPolicy`] and the page's live stack
+    /// ([`crate::eval::live::LiveStack`]) both reason through it.
+    pub fn around(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, chunk: &mut Chunk, policy_ms: f64) {
+        let actions = &chunk.actions;
+        let proposal = || actions.iter().flatten().copied().collect();
+        if let Some(a) = self.decide(reasoner, scene, instruction, tick, &proposal, policy_ms) {
+            for (dst, src) in chunk.actions.iter_mut().zip(a.chunks_exact(ACTION_DIM)) {
+                dst.copy_from_slice(src);
+            }
+        }
+    }
 }
 
 /// A policy with the reasoner around it: the policy proposes a chunk; every `every` ticks the
@@ -577,13 +590,7 @@ impl Policy for ReasonerPolicy {
         let t0 = crate::clock::now_ms();
         let mut chunk = self.base.act(obs, None);
         let policy_ms = crate::clock::now_ms() - t0;
-        let actions = &chunk.actions;
-        let proposal = || actions.iter().flatten().copied().collect();
-        if let Some(a) = self.schedule.decide(&mut self.reasoner, scene, &self.instruction, u64::from(obs.tick), &proposal, policy_ms) {
-            for (dst, src) in chunk.actions.iter_mut().zip(a.chunks_exact(ACTION_DIM)) {
-                dst.copy_from_slice(src);
-            }
-        }
+        self.schedule.around(&mut self.reasoner, scene, &self.instruction, u64::from(obs.tick), &mut chunk, policy_ms);
         chunk
     }
     fn cot(&self) -> Option<String> {

@@ -1,0 +1,370 @@
+//! The page's live policy stack: the trained decoders, the one that plays in its CoT mode, the
+//! reasoner (when on) and the execution (`--execute`, `--ensemble`), every one of them changeable
+//! between two decisions. It is a [`Policy`] that an [`super::Episode`] ticks, as `vla-lab eval`'s
+//! stack is, and it decides through the same pieces in the same order ([`VlaPolicy`], the
+//! reasoner's [`Schedule::around`], [`execute_prefix`]), so an episode played in the page is the
+//! episode the CLI plays with the same settings, hash for hash (tested here natively, and in the
+//! page by the e2e tests). A decision made on the WebGPU kernels enters through
+//! [`LiveStack::inject`].
+
+use super::policy::{Chunk, Observation, Policy, TemporalEnsemble, execute_prefix};
+use crate::policy::infer::{CotMode, Decision, Engine, Inputs};
+use crate::policy::layout::Decoder;
+use crate::policy::vla::VlaPolicy;
+use crate::reasoner::{Latency, Reasoner, Schedule};
+use crate::rng::Rng;
+use crate::scene::Scene;
+use crate::tasks::Instance;
+use std::sync::Arc;
+
+/// The reasoner in the live stack: on or off, and when it searched.
+#[derive(Debug)]
+pub struct LiveReasoner {
+    /// The reasoner (its settings change live).
+    pub reasoner: Reasoner,
+    /// Whether it searches around the policy's chunks.
+    pub on: bool,
+    /// When it searches, and what it last did.
+    pub schedule: Schedule,
+}
+
+/// See the module doc.
+#[derive(Debug)]
+pub struct LiveStack {
+    engines: Vec<Arc<Engine>>,
+    decoder: Decoder,
+    mode: CotMode,
+    /// The playing decoder, from the first episode on.
+    vla: Option<VlaPolicy>,
+    instance: Option<Instance>,
+    /// The reasoner, once its files are loaded.
+    pub reasoner: Option<LiveReasoner>,
+    execute: Option<usize>,
+    ensemble: Option<TemporalEnsemble>,
+    /// The injected decision's latency and where it ran, for the next act.
+    injected: Option<(f64, &'static str)>,
+    /// The last decision's latency, milliseconds.
+    pub last_ms: f64,
+    /// Decisions this episode.
+    pub decisions: u64,
+    /// Where the last decision ran: `cpu` or `webgpu`.
+    pub backend: &'static str,
+}
+
+impl Default for LiveStack {
+    fn default() -> Self {
+        Self {
+            engines: Vec::new(),
+            decoder: Decoder::Hybrid,
+            mode: CotMode::Full,
+            vla: None,
+            instance: None,
+            reasoner: None,
+            execute: None,
+            ensemble: None,
+            injected: None,
+            last_ms: 0.0,
+            decisions: 0,
+            backend: "cpu",
+        }
+    }
+}
+
+impl LiveStack {
+    /// Adds (or replaces) the engine of its decoder.
+    pub fn load(&mut self, engine: Arc<Engine>) {
+        let d = engine.decoder();
+        self.engines.retain(|e| e.decoder() != d);
+        self.engines.push(engine);
+        if self.decoder == d {
+            // The playing decoder's weights changed: its next episode (or choice) rebuilds it.
+            self.vla = None;
+        }
+    }
+
+    /// The decoders whose weights are loaded.
+    pub fn loaded(&self) -> impl Iterator<Item = Decoder> + '_ {
+        self.engines.iter().map(|e| e.decoder())
+    }
+
+    /// The engine of the chosen decoder, if its weights are loaded.
+    pub fn engine(&self) -> Option<&Arc<Engine>> {
+        self.engines.iter().find(|e| e.decoder() == self.decoder)
+    }
+
+    /// The chosen decoder.
+    pub fn decoder(&self) -> Decoder {
+        self.decoder
+    }
+
+    /// The chosen CoT mode.
+    pub fn mode(&self) -> CotMode {
+        self.mode
+    }
+
+    /// Chooses decoder `d` (its weights must be loaded: `false` otherwise, nothing changed) in
+    /// CoT mode `mode`. Mid-episode the new decoder carries on the episode's stream, the ensemble
+    /// forgets the old chunks and a decision waiting from [`LiveStack::inject`] is dropped; the
+    /// caller drops the rest of the current chunk.
+    pub fn choose(&mut self, d: Decoder, mode: CotMode) -> bool {
+        let Some(engine) = self.engines.iter().find(|e| e.decoder() == d).cloned() else { return false };
+        if self.decoder != d || self.vla.is_none() {
+            let rng = self.vla.as_ref().map(|v| v.rng().clone());
+            let mut vla = VlaPolicy::new(engine, mode);
+            if let (Some(inst), Some(rng)) = (&self.instance, rng) {
+                vla.reset(inst, rng);
+            }
+            self.vla = self.instance.is_some().then_some(vla);
+        }
+        self.decoder = d;
+        self.mode = mode;
+        if let Some(v) = self.vla.as_mut() {
+            v.mode = mode;
+            // A decision made under the old choice is not this one's.
+            v.discard_injected();
+        }
+        self.injected = None;
+        if let Some(e) = self.ensemble.as_mut() {
+            e.clear();
+        }
+        true
+    }
+
+    /// Actions executed per decision (`None`: the whole chunk).
+    pub fn execute(&self) -> Option<usize> {
+        self.execute
+    }
+
+    /// Sets the actions executed per decision (checked by the caller against the chunk).
+    pub fn set_execute(&mut self, m: Option<usize>) {
+        self.execute = m;
+    }
+
+    /// The temporal ensemble, if on.
+    pub fn ensemble(&self) -> Option<&TemporalEnsemble> {
+        self.ensemble.as_ref()
+    }
+
+    /// Sets temporal ensembling (it applies where fewer actions than the chunk run per decision).
+    pub fn set_ensemble(&mut self, e: Option<TemporalEnsemble>) {
+        self.ensemble = e;
+    }
+
+    /// The chain of thought of the last decision.
+    pub fn last_cot(&self) -> Option<String> {
+        self.vla.as_ref().and_then(|v| v.cot())
+    }
+
+    /// What the next decision reads from `obs`, and the stream it draws from (see
+    /// [`VlaPolicy::inputs`]); `None` before an episode or without an image.
+    pub fn request<'a>(&'a self, obs: &Observation<'a>) -> Option<(Inputs<'a>, CotMode, &'a Rng)> {
+        let (x, rng) = self.vla.as_ref()?.inputs(obs)?;
+        Some((x, self.mode, rng))
+    }
+
+    /// Whether a decision handed over by [`LiveStack::inject`] waits for the next act (the
+    /// episode then needs no other).
+    pub fn decision_waiting(&self) -> bool {
+        self.injected.is_some()
+    }
+
+    /// Hands the next act the decision `d` made elsewhere on [`LiveStack::request`]'s inputs (the
+    /// stream left as `rng`), in `ms` milliseconds on `backend`; `false` (nothing changed) when
+    /// no episode is under way.
+    pub fn inject(&mut self, d: Decision, rng: Rng, ms: f64, backend: &'static str) -> bool {
+        let Some(v) = self.vla.as_mut() else { return false };
+        v.inject(d, rng);
+        self.injected = Some((ms, backend));
+        true
+    }
+}
+
+impl Policy for LiveStack {
+    fn name(&self) -> String {
+        let base = self.vla.as_ref().map_or_else(|| self.decoder.name().to_string(), Policy::name);
+        if self.reasoner.as_ref().is_some_and(|r| r.on) { format!("{base}+reasoner") } else { base }
+    }
+    fn privileged(&self) -> bool {
+        // The search's root is the simulator's state, as in `ReasonerPolicy`.
+        self.reasoner.as_ref().is_some_and(|r| r.on)
+    }
+    fn reset(&mut self, instance: &Instance, rng: Rng) {
+        self.instance = Some(instance.clone());
+        self.vla = self.engine().map(|e| {
+            let mut v = VlaPolicy::new(e.clone(), self.mode);
+            v.reset(instance, rng.clone());
+            v
+        });
+        if let Some(r) = self.reasoner.as_mut() {
+            r.schedule = Schedule::new(&rng);
+            r.reasoner.set_goals(instance.goals.clone());
+            // A file without task ids serves `kde_scope: "all"` only; a task-scoped search says so.
+            r.schedule.error = r.reasoner.set_task(instance.suite.task_id(instance.task)).err().map(|e| e.to_string());
+        }
+        if let Some(e) = self.ensemble.as_mut() {
+            e.clear();
+        }
+        self.injected = None;
+        self.decisions = 0;
+    }
+    fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
+        let Some(vla) = self.vla.as_mut() else { return Chunk::default() };
+        let t0 = crate::clock::now_ms();
+        let mut chunk = vla.act(obs, None);
+        let (ms, backend) = self.injected.take().unwrap_or((crate::clock::now_ms() - t0, "cpu"));
+        self.last_ms = ms;
+        self.backend = backend;
+        self.decisions += 1;
+        if let Some(r) = self.reasoner.as_mut() {
+            if r.on {
+                r.schedule.around(&mut r.reasoner, scene, obs.instruction, u64::from(obs.tick), &mut chunk, ms);
+            } else {
+                r.schedule.latency = Latency { policy_ms: ms, search: Default::default() };
+            }
+        }
+        match self.execute {
+            Some(m) => execute_prefix(self.ensemble.as_mut(), m, obs.tick, chunk),
+            None => chunk,
+        }
+    }
+    fn cot(&self) -> Option<String> {
+        self.last_cot()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::{Episode, POLICY_STREAM, episode_seed};
+    use crate::policy::vla::PolicyChoice;
+    use crate::run::Run;
+    use crate::scene::Perturbation;
+    use crate::tasks::{Monitor, Suite, find};
+
+    fn engine() -> Arc<Engine> {
+        let w = crate::policy::vla::load_weights(Decoder::Hybrid, None).unwrap();
+        Arc::new(Engine::new(w))
+    }
+
+    /// The CLI's stack for the same settings, as `vla-lab eval` builds it.
+    fn cli_stack(mode: CotMode, execute: Option<usize>, ensemble: Option<f32>) -> Box<dyn Policy> {
+        let run = Run {
+            choice: PolicyChoice::parse("hybrid", Some(mode.name()), None).unwrap(),
+            execute,
+            ensemble,
+            suites: vec![Suite::Goal],
+            plan: Vec::new(),
+            k: 1,
+            seed: 0,
+            threads: 1,
+            perturbation: Perturbation::default(),
+            shard: None,
+        };
+        run.make(None).unwrap()
+    }
+
+    fn play(inst: &Instance, seed: u64, p: &mut dyn Policy, ticks: u32) -> (u32, String) {
+        let mut ep = Episode::new(inst, Perturbation::default(), seed, POLICY_STREAM, p);
+        ep.run(p, ticks, &mut |_, _| {});
+        (ep.steps(), ep.result().hash)
+    }
+
+    #[test]
+    fn the_live_stack_plays_the_clis_episode_and_a_decision_made_elsewhere_changes_nothing() {
+        let e = engine();
+        let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
+        let seed = episode_seed(0, Suite::Goal, 2, 21);
+        for (mode, execute, ensemble) in [(CotMode::Full, None, None), (CotMode::Random, Some(4), None), (CotMode::Mask, Some(2), Some(0.0))] {
+            let mut live = LiveStack::default();
+            live.load(e.clone());
+            assert!(live.choose(Decoder::Hybrid, mode));
+            live.set_execute(execute);
+            live.set_ensemble(ensemble.map(|k| TemporalEnsemble::new(k).unwrap()));
+            let ticks = 40;
+            let cli = play(&inst, seed, cli_stack(mode, execute, ensemble).as_mut(), ticks);
+            assert_eq!(play(&inst, seed, &mut live, ticks), cli, "{mode:?} {execute:?} {ensemble:?}");
+
+            // Every decision made outside the stack (as the GPU path does: the request's inputs
+            // and stream, decided by an engine, injected) gives the same episode.
+            let mut live2 = LiveStack::default();
+            live2.load(e.clone());
+            live2.choose(Decoder::Hybrid, mode);
+            live2.set_execute(execute);
+            live2.set_ensemble(ensemble.map(|k| TemporalEnsemble::new(k).unwrap()));
+            let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut live2);
+            let mut injected = 0;
+            while ep.steps() < ticks {
+                if ep.needs_decision() {
+                    let (image, wrist, proprio) = ep.observe();
+                    let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
+                    let (x, m, rng) = live2.request(&obs).unwrap();
+                    let mut rng = rng.clone();
+                    let d = e.decide(&x, m, 0.0, &mut rng, &mut |_| {}).unwrap();
+                    assert!(live2.inject(d, rng, 1.5, "webgpu"));
+                    assert!(live2.decision_waiting());
+                    injected += 1;
+                }
+                ep.tick(&mut live2).unwrap();
+                assert!(!live2.decision_waiting(), "the tick took the injected decision");
+            }
+            assert!(injected > 0 && live2.backend == "webgpu" && live2.last_ms == 1.5);
+            assert_eq!((ep.steps(), ep.result().hash), cli, "injected {mode:?}");
+        }
+    }
+
+    #[test]
+    fn the_live_stack_with_the_reasoner_on_searches_as_the_clis_reasoner_policy() {
+        use crate::reasoner::{Parts, Settings};
+        let e = engine();
+        let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
+        let seed = episode_seed(0, Suite::Goal, 2, 21);
+        let parts = Parts::load(None, None, None).unwrap();
+        let run = Run {
+            choice: PolicyChoice::parse("hybrid", None, None).unwrap(),
+            execute: None,
+            ensemble: None,
+            suites: vec![Suite::Goal],
+            plan: Vec::new(),
+            k: 1,
+            seed: 0,
+            threads: 1,
+            perturbation: Perturbation::default(),
+            shard: None,
+        };
+        let cli = play(&inst, seed, run.make(Some(&(Settings::default(), parts.clone()))).unwrap().as_mut(), 17);
+        let mut live = LiveStack::default();
+        live.load(e);
+        live.reasoner = Some(LiveReasoner { reasoner: Reasoner::new(parts, Settings::default()).unwrap(), on: true, schedule: Schedule::new(&Rng::new(0)) });
+        assert_eq!(play(&inst, seed, &mut live, 17), cli);
+        let r = live.reasoner.as_ref().unwrap();
+        assert!(r.schedule.searches >= 1 && r.schedule.error.is_none(), "{:?}", r.schedule);
+        assert_eq!(live.name(), "hybrid-full+reasoner");
+    }
+
+    #[test]
+    fn an_episode_resumed_from_the_initial_state_is_the_fresh_one_and_a_switch_redecides() {
+        let e = engine();
+        let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
+        let seed = episode_seed(0, Suite::Goal, 2, 21);
+        let mut live = LiveStack::default();
+        live.load(e.clone());
+        let fresh = play(&inst, seed, &mut live, 24);
+        let scene = Scene::with_layout(inst.layout.clone());
+        let mut ep = Episode::resume(&inst, scene, Monitor::new(inst.goals.clone()), seed, POLICY_STREAM, &mut live);
+        ep.run(&mut live, 24, &mut |_, _| {});
+        assert_eq!((ep.steps(), ep.result().hash), fresh);
+        assert_eq!(live.decisions, 3, "24 ticks of 8-action chunks");
+
+        // Switching the CoT mode mid-chunk: the rest of the chunk is dropped and the next tick
+        // decides in the new mode.
+        assert!(live.choose(Decoder::Hybrid, CotMode::Mask));
+        ep.tick(&mut live).unwrap();
+        ep.discard_chunk();
+        ep.tick(&mut live).unwrap();
+        assert_eq!((live.decisions, live.mode()), (5, CotMode::Mask));
+        assert!(live.last_cot().is_some_and(|c| c.starts_with("<think></think>")), "{:?}", live.last_cot());
+        // A decoder whose weights are not loaded is refused, and nothing changes.
+        assert!(!live.choose(Decoder::Ar, CotMode::Full));
+        assert_eq!(live.decoder(), Decoder::Hybrid);
+    }
+}
