@@ -171,3 +171,30 @@ test('the page\'s shards: two workers\' Evaluations joined by mergeReports are t
   assert.equal(partial.settings.shard, undefined);
   assert.deepEqual(partial.per_episode.map((e) => [e.task, e.init]), [...partial.per_episode].sort((a, b) => a.task - b.task || a.init - b.init).map((e) => [e.task, e.init]));
 });
+
+test('the official rapier.js build steps our very world to the same positions as our native and wasm builds, bit for bit', async () => {
+  const bin = process.env.VLA_BIN || join(process.env.CARGO_TARGET_DIR || join(homedir(), '.cache/vla-lab/target'), 'debug/vla-lab');
+  assert.ok(existsSync(bin), `the native CLI is missing at ${bin}: run cargo build (or set VLA_BIN)`);
+  const dir = mkdtempSync(join(tmpdir(), 'vla-peer-'));
+  execFileSync(bin, ['bench', 'physics-peer', '--out', dir, '--at', '0,90', '--ticks', '12'], { stdio: 'pipe' });
+  const peer = JSON.parse(readFileSync(join(dir, 'peer.json'), 'utf8'));
+  assert.deepEqual(peer.states.map((s) => s.at), [0, 90]);
+  const R = require('@dimforge/rapier3d-deterministic-compat');
+  await R.init();
+  for (const st of peer.states) {
+    const w = R.World.restoreSnapshot(new Uint8Array(readFileSync(join(dir, st.file))));
+    assert.ok(w, `rapier.js ${R.version()} could not read ${st.file}`);
+    for (let k = 0; k < peer.ticks * peer.substeps; k++) w.step();
+    const theirs = [];
+    w.bodies.forEach((b) => { const t = b.translation(); theirs.push([t.x, t.y, t.z]); });
+    w.free();
+    const mine = JSON.parse(wasm.bench_physics_held(peer.seed, st.at, peer.ticks)).positions;
+    assert.equal(theirs.length, 22, 'the table, the floor, the arm\'s links, the fingers and the objects');
+    assert.deepEqual(theirs.map((p) => p.map(Math.fround)), st.positions.map((p) => p.map(Math.fround)), `rapier.js vs native at tick ${st.at}`);
+    assert.deepEqual(mine, st.positions, `our wasm vs native at tick ${st.at}`);
+    // The held ticks moved something (the arm settling, the objects under gravity): the check is
+    // not of a world at rest.
+    assert.ok(st.positions.some((p, i) => p.some((v, k) => v !== JSON.parse(wasm.bench_physics_held(peer.seed, st.at, 1)).positions[i][k])));
+  }
+  assert.throws(() => wasm.bench_physics_held(0, -1, 5), /invalid at `-1`/);
+});

@@ -50,3 +50,27 @@ pub fn physics(ticks: u64) -> Result<PhysicsBench> {
     let ms_per_tick = ms / done as f64;
     Ok(PhysicsBench { ticks: done, ms_per_tick, ticks_per_s: 1e3 / ms_per_tick, enhanced_determinism: cfg!(feature = "determinism") })
 }
+
+/// A state of the benchmark against rapier.js: seed `seed`'s scripted pick (the arm moving, the
+/// grasp, the lift) run to tick `at`.
+pub fn pick_state(seed: u64, at: u64) -> Result<Scene> {
+    let mut scene = Scene::new(seed);
+    let mut script = PickScript::new(&scene, "red_cube")?;
+    while scene.tick() < at {
+        let a = script.action(&scene.tcp_pose());
+        scene.step(&a)?;
+    }
+    Ok(scene)
+}
+
+/// `ticks` held ticks ([`Scene::step_held`]) of `scene`, timed: the mean milliseconds per tick,
+/// and every body's position after them, in the body set's order (rapier.js iterates its bodies
+/// in the same order).
+pub fn held(scene: &mut Scene, ticks: u64) -> Result<(f64, Vec<[f32; 3]>)> {
+    let t0 = crate::clock::now_ms();
+    for _ in 0..ticks {
+        scene.step_held()?;
+    }
+    let ms = (crate::clock::now_ms() - t0) / ticks.max(1) as f64;
+    Ok((ms, scene.bodies().iter().map(|(_, b)| b.translation().to_array()).collect()))
+}

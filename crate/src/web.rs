@@ -50,6 +50,19 @@ pub fn bench_physics(ticks: f64) -> Result<String, JsError> {
     crate::bench::physics(ticks).map(|b| b.line()).map_err(js)
 }
 
+/// Our half of the benchmark against rapier.js (`tests-node/bench-physics-peer.mjs`): seed
+/// `seed`'s scripted pick run to tick `at`, then `ticks` held ticks timed; returns JSON
+/// `{"ms_per_tick", "positions": [[x, y, z], ...]}` (every body, in the body set's order).
+#[wasm_bindgen]
+pub fn bench_physics_held(seed: f64, at: f64, ticks: f64) -> Result<String, JsError> {
+    let seed = whole("seed", seed, 9_007_199_254_740_991.0).map_err(js)? as u64;
+    let at = whole("at", at, 100_000.0).map_err(js)? as u64;
+    let ticks = whole("ticks", ticks, 1e6).map_err(js)? as u64;
+    let mut scene = crate::bench::pick_state(seed, at).map_err(js)?;
+    let (ms, positions) = crate::bench::held(&mut scene, ticks.max(1)).map_err(js)?;
+    Ok(serde_json::json!({"ms_per_tick": ms, "positions": positions}).to_string())
+}
+
 /// The names of the scripted scenarios.
 #[wasm_bindgen]
 pub fn scenarios() -> Vec<String> {

@@ -267,6 +267,34 @@ impl Scene {
         let q = self.arm.joint_positions(&self.multibody_joints);
         self.controller.command(&action, &q);
         self.arm.apply_targets(&mut self.multibody_joints, &self.controller);
+        self.physics_tick()
+    }
+
+    /// One control tick of physics alone, the motors tracking the targets they already have (no
+    /// action, no IK): the work the benchmark against rapier.js times on both engines from the
+    /// same world (`vla-lab bench physics-peer`).
+    pub fn step_held(&mut self) -> Result<()> {
+        if let Some(why) = &self.diverged {
+            return Err(Error::invalid("scene step", format!("tick {}", self.tick), format!("the scene stopped ({why}); reset it")));
+        }
+        self.physics_tick()
+    }
+
+    /// The world in the format of rapier.js's `World.restoreSnapshot`: bincode 1 of gravity,
+    /// integration parameters, islands, broad phase, narrow phase, bodies, colliders, impulse
+    /// joints, multibody joints and soft bodies, in that order (found by comparing an empty
+    /// world's bytes with rapier.js 0.21.0's `takeSnapshot`: identical), with rapier's `fem`
+    /// feature on as rapier.js builds it (its soft-body settings are serialized). So the official
+    /// JS build steps this very world; it bundles the same rapier (its wasm names parry3d 0.31.1,
+    /// as this build does).
+    #[cfg(feature = "peer")]
+    pub fn rapier_js_snapshot(&self) -> Result<Vec<u8>> {
+        let world = (GRAVITY, &self.params, &self.islands, &self.broad_phase, &self.narrow_phase, &self.bodies, &self.colliders, &self.impulse_joints, &self.multibody_joints, &self.soft_bodies);
+        bincode::serialize(&world).map_err(|e| Error::invalid("rapier.js snapshot", "", e.to_string()))
+    }
+
+    /// The sub-steps of one control tick, then the divergence check and the hash.
+    fn physics_tick(&mut self) -> Result<()> {
         let t0 = crate::clock::now_ms();
         for _ in 0..SUBSTEPS {
             self.pipeline.step(

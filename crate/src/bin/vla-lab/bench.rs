@@ -11,6 +11,22 @@ pub enum Bench {
         #[arg(long, value_name = "N", default_value_t = 2000)]
         ticks: u64,
     },
+    /// the world of the scripted pick at several ticks, written as rapier.js snapshots for the
+    /// benchmark against the official rapier.js build (`node tests-node/bench-physics-peer.mjs
+    /// DIR`), with each state's body positions after `--ticks` held ticks natively
+    PhysicsPeer {
+        /// the output directory (`world_<tick>.bin` and `peer.json`)
+        #[arg(long, value_name = "DIR")]
+        out: std::path::PathBuf,
+        #[arg(long, value_name = "S", default_value_t = 0)]
+        seed: u64,
+        /// the pick's ticks the states are taken at, comma-separated
+        #[arg(long, value_name = "T,U", value_delimiter = ',', default_value = "0,40,80,120,160,200")]
+        at: Vec<u64>,
+        /// held ticks stepped from each state
+        #[arg(long, value_name = "N", default_value_t = 40)]
+        ticks: u64,
+    },
     /// expert episodes per second natively (the cost later policies are stated against)
     Expert {
         #[arg(long, value_name = "N", default_value_t = 40)]
@@ -56,6 +72,7 @@ pub enum Bench {
 pub fn run(b: &Bench) -> Result<()> {
     match b {
         Bench::Physics { ticks } => physics(*ticks),
+        Bench::PhysicsPeer { out, seed, at, ticks } => physics_peer(out, *seed, at, *ticks),
         Bench::Expert { episodes } => expert(*episodes),
         Bench::Decode { decisions } => decode(*decisions),
         Bench::Reasoner { decisions, search } => reasoner(*decisions, search),
@@ -72,6 +89,29 @@ fn physics(ticks: u64) -> Result<()> {
     println!("bench physics: {} ticks, {} sub-steps each, enhanced-determinism={}", b.ticks, vla_lab::scene::SUBSTEPS, b.enhanced_determinism);
     println!("real-time factor: {:.1}x", b.ticks_per_s / f64::from(vla_lab::scene::CONTROL_HZ));
     println!("{}", b.line());
+    Ok(())
+}
+
+fn physics_peer(out: &std::path::Path, seed: u64, at: &[u64], ticks: u64) -> Result<()> {
+    let ticks = at_least_one("--ticks", ticks as usize)? as u64;
+    if at.is_empty() || at.windows(2).any(|w| w[0] >= w[1]) {
+        return Err(Error::invalid("--at", format!("{at:?}"), "expected increasing ticks, comma-separated"));
+    }
+    let io = |e: std::io::Error| Error::Data { file: out.display().to_string(), reason: e.to_string() };
+    std::fs::create_dir_all(out).map_err(io)?;
+    let mut states = Vec::new();
+    for &t in at {
+        let mut scene = vla_lab::bench::pick_state(seed, t)?;
+        let file = format!("world_{t}.bin");
+        std::fs::write(out.join(&file), scene.rapier_js_snapshot()?).map_err(io)?;
+        let (ms, positions) = vla_lab::bench::held(&mut scene, ticks)?;
+        println!("tick {t}: {} bodies, {ms:.4} ms per held tick natively", positions.len());
+        states.push(serde_json::json!({"at": t, "file": file, "ms_per_tick": ms, "positions": positions}));
+    }
+    let peer = serde_json::json!({"seed": seed, "ticks": ticks, "substeps": vla_lab::scene::SUBSTEPS, "enhanced_determinism": cfg!(feature = "determinism"), "states": states});
+    let path = out.join("peer.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&peer).map_err(|e| Error::invalid("peer.json", "", e.to_string()))?).map_err(io)?;
+    println!("wrote {} states to {}", at.len(), out.display());
     Ok(())
 }
 
