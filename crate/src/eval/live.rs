@@ -247,7 +247,7 @@ mod tests {
     }
 
     /// The CLI's stack for the same settings, as `vla-lab eval` builds it.
-    fn cli_stack(mode: CotMode, execute: Option<usize>, ensemble: Option<f32>) -> Box<dyn Policy> {
+    fn cli_stack(mode: CotMode, execute: Option<usize>, ensemble: Option<f32>, reasoner: Option<&crate::run::ReasonerStack>) -> Box<dyn Policy> {
         let run = Run {
             choice: PolicyChoice::parse("hybrid", Some(mode.name()), None).unwrap(),
             execute,
@@ -260,7 +260,7 @@ mod tests {
             perturbation: Perturbation::default(),
             shard: None,
         };
-        run.make(None).unwrap()
+        run.make(reasoner).unwrap()
     }
 
     fn play(inst: &Instance, seed: u64, p: &mut dyn Policy, ticks: u32) -> (u32, String) {
@@ -281,7 +281,7 @@ mod tests {
             live.set_execute(execute);
             live.set_ensemble(ensemble.map(|k| TemporalEnsemble::new(k).unwrap()));
             let ticks = 40;
-            let cli = play(&inst, seed, cli_stack(mode, execute, ensemble).as_mut(), ticks);
+            let cli = play(&inst, seed, cli_stack(mode, execute, ensemble, None).as_mut(), ticks);
             assert_eq!(play(&inst, seed, &mut live, ticks), cli, "{mode:?} {execute:?} {ensemble:?}");
 
             // Every decision made outside the stack (as the GPU path does: the request's inputs
@@ -319,19 +319,7 @@ mod tests {
         let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
         let seed = episode_seed(0, Suite::Goal, 2, 21);
         let parts = Parts::load(None, None, None).unwrap();
-        let run = Run {
-            choice: PolicyChoice::parse("hybrid", None, None).unwrap(),
-            execute: None,
-            ensemble: None,
-            suites: vec![Suite::Goal],
-            plan: Vec::new(),
-            k: 1,
-            seed: 0,
-            threads: 1,
-            perturbation: Perturbation::default(),
-            shard: None,
-        };
-        let cli = play(&inst, seed, run.make(Some(&(Settings::default(), parts.clone()))).unwrap().as_mut(), 17);
+        let cli = play(&inst, seed, cli_stack(CotMode::Full, None, None, Some(&(Settings::default(), parts.clone()))).as_mut(), 17);
         let mut live = LiveStack::default();
         live.load(e);
         live.reasoner = Some(LiveReasoner { reasoner: Reasoner::new(parts, Settings::default()).unwrap(), on: true, schedule: Schedule::new(&Rng::new(0)) });
