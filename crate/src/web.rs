@@ -271,6 +271,9 @@ impl PolicyGpu {
     /// Decides on the GPU: a promise of a [`PolicyDecision`]. `on_cot`, if a function, is called
     /// with the chain of thought so far after each token (the page streams it). One decision at a
     /// time per decoder; a second call while one runs rejects.
+    // The borrow is held across the kernels' awaits on purpose: it is the lock that makes a
+    // second decision on the same device reject (`try_borrow_mut` below) instead of interleaving.
+    #[allow(clippy::await_holding_refcell_ref)]
     pub fn decide(&self, req: &PolicyRequest, on_cot: JsValue) -> js_sys::Promise {
         let gpu = self.gpu.clone();
         let req = req.clone();
