@@ -179,11 +179,11 @@ impl Lab {
 
     /// Records the first tick at which the goals all hold, with the trajectory hash there.
     fn note_success(&mut self, success: bool) {
+        if !success || self.task.as_ref().is_none_or(|t| t.success_at.is_some()) {
+            return;
+        }
         let (tick, hash) = (self.scene().tick(), format!("{:016x}", self.scene().trajectory_hash()));
-        if let Some(t) = self.task.as_mut()
-            && success
-            && t.success_at.is_none()
-        {
+        if let Some(t) = self.task.as_mut() {
             t.success_at = Some(tick);
             t.success_hash = Some(hash);
         }
@@ -332,9 +332,9 @@ impl Lab {
         self.pick = None;
         if let Some(r) = self.stack.reasoner.as_mut() {
             // The oracle value reads the task's goals (its scales set afresh for the episode).
-            r.reasoner.set_goals(instance.goals.clone());
-            // The task-scoped KDE prior (a file without task ids says so on the next search).
-            r.schedule.error = r.reasoner.set_task(instance.suite.task_id(instance.task)).err().map(|e| e.to_string());
+            // The oracle value's goals and the task-scoped KDE prior (a file without task ids
+            // says so on the next search).
+            r.schedule.error = r.reasoner.set_instance(&instance).err().map(|e| e.to_string());
         }
         self.task = Some(LoadedTask { instance, expert: None, cot: None, success_at: None, success_hash: None });
         Ok(())
@@ -534,9 +534,8 @@ impl Lab {
         .to_string();
         let mut reasoner = Reasoner::new(parts, Settings::default()).map_err(js)?;
         if let Some(t) = &self.task {
-            reasoner.set_goals(t.instance.goals.clone());
             // A file without task ids serves `kde_scope: "all"` only; the search says so.
-            let _ = reasoner.set_task(t.instance.suite.task_id(t.instance.task));
+            let _ = reasoner.set_instance(&t.instance);
         }
         let schedule = crate::reasoner::Schedule::new(&crate::rng::Rng::new(0));
         self.stack.reasoner = Some(LiveReasoner { reasoner, on: false, schedule });

@@ -54,22 +54,13 @@ impl Episode {
     /// for it with the seed's `stream` ([`POLICY_STREAM`] for an evaluation's episode).
     pub fn new(instance: &Instance, perturbation: Perturbation, seed: u64, stream: u64, policy: &mut dyn Policy) -> Self {
         let t0 = crate::clock::now_ms();
-        let mut renderer = Renderer::new(crate::observe::DEFAULT_SIZE, crate::observe::DEFAULT_SIZE);
-        renderer.camera_mut().eye.y += perturbation.camera_shift;
-        policy.reset(instance, Rng::new(seed).split(stream));
-        Self {
-            instance: instance.clone(),
-            scene: Scene::with_perturbation(instance.layout.clone(), perturbation),
-            renderer,
-            wrist: Renderer::wrist(crate::observe::WRIST_SIZE),
-            monitor: Monitor::new(instance.goals.clone()),
-            queue: VecDeque::new(),
-            steps: 0,
-            success: false,
-            error: None,
-            seed,
-            t0,
-        }
+        let scene = Scene::with_perturbation(instance.layout.clone(), perturbation);
+        let mut ep = Self::resume(instance, scene, Monitor::new(instance.goals.clone()), seed, stream, policy);
+        ep.renderer.camera_mut().eye.y += perturbation.camera_shift;
+        // Nothing is checked before the first tick.
+        ep.success = false;
+        ep.t0 = t0;
+        ep
     }
 
     /// The episode of `instance` carried on from `scene` and `monitor` as they are (the page's

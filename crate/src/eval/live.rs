@@ -108,13 +108,11 @@ impl LiveStack {
     /// caller drops the rest of the current chunk.
     pub fn choose(&mut self, d: Decoder, mode: CotMode) -> bool {
         let Some(engine) = self.engines.iter().find(|e| e.decoder() == d).cloned() else { return false };
-        if self.decoder != d || self.vla.is_none() {
-            let rng = self.vla.as_ref().map(|v| v.rng().clone());
+        // Before the first episode there is no decoder to swap: `reset` builds the chosen one.
+        if let (true, Some(old), Some(inst)) = (self.decoder != d, &self.vla, &self.instance) {
             let mut vla = VlaPolicy::new(engine, mode);
-            if let (Some(inst), Some(rng)) = (&self.instance, rng) {
-                vla.reset(inst, rng);
-            }
-            self.vla = self.instance.is_some().then_some(vla);
+            vla.reset(inst, old.rng().clone());
+            self.vla = Some(vla);
         }
         self.decoder = d;
         self.mode = mode;
@@ -197,9 +195,8 @@ impl Policy for LiveStack {
         });
         if let Some(r) = self.reasoner.as_mut() {
             r.schedule = Schedule::new(&rng);
-            r.reasoner.set_goals(instance.goals.clone());
             // A file without task ids serves `kde_scope: "all"` only; a task-scoped search says so.
-            r.schedule.error = r.reasoner.set_task(instance.suite.task_id(instance.task)).err().map(|e| e.to_string());
+            r.schedule.error = r.reasoner.set_instance(instance).err().map(|e| e.to_string());
         }
         if let Some(e) = self.ensemble.as_mut() {
             e.clear();

@@ -372,6 +372,14 @@ impl Reasoner {
         self.oracle = value::OracleValue::new(goals);
     }
 
+    /// Points the reasoner at `instance`: its goals ([`Reasoner::set_goals`]) and its task
+    /// ([`Reasoner::set_task`], whose error it returns: a file without task ids serves pooled
+    /// searches only).
+    pub fn set_instance(&mut self, instance: &Instance) -> Result<()> {
+        self.set_goals(instance.goals.clone());
+        self.set_task(instance.suite.task_id(instance.task))
+    }
+
     /// The live settings.
     pub fn settings(&self) -> &Settings {
         &self.settings
@@ -577,8 +585,7 @@ impl Policy for ReasonerPolicy {
         self.schedule = Schedule::new(&rng);
         self.base.reset(instance, rng);
         self.instruction = instance.instruction.clone();
-        self.reasoner.set_goals(instance.goals.clone());
-        if let Err(e) = self.reasoner.set_task(instance.suite.task_id(instance.task)) {
+        if let Err(e) = self.reasoner.set_instance(instance) {
             // Task-scoped searches then fail with this message and the policy's chunks run
             // alone; pooled ones are unaffected.
             if self.reasoner.settings.search.scope == search::KdeScope::Task {

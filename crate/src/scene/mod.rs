@@ -255,9 +255,7 @@ impl Scene {
     /// 4. Step the physics [`SUBSTEPS`] times.
     /// 5. Check for divergence, and fold the body poses into the trajectory hash.
     pub fn step(&mut self, action: &[f32]) -> Result<()> {
-        if let Some(why) = &self.diverged {
-            return Err(Error::invalid("scene step", format!("tick {}", self.tick), format!("the scene stopped ({why}); reset it")));
-        }
+        self.refuse_if_diverged()?;
         let mut action = check_action(action)?;
         if self.perturbation.action_noise > 0.0 {
             for v in &mut action {
@@ -274,9 +272,7 @@ impl Scene {
     /// action, no IK): the work the benchmark against rapier.js times on both engines from the
     /// same world (`vla-lab bench physics-peer`).
     pub fn step_held(&mut self) -> Result<()> {
-        if let Some(why) = &self.diverged {
-            return Err(Error::invalid("scene step", format!("tick {}", self.tick), format!("the scene stopped ({why}); reset it")));
-        }
+        self.refuse_if_diverged()?;
         self.physics_tick()
     }
 
@@ -291,6 +287,14 @@ impl Scene {
     pub fn rapier_js_snapshot(&self) -> Result<Vec<u8>> {
         let world = (GRAVITY, &self.params, &self.islands, &self.broad_phase, &self.narrow_phase, &self.bodies, &self.colliders, &self.impulse_joints, &self.multibody_joints, &self.soft_bodies);
         bincode::serialize(&world).map_err(|e| Error::invalid("rapier.js snapshot", "", e.to_string()))
+    }
+
+    /// `Err` once the physics diverged: the scene steps no more until it is rebuilt.
+    fn refuse_if_diverged(&self) -> Result<()> {
+        match &self.diverged {
+            Some(why) => Err(Error::invalid("scene step", format!("tick {}", self.tick), format!("the scene stopped ({why}); reset it"))),
+            None => Ok(()),
+        }
     }
 
     /// The sub-steps of one control tick, then the divergence check and the hash.
