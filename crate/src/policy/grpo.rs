@@ -86,6 +86,11 @@ pub struct Preset {
     /// …or above this (0.9).
     #[serde(default = "pool_high")]
     pub pool_high: f32,
+    /// Share of the groups rolled out with the chain of thought masked (`<think></think>`, no CoT
+    /// tokens trained), drawn per group from the run seed: SFT's CoT dropout carried into RL, so
+    /// the Mask path is trained too (0: every group in Full CoT, the paper's recipe).
+    #[serde(default)]
+    pub mask_share: f32,
 }
 
 fn pool_low() -> f32 {
@@ -125,6 +130,7 @@ impl Preset {
                 filter: reward_filter(),
                 pool_low: pool_low(),
                 pool_high: pool_high(),
+                mask_share: 0.0,
             }),
             // The committed run (README: its cost on this machine): tiny's objective, at scale.
             "default" => Ok(Self { name: name.into(), updates: 40, groups: 4, group: 8, horizon: 0, decisions: 256, minibatch: 32, lr: 1e-4, ..Self::named("tiny")? }),
@@ -161,6 +167,9 @@ impl Preset {
         }
         if !(0.0..=1.0).contains(&self.pool_low) || !(0.0..=1.0).contains(&self.pool_high) || self.pool_low > self.pool_high {
             return Err(Error::invalid("--pool-low/--pool-high", format!("{}/{}", self.pool_low, self.pool_high), "expected success rates 0 ≤ low ≤ high ≤ 1"));
+        }
+        if !(0.0..=1.0).contains(&self.mask_share) {
+            return Err(Error::invalid("--mask-share", self.mask_share, "expected a share of the groups from 0 to 1"));
         }
         if !matches!(self.filter.as_str(), "reward" | "success") {
             return Err(Error::invalid("--filter", &self.filter, "expected reward (drop groups without reward variance) or success (drop groups whose rollouts all succeed or all fail)"));
@@ -247,6 +256,9 @@ pub struct Step {
     pub cot: Vec<u32>,
     /// The sampled action bins, `[chunk × 7]`.
     pub bins: Vec<u32>,
+    /// Whether the CoT was forced (Mask CoT) rather than sampled: its tokens carry no
+    /// log-probability of the policy's and are not trained.
+    pub forced_cot: bool,
 }
 
 /// The trained decoder sampling, with every decision recorded.
@@ -267,7 +279,8 @@ impl Policy for Recorder {
         let chunk = self.inner.act(obs, scene);
         if let (Some(image), Some(d)) = (obs.image, self.inner.last_decision()) {
             let wrist = self.inner.engine().wrist_input(obs.wrist.map_or(&[], |w| &w.rgb)).to_vec();
-            self.steps.push(Step { image: image.rgb.clone(), wrist, proprio: obs.proprio.to_array(), cot: d.cot.clone(), bins: d.bins.clone() });
+            let forced_cot = self.inner.mode != CotMode::Full;
+            self.steps.push(Step { image: image.rgb.clone(), wrist, proprio: obs.proprio.to_array(), cot: d.cot.clone(), bins: d.bins.clone(), forced_cot });
         }
         chunk
     }
@@ -315,8 +328,19 @@ pub fn rollout_seed(seed: u64, update: usize, group: usize, member: usize) -> u6
     h.value()
 }
 
-/// Runs the `preset.group` rollouts of each group in `groups` with `engine` (Full CoT, sampling),
-/// on `threads` threads; results in group-major order, independent of the thread count.
+/// The CoT mode of group `group` of update `update`: Mask for a `mask_share` of the groups (a draw
+/// of the run seed, the update and the group alone), Full otherwise.
+pub fn group_mode(seed: u64, update: usize, group: usize, mask_share: f32) -> CotMode {
+    if mask_share <= 0.0 {
+        return CotMode::Full;
+    }
+    let draw = Rng::new(rollout_seed(seed, update, group, usize::MAX)).unit();
+    if draw < mask_share { CotMode::Mask } else { CotMode::Full }
+}
+
+/// Runs the `preset.group` rollouts of each group in `groups` with `engine` (sampling; each
+/// group's CoT mode by [`group_mode`]), on `threads` threads; results in group-major order,
+/// independent of the thread count.
 pub fn rollouts(engine: &Arc<Engine>, preset: &Preset, groups: &[GroupSpec], seed: u64, update: usize, threads: usize) -> Result<Vec<Rollout>> {
     let instances: Vec<Instance> = groups
         .iter()
@@ -342,6 +366,7 @@ pub fn rollouts(engine: &Arc<Engine>, preset: &Preset, groups: &[GroupSpec], see
         &|rec, i| {
             let (g, m) = (i / preset.group, i % preset.group);
             let s = rollout_seed(seed, update, g, m);
+            rec.inner.mode = group_mode(seed, update, g, preset.mask_share);
             let r = crate::eval::run_episode(&instances[g], rec, Perturbation::default(), s, &mut |_| {});
             let decisions = std::mem::take(&mut rec.steps);
             let cots: Vec<Vec<u32>> = decisions.iter().map(|d| d.cot.clone()).collect();
@@ -379,7 +404,7 @@ fn tokens(model: &Model, steps: &[(&Step, &[u32])]) -> Tokens {
             // The engine forces `</subtask>` into the last slot: that token was not sampled.
             let target = cot.get(k + 1).filter(|_| k + 2 < a.cot_len);
             b.cot_target.push(target.map_or(0, |&v| i64::from(v)));
-            b.cot_weight.push(if target.is_some() { 1.0 } else { 0.0 });
+            b.cot_weight.push(if target.is_some() && !s.forced_cot { 1.0 } else { 0.0 });
         }
         b.act_target.extend(s.bins.iter().map(|&v| i64::from(v)));
         b.act_in.push(a.bins as i64);
@@ -612,6 +637,7 @@ pub fn train(job: &Job<'_>, on_update: &mut dyn FnMut(&UpdateStats)) -> Result<T
             }
             log_groups.push(serde_json::json!({
                 "suite": spec.suite.name(), "task": spec.task, "init": spec.init,
+                "cot": group_mode(seed, u, g, preset.mask_share).name(),
                 "seeds": members.iter().map(|r| r.seed).collect::<Vec<_>>(),
                 "success": members.iter().map(|r| r.success).collect::<Vec<_>>(),
                 "format": members.iter().map(|r| r.format).collect::<Vec<_>>(),
@@ -931,6 +957,39 @@ mod tests {
         let a = &w.config.arch;
         assert_eq!(t.weight.len(), steps.len() * (t.batch.cot_len + a.action_tokens()));
         assert!(t.weight[t.weight.len() - steps.len() * a.action_tokens()..].iter().all(|&v| v == 1.0));
+    }
+
+    #[test]
+    fn masked_groups_roll_out_the_empty_chain_of_thought_and_train_only_their_actions() {
+        // The share is drawn per group from the seed: 0 and 1 are all Full and all Mask, a
+        // share between gives about that share over many groups, the same draw the same mode.
+        assert!((0..64).all(|g| group_mode(3, 1, g, 0.0) == CotMode::Full && group_mode(3, 1, g, 1.0) == CotMode::Mask));
+        let masked = (0..400).filter(|&g| group_mode(3, 1, g, 0.3) == CotMode::Mask).count();
+        assert!((80..160).contains(&masked), "{masked} of 400 groups masked at a share of 0.3");
+        assert_eq!(group_mode(3, 1, 7, 0.3), group_mode(3, 1, 7, 0.3));
+        assert!(Preset { mask_share: 1.5, ..test_preset() }.check().unwrap_err().to_string().contains("--mask-share"));
+
+        let w = committed();
+        let e = Arc::new(Engine::new(w.clone()));
+        let p = Preset { mask_share: 1.0, ..test_preset() };
+        let rolls = rollouts(&e, &p, &[GROUP], 5, 0, 2).unwrap();
+        let vocab = &w.config.cot_vocab;
+        let empty = vec![vocab.tag("<think>"), vocab.tag("</think>")];
+        let steps: Vec<&Step> = rolls.iter().flat_map(|r| &r.decisions).collect();
+        assert!(!steps.is_empty() && steps.iter().all(|d| d.cot == empty && d.forced_cot), "every decision of a masked group has the forced empty CoT");
+        assert!(rolls.iter().all(|r| r.format == 0.0), "an empty CoT fails the schema, the same for every member");
+        // No CoT token of a masked decision is trained; every action token is. A Full group's
+        // decision, laid out beside it, keeps its CoT weights.
+        let full = rollouts(&e, &test_preset(), &[GROUP], 5, 0, 2).unwrap();
+        let instr = w.config.instr_vocab.encode(&crate::tasks::find(GROUP.suite, GROUP.task).unwrap().any_instance(GROUP.init).unwrap().instruction);
+        let model = Model::from_weights(&w, &Device::flex());
+        let mixed: Vec<(&Step, &[u32])> = [&rolls[0].decisions[0], &full[0].decisions[0]].into_iter().map(|d| (d, instr.as_slice())).collect();
+        assert!(!full[0].decisions[0].forced_cot);
+        let t = tokens(&model, &mixed);
+        let nc = t.batch.cot_len;
+        assert!(t.weight[..nc].iter().all(|&v| v == 0.0), "the masked decision's CoT is not trained");
+        assert!(t.weight[nc..2 * nc].iter().sum::<f32>() > 0.0, "the sampled CoT is");
+        assert!(t.weight[2 * nc..].iter().all(|&v| v == 1.0));
     }
 
     #[test]

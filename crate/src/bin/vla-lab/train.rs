@@ -217,6 +217,9 @@ pub struct GrpoArgs {
     /// ... and below this one (default 0.9)
     #[arg(long, value_name = "P", value_parser = crate::args::finite)]
     pool_high: Option<f32>,
+    /// share of the groups rolled out with the chain of thought masked (0: every group in Full CoT)
+    #[arg(long, value_name = "P", value_parser = crate::args::finite)]
+    mask_share: Option<f32>,
 }
 
 fn grpo(a: &GrpoArgs) -> Result<()> {
@@ -238,6 +241,7 @@ fn grpo(a: &GrpoArgs) -> Result<()> {
     p.alpha_f = a.alpha_f.unwrap_or(p.alpha_f);
     p.pool_low = a.pool_low.unwrap_or(p.pool_low);
     p.pool_high = a.pool_high.unwrap_or(p.pool_high);
+    p.mask_share = a.mask_share.unwrap_or(p.mask_share);
     if let Some(f) = &a.filter {
         p.filter = f.clone();
     }
