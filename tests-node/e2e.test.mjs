@@ -14,6 +14,8 @@ import { chromium } from 'playwright-core';
 import { serveDir, CSP } from './static-server.mjs';
 
 const DIST = fileURLToPath(new URL('../dist/', import.meta.url));
+// The repository root: the CLI's --weights paths are relative to it, as the page's reports name them.
+const ROOT = fileURLToPath(new URL('..', import.meta.url));
 const ARGS = ['--no-sandbox', '--disable-dev-shm-usage', '--disable-quic', '--no-first-run', '--disable-background-networking',
   '--disable-component-update', '--disable-sync'];
 // With this flag headless Chromium offers WebGPU (SwiftShader); without it, only WebGL2. Headless
@@ -304,6 +306,57 @@ test('temporal ensembling in the page plays the episode vla-lab plays with --exe
   }
 });
 
+test('the RL-aligned weights: from the link and switched live, the page plays vla-lab\'s episode with --weights, hash for hash, and its evaluation records the file', async () => {
+  const RL = 'assets/policy/hybrid-rl/weights.bin';
+  const episode = (extra) => {
+    const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...extra, '--suite', 'goal', '--task', '2', '--init', '21', '--seed', '0'], { encoding: 'utf8', cwd: ROOT });
+    const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
+    assert.ok(m, `the demo episode no longer succeeds natively with ${extra.join(' ') || 'the SFT weights'}: ${line}`);
+    return [Number(m[1]), m[2]];
+  };
+  const [rl, sft] = [episode(['--weights', RL]), episode([])];
+  assert.notDeepEqual(rl, sft, 'the two weight files play the demo identically: the test would not tell them apart');
+  const { page, problems, close, url } = await openPage('?suite=goal&task=2&init=21&weights=rl&kernels=cpu&play=policy');
+  const played = async () => {
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
+    const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
+    return [ts.success_at, ts.success_hash];
+  };
+  try {
+    assert.deepEqual(await played(), rl, 'the page\'s episode with the RL-aligned weights is not the CLI\'s');
+    assert.equal(await page.inputValue('#weights'), 'rl');
+    assert.match(await page.textContent('#policy-info'), /hybrid \(RL-aligned\)/);
+    assert.match(page.url(), /weights=rl/, 'the link keeps the weights');
+    assert.ok(await page.evaluate(() => performance.getEntriesByType('resource').some((e) => e.name.endsWith('/policy/hybrid-rl/weights.bin'))));
+    // Live back to SFT, then the same task from its initial state: the SFT episode.
+    await page.selectOption('#weights', 'sft');
+    await page.waitForFunction(() => performance.getEntriesByType('resource').some((e) => e.name.endsWith('/policy/hybrid/weights.bin')), null, { timeout: LIMIT });
+    await page.waitForFunction(() => !new URL(location.href).searchParams.has('weights'), null, { timeout: LIMIT });
+    await page.goto(`${url}?suite=goal&task=2&init=21&kernels=cpu&play=policy`);
+    await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: LIMIT });
+    assert.deepEqual(await played(), sft, 'the SFT episode after the switch is not the CLI\'s');
+    // The weights select applies to the hybrid only.
+    await page.selectOption('#decoder', 'ar');
+    await page.waitForFunction(() => document.getElementById('weights').disabled, null, { timeout: LIMIT });
+    // An evaluation with the RL-aligned weights: the command names the file, the report records it
+    // as vla-lab eval's does, episode for episode.
+    await page.goto(`${url}?weights=rl&eval=1&esuite=goal&etasks=2&ek=2&eseed=0&kernels=cpu`);
+    await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: LIMIT });
+    await page.waitForFunction(() => window.vlaLab.evaluation.lastReport, null, { timeout: LIMIT });
+    assert.match(await page.textContent('#e-cli'), /--policy hybrid --weights assets\/policy\/hybrid-rl\/weights\.bin --cot full --suite goal --task 2 --episodes-per-task 2 --seed 0/);
+    const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
+    const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'report.json');
+    execFileSync(cli(), ['eval', '--policy', 'hybrid', '--weights', RL, '--cot', 'full', '--suite', 'goal', '--task', '2', '--episodes-per-task', '2', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe', cwd: ROOT });
+    const native = JSON.parse(readFileSync(out, 'utf8'));
+    assert.equal(web.settings.extra.weights, RL);
+    assert.deepEqual({ ...web.settings, threads: 1 }, { ...native.settings, threads: 1 });
+    assert.deepEqual(web.per_episode.map(({ seconds, ...r }) => r), native.per_episode.map(({ seconds, ...r }) => r));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
 test('a bad URL parameter is reported in the page, which keeps running', async () => {
   const { page, problems, close } = await openPage('?seed=banana');
   try {
@@ -389,6 +442,25 @@ test('an evaluation in the worker: progress, a responsive page, cancel, and a re
     await page.click('#e-cancel');
     await page.waitForFunction(() => document.body.dataset.evaluating === '', null, { timeout: LIMIT });
     assert.match(await page.textContent('#e-progress-text'), /cancelled after \d+ episodes/);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('with a WebGPU adapter the evaluation worker decides on the WebGPU kernels, says so, and writes the CLI\'s report', async () => {
+  const { page, problems, close } = await openPage('?eval=1&esuite=goal&etasks=1&ek=2&eseed=0&cot=mask', [WEBGPU]);
+  try {
+    await page.waitForFunction(() => window.vlaLab.evaluation.lastReport, null, { timeout: LIMIT });
+    assert.equal(await page.inputValue('#kernels'), 'webgpu', 'the page itself has no adapter: the test would not reach the worker\'s GPU path');
+    assert.match(await page.textContent('#e-progress-text'), /2 episodes in .* the WebGPU kernels/);
+    const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
+    const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'report.json');
+    execFileSync(cli(), ['eval', '--policy', 'hybrid', '--cot', 'mask', '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
+    const native = JSON.parse(readFileSync(out, 'utf8'));
+    assert.deepEqual(web.per_episode.map(({ seconds, ...r }) => r), native.per_episode.map(({ seconds, ...r }) => r), 'the GPU worker\'s episodes differ from vla-lab eval\'s');
+    assert.deepEqual({ ...web.settings, threads: 1 }, { ...native.settings, threads: 1 });
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
     assert.deepEqual(problems, []);
   } finally {
@@ -502,7 +574,7 @@ test('the first download is the module and its shell (at most 2 MB gzipped); the
     assert.ok(initial.every((e) => !/^\/(policy|reasoner)\//.test(e.path)), `weights fetched before the page was interactive: ${initial.map((e) => e.path)}`);
     const later = entries.filter((e) => e.start >= readyMs).map((e) => e.path);
     assert.ok(later.includes('/policy/hybrid/weights.bin'), `the demo's decoder was not fetched: ${later}`);
-    assert.ok(!later.some((p) => /^\/policy\/(ar|ar-cot)\/|^\/reasoner\//.test(p)), `fetched before it was needed: ${later}`);
+    assert.ok(!later.some((p) => /^\/policy\/(ar|ar-cot|hybrid-rl)\/|^\/reasoner\//.test(p)), `fetched before it was needed: ${later}`);
     const weights = gz('/policy/hybrid/weights.bin');
     console.log(`page load: interactive at ${readyMs} ms; initial download ${(initialBytes / 1e6).toFixed(2)} MB gzipped in ${initial.length} files; then the hybrid weights ${(weights / 1e6).toFixed(2)} MB`);
     assert.ok(initialBytes <= 2e6, `the initial download is ${initialBytes} bytes gzipped, over 2 MB: ${initial.map((e) => e.path)}`);

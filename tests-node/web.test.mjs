@@ -1,11 +1,11 @@
 // The pure JS modules of web/, imported directly (no browser).
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS, LIMITS, CHOICES, SUITES, TASKS_PER_SUITE, INIT_STATES } from '../web/params.js';
+import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS, LIMITS, weightSource, specWeightKey, CHOICES, SUITES, TASKS_PER_SUITE, INIT_STATES } from '../web/params.js';
 import { readFileSync } from 'node:fs';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
 import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from '../web/views.js';
-import { wilson95, pairedDiff, parseTasks, evalSpec, checkReport, reportRows, reportLabel, suiteBars, parseAlphas, sweepPoints, sweepLayout } from '../web/evaluate.js';
+import { wilson95, pairedDiff, parseTasks, evalSpec, backendWords, checkReport, reportRows, reportLabel, suiteBars, parseAlphas, sweepPoints, sweepLayout } from '../web/evaluate.js';
 import { screenMessage, COMMANDS } from '../web/embed.js';
 import { originOf } from '../web/params.js';
 
@@ -34,7 +34,7 @@ test('URL parameters round-trip and omit defaults', () => {
 });
 
 test('URL parameters carry the policy stack and every reasoner control, and round-trip', () => {
-  const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', cot: 'random', execute: 4, ensemble: '0.5', kernels: 'cpu', play: 'policy',
+  const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', weights: 'rl', cot: 'random', execute: 4, ensemble: '0.5', kernels: 'cpu', play: 'policy',
     reasoner: true, alpha: 0.35, depth: 3, k: 5, n: 100, every: 16, world: 'oracle', expansion: 'noise', sims: '16', value: 'token' };
   const q = formatParams(p);
   assert.deepEqual(parseParams(q), { params: p, errors: [] });
@@ -50,12 +50,12 @@ test('URL parameters carry the policy stack and every reasoner control, and roun
 });
 
 test('bad policy and reasoner URL values are each reported by name and replaced by the default', () => {
-  const { params, errors } = parseParams('?decoder=gpt&cot=some&execute=9&kernels=tpu&play=always&reasoner=maybe&alpha=2&depth=0&k=17&n=x&every=401&world=dream&expansion=wide&value=gut');
-  for (const key of ['decoder', 'cot', 'execute', 'kernels', 'play', 'reasoner', 'alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
+  const { params, errors } = parseParams('?decoder=gpt&weights=dpo&cot=some&execute=9&kernels=tpu&play=always&reasoner=maybe&alpha=2&depth=0&k=17&n=x&every=401&world=dream&expansion=wide&value=gut');
+  for (const key of ['decoder', 'weights', 'cot', 'execute', 'kernels', 'play', 'reasoner', 'alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
     assert.equal(params[key], DEFAULTS[key], key);
     assert.ok(errors.some((e) => e.includes(`${key}="`)), `no message names ${key}: ${errors.join(' | ')}`);
   }
-  assert.equal(errors.length, 14);
+  assert.equal(errors.length, 15);
   // N below k: both fall back, with a message saying why.
   const low = parseParams('?k=8&n=4');
   assert.equal(low.params.k, DEFAULTS.k);
@@ -92,6 +92,7 @@ test('the task picker, the chain of thought and the goal list are formatted for 
   const ps = { decoder: 'hybrid', cot_mode: 'mask', playing: true, decisions: 3, decision_ms: 2.25, backend: 'cpu' };
   assert.equal(policyLine(ps, 3), 'hybrid · mask CoT · playing · 2.3 ms per decision (cpu), 3 decisions');
   assert.equal(policyLine({ ...ps, decoder: 'ar', playing: false, decisions: 0 }, 3), 'AR');
+  assert.equal(policyLine({ ...ps, weights: 'rl', playing: false, decisions: 0 }, 3), 'hybrid (RL-aligned) · mask CoT');
   assert.equal(policyLine(ps, 0), 'no policy weights loaded');
   const state = { task: 'long 0 init 0', max_steps: 520, goals: [{ goal: 'drawer open', holds: true }, { goal: 'button pressed', holds: false }], success: false, success_at: null };
   assert.deepEqual(goalLines(state, 40), { lines: ['✓ drawer open', '✗ button pressed'], verdict: 'tick 40 of 520' });
@@ -197,6 +198,18 @@ test('evaluation settings: the form becomes the CLI\'s flags as one object, and 
   assert.equal(cli, 'vla-lab eval --policy hybrid --cot mask --suite goal --task 0,1 --episodes-per-task 3 --seed 7 --execute 4 --threads 1 --json report.json');
   // AR writes no CoT: no cot field; the whole chunk (execute 0) is the CLI's default.
   assert.deepEqual(evalSpec({ decoder: 'ar', cot: 'full', execute: 0 }, { suite: 'all', tasks: '', k: '1', seed: '0' }).spec, { policy: 'ar', episodes_per_task: 1, seed: 0, suite: 'all' });
+  // The hybrid's RL-aligned weights: the file by name in the spec and the command (the report
+  // records it as the CLI does); the SFT weights are the default, no flag. Only the hybrid has them.
+  const rl = evalSpec({ ...policy, weights: 'rl' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' });
+  assert.equal(rl.spec.weights, 'assets/policy/hybrid-rl/weights.bin');
+  assert.match(rl.cli, /^vla-lab eval --policy hybrid --weights assets\/policy\/hybrid-rl\/weights\.bin --cot mask /);
+  assert.equal(specWeightKey(rl.spec), 'hybrid-rl');
+  assert.equal(evalSpec({ ...policy, weights: 'sft' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' }).spec.weights, undefined);
+  const arRl = evalSpec({ decoder: 'ar-cot', weights: 'rl', cot: 'full', execute: 0 }, { suite: 'goal', tasks: '0', k: '1', seed: '0' }).spec;
+  assert.equal(arRl.weights, undefined);
+  assert.equal(specWeightKey(arRl), 'ar-cot');
+  assert.deepEqual(weightSource('hybrid', 'rl'), { key: 'hybrid-rl', path: 'assets/policy/hybrid-rl/weights.bin' });
+  assert.deepEqual(weightSource('ar', 'rl'), { key: 'ar', path: null });
   const r = evalSpec({ ...policy, reasoner: true, reasonerChanges: { alpha: 0.4, depth: 3 } }, { suite: 'all', tasks: '', k: '2', seed: '0' });
   assert.deepEqual(r.spec.reasoner, { alpha: 0.4, depth: 3 });
   assert.match(r.cli, /--reasoner on --alpha 0.4 --depth 3/);
@@ -366,4 +379,11 @@ test('the page\'s settings bounds, defaults and choices are the Rust ones (golde
   assert.deepEqual(SUITES, rust.tasks.suites);
   assert.equal(TASKS_PER_SUITE, rust.tasks.tasks_per_suite);
   assert.equal(INIT_STATES, rust.tasks.init_states);
+});
+
+test('the evaluation says what its workers decided on, in words', () => {
+  assert.equal(backendWords([{ backend: 'webgpu', adapter: 'SwiftShader' }, { backend: 'webgpu', adapter: 'SwiftShader' }]), 'the WebGPU kernels (SwiftShader)');
+  assert.equal(backendWords([{ backend: 'cpu', why: 'the CPU engine was chosen' }]), 'the CPU engine');
+  assert.equal(backendWords([{ backend: 'cpu', why: 'no WebGPU adapter in the worker (none found)' }]), 'the CPU engine (no WebGPU adapter in the worker (none found))');
+  assert.equal(backendWords([{ backend: 'webgpu' }, { backend: 'cpu', why: 'x' }]), 'the WebGPU kernels and the CPU engine');
 });

@@ -4,7 +4,7 @@
 // failure lands in the error panel; the page never goes blank. No inline script anywhere: the page
 // runs under a strict Content-Security-Policy (README, "Embedding").
 
-import { parseParams, parseSeed, parseInit, formatParams, DEFAULTS, DEMO } from './params.js';
+import { parseParams, parseSeed, parseInit, formatParams, specWeightKey, DEFAULTS, DEMO } from './params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
 import { setupEvaluate } from './eval-panel.js';
 import { setupEmbed } from './embed.js';
@@ -81,7 +81,7 @@ async function main() {
   // control, and what the link starts playing (web/params.js validates each value).
   function controls() {
     return {
-      decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value,
+      decoder: $('decoder').value, weights: $('weights').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value,
       kernels: params.kernels ? $('kernels').value : null, play: params.play,
       eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
       eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
@@ -99,6 +99,7 @@ async function main() {
   }
   // The URL's settings into the controls, before the weights and the reasoner load and apply them.
   $('decoder').value = params.decoder;
+  $('weights').value = params.weights;
   $('cotmode').value = params.cot;
   $('execute').value = String(params.execute);
   $('ensemble').value = params.ensemble;
@@ -110,7 +111,7 @@ async function main() {
   $('e-tasks').value = params.etasks ?? '';
   $('e-k').value = String(params.ek);
   $('e-seed').value = String(params.eseed);
-  for (const id of ['decoder', 'cotmode', 'execute', 'ensemble', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
+  for (const id of ['decoder', 'weights', 'cotmode', 'execute', 'ensemble', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -181,6 +182,8 @@ async function main() {
     merge: (json) => wasm.mergeReports(json),
     partial: (eps, settings, evalS) => wasm.reportFrom(eps, settings, evalS),
     maxWorkers: () => navigator.hardwareConcurrency || 1,
+    // The workers decide on the WebGPU kernels where the page does (its kernels select).
+    kernels: () => $('kernels').value,
     // Watch one of the run's episodes live: its task and initial state, seeded as the run seeded it.
     watch: ({ suite, task, init, seed }) => {
       if (!loadTask(suite, task, init)) return;
@@ -190,16 +193,16 @@ async function main() {
       const r = reasonerForm();
       const changes = r.error ? {} : { ...r.changes };
       delete changes.on;
-      return { decoder: $('decoder').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value, reasoner: $('r-on').checked, reasonerChanges: changes };
+      return { decoder: $('decoder').value, weights: $('weights').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value, reasoner: $('r-on').checked, reasonerChanges: changes };
     },
     // Before a run: the decoder's weights and, where the run uses it, the reasoner's files.
     prepare: async (spec) => {
-      if (!(await policy.ensure(spec.policy))) throw new Error(`the ${spec.policy} weights could not be loaded`);
+      if (!(await policy.ensure(specWeightKey(spec)))) throw new Error(`the ${specWeightKey(spec)} weights could not be loaded`);
       if (spec.reasoner && !(await reasoner.ensure())) throw new Error('the reasoner\'s files could not be loaded');
     },
     getFiles: (spec) => {
-      const weights = policy.weightBytes.get(spec.policy);
-      if (!weights) throw new Error(`the ${spec.policy} weights are not loaded`);
+      const weights = policy.weightBytes.get(specWeightKey(spec));
+      if (!weights) throw new Error(`the ${specWeightKey(spec)} weights are not loaded`);
       if (spec.reasoner && !reasoner.files) throw new Error('the reasoner is on but its files are not loaded');
       const [world, value, kde] = spec.reasoner ? reasoner.files : [new Uint8Array(0), new Uint8Array(0), new Uint8Array(0)];
       return { weights, world, value, kde };
@@ -233,7 +236,7 @@ async function main() {
       const a = lab.expertAction();
       if (a) action = Array.from(a);
     } else if (lab.policyPlaying) {
-      const gpu = $('kernels').value === 'webgpu' ? policy.gpus.get($('decoder').value) : null;
+      const gpu = $('kernels').value === 'webgpu' ? policy.gpus.get(policy.activeKey()) : null;
       if (pending) return; // the scene waits while the GPU decides
       if (gpu && lab.policyNeedsDecision) {
         const t0 = performance.now();
@@ -373,7 +376,7 @@ async function main() {
       }));
       $('status').textContent = `${taskParams ? `${taskParams.suite} ${taskParams.task} · init ${taskParams.init}` : `seed ${lab.seed}`} · ${paused ? 'paused' : 'running'}`;
       const ps = JSON.parse(lab.policyState());
-      $('policy-info').textContent = policyLine(ps, policy.loaded.size) + (policy.gpuNote && $('kernels').value === 'cpu' ? ` · ${policy.gpuNote}` : '');
+      $('policy-info').textContent = policyLine({ ...ps, weights: ps.decoder === 'hybrid' ? $('weights').value : null }, policy.loaded.size) + (policy.gpuNote && $('kernels').value === 'cpu' ? ` · ${policy.gpuNote}` : '');
       const cot = cotParts(streaming ?? (ps.playing || ps.cot ? ps.cot : lab.cot()));
       $('think').textContent = cot.think;
       $('subtask').textContent = cot.subtask;
@@ -421,7 +424,7 @@ async function main() {
         if (errs.length) throw new Error(errs.join(' '));
         const set = (id, key) => { if (key in s) { $(id).value = String(p[key]); $(id).dispatchEvent(new Event('change')); } };
         if ('reasoner' in s) { $('r-on').checked = p.reasoner; $('r-on').dispatchEvent(new Event('change')); }
-        for (const [id, key] of [['decoder', 'decoder'], ['cotmode', 'cot'], ['execute', 'execute'], ['ensemble', 'ensemble'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS]) set(id, key);
+        for (const [id, key] of [['decoder', 'decoder'], ['weights', 'weights'], ['cotmode', 'cot'], ['execute', 'execute'], ['ensemble', 'ensemble'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS]) set(id, key);
       },
       play: (m) => {
         must(m.who === 'policy' || m.who === 'expert', `who="${m.who}" is not policy or expert`);

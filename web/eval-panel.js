@@ -3,7 +3,7 @@
 // reports joined as `vla-lab merge` joins them), fills the per-task table as episodes finish, shows
 // progress and time left, cancels, downloads the report (the CLI's JSON), loads reports (native
 // or page) and draws them side by side with their intervals, and the paired difference of two.
-import { evalSpec, checkReport, reportRows, reportLabel, suiteBars, pairedDiff, parseAlphas, sweepPoints, sweepLayout } from './evaluate.js';
+import { evalSpec, checkReport, reportRows, reportLabel, suiteBars, pairedDiff, parseAlphas, sweepPoints, sweepLayout, backendWords } from './evaluate.js';
 import { errorMessage } from './views.js';
 
 const NS = 'http://www.w3.org/2000/svg';
@@ -26,7 +26,7 @@ function seconds(s) {
  * caps the workers (default: the browser's cores); `watch(episode)` plays one live.
  * Returns `{ run(formOverrides), runSweep(alphas), cancel(), load(json, name), get running() }`.
  */
-export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}, instructions, report, merge, partial, maxWorkers = () => navigator.hardwareConcurrency || 1, watch = () => {}, onEvent = () => {} }) {
+export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}, instructions, report, merge, partial, maxWorkers = () => navigator.hardwareConcurrency || 1, kernels = () => 'cpu', watch = () => {}, onEvent = () => {} }) {
   let running = false;
   let results = [];
   let memorySamples = []; // { done, seconds, wasmBytes } per episode of the run (the soak reads them)
@@ -248,10 +248,15 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     if (!sh || sh.state !== 'running') return;
     if (m.type === 'started') {
       sh.total = m.total;
+      sh.backend = m.backend;
+      sh.adapter = m.adapter;
+      sh.why = m.why;
       const p = progress();
       $('e-progress').max = Math.max(1, p.total);
       $('e-progress').value = p.done;
       $('e-progress-text').textContent = `0 / ${p.total} episodes`;
+    } else if (m.type === 'note') {
+      report(m.message);
     } else if (m.type === 'episode') {
       sh.done = m.done;
       results.push(m.result);
@@ -284,7 +289,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
       results = r.per_episode;
       drawTable(results);
       $('e-progress-text').textContent = type === 'done'
-        ? `${r.per_episode.length} episodes in ${r.aggregated.eval_s.toFixed(1)} s (${r.aggregated.episodes_per_s.toFixed(2)} episodes/s, the CPU engine in ${shards.length} worker${shards.length > 1 ? 's' : ''})`
+        ? `${r.per_episode.length} episodes in ${r.aggregated.eval_s.toFixed(1)} s (${r.aggregated.episodes_per_s.toFixed(2)} episodes/s, ${backendWords(shards)} in ${shards.length} worker${shards.length > 1 ? 's' : ''})`
         : `cancelled after ${r.per_episode.length} episodes`;
       finish(type, text);
     } else if (m.type === 'error') {
@@ -365,7 +370,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     ensureWorkers(n).forEach((w, i) => {
       const spec = n === 1 ? s.spec : { ...s.spec, shard: `${i}/${n}` };
       // Copies: the page keeps its own bytes.
-      w.postMessage({ type: 'start', spec, ...Object.fromEntries(Object.entries(files).map(([k, v]) => [k, v.slice()])) });
+      w.postMessage({ type: 'start', spec, kernels: kernels(), ...Object.fromEntries(Object.entries(files).map(([k, v]) => [k, v.slice()])) });
     });
     return true;
   }

@@ -2,7 +2,7 @@
 // object, `web::Evaluation`'s spec), the tables of a report in the papers' layout with Wilson
 // intervals, a loaded report's check, the paired comparison of two reports, and the bars of the
 // per-suite plot. Tested by tests-node/web.test.mjs; eval-panel.js draws them.
-import { SUITES, TASKS_PER_SUITE, INIT_STATES, LIMITS } from './params.js';
+import { SUITES, TASKS_PER_SUITE, INIT_STATES, LIMITS, weightSource } from './params.js';
 
 /** 95 % Wilson score interval of `k` successes in `n`, percent `[low, high]` (as the CLI's). */
 export function wilson95(k, n) {
@@ -56,7 +56,8 @@ export function parseTasks(text) {
  * The evaluation's settings (`web::Evaluation`'s JSON spec, `vla-lab eval`'s flags) from the
  * policy controls and the Evaluate form; `{ spec, cli }` (`cli`: the command that reproduces it)
  * or `{ error }`.
- * `policy`: `{ decoder, cot, execute, ensemble, reasoner, reasonerChanges }` (`ensemble`: 'off' or
+ * `policy`: `{ decoder, weights, cot, execute, ensemble, reasoner, reasonerChanges }` (`weights`:
+ * 'sft', the default, or 'rl', the hybrid's RL-aligned file; `ensemble`: 'off' or
  * K as text; it goes with an `execute` below the chunk, where chunks overlap, and is left out
  * otherwise, as it changes nothing there); `form`: `{ suite, tasks, k, seed }`.
  */
@@ -71,6 +72,11 @@ export function evalSpec(policy, form) {
   if (!/^\d+$/.test(seed) || !Number.isSafeInteger(Number(seed))) return { error: `seed "${seed}" is not a whole number ≥ 0` };
   const spec = { policy: policy.decoder, episodes_per_task: Number(k), seed: Number(seed), suite };
   const cli = ['vla-lab eval', `--policy ${policy.decoder}`];
+  const source = weightSource(policy.decoder, policy.weights);
+  if (source.path) {
+    spec.weights = source.path;
+    cli.push(`--weights ${source.path}`);
+  }
   if (policy.decoder !== 'ar') {
     spec.cot = policy.cot;
     cli.push(`--cot ${policy.cot}`);
@@ -220,4 +226,17 @@ export function sweepLayout(points, alonePc, width = 480, height = 180) {
     aloneY: alonePc == null ? null : yOf(alonePc),
     xOf, yOf, width, height, pad,
   };
+}
+
+/**
+ * What an evaluation's workers decided on, in words: `shards` is `[{ backend, adapter, why }]`
+ * as the workers' `started` messages say (backend `webgpu` or `cpu`; why: the reason for the
+ * CPU engine, in plain words).
+ */
+export function backendWords(shards) {
+  const gpu = shards.filter((s) => s.backend === 'webgpu');
+  if (gpu.length && gpu.length === shards.length) return `the WebGPU kernels${gpu[0].adapter ? ` (${gpu[0].adapter})` : ''}`;
+  if (gpu.length) return 'the WebGPU kernels and the CPU engine';
+  const why = (shards.find((s) => s.why) || {}).why;
+  return `the CPU engine${why && why !== 'the CPU engine was chosen' ? ` (${why})` : ''}`;
 }

@@ -5,7 +5,8 @@ export const DEFAULTS = Object.freeze({
   seed: 0, paused: false, suite: null, task: 0, init: 0,
   // The policy stack: decoder, CoT mode, actions per decision (0: the whole chunk), kernels
   // (null: WebGPU where there is an adapter), and what starts playing once loaded.
-  decoder: 'hybrid', cot: 'full', execute: 0, ensemble: 'off', kernels: null, play: null,
+  // `weights`: the hybrid's SFT weights (the committed default) or its RL-aligned ones (GRPO).
+  decoder: 'hybrid', weights: 'sft', cot: 'full', execute: 0, ensemble: 'off', kernels: null, play: null,
   // The reasoner's controls (VLA-Reasoner; the CLI's defaults).
   reasoner: false, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'residual', scope: 'task', gate: 'off', sims: 'off', value: 'image',
   // An evaluation (the Evaluate panel): `eval` starts it once the weights load; its suite
@@ -25,9 +26,26 @@ export const DEMO = Object.freeze({ suite: 'goal', task: 2, init: 21, play: 'pol
 
 /** Choices of the policy stack's and the reasoner's named settings. */
 export const CHOICES = Object.freeze({
-  decoder: ['hybrid', 'ar', 'ar-cot'], cot: ['full', 'mask', 'random'], ensemble: ['off', '0', '0.5', '1'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
+  decoder: ['hybrid', 'ar', 'ar-cot'], weights: ['sft', 'rl'], cot: ['full', 'mask', 'random'], ensemble: ['off', '0', '0.5', '1'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
   world: ['learned', 'oracle'], expansion: ['kde', 'residual', 'noise'], scope: ['task', 'all'], gate: ['off', '0', '0.02', '0.05', 'inf'], sims: ['off', '4', '8', '16', '32'], value: ['image', 'token'],
 });
+
+/**
+ * The committed weight files the page serves (Trunk copies them beside it): the SFT weights of
+ * each decoder, and the hybrid's RL-aligned ones (DeepThinkVLA's GRPO stage). `key` names the
+ * fetched file (`policy/KEY/weights.bin`); `path` is the file's name as `vla-lab eval --weights`
+ * takes it and the report records it (null: the decoder's committed default, no flag).
+ */
+export const RL_WEIGHTS = Object.freeze({ key: 'hybrid-rl', path: 'assets/policy/hybrid-rl/weights.bin' });
+export function weightSource(decoder, weights) {
+  if (decoder === 'hybrid' && weights === 'rl') return { key: RL_WEIGHTS.key, path: RL_WEIGHTS.path };
+  return { key: decoder, path: null };
+}
+
+/** The weight file key of an evaluation's spec (`{ policy, weights }`, `evalSpec`'s). */
+export function specWeightKey(spec) {
+  return spec.weights === RL_WEIGHTS.path ? RL_WEIGHTS.key : spec.policy;
+}
 
 /** Bounds of the whole-number settings (the reasoner's as the form and the Lab check them). */
 export const LIMITS = Object.freeze({ execute: [0, 8], depth: [1, 6], k: [1, 16], n: [1, 4096], every: [1, 400] });
@@ -155,7 +173,7 @@ export function formatParams(params) {
     q.set('task', String(params.task));
     q.set('init', String(params.init));
   }
-  for (const key of ['decoder', 'cot', 'execute', 'ensemble', 'kernels', 'play']) {
+  for (const key of ['decoder', 'weights', 'cot', 'execute', 'ensemble', 'kernels', 'play']) {
     if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
   }
   if (params.reasoner) q.set('reasoner', 'on');

@@ -1,39 +1,48 @@
-// The policy panel: the trained decoders' committed weights, each fetched once when first needed,
-// their WebGPU kernels where the browser has an adapter, and the live controls (decoder, CoT mode,
-// actions per decision, temporal ensembling). boot.js drives the tick loop with what this returns.
+// The policy panel: the trained decoders' committed weights (and the hybrid's RL-aligned ones),
+// each fetched once when first needed, their WebGPU kernels where the browser has an adapter, and
+// the live controls (decoder, weights, CoT mode, actions per decision, temporal ensembling).
+// boot.js drives the tick loop with what this returns.
 import { errorMessage } from './views.js';
+import { weightSource } from './params.js';
 
 /**
  * Wires the panel's controls to `lab` (a `wasm.Lab`). Returns `{ loaded, weightBytes, gpus,
- * ensure, apply, start, gpuNote }`: the decoders loaded, their weight bytes (for the evaluation
- * worker), their GPU engines, `ensure(name)` (a promise of whether the decoder's weights loaded,
- * fetched once), `apply()` (the decoder and CoT controls into the Lab), `start(params)` (loads the
- * link's decoder or the first other that loads, then applies every control) and the plain-words
- * note on why the kernels run on the CPU, if they do.
+ * ensure, apply, start, activeKey, gpuNote }`: the weight files loaded (by key, `weightSource`'s:
+ * `hybrid`, `hybrid-rl`, `ar`, `ar-cot`), their bytes (for the evaluation worker), their GPU
+ * engines, `ensure(key)` (a promise of whether the file loaded, fetched once), `apply()` (the
+ * decoder, weights and CoT controls into the Lab), `start(params)` (loads the link's choice or the
+ * first other that loads, then applies every control), `activeKey()` (the file the controls
+ * select) and the plain-words note on why the kernels run on the CPU, if they do.
  */
 export function setupPolicy({ $, lab, wasm, report }) {
   // Committed weights, served beside the page (Trunk copies assets/policy),
-  // each fetched when first needed (the selected decoder at start, another when it is selected
+  // each fetched when first needed (the selected one at start, another when it is selected
   // or an evaluation runs it), so the page's first download is the module and its shell.
-  // Each decoder runs on WebGPU compute kernels where the browser has an adapter, else on the CPU
+  // Each runs on WebGPU compute kernels where the browser has an adapter, else on the CPU
   // engine (the same decisions, tested); the kernels select says which.
   const loaded = new Set();
-  const weightBytes = new Map(); // decoder → its weights.bin, for the evaluation worker
-  const loading = new Map(); // decoder → the promise of its load (true once it is in)
+  const weightBytes = new Map(); // key → its weights.bin, for the evaluation worker
+  const loading = new Map(); // key → the promise of its load (true once it is in)
+  const installed = new Map(); // decoder → the key whose weights the Lab holds for it
   const gpus = new Map();
   let gpuNote = '';
-  async function loadDecoder(name) {
+  const decoderOf = (key) => (key === weightSource('hybrid', 'rl').key ? 'hybrid' : key);
+  const activeKey = () => weightSource($('decoder').value, $('weights').value).key;
+  async function loadFile(key) {
+    const decoder = decoderOf(key);
     let bytes;
     try {
-      const res = await fetch(`policy/${name}/weights.bin`);
+      const res = await fetch(`policy/${key}/weights.bin`);
       if (!res.ok) throw new Error(`HTTP ${res.status}`);
       bytes = new Uint8Array(await res.arrayBuffer());
-      lab.loadPolicy(name, bytes);
-      loaded.add(name);
-      weightBytes.set(name, bytes);
+      lab.loadPolicy(decoder, bytes);
+      installed.set(decoder, key);
+      loaded.add(key);
+      weightBytes.set(key, bytes);
     } catch (e) {
-      report(`The ${name} weights could not be loaded (${errorMessage(e)}); that decoder is unavailable.`);
-      const o = [...$('decoder').options].find((x) => x.value === name);
+      report(`The ${key} weights could not be loaded (${errorMessage(e)}); they are unavailable.`);
+      const [select, value] = key === decoder ? ['decoder', key] : ['weights', 'rl'];
+      const o = [...$(select).options].find((x) => x.value === value);
       if (o) o.disabled = true;
       return false;
     }
@@ -42,36 +51,55 @@ export function setupPolicy({ $, lab, wasm, report }) {
       gpuNote = 'this browser has no WebGPU: the policy runs on the CPU engine';
     } else {
       try {
-        gpus.set(name, await wasm.createPolicyGpu(name, bytes));
+        gpus.set(key, await wasm.createPolicyGpu(decoder, bytes));
       } catch (e) {
         gpuNote = 'no WebGPU adapter here: the policy runs on the CPU engine';
-        $('gpu-raw').textContent = `${name}: ${errorMessage(e)}`;
+        $('gpu-raw').textContent = `${key}: ${errorMessage(e)}`;
         $('gpu-why').hidden = false;
-        console.warn(`vla-lab: WebGPU kernels unavailable for ${name}: ${errorMessage(e)}`);
+        console.warn(`vla-lab: WebGPU kernels unavailable for ${key}: ${errorMessage(e)}`);
       }
     }
     $('kernels').options[0].disabled = !gpus.size;
     if (!gpus.size) $('kernels').value = 'cpu';
     return true;
   }
-  /** The decoder's weights, fetched once (a promise of whether they loaded). */
-  const ensure = (name) => {
-    if (!loading.has(name)) loading.set(name, loadDecoder(name));
-    return loading.get(name);
+  /** The weight file `key`, fetched once (a promise of whether it loaded). */
+  const ensure = (key) => {
+    if (!loading.has(key)) loading.set(key, loadFile(key));
+    return loading.get(key);
   };
   function apply() {
     const dec = $('decoder').value;
+    const key = activeKey();
     $('cotmode').disabled = dec === 'ar';
-    if (!loaded.has(dec)) {
-      // Not fetched yet: fetch it, then apply (or say why not and go back to a loaded one).
+    $('weights').disabled = dec !== 'hybrid';
+    if (!loaded.has(key)) {
+      // Not fetched yet: fetch it, then apply (or say why not and go back to what loaded).
       if (document.body.dataset.policy === 'ready') {
-        ensure(dec).then((ok) => {
-          if (ok) { if ($('decoder').value === dec) apply(); } else if (loaded.size) { $('decoder').value = [...loaded][0]; apply(); }
+        ensure(key).then((ok) => {
+          if (ok) {
+            if (activeKey() === key) apply();
+          } else if (key !== dec && loaded.has(dec)) {
+            $('weights').value = 'sft';
+            apply();
+          } else if (loaded.size) {
+            $('decoder').value = decoderOf([...loaded][0]);
+            $('weights').value = [...loaded][0] === dec ? 'sft' : $('weights').value;
+            apply();
+          }
         });
       }
       return;
     }
-    try { lab.setPolicy(dec, $('cotmode').value); } catch (e) { report(errorMessage(e)); }
+    try {
+      // The Lab holds one set of weights per decoder: switching SFT ↔ RL swaps them in (the
+      // bytes are kept, so a switch back fetches nothing).
+      if (installed.get(dec) !== key) {
+        lab.loadPolicy(dec, weightBytes.get(key));
+        installed.set(dec, key);
+      }
+      lab.setPolicy(dec, $('cotmode').value);
+    } catch (e) { report(errorMessage(e)); }
   }
   $('execute').onchange = () => {
     // A bad value is reported and changes nothing (the Lab refuses it, naming it).
@@ -83,20 +111,25 @@ export function setupPolicy({ $, lab, wasm, report }) {
     try { lab.setEnsemble($('ensemble').value); } catch (e) { report(errorMessage(e)); }
   };
   $('decoder').onchange = apply;
+  $('weights').onchange = apply;
   $('cotmode').onchange = apply;
   async function start(params) {
-    // The link's decoder (or the default); if it fails, the first other one that loads.
-    let first = $('decoder').value;
+    // The link's choice (or the default); if it fails, the SFT weights of the same decoder, then
+    // the first other decoder that loads.
+    let first = activeKey();
     if (!(await ensure(first))) {
-      for (const name of ['hybrid', 'ar', 'ar-cot']) {
-        if (name !== first && (await ensure(name))) { first = name; break; }
+      for (const key of [$('decoder').value, 'hybrid', 'ar', 'ar-cot']) {
+        if (key !== first && (await ensure(key))) { first = key; break; }
       }
     }
     document.body.dataset.policy = 'ready';
-    if (loaded.has(first)) $('decoder').value = first;
+    if (loaded.has(first)) {
+      $('decoder').value = decoderOf(first);
+      if (first === decoderOf(first)) $('weights').value = 'sft';
+    }
     apply();
     if (params.execute) $('execute').onchange();
     if (params.ensemble !== 'off') $('ensemble').onchange();
   }
-  return { loaded, weightBytes, gpus, ensure, apply, start, get gpuNote() { return gpuNote; } };
+  return { loaded, weightBytes, gpus, ensure, apply, start, activeKey, get gpuNote() { return gpuNote; } };
 }

@@ -4,7 +4,8 @@
 //! [`crate::eval::run_episode`], so for the same settings they write the same report: the same
 //! episodes, outcomes and trajectory hashes (tested).
 
-use crate::eval::{self, EpisodeResult, EpisodeSpec, Policy, Report};
+use crate::eval::live::{LiveReasoner, LiveStack};
+use crate::eval::{self, Episode, EpisodeResult, EpisodeSpec, Policy, Report};
 use crate::policy::vla::PolicyChoice;
 use crate::reasoner::{self, Parts, ReasonerPolicy};
 use crate::scene::Perturbation;
@@ -127,6 +128,30 @@ impl Run {
         }
     }
 
+    /// This run's policy stack as the page's live stack ([`LiveStack`]: the same pieces in the
+    /// same order as [`Self::make`]'s, so the same decisions, tested), whose decisions can be made
+    /// elsewhere (on the WebGPU kernels) and injected; `None` where that path does not serve the
+    /// run: a reference policy, or actions decoded other than by the most likely bin.
+    pub fn live_stack(&self, reasoner: Option<&ReasonerStack>) -> Result<Option<LiveStack>> {
+        let (Some(engine), Some(mode)) = (self.choice.engine(), self.choice.mode()) else { return Ok(None) };
+        if self.choice.decode() != crate::policy::vla::ActionDecode::Argmax {
+            return Ok(None);
+        }
+        let mut stack = LiveStack::default();
+        stack.load(engine.clone());
+        stack.choose(engine.decoder(), mode);
+        stack.set_execute(self.execute);
+        stack.set_ensemble(match (self.execute, self.ensemble) {
+            (Some(_), Some(k)) => Some(eval::policy::TemporalEnsemble::new(k)?),
+            _ => None,
+        });
+        if let Some((s, parts)) = reasoner {
+            let schedule = reasoner::Schedule::new(&crate::rng::Rng::new(0));
+            stack.reasoner = Some(LiveReasoner { reasoner: reasoner::Reasoner::new(parts.clone(), *s)?, on: true, schedule });
+        }
+        Ok(Some(stack))
+    }
+
     /// The task instances of the plan, resolved before any episode runs (a bad task fails first).
     pub fn instances(&self) -> Result<Vec<Instance>> {
         self.plan.iter().map(|e| tasks::find(e.suite, e.task)?.any_instance(e.init)).collect()
@@ -143,6 +168,9 @@ pub struct Stepper {
     settings: eval::Settings,
     results: Vec<EpisodeResult>,
     started_ms: f64,
+    reasoner: Option<ReasonerStack>,
+    /// Tick-by-tick play on the live stack (see [`Stepper::go_live`]), and the episode under way.
+    live: Option<(LiveStack, Option<Episode>)>,
 }
 
 impl std::fmt::Debug for Stepper {
@@ -157,7 +185,58 @@ impl Stepper {
         let instances = run.instances()?;
         let policy = run.make(reasoner)?;
         let settings = run.settings(policy.as_ref(), reasoner.map(|(s, _)| s));
-        Ok(Self { run, instances, policy, settings, results: Vec::new(), started_ms: crate::clock::now_ms() })
+        Ok(Self { run, instances, policy, settings, results: Vec::new(), started_ms: crate::clock::now_ms(), reasoner: reasoner.cloned(), live: None })
+    }
+
+    /// Plays the remaining episodes tick by tick on the run's live stack ([`Run::live_stack`]),
+    /// so that each decision can be made elsewhere (the worker's WebGPU kernels) and injected:
+    /// [`Self::live_begin`], then [`Self::live`] to request and inject, [`Self::live_advance`] to
+    /// tick. The episodes, outcomes and hashes are [`Self::step`]'s (tested). `false`, nothing
+    /// changed, where the live stack does not serve the run.
+    pub fn go_live(&mut self) -> Result<bool> {
+        if self.live.is_none() {
+            match self.run.live_stack(self.reasoner.as_ref())? {
+                Some(stack) => self.live = Some((stack, None)),
+                None => return Ok(false),
+            }
+        }
+        Ok(true)
+    }
+
+    /// Starts the next episode on the live stack unless one is under way; `false` once every
+    /// episode has run (or before [`Self::go_live`]).
+    pub fn live_begin(&mut self) -> bool {
+        let i = self.results.len();
+        let (Some(spec), Some((stack, ep))) = (self.run.plan.get(i).copied(), self.live.as_mut()) else { return false };
+        if ep.is_none() {
+            *ep = Some(Episode::new(&self.instances[i], self.run.perturbation, spec.seed, eval::POLICY_STREAM, stack));
+        }
+        true
+    }
+
+    /// The episode under way on the live stack, and the stack.
+    pub fn live(&mut self) -> Option<(&mut Episode, &mut LiveStack)> {
+        let (stack, ep) = self.live.as_mut()?;
+        Some((ep.as_mut()?, stack))
+    }
+
+    /// Whether the episode under way waits for a decision to be made and injected (none is).
+    pub fn live_needs_decision(&self) -> bool {
+        matches!(&self.live, Some((stack, Some(ep))) if ep.needs_decision() && !stack.decision_waiting())
+    }
+
+    /// Ticks the episode under way (a tick whose decision was not injected decides on the CPU
+    /// engine) until its next decision is due or it ends; its result when it ended.
+    pub fn live_advance(&mut self) -> Option<&EpisodeResult> {
+        let (stack, slot) = self.live.as_mut()?;
+        let ep = slot.as_mut()?;
+        while ep.tick(stack).is_some() && !ep.needs_decision() {}
+        if !ep.done() {
+            return None;
+        }
+        let r = slot.take()?.result();
+        self.results.push(r);
+        self.results.last()
     }
 
     /// Episodes in the run.
@@ -214,6 +293,58 @@ mod tests {
         }
         assert_eq!(r.settings.policy, "expert");
         assert!(r.settings.extra.is_empty());
+    }
+
+    #[test]
+    fn live_play_with_decisions_made_outside_writes_the_steppers_report() {
+        // Press the button: the committed policy solves it in a few decisions (a short test in
+        // debug builds).
+        let choice = PolicyChoice::parse("hybrid", Some("full"), None).unwrap();
+        let suites = vec![Suite::Goal];
+        let plan = eval::plan(&suites, Some(&[1]), 1, 0);
+        let run = |execute, ensemble| Run { choice: choice.clone(), execute, ensemble, suites: suites.clone(), plan: plan.clone(), k: 1, seed: 0, threads: 1, perturbation: Perturbation::default(), shard: None };
+        let reasoner = (reasoner::Settings::default(), Parts::load(None, None, None).unwrap());
+        for (execute, ensemble, r) in [(None, None, None), (Some(2), Some(0.0), Some(&reasoner))] {
+            let mut cpu = Stepper::new(run(execute, ensemble), r).unwrap();
+            while cpu.step().is_some() {}
+            let mut live = Stepper::new(run(execute, ensemble), r).unwrap();
+            assert!(live.go_live().unwrap());
+            let (mut injected, mut left) = (0, 0);
+            while live.live_begin() {
+                loop {
+                    if live.live_needs_decision() {
+                        // As the worker's GPU path does: the request's inputs and stream, decided
+                        // by an engine, injected; every third decision left to the stack's own
+                        // CPU engine (a GPU that failed), which must change nothing either.
+                        if (injected + left) % 3 == 2 {
+                            left += 1;
+                        } else {
+                            let (ep, stack) = live.live().unwrap();
+                            let (image, wrist, proprio) = ep.observe();
+                            let instruction = ep.instance().instruction.clone();
+                            let obs = eval::Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &instruction, tick: ep.steps() };
+                            let engine = stack.engine().unwrap().clone();
+                            let (x, mode, rng) = stack.request(&obs).unwrap();
+                            let mut rng = rng.clone();
+                            let d = engine.decide(&x, mode, 0.0, &mut rng, &mut |_| {}).unwrap();
+                            assert!(stack.inject(d, rng, 1.0, "webgpu"));
+                            assert!(!live.live_needs_decision(), "a decision waits");
+                            injected += 1;
+                        }
+                    }
+                    if live.live_advance().is_some() {
+                        break;
+                    }
+                }
+            }
+            assert!(injected > 0 && left > 0);
+            let outcomes = |s: &Stepper| s.report().per_episode.iter().map(|e| (e.init, e.seed, e.success, e.steps, e.hash.clone())).collect::<Vec<_>>();
+            assert_eq!(outcomes(&live), outcomes(&cpu), "execute {execute:?} ensemble {ensemble:?} reasoner {}", r.is_some());
+            assert_eq!(live.report().settings, cpu.report().settings);
+            assert!(!live.live_begin(), "every episode has run");
+        }
+        // A reference policy has no live stack: it is stepped on the CPU as before.
+        assert!(!Stepper::new(expert_run(1), None).unwrap().go_live().unwrap());
     }
 
     #[test]

@@ -214,6 +214,27 @@ impl PolicyRequest {
     fn inputs(&self) -> crate::policy::infer::Inputs<'_> {
         crate::policy::infer::Inputs { image: &self.image, wrist: &self.wrist, instr: &self.instr, proprio: self.proprio }
     }
+
+    /// What the next decision of `ep` on `stack` reads; `None` before the stack plays.
+    fn of(ep: &mut Episode, stack: &LiveStack) -> Option<Self> {
+        let (image, wrist, proprio) = ep.observe();
+        let tick = ep.steps();
+        let instruction = ep.instance().instruction.clone();
+        let obs = crate::eval::Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &instruction, tick };
+        let (x, mode, rng) = stack.request(&obs)?;
+        Some(Self { decoder: stack.decoder(), image: x.image.to_vec(), wrist: x.wrist.to_vec(), instr: x.instr.to_vec(), proprio: x.proprio, mode, rng: rng.clone(), tick })
+    }
+}
+
+impl PolicyDecision {
+    /// Hands this decision, made in `ms` on the WebGPU kernels, to the next tick of `ep` on
+    /// `stack`; a stale one (another decoder, another tick, or a decision already waiting) is
+    /// dropped.
+    fn apply(&self, ep: &Episode, stack: &mut LiveStack, ms: f64) {
+        if self.decoder == stack.decoder() && ep.needs_decision() && ep.steps() == self.tick && !stack.decision_waiting() {
+            stack.inject(self.decision.clone(), self.rng.clone(), ms, "webgpu");
+        }
+    }
 }
 
 /// A decision made on the GPU, and the stream as it left it.
@@ -658,13 +679,7 @@ impl Lab {
     #[wasm_bindgen(js_name = policyRequest)]
     pub fn policy_request(&mut self) -> Result<PolicyRequest, JsError> {
         let Stage::Playing(ep) = &mut self.stage else { return Err(js(Error::invalid("policy", "", "no policy plays"))) };
-        let (image, wrist, proprio) = ep.observe();
-        let tick = ep.steps();
-        let instruction = ep.instance().instruction.clone();
-        let obs = crate::eval::Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &instruction, tick };
-        let decoder = self.stack.decoder();
-        let Some((x, mode, rng)) = self.stack.request(&obs) else { return Err(self.unloaded()) };
-        Ok(PolicyRequest { decoder, image: x.image.to_vec(), wrist: x.wrist.to_vec(), instr: x.instr.to_vec(), proprio: x.proprio, mode, rng: rng.clone(), tick })
+        PolicyRequest::of(ep, &self.stack).ok_or_else(|| self.unloaded())
     }
 
     /// Takes a decision made on the GPU (for the request of [`Lab::policy_request`]) and the time
@@ -672,11 +687,9 @@ impl Lab {
     /// (the decoder switched, or the episode moved on, while the GPU decided) is dropped.
     #[wasm_bindgen(js_name = policyApply)]
     pub fn policy_apply(&mut self, decision: &PolicyDecision, ms: f64) -> Result<(), JsError> {
-        let Stage::Playing(ep) = &self.stage else { return Ok(()) };
-        if decision.decoder != self.stack.decoder() || !ep.needs_decision() || ep.steps() != decision.tick || self.stack.decision_waiting() {
-            return Ok(());
+        if let Stage::Playing(ep) = &self.stage {
+            decision.apply(ep, &mut self.stack, ms);
         }
-        self.stack.inject(decision.decision.clone(), decision.rng.clone(), ms, "webgpu");
         Ok(())
     }
 
@@ -945,6 +958,49 @@ impl Evaluation {
     /// The report of the episodes run so far, in `vla-lab eval --json`'s schema.
     pub fn report(&self) -> String {
         serde_json::to_string_pretty(&self.stepper.report()).expect("the report serialises")
+    }
+
+    /// Plays the remaining episodes tick by tick, so that their decisions can be made on the
+    /// WebGPU kernels (the worker's GPU path; the same decisions as the CPU engine's, so the same
+    /// report): [`Evaluation::begin`], then while [`Evaluation::needs_decision`]
+    /// [`PolicyGpu::decide`] on [`Evaluation::request`] and [`Evaluation::apply`], and
+    /// [`Evaluation::advance`]. `false`, nothing changed, for a run that path does not serve (a
+    /// reference policy, `action_decode: "mean"`): [`Evaluation::step`] runs it on the CPU.
+    #[wasm_bindgen(js_name = useLive)]
+    pub fn use_live(&mut self) -> Result<bool, JsError> {
+        self.stepper.go_live().map_err(js)
+    }
+
+    /// Starts the next episode unless one is under way; `false` once every episode has run.
+    pub fn begin(&mut self) -> bool {
+        self.stepper.live_begin()
+    }
+
+    /// Whether the episode under way waits for a decision (none applied yet).
+    #[wasm_bindgen(getter, js_name = needsDecision)]
+    pub fn needs_decision(&self) -> bool {
+        self.stepper.live_needs_decision()
+    }
+
+    /// What the episode's next decision reads, for [`PolicyGpu::decide`]. Throws when no
+    /// episode is under way.
+    pub fn request(&mut self) -> Result<PolicyRequest, JsError> {
+        let Some((ep, stack)) = self.stepper.live() else { return Err(js(Error::invalid("evaluation", "", "no episode is under way: call begin()"))) };
+        PolicyRequest::of(ep, stack).ok_or_else(|| js(Error::invalid("evaluation", "", "no episode is under way: call begin()")))
+    }
+
+    /// Takes a decision made on the GPU for [`Evaluation::request`]'s request, made in `ms`.
+    pub fn apply(&mut self, decision: &PolicyDecision, ms: f64) {
+        if let Some((ep, stack)) = self.stepper.live() {
+            decision.apply(ep, stack, ms);
+        }
+    }
+
+    /// Ticks the episode under way (a decision not applied is made on the CPU engine) until its
+    /// next decision is due or it ends: its `per_episode` entry (JSON) when it ended, else
+    /// `undefined`.
+    pub fn advance(&mut self) -> Option<String> {
+        self.stepper.live_advance().map(|r| serde_json::to_string(r).expect("an episode result serialises"))
     }
 }
 

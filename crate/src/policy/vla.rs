@@ -291,6 +291,16 @@ impl PolicyChoice {
         }
     }
 
+    /// The CoT mode, for a trained decoder.
+    pub fn mode(&self) -> Option<CotMode> {
+        self.learned.as_ref().map(|(_, m, _)| *m)
+    }
+
+    /// How the actions are decoded from the action head's distributions.
+    pub fn decode(&self) -> ActionDecode {
+        self.decode
+    }
+
     /// The engine, for a trained decoder.
     pub fn engine(&self) -> Option<&Arc<Engine>> {
         self.learned.as_ref().map(|(e, _, _)| e)
