@@ -345,12 +345,8 @@ test('the RL-aligned weights: from the link and switched live, the page plays vl
     await page.waitForFunction(() => window.vlaLab.evaluation.lastReport, null, { timeout: LIMIT });
     assert.match(await page.textContent('#e-cli'), /--policy hybrid --weights assets\/policy\/hybrid-rl\/weights\.bin --cot full --suite goal --task 2 --episodes-per-task 2 --seed 0/);
     const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
-    const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'report.json');
-    execFileSync(cli(), ['eval', '--policy', 'hybrid', '--weights', RL, '--cot', 'full', '--suite', 'goal', '--task', '2', '--episodes-per-task', '2', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe', cwd: ROOT });
-    const native = JSON.parse(readFileSync(out, 'utf8'));
     assert.equal(web.settings.extra.weights, RL);
-    assert.deepEqual({ ...web.settings, threads: 1 }, { ...native.settings, threads: 1 });
-    assert.deepEqual(web.per_episode.map(({ seconds, ...r }) => r), native.per_episode.map(({ seconds, ...r }) => r));
+    assertCliReport(web, ['--policy', 'hybrid', '--weights', RL, '--cot', 'full', '--suite', 'goal', '--task', '2', '--episodes-per-task', '2', '--seed', '0'], 'RL-aligned');
     assert.deepEqual(problems, []);
   } finally {
     await close();
@@ -375,6 +371,18 @@ function cli() {
   const bin = process.env.VLA_BIN || join(process.env.CARGO_TARGET_DIR || join(homedir(), '.cache/vla-lab/target'), 'debug/vla-lab');
   assert.ok(existsSync(bin), `the native CLI is missing at ${bin}: run cargo build (or set VLA_BIN)`);
   return bin;
+}
+
+// Runs `vla-lab eval ARGS --threads 1 --json …` and checks that the page's report `web` has its
+// episodes (outcomes, steps, hashes) and its settings (the thread count aside).
+function assertCliReport(web, args, what) {
+  const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'report.json');
+  execFileSync(cli(), ['eval', ...args, '--threads', '1', '--json', out], { stdio: 'pipe', cwd: ROOT });
+  const native = JSON.parse(readFileSync(out, 'utf8'));
+  const strip = (r) => r.per_episode.map(({ seconds, ...rest }) => rest);
+  assert.deepEqual(strip(web), strip(native), `${what}: the page's episodes differ from vla-lab eval's`);
+  assert.deepEqual({ ...web.settings, threads: 1 }, { ...native.settings, threads: 1 }, `${what}: the settings differ`);
+  return native;
 }
 
 test('the page runs under a strict Content-Security-Policy: header set, no violation, nothing from another origin', async () => {
@@ -456,12 +464,30 @@ test('with a WebGPU adapter the evaluation worker decides on the WebGPU kernels,
     assert.equal(await page.inputValue('#kernels'), 'webgpu', 'the page itself has no adapter: the test would not reach the worker\'s GPU path');
     assert.match(await page.textContent('#e-progress-text'), /2 episodes in .* the WebGPU kernels/);
     const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
-    const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'report.json');
-    execFileSync(cli(), ['eval', '--policy', 'hybrid', '--cot', 'mask', '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
-    const native = JSON.parse(readFileSync(out, 'utf8'));
-    assert.deepEqual(web.per_episode.map(({ seconds, ...r }) => r), native.per_episode.map(({ seconds, ...r }) => r), 'the GPU worker\'s episodes differ from vla-lab eval\'s');
-    assert.deepEqual({ ...web.settings, threads: 1 }, { ...native.settings, threads: 1 });
+    assertCliReport(web, ['--policy', 'hybrid', '--cot', 'mask', '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0'], 'the GPU worker');
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('an evaluation under a perturbation from the link: the worker\'s report is vla-lab eval\'s with the same flag, and the link keeps it', async () => {
+  const { page, problems, close } = await openPage('?eval=1&esuite=goal&etasks=1&ek=2&eseed=0&joint_limit_scale=0.7&kernels=cpu');
+  try {
+    await page.waitForFunction(() => window.vlaLab.evaluation.lastReport, null, { timeout: LIMIT });
+    assert.match(await page.textContent('#e-cli'), /--episodes-per-task 2 --seed 0 --joint-limit-scale 0\.7 /);
+    assert.equal(await page.inputValue('#e-joint_limit_scale'), '0.7');
+    assert.equal(await page.evaluate(() => document.getElementById('e-perturb').open), true, 'the link\'s perturbation is shown');
+    assert.match(page.url(), /joint_limit_scale=0\.7/);
+    const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
+    assert.equal(web.settings.perturbation.joint_limit_scale, 0.7);
+    assertCliReport(web, ['--policy', 'hybrid', '--cot', 'full', '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0', '--joint-limit-scale', '0.7'], 'perturbed');
+    // A value out of range is named and nothing runs.
+    await page.fill('#e-joint_limit_scale', '0.05');
+    await page.click('#e-run');
+    assert.match(await page.textContent('#errors'), /joint limit scale "0\.05" is not a number from 0\.2 to 1/);
+    assert.equal(await page.evaluate(() => document.body.dataset.evaluating), '');
     assert.deepEqual(problems, []);
   } finally {
     await close();
@@ -657,6 +683,33 @@ test('an α sweep in the page: the policy alone and the reasoner at α = 1 and 0
     assert.equal(await page.locator('#e-sweep circle').count(), 2);
     assert.equal(await page.locator('#e-sweep line.alone').count(), 1);
     assert.match(await page.textContent('#e-sweep-rows'), /α 1: .* paired Δ vs the policy alone \+0\.0 \(0\.0…0\.0\) over 2 episodes/);
+    assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
+test('an ablation sweep in the page (Fig. 6): the runs and hashes of vla-lab sweep ablation, a bar per run', async () => {
+  const out = join(mkdtempSync(join(tmpdir(), 'vla-sweep-')), 'sweep.json');
+  execFileSync(cli(), ['sweep', 'ablation', '--policy', 'hybrid', '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
+  const native = JSON.parse(readFileSync(out, 'utf8'));
+  const { page, problems, close } = await openPage('?kernels=cpu&paused=1');
+  try {
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready', null, { timeout: LIMIT });
+    await page.evaluate(() => { document.getElementById('evaluate').open = true; });
+    await page.selectOption('#e-suite', 'goal');
+    await page.fill('#e-tasks', '1');
+    await page.fill('#e-k', '2');
+    await page.click('#e-ablate-run');
+    await page.waitForFunction(() => document.getElementById('e-progress-text').textContent.startsWith('ablation sweep done'), null, { timeout: LIMIT });
+    const { alone, runs } = await page.evaluate(() => window.vlaLab.evaluation.sweepReports);
+    assert.deepEqual(runs.map((r) => r.label), ['reasoner', 'expansion=kde', 'value=token', 'world=oracle']);
+    assert.deepEqual(native.runs.map((r) => r.name), ['policy', 'reasoner', 'expansion=kde', 'value=token', 'world=oracle']);
+    const hashes = [alone, ...runs.map((r) => r.report)].map((r) => r.per_episode.map((e) => e.hash));
+    assert.deepEqual(hashes, native.runs.map((r) => r.hashes), 'the page\'s ablation runs are not vla-lab sweep ablation\'s');
+    assert.equal(await page.locator('#e-sweep rect').count(), 5);
+    assert.match(await page.textContent('#e-sweep-rows'), /world=oracle: .* paired Δ vs the policy alone .* over 2 episodes/);
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
     assert.deepEqual(problems, []);
   } finally {

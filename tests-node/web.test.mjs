@@ -5,7 +5,7 @@ import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS, LIMITS, weig
 import { readFileSync } from 'node:fs';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
 import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from '../web/views.js';
-import { wilson95, pairedDiff, parseTasks, evalSpec, backendWords, checkReport, reportRows, reportLabel, suiteBars, parseAlphas, sweepPoints, sweepLayout } from '../web/evaluate.js';
+import { wilson95, pairedDiff, parseTasks, evalSpec, backendWords, ablationVariants, ablationLayout, checkReport, reportRows, reportLabel, suiteBars, parseAlphas, sweepPoints, sweepLayout } from '../web/evaluate.js';
 import { screenMessage, COMMANDS } from '../web/embed.js';
 import { originOf } from '../web/params.js';
 
@@ -35,7 +35,7 @@ test('URL parameters round-trip and omit defaults', () => {
 
 test('URL parameters carry the policy stack and every reasoner control, and round-trip', () => {
   const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', weights: 'rl', cot: 'random', execute: 4, ensemble: '0.5', kernels: 'cpu', play: 'policy',
-    reasoner: true, alpha: 0.35, depth: 3, k: 5, n: 100, every: 16, world: 'oracle', expansion: 'noise', sims: '16', value: 'token' };
+    reasoner: true, alpha: 0.35, depth: 3, k: 5, n: 100, every: 16, world: 'oracle', expansion: 'noise', sims: '16', value: 'token', joint_limit_scale: 0.7, camera_shift: -0.05 };
   const q = formatParams(p);
   assert.deepEqual(parseParams(q), { params: p, errors: [] });
   for (const key of Object.keys(p)) {
@@ -50,12 +50,12 @@ test('URL parameters carry the policy stack and every reasoner control, and roun
 });
 
 test('bad policy and reasoner URL values are each reported by name and replaced by the default', () => {
-  const { params, errors } = parseParams('?decoder=gpt&weights=dpo&cot=some&execute=9&kernels=tpu&play=always&reasoner=maybe&alpha=2&depth=0&k=17&n=x&every=401&world=dream&expansion=wide&value=gut');
-  for (const key of ['decoder', 'weights', 'cot', 'execute', 'kernels', 'play', 'reasoner', 'alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
+  const { params, errors } = parseParams('?joint_limit_scale=0.1&action_noise=lots&decoder=gpt&weights=dpo&cot=some&execute=9&kernels=tpu&play=always&reasoner=maybe&alpha=2&depth=0&k=17&n=x&every=401&world=dream&expansion=wide&value=gut');
+  for (const key of ['joint_limit_scale', 'action_noise', 'decoder', 'weights', 'cot', 'execute', 'kernels', 'play', 'reasoner', 'alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
     assert.equal(params[key], DEFAULTS[key], key);
     assert.ok(errors.some((e) => e.includes(`${key}="`)), `no message names ${key}: ${errors.join(' | ')}`);
   }
-  assert.equal(errors.length, 15);
+  assert.equal(errors.length, 17);
   // N below k: both fall back, with a message saying why.
   const low = parseParams('?k=8&n=4');
   assert.equal(low.params.k, DEFAULTS.k);
@@ -210,6 +210,14 @@ test('evaluation settings: the form becomes the CLI\'s flags as one object, and 
   assert.equal(specWeightKey(arRl), 'ar-cot');
   assert.deepEqual(weightSource('hybrid', 'rl'), { key: 'hybrid-rl', path: 'assets/policy/hybrid-rl/weights.bin' });
   assert.deepEqual(weightSource('ar', 'rl'), { key: 'ar', path: null });
+  // Perturbations: the non-default ones into the spec (the report's `perturbation` keys) and the
+  // command (the CLI's flags); a value out of range is refused by name.
+  const pert = evalSpec(policy, { suite: 'goal', tasks: '0', k: '1', seed: '0', perturbation: { joint_limit_scale: '0.7', mass_scale: '1', friction_scale: '', action_noise: '0.05', camera_shift: '0' } });
+  assert.deepEqual(pert.spec.perturbation, { joint_limit_scale: 0.7, action_noise: 0.05 });
+  assert.match(pert.cli, /--seed 0 --joint-limit-scale 0\.7 --action-noise 0\.05 /);
+  assert.equal(evalSpec(policy, { suite: 'goal', tasks: '0', k: '1', seed: '0', perturbation: { joint_limit_scale: '1' } }).spec.perturbation, undefined);
+  assert.match(evalSpec(policy, { suite: 'goal', tasks: '0', k: '1', seed: '0', perturbation: { joint_limit_scale: '0.1' } }).error, /joint limit scale "0\.1" is not a number from 0\.2 to 1/);
+  assert.match(evalSpec(policy, { suite: 'goal', tasks: '0', k: '1', seed: '0', perturbation: { camera_shift: 'left' } }).error, /camera shift "left"/);
   const r = evalSpec({ ...policy, reasoner: true, reasonerChanges: { alpha: 0.4, depth: 3 } }, { suite: 'all', tasks: '', k: '2', seed: '0' });
   assert.deepEqual(r.spec.reasoner, { alpha: 0.4, depth: 3 });
   assert.match(r.cli, /--reasoner on --alpha 0.4 --depth 3/);
@@ -386,4 +394,24 @@ test('the evaluation says what its workers decided on, in words', () => {
   assert.equal(backendWords([{ backend: 'cpu', why: 'the CPU engine was chosen' }]), 'the CPU engine');
   assert.equal(backendWords([{ backend: 'cpu', why: 'no WebGPU adapter in the worker (none found)' }]), 'the CPU engine (no WebGPU adapter in the worker (none found))');
   assert.equal(backendWords([{ backend: 'webgpu' }, { backend: 'cpu', why: 'x' }]), 'the WebGPU kernels and the CPU engine');
+});
+
+test('the ablation sweep runs vla-lab sweep ablation\'s variants, and its plot has a bar and a whisker per run', () => {
+  // At the defaults (residual expansion, image value, learned world): KDE at Scott's width, token, oracle.
+  assert.deepEqual(ablationVariants({}), [
+    { label: 'reasoner', changes: {} },
+    { label: 'expansion=kde', changes: { expansion: 'kde', bandwidth: 1 } },
+    { label: 'value=token', changes: { value: 'token' } },
+    { label: 'world=oracle', changes: { world: 'oracle' } },
+  ]);
+  // A KDE base swaps to noise; the other swaps go back; the base's own changes are kept in each.
+  const v = ablationVariants({ expansion: 'kde', value: 'token', world: 'oracle', alpha: 0.4 });
+  assert.deepEqual(v.map((x) => x.label), ['reasoner', 'expansion=noise', 'value=image', 'world=learned']);
+  assert.ok(v.every((x) => x.changes.alpha === 0.4));
+  const rep = (wins) => ({ per_episode: wins.map((w, i) => ({ suite: 'goal', task: 0, init: i, success: w })) });
+  const g = ablationLayout(rep([true, false, false, false]), [{ label: 'reasoner', report: rep([true, true, false, false]) }]);
+  assert.equal(g.bars.length, 2);
+  assert.deepEqual([g.bars[0].pc, g.bars[0].diff, g.bars[1].pc, g.bars[1].diff], [25, null, 50, 25]);
+  assert.ok(g.bars[1].y < g.bars[0].y && g.bars[1].high <= g.bars[1].y && g.bars[1].low >= g.bars[1].y, 'the higher bar is drawn higher, its whisker around it');
+  assert.ok(g.bars[0].x + g.bars[0].w <= g.bars[1].x, 'bars do not overlap');
 });

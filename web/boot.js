@@ -4,7 +4,7 @@
 // failure lands in the error panel; the page never goes blank. No inline script anywhere: the page
 // runs under a strict Content-Security-Policy (README, "Embedding").
 
-import { parseParams, parseSeed, parseInit, formatParams, specWeightKey, DEFAULTS, DEMO } from './params.js';
+import { parseParams, parseSeed, parseInit, formatParams, specWeightKey, DEFAULTS, DEMO, PERTURBATIONS } from './params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
 import { setupEvaluate } from './eval-panel.js';
 import { setupEmbed } from './embed.js';
@@ -85,6 +85,10 @@ async function main() {
       kernels: params.kernels ? $('kernels').value : null, play: params.play,
       eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
       eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
+      ...Object.fromEntries(PERTURBATIONS.map((p) => {
+        const v = Number($(`e-${p.key}`).value);
+        return [p.key, $(`e-${p.key}`).value.trim() !== '' && Number.isFinite(v) ? v : DEFAULTS[p.key]];
+      })),
       reasoner: $('r-on').checked, alpha: Number($('r-alpha').value), depth: Number($('r-depth').value), k: Number($('r-k').value),
       n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, gate: $('r-gate').value, sims: $('r-sims').value, value: $('r-value').value,
     };
@@ -111,7 +115,10 @@ async function main() {
   $('e-tasks').value = params.etasks ?? '';
   $('e-k').value = String(params.ek);
   $('e-seed').value = String(params.eseed);
-  for (const id of ['decoder', 'weights', 'cotmode', 'execute', 'ensemble', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed']) $(id).addEventListener('change', () => syncUrl());
+  for (const p of PERTURBATIONS) $(`e-${p.key}`).value = String(params[p.key]);
+  // A link's perturbations are shown, not hidden in the closed details.
+  if (PERTURBATIONS.some((p) => params[p.key] !== DEFAULTS[p.key])) $('e-perturb').open = true;
+  for (const id of ['decoder', 'weights', 'cotmode', 'execute', 'ensemble', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed', ...PERTURBATIONS.map((p) => `e-${p.key}`)]) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -424,7 +431,7 @@ async function main() {
         if (errs.length) throw new Error(errs.join(' '));
         const set = (id, key) => { if (key in s) { $(id).value = String(p[key]); $(id).dispatchEvent(new Event('change')); } };
         if ('reasoner' in s) { $('r-on').checked = p.reasoner; $('r-on').dispatchEvent(new Event('change')); }
-        for (const [id, key] of [['decoder', 'decoder'], ['weights', 'weights'], ['cotmode', 'cot'], ['execute', 'execute'], ['ensemble', 'ensemble'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS]) set(id, key);
+        for (const [id, key] of [['decoder', 'decoder'], ['weights', 'weights'], ['cotmode', 'cot'], ['execute', 'execute'], ['ensemble', 'ensemble'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS, ...PERTURBATIONS.map((p) => [`e-${p.key}`, p.key])]) set(id, key);
       },
       play: (m) => {
         must(m.who === 'policy' || m.who === 'expert', `who="${m.who}" is not policy or expert`);

@@ -3,8 +3,9 @@
 // reports joined as `vla-lab merge` joins them), fills the per-task table as episodes finish, shows
 // progress and time left, cancels, downloads the report (the CLI's JSON), loads reports (native
 // or page) and draws them side by side with their intervals, and the paired difference of two.
-import { evalSpec, checkReport, reportRows, reportLabel, suiteBars, pairedDiff, parseAlphas, sweepPoints, sweepLayout, backendWords } from './evaluate.js';
+import { evalSpec, checkReport, reportRows, reportLabel, suiteBars, pairedDiff, parseAlphas, sweepPoints, sweepLayout, backendWords, ablationVariants, ablationLayout } from './evaluate.js';
 import { errorMessage } from './views.js';
+import { PERTURBATIONS } from './params.js';
 
 const NS = 'http://www.w3.org/2000/svg';
 
@@ -169,16 +170,38 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
       svg.replaceChildren();
       return;
     }
-    const pts = sweepPoints(sweep.alone, sweep.runs);
-    const alonePc = reportRows(sweep.alone.per_episode).average.pc;
-    const g = sweepLayout(pts, alonePc);
-    svg.setAttribute('viewBox', `0 0 ${g.width} ${g.height}`);
     const el = (name, attrs, text) => {
       const e = document.createElementNS(NS, name);
       for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, typeof v === 'number' ? v.toFixed(1) : v);
       if (text != null) e.textContent = text;
       return e;
     };
+    const sign = (v) => `${v >= 0 ? '+' : ''}${v.toFixed(1)}`;
+    if (sweep.kind === 'ablation') {
+      // Fig. 6: a bar per run with its whisker; the paired differences listed below.
+      const g = ablationLayout(sweep.alone, sweep.runs);
+      svg.setAttribute('viewBox', `0 0 ${g.width} ${g.height}`);
+      svg.setAttribute('aria-label', 'success of the policy alone and of each reasoner variant, with 95 % intervals');
+      const els = [];
+      for (const pc of [0, 25, 50, 75, 100]) els.push(el('line', { x1: g.pad.left, x2: g.width - g.pad.right, y1: g.yOf(pc), y2: g.yOf(pc), class: 'grid' }), el('text', { x: g.pad.left - 4, y: g.yOf(pc) + 3, 'text-anchor': 'end' }, String(pc)));
+      for (const b of g.bars) {
+        const r = el('rect', { x: b.x, y: b.y, width: b.w, height: g.yOf(0) - b.y, class: b.diff == null ? 'abl-alone' : 'abl' });
+        r.append(el('title', {}, `${b.label}: ${b.pc.toFixed(1)} % (${b.ci[0].toFixed(1)}–${b.ci[1].toFixed(1)})${b.diff == null ? '' : `; paired Δ ${sign(b.diff)} (${b.diffCi[0].toFixed(1)}…${b.diffCi[1].toFixed(1)})`}`));
+        els.push(r, el('line', { x1: b.x + b.w / 2, x2: b.x + b.w / 2, y1: b.low, y2: b.high, class: 'whisker' }), el('text', { x: b.x + b.w / 2, y: g.height - 8, 'text-anchor': 'middle' }, b.label));
+      }
+      svg.replaceChildren(...els);
+      $('e-sweep-rows').replaceChildren(...g.bars.map((b) => {
+        const li = document.createElement('li');
+        li.textContent = `${b.label}: ${b.pc.toFixed(1)} % (${b.ci[0].toFixed(1)}–${b.ci[1].toFixed(1)})${b.diff == null ? '' : `, paired Δ vs the policy alone ${sign(b.diff)} (${b.diffCi[0].toFixed(1)}…${b.diffCi[1].toFixed(1)})`} over ${b.n} episodes`;
+        return li;
+      }));
+      return;
+    }
+    svg.setAttribute('aria-label', 'success against α (Eq. 1) with 95 % intervals; the dashed line is the policy alone');
+    const pts = sweepPoints(sweep.alone, sweep.runs);
+    const alonePc = reportRows(sweep.alone.per_episode).average.pc;
+    const g = sweepLayout(pts, alonePc);
+    svg.setAttribute('viewBox', `0 0 ${g.width} ${g.height}`);
     const els = [];
     for (const pc of [0, 25, 50, 75, 100]) els.push(el('line', { x1: g.pad.left, x2: g.width - g.pad.right, y1: g.yOf(pc), y2: g.yOf(pc), class: 'grid' }), el('text', { x: g.pad.left - 4, y: g.yOf(pc) + 3, 'text-anchor': 'end' }, String(pc)));
     for (const a of [0, 0.2, 0.4, 0.6, 0.8, 1]) els.push(el('text', { x: g.xOf(a), y: g.height - 8, 'text-anchor': 'middle' }, `α ${a}`));
@@ -211,22 +234,22 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     }
     const r = JSON.parse(text);
     if (sweep.current == null) sweep.alone = r;
-    else sweep.runs.push({ alpha: sweep.current, report: r });
+    else sweep.runs.push({ alpha: sweep.current.alpha, label: sweep.current.label, report: r });
     drawSweep();
     nextSweepRun();
   }
 
   function nextSweepRun() {
     if (!sweep.todo.length) {
-      $('e-progress-text').textContent = `α sweep done: the policy alone and ${sweep.runs.length} reasoner runs on the same ${sweep.alone.per_episode.length} episodes`;
+      $('e-progress-text').textContent = `${sweep.kind === 'ablation' ? 'ablation sweep' : 'α sweep'} done: the policy alone and ${sweep.runs.length} reasoner runs on the same ${sweep.alone.per_episode.length} episodes`;
       onEvent('sweepDone', {});
       return;
     }
-    const alpha = sweep.todo.shift();
-    sweep.current = alpha;
-    sweep.label = `α ${alpha}`;
+    const v = sweep.todo.shift();
+    sweep.current = v;
+    sweep.label = v.label;
     const base = sweep.policy;
-    run(sweep.form, { ...base, reasoner: true, reasonerChanges: { ...base.reasonerChanges, alpha } });
+    run(sweep.form, { ...base, reasoner: true, reasonerChanges: { ...base.reasonerChanges, ...v.changes } });
   }
 
   // The run's workers: the episodes are split into shards (`vla-lab eval --shard i/n`), one per
@@ -320,7 +343,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
   }
 
   function form() {
-    return { suite: $('e-suite').value, tasks: $('e-tasks').value, k: $('e-k').value, seed: $('e-seed').value };
+    return { suite: $('e-suite').value, tasks: $('e-tasks').value, k: $('e-k').value, seed: $('e-seed').value, perturbation: Object.fromEntries(PERTURBATIONS.map((p) => [p.key, $(`e-${p.key}`).value])) };
   }
 
   /**
@@ -379,15 +402,9 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     if (running) for (const w of pool) w.postMessage({ type: 'cancel' });
   }
 
-  /** The α sweep (Fig. 5): the policy alone, then the reasoner at each α, on the same episodes. */
-  function runSweep(text) {
-    const a = parseAlphas(text ?? $('e-alphas').value);
-    if (a.error) {
-      report(a.error);
-      return false;
-    }
-    const policy = { ...getPolicy(), reasoner: false };
-    sweep = { todo: a.alphas, current: null, label: 'policy alone', alone: null, runs: [], policy, form: form() };
+  /** A sweep of `kind`: the policy alone, then the reasoner with each of `todo`'s changes, on the same episodes. */
+  function startSweep(kind, todo, policy) {
+    sweep = { kind, todo, current: null, label: 'policy alone', alone: null, runs: [], policy, form: form() };
     drawSweep();
     if (!run(sweep.form, policy)) {
       sweep = null;
@@ -396,8 +413,25 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     return true;
   }
 
+  /** The α sweep (Fig. 5): the policy alone, then the reasoner at each α, on the same episodes. */
+  function runSweep(text) {
+    const a = parseAlphas(text ?? $('e-alphas').value);
+    if (a.error) {
+      report(a.error);
+      return false;
+    }
+    return startSweep('alpha', a.alphas.map((alpha) => ({ alpha, label: `α ${alpha}`, changes: { alpha } })), { ...getPolicy(), reasoner: false });
+  }
+
+  /** The technique ablations (Fig. 6): the policy alone, the reasoner, and one part swapped each. */
+  function runAblation() {
+    const policy = { ...getPolicy(), reasoner: false };
+    return startSweep('ablation', ablationVariants(policy.reasonerChanges), policy);
+  }
+
   $('e-run').onclick = () => { sweep = null; run(); };
   $('e-sweep-run').onclick = () => runSweep();
+  $('e-ablate-run').onclick = () => runAblation();
   $('e-cancel').onclick = cancel;
   $('e-download').onclick = () => {
     if (!lastReport) return;
@@ -452,7 +486,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
   $('e-committed-load').onclick = () => loadCommitted(Number($('e-committed').value));
 
   setRunning(false);
-  return { loadCommitted, run, runSweep, cancel, load, get running() { return running; }, get lastReport() { return lastReport; }, get sweeping() { return Boolean(sweep && (running || sweep.todo.length)); },
+  return { loadCommitted, run, runSweep, runAblation, cancel, load, get running() { return running; }, get lastReport() { return lastReport; }, get sweeping() { return Boolean(sweep && (running || sweep.todo.length)); },
     get memorySamples() { return memorySamples; },
     get sweepReports() { return sweep && { alone: sweep.alone, runs: sweep.runs }; } };
 }

@@ -2,7 +2,7 @@
 // object, `web::Evaluation`'s spec), the tables of a report in the papers' layout with Wilson
 // intervals, a loaded report's check, the paired comparison of two reports, and the bars of the
 // per-suite plot. Tested by tests-node/web.test.mjs; eval-panel.js draws them.
-import { SUITES, TASKS_PER_SUITE, INIT_STATES, LIMITS, weightSource } from './params.js';
+import { SUITES, TASKS_PER_SUITE, INIT_STATES, LIMITS, PERTURBATIONS, DEFAULTS, perturbationValue, weightSource } from './params.js';
 
 /** 95 % Wilson score interval of `k` successes in `n`, percent `[low, high]` (as the CLI's). */
 export function wilson95(k, n) {
@@ -59,7 +59,9 @@ export function parseTasks(text) {
  * `policy`: `{ decoder, weights, cot, execute, ensemble, reasoner, reasonerChanges }` (`weights`:
  * 'sft', the default, or 'rl', the hybrid's RL-aligned file; `ensemble`: 'off' or
  * K as text; it goes with an `execute` below the chunk, where chunks overlap, and is left out
- * otherwise, as it changes nothing there); `form`: `{ suite, tasks, k, seed }`.
+ * otherwise, as it changes nothing there); `form`: `{ suite, tasks, k, seed, perturbation }`
+ * (`perturbation`: the values typed for `PERTURBATIONS`' keys; missing or default ones are left
+ * out, as the CLI's flags are).
  */
 export function evalSpec(policy, form) {
   const suite = String(form.suite);
@@ -70,6 +72,14 @@ export function evalSpec(policy, form) {
   if (!/^\d+$/.test(k) || Number(k) < 1 || Number(k) > INIT_STATES) return { error: `episodes per task "${k}" is not a whole number from 1 to ${INIT_STATES}` };
   const seed = String(form.seed).trim();
   if (!/^\d+$/.test(seed) || !Number.isSafeInteger(Number(seed))) return { error: `seed "${seed}" is not a whole number ≥ 0` };
+  const perturbation = {};
+  for (const p of PERTURBATIONS) {
+    const text = form.perturbation?.[p.key];
+    if (text == null || String(text).trim() === '') continue;
+    const v = perturbationValue(text, p.range);
+    if (v === null) return { error: `${p.key.replaceAll('_', ' ')} "${text}" is not a number from ${p.range[0]} to ${p.range[1]} (${p.what})` };
+    if (v !== DEFAULTS[p.key]) perturbation[p.key] = v;
+  }
   const spec = { policy: policy.decoder, episodes_per_task: Number(k), seed: Number(seed), suite };
   const cli = ['vla-lab eval', `--policy ${policy.decoder}`];
   const source = weightSource(policy.decoder, policy.weights);
@@ -87,6 +97,10 @@ export function evalSpec(policy, form) {
     cli.push(`--task ${t.tasks.join(',')}`);
   }
   cli.push(`--episodes-per-task ${spec.episodes_per_task}`, `--seed ${spec.seed}`);
+  if (Object.keys(perturbation).length) {
+    spec.perturbation = perturbation;
+    for (const p of PERTURBATIONS) if (p.key in perturbation) cli.push(`${p.flag} ${perturbation[p.key]}`);
+  }
   if (policy.execute > 0) {
     spec.execute = policy.execute;
     cli.push(`--execute ${policy.execute}`);
@@ -239,4 +253,49 @@ export function backendWords(shards) {
   if (gpu.length) return 'the WebGPU kernels and the CPU engine';
   const why = (shards.find((s) => s.why) || {}).why;
   return `the CPU engine${why && why !== 'the CPU engine was chosen' ? ` (${why})` : ''}`;
+}
+
+/**
+ * VLA-Reasoner's Fig. 6 as `vla-lab sweep ablation` runs it: the reasoner at the panel's settings
+ * (`changes`, the reasoner form's changes from the defaults), then with one technique swapped each:
+ * the expansion (the paper's KDE at Scott's width against the base's candidates, or noise against
+ * a KDE base), the value head (image ↔ token) and the world model (learned ↔ oracle). Returns
+ * `[{ label, changes }]`, the base first.
+ */
+export function ablationVariants(changes = {}) {
+  const base = { ...changes };
+  const expansion = base.expansion ?? DEFAULTS.expansion;
+  const value = base.value ?? DEFAULTS.value;
+  const world = base.world ?? DEFAULTS.world;
+  const swapExpansion = expansion === 'kde' ? { expansion: 'noise' } : { expansion: 'kde', bandwidth: 1 };
+  const swapValue = value === 'image' ? 'token' : 'image';
+  const swapWorld = world === 'learned' ? 'oracle' : 'learned';
+  return [
+    { label: 'reasoner', changes: base },
+    { label: `expansion=${swapExpansion.expansion}`, changes: { ...base, ...swapExpansion } },
+    { label: `value=${swapValue}`, changes: { ...base, value: swapValue } },
+    { label: `world=${swapWorld}`, changes: { ...base, world: swapWorld } },
+  ];
+}
+
+/**
+ * The ablation plot's geometry: one bar per run (the policy alone first, then each variant),
+ * success on y (0 to 100 %, y down) with its Wilson whisker; `runs` is `[{ label, report }]`.
+ * `{ bars: [{ label, pc, ci, diff, diffCi, n, x, w, y, low, high }], yOf, width, height, pad }`
+ * (the policy alone's bar has no diff).
+ */
+export function ablationLayout(alone, runs, width = 480, height = 180) {
+  const pad = { left: 30, right: 10, top: 8, bottom: 24 };
+  const yOf = (pc) => pad.top + (height - pad.top - pad.bottom) * (1 - pc / 100);
+  const all = [{ label: 'policy alone', report: alone }, ...runs];
+  const slot = (width - pad.left - pad.right) / all.length;
+  const bars = all.map(({ label, report }, i) => {
+    const k = report.per_episode.filter((e) => e.success).length;
+    const n = report.per_episode.length;
+    const pc = n ? (100 * k) / n : 0;
+    const ci = wilson95(k, n);
+    const d = i ? pairedDiff(alone, report) : { diff: null, ci: null };
+    return { label, pc, ci, n, diff: d.diff, diffCi: d.ci, x: pad.left + i * slot + slot * 0.2, w: slot * 0.6, y: yOf(pc), low: yOf(ci[0]), high: yOf(ci[1]) };
+  });
+  return { bars, yOf, width, height, pad };
 }

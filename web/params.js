@@ -12,6 +12,9 @@ export const DEFAULTS = Object.freeze({
   // An evaluation (the Evaluate panel): `eval` starts it once the weights load; its suite
   // (`all` or one), tasks (null: all ten), episodes per task and seed.
   eval: false, esuite: 'all', etasks: null, ek: 3, eseed: 0,
+  // The evaluation's perturbations (`vla-lab eval --joint-limit-scale …`), named as the report's
+  // `perturbation` object names them.
+  joint_limit_scale: 1, mass_scale: 1, friction_scale: 1, action_noise: 0, camera_shift: 0,
   // Embedding: the compact layout, and the one origin whose messages the page obeys and to which
   // it posts its events (web/embed.js); null: no host, every message is ignored.
   embed: false, host: null,
@@ -49,6 +52,26 @@ export function specWeightKey(spec) {
 
 /** Bounds of the whole-number settings (the reasoner's as the form and the Lab check them). */
 export const LIMITS = Object.freeze({ execute: [0, 8], depth: [1, 6], k: [1, 16], n: [1, 4096], every: [1, 400] });
+
+/**
+ * The perturbations an evaluation can run under: the key (the report's and the URL's), the CLI
+ * flag, and the closed range the page accepts (the Rust `Perturbation::check`'s, with the open
+ * scales bounded at 10 and the noise at 1 for a form).
+ */
+export const PERTURBATIONS = Object.freeze([
+  { key: 'joint_limit_scale', flag: '--joint-limit-scale', range: [0.2, 1], what: 'share of each joint\'s range kept (DeepThinkVLA\'s OOD joint limits)' },
+  { key: 'mass_scale', flag: '--mass-scale', range: [0.1, 10], what: 'factor on every movable object\'s mass' },
+  { key: 'friction_scale', flag: '--friction-scale', range: [0.1, 10], what: 'factor on every friction coefficient' },
+  { key: 'action_noise', flag: '--action-noise', range: [0, 1], what: 'standard deviation of Gaussian noise on each action element' },
+  { key: 'camera_shift', flag: '--camera-shift', range: [-0.3, 0.3], what: 'sideways shift of the agent-view camera, metres' },
+]);
+
+/** A perturbation value typed or linked: the number, or null when it is not one in `range`. */
+export function perturbationValue(text, [lo, hi]) {
+  const t = String(text).trim();
+  const v = Number(t);
+  return t !== '' && Number.isFinite(v) && v >= lo && v <= hi ? v : null;
+}
 
 /** The task suites, as `vla-lab tasks` names them. */
 export const SUITES = Object.freeze(['spatial', 'object', 'goal', 'long']);
@@ -143,6 +166,12 @@ export function parseParams(search) {
     if (/^\d+$/.test(v) && Number.isSafeInteger(n) && n >= lo && n <= hi) params[key] = n;
     else errors.push(`URL parameter ${key}="${q.get(key)}" is not a whole number from ${lo} to ${hi}; using ${DEFAULTS[key]}.`);
   }
+  for (const p of PERTURBATIONS) {
+    if (!q.has(p.key)) continue;
+    const v = perturbationValue(q.get(p.key), p.range);
+    if (v === null) errors.push(`URL parameter ${p.key}="${q.get(p.key)}" is not a number from ${p.range[0]} to ${p.range[1]} (${p.what}); using ${DEFAULTS[p.key]}.`);
+    else params[p.key] = v;
+  }
   if (q.has('host')) {
     const v = q.get('host');
     const o = originOf(v);
@@ -156,7 +185,7 @@ export function parseParams(search) {
     else errors.push(`URL parameter alpha="${v}" is not a number from 0 to 1; using α ${DEFAULTS.alpha}.`);
   }
   const known = new Set(['seed', 'paused', 'suite', 'task', 'init', 'reasoner', 'alpha', ...Object.keys(CHOICES), ...Object.keys(LIMITS),
-    'eval', 'esuite', 'etasks', 'ek', 'eseed', 'embed', 'host']);
+    'eval', 'esuite', 'etasks', 'ek', 'eseed', ...PERTURBATIONS.map((p) => p.key), 'embed', 'host']);
   for (const k of q.keys()) {
     if (!known.has(k)) errors.push(`URL parameter "${k}" is not known here (known: ${[...known].join(', ')}); ignored.`);
   }
@@ -181,7 +210,7 @@ export function formatParams(params) {
     if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
   }
   if (params.eval) q.set('eval', '1');
-  for (const key of ['esuite', 'etasks', 'ek', 'eseed']) {
+  for (const key of ['esuite', 'etasks', 'ek', 'eseed', ...PERTURBATIONS.map((p) => p.key)]) {
     if (params[key] != null && params[key] !== DEFAULTS[key]) q.set(key, String(params[key]));
   }
   if (params.embed) q.set('embed', '1');
