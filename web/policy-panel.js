@@ -40,7 +40,7 @@ export function setupPolicy({ $, lab, wasm, report }) {
       loaded.add(key);
       weightBytes.set(key, bytes);
     } catch (e) {
-      report(`The ${key} weights could not be loaded (${errorMessage(e)}); they are unavailable.`);
+      report(`The ${key} weights could not be loaded (${errorMessage(e)}); ${key === decoder ? 'that decoder is' : 'the RL-aligned weights are'} unavailable.`);
       const [select, value] = key === decoder ? ['decoder', key] : ['weights', 'rl'];
       const o = [...$(select).options].find((x) => x.value === value);
       if (o) o.disabled = true;
