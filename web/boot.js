@@ -4,7 +4,7 @@
 // failure lands in the error panel; the page never goes blank. No inline script anywhere: the page
 // runs under a strict Content-Security-Policy (README, "Embedding").
 
-import { parseParams, parseSeed, parseInit, formatParams, specWeightKey, DEFAULTS, DEMO, PERTURBATIONS } from './params.js';
+import { parseParams, parseSeed, parseInit, formatParams, specWeightKey, perturbationValue, DEFAULTS, DEMO, PERTURBATIONS } from './params.js';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA, KEYMAP, GRIP_KEY, PAUSE_KEY, STEP_KEY } from './controls.js';
 import { setupEvaluate } from './eval-panel.js';
 import { setupEmbed } from './embed.js';
@@ -85,10 +85,7 @@ async function main() {
       kernels: params.kernels ? $('kernels').value : null, play: params.play,
       eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
       eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
-      ...Object.fromEntries(PERTURBATIONS.map((p) => {
-        const v = Number($(`e-${p.key}`).value);
-        return [p.key, $(`e-${p.key}`).value.trim() !== '' && Number.isFinite(v) ? v : DEFAULTS[p.key]];
-      })),
+      ...Object.fromEntries(PERTURBATIONS.map((p) => [p.key, perturbationValue($(`e-${p.key}`).value, p.range) ?? DEFAULTS[p.key]])),
       reasoner: $('r-on').checked, alpha: Number($('r-alpha').value), depth: Number($('r-depth').value), k: Number($('r-k').value),
       n: Number($('r-n').value), every: Number($('r-every').value), world: $('r-world').value, expansion: $('r-expansion').value, scope: $('r-scope').value, gate: $('r-gate').value, sims: $('r-sims').value, value: $('r-value').value,
     };

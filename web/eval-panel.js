@@ -177,13 +177,14 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
       return e;
     };
     const sign = (v) => `${v >= 0 ? '+' : ''}${v.toFixed(1)}`;
+    // The success axis both plots share: grid lines and labels every 25 %.
+    const grid = (g) => [0, 25, 50, 75, 100].flatMap((pc) => [el('line', { x1: g.pad.left, x2: g.width - g.pad.right, y1: g.yOf(pc), y2: g.yOf(pc), class: 'grid' }), el('text', { x: g.pad.left - 4, y: g.yOf(pc) + 3, 'text-anchor': 'end' }, String(pc))]);
     if (sweep.kind === 'ablation') {
       // Fig. 6: a bar per run with its whisker; the paired differences listed below.
       const g = ablationLayout(sweep.alone, sweep.runs);
       svg.setAttribute('viewBox', `0 0 ${g.width} ${g.height}`);
       svg.setAttribute('aria-label', 'success of the policy alone and of each reasoner variant, with 95 % intervals');
-      const els = [];
-      for (const pc of [0, 25, 50, 75, 100]) els.push(el('line', { x1: g.pad.left, x2: g.width - g.pad.right, y1: g.yOf(pc), y2: g.yOf(pc), class: 'grid' }), el('text', { x: g.pad.left - 4, y: g.yOf(pc) + 3, 'text-anchor': 'end' }, String(pc)));
+      const els = grid(g);
       for (const b of g.bars) {
         const r = el('rect', { x: b.x, y: b.y, width: b.w, height: g.yOf(0) - b.y, class: b.diff == null ? 'abl-alone' : 'abl' });
         r.append(el('title', {}, `${b.label}: ${b.pc.toFixed(1)} % (${b.ci[0].toFixed(1)}–${b.ci[1].toFixed(1)})${b.diff == null ? '' : `; paired Δ ${sign(b.diff)} (${b.diffCi[0].toFixed(1)}…${b.diffCi[1].toFixed(1)})`}`));
@@ -202,8 +203,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     const alonePc = reportRows(sweep.alone.per_episode).average.pc;
     const g = sweepLayout(pts, alonePc);
     svg.setAttribute('viewBox', `0 0 ${g.width} ${g.height}`);
-    const els = [];
-    for (const pc of [0, 25, 50, 75, 100]) els.push(el('line', { x1: g.pad.left, x2: g.width - g.pad.right, y1: g.yOf(pc), y2: g.yOf(pc), class: 'grid' }), el('text', { x: g.pad.left - 4, y: g.yOf(pc) + 3, 'text-anchor': 'end' }, String(pc)));
+    const els = grid(g);
     for (const a of [0, 0.2, 0.4, 0.6, 0.8, 1]) els.push(el('text', { x: g.xOf(a), y: g.height - 8, 'text-anchor': 'middle' }, `α ${a}`));
     els.push(el('line', { x1: g.pad.left, x2: g.width - g.pad.right, y1: g.aloneY, y2: g.aloneY, class: 'alone' }));
     if (g.points.length > 1) els.push(el('polyline', { points: g.points.map((p) => `${p.x.toFixed(1)},${p.y.toFixed(1)}`).join(' '), class: 'sweep' }));

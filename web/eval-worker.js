@@ -34,8 +34,8 @@ async function gpuFor(m) {
   }
 }
 
-// One episode tick by tick, its decisions on `gpu` (the CPU engine's where it fails): its result
-// (JSON text), or undefined once every episode has run. Returns the GPU still usable.
+// One episode tick by tick, its decisions on `state.gpu` (on the CPU engine once that fails, and
+// `state.gpu` cleared): its result (JSON text), or undefined once every episode has run.
 async function liveEpisode(ev, state) {
   if (!ev.begin()) return undefined;
   for (;;) {

@@ -287,15 +287,10 @@ export function ablationVariants(changes = {}) {
 export function ablationLayout(alone, runs, width = 480, height = 180) {
   const pad = { left: 30, right: 10, top: 8, bottom: 24 };
   const yOf = (pc) => pad.top + (height - pad.top - pad.bottom) * (1 - pc / 100);
-  const all = [{ label: 'policy alone', report: alone }, ...runs];
-  const slot = (width - pad.left - pad.right) / all.length;
-  const bars = all.map(({ label, report }, i) => {
-    const k = report.per_episode.filter((e) => e.success).length;
-    const n = report.per_episode.length;
-    const pc = n ? (100 * k) / n : 0;
-    const ci = wilson95(k, n);
-    const d = i ? pairedDiff(alone, report) : { diff: null, ci: null };
-    return { label, pc, ci, n, diff: d.diff, diffCi: d.ci, x: pad.left + i * slot + slot * 0.2, w: slot * 0.6, y: yOf(pc), low: yOf(ci[0]), high: yOf(ci[1]) };
-  });
+  // The runs' figures as the α sweep's points (sweepPoints); the policy alone's has no diff.
+  const [own] = sweepPoints(alone, [{ report: alone }]);
+  const points = [{ ...own, label: 'policy alone', diff: null, diffCi: null }, ...sweepPoints(alone, runs).map((p, i) => ({ ...p, label: runs[i].label }))];
+  const slot = (width - pad.left - pad.right) / points.length;
+  const bars = points.map((p, i) => ({ ...p, x: pad.left + i * slot + slot * 0.2, w: slot * 0.6, y: yOf(p.pc), low: yOf(p.ci[0]), high: yOf(p.ci[1]) }));
   return { bars, yOf, width, height, pad };
 }

@@ -28,6 +28,11 @@ export function setupPolicy({ $, lab, wasm, report }) {
   let gpuNote = '';
   const decoderOf = (key) => (key === weightSource('hybrid', 'rl').key ? 'hybrid' : key);
   const activeKey = () => weightSource($('decoder').value, $('weights').value).key;
+  // Sets the decoder and weights selects to the file `key`.
+  const select = (key) => {
+    $('decoder').value = decoderOf(key);
+    $('weights').value = key === decoderOf(key) ? 'sft' : 'rl';
+  };
   async function loadFile(key) {
     const decoder = decoderOf(key);
     let bytes;
@@ -77,16 +82,10 @@ export function setupPolicy({ $, lab, wasm, report }) {
       // Not fetched yet: fetch it, then apply (or say why not and go back to what loaded).
       if (document.body.dataset.policy === 'ready') {
         ensure(key).then((ok) => {
-          if (ok) {
-            if (activeKey() === key) apply();
-          } else if (key !== dec && loaded.has(dec)) {
-            $('weights').value = 'sft';
-            apply();
-          } else if (loaded.size) {
-            $('decoder').value = decoderOf([...loaded][0]);
-            $('weights').value = [...loaded][0] === dec ? 'sft' : $('weights').value;
-            apply();
-          }
+          if (ok && activeKey() !== key) return;
+          // Failed: the same decoder's SFT weights if they are in, else the first file that is.
+          if (!ok && loaded.size) select(loaded.has(dec) ? dec : [...loaded][0]);
+          if (ok || loaded.size) apply();
         });
       }
       return;
@@ -123,10 +122,7 @@ export function setupPolicy({ $, lab, wasm, report }) {
       }
     }
     document.body.dataset.policy = 'ready';
-    if (loaded.has(first)) {
-      $('decoder').value = decoderOf(first);
-      if (first === decoderOf(first)) $('weights').value = 'sft';
-    }
+    if (loaded.has(first)) select(first);
     apply();
     if (params.execute) $('execute').onchange();
     if (params.ensemble !== 'off') $('ensemble').onchange();

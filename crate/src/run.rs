@@ -146,8 +146,7 @@ impl Run {
             _ => None,
         });
         if let Some((s, parts)) = reasoner {
-            let schedule = reasoner::Schedule::new(&crate::rng::Rng::new(0));
-            stack.reasoner = Some(LiveReasoner { reasoner: reasoner::Reasoner::new(parts.clone(), *s)?, on: true, schedule });
+            stack.reasoner = Some(LiveReasoner::new(reasoner::Reasoner::new(parts.clone(), *s)?, true));
         }
         Ok(Some(stack))
     }

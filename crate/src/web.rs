@@ -558,8 +558,7 @@ impl Lab {
             // A file without task ids serves `kde_scope: "all"` only; the search says so.
             let _ = reasoner.set_instance(&t.instance);
         }
-        let schedule = crate::reasoner::Schedule::new(&crate::rng::Rng::new(0));
-        self.stack.reasoner = Some(LiveReasoner { reasoner, on: false, schedule });
+        self.stack.reasoner = Some(LiveReasoner::new(reasoner, false));
         Ok(summary)
     }
 

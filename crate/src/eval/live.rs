@@ -28,6 +28,13 @@ pub struct LiveReasoner {
     pub schedule: Schedule,
 }
 
+impl LiveReasoner {
+    /// `reasoner`, on or off, with no search yet (each episode's reset seeds its schedule).
+    pub fn new(reasoner: Reasoner, on: bool) -> Self {
+        Self { reasoner, on, schedule: Schedule::new(&Rng::new(0)) }
+    }
+}
+
 /// See the module doc.
 #[derive(Debug)]
 pub struct LiveStack {
@@ -319,7 +326,7 @@ mod tests {
         let cli = play(&inst, seed, cli_stack(CotMode::Full, None, None, Some(&(Settings::default(), parts.clone()))).as_mut(), 17);
         let mut live = LiveStack::default();
         live.load(e);
-        live.reasoner = Some(LiveReasoner { reasoner: Reasoner::new(parts, Settings::default()).unwrap(), on: true, schedule: Schedule::new(&Rng::new(0)) });
+        live.reasoner = Some(LiveReasoner::new(Reasoner::new(parts, Settings::default()).unwrap(), true));
         assert_eq!(play(&inst, seed, &mut live, 17), cli);
         let r = live.reasoner.as_ref().unwrap();
         assert!(r.schedule.searches >= 1 && r.schedule.error.is_none(), "{:?}", r.schedule);
