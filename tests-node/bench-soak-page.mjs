@@ -1,6 +1,9 @@
 // The soak in the page (issue 16, part 2): EPISODES episodes of the page's default policy stack
 // (hybrid, Full CoT) in the evaluation worker in headless Chromium, the worker's wasm memory read
-// after every episode and the page's JS heap sampled every 10 s. Prints per tenth: episodes/s,
+// after every episode and the page's JS heap sampled every 10 s, each sample taken right after a
+// full garbage collection (DevTools' HeapProfiler.collectGarbage, then Runtime.getHeapUsage), so
+// that it is what the page keeps alive, not where the collector's sawtooth happened to be.
+// Prints per tenth: episodes/s,
 // control ticks/s, wasm memory, JS heap; last line:
 //   wasm_growth=<g> heap_growth=<h> slowdown=<s> episodes=<n> recorded=<k>
 // (growth from the end of the first tenth, the warm-up, to the end; the last tenth's ticks/s over
@@ -20,9 +23,13 @@ try {
   const page = await browser.newPage();
   await page.goto(`${url}?paused=1&eval=1&esuite=all&ek=${k}`);
   await page.waitForFunction(() => document.body.dataset.evaluating === '1', null, { timeout: 600000 });
+  const cdp = await page.context().newCDPSession(page);
   const heap = [];
   for (;;) {
-    const s = await page.evaluate(() => ({ done: window.vlaLab.evaluation.memorySamples.length, heap: performance.memory ? performance.memory.usedJSHeapSize : 0, running: document.body.dataset.evaluating === '1' }));
+    await cdp.send('HeapProfiler.collectGarbage');
+    const { usedSize } = await cdp.send('Runtime.getHeapUsage');
+    const s = await page.evaluate(() => ({ done: window.vlaLab.evaluation.memorySampleCount, running: document.body.dataset.evaluating === '1' }));
+    s.heap = usedSize;
     heap.push(s);
     if (!s.running) break;
     await new Promise((r) => setTimeout(r, 10000));

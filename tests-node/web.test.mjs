@@ -5,7 +5,7 @@ import { parseParams, formatParams, parseSeed, parseInit, DEFAULTS, LIMITS, weig
 import { readFileSync } from 'node:fs';
 import { actionFromKeys, orbit, zoom, dueTicks, DEFAULT_CAMERA } from '../web/controls.js';
 import { errorMessage, readoutRows, taskOptions, cotParts, goalLines, policyLine, reasonerLine, treeLayout, valueColour, reasonerChanges } from '../web/views.js';
-import { wilson95, pairedDiff, parseTasks, evalSpec, backendWords, ablationVariants, ablationLayout, checkReport, reportRows, reportLabel, suiteBars, parseAlphas, sweepPoints, sweepLayout } from '../web/evaluate.js';
+import { wilson95, pairedDiff, parseTasks, evalSpec, backendWords, ablationVariants, ablationLayout, checkReport, Tally, reportRows, reportLabel, suiteBars, parseAlphas, sweepPoints, sweepLayout } from '../web/evaluate.js';
 import { screenMessage, COMMANDS } from '../web/embed.js';
 import { originOf } from '../web/params.js';
 
@@ -243,6 +243,15 @@ test('report tables: per task, per suite and the average with Wilson intervals; 
   assert.deepEqual(rows.tasks.map((r) => [r.label, r.k, r.n, r.instruction]), [['spatial 2', 0, 1, 'spatial-2'], ['goal 0', 1, 1, 'goal-0'], ['goal 1', 1, 2, 'goal-1']]);
   assert.deepEqual(rows.suites.map((r) => [r.suite, r.k, r.n]), [['spatial', 0, 1], ['goal', 2, 3]]);
   assert.equal(rows.average.pc, 50);
+  // The live table's tally gives the same rows, episode by episode, and keeps each task's first
+  // initial state (the one its "watch" replays), not the episodes.
+  const live = new Tally();
+  for (const e of eps) live.add(e);
+  assert.deepEqual(reportRows(live, (s, t) => `${s}-${t}`), rows);
+  assert.deepEqual(rows.tasks.map((r) => r.first), [0, 4, 0]);
+  assert.equal(live.tasks.size, 3);
+  assert.equal(live.n, 4);
+  assert.equal(reportRows(new Tally()).average.n, 0);
   // Paired over the shared episodes: 10 episodes, 3 won and 1 lost → +20 points, half-width 39.2
   // (the CLI's paired_diff95 test).
   const a = { per_episode: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9].map((i) => ep('goal', 0, i, i === 3)) };

@@ -3,7 +3,7 @@
 // reports joined as `vla-lab merge` joins them), fills the per-task table as episodes finish, shows
 // progress and time left, cancels, downloads the report (the CLI's JSON), loads reports (native
 // or page) and draws them side by side with their intervals, and the paired difference of two.
-import { evalSpec, checkReport, reportRows, reportLabel, suiteBars, pairedDiff, parseAlphas, sweepPoints, sweepLayout, backendWords, ablationVariants, ablationLayout } from './evaluate.js';
+import { evalSpec, checkReport, Tally, reportRows, reportLabel, suiteBars, pairedDiff, parseAlphas, sweepPoints, sweepLayout, backendWords, ablationVariants, ablationLayout } from './evaluate.js';
 import { errorMessage } from './views.js';
 import { PERTURBATIONS } from './params.js';
 
@@ -29,8 +29,13 @@ function seconds(s) {
  */
 export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}, instructions, report, merge, partial, maxWorkers = () => navigator.hardwareConcurrency || 1, kernels = () => 'cpu', watch = () => {}, onEvent = () => {} }) {
   let running = false;
-  let results = [];
-  let memorySamples = []; // { done, seconds, wasmBytes } per episode of the run (the soak reads them)
+  // The run's table: a tally while it is in flight (the workers keep the episodes), the report's
+  // episodes once it ends.
+  let results = new Tally();
+  // Seconds since the start and the worker's wasm bytes after each episode of the run (the soak
+  // reads them): allocated once for the whole plan when the run starts, so that recording them
+  // is not itself a growth of the page's memory.
+  let samples = { done: 0, at: new Float64Array(0) };
   let runSeed = 0; // the evaluation seed of the run in the table (its episodes replay live with it)
   let lastReport = null; // the JSON text of the last finished (or cancelled) run
   const loaded = []; // reports shown in the plot: { report, name }
@@ -46,8 +51,8 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     document.body.dataset.evaluating = r ? '1' : '';
   }
 
-  function drawTable(perEpisode) {
-    const rows = reportRows(perEpisode, instructions);
+  function drawTable(episodes) {
+    const rows = reportRows(episodes, instructions);
     const tr = (cells, cls) => {
       const el = document.createElement('tr');
       if (cls) el.className = cls;
@@ -60,7 +65,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     };
     const fmt = (r) => [`${r.pc.toFixed(1)} %`, `${r.ci[0].toFixed(1)}–${r.ci[1].toFixed(1)}`, `${r.k}/${r.n}`];
     const watchButton = (r) => {
-      const first = perEpisode.find((e) => e.suite === r.suite && e.task === r.task);
+      const first = { init: r.first };
       const b = document.createElement('button');
       b.type = 'button';
       b.textContent = 'watch';
@@ -79,7 +84,7 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
       }),
       ...rows.suites.map((r) => tr([r.suite, 'all', ...fmt(r), 'suite'], 'suite')),
     ];
-    if (perEpisode.length) body.push(tr(['average', '', ...fmt(rows.average), ''], 'average'));
+    if (rows.average.n) body.push(tr(['average', '', ...fmt(rows.average), ''], 'average'));
     $('e-table').querySelector('tbody').replaceChildren(...body);
   }
 
@@ -282,13 +287,17 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
       report(m.message);
     } else if (m.type === 'episode') {
       sh.done = m.done;
-      results.push(m.result);
+      results.add(m.result);
       const p = progress();
       const secs = (performance.now() - t0) / 1000;
       const rate = p.done / Math.max(1e-9, secs);
       $('e-progress').value = p.done;
       $('e-progress-text').textContent = `${p.done} / ${p.total} episodes · ${rate.toFixed(2)} episodes/s · ${seconds((p.total - p.done) / rate)} left · ${shards.length} worker${shards.length > 1 ? 's' : ''}, ${(m.wasmBytes / 1e6).toFixed(0)} MB each`;
-      memorySamples.push({ done: p.done, seconds: secs, wasmBytes: m.wasmBytes });
+      if (samples.done < samples.at.length / 2) {
+        samples.at[2 * samples.done] = secs;
+        samples.at[2 * samples.done + 1] = m.wasmBytes;
+        samples.done += 1;
+      }
       drawTable(results);
       onEvent('progress', { done: p.done, total: p.total, result: m.result });
     } else if (m.type === 'done' || m.type === 'cancelled') {
@@ -375,13 +384,13 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
   }
 
   function start(s, files) {
-    results = [];
-    memorySamples = [];
+    results = new Tally();
     runSeed = s.spec.seed;
     drawTable(results);
     setRunning(true);
     // As many workers as cores (at most 4 and the episodes); one worker runs the plan unsharded.
     const episodes = (s.spec.suite === 'all' ? 4 : 1) * (s.spec.tasks ? s.spec.tasks.length : 10) * s.spec.episodes_per_task;
+    samples = { done: 0, at: new Float64Array(2 * episodes) };
     const n = Math.max(1, Math.min(maxWorkers(), 4, episodes));
     shards = Array.from({ length: n }, () => ({ done: 0, total: 0, report: null, state: 'running' }));
     joinShards = (reports, type, evalS) => {
@@ -487,6 +496,10 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
 
   setRunning(false);
   return { loadCommitted, run, runSweep, runAblation, cancel, load, get running() { return running; }, get lastReport() { return lastReport; }, get sweeping() { return Boolean(sweep && (running || sweep.todo.length)); },
-    get memorySamples() { return memorySamples; },
+    /** `{ done, seconds, wasmBytes }` after each episode of the last run, in the order they finished. */
+    get memorySampleCount() { return samples.done; },
+    get memorySamples() {
+      return Array.from({ length: samples.done }, (_, i) => ({ done: i + 1, seconds: samples.at[2 * i], wasmBytes: samples.at[2 * i + 1] }));
+    },
     get sweepReports() { return sweep && { alone: sweep.alone, runs: sweep.runs }; } };
 }

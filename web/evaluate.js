@@ -137,27 +137,54 @@ export function checkReport(value, name = 'the file') {
 }
 
 /**
- * The tables of a report (or of the episodes finished so far): per task, per suite and the
- * average, each `{ label, k, n, pc, ci }`, in the papers' order (suites as listed, tasks by index).
+ * Success counts per task of the episodes added so far (`add(episode)`), and the first initial
+ * state of each task (the one its "watch" replays): what the tables need, in memory that grows
+ * with the tasks run, not the episodes. The page's live table keeps one of these while a run is
+ * in flight; every episode is kept by the workers' reports.
+ */
+export class Tally {
+  constructor(perEpisode = []) {
+    this.tasks = new Map(); // `${suite} ${task}` → { suite, task, k, n, first }
+    this.n = 0;
+    for (const e of perEpisode) this.add(e);
+  }
+
+  add(e) {
+    const key = `${e.suite} ${e.task}`;
+    let t = this.tasks.get(key);
+    if (!t) this.tasks.set(key, (t = { suite: e.suite, task: e.task, k: 0, n: 0, first: e.init }));
+    t.n += 1;
+    if (e.success) t.k += 1;
+    this.n += 1;
+  }
+}
+
+/**
+ * The tables of a report's episodes (or a `Tally` of the episodes finished so far): per task, per
+ * suite and the average, each `{ label, k, n, pc, ci }` (a task's also `first`, its first initial
+ * state), in the papers' order (suites as listed, tasks by index).
  * `instructions`: `(suite, task) → instruction` for the task rows.
  */
-export function reportRows(perEpisode, instructions = () => '') {
-  const row = (label, eps) => {
-    const k = eps.filter((e) => e.success).length;
-    return { label, k, n: eps.length, pc: eps.length ? (100 * k) / eps.length : 0, ci: wilson95(k, eps.length) };
-  };
+export function reportRows(episodes, instructions = () => '') {
+  const tally = episodes instanceof Tally ? episodes : new Tally(episodes);
+  const row = (label, k, n) => ({ label, k, n, pc: n ? (100 * k) / n : 0, ci: wilson95(k, n) });
   const tasks = [];
   const suites = [];
+  let [k, n] = [0, 0];
   for (const suite of SUITES) {
-    const inSuite = perEpisode.filter((e) => e.suite === suite);
-    if (!inSuite.length) continue;
+    let [ks, ns] = [0, 0];
     for (let t = 0; t < TASKS_PER_SUITE; t++) {
-      const eps = inSuite.filter((e) => e.task === t);
-      if (eps.length) tasks.push({ ...row(`${suite} ${t}`, eps), suite, task: t, instruction: instructions(suite, t) });
+      const c = tally.tasks.get(`${suite} ${t}`);
+      if (!c) continue;
+      tasks.push({ ...row(`${suite} ${t}`, c.k, c.n), suite, task: t, first: c.first, instruction: instructions(suite, t) });
+      ks += c.k;
+      ns += c.n;
     }
-    suites.push({ ...row(suite, inSuite), suite });
+    if (ns) suites.push({ ...row(suite, ks, ns), suite });
+    k += ks;
+    n += ns;
   }
-  return { tasks, suites, average: row('average', perEpisode) };
+  return { tasks, suites, average: row('average', k, n) };
 }
 
 /** A short name of a report for legends: policy, CoT, reasoner α, episodes. */
