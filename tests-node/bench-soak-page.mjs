@@ -2,7 +2,10 @@
 // (hybrid, Full CoT) in the evaluation worker in headless Chromium, the worker's wasm memory read
 // after every episode and the page's JS heap sampled every 10 s, each sample taken right after a
 // full garbage collection (DevTools' HeapProfiler.collectGarbage, then Runtime.getHeapUsage), so
-// that it is what the page keeps alive, not where the collector's sawtooth happened to be.
+// that it is what the page keeps alive, not where the collector's sawtooth happened to be. The
+// heap growth is the run's, from the end of the first tenth to the last sample taken while it was
+// in flight; the finished report (every episode's record, kept by the page to table, plot and
+// download) is the run's product, and its heap is printed on a line of its own.
 // Prints per tenth: episodes/s,
 // control ticks/s, wasm memory, JS heap; last line:
 //   wasm_growth=<g> heap_growth=<h> slowdown=<s> episodes=<n> recorded=<k>
@@ -42,7 +45,7 @@ try {
   for (let t = 1; t <= 10; t++) {
     const end = samples[t * tenth - 1];
     const start = t === 1 ? { seconds: 0 } : samples[(t - 1) * tenth - 1];
-    const h = heap.filter((x) => x.done <= t * tenth).pop() || heap[0];
+    const h = heap.filter((x) => x.running && x.done <= t * tenth).pop() || heap[0];
     const ticks = report.per_episode.slice((t - 1) * tenth, t * tenth).reduce((a, e) => a + e.steps, 0);
     const s = end.seconds - start.seconds;
     rows.push({ t, done: end.done, eps: tenth / s, rate: ticks / s, wasm: end.wasmBytes, heap: h.heap });
@@ -50,6 +53,8 @@ try {
   console.log(`soak in the page: ${total} episodes of ${report.settings.policy} in the worker`);
   console.log('tenth  episodes  episodes/s  ticks/s  wasm_MB  heap_MB');
   for (const r of rows) console.log(`${String(r.t).padStart(5)} ${String(r.done).padStart(9)} ${r.eps.toFixed(2).padStart(11)} ${r.rate.toFixed(0).padStart(8)} ${(r.wasm / 1e6).toFixed(1).padStart(8)} ${(r.heap / 1e6).toFixed(1).padStart(8)}`);
+  const last = heap[heap.length - 1];
+  console.log(`JS heap with the finished report (${total} episodes' records) kept: ${(last.heap / 1e6).toFixed(1)} MB, ${((last.heap - rows[9].heap) / total).toFixed(0)} bytes an episode over the last in-flight sample`);
   const recorded = report.per_episode.filter((e) => typeof e.hash === 'string' && e.hash.length === 16).length;
   console.log(`wasm_growth=${((rows[9].wasm - rows[0].wasm) / rows[0].wasm).toFixed(4)} heap_growth=${rows[0].heap ? ((rows[9].heap - rows[0].heap) / rows[0].heap).toFixed(4) : 'n/a'} slowdown=${(rows[9].rate / rows[1].rate).toFixed(3)} episodes=${total} recorded=${recorded}`);
 } finally {
