@@ -81,6 +81,23 @@ pub fn bench_decode(hybrid: &[u8], ar: &[u8], ar_cot: &[u8], decisions: f64) -> 
     crate::policy::bench::run(&load(hybrid, "hybrid")?, &load(ar, "ar")?, &load(ar_cot, "ar-cot")?, n, "wasm").map_err(js)
 }
 
+/// `vla-lab bench decode` on the page's WebGPU kernels: the weights of hybrid, ar and ar-cot, and
+/// decisions per mode; a promise of the lines, joined by newlines (the last
+/// `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`). Rejects with a message when a file is bad or
+/// the browser has no WebGPU adapter.
+#[wasm_bindgen(js_name = benchDecodeGpu)]
+pub async fn bench_decode_gpu(hybrid: Vec<u8>, ar: Vec<u8>, ar_cot: Vec<u8>, decisions: f64) -> Result<String, JsError> {
+    use crate::policy::{gpu::GpuEngine, infer::Engine, weights::Weights};
+    let n = whole("decisions", decisions, 10_000.0).map_err(js)?.max(1.0) as usize;
+    let mut gpus = Vec::new();
+    for (b, name) in [(&hybrid, "hybrid"), (&ar, "ar"), (&ar_cot, "ar-cot")] {
+        let w = Weights::from_bytes(b, &format!("{name} weights")).map_err(js)?;
+        gpus.push(GpuEngine::new(std::sync::Arc::new(Engine::new(w))).await.map_err(js)?);
+    }
+    let [h, a, c] = &mut gpus[..] else { unreachable!("three engines were pushed") };
+    Ok(crate::policy::gpu::bench([h, a, c], n).await.map_err(js)?.join("\n"))
+}
+
 /// `vla-lab bench reasoner` in wasm: the committed hybrid weights and reasoner files' bytes, one
 /// thread, the CPU engine; the lines it prints, the last `reasoner_over_policy=<r>
 /// batched_speedup=<s> sims_per_s=<n>`.

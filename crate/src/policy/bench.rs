@@ -40,10 +40,7 @@ pub fn time(e: &Engine, mode: CotMode, obs: &[Obs], n: usize) -> Result<(f64, f6
 /// The benchmark's printed lines for the three decoders' engines; the last line is
 /// `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`. `where_` names the platform.
 pub fn run(hybrid: &Engine, ar: &Engine, ar_cot: &Engine, n: usize, where_: &str) -> Result<Vec<String>> {
-    let got = [hybrid.decoder(), ar.decoder(), ar_cot.decoder()];
-    if got != Decoder::ALL {
-        return Err(crate::Error::invalid("decoders", got.map(Decoder::name).join(", "), "expected the order hybrid, ar, ar-cot"));
-    }
+    check_order([hybrid, ar, ar_cot])?;
     let obs = observations()?;
     // One warm-up decision each (allocator, caches).
     for e in [hybrid, ar, ar_cot] {
@@ -53,10 +50,38 @@ pub fn run(hybrid: &Engine, ar: &Engine, ar_cot: &Engine, n: usize, where_: &str
     let (full, full_cot) = time(hybrid, CotMode::Full, &obs, n)?;
     let (ar_ms, _) = time(ar, CotMode::Mask, &obs, n)?;
     let (ar_cot_ms, ar_cot_len) = time(ar_cot, CotMode::Full, &obs, n)?;
+    Ok(lines(&format!("{where_}, CPU engine, one thread"), [hybrid, ar, ar_cot], n, Timings { mask, full, full_cot, ar: ar_ms, ar_cot: ar_cot_ms, ar_cot_len }))
+}
+
+/// Refuses engines that are not hybrid, ar and ar-cot, in that order.
+pub fn check_order(engines: [&Engine; 3]) -> Result<()> {
+    let got = engines.map(Engine::decoder);
+    if got != Decoder::ALL {
+        return Err(crate::Error::invalid("decoders", got.map(Decoder::name).join(", "), "expected the order hybrid, ar, ar-cot"));
+    }
+    Ok(())
+}
+
+/// Milliseconds per decision of the four measured modes, and CoT tokens per decision of the two
+/// that write one.
+#[derive(Debug, Clone, Copy)]
+pub struct Timings {
+    pub mask: f64,
+    pub full: f64,
+    pub full_cot: f64,
+    pub ar: f64,
+    pub ar_cot: f64,
+    pub ar_cot_len: f64,
+}
+
+/// The benchmark's lines for timings measured on `where_` (the platform and the engine) with the
+/// engines `[hybrid, ar, ar_cot]` (their shapes and FLOPs); the last is
+/// `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`, whatever ran the decisions.
+pub fn lines(where_: &str, [hybrid, ar, ar_cot]: [&Engine; 3], n: usize, t: Timings) -> Vec<String> {
     let a = &hybrid.weights().config.arch;
-    Ok(vec![
+    vec![
         format!(
-            "bench decode ({where_}, CPU engine, one thread): {n} decisions each; chunk {} x 7 action tokens, d_model {}, {} layers, {} parameters (hybrid), {} (ar), {} (ar-cot)",
+            "bench decode ({where_}): {n} decisions each; chunk {} x 7 action tokens, d_model {}, {} layers, {} parameters (hybrid), {} (ar), {} (ar-cot)",
             a.chunk,
             a.d_model,
             a.n_layers,
@@ -64,11 +89,11 @@ pub fn run(hybrid: &Engine, ar: &Engine, ar_cot: &Engine, n: usize, where_: &str
             ar.weights().parameters(),
             ar_cot.weights().parameters()
         ),
-        format!("hybrid mask-cot: {mask:.2} ms/decision ({:.1} MFLOP)", hybrid.flops(2) as f64 / 1e6),
-        format!("hybrid full-cot: {full:.2} ms/decision ({full_cot:.1} CoT tokens, {:.1} MFLOP)", hybrid.flops(full_cot.round() as usize) as f64 / 1e6),
-        format!("ar:              {ar_ms:.2} ms/decision ({:.1} MFLOP)", ar.flops(0) as f64 / 1e6),
-        format!("ar-cot:          {ar_cot_ms:.2} ms/decision ({ar_cot_len:.1} CoT tokens, {:.1} MFLOP)", ar_cot.flops(ar_cot_len.round() as usize) as f64 / 1e6),
-        format!("mask_cot_over_ar={:.3} full_cot_over_ar_cot={:.3}", mask / ar_ms, full / ar_cot_ms),
-    ])
+        format!("hybrid mask-cot: {:.2} ms/decision ({:.1} MFLOP)", t.mask, hybrid.flops(2) as f64 / 1e6),
+        format!("hybrid full-cot: {:.2} ms/decision ({:.1} CoT tokens, {:.1} MFLOP)", t.full, t.full_cot, hybrid.flops(t.full_cot.round() as usize) as f64 / 1e6),
+        format!("ar:              {:.2} ms/decision ({:.1} MFLOP)", t.ar, ar.flops(0) as f64 / 1e6),
+        format!("ar-cot:          {:.2} ms/decision ({:.1} CoT tokens, {:.1} MFLOP)", t.ar_cot, t.ar_cot_len, ar_cot.flops(t.ar_cot_len.round() as usize) as f64 / 1e6),
+        format!("mask_cot_over_ar={:.3} full_cot_over_ar_cot={:.3}", t.mask / t.ar, t.full / t.ar_cot),
+    ]
 }
 

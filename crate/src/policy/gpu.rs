@@ -374,3 +374,39 @@ impl GpuEngine {
         }
     }
 }
+
+/// `vla-lab bench decode`'s work on the WebGPU kernels (the page's GPU path; run from headless
+/// Chromium by `tests-node/bench-decode-gpu.mjs`): the same observations, decoders, modes and
+/// greedy decisions as [`super::bench::run`], the same lines, the platform named in the first and
+/// the last `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`. Each decision is awaited to its
+/// read-back before the next starts, as the page's are.
+pub async fn bench(gpus: [&mut GpuEngine; 3], n: usize) -> Result<Vec<String>> {
+    let engines = [gpus[0].engine().clone(), gpus[1].engine().clone(), gpus[2].engine().clone()];
+    super::bench::check_order([&engines[0], &engines[1], &engines[2]])?;
+    let adapter = gpus[0].adapter().to_string();
+    let obs = super::bench::observations()?;
+    async fn time(g: &mut GpuEngine, mode: CotMode, obs: &[super::bench::Obs], n: usize) -> Result<(f64, f64)> {
+        let e = g.engine().clone();
+        let mut rng = Rng::new(0);
+        let mut cot = 0usize;
+        let t0 = crate::clock::now_ms();
+        for i in 0..n {
+            let (img, wrist, instr, proprio) = &obs[i % obs.len()];
+            let ids = e.weights().config.instr_vocab.encode(instr);
+            let x = Inputs { image: img, wrist: e.wrist_input(wrist), instr: &ids, proprio: *proprio };
+            cot += g.decide(&x, mode, 0.0, &mut rng, &mut |_| {}).await?.cot.len();
+        }
+        Ok(((crate::clock::now_ms() - t0) / n as f64, cot as f64 / n as f64))
+    }
+    let [hybrid, ar, ar_cot] = gpus;
+    // One warm-up decision each (pipelines compiled, buffers touched).
+    for g in [&mut *hybrid, &mut *ar, &mut *ar_cot] {
+        time(g, CotMode::Mask, &obs, 1).await?;
+    }
+    let (mask, _) = time(hybrid, CotMode::Mask, &obs, n).await?;
+    let (full, full_cot) = time(hybrid, CotMode::Full, &obs, n).await?;
+    let (ar_ms, _) = time(ar, CotMode::Mask, &obs, n).await?;
+    let (ar_cot_ms, ar_cot_len) = time(ar_cot, CotMode::Full, &obs, n).await?;
+    let t = super::bench::Timings { mask, full, full_cot, ar: ar_ms, ar_cot: ar_cot_ms, ar_cot_len };
+    Ok(super::bench::lines(&format!("wasm, WebGPU kernels on {adapter}"), [&engines[0], &engines[1], &engines[2]], n, t))
+}
