@@ -65,13 +65,12 @@ export function setupEvaluate({ $, getPolicy, getFiles, prepare = async () => {}
     };
     const fmt = (r) => [`${r.pc.toFixed(1)} %`, `${r.ci[0].toFixed(1)}–${r.ci[1].toFixed(1)}`, `${r.k}/${r.n}`];
     const watchButton = (r) => {
-      const first = { init: r.first };
       const b = document.createElement('button');
       b.type = 'button';
       b.textContent = 'watch';
       b.className = 'watch';
-      b.title = `play this task's first episode of the run in the view (initial state ${first.init}, seed ${runSeed}) with the policy controls above`;
-      b.onclick = () => watch({ suite: r.suite, task: r.task, init: first.init, seed: runSeed });
+      b.title = `play this task's first episode of the run in the view (initial state ${r.first}, seed ${runSeed}) with the policy controls above`;
+      b.onclick = () => watch({ suite: r.suite, task: r.task, init: r.first, seed: runSeed });
       const td = document.createElement('td');
       td.append(b);
       return td;

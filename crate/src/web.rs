@@ -89,13 +89,12 @@ pub fn bench_decode(hybrid: &[u8], ar: &[u8], ar_cot: &[u8], decisions: f64) -> 
 pub async fn bench_decode_gpu(hybrid: Vec<u8>, ar: Vec<u8>, ar_cot: Vec<u8>, decisions: f64) -> Result<String, JsError> {
     use crate::policy::{gpu::GpuEngine, infer::Engine, weights::Weights};
     let n = whole("decisions", decisions, 10_000.0).map_err(js)?.max(1.0) as usize;
-    let mut gpus = Vec::new();
-    for (b, name) in [(&hybrid, "hybrid"), (&ar, "ar"), (&ar_cot, "ar-cot")] {
+    async fn upload(b: &[u8], name: &str) -> Result<GpuEngine, JsError> {
         let w = Weights::from_bytes(b, &format!("{name} weights")).map_err(js)?;
-        gpus.push(GpuEngine::new(std::sync::Arc::new(Engine::new(w))).await.map_err(js)?);
+        GpuEngine::new(std::sync::Arc::new(Engine::new(w))).await.map_err(js)
     }
-    let [h, a, c] = &mut gpus[..] else { unreachable!("three engines were pushed") };
-    Ok(crate::policy::gpu::bench([h, a, c], n).await.map_err(js)?.join("\n"))
+    let (mut h, mut a, mut c) = (upload(&hybrid, "hybrid").await?, upload(&ar, "ar").await?, upload(&ar_cot, "ar-cot").await?);
+    Ok(crate::policy::gpu::bench([&mut h, &mut a, &mut c], n).await.map_err(js)?.join("\n"))
 }
 
 /// `vla-lab bench reasoner` in wasm: the committed hybrid weights and reasoner files' bytes, one

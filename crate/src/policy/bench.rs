@@ -24,15 +24,20 @@ pub fn observations() -> Result<Vec<Obs>> {
     Ok(out)
 }
 
+/// The engine's inputs for observation `o`, its instruction encoded as `ids`.
+pub fn inputs<'a>(e: &Engine, o: &'a Obs, ids: &'a [u32]) -> Inputs<'a> {
+    Inputs { image: &o.0, wrist: e.wrist_input(&o.1), instr: ids, proprio: o.3 }
+}
+
 /// Milliseconds per decision and CoT tokens per decision of `e` in `mode` over `n` decisions.
 pub fn time(e: &Engine, mode: CotMode, obs: &[Obs], n: usize) -> Result<(f64, f64)> {
     let mut rng = crate::rng::Rng::new(0);
     let mut cot = 0usize;
     let t0 = crate::clock::now_ms();
     for i in 0..n {
-        let (img, wrist, instr, proprio) = &obs[i % obs.len()];
-        let ids = e.weights().config.instr_vocab.encode(instr);
-        cot += e.decide(&Inputs { image: img, wrist: e.wrist_input(wrist), instr: &ids, proprio: *proprio }, mode, 0.0, &mut rng, &mut |_| {})?.cot.len();
+        let o = &obs[i % obs.len()];
+        let ids = e.weights().config.instr_vocab.encode(&o.2);
+        cot += e.decide(&inputs(e, o, &ids), mode, 0.0, &mut rng, &mut |_| {})?.cot.len();
     }
     Ok(((crate::clock::now_ms() - t0) / n as f64, cot as f64 / n as f64))
 }

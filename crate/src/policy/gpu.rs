@@ -391,10 +391,9 @@ pub async fn bench(gpus: [&mut GpuEngine; 3], n: usize) -> Result<Vec<String>> {
         let mut cot = 0usize;
         let t0 = crate::clock::now_ms();
         for i in 0..n {
-            let (img, wrist, instr, proprio) = &obs[i % obs.len()];
-            let ids = e.weights().config.instr_vocab.encode(instr);
-            let x = Inputs { image: img, wrist: e.wrist_input(wrist), instr: &ids, proprio: *proprio };
-            cot += g.decide(&x, mode, 0.0, &mut rng, &mut |_| {}).await?.cot.len();
+            let o = &obs[i % obs.len()];
+            let ids = e.weights().config.instr_vocab.encode(&o.2);
+            cot += g.decide(&super::bench::inputs(&e, o, &ids), mode, 0.0, &mut rng, &mut |_| {}).await?.cot.len();
         }
         Ok(((crate::clock::now_ms() - t0) / n as f64, cot as f64 / n as f64))
     }
