@@ -314,24 +314,39 @@ pub async fn render_offscreen_webgpu(scene: &Scene, camera: &Camera, size: u32, 
 }
 
 /// Maps the first `bytes` of a `MAP_READ` buffer (after the commands writing it were submitted),
-/// copies them out and unmaps it; `what` names the data in errors. Waits up to about 20 s.
+/// copies them out and unmaps it; `what` names the data in errors. Waits up to [`MAP_TIMEOUT_MS`].
+///
+/// The wait is a promise that the mapping's callback resolves, raced against a timer: polling a
+/// flag every millisecond instead costs each read-back 1–4 ms of timer latency (browsers clamp
+/// nested timeouts to 4 ms), which an AR decision pays 56 times.
 pub(crate) async fn read_mapped(buffer: &wgpu::Buffer, bytes: u64, what: &str) -> Result<Vec<u8>> {
     let done = std::rc::Rc::new(std::cell::Cell::new(None));
     let flag = done.clone();
-    buffer.slice(..bytes).map_async(wgpu::MapMode::Read, move |r| flag.set(Some(r.is_ok())));
-    for _ in 0..20_000 {
-        if done.get().is_some() {
-            break;
-        }
-        sleep_ms(1).await;
-    }
-    if done.get() != Some(true) {
-        return Err(Error::Graphics(format!("mapping the buffer of {what} failed or timed out")));
+    let mut resolve = None;
+    let mapped = js_sys::Promise::new(&mut |res, _| resolve = Some(res));
+    let resolve = resolve.expect("a Promise's executor runs at once");
+    buffer.slice(..bytes).map_async(wgpu::MapMode::Read, move |r| {
+        flag.set(Some(r.is_ok()));
+        let _ = resolve.call0(&wasm_bindgen::JsValue::NULL);
+    });
+    let timeout = js_sys::Promise::new(&mut |res, _| {
+        let global = js_sys::global();
+        let set_timeout: js_sys::Function = js_sys::Reflect::get(&global, &"setTimeout".into()).expect("setTimeout should exist").into();
+        let _ = set_timeout.call2(&global, &res, &MAP_TIMEOUT_MS.into());
+    });
+    let _ = wasm_bindgen_futures::JsFuture::from(js_sys::Promise::race(&js_sys::Array::of2(&mapped, &timeout))).await;
+    match done.get() {
+        Some(true) => {}
+        Some(false) => return Err(Error::Graphics(format!("mapping the buffer of {what} failed"))),
+        None => return Err(Error::Graphics(format!("mapping the buffer of {what} timed out after {} s", MAP_TIMEOUT_MS / 1000))),
     }
     let out = buffer.slice(..bytes).get_mapped_range().map_err(|e| gfx(&format!("read back {what}"), e))?.to_vec();
     buffer.unmap();
     Ok(out)
 }
+
+/// How long [`read_mapped`] waits for a mapping, milliseconds.
+const MAP_TIMEOUT_MS: i32 = 20_000;
 
 /// Yields to the JS event loop for about `ms` milliseconds (browser or Node).
 pub(crate) async fn sleep_ms(ms: i32) {

@@ -39,10 +39,20 @@ async fn webgpu_policy_kernels_decide_as_the_cpu_engine_does() {
             let x = Inputs { image: &img.rgb, wrist: engine.wrist_input(&wrist.rgb), instr: &instr, proprio };
             let cpu = engine.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| {}).unwrap();
             let mut streamed = 0;
+            let before = gpu.counts();
             let t0 = vla_lab::clock::now_ms();
             let g = gpu.decide(&x, mode, 0.0, &mut vla_lab::rng::Rng::new(5), &mut |_| streamed += 1).await.unwrap();
             let ms = vla_lab::clock::now_ms() - t0;
             assert_eq!(streamed, g.cot.len(), "every CoT token is streamed");
+            // The passes that need no logits (the prefix, a forced CoT) ride in the next pass's
+            // submission: one submission and one read-back per generated CoT token and per
+            // action pass (one for the hybrid's parallel block, one per token for AR).
+            let a = &engine.weights().config.arch;
+            let action_passes = if a.decoder.parallel_actions() { 1 } else { a.action_tokens() as u64 };
+            let expected = if mode == CotMode::Full { g.cot.len() as u64 } else { 0 } + action_passes;
+            let after = gpu.counts();
+            assert_eq!(after.submissions - before.submissions, expected, "{name} {mode:?}: submissions per decision");
+            assert_eq!(after.read_backs - before.read_backs, expected, "{name} {mode:?}: read-backs per decision");
             let worst = cpu.probs.iter().zip(&g.probs).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
             console_log!("{name} {mode:?} on {}: {ms:.1} ms, {} CoT tokens, {} action tokens, largest probability difference {worst:.2e}", gpu.adapter(), g.cot.len(), g.bins.len());
             assert_eq!(g.cot, cpu.cot, "{name} {mode:?}: the GPU wrote another chain of thought");

@@ -16,8 +16,9 @@ use wgpu::util::DeviceExt;
 
 /// Bytes between parameter blocks in the uniform buffer (WebGPU's minimum dynamic-offset alignment).
 const PARAM_STRIDE: u64 = 256;
-/// Most dispatches one forward records.
-const MAX_DISPATCHES: usize = 128;
+/// Forwards one submission may hold: a decision's passes that need no logits (the prefix, a
+/// forced `<think></think>`) are recorded into the submission of the next pass that does.
+const MAX_MERGED: usize = 4;
 /// Tokens the attention kernel's workgroup array holds (`MAX_TOKENS` in kernels.wgsl).
 const MAX_TOKENS: usize = 512;
 
@@ -138,6 +139,15 @@ pub struct GpuEngine {
     act: wgpu::Buffer,
     roles: wgpu::Buffer,
     readback: wgpu::Buffer,
+    /// Each forward's input embeddings, at its tokens' cache positions: copied into the
+    /// activations inside the command stream, so several forwards share one submission.
+    inputs: wgpu::Buffer,
+    /// Forwards recorded but not yet submitted, and what they hold.
+    pending: Pending,
+    /// Parameter blocks the uniform buffer holds.
+    max_dispatches: usize,
+    /// Submissions and read-backs made so far (the benchmark and the tests read them).
+    counts: Counts,
     offsets: Vec<u32>,
     regions: Regions,
     max_new: usize,
@@ -146,10 +156,34 @@ pub struct GpuEngine {
     adapter: String,
 }
 
+/// Commands recorded for the next submission.
+#[derive(Default)]
+struct Pending {
+    encoder: Option<wgpu::CommandEncoder>,
+    /// Parameter blocks used, one per dispatch.
+    dispatches: usize,
+    /// Bytes of logits the last recorded forward copies to the read-back buffer (0: none).
+    read: u64,
+}
+
+/// Queue submissions and logit read-backs of a [`GpuEngine`] since it was made.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Command buffers submitted.
+    pub submissions: u64,
+    /// Read-backs of logits awaited.
+    pub read_backs: u64,
+}
+
 impl std::fmt::Debug for GpuEngine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("GpuEngine").field("adapter", &self.adapter).field("cache_len", &self.cache_len).finish()
     }
+}
+
+/// Most dispatches one forward records: eight per block, the final norm and a head.
+fn dispatches_per_forward(layers: usize) -> usize {
+    8 * layers + 2
 }
 
 fn role_code(r: Role) -> u32 {
@@ -203,7 +237,9 @@ impl GpuEngine {
         let act = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy activations"), size: (regions.len * 4) as u64, usage: storage | wgpu::BufferUsages::COPY_SRC, mapped_at_creation: false });
         let cache = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy KV cache"), size: (a.n_layers * 2 * t_max * d * 4) as u64, usage: storage, mapped_at_creation: false });
         let roles = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy roles"), size: (t_max * 4) as u64, usage: storage, mapped_at_creation: false });
-        let params = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy params"), size: PARAM_STRIDE * MAX_DISPATCHES as u64, usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let max_dispatches = MAX_MERGED * dispatches_per_forward(a.n_layers);
+        let params = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy params"), size: PARAM_STRIDE * max_dispatches as u64, usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let inputs = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy inputs"), size: (t_max * d * 4) as u64, usage: wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
         let readback = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy readback"), size: (max_new * vocab * 4) as u64, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
         let storage_entry = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
             binding,
@@ -246,7 +282,7 @@ impl GpuEngine {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor { label: Some(entry), layout: Some(&pl), module: &shader, entry_point: Some(entry), compilation_options: Default::default(), cache: None })
         };
         let pipelines = [pipeline("matmul"), pipeline("layer_norm"), pipeline("kv_store"), pipeline("attention")];
-        Ok(Self { cpu: engine, _ctx: ctx, device, queue, pipelines, bind, params, act, roles, readback, offsets, regions, max_new, t_max, cache_len: 0, adapter: adapter_name })
+        Ok(Self { cpu: engine, _ctx: ctx, device, queue, pipelines, bind, params, act, roles, readback, inputs, pending: Pending::default(), max_dispatches, counts: Counts::default(), offsets, regions, max_new, t_max, cache_len: 0, adapter: adapter_name })
     }
 
     /// The adapter's name and type (SwiftShader is a CPU device).
@@ -274,9 +310,22 @@ impl GpuEngine {
         self.offsets[self.cpu.weights().index(name)]
     }
 
+    /// Submissions and read-backs so far.
+    pub fn counts(&self) -> Counts {
+        self.counts
+    }
+
     /// Runs one request over the cache and returns the logits it asks for (empty for
-    /// [`Head::None`]).
+    /// [`Head::None`]): one submission, with whatever was recorded before it.
     pub async fn forward(&mut self, req: &Request) -> Result<Vec<f32>> {
+        self.record(req)?;
+        self.submit().await
+    }
+
+    /// Records one request's kernels into the pending command buffer (its input embeddings and
+    /// parameter blocks written to their own places, so forwards recorded together do not
+    /// overwrite each other's); [`GpuEngine::submit`] sends them.
+    fn record(&mut self, req: &Request) -> Result<()> {
         if let Some(why) = self.lost() {
             return Err(Error::Graphics(format!("the WebGPU device was lost ({why})")));
         }
@@ -288,9 +337,13 @@ impl GpuEngine {
         }
         let base = self.cache_len as u32;
         let total = base + n as u32;
+        if req.x.len() != n * d as usize {
+            return Err(Error::invalid("forward", req.x.len(), format!("{n} tokens of {d} values expected")));
+        }
         let codes: Vec<u32> = req.roles.iter().map(|&r| role_code(r)).collect();
         self.queue.write_buffer(&self.roles, u64::from(base) * 4, bytemuck::cast_slice(&codes));
-        self.queue.write_buffer(&self.act, u64::from(self.regions.x) * 4, bytemuck::cast_slice(&req.x));
+        let staged = u64::from(base) * u64::from(d) * 4;
+        self.queue.write_buffer(&self.inputs, staged, bytemuck::cast_slice(&req.x));
         let r = self.regions;
         let nn = n as u32;
         let (heads, dh) = (a.n_heads as u32, d / a.n_heads as u32);
@@ -331,18 +384,26 @@ impl GpuEngine {
                 (nn, b)
             }
         };
+        debug_assert!(list.len() <= dispatches_per_forward(a.n_layers));
+        // A pending forward whose logits are read is submitted first (its read-back would be
+        // overwritten), as is a full parameter buffer.
+        if self.pending.read > 0 || self.pending.dispatches + list.len() > self.max_dispatches {
+            return Err(Error::invalid("forward", "record", "the pending submission is full or reads logits: submit it first"));
+        }
+        let first = self.pending.dispatches;
         let mut blocks = vec![0u8; list.len() * PARAM_STRIDE as usize];
         for (i, (_, p, _)) in list.iter().enumerate() {
             let at = i * PARAM_STRIDE as usize;
             blocks[at..at + std::mem::size_of::<Params>()].copy_from_slice(bytemuck::bytes_of(p));
         }
-        self.queue.write_buffer(&self.params, 0, &blocks);
-        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("policy forward") });
+        self.queue.write_buffer(&self.params, first as u64 * PARAM_STRIDE, &blocks);
+        let enc = self.pending.encoder.get_or_insert_with(|| self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("policy decision") }));
+        enc.copy_buffer_to_buffer(&self.inputs, staged, &self.act, u64::from(r.x) * 4, u64::from(nn * d) * 4);
         {
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("policy forward"), timestamp_writes: None });
             for (i, (k, _, groups)) in list.iter().enumerate() {
                 pass.set_pipeline(&self.pipelines[*k as usize]);
-                pass.set_bind_group(0, &self.bind, &[(i as u64 * PARAM_STRIDE) as u32]);
+                pass.set_bind_group(0, &self.bind, &[((first + i) as u64 * PARAM_STRIDE) as u32]);
                 pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
             }
         }
@@ -350,23 +411,52 @@ impl GpuEngine {
         if bytes > 0 {
             enc.copy_buffer_to_buffer(&self.act, u64::from(r.logits) * 4, &self.readback, 0, bytes);
         }
-        self.queue.submit([enc.finish()]);
+        self.pending.dispatches += list.len();
+        self.pending.read = bytes;
         self.cache_len += n;
+        Ok(())
+    }
+
+    /// Whether another forward fits the pending submission without submitting it first: it reads
+    /// no logits yet and its parameter blocks leave room.
+    fn can_defer(&self) -> bool {
+        self.pending.read == 0 && self.pending.dispatches + dispatches_per_forward(self.cpu.weights().config.arch.n_layers) <= self.max_dispatches
+    }
+
+    /// Submits what was recorded and returns the logits its last forward asked for (empty when
+    /// none did).
+    async fn submit(&mut self) -> Result<Vec<f32>> {
+        let Some(enc) = self.pending.encoder.take() else { return Ok(Vec::new()) };
+        let bytes = std::mem::take(&mut self.pending.read);
+        self.pending.dispatches = 0;
+        self.queue.submit([enc.finish()]);
+        self.counts.submissions += 1;
         if bytes == 0 {
             return Ok(Vec::new());
         }
+        self.counts.read_backs += 1;
         let raw = read_mapped(&self.readback, bytes, "the policy's logits").await?;
         Ok(raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect())
     }
 
     /// One decision on the GPU, with the CPU engine's control flow; `on_cot` sees each CoT token
     /// as it is produced (the page streams the text).
+    ///
+    /// A pass that needs no logits (the prefix; Mask CoT's forced `<think></think>`) is not
+    /// submitted on its own: it goes in the submission of the next pass, so a Mask-CoT decision is
+    /// one submission and one read-back, and a CoT token one each.
     pub async fn decide(&mut self, x: &Inputs<'_>, mode: CotMode, temperature: f32, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Result<Decision> {
         self.cache_len = 0;
+        // Whatever an earlier, failed decision left recorded is dropped with its cache.
+        self.pending = Pending::default();
         let engine = self.cpu.clone();
         let (mut stepper, mut req) = Stepper::new(&engine, x, mode, temperature, rng)?;
         loop {
-            let logits = self.forward(&req).await?;
+            if !self.can_defer() {
+                self.submit().await?;
+            }
+            self.record(&req)?;
+            let logits = if req.head == Head::None { Vec::new() } else { self.submit().await? };
             match stepper.feed(&engine, &logits, rng, on_cot) {
                 Some(next) => req = next,
                 None => return Ok(stepper.finish()),
@@ -385,27 +475,34 @@ pub async fn bench(gpus: [&mut GpuEngine; 3], n: usize) -> Result<Vec<String>> {
     super::bench::check_order([&engines[0], &engines[1], &engines[2]])?;
     let adapter = gpus[0].adapter().to_string();
     let obs = super::bench::observations()?;
-    async fn time(g: &mut GpuEngine, mode: CotMode, obs: &[super::bench::Obs], n: usize) -> Result<(f64, f64)> {
+    /// Mean milliseconds, CoT tokens and submissions per decision.
+    async fn time(g: &mut GpuEngine, mode: CotMode, obs: &[super::bench::Obs], n: usize) -> Result<(f64, f64, f64)> {
         let e = g.engine().clone();
         let mut rng = Rng::new(0);
         let mut cot = 0usize;
+        let before = g.counts().submissions;
         let t0 = crate::clock::now_ms();
         for i in 0..n {
             let o = &obs[i % obs.len()];
             let ids = e.weights().config.instr_vocab.encode(&o.2);
             cot += g.decide(&super::bench::inputs(&e, o, &ids), mode, 0.0, &mut rng, &mut |_| {}).await?.cot.len();
         }
-        Ok(((crate::clock::now_ms() - t0) / n as f64, cot as f64 / n as f64))
+        let ms = (crate::clock::now_ms() - t0) / n as f64;
+        Ok((ms, cot as f64 / n as f64, (g.counts().submissions - before) as f64 / n as f64))
     }
     let [hybrid, ar, ar_cot] = gpus;
     // One warm-up decision each (pipelines compiled, buffers touched).
     for g in [&mut *hybrid, &mut *ar, &mut *ar_cot] {
         time(g, CotMode::Mask, &obs, 1).await?;
     }
-    let (mask, _) = time(hybrid, CotMode::Mask, &obs, n).await?;
-    let (full, full_cot) = time(hybrid, CotMode::Full, &obs, n).await?;
-    let (ar_ms, _) = time(ar, CotMode::Mask, &obs, n).await?;
-    let (ar_cot_ms, ar_cot_len) = time(ar_cot, CotMode::Full, &obs, n).await?;
+    let (mask, _, mask_subs) = time(hybrid, CotMode::Mask, &obs, n).await?;
+    let (full, full_cot, full_subs) = time(hybrid, CotMode::Full, &obs, n).await?;
+    let (ar_ms, _, ar_subs) = time(ar, CotMode::Mask, &obs, n).await?;
+    let (ar_cot_ms, ar_cot_len, ar_cot_subs) = time(ar_cot, CotMode::Full, &obs, n).await?;
     let t = super::bench::Timings { mask, full, full_cot, ar: ar_ms, ar_cot: ar_cot_ms, ar_cot_len };
-    Ok(super::bench::lines(&format!("wasm, WebGPU kernels on {adapter}"), [&engines[0], &engines[1], &engines[2]], n, t))
+    let mut lines = super::bench::lines(&format!("wasm, WebGPU kernels on {adapter}"), [&engines[0], &engines[1], &engines[2]], n, t);
+    // Before the last line, which stays the ratios.
+    let last = lines.len() - 1;
+    lines.insert(last, format!("submissions per decision (each with one read-back): hybrid mask-cot {mask_subs:.1}, full-cot {full_subs:.1}, ar {ar_subs:.1}, ar-cot {ar_cot_subs:.1}"));
+    Ok(lines)
 }
