@@ -160,6 +160,19 @@ fn demos_then_data_check_counts_what_was_written() {
 }
 
 #[test]
+fn bench_decode_takes_named_weights_and_refuses_another_decoders_file_by_name() {
+    let hybrid = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/policy/hybrid/weights.bin");
+    let (code, _, stderr) = run(&["bench", "decode", "--decisions", "1", "--ar", hybrid]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("hybrid/weights.bin") && stderr.contains("holds a `hybrid` model, not `ar`"), "{stderr}");
+    // The like-for-like set (the keypoint stem on all three) runs and prints the ratios last.
+    let kp = |d: &str| format!("{}/../assets/policy/{d}/weights.bin", env!("CARGO_MANIFEST_DIR"));
+    let (code, stdout, stderr) = run(&["bench", "decode", "--decisions", "1", "--hybrid", &kp("hybrid-long"), "--ar", &kp("ar-kp"), "--ar-cot", &kp("ar-cot-kp")]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.lines().last().is_some_and(|l| l.starts_with("mask_cot_over_ar=")), "{stdout}");
+}
+
+#[test]
 fn eval_video_writes_png_frames_with_the_replayed_episode() {
     let dir = std::env::temp_dir().join(format!("vla-lab-cli-video-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

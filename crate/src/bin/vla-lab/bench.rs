@@ -32,11 +32,20 @@ pub enum Bench {
         #[arg(long, value_name = "N", default_value_t = 40)]
         episodes: usize,
     },
-    /// latency of one decision: hybrid Mask/Full CoT, AR, AR-CoT (committed weights); last line
-    /// `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
+    /// latency of one decision: hybrid Mask/Full CoT, AR, AR-CoT (committed weights unless
+    /// named); last line `mask_cot_over_ar=<r> full_cot_over_ar_cot=<r>`
     Decode {
         #[arg(long, value_name = "N", default_value_t = 20)]
         decisions: usize,
+        /// the hybrid's weights file (default: the committed one)
+        #[arg(long, value_name = "FILE")]
+        hybrid: Option<String>,
+        /// the AR decoder's weights file (default: the committed one)
+        #[arg(long, value_name = "FILE")]
+        ar: Option<String>,
+        /// the AR-CoT decoder's weights file (default: the committed one)
+        #[arg(long = "ar-cot", value_name = "FILE")]
+        ar_cot: Option<String>,
     },
     /// reasoner decision latency vs the policy's, batched vs one-at-a-time leaf evaluation,
     /// simulations per second; last line `reasoner_over_policy=<r> batched_speedup=<s> sims_per_s=<n>`
@@ -74,7 +83,7 @@ pub fn run(b: &Bench) -> Result<()> {
         Bench::Physics { ticks } => physics(*ticks),
         Bench::PhysicsPeer { out, seed, at, ticks } => physics_peer(out, *seed, at, *ticks),
         Bench::Expert { episodes } => expert(*episodes),
-        Bench::Decode { decisions } => decode(*decisions),
+        Bench::Decode { decisions, hybrid, ar, ar_cot } => decode(*decisions, [hybrid.as_deref(), ar.as_deref(), ar_cot.as_deref()]),
         Bench::Reasoner { decisions, search } => reasoner(*decisions, search),
         Bench::Train { steps, decoder, batch } => train(*steps, decoder, *batch),
         Bench::Soak { episodes, policy } => soak(*episodes, policy),
@@ -133,11 +142,13 @@ fn expert(n: usize) -> Result<()> {
     Ok(())
 }
 
-fn decode(n: usize) -> Result<()> {
+/// `files`: the hybrid's, AR's and AR-CoT's weights (`None`: the committed ones); a file holding
+/// another decoder is refused by name.
+fn decode(n: usize, [hybrid, ar, ar_cot]: [Option<&str>; 3]) -> Result<()> {
     use vla_lab::policy::{infer::Engine, layout::Decoder, vla};
     let n = at_least_one("--decisions", n)?;
-    let load = |d: Decoder| vla::load_weights(d, None).map(Engine::new);
-    let (h, ar, ar_cot) = (load(Decoder::Hybrid)?, load(Decoder::Ar)?, load(Decoder::ArCot)?);
+    let load = |d: Decoder, file: Option<&str>| vla::load_weights(d, file).map(Engine::new);
+    let (h, ar, ar_cot) = (load(Decoder::Hybrid, hybrid)?, load(Decoder::Ar, ar)?, load(Decoder::ArCot, ar_cot)?);
     for line in vla_lab::policy::bench::run(&h, &ar, &ar_cot, n, "native")? {
         println!("{line}");
     }
