@@ -34,6 +34,13 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     let t = train(&job, &mut |_| {}).unwrap();
     assert!(t.last_epoch_loss < 0.5 * t.first_epoch_loss, "loss {} -> {}", t.first_epoch_loss, t.last_epoch_loss);
     assert!(out.join("weights.bin").exists() && out.join("config.json").exists() && out.join("train_log.csv").exists());
+    // FiLM (the tiny preset has it): its tables start at zero and must have been trained.
+    let film: Vec<_> = t.weights.specs().iter().zip(&t.weights.tensors).filter(|(s, _)| s.name.ends_with("film")).collect();
+    assert_eq!(film.len(), 2, "a FiLM table per view");
+    for (spec, v) in film {
+        let largest = v.iter().fold(0.0f32, |a, x| a.max(x.abs()));
+        assert!(largest > 1e-3, "{} stayed at zero (largest |value| {largest:e})", spec.name);
+    }
 
     // Overfitting: on its own training frames the greedy chunk is mostly the demonstrated one.
     let engine = Engine::new(Weights::load(&out.join("weights.bin")).unwrap());
