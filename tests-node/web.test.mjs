@@ -47,6 +47,8 @@ test('URL parameters carry the policy stack and every reasoner control, and roun
   assert.equal(parseParams('?reasoner=1').params.reasoner, true);
   assert.equal(parseParams('?reasoner=off').params.reasoner, false);
   assert.equal(parseParams('?play=expert').params.play, 'expert');
+  // The privileged value of the ceiling rows (`--value oracle`) is a choice too.
+  assert.deepEqual(parseParams('?reasoner=on&world=oracle&value=oracle'), { params: { ...DEFAULTS, reasoner: true, world: 'oracle', value: 'oracle' }, errors: [] });
 });
 
 test('bad policy and reasoner URL values are each reported by name and replaced by the default', () => {
