@@ -109,6 +109,34 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     let log = std::fs::read_to_string(out4.join("train_log.csv")).unwrap();
     assert_eq!(log.lines().count(), 1 + 2 * spe, "one log line per step, none twice: {log}");
     let _ = std::fs::remove_dir_all(&out4);
+    // A model without FiLM starts a run with it: the FiLM tables added at zero, every other
+    // tensor the file's, so the first epoch starts where that model ended.
+    let plain_dir = temp_dir("plain");
+    std::fs::create_dir_all(&plain_dir).unwrap();
+    let plain_file = plain_dir.join("weights.bin");
+    let mut cfg = t.weights.config.clone();
+    cfg.arch.film = false;
+    let mut plain = Weights::init(cfg, &mut Rng::new(0)).unwrap();
+    let names: Vec<String> = plain.specs().iter().map(|s| s.name.clone()).collect();
+    for (name, v) in names.iter().zip(plain.tensors.iter_mut()) {
+        *v = t.weights.tensors[t.weights.index(name)].clone();
+    }
+    assert!(plain.tensors.len() < t.weights.tensors.len(), "the plain copy has no FiLM tables");
+    plain.save(&plain_file).unwrap();
+    let mut one = preset.clone();
+    one.epochs = 1;
+    let out5 = temp_dir("out-add-film");
+    let added = train(&Job { out: &out5, preset: &one, init: Some(&plain_file), ..job }, &mut |_| {}).unwrap();
+    assert!(added.first_epoch_loss < 0.5 * t.first_epoch_loss, "with FiLM added {} vs fresh {}", added.first_epoch_loss, t.first_epoch_loss);
+    let film = added.weights.tensors[added.weights.index("kpa.film")].iter().fold(0.0f32, |a, x| a.max(x.abs()));
+    assert!(film > 0.0, "the added FiLM table was not trained");
+    // The other way (a FiLM model into a run without it) is refused by name.
+    let mut no_film = preset.clone();
+    no_film.film = false;
+    let e = train(&Job { out: &temp_dir("out-drop-film"), preset: &no_film, init: Some(&w), ..job }, &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("--init"), "{e}");
+    let _ = std::fs::remove_dir_all(&out5);
+    let _ = std::fs::remove_dir_all(&plain_dir);
     let ar_out = temp_dir("out-init-ar");
     let e = train(&Job { out: &ar_out, decoder: Decoder::Ar, preset: &short, init: Some(&w), ..job }, &mut |_| {}).unwrap_err().to_string();
     assert!(e.contains("weights.bin") && e.contains("--init"), "{e}");

@@ -172,7 +172,12 @@ impl Preset {
             // names after the aux head showed that capacity binds at d_model 64. Native only
             // until the page fetches weights lazily (the page's size budget).
             "wide" => Ok(Self { name: name.into(), d_model: 96, d_ff: 192, ..Self::named("default")? }),
-            other => Err(Error::invalid("--preset", other, "expected tiny, default, long, film, aux, aux-long or wide")),
+            // The wide network with FiLM: the instruction scales and shifts the keypoint stems'
+            // channels. Meant to continue a trained wide model (`--init`, its FiLM tables then
+            // start at zero): the object suite's binding of the named colour to the object
+            // (README, "The default on its own training layouts").
+            "wide-film" => Ok(Self { name: name.into(), film: true, ..Self::named("wide")? }),
+            other => Err(Error::invalid("--preset", other, "expected tiny, default, long, film, aux, aux-long, wide or wide-film")),
         }
     }
 }
@@ -574,11 +579,27 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
     let mut weights = Weights::init(samples.config.clone(), &mut Rng::new(seed))?;
     if let Some(p) = init {
         let w = Weights::load(p)?;
-        if w.config.arch != samples.config.arch || w.config.action_bins != samples.config.action_bins || w.config.cot_vocab != samples.config.cot_vocab {
+        let arch = &samples.config.arch;
+        // A model without FiLM may start a run with it: its FiLM tables start at zero (the
+        // stems compute what they computed), every other tensor is the file's.
+        let adds_film = arch.film && w.config.arch == super::weights::Arch { film: false, ..arch.clone() };
+        if (w.config.arch != *arch && !adds_film) || w.config.action_bins != samples.config.action_bins || w.config.cot_vocab != samples.config.cot_vocab {
             return Err(Error::Data { file: p.display().to_string(), reason: "--init: its architecture, action bins or CoT vocabulary differ from what this dataset and preset imply".into() });
         }
-        weights.tensors = w.tensors;
-        eprintln!("starting from {}", p.display());
+        if adds_film {
+            let names: Vec<String> = weights.specs().iter().map(|s| s.name.clone()).collect();
+            for (name, t) in names.iter().zip(weights.tensors.iter_mut()) {
+                if name.ends_with("film") {
+                    t.iter_mut().for_each(|v| *v = 0.0);
+                } else {
+                    *t = w.tensors[w.index(name)].clone();
+                }
+            }
+            eprintln!("starting from {} (its FiLM tables added, at zero)", p.display());
+        } else {
+            weights.tensors = w.tensors;
+            eprintln!("starting from {}", p.display());
+        }
     }
     if let Some(old) = resumed {
         let w = Weights::load(&ckpt_dir.join("weights.bin"))?;

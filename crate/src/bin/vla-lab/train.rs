@@ -70,7 +70,7 @@ pub struct SftArgs {
     /// hybrid (default), ar or ar-cot
     #[arg(long, value_name = "D", default_value = "hybrid")]
     decoder: String,
-    /// tiny, default, long, film, aux, aux-long or wide
+    /// tiny, default, long, film, aux, aux-long, wide or wide-film
     #[arg(long, value_name = "P", default_value = "default")]
     preset: String,
     /// passes over the samples, 1 to 1000 (default: the preset's)
