@@ -102,6 +102,7 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["data", "takeover", "--data", "/tmp/x"][..], "required arguments were not provided:\n  --out"),
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--per-task", "0"][..], "invalid --per-task `0`"),
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--max-rollin", "2"][..], "invalid --max-rollin `2`"),
+        (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--per-task", "50", "--first-state", "951"][..], "invalid --first-state `951`"),
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--rollin", "3"][..], "unexpected argument '--rollin'"),
         (&["train", "sft", "--epochs", "0"][..], "invalid --epochs `0`"),
         (&["train", "grpo", "--out", "/tmp/g"][..], "required arguments were not provided:\n  --init"),

@@ -506,20 +506,29 @@ fn takeover_episodes_record_the_expert_from_where_the_policy_left_it() {
 
     // The plan: demonstration states only, roll-ins within [8, share of the step limit]; share 0
     // is the control of plain demonstrations.
-    let jobs = dataset::takeover_plan(&[Suite::Goal, Suite::Long], 3, 0, dataset::DEFAULT_NOISE, 0.5).unwrap();
+    let jobs = dataset::takeover_plan(&[Suite::Goal, Suite::Long], (0, 3), 0, dataset::DEFAULT_NOISE, 0.5).unwrap();
     assert_eq!(jobs.len(), 60);
     for j in &jobs {
         let max = tasks::find(j.job.suite, j.job.task).unwrap().instance(0).unwrap().max_steps;
         assert!(j.job.init >= tasks::INIT_STATES && (8..=max / 2).contains(&j.rollin), "{j:?}");
     }
     assert!(jobs.iter().map(|j| j.rollin).collect::<std::collections::BTreeSet<_>>().len() > 20, "roll-ins vary");
-    assert!(dataset::takeover_plan(&[Suite::Goal], 3, 0, 0.03, 0.0).unwrap().iter().all(|j| j.rollin == 0));
+    assert!(dataset::takeover_plan(&[Suite::Goal], (0, 3), 0, 0.03, 0.0).unwrap().iter().all(|j| j.rollin == 0));
+    // From a later first state: other layouts of the same tasks (a task's states 50, 51), the
+    // seeds and roll-ins of the states they share with a longer plan from 0 unchanged.
+    let later = dataset::takeover_plan(&[Suite::Goal], (50, 2), 0, dataset::DEFAULT_NOISE, 0.5).unwrap();
+    let long = dataset::takeover_plan(&[Suite::Goal], (0, 52), 0, dataset::DEFAULT_NOISE, 0.5).unwrap();
+    assert_eq!(later.iter().filter(|j| j.job.task == 0).map(|j| j.job.init).collect::<Vec<_>>(), [tasks::INIT_STATES + 50, tasks::INIT_STATES + 51]);
+    for j in &later {
+        let same = long.iter().find(|l| (l.job.task, l.job.init) == (j.job.task, j.job.init)).unwrap();
+        assert_eq!((same.job.seed, same.rollin), (j.job.seed, j.rollin));
+    }
 
     // The aggregate.
     let base_dir = temp_dir("takeover-base");
     let base = small_dataset(&base_dir);
     let dir = temp_dir("takeover");
-    let jobs = dataset::takeover_plan(&[Suite::Goal], 1, 0, dataset::DEFAULT_NOISE, 0.3).unwrap();
+    let jobs = dataset::takeover_plan(&[Suite::Goal], (0, 1), 0, dataset::DEFAULT_NOISE, 0.3).unwrap();
     let jobs = &jobs[..2];
     let meta = dataset::write_takeover(&dir, &Dataset::open(&base_dir).unwrap(), jobs, &|| eval::make_policy("random"), 2, "test", &|_| {}).unwrap();
     assert_eq!(meta.episodes.len(), base.episodes.len() + 2);

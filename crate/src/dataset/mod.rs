@@ -686,14 +686,14 @@ pub struct TakeoverJob {
 /// ones), each with a roll-in drawn uniformly from 8 ticks (one chunk) to `max_rollin` of the
 /// task's step limit, seeded by `seed`. `max_rollin` 0 gives no roll-in: plain demonstrations
 /// with the same seeds, the control that adds as many expert frames without the policy's states.
-pub fn takeover_plan(suites: &[Suite], per_task: usize, seed: u64, noise: f32, max_rollin: f32) -> Result<Vec<TakeoverJob>> {
+pub fn takeover_plan(suites: &[Suite], (first, per_task): (usize, usize), seed: u64, noise: f32, max_rollin: f32) -> Result<Vec<TakeoverJob>> {
     let mut out = Vec::new();
     for &suite in suites {
         for task in 0..tasks::TASKS_PER_SUITE {
             let max_steps = tasks::find(suite, task)?.any_instance(tasks::INIT_STATES)?.max_steps;
             let hi = (max_steps as f32 * max_rollin) as u32;
             let lo = hi.min(8);
-            for k in 0..per_task.min(tasks::DEMO_STATES) {
+            for k in first.min(tasks::DEMO_STATES)..(first + per_task).min(tasks::DEMO_STATES) {
                 let init = tasks::INIT_STATES + k;
                 let s = crate::eval::episode_seed(seed ^ crate::eval::episode::ROLLIN_STREAM, suite, task, init);
                 let rollin = lo + Rng::new(s).split(0x7011).below(u64::from(hi - lo) + 1) as u32;

@@ -189,6 +189,10 @@ pub struct TakeoverArgs {
     /// takeover episodes per task, on its demonstration initial states
     #[arg(long, value_name = "K", default_value_t = 25)]
     per_task: usize,
+    /// the first demonstration initial state taken (0: the states the default dataset records;
+    /// 50 with --per-task 50: fifty layouts per task that it does not)
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    first_state: usize,
     /// the longest roll-in, as a share of the task's step limit (0: plain demonstrations, the control)
     #[arg(long, value_name = "F", default_value_t = 0.5, value_parser = crate::args::finite)]
     max_rollin: f32,
@@ -208,6 +212,9 @@ fn takeover(a: &TakeoverArgs) -> Result<()> {
     if !(1..=vla_lab::tasks::DEMO_STATES).contains(&a.per_task) {
         return Err(Error::invalid("--per-task", a.per_task, format!("expected 1 to {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
     }
+    if a.first_state + a.per_task > vla_lab::tasks::DEMO_STATES {
+        return Err(Error::invalid("--first-state", a.first_state, format!("with --per-task {} it runs past the {} demonstration initial states", a.per_task, vla_lab::tasks::DEMO_STATES)));
+    }
     if !(0.0..=1.0).contains(&a.max_rollin) {
         return Err(Error::invalid("--max-rollin", a.max_rollin, "expected the longest roll-in as a share of the task's step limit, 0 to 1"));
     }
@@ -216,7 +223,7 @@ fn takeover(a: &TakeoverArgs) -> Result<()> {
     let choice = a.policy.choice(Some("hybrid"))?;
     let data = &a.data;
     let base = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
-    let jobs = vla_lab::dataset::takeover_plan(&suites, a.per_task, a.seed, noise, a.max_rollin)?;
+    let jobs = vla_lab::dataset::takeover_plan(&suites, (a.first_state, a.per_task), a.seed, noise, a.max_rollin)?;
     let bar = Progress::new("takeover", jobs.len());
     let t0 = std::time::Instant::now();
     let generator = format!("{} ({}); the episodes of {data} first", command_line(), env!("CARGO_PKG_VERSION"));
