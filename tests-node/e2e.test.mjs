@@ -761,6 +761,24 @@ test('WebGPU device loss mid-episode: the page says so, goes on on the CPU engin
   }
 });
 
+test('bench decode on the page\'s WebGPU kernels: the CLI\'s lines, one submission per Mask-CoT decision, the ratios last', async () => {
+  const { page, problems, close } = await openPage('?paused=1', [WEBGPU]);
+  try {
+    const out = await page.evaluate(async () => {
+      const m = await import('/vla-lab.js');
+      const bytes = async (name) => new Uint8Array(await (await fetch(`policy/${name}/weights.bin`)).arrayBuffer());
+      return m.benchDecodeGpu(await bytes('hybrid'), await bytes('ar'), await bytes('ar-cot'), 1);
+    });
+    const lines = out.split('\n');
+    assert.match(lines[0], /^bench decode \(wasm, WebGPU kernels on .*\): 1 decisions each/);
+    assert.match(out, /submissions per decision \(each with one read-back\): hybrid mask-cot 1\.0, full-cot \d+\.\d, ar 56\.0, ar-cot \d+\.\d/);
+    assert.match(lines[lines.length - 1], /^mask_cot_over_ar=\d+\.\d{3} full_cot_over_ar_cot=\d+\.\d{3}$/);
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
 test('a truncated weight file and a missing reasoner file: each named in the page, the rest working', async () => {
   const good = readFileSync(new URL('../dist/policy/hybrid/weights.bin', import.meta.url));
   const extra = (path) => {
