@@ -329,12 +329,7 @@ pub(crate) async fn read_mapped(buffer: &wgpu::Buffer, bytes: u64, what: &str) -
         flag.set(Some(r.is_ok()));
         let _ = resolve.call0(&wasm_bindgen::JsValue::NULL);
     });
-    let timeout = js_sys::Promise::new(&mut |res, _| {
-        let global = js_sys::global();
-        let set_timeout: js_sys::Function = js_sys::Reflect::get(&global, &"setTimeout".into()).expect("setTimeout should exist").into();
-        let _ = set_timeout.call2(&global, &res, &MAP_TIMEOUT_MS.into());
-    });
-    let _ = wasm_bindgen_futures::JsFuture::from(js_sys::Promise::race(&js_sys::Array::of2(&mapped, &timeout))).await;
+    let _ = wasm_bindgen_futures::JsFuture::from(js_sys::Promise::race(&js_sys::Array::of2(&mapped, &timer(MAP_TIMEOUT_MS)))).await;
     match done.get() {
         Some(true) => {}
         Some(false) => return Err(Error::Graphics(format!("mapping the buffer of {what} failed"))),
@@ -350,12 +345,16 @@ const MAP_TIMEOUT_MS: i32 = 20_000;
 
 /// Yields to the JS event loop for about `ms` milliseconds (browser or Node).
 pub(crate) async fn sleep_ms(ms: i32) {
-    let promise = js_sys::Promise::new(&mut |resolve, _| {
+    let _ = wasm_bindgen_futures::JsFuture::from(timer(ms)).await;
+}
+
+/// A promise that `setTimeout` resolves after `ms` milliseconds (browser or Node).
+fn timer(ms: i32) -> js_sys::Promise {
+    js_sys::Promise::new(&mut |resolve, _| {
         let global = js_sys::global();
         let set_timeout: js_sys::Function = js_sys::Reflect::get(&global, &"setTimeout".into()).expect("setTimeout should exist").into();
         let _ = set_timeout.call2(&global, &resolve, &ms.into());
-    });
-    let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
+    })
 }
 
 fn depth_view(device: &wgpu::Device, w: u32, h: u32) -> wgpu::TextureView {

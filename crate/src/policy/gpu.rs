@@ -329,6 +329,11 @@ impl GpuEngine {
         if let Some(why) = self.lost() {
             return Err(Error::Graphics(format!("the WebGPU device was lost ({why})")));
         }
+        // A pending forward whose logits are read is submitted first (its read-back would be
+        // overwritten), as is a full parameter buffer.
+        if !self.can_defer() {
+            return Err(Error::invalid("forward", "record", "the pending submission is full or reads logits: submit it first"));
+        }
         let a = self.cpu.weights().config.arch.clone();
         let d = a.d_model as u32;
         let n = req.roles.len();
@@ -385,11 +390,6 @@ impl GpuEngine {
             }
         };
         debug_assert!(list.len() <= dispatches_per_forward(a.n_layers));
-        // A pending forward whose logits are read is submitted first (its read-back would be
-        // overwritten), as is a full parameter buffer.
-        if self.pending.read > 0 || self.pending.dispatches + list.len() > self.max_dispatches {
-            return Err(Error::invalid("forward", "record", "the pending submission is full or reads logits: submit it first"));
-        }
         let first = self.pending.dispatches;
         let mut blocks = vec![0u8; list.len() * PARAM_STRIDE as usize];
         for (i, (_, p, _)) in list.iter().enumerate() {

@@ -587,13 +587,10 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
             return Err(Error::Data { file: p.display().to_string(), reason: "--init: its architecture, action bins or CoT vocabulary differ from what this dataset and preset imply".into() });
         }
         if adds_film {
+            // Every tensor the file has, by name; the FiLM tables keep their fresh (zero) init.
             let names: Vec<String> = weights.specs().iter().map(|s| s.name.clone()).collect();
-            for (name, t) in names.iter().zip(weights.tensors.iter_mut()) {
-                if name.ends_with("film") {
-                    t.iter_mut().for_each(|v| *v = 0.0);
-                } else {
-                    *t = w.tensors[w.index(name)].clone();
-                }
+            for (name, t) in names.iter().zip(weights.tensors.iter_mut()).filter(|(n, _)| !n.ends_with("film")) {
+                *t = w.tensors[w.index(name)].clone();
             }
             eprintln!("starting from {} (its FiLM tables added, at zero)", p.display());
         } else {
