@@ -104,7 +104,7 @@ pub fn reasoner_line(parts: &Parts) -> Result<String> {
     for world in [WorldKind::Learned, WorldKind::Oracle] {
         let mut r = Reasoner::new(parts.clone(), Settings { world, ..Settings::default() })?;
         r.set_task(inst.suite.task_id(inst.task))?;
-        let a = r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(11))?;
+        let a = r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(11))?;
         for v in a {
             action.add_bytes(&v.to_le_bytes());
         }

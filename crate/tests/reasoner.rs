@@ -181,7 +181,7 @@ fn with_the_gate_the_proposal_child_under_the_oracle_is_the_policys_own_outcome(
         s.search.gate = Some(gate);
         let mut r = Reasoner::new(parts.clone(), s).unwrap();
         r.set_task(inst.suite.task_id(inst.task)).unwrap();
-        let executed = r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(5)).unwrap();
+        let executed = r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(5)).unwrap();
         let t = &r.tree;
         let p = t.proposal_child.expect("the proposal is a child of the root");
         assert_eq!(t.parent[p], 0);
@@ -328,7 +328,7 @@ fn the_task_scoped_kde_never_proposes_a_chunk_of_another_task() {
         let mut r = Reasoner::new(parts.clone(), s).unwrap();
         r.set_task(a).unwrap();
         for seed in 0..5 {
-            r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(seed)).unwrap();
+            r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(seed)).unwrap();
             let t = &r.tree;
             for c in 1..t.len() {
                 let mean = t.action_of(c).iter().sum::<f32>() / dim as f32;
@@ -348,12 +348,12 @@ fn the_task_scoped_kde_never_proposes_a_chunk_of_another_task() {
     let mut r = Reasoner::new(parts.clone(), Settings::default()).unwrap();
     let e = r.set_task(a).unwrap_err().to_string();
     assert!(e.contains("no task ids") && e.contains("vla-lab train kde"), "{e}");
-    let e = r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(0)).unwrap_err().to_string();
+    let e = r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(0)).unwrap_err().to_string();
     assert!(e.contains("no task ids"), "{e}");
     let mut s = Settings::default();
     s.search.scope = KdeScope::All;
     let mut r = Reasoner::new(parts, s).unwrap();
-    r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(0)).unwrap();
+    r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(0)).unwrap();
 }
 
 #[test]
@@ -369,7 +369,7 @@ fn residual_candidates_are_the_proposal_moved_by_one_offset_per_chunk() {
     s.search.bandwidth = 0.3;
     let mut r = Reasoner::new(parts, s).unwrap();
     r.set_task(inst.suite.task_id(inst.task)).unwrap();
-    r.decide(&scene, &inst.instruction, &proposal, &mut Rng::new(2)).unwrap();
+    r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(2)).unwrap();
     let t = &r.tree;
     for c in t.children_of(0) {
         let a = t.action_of(c);

@@ -408,11 +408,12 @@ impl Reasoner {
         Ok(())
     }
 
-    /// Searches around `proposal` (one chunk, flattened) in `scene` and returns the executed chunk
-    /// (Eq. 1). The tree and timings stay in [`Reasoner::tree`] and [`Reasoner::timing`].
-    pub fn decide(&mut self, scene: &Scene, instruction: &str, proposal: &[f32], rng: &mut Rng) -> Result<Vec<f32>> {
+    /// Searches around `proposal` (one chunk, flattened; decoded from `dist` where the policy has
+    /// one) in `scene` and returns the executed chunk (Eq. 1). The tree and timings stay in
+    /// [`Reasoner::tree`] and [`Reasoner::timing`].
+    pub fn decide(&mut self, scene: &Scene, instruction: &str, proposal: &[f32], dist: Option<&crate::eval::policy::ActionDistribution>, rng: &mut Rng) -> Result<Vec<f32>> {
         let bodies = Bodies::of(scene);
-        let now = Present { scene, bodies: &bodies, instruction, proposal };
+        let now = Present { scene, bodies: &bodies, instruction, proposal, dist };
         let kde = match (self.settings.search.scope, &self.task_kde, &self.parts.kde_tasks) {
             (search::KdeScope::All, _, _) => &self.kde,
             (search::KdeScope::Task, _, None) => return Err(no_task_ids()),
@@ -511,7 +512,7 @@ impl Schedule {
     /// a search is due, decided in `policy_ms`), in `scene` (`None`: no privileged state, no
     /// search): the executed chunk when a search was due and ran, else `None` (the proposal runs;
     /// a wrong-sized proposal or a failed search is kept in [`Schedule::error`]).
-    pub fn decide(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, proposal: &dyn Fn() -> Vec<f32>, policy_ms: f64) -> Option<Vec<f32>> {
+    pub fn decide(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, proposal: &dyn Fn() -> Vec<f32>, dist: Option<&crate::eval::policy::ActionDistribution>, policy_ms: f64) -> Option<Vec<f32>> {
         self.latency = Latency { policy_ms, search: Timing::default() };
         let scene = scene.filter(|_| self.due(reasoner, tick))?;
         let proposal = proposal();
@@ -519,7 +520,7 @@ impl Schedule {
             self.error = Some(format!("the policy proposed {} actions; the reasoner works on {}-action chunks", proposal.len() / ACTION_DIM, reasoner.chunk()));
             return None;
         }
-        match reasoner.decide(scene, instruction, &proposal, &mut self.rng) {
+        match reasoner.decide(scene, instruction, &proposal, dist, &mut self.rng) {
             Ok(a) => {
                 self.latency.search = reasoner.timing;
                 self.last_search = Some(tick);
@@ -540,7 +541,7 @@ impl Schedule {
     pub fn around(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, chunk: &mut Chunk, policy_ms: f64) {
         let actions = &chunk.actions;
         let proposal = || actions.iter().flatten().copied().collect();
-        if let Some(a) = self.decide(reasoner, scene, instruction, tick, &proposal, policy_ms) {
+        if let Some(a) = self.decide(reasoner, scene, instruction, tick, &proposal, chunk.dist.as_ref(), policy_ms) {
             for (dst, src) in chunk.actions.iter_mut().zip(a.chunks_exact(ACTION_DIM)) {
                 dst.copy_from_slice(src);
             }

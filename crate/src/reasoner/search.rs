@@ -18,6 +18,7 @@
 //!   sign is an α-weighted vote between the two. When the vote agrees with the policy, the policy's
 //!   own value is kept, so α = 1 returns the policy's action bit for bit.
 
+use crate::eval::policy::ActionDistribution;
 use super::kde::Kde;
 use super::state::{Bodies, WorldState};
 use super::world::WorldModel;
@@ -55,17 +56,24 @@ pub enum Expansion {
     /// N Gaussian perturbations of the node's action, independent per tick, the k nearest kept
     /// (the ablation).
     Noise,
+    /// At the root, N chunks sampled from the policy's own distribution (every action token's bin
+    /// drawn from its probabilities at temperature 1, the bin's centre taken: the hybrid decodes
+    /// the chunk's tokens in one pass, so they are independent given the observation), the k
+    /// nearest the proposal kept; below the root, where the policy was never asked, the residual
+    /// expansion (issue 13, part 3's further ablation row).
+    Policy,
 }
 
 impl Expansion {
     /// Every expansion, in the order the flag's help names them.
-    pub const ALL: [Self; 3] = [Self::Kde, Self::Residual, Self::Noise];
-    /// `kde`, `residual` or `noise`.
+    pub const ALL: [Self; 4] = [Self::Kde, Self::Residual, Self::Noise, Self::Policy];
+    /// `kde`, `residual`, `noise` or `policy`.
     pub fn name(self) -> &'static str {
         match self {
             Self::Kde => "kde",
             Self::Residual => "residual",
             Self::Noise => "noise",
+            Self::Policy => "policy",
         }
     }
     /// Parses `--expansion`.
@@ -74,7 +82,8 @@ impl Expansion {
             "kde" => Ok(Self::Kde),
             "residual" => Ok(Self::Residual),
             "noise" => Ok(Self::Noise),
-            _ => Err(Error::invalid("--expansion", s, "expected kde, residual or noise")),
+            "policy" => Ok(Self::Policy),
+            _ => Err(Error::invalid("--expansion", s, "expected kde, residual, noise or policy")),
         }
     }
 }
@@ -494,6 +503,29 @@ pub struct Present<'a> {
     pub instruction: &'a str,
     /// The policy's proposal (one chunk, flattened): the root's action.
     pub proposal: &'a [f32],
+    /// The distribution the proposal was decoded from, where the policy has one (the `policy`
+    /// expansion samples it).
+    pub dist: Option<&'a ActionDistribution>,
+}
+
+/// Fills `out` (one chunk, flattened) with a sample of `dist`: each action token's bin drawn from
+/// its probabilities, its centre taken. `dist` must hold one distribution per value of `out`.
+pub fn sample_policy(dist: &ActionDistribution, rng: &mut Rng, out: &mut [f32]) {
+    for (i, (o, p)) in out.iter_mut().zip(dist.probs.chunks_exact(dist.bins)).enumerate() {
+        let total: f32 = p.iter().sum();
+        let mut u = rng.unit() * total;
+        let mut b = p.len() - 1;
+        for (j, &q) in p.iter().enumerate() {
+            if u < q {
+                b = j;
+                break;
+            }
+            u -= q;
+        }
+        let d = i % ACTION_DIM;
+        let (l, h) = (dist.low[d], dist.high[d]);
+        *o = l + (b as f32 + 0.5) * (h - l) / dist.bins as f32;
+    }
 }
 
 /// Algorithm 1: builds `tree` around the policy's proposal `now.proposal` (one chunk) and returns
@@ -599,9 +631,23 @@ impl Expander<'_, '_> {
         let d = tree.depth[node] as usize;
         // Expansion (Eq. 2): N candidates, the k nearest the node's action.
         let centre = tree.action_of(node).to_vec();
+        let dist = match (cfg.expansion, d) {
+            (Expansion::Policy, 0) => {
+                let dist = self.now.dist.ok_or_else(|| Error::invalid("expansion", "policy", "needs the policy's action distribution, and this policy gave none"))?;
+                if dist.probs.len() != dim * dist.bins || dist.low.len() != ACTION_DIM || dist.high.len() != ACTION_DIM {
+                    return Err(Error::invalid("expansion", "policy", format!("the policy's distribution holds {} values for a {dim}-value chunk", dist.probs.len() / dist.bins.max(1))));
+                }
+                Some(dist)
+            }
+            _ => None,
+        };
         for s in self.samples.chunks_exact_mut(dim) {
             match cfg.expansion {
                 Expansion::Kde => kde.sample(rng, s),
+                Expansion::Policy => match dist {
+                    Some(dist) => sample_policy(dist, rng, s),
+                    None => kde.offset(rng, &centre, s),
+                },
                 Expansion::Residual => kde.offset(rng, &centre, s),
                 Expansion::Noise => {
                     for ((o, c), h) in s.iter_mut().zip(&centre).zip(kde.bandwidth()) {
@@ -736,7 +782,7 @@ pub mod fake {
         let scene = Scene::with_layout(inst.layout.clone());
         let bodies = Bodies::of(&scene);
         let proposal: Vec<f32> = (0..56).map(|i| ((i * 13 % 7) as f32 - 3.0) / 5.0).collect();
-        let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction, proposal: &proposal };
+        let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction, proposal: &proposal, dist: None };
         let mut tree = Tree::with_capacity(cfg.nodes(), 8);
         search(cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &now, &mut Rng::new(seed), &mut tree).expect("the golden search runs");
         tree
@@ -764,6 +810,55 @@ pub mod fake {
 pub(crate) mod tests {
     use super::fake::run;
     use super::*;
+
+    #[test]
+    fn the_policy_expansion_samples_the_policys_own_distribution_at_the_root_only() {
+        use super::fake::{FakeValue, FakeWorld, small_kde};
+        use crate::tasks::{Suite, find};
+        // A distribution over 4 bins on [-1, 1] (centres −0.75, −0.25, 0.25, 0.75): tokens of
+        // even index certain of bin 2, odd ones split 30 / 70 between bins 0 and 3.
+        let (bins, dim) = (4usize, 56usize);
+        let probs: Vec<f32> = (0..dim).flat_map(|i| if i % 2 == 0 { [0.0, 0.0, 1.0, 0.0] } else { [0.3, 0.0, 0.0, 0.7] }).collect();
+        let dist = ActionDistribution { bins, low: vec![-1.0; ACTION_DIM], high: vec![1.0; ACTION_DIM], probs };
+        let mut out = vec![0.0f32; dim];
+        let (mut high, mut odd) = (0usize, 0usize);
+        let mut rng = Rng::new(3);
+        for _ in 0..2000 {
+            sample_policy(&dist, &mut rng, &mut out);
+            for (i, &v) in out.iter().enumerate() {
+                if i % 2 == 0 {
+                    assert_eq!(v, 0.25, "a certain token drew another bin");
+                } else {
+                    assert!(v == -0.75 || v == 0.75, "token {i} drew {v}: a bin of probability 0");
+                    odd += 1;
+                    high += usize::from(v == 0.75);
+                }
+            }
+        }
+        let share = high as f64 / odd as f64;
+        assert!((share - 0.7).abs() < 0.01, "bin 3 drawn {share} of the time, its probability 0.7");
+
+        // In a search: the root's children are samples of it; the grandchildren are the residual
+        // expansion's (off the bin centres); without a distribution the search refuses by name.
+        let inst = find(Suite::Object, 1).unwrap().instance(2).unwrap();
+        let scene = Scene::with_layout(inst.layout.clone());
+        let bodies = Bodies::of(&scene);
+        let proposal = vec![0.25f32; dim];
+        let cfg = Config { expansion: Expansion::Policy, ..Config::default() };
+        let mut tree = Tree::with_capacity(cfg.nodes(), 8);
+        let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction, proposal: &proposal, dist: Some(&dist) };
+        search(&cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &now, &mut Rng::new(7), &mut tree).unwrap();
+        let centres = [-0.75f32, -0.25, 0.25, 0.75];
+        for c in tree.children_of(ROOT) {
+            assert!(tree.action_of(c).iter().all(|v| centres.contains(v)), "a root child is not a sample of the distribution");
+        }
+        let deeper: Vec<usize> = (0..tree.len()).filter(|&i| tree.depth[i] == 2).collect();
+        assert!(!deeper.is_empty());
+        assert!(deeper.iter().all(|&i| tree.action_of(i).iter().any(|v| !centres.contains(v))), "below the root the residual expansion runs");
+        let e = search(&cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &Present { dist: None, ..now }, &mut Rng::new(7), &mut tree).unwrap_err().to_string();
+        assert!(e.contains("policy") && e.contains("distribution"), "{e}");
+        assert_eq!(Expansion::parse("policy").unwrap(), Expansion::Policy);
+    }
 
     #[test]
     fn eq4_and_eq5_on_hand_computed_cases() {

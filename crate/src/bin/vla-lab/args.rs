@@ -131,7 +131,7 @@ pub struct SearchArgs {
     #[arg(long, value_name = "S")]
     pub sims: Option<String>,
     /// candidates: kde (samples of the prior), residual (the proposal plus kernel offsets, the
-    /// default) or noise
+    /// default), noise, or policy (at the root, samples of the policy's own action distribution)
     #[arg(long, value_name = "E")]
     pub expansion: Option<String>,
     /// the KDE over the current task's chunks (task, the default) or all tasks' (all)
