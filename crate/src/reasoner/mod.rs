@@ -508,14 +508,15 @@ impl Schedule {
         self.last_search.is_none_or(|t| tick.saturating_sub(t) >= u64::from(reasoner.settings.search.every))
     }
 
-    /// The decision at `tick` (the policy's proposal, one chunk flattened by `proposal` only when
-    /// a search is due, decided in `policy_ms`), in `scene` (`None`: no privileged state, no
-    /// search): the executed chunk when a search was due and ran, else `None` (the proposal runs;
-    /// a wrong-sized proposal or a failed search is kept in [`Schedule::error`]).
-    pub fn decide(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, proposal: &dyn Fn() -> Vec<f32>, dist: Option<&crate::eval::policy::ActionDistribution>, policy_ms: f64) -> Option<Vec<f32>> {
+    /// The decision at `tick` (the policy's proposal `chunk`, flattened only when a search is
+    /// due, decided in `policy_ms`), in `scene` (`None`: no privileged state, no search): the
+    /// executed chunk when a search was due and ran, else `None` (the proposal runs; a
+    /// wrong-sized proposal or a failed search is kept in [`Schedule::error`]).
+    pub fn decide(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, chunk: &Chunk, policy_ms: f64) -> Option<Vec<f32>> {
         self.latency = Latency { policy_ms, search: Timing::default() };
         let scene = scene.filter(|_| self.due(reasoner, tick))?;
-        let proposal = proposal();
+        let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
+        let dist = chunk.dist.as_ref();
         if proposal.len() != reasoner.chunk() * ACTION_DIM {
             self.error = Some(format!("the policy proposed {} actions; the reasoner works on {}-action chunks", proposal.len() / ACTION_DIM, reasoner.chunk()));
             return None;
@@ -539,9 +540,7 @@ impl Schedule {
     /// blend is written over its actions. [`ReasonerPolicy`] and the page's live stack
     /// ([`crate::eval::live::LiveStack`]) both reason through it.
     pub fn around(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, chunk: &mut Chunk, policy_ms: f64) {
-        let actions = &chunk.actions;
-        let proposal = || actions.iter().flatten().copied().collect();
-        if let Some(a) = self.decide(reasoner, scene, instruction, tick, &proposal, chunk.dist.as_ref(), policy_ms) {
+        if let Some(a) = self.decide(reasoner, scene, instruction, tick, chunk, policy_ms) {
             for (dst, src) in chunk.actions.iter_mut().zip(a.chunks_exact(ACTION_DIM)) {
                 dst.copy_from_slice(src);
             }
