@@ -38,6 +38,19 @@ pub struct ActionDistribution {
     pub probs: Vec<f32>,
 }
 
+impl ActionDistribution {
+    /// The distribution `probs` (`[steps][ACTION_DIM][bins]`) over the bins of `bins`.
+    pub fn of(bins: &crate::policy::tokens::ActionBins, probs: Vec<f32>) -> Self {
+        Self { bins: bins.bins, low: bins.low.clone(), high: bins.high.clone(), probs }
+    }
+
+    /// The centre of bin `b` of dimension `d` (as [`crate::policy::tokens::ActionBins::value`]).
+    pub fn centre(&self, d: usize, b: usize) -> f32 {
+        let (l, h) = (self.low[d], self.high[d]);
+        l + (b.min(self.bins - 1) as f32 + 0.5) * (h - l) / self.bins as f32
+    }
+}
+
 /// A policy's decision: the actions to execute open-loop, and where it has one, the distribution
 /// they were drawn from.
 #[derive(Debug, Clone, PartialEq, Default)]

@@ -196,7 +196,7 @@ impl Policy for VlaPolicy {
         if !dec.cot.is_empty() {
             self.cot = Some(cfg.cot_vocab.decode_cot(&dec.cot));
         }
-        let dist = ActionDistribution { bins: cfg.arch.bins, low: bins.low.clone(), high: bins.high.clone(), probs: dec.probs.clone() };
+        let dist = ActionDistribution::of(bins, dec.probs.clone());
         self.last = Some(dec);
         Chunk { actions, dist: Some(dist) }
     }

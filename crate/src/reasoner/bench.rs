@@ -51,7 +51,7 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Confi
         let ids = policy.weights().config.instr_vocab.encode(instr);
         let d = policy.decide(&Inputs { image: &img.rgb, wrist: policy.wrist_input(&w.rgb), instr: &ids, proprio: Proprio::of(scene).to_array() }, CotMode::Full, 0.0, &mut rng, &mut |_| {})?;
         let proposal: Vec<f32> = d.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
-        let dist = crate::eval::policy::ActionDistribution { bins: bins.bins, low: bins.low.clone(), high: bins.high.clone(), probs: d.probs.clone() };
+        let dist = crate::eval::policy::ActionDistribution::of(bins, d.probs.clone());
         let t1 = crate::clock::now_ms();
         reasoner.decide(scene, instr, &proposal, Some(&dist), &mut rng)?;
         let t2 = crate::clock::now_ms();

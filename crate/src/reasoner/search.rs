@@ -522,9 +522,7 @@ pub fn sample_policy(dist: &ActionDistribution, rng: &mut Rng, out: &mut [f32]) 
             }
             u -= q;
         }
-        let d = i % ACTION_DIM;
-        let (l, h) = (dist.low[d], dist.high[d]);
-        *o = l + (b as f32 + 0.5) * (h - l) / dist.bins as f32;
+        *o = dist.centre(i % ACTION_DIM, b);
     }
 }
 
