@@ -550,3 +550,59 @@ fn takeover_episodes_record_the_expert_from_where_the_policy_left_it() {
         let _ = std::fs::remove_dir_all(&d);
     }
 }
+
+/// A policy episode (`data rollouts`): every tick the policy drives is recorded, its actions and
+/// trajectory those of the evaluation's engine for the same policy and seed; the labels are the
+/// expert's; the aggregate counts the episodes apart, training on demonstrations skips them,
+/// and the thread count does not matter.
+#[test]
+fn policy_episodes_record_what_the_policy_did_tick_by_tick() {
+    let jobs = dataset::rollout_plan(&[Suite::Goal, Suite::Long], (0, 3), 0);
+    assert_eq!(jobs.len(), 60);
+    assert!(jobs.iter().all(|j| j.mode == Mode::Policy && j.init >= tasks::INIT_STATES), "demonstration states only");
+    let later = dataset::rollout_plan(&[Suite::Goal], (2, 1), 0);
+    assert_eq!(later[0], jobs[2], "a later first state keeps its episode's seed");
+
+    let job = jobs[1]; // goal task 0, state 51
+    let (ep, meta) = dataset::record_policy(&job, eval::make_policy("random").unwrap().as_mut()).unwrap();
+    let inst = tasks::find(job.suite, job.task).unwrap().any_instance(job.init).unwrap();
+    let mut random = eval::make_policy("random").unwrap();
+    let mut run = eval::Episode::new(&inst, Perturbation::default(), job.seed, eval::episode::ROLLIN_STREAM, random.as_mut());
+    let mut actions = Vec::new();
+    run.run(random.as_mut(), u32::MAX, &mut |_, t| actions.extend_from_slice(&t.action));
+    assert_eq!((meta.mode, meta.success, meta.rollin), (Mode::Policy, false, 0));
+    assert_eq!(ep.ticks, inst.max_steps as usize, "every tick up to the step limit");
+    assert_eq!(ep.actions, actions, "the executed actions are the policy's");
+    assert_eq!(meta.hash, format!("{:016x}", run.scene().trajectory_hash()));
+    assert_eq!(ep.proprio[..8], vla_lab::observe::Proprio::of(&Scene::with_layout(inst.layout.clone())).to_array()[..], "from the initial state");
+    assert_ne!(ep.labels, ep.actions, "the labels are the expert's, not the random actions");
+    assert!((0..ep.ticks).all(|t| ep.cot_text(t).contains("reach") || ep.cot_text(t).contains("grasp")), "{}", ep.cot_text(0));
+    let again = dataset::record_policy(&job, eval::make_policy("random").unwrap().as_mut()).unwrap();
+    assert_eq!(again.0, ep, "a policy episode is deterministic");
+
+    // The expert as the policy succeeds: the last frame holds the goals, and nothing after it.
+    let (ep, meta) = dataset::record_policy(&jobs[4], eval::make_policy("expert").unwrap().as_mut()).unwrap();
+    let max = tasks::find(jobs[4].suite, jobs[4].task).unwrap().any_instance(jobs[4].init).unwrap().max_steps;
+    assert!(meta.success && ep.ticks < max as usize, "{meta:?}");
+    assert_eq!(ep.flags[ep.ticks - 1] & dataset::FLAG_SUCCESS, dataset::FLAG_SUCCESS);
+    assert!(ep.flags[..ep.ticks - 1].iter().all(|f| f & dataset::FLAG_SUCCESS == 0));
+
+    // The aggregate.
+    let base_dir = temp_dir("rollouts-base");
+    let base = small_dataset(&base_dir);
+    let dir = temp_dir("rollouts");
+    let jobs = &jobs[..2];
+    let meta = dataset::write_rollouts(&dir, &Dataset::open(&base_dir).unwrap(), jobs, &|| eval::make_policy("random"), 2, "test", &|_| {}).unwrap();
+    assert_eq!(meta.episodes[..base.episodes.len()], base.episodes[..], "the base's episodes first, as they were");
+    assert_eq!(meta.action_stats, base.action_stats);
+    let ds = Dataset::open(&dir).unwrap();
+    let c = ds.check().unwrap();
+    assert_eq!((c.episodes, c.policy_episodes, c.failure_rollouts), (base.episodes.len() + 2, 2, 1), "the policy episodes are counted apart from the failure rollout");
+    assert!(dataset::demonstrations(&ds.meta, 0).iter().all(|&i| i < base.episodes.len()), "policy episodes are not demonstrations");
+    let again = temp_dir("rollouts-again");
+    dataset::write_rollouts(&again, &Dataset::open(&base_dir).unwrap(), jobs, &|| eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
+    assert_eq!(std::fs::read(dir.join("dataset.json")).unwrap(), std::fs::read(again.join("dataset.json")).unwrap(), "the thread count does not matter");
+    for d in [base_dir, dir, again] {
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}

@@ -442,84 +442,28 @@ fn record_with(job: &EpisodeJob, rollin: Option<(u32, &mut dyn crate::eval::Poli
         }
         None => (Scene::with_layout(instance.layout.clone()), Monitor::new(instance.goals.clone()), false, None, 0u32),
     };
-    let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
-    let mut wrist = Renderer::wrist(WRIST_SIZE);
-    let bodies = stored_bodies(&scene);
-    let handles: Vec<_> = bodies.iter().map(|n| scene.handle(n).expect("stored bodies are named")).collect();
-    let (w, h) = (DEFAULT_SIZE as usize, DEFAULT_SIZE as usize);
-    let mut ep = Episode {
-        ticks: 0,
-        size: [w, h],
-        proprio: Vec::new(),
-        actions: Vec::new(),
-        labels: Vec::new(),
-        cot_table: Vec::new(),
-        cot: Vec::new(),
-        flags: Vec::new(),
-        progress: Vec::new(),
-        poses: Vec::new(),
-        n_bodies: bodies.len(),
-        images: Vec::new(),
-        wrist_size: WRIST_SIZE as usize,
-        wrist: Vec::new(),
-    };
-    let mut subtasks: Vec<String> = Vec::new();
-    let mut keyframes = Vec::new();
-    let mut last_grip: Option<bool> = None;
+    let mut rec = Recorder::new(&scene);
     // A roll-in that diverged records nothing; one that succeeded records the expert's first
     // tick of staying put (its `finish`).
     let end = if error.is_some() { start } else { instance.max_steps };
     for _ in start..end {
-        let image = renderer.render(&scene);
-        let wrist_image = wrist.render(&scene);
-        let p = Proprio::of(&scene);
         let action = expert.act(&scene);
-        let label = expert.label();
         let cot = expert.cot(&scene);
-        crate::expert::cot::check(&cot).map_err(|e| Error::invalid("chain of thought", &cot, e))?;
-        if subtasks.last().map(String::as_str) != Some(expert.subtask()) {
-            subtasks.push(expert.subtask().to_string());
-        }
-        let grip = action[6] > 0.0;
-        let key = last_grip != Some(grip);
-        last_grip = Some(grip);
-        for body in &handles {
-            let pose = scene.bodies()[*body].position();
-            let (tr, r) = (pose.translation, pose.rotation);
-            ep.poses.extend_from_slice(&[tr.x, tr.y, tr.z, r.x, r.y, r.z, r.w]);
-        }
+        let frame = rec.before(&scene, expert.subtask(), &cot)?;
         if let Err(e) = scene.step(&action) {
             // Physics blew up (rare: an object forced through the table by a perturbed rollout).
             // The episode ends here as a failure that says why; the ticks before are kept.
-            ep.poses.truncate(ep.ticks * ep.n_bodies * 7);
+            rec.abort();
             error = Some(e.to_string());
             break;
         }
         success = monitor.update(&scene);
-        ep.images.extend_from_slice(&image.rgb);
-        ep.wrist.extend_from_slice(&wrist_image.rgb);
-        ep.proprio.extend_from_slice(&p.to_array());
-        ep.actions.extend_from_slice(&action);
-        ep.labels.extend_from_slice(&label);
-        let idx = match ep.cot_table.iter().position(|c| *c == cot) {
-            Some(i) => i,
-            None => {
-                ep.cot_table.push(cot);
-                ep.cot_table.len() - 1
-            }
-        };
-        ep.cot.push(u16::try_from(idx).map_err(|_| Error::invalid("chain of thought table", idx, "more than 65535 distinct strings in one episode"))?);
-        if key {
-            keyframes.push(ep.ticks);
-        }
-        ep.flags.push(if key { FLAG_KEYFRAME } else { 0 } | if success { FLAG_SUCCESS } else { 0 });
-        ep.ticks += 1;
+        rec.after(frame, &action, &expert.label(), cot, success)?;
         if success {
             break;
         }
     }
-    let n = ep.ticks.max(2) - 1;
-    ep.progress = (0..ep.ticks).map(|t| t as f32 / n as f32).collect();
+    let (ep, keyframes, subtasks, bodies) = rec.finish();
     let meta = EpisodeMeta {
         file: String::new(),
         suite: job.suite,
@@ -539,6 +483,153 @@ fn record_with(job: &EpisodeJob, rollin: Option<(u32, &mut dyn crate::eval::Poli
         rollin: start,
     };
     Ok((ep, meta))
+}
+
+/// Records one episode that a learned policy drives from the initial state to its end, tick by
+/// tick ([`Mode::Policy`]): the frames are the policy's own states, its successes and its
+/// failures, which is what the reasoner's value and world model must judge and predict (the
+/// demonstrations and the scripted failure modes never reach most of them). The executed action
+/// is the policy's; the label and the chain of thought are the expert's for the same state, a
+/// fresh expert taking over at every tick ([`Expert::take_over`]: DAgger's labelling, Ross et al.
+/// 2011; where the policy is mid-way through a skill other than a held carry, that label is the
+/// skill's first phase, so a drawer grasp is labelled as its reach). The policy's episode is the
+/// evaluation's engine ([`crate::eval::Episode`]) with the roll-in's seed stream.
+pub fn record_policy(job: &EpisodeJob, policy: &mut dyn crate::eval::Policy) -> Result<(Episode, EpisodeMeta)> {
+    let task = tasks::find(job.suite, job.task)?;
+    let instance = task.any_instance(job.init)?;
+    let mut run = crate::eval::Episode::new(&instance, crate::scene::Perturbation::default(), job.seed, crate::eval::episode::ROLLIN_STREAM, policy);
+    let mut rec = Recorder::new(run.scene());
+    while !run.done() {
+        let mut expert = Expert::new(&instance, Mode::Nominal, Rng::new(job.seed).split(crate::eval::POLICY_STREAM)).with_noise(0.0);
+        expert.take_over(run.scene());
+        expert.act(run.scene());
+        let cot = expert.cot(run.scene());
+        let frame = rec.before(run.scene(), expert.subtask(), &cot)?;
+        match run.tick(policy) {
+            Some(t) => rec.after(frame, &t.action, &expert.label(), cot, t.success)?,
+            None => rec.abort(),
+        }
+    }
+    let (ep, keyframes, subtasks, bodies) = rec.finish();
+    let meta = EpisodeMeta {
+        file: String::new(),
+        suite: job.suite,
+        task: job.task,
+        init: job.init,
+        seed: job.seed,
+        mode: Mode::Policy,
+        instruction: instance.instruction.clone(),
+        success: run.success(),
+        ticks: ep.ticks,
+        keyframes,
+        subtasks,
+        bodies,
+        hash: format!("{:016x}", run.scene().trajectory_hash()),
+        checksum: String::new(),
+        error: run.error().map(str::to_string),
+        rollin: 0,
+    };
+    Ok((ep, meta))
+}
+
+/// An episode being recorded, tick by tick: the two cameras, the stored bodies, the frames so far.
+struct Recorder {
+    renderer: Renderer,
+    wrist: Renderer,
+    bodies: Vec<String>,
+    handles: Vec<rapier3d::prelude::RigidBodyHandle>,
+    ep: Episode,
+    subtasks: Vec<String>,
+    keyframes: Vec<usize>,
+    last_grip: Option<bool>,
+}
+
+/// A tick's observation, taken before its step.
+struct Frame {
+    image: crate::observe::Image,
+    wrist: crate::observe::Image,
+    proprio: Proprio,
+}
+
+impl Recorder {
+    fn new(scene: &Scene) -> Self {
+        let bodies = stored_bodies(scene);
+        let handles = bodies.iter().map(|n| scene.handle(n).expect("stored bodies are named")).collect();
+        let (w, h) = (DEFAULT_SIZE as usize, DEFAULT_SIZE as usize);
+        let ep = Episode {
+            ticks: 0,
+            size: [w, h],
+            proprio: Vec::new(),
+            actions: Vec::new(),
+            labels: Vec::new(),
+            cot_table: Vec::new(),
+            cot: Vec::new(),
+            flags: Vec::new(),
+            progress: Vec::new(),
+            poses: Vec::new(),
+            n_bodies: bodies.len(),
+            images: Vec::new(),
+            wrist_size: WRIST_SIZE as usize,
+            wrist: Vec::new(),
+        };
+        Self { renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), wrist: Renderer::wrist(WRIST_SIZE), bodies, handles, ep, subtasks: Vec::new(), keyframes: Vec::new(), last_grip: None }
+    }
+
+    /// The tick's views and proprio, and the bodies' poses, before its step; checks the chain of
+    /// thought and notes the subtask.
+    fn before(&mut self, scene: &Scene, subtask: &str, cot: &str) -> Result<Frame> {
+        let frame = Frame { image: self.renderer.render(scene), wrist: self.wrist.render(scene), proprio: Proprio::of(scene) };
+        crate::expert::cot::check(cot).map_err(|e| Error::invalid("chain of thought", cot, e))?;
+        if self.subtasks.last().map(String::as_str) != Some(subtask) {
+            self.subtasks.push(subtask.to_string());
+        }
+        for body in &self.handles {
+            let pose = scene.bodies()[*body].position();
+            let (tr, r) = (pose.translation, pose.rotation);
+            self.ep.poses.extend_from_slice(&[tr.x, tr.y, tr.z, r.x, r.y, r.z, r.w]);
+        }
+        Ok(frame)
+    }
+
+    /// The tick's step failed: its poses are dropped and nothing of it is kept.
+    fn abort(&mut self) {
+        self.ep.poses.truncate(self.ep.ticks * self.ep.n_bodies * 7);
+    }
+
+    /// The tick stepped: its frame, `action` executed, `label`, chain of thought and whether the
+    /// goals hold after it are kept.
+    fn after(&mut self, frame: Frame, action: &[f32; ACTION_DIM], label: &[f32; ACTION_DIM], cot: String, success: bool) -> Result<()> {
+        let ep = &mut self.ep;
+        let grip = action[6] > 0.0;
+        let key = self.last_grip != Some(grip);
+        self.last_grip = Some(grip);
+        ep.images.extend_from_slice(&frame.image.rgb);
+        ep.wrist.extend_from_slice(&frame.wrist.rgb);
+        ep.proprio.extend_from_slice(&frame.proprio.to_array());
+        ep.actions.extend_from_slice(action);
+        ep.labels.extend_from_slice(label);
+        let idx = match ep.cot_table.iter().position(|c| *c == cot) {
+            Some(i) => i,
+            None => {
+                ep.cot_table.push(cot);
+                ep.cot_table.len() - 1
+            }
+        };
+        ep.cot.push(u16::try_from(idx).map_err(|_| Error::invalid("chain of thought table", idx, "more than 65535 distinct strings in one episode"))?);
+        if key {
+            self.keyframes.push(ep.ticks);
+        }
+        ep.flags.push(if key { FLAG_KEYFRAME } else { 0 } | if success { FLAG_SUCCESS } else { 0 });
+        ep.ticks += 1;
+        Ok(())
+    }
+
+    /// The episode with its progress labels, its keyframes, subtasks and stored bodies.
+    fn finish(mut self) -> (Episode, Vec<usize>, Vec<String>, Vec<String>) {
+        let n = self.ep.ticks.max(2) - 1;
+        self.ep.progress = (0..self.ep.ticks).map(|t| t as f32 / n as f32).collect();
+        (self.ep, self.keyframes, self.subtasks, self.bodies)
+    }
 }
 
 /// The jobs of a default dataset: for each task, `per_task` nominal demonstrations on the
@@ -718,6 +809,54 @@ pub fn write_takeover(
     generator: &str,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Meta> {
+    let record = |policy: &mut Box<dyn crate::eval::Policy>, i: usize| record_takeover(&jobs[i].job, jobs[i].rollin, policy.as_mut());
+    write_aggregate(dir, base, jobs.len(), make, &record, (threads, generator, progress))
+}
+
+/// The policy episodes of `vla-lab data rollouts`: for each task, the demonstration states
+/// `INIT_STATES + first ..` (`per_task` of them; never an evaluation state), each episode seeded
+/// from `seed` as the takeovers' roll-ins are.
+pub fn rollout_plan(suites: &[Suite], (first, per_task): (usize, usize), seed: u64) -> Vec<EpisodeJob> {
+    let mut out = Vec::new();
+    for &suite in suites {
+        for task in 0..tasks::TASKS_PER_SUITE {
+            for k in first.min(tasks::DEMO_STATES)..(first + per_task).min(tasks::DEMO_STATES) {
+                let init = tasks::INIT_STATES + k;
+                let s = crate::eval::episode_seed(seed ^ crate::eval::episode::ROLLIN_STREAM, suite, task, init);
+                out.push(EpisodeJob { suite, task, init, mode: Mode::Policy, seed: s, noise: 0.0 });
+            }
+        }
+    }
+    out
+}
+
+/// Writes a dataset of `base`'s episodes followed by the policy episodes of `jobs`
+/// ([`record_policy`]), each worker driving with a policy from `make`; as [`write_takeover`]
+/// does, it keeps `base`'s statistics.
+pub fn write_rollouts(
+    dir: &Path,
+    base: &Dataset,
+    jobs: &[EpisodeJob],
+    make: &(dyn Fn() -> Result<Box<dyn crate::eval::Policy>> + Sync),
+    threads: usize,
+    generator: &str,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Meta> {
+    let record = |policy: &mut Box<dyn crate::eval::Policy>, i: usize| record_policy(&jobs[i], policy.as_mut());
+    write_aggregate(dir, base, jobs.len(), make, &record, (threads, generator, progress))
+}
+
+type Record<'a> = dyn Fn(&mut Box<dyn crate::eval::Policy>, usize) -> Result<(Episode, EpisodeMeta)> + Sync + 'a;
+
+/// `base`'s episodes (hard-linked) and then `n` episodes of `record`, written to `dir`.
+fn write_aggregate(
+    dir: &Path,
+    base: &Dataset,
+    n: usize,
+    make: &(dyn Fn() -> Result<Box<dyn crate::eval::Policy>> + Sync),
+    record: &Record<'_>,
+    (threads, generator, progress): (usize, &str, &(dyn Fn(usize) + Sync)),
+) -> Result<Meta> {
     check_held_out(&base.meta, &base.dir.join("dataset.json").display().to_string())?;
     create_episodes_dir(dir)?;
     let mut episodes = base.meta.episodes.clone();
@@ -732,11 +871,11 @@ pub fn write_takeover(
     }
     let offset = episodes.len();
     let recorded = crate::par::map_indexed(
-        jobs.len(),
+        n,
         threads,
         make,
         &|policy, i| {
-            let (ep, mut meta) = record_takeover(&jobs[i].job, jobs[i].rollin, policy.as_mut())?;
+            let (ep, mut meta) = record(policy, i)?;
             write_episode(dir, offset + i, &ep, &mut meta)?;
             Ok(meta)
         },
@@ -838,8 +977,10 @@ impl Dataset {
             } else {
                 c.failures += 1;
             }
-            if m.mode != Mode::Nominal {
-                c.failure_rollouts += 1;
+            match m.mode {
+                Mode::Nominal => {}
+                Mode::Policy => c.policy_episodes += 1,
+                _ => c.failure_rollouts += 1,
             }
             let f = self.dir.join("episodes").join(&m.file);
             c.bytes += std::fs::metadata(&f).map(|x| x.len()).unwrap_or(0);
@@ -859,6 +1000,8 @@ pub struct Counts {
     pub failures: usize,
     /// Episodes recorded in a failure mode.
     pub failure_rollouts: usize,
+    /// Episodes a learned policy drove ([`Mode::Policy`]).
+    pub policy_episodes: usize,
     /// Ticks (frames).
     pub ticks: usize,
     /// Keyframes.

@@ -37,6 +37,11 @@ pub enum Mode {
     EarlyRelease,
     /// Moves a different object than the instruction says (fails).
     WrongTarget,
+    /// No expert drove: a learned policy ran the whole episode, recorded tick by tick (`vla-lab
+    /// data rollouts`), its labels and chain of thought the expert's, taken over afresh at every
+    /// tick. Not a demonstration (training on demonstrations skips it) and not one of
+    /// [`Mode::ALL`], the expert's own modes.
+    Policy,
 }
 
 impl Mode {
@@ -49,6 +54,7 @@ impl Mode {
     pub fn default_noise(self) -> f32 {
         match self {
             Mode::Perturbed => 0.6,
+            Mode::Policy => 0.0,
             _ => 0.03,
         }
     }
@@ -60,6 +66,7 @@ impl Mode {
             Mode::Perturbed => "perturbed",
             Mode::EarlyRelease => "early_release",
             Mode::WrongTarget => "wrong_target",
+            Mode::Policy => "policy",
         }
     }
 }

@@ -107,6 +107,10 @@ pub enum Data {
     /// the base dataset plus takeover episodes (a policy drives, the expert takes over and is
     /// recorded), for DAgger-style training on the states the policy drifts into
     Takeover(TakeoverArgs),
+    /// the base dataset plus episodes a learned policy drives from start to end, recorded tick by
+    /// tick (its successes and failures, labelled by the expert), for the reasoner's value and
+    /// world model to learn the policy's own states
+    Rollouts(RolloutArgs),
 }
 
 pub fn run(d: &Data) -> Result<()> {
@@ -114,6 +118,7 @@ pub fn run(d: &Data) -> Result<()> {
         Data::Check { dir } => check(dir),
         Data::Probe(a) => probe(a),
         Data::Takeover(a) => takeover(a),
+        Data::Rollouts(a) => rollouts(a),
     }
 }
 
@@ -131,8 +136,8 @@ fn check(dir: &str) -> Result<()> {
         }
     }
     println!(
-        "episodes={} successes={} failures={} failure_rollouts={} frames={} keyframes={} bytes={}",
-        c.episodes, c.successes, c.failures, c.failure_rollouts, c.ticks, c.keyframes, c.bytes
+        "episodes={} successes={} failures={} failure_rollouts={} frames={} keyframes={} bytes={} policy_episodes={}",
+        c.episodes, c.successes, c.failures, c.failure_rollouts, c.ticks, c.keyframes, c.bytes, c.policy_episodes
     );
     Ok(())
 }
@@ -244,5 +249,62 @@ fn takeover(a: &TakeoverArgs) -> Result<()> {
     }
     let what = if rollin == 0 { "plain demonstrations (no roll-in: the control)" } else { "takeovers" };
     println!("dataset: {} ({} episodes: {} from {data}, {} {what})", a.out, meta.episodes.len(), base.meta.episodes.len(), new.len());
+    Ok(())
+}
+
+/// `vla-lab data rollouts`.
+#[derive(Debug, clap::Args)]
+pub struct RolloutArgs {
+    #[command(flatten)]
+    policy: PolicyArgs,
+    /// the dataset the policy episodes are added to
+    #[arg(long, value_name = "DIR", required = true)]
+    data: String,
+    /// the directory to write the aggregate dataset to
+    #[arg(long, value_name = "DIR", required = true)]
+    out: String,
+    /// spatial, object, goal, long or all (default), comma-separated
+    #[arg(long, value_name = "S")]
+    suite: Option<String>,
+    /// policy episodes per task, on its demonstration initial states
+    #[arg(long, value_name = "K", default_value_t = 25)]
+    per_task: usize,
+    /// the first demonstration initial state taken
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    first_state: usize,
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// worker threads (default: every core); the dataset does not depend on it
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+}
+
+fn rollouts(a: &RolloutArgs) -> Result<()> {
+    let dir = fresh_dataset_dir(&a.out)?;
+    let suites = vla_lab::tasks::parse_suites(a.suite.as_deref().unwrap_or("all"))?;
+    if !(1..=vla_lab::tasks::DEMO_STATES).contains(&a.per_task) {
+        return Err(Error::invalid("--per-task", a.per_task, format!("expected 1 to {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
+    }
+    if a.first_state + a.per_task > vla_lab::tasks::DEMO_STATES {
+        return Err(Error::invalid("--first-state", a.first_state, format!("with --per-task {} it runs past the {} demonstration initial states", a.per_task, vla_lab::tasks::DEMO_STATES)));
+    }
+    let threads = threads(a.threads)?;
+    let choice = a.policy.choice(Some("hybrid"))?;
+    let data = &a.data;
+    let base = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
+    let jobs = vla_lab::dataset::rollout_plan(&suites, (a.first_state, a.per_task), a.seed);
+    let bar = Progress::new("rollouts", jobs.len());
+    let t0 = std::time::Instant::now();
+    let generator = format!("{} ({}); the episodes of {data} first", command_line(), env!("CARGO_PKG_VERSION"));
+    let meta = vla_lab::dataset::write_rollouts(dir, &base, &jobs, &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
+    bar.finish();
+    let new = &meta.episodes[base.meta.episodes.len()..];
+    let ok = new.iter().filter(|e| e.success).count();
+    let ticks: usize = new.iter().map(|e| e.ticks).sum();
+    println!("rollouts: {} policy episodes ({ok} succeeded), {ticks} frames recorded, {:.0} s", new.len(), t0.elapsed().as_secs_f64());
+    for e in new.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} ({} task {} init {}): {}", e.file, e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
+    }
+    println!("dataset: {} ({} episodes: {} from {data}, {} policy episodes)", a.out, meta.episodes.len(), base.meta.episodes.len(), new.len());
     Ok(())
 }
