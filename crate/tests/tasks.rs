@@ -248,6 +248,13 @@ fn a_dataset_round_trips_and_every_frame_carries_its_labels() {
         // Bytes → episode → bytes is the identity, and recording again gives the same episode.
         let again = Episode::from_bytes(&ep.to_bytes(), "memory").unwrap();
         assert_eq!(again, ep);
+        // The states-only read: everything but the images, which stay compressed.
+        let states = ds.episode_states(i).unwrap();
+        assert_eq!(Episode { images: ep.images.clone(), wrist: ep.wrist.clone(), ..states.clone() }, ep);
+        assert!(states.images.is_empty() && states.wrist.is_empty());
+        let mut corrupt = ep.to_bytes();
+        *corrupt.last_mut().unwrap() ^= 1;
+        assert!(Episode::states_from_bytes(&corrupt, "memory").unwrap_err().to_string().contains("checksum"), "the checksum still covers the image blocks");
         let job = EpisodeJob { suite: m.suite, task: m.task, init: m.init, mode: m.mode, seed: m.seed, noise: meta.noise };
         assert_eq!(dataset::record(&job).unwrap().0, ep, "recording is deterministic");
         assert_eq!(ep.image(0).len(), 64 * 64 * 3);

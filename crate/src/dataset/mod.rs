@@ -267,6 +267,17 @@ impl Episode {
 
     /// Parses an episode file's bytes; `file` names it in errors.
     pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self> {
+        Self::parse(bytes, file, true)
+    }
+
+    /// Parses an episode file's bytes, checked as [`Episode::from_bytes`] checks them, but leaves
+    /// both image blocks compressed and the episode's `images` and `wrist` empty: what a reader of
+    /// states and actions only (the world model's training) needs, at a twentieth of the memory.
+    pub fn states_from_bytes(bytes: &[u8], file: &str) -> Result<Self> {
+        Self::parse(bytes, file, false)
+    }
+
+    fn parse(bytes: &[u8], file: &str, with_images: bool) -> Result<Self> {
         let bad = |reason: String| Error::Data { file: file.to_string(), reason };
         if bytes.len() < HEADER_LEN {
             return Err(bad(format!("truncated: {} bytes, shorter than the {HEADER_LEN}-byte header", bytes.len())));
@@ -335,6 +346,9 @@ impl Episode {
             (Some(a), Some(b)) => (a, b),
             _ => return Err(bad(format!("the header's image sizes ({ticks} ticks of {w}×{hgt} and {ws}×{ws}) overflow"))),
         };
+        if !with_images {
+            return Ok(Self { ticks, size: [w, hgt], proprio, actions, labels, cot_table, cot, flags, progress, poses, n_bodies: nb, images: Vec::new(), wrist_size: ws, wrist: Vec::new() });
+        }
         let images = miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(block, image_bytes).map_err(|e| bad(format!("the image block does not inflate to {ticks}×{w}×{hgt}×3 bytes: {e:?}")))?;
         if images.len() != image_bytes {
             return Err(bad(format!("image block holds {} bytes, expected {ticks}×{w}×{hgt}×3", images.len())));
@@ -932,11 +946,21 @@ impl Dataset {
 
     /// Reads episode `i` and checks it against its metadata.
     pub fn episode(&self, i: usize) -> Result<Episode> {
+        self.read(i, true)
+    }
+
+    /// Reads episode `i` without inflating its images ([`Episode::states_from_bytes`]) and checks
+    /// it against its metadata.
+    pub fn episode_states(&self, i: usize) -> Result<Episode> {
+        self.read(i, false)
+    }
+
+    fn read(&self, i: usize, with_images: bool) -> Result<Episode> {
         let m = self.meta.episodes.get(i).ok_or_else(|| Error::invalid("episode", i, format!("the dataset has {}", self.meta.episodes.len())))?;
         let path = self.dir.join("episodes").join(&m.file);
         let file = path.display().to_string();
         let bytes = std::fs::read(&path).map_err(|e| Error::Data { file: file.clone(), reason: format!("cannot read: {e}") })?;
-        let ep = Episode::from_bytes(&bytes, &file)?;
+        let ep = Episode::parse(&bytes, &file, with_images)?;
         let sum = format!("{:016x}", header_checksum(&bytes));
         if sum != m.checksum {
             return Err(Error::Data { file, reason: format!("checksum {sum} differs from dataset.json's {}", m.checksum) });

@@ -57,6 +57,53 @@ pub struct Recipe {
     /// The value's labels (value runs only).
     #[serde(default)]
     pub labels: ValueLabels,
+    /// Which episodes are learned from (`--episodes`).
+    #[serde(default)]
+    pub episodes: EpisodeSet,
+}
+
+/// Which of a dataset's episodes the world model or the value learns from (`train world-model
+/// --episodes`, `train value --episodes`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeSet {
+    /// Every episode: demonstrations, failure rollouts, takeovers and policy episodes.
+    #[default]
+    All,
+    /// Only the episodes a learned policy drove (`vla-lab data rollouts`): the value then
+    /// estimates that policy's own chance of success from a state, V^π, on the states it visits.
+    Policy,
+    /// Only the expert's episodes (demonstrations, failure rollouts, takeovers).
+    Expert,
+}
+
+impl EpisodeSet {
+    /// Parses `all`, `policy` or `expert`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "all" => Ok(Self::All),
+            "policy" => Ok(Self::Policy),
+            "expert" => Ok(Self::Expert),
+            _ => Err(Error::invalid("--episodes", s, "expected all, policy (the episodes of `data rollouts`) or expert")),
+        }
+    }
+
+    /// The flag's value.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::All => "all",
+            Self::Policy => "policy",
+            Self::Expert => "expert",
+        }
+    }
+
+    fn takes(self, mode: crate::expert::Mode) -> bool {
+        match self {
+            Self::All => true,
+            Self::Policy => mode == crate::expert::Mode::Policy,
+            Self::Expert => mode != crate::expert::Mode::Policy,
+        }
+    }
 }
 
 /// What the value is trained to predict (`train value --value-labels`, issue 13 part 4).
@@ -94,16 +141,16 @@ impl Recipe {
     /// The world model's recipe `name`.
     pub fn world(name: &str) -> Result<Self> {
         match name {
-            "default" => Ok(Self { name: name.into(), hidden: vec![128, 128], epochs: 4, batch: 512, lr: 2e-3, weight_decay: 1e-4, stride: 2, max_episodes: 0, kde_points: 2048, labels: ValueLabels::Progress }),
-            "tiny" => Ok(Self { name: name.into(), hidden: vec![32], epochs: 30, batch: 64, lr: 5e-3, weight_decay: 0.0, stride: 4, max_episodes: 3, kde_points: 64, labels: ValueLabels::Progress }),
+            "default" => Ok(Self { name: name.into(), hidden: vec![128, 128], epochs: 4, batch: 512, lr: 2e-3, weight_decay: 1e-4, stride: 2, max_episodes: 0, kde_points: 2048, labels: ValueLabels::Progress, episodes: EpisodeSet::All }),
+            "tiny" => Ok(Self { name: name.into(), hidden: vec![32], epochs: 30, batch: 64, lr: 5e-3, weight_decay: 0.0, stride: 4, max_episodes: 3, kde_points: 64, labels: ValueLabels::Progress, episodes: EpisodeSet::All }),
             _ => Err(Error::invalid("--preset", name, "expected tiny or default")),
         }
     }
     /// The value's recipe `name`.
     pub fn value(name: &str) -> Result<Self> {
         match name {
-            "default" => Ok(Self { name: name.into(), hidden: vec![64], epochs: 30, batch: 256, lr: 1e-3, weight_decay: 1e-4, stride: 4, max_episodes: 0, kde_points: 0, labels: ValueLabels::Progress }),
-            "tiny" => Ok(Self { name: name.into(), hidden: vec![16], epochs: 100, batch: 32, lr: 3e-3, weight_decay: 0.0, stride: 8, max_episodes: 3, kde_points: 0, labels: ValueLabels::Progress }),
+            "default" => Ok(Self { name: name.into(), hidden: vec![64], epochs: 30, batch: 256, lr: 1e-3, weight_decay: 1e-4, stride: 4, max_episodes: 0, kde_points: 0, labels: ValueLabels::Progress, episodes: EpisodeSet::All }),
+            "tiny" => Ok(Self { name: name.into(), hidden: vec![16], epochs: 100, batch: 32, lr: 3e-3, weight_decay: 0.0, stride: 8, max_episodes: 3, kde_points: 0, labels: ValueLabels::Progress, episodes: EpisodeSet::All }),
             _ => Err(Error::invalid("--preset", name, "expected tiny or default")),
         }
     }
@@ -186,7 +233,12 @@ pub fn fit(x: &[f32], y: &[f32], widths: &[usize], loss: Loss, r: &Recipe, seed:
     }
     let mut net = Net { params };
     let mut optim = AdamWConfig::new().with_weight_decay(r.weight_decay).init();
+    // The loss over every row, on a copy of the net that tracks no gradient: with the tracked
+    // parameters, each 4096-row pass left its activations in the autodiff graph until the next
+    // backward, about 5 GB per pass over the 2.7 M rows of a world model's 2240 episodes (the peak
+    // went from 12.2 GB to 3.0 GB, the file bit for bit the same).
     let whole = |net: &Net| {
+        let net = &net.clone().no_grad();
         let (mut sum, mut rows) = (0.0f64, 0usize);
         for s in (0..n).step_by(4096) {
             let e = (s + 4096).min(n);
@@ -229,8 +281,10 @@ pub fn fit(x: &[f32], y: &[f32], widths: &[usize], loss: Loss, r: &Recipe, seed:
     Ok((Mlp { layers, widths: widths.to_vec() }, Fit { epochs, initial, last }))
 }
 
-fn pick(ds: &Dataset, successes_only: bool, max: usize) -> Vec<usize> {
-    let mut chosen: Vec<usize> = (0..ds.meta.episodes.len()).filter(|&i| !successes_only || ds.meta.episodes[i].success).collect();
+fn pick(ds: &Dataset, successes_only: bool, r: &Recipe) -> Vec<usize> {
+    let max = r.max_episodes;
+    let takes = |e: &crate::dataset::EpisodeMeta| (!successes_only || e.success) && r.episodes.takes(e.mode);
+    let mut chosen: Vec<usize> = (0..ds.meta.episodes.len()).filter(|&i| takes(&ds.meta.episodes[i])).collect();
     if max > 0 && chosen.len() > max {
         let step = chosen.len() as f64 / max as f64;
         chosen = (0..max).map(|i| chosen[(i as f64 * step) as usize]).collect();
@@ -338,11 +392,11 @@ pub struct Run<'a> {
 pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, f32)) -> Result<Trained> {
     let Run { data, out, recipe: r, seed, threads, command } = *run;
     let ds = Dataset::open(data)?;
-    let chosen = pick(&ds, false, r.max_episodes);
+    let chosen = pick(&ds, false, r);
     if chosen.is_empty() {
-        return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: "no episode to learn from".into() });
+        return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: format!("no episode to learn from (--episodes {})", r.episodes.name()) });
     }
-    let eps = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode(chosen[i]), &|_| {})?;
+    let eps = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode_states(chosen[i]), &|_| {})?;
     let mut classes = None;
     let (mut x, mut y) = (Vec::new(), Vec::new());
     let mut held_hand = Vec::new();
@@ -478,11 +532,19 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
     }
     // Every episode is read: progress labels train on the successes, return labels on all; every
     // 10th episode is held out either way (the AUC compares successes with failures there).
-    let chosen = pick(&ds, false, r.max_episodes);
+    let chosen = pick(&ds, false, r);
     if !chosen.iter().any(|&i| ds.meta.episodes[i].success) {
-        return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: "no successful episode to learn from".into() });
+        return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: format!("no successful episode to learn from (--episodes {})", r.episodes.name()) });
     }
-    let eps = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode(chosen[i]), &|_| {})?;
+    // Only every stride-th agent image is read, so only those are kept (the rest, and the wrist
+    // images, are dropped as each episode is read: training on 2000 policy episodes went from
+    // 14.6 GB to 4.3 GB, the file bit for bit the same).
+    let stride = r.stride.max(1);
+    let read = |_: &mut (), i: usize| -> Result<Strided> {
+        let ep = ds.episode(chosen[i])?;
+        Ok(Strided { ticks: ep.ticks, images: (0..ep.ticks).step_by(stride).map(|t| ep.image(t).to_vec()).collect() })
+    };
+    let eps = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &read, &|_| {})?;
     let mut held_frames: Vec<(usize, bool)> = Vec::new(); // (tick, success) per held-out frame
     let mut held_trained: Vec<bool> = Vec::new(); // whether the frame is of the kind trained on
     let hidden = r.hidden.first().copied().unwrap_or(64);
@@ -496,7 +558,7 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
         if !trained && !held {
             continue;
         }
-        let frames: Vec<usize> = (0..ep.ticks).step_by(r.stride.max(1)).collect();
+        let frames: Vec<usize> = (0..ep.ticks).step_by(stride).collect();
         let m = frames.len();
         for (j, &t) in frames.iter().enumerate() {
             let label = match (r.labels, success) {
@@ -516,7 +578,7 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
                 held_trained.push(trained);
             }
             let (xs, ys) = if held { (&mut hx, &mut hy) } else { (&mut x, &mut y) };
-            enc.features(ep.image(t), &ds.meta.episodes[i].instruction, xs);
+            enc.features(&ep.images[j], &ds.meta.episodes[i].instruction, xs);
             ys.push(label);
         }
     }
@@ -546,6 +608,12 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
     let file = model.to_file(training);
     file.save(&out.join("value.bin"), Dtype::F16)?;
     Ok(Trained { episodes: eps.len(), rows, parameters: file.parameters(), fits: vec![("image".into(), vfit), ("token".into(), tfit)], held_out: (err / counted.max(1) as f64) as f32, baseline: (base / counted.max(1) as f64) as f32, auc })
+}
+
+/// An episode's length and its agent images every stride-th tick (what the value learns from).
+struct Strided {
+    ticks: usize,
+    images: Vec<Vec<u8>>,
 }
 
 /// The probability that a success's frame scores above a failure's frame at the same tick (ties
@@ -589,6 +657,20 @@ mod tests {
         assert_eq!(equal_t_auc(&[(0, true), (1, false)], &[0.5, 0.5]), None);
         assert!(ValueLabels::parse("progress").is_ok() && ValueLabels::parse("outcome").is_ok());
         assert!(ValueLabels::parse("reward").unwrap_err().to_string().contains("progress, return or outcome"));
+    }
+
+    #[test]
+    fn the_episode_set_takes_the_policy_episodes_apart_from_the_experts() {
+        use crate::expert::Mode;
+        let modes = [Mode::Nominal, Mode::Perturbed, Mode::EarlyRelease, Mode::WrongTarget, Mode::Policy];
+        let taken = |set: EpisodeSet| modes.iter().filter(|&&m| set.takes(m)).count();
+        assert_eq!((taken(EpisodeSet::All), taken(EpisodeSet::Policy), taken(EpisodeSet::Expert)), (5, 1, 4));
+        assert!(EpisodeSet::Policy.takes(Mode::Policy) && !EpisodeSet::Expert.takes(Mode::Policy));
+        for set in [EpisodeSet::All, EpisodeSet::Policy, EpisodeSet::Expert] {
+            assert_eq!(EpisodeSet::parse(set.name()).unwrap(), set);
+        }
+        let e = EpisodeSet::parse("demos").unwrap_err().to_string();
+        assert!(e.contains("--episodes") && e.contains("demos"), "{e}");
     }
 
     #[test]

@@ -293,6 +293,9 @@ pub struct ReasonerTrainArgs {
     /// worker threads (default: every core)
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// the episodes learned from: all (default), policy (those of `data rollouts`) or expert
+    #[arg(long, value_name = "E")]
+    episodes: Option<String>,
 }
 
 /// `vla-lab train value`.
@@ -313,6 +316,9 @@ fn reasoner(a: &ReasonerTrainArgs, value: Option<&ValueArgs>) -> Result<()> {
     let mut recipe = if value.is_none() { train::Recipe::world(&a.preset)? } else { train::Recipe::value(&a.preset)? };
     if let Some(v) = value.and_then(|v| v.value_labels.as_deref()) {
         recipe.labels = train::ValueLabels::parse(v)?;
+    }
+    if let Some(e) = a.episodes.as_deref() {
+        recipe.episodes = train::EpisodeSet::parse(e)?;
     }
     let threads = threads(a.threads)?;
     let (data, out) = a.dirs.checked(Some("assets/reasoner"))?;
