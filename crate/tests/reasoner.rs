@@ -384,3 +384,25 @@ fn residual_candidates_are_the_proposal_moved_by_one_offset_per_chunk() {
         }
     }
 }
+
+/// `bench value`: the counts hang together, a second run is the same, and the printed figures
+/// are the counts' ratios.
+#[test]
+fn the_value_ranking_bench_counts_sibling_pairs_and_is_deterministic() {
+    use vla_lab::reasoner::bench::{Ranking, ranking};
+    use vla_lab::reasoner::value::ValueHead;
+    let parts = Parts::load(None, None, None).unwrap();
+    let policy = vla_lab::policy::infer::Engine::new(vla_lab::policy::vla::load_weights(Decoder::Hybrid, None).unwrap());
+    let episodes = [(Suite::Goal, 1, 0)];
+    let r = ranking(&policy, &parts, &episodes, ValueHead::Image, 4, 0).unwrap();
+    assert!(r.decisions >= 2 && r.contested >= 1, "{r:?}");
+    assert!(r.agreeing <= r.pairs && r.contested <= r.decisions && r.best_found <= r.contested, "{r:?}");
+    assert!(r.pairs <= r.contested * 10, "at most 10 pairs among 5 children: {r:?}");
+    assert!(r.regret >= 0.0 && r.random_regret > 0.0, "{r:?}");
+    assert_eq!(ranking(&policy, &parts, &episodes, ValueHead::Image, 4, 0).unwrap(), r);
+
+    let hand = Ranking { decisions: 10, pairs: 40, agreeing: 30, contested: 8, best_found: 6, regret: 0.4, random_regret: 1.6 };
+    let lines = hand.lines();
+    assert_eq!(lines.last().unwrap(), "pair_agreement=0.750 best_found=0.750 regret_over_random=0.250");
+    assert!(lines[1].contains("learned choice 0.0500, random choice 0.2000"), "{}", lines[1]);
+}

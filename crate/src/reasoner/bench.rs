@@ -9,6 +9,9 @@
 //! 4. what the search proposes (issue 13, part 3): the root's candidates' mean distance to the
 //!    policy's proposal (L2 over the chunk, action units) and their prior's spread (the largest
 //!    visit-count prior over the smallest).
+//!
+//! And `vla-lab bench value` ([`ranking`]): whether a learned value orders the states a search
+//! compares as the oracle value does (issue 13 part 4's sibling-ranking agreement).
 
 use super::search::Config;
 use super::state::{Bodies, WorldState};
@@ -129,4 +132,109 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Confi
         format!("leaf evaluation of k=4 children: batched {:.4} ms, one at a time {:.4} ms; rendering + encoding the 4 states {:.3} ms either way", batched / reps as f64, single / reps as f64, render_ms / reps as f64),
         format!("reasoner_over_policy={:.3} batched_speedup={speedup:.2} sims_per_s={sims_per_s:.0}", (p + s) / p),
     ])
+}
+
+/// What `vla-lab bench value` measured: how a learned value ranks the root children of the
+/// policy-samples search (the proposal and k draws of the policy's own distribution, each
+/// simulated by the oracle world), against the oracle value's ranking of the same states (issue
+/// 13 part 4's sibling-ranking agreement).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Ranking {
+    /// Searches scored.
+    pub decisions: usize,
+    /// Sibling pairs whose oracle values differ (by more than 10⁻³).
+    pub pairs: usize,
+    /// Of those, the pairs the learned value orders as the oracle does.
+    pub agreeing: usize,
+    /// Searches with such a pair: those where the choice matters.
+    pub contested: usize,
+    /// Of those, the searches where the learned value's best child is an oracle-best one.
+    pub best_found: usize,
+    /// The oracle value given up by choosing the learned value's best over the oracle's, summed
+    /// over the contested searches.
+    pub regret: f64,
+    /// The same for a choice at random among the children (the mean child), summed.
+    pub random_regret: f64,
+}
+
+impl Ranking {
+    /// The printed lines; the last is `pair_agreement=<a> best_found=<b> regret_over_random=<r>`.
+    pub fn lines(&self) -> Vec<String> {
+        let c = self.contested.max(1) as f64;
+        let agree = self.agreeing as f64 / self.pairs.max(1) as f64;
+        vec![
+            format!("{} searches, {} with siblings the oracle value tells apart ({} pairs)", self.decisions, self.contested, self.pairs),
+            format!("mean oracle value given up per contested search: learned choice {:.4}, random choice {:.4}", self.regret / c, self.random_regret / c),
+            format!("pair_agreement={agree:.3} best_found={:.3} regret_over_random={:.3}", self.best_found as f64 / c, self.regret / self.random_regret.max(1e-12)),
+        ]
+    }
+}
+
+/// Runs the greedy policy (Full CoT) on `episodes` (suite, task, initial state); at each chunk the
+/// reasoner searches its proposal and `k` samples of its distribution one chunk ahead with the
+/// oracle world and the learned value of `parts` (head `head`), and each root child's state is
+/// also scored by the oracle value. The proposal then runs, so the states are the policy's own.
+/// One thread; deterministic for a seed.
+pub fn ranking(policy: &Engine, parts: &Parts, episodes: &[(crate::tasks::Suite, usize, usize)], head: ValueHead, k: usize, seed: u64) -> Result<Ranking> {
+    use super::search::{Evaluator, Expansion, ROOT};
+    let search = Config { alpha: 0.0, depth: 1, k, n: k, expansion: Expansion::Policy, gate: Some(0.0), ..Config::default() };
+    let settings = Settings { search, world: super::WorldKind::Oracle, value: head, oracle_value: false };
+    let mut reasoner = Reasoner::new(parts.clone(), settings)?;
+    let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
+    let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
+    let bins = &policy.weights().config.action_bins;
+    let mut out = Ranking::default();
+    for (e, &(suite, task, init)) in episodes.iter().enumerate() {
+        let inst = crate::tasks::find(suite, task)?.instance(init)?;
+        reasoner.set_instance(&inst)?;
+        let mut oracle = super::value::OracleValue::new(inst.goals.clone());
+        let mut rng = Rng::new(seed).split(e as u64);
+        let mut scene = Scene::with_layout(inst.layout.clone());
+        let mut monitor = crate::tasks::Monitor::new(inst.goals.clone());
+        let ids = policy.weights().config.instr_vocab.encode(&inst.instruction);
+        let bodies = Bodies::of(&scene);
+        // The oracle value's scales are set by the episode's first state, as in a search.
+        oracle.evaluate(&scene, &bodies, &inst.instruction, &[&WorldState::of(&scene, &bodies)])?;
+        let mut steps = 0;
+        'episode: while steps < inst.max_steps {
+            let img = renderer.render(&scene);
+            let w = wrist.render(&scene);
+            let d = policy.decide(&Inputs { image: &img.rgb, wrist: policy.wrist_input(&w.rgb), instr: &ids, proprio: Proprio::of(&scene).to_array() }, CotMode::Full, 0.0, &mut rng, &mut |_| {})?;
+            let proposal: Vec<f32> = d.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
+            let dist = crate::eval::policy::ActionDistribution::of(bins, d.probs.clone());
+            reasoner.decide(&scene, &inst.instruction, &proposal, Some(&dist), &mut rng)?;
+            let t = &reasoner.tree;
+            let kids: Vec<usize> = t.children_of(ROOT).collect();
+            let learned: Vec<f32> = kids.iter().map(|&c| t.value[c]).collect();
+            let truth = oracle.evaluate(&scene, &bodies, &inst.instruction, &kids.iter().map(|&c| &t.state[c]).collect::<Vec<_>>())?;
+            out.decisions += 1;
+            let mut pairs = 0;
+            for i in 0..kids.len() {
+                for j in i + 1..kids.len() {
+                    let dt = truth[i] - truth[j];
+                    if dt.abs() > 1e-3 {
+                        pairs += 1;
+                        out.agreeing += usize::from((learned[i] - learned[j]) * dt > 0.0);
+                    }
+                }
+            }
+            if pairs > 0 {
+                out.pairs += pairs;
+                out.contested += 1;
+                let best = truth.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let pick = (0..kids.len()).fold(0, |b, i| if learned[i] > learned[b] { i } else { b });
+                out.best_found += usize::from(truth[pick] >= best - 1e-3);
+                out.regret += f64::from(best - truth[pick]);
+                out.random_regret += f64::from(best) - truth.iter().map(|&v| f64::from(v)).sum::<f64>() / truth.len() as f64;
+            }
+            for a in proposal.chunks_exact(ACTION_DIM) {
+                scene.step(a)?;
+                steps += 1;
+                if monitor.update(&scene) || steps >= inst.max_steps {
+                    break 'episode;
+                }
+            }
+        }
+    }
+    Ok(out)
 }

@@ -55,6 +55,26 @@ pub enum Bench {
         #[command(flatten)]
         search: SearchArgs,
     },
+    /// how a value file ranks the policy-samples search's root children (the proposal and K draws
+    /// of the policy, each simulated by the oracle world) against the oracle value, over the
+    /// first STATES held-out states of every task; last line `pair_agreement=<a> best_found=<b>
+    /// regret_over_random=<r>`
+    Value {
+        /// the value's file (default assets/reasoner/value.bin)
+        #[arg(long, value_name = "FILE")]
+        value_weights: Option<String>,
+        /// the value head: image or token
+        #[arg(long, value_name = "H", default_value = "image")]
+        head: String,
+        /// held-out initial states per task, from state 0
+        #[arg(long, value_name = "N", default_value_t = 2)]
+        states: usize,
+        /// samples of the policy per search
+        #[arg(long, value_name = "K", default_value_t = 4)]
+        k: usize,
+        #[arg(long, value_name = "S", default_value_t = 0)]
+        seed: u64,
+    },
     /// training samples per second of the default preset (committed model's shapes) and the same
     /// backend's 1024³ f32 matmul; last line `samples_per_s=<x> fraction_of_matmul_peak=<f>`
     Train {
@@ -85,6 +105,7 @@ pub fn run(b: &Bench) -> Result<()> {
         Bench::Expert { episodes } => expert(*episodes),
         Bench::Decode { decisions, hybrid, ar, ar_cot } => decode(*decisions, [hybrid.as_deref(), ar.as_deref(), ar_cot.as_deref()]),
         Bench::Reasoner { decisions, search } => reasoner(*decisions, search),
+        Bench::Value { value_weights, head, states, k, seed } => value(value_weights.as_deref(), head, *states, *k, *seed),
         Bench::Train { steps, decoder, batch } => train(*steps, decoder, *batch),
         Bench::Soak { episodes, policy } => soak(*episodes, policy),
     }
@@ -162,6 +183,25 @@ fn reasoner(n: usize, search: &SearchArgs) -> Result<()> {
     let policy = Engine::new(vla::load_weights(Decoder::Hybrid, None)?);
     let parts = vla_lab::reasoner::Parts::load(None, None, None)?;
     for line in vla_lab::reasoner::bench::run(&policy, &parts, n, "native", config)? {
+        println!("{line}");
+    }
+    Ok(())
+}
+
+fn value(file: Option<&str>, head: &str, states: usize, k: usize, seed: u64) -> Result<()> {
+    use vla_lab::policy::{infer::Engine, layout::Decoder, vla};
+    let states = at_least_one("--states", states)?;
+    if states > vla_lab::tasks::INIT_STATES {
+        return Err(Error::invalid("--states", states, format!("expected 1 to {} (the held-out initial states)", vla_lab::tasks::INIT_STATES)));
+    }
+    let head = vla_lab::reasoner::value::ValueHead::parse(head)?;
+    let policy = Engine::new(vla::load_weights(Decoder::Hybrid, None)?);
+    let parts = vla_lab::reasoner::Parts::load(None, file, None)?;
+    let episodes: Vec<_> = vla_lab::tasks::Suite::ALL.iter().flat_map(|&s| (0..vla_lab::tasks::TASKS_PER_SUITE).flat_map(move |t| (0..states).map(move |i| (s, t, i)))).collect();
+    let t0 = std::time::Instant::now();
+    let r = vla_lab::reasoner::bench::ranking(&policy, &parts, &episodes, head, k, seed)?;
+    println!("bench value ({}, {} head): the policy-samples search, k {k}, oracle world; {} episodes (states 0–{} of every task), {:.0} s", file.unwrap_or("assets/reasoner/value.bin"), head.name(), episodes.len(), states - 1, t0.elapsed().as_secs_f64());
+    for line in r.lines() {
         println!("{line}");
     }
     Ok(())
