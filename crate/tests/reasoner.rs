@@ -71,6 +71,13 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     for (name, f) in &v.fits {
         assert!(f.last < 0.8 * f.initial, "{name} head loss {} -> {}", f.initial, f.last);
     }
+    // Distilled from the oracle value (the ablation): every frame labelled, the loss lowered.
+    let oracle_out = temp_dir("oracle-value");
+    let or = Recipe { labels: vla_lab::reasoner::train::ValueLabels::Oracle, ..Recipe::value("tiny").unwrap() };
+    let o = train_value(&Run { data: &data, out: &oracle_out, recipe: &or, seed: 0, threads: 2, command: "test" }, &encoder, &mut |_, _| {}).unwrap();
+    assert_eq!(o.rows, v.rows, "every successful episode's frames, as the progress labels take");
+    assert!(o.fits[0].1.last < o.fits[0].1.initial && o.held_out.is_finite(), "{:?}", o.fits[0].1);
+    let _ = std::fs::remove_dir_all(&oracle_out);
     let paths = ["world_model.bin", "value.bin", "kde.bin"].map(|n| out.join(n).display().to_string());
     let parts = Parts::load(Some(&paths[0]), Some(&paths[1]), Some(&paths[2])).unwrap();
     let ids: Vec<usize> = jobs.iter().map(|j| j.suite.task_id(j.task)).collect();

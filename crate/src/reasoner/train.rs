@@ -119,6 +119,11 @@ pub enum ValueLabels {
     /// The episode's outcome on every frame (the return with γ = 1: 1 for a success, 0 for a
     /// failure), so the value estimates the chance of success from here.
     Outcome,
+    /// The privileged oracle value ([`super::value::OracleValue`]) of each frame's stored state,
+    /// scaled by the episode's first frame as a search scales it by its first state: a value
+    /// distilled from the ceiling's judge. An ablation, not a deployable label: it says whether
+    /// the value's input (the agent view through the frozen encoder) can rank states at all.
+    Oracle,
 }
 
 /// The return's discount per control tick: 0.995 (a state 140 ticks, 7 s, before the end of a
@@ -132,7 +137,8 @@ impl ValueLabels {
             "progress" => Ok(Self::Progress),
             "return" => Ok(Self::Return),
             "outcome" => Ok(Self::Outcome),
-            _ => Err(Error::invalid("--value-labels", s, "expected progress, return or outcome")),
+            "oracle" => Ok(Self::Oracle),
+            _ => Err(Error::invalid("--value-labels", s, "expected progress, return, outcome or oracle")),
         }
     }
 }
@@ -542,7 +548,9 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
     let stride = r.stride.max(1);
     let read = |_: &mut (), i: usize| -> Result<Strided> {
         let ep = ds.episode(chosen[i])?;
-        Ok(Strided { ticks: ep.ticks, images: (0..ep.ticks).step_by(stride).map(|t| ep.image(t).to_vec()).collect() })
+        let frames: Vec<usize> = (0..ep.ticks).step_by(stride).collect();
+        let oracle = if r.labels == ValueLabels::Oracle { oracle_labels(&ds, chosen[i], &ep, &frames)? } else { Vec::new() };
+        Ok(Strided { ticks: ep.ticks, images: frames.iter().map(|&t| ep.image(t).to_vec()).collect(), oracle })
     };
     let eps = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &read, &|_| {})?;
     let mut held_frames: Vec<(usize, bool)> = Vec::new(); // (tick, success) per held-out frame
@@ -572,6 +580,7 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
                 (ValueLabels::Return, true) => libm::pow(RETURN_GAMMA, (ep.ticks - 1 - t) as f64) as f32,
                 (ValueLabels::Return | ValueLabels::Outcome, false) => 0.0,
                 (ValueLabels::Outcome, true) => 1.0,
+                (ValueLabels::Oracle, _) => ep.oracle[j],
             };
             if held {
                 held_frames.push((t, success));
@@ -610,10 +619,24 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
     Ok(Trained { episodes: eps.len(), rows, parameters: file.parameters(), fits: vec![("image".into(), vfit), ("token".into(), tfit)], held_out: (err / counted.max(1) as f64) as f32, baseline: (base / counted.max(1) as f64) as f32, auc })
 }
 
-/// An episode's length and its agent images every stride-th tick (what the value learns from).
+/// An episode's length and its agent images every stride-th tick (what the value learns from),
+/// and with `--value-labels oracle` those frames' oracle values.
 struct Strided {
     ticks: usize,
     images: Vec<Vec<u8>>,
+    oracle: Vec<f32>,
+}
+
+/// The oracle value of episode `i`'s stored state at each of `frames`, scaled by its first frame.
+fn oracle_labels(ds: &Dataset, i: usize, ep: &Episode, frames: &[usize]) -> Result<Vec<f32>> {
+    use super::search::Evaluator;
+    let m = &ds.meta.episodes[i];
+    let inst = crate::tasks::find(m.suite, m.task)?.any_instance(m.init)?;
+    let scene = Scene::with_layout(inst.layout);
+    let bodies = episode_bodies(ds, i)?;
+    let states: Vec<WorldState> = frames.iter().map(|&t| state_at(ep, t)).collect();
+    let mut oracle = super::value::OracleValue::new(inst.goals);
+    oracle.evaluate(&scene, &bodies, &m.instruction, &states.iter().collect::<Vec<_>>())
 }
 
 /// The probability that a success's frame scores above a failure's frame at the same tick (ties
@@ -656,7 +679,7 @@ mod tests {
         assert_eq!(equal_t_auc(&frames, &[0.2, 0.1, 0.9, 0.8]), Some((1.0, 2)));
         assert_eq!(equal_t_auc(&[(0, true), (1, false)], &[0.5, 0.5]), None);
         assert!(ValueLabels::parse("progress").is_ok() && ValueLabels::parse("outcome").is_ok());
-        assert!(ValueLabels::parse("reward").unwrap_err().to_string().contains("progress, return or outcome"));
+        assert!(ValueLabels::parse("reward").unwrap_err().to_string().contains("progress, return, outcome or oracle"));
     }
 
     #[test]

@@ -306,7 +306,8 @@ pub struct ValueArgs {
     /// the frozen patch encoder's weights (default: the committed hybrid's)
     #[arg(long, value_name = "FILE")]
     encoder: Option<String>,
-    /// progress (the paper's t/T on successes, the default), return or outcome
+    /// progress (the paper's t/T on successes, the default), return, outcome or oracle (distilled
+    /// from the privileged oracle value: an ablation)
     #[arg(long, value_name = "L")]
     value_labels: Option<String>,
 }
