@@ -136,7 +136,13 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if video_episodes == 0 {
         return Err(Error::invalid("--video-episodes", 0, "must be at least 1"));
     }
-    let report = run_eval(&plan, reasoner.as_ref(), "eval")?;
+    let mut report = run_eval(&plan, reasoner.as_ref(), "eval")?;
+    // The reasoner's part files, where not the committed ones, so a report says what it searched with.
+    for (key, file) in [("world_weights", &a.search.world_weights), ("value_weights", &a.search.value_weights), ("kde_file", &a.search.kde)] {
+        if let (true, Some(f)) = (on, file) {
+            report.settings.extra.insert(key.into(), serde_json::Value::String(f.clone()));
+        }
+    }
     if let Some(dir) = &a.video {
         let n = vla_lab::video::write_report_videos(&report, &|| plan.make(reasoner.as_ref()), plan.perturbation, video_episodes, std::path::Path::new(dir))?;
         eprintln!("video: {n} episodes as PNG frames under {dir}");
