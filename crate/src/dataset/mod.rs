@@ -477,26 +477,7 @@ fn record_with(job: &EpisodeJob, rollin: Option<(u32, &mut dyn crate::eval::Poli
             break;
         }
     }
-    let (ep, keyframes, subtasks, bodies) = rec.finish();
-    let meta = EpisodeMeta {
-        file: String::new(),
-        suite: job.suite,
-        task: job.task,
-        init: job.init,
-        seed: job.seed,
-        mode: job.mode,
-        instruction: instance.instruction.clone(),
-        success,
-        ticks: ep.ticks,
-        keyframes,
-        subtasks,
-        bodies,
-        hash: format!("{:016x}", scene.trajectory_hash()),
-        checksum: String::new(),
-        error,
-        rollin: start,
-    };
-    Ok((ep, meta))
+    Ok(rec.finish(job, &instance, Outcome { mode: job.mode, success, hash: scene.trajectory_hash(), error, rollin: start }))
 }
 
 /// Records one episode that a learned policy drives from the initial state to its end, tick by
@@ -524,26 +505,8 @@ pub fn record_policy(job: &EpisodeJob, policy: &mut dyn crate::eval::Policy) -> 
             None => rec.abort(),
         }
     }
-    let (ep, keyframes, subtasks, bodies) = rec.finish();
-    let meta = EpisodeMeta {
-        file: String::new(),
-        suite: job.suite,
-        task: job.task,
-        init: job.init,
-        seed: job.seed,
-        mode: Mode::Policy,
-        instruction: instance.instruction.clone(),
-        success: run.success(),
-        ticks: ep.ticks,
-        keyframes,
-        subtasks,
-        bodies,
-        hash: format!("{:016x}", run.scene().trajectory_hash()),
-        checksum: String::new(),
-        error: run.error().map(str::to_string),
-        rollin: 0,
-    };
-    Ok((ep, meta))
+    let outcome = Outcome { mode: Mode::Policy, success: run.success(), hash: run.scene().trajectory_hash(), error: run.error().map(str::to_string), rollin: 0 };
+    Ok(rec.finish(job, &instance, outcome))
 }
 
 /// An episode being recorded, tick by tick: the two cameras, the stored bodies, the frames so far.
@@ -638,12 +601,39 @@ impl Recorder {
         Ok(())
     }
 
-    /// The episode with its progress labels, its keyframes, subtasks and stored bodies.
-    fn finish(mut self) -> (Episode, Vec<usize>, Vec<String>, Vec<String>) {
+    /// The episode of `job` on `instance`, with its progress labels, and its metadata.
+    fn finish(mut self, job: &EpisodeJob, instance: &tasks::Instance, o: Outcome) -> (Episode, EpisodeMeta) {
         let n = self.ep.ticks.max(2) - 1;
         self.ep.progress = (0..self.ep.ticks).map(|t| t as f32 / n as f32).collect();
-        (self.ep, self.keyframes, self.subtasks, self.bodies)
+        let meta = EpisodeMeta {
+            file: String::new(),
+            suite: job.suite,
+            task: job.task,
+            init: job.init,
+            seed: job.seed,
+            mode: o.mode,
+            instruction: instance.instruction.clone(),
+            success: o.success,
+            ticks: self.ep.ticks,
+            keyframes: self.keyframes,
+            subtasks: self.subtasks,
+            bodies: self.bodies,
+            hash: format!("{:016x}", o.hash),
+            checksum: String::new(),
+            error: o.error,
+            rollin: o.rollin,
+        };
+        (self.ep, meta)
     }
+}
+
+/// How a recorded episode ended, for its metadata.
+struct Outcome {
+    mode: Mode,
+    success: bool,
+    hash: u64,
+    error: Option<String>,
+    rollin: u32,
 }
 
 /// The jobs of a default dataset: for each task, `per_task` nominal demonstrations on the

@@ -75,6 +75,19 @@ fn noise(given: Option<f32>) -> Result<f32> {
     Ok(noise)
 }
 
+/// `--per-task K --first-state F`: K ≥ 1 demonstration initial states from the F-th, all of them
+/// among the demonstration states.
+fn demonstration_states(per_task: usize, first_state: usize) -> Result<()> {
+    let n = vla_lab::tasks::DEMO_STATES;
+    if !(1..=n).contains(&per_task) {
+        return Err(Error::invalid("--per-task", per_task, format!("expected 1 to {n} (the demonstration initial states)")));
+    }
+    if first_state + per_task > n {
+        return Err(Error::invalid("--first-state", first_state, format!("with --per-task {per_task} it runs past the {n} demonstration initial states")));
+    }
+    Ok(())
+}
+
 /// `--out` of a command that writes a dataset: refused if it already holds one.
 fn fresh_dataset_dir(out: &str) -> Result<&std::path::Path> {
     let dir = std::path::Path::new(out);
@@ -214,12 +227,7 @@ pub struct TakeoverArgs {
 fn takeover(a: &TakeoverArgs) -> Result<()> {
     let dir = fresh_dataset_dir(&a.out)?;
     let suites = vla_lab::tasks::parse_suites(a.suite.as_deref().unwrap_or("all"))?;
-    if !(1..=vla_lab::tasks::DEMO_STATES).contains(&a.per_task) {
-        return Err(Error::invalid("--per-task", a.per_task, format!("expected 1 to {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
-    }
-    if a.first_state + a.per_task > vla_lab::tasks::DEMO_STATES {
-        return Err(Error::invalid("--first-state", a.first_state, format!("with --per-task {} it runs past the {} demonstration initial states", a.per_task, vla_lab::tasks::DEMO_STATES)));
-    }
+    demonstration_states(a.per_task, a.first_state)?;
     if !(0.0..=1.0).contains(&a.max_rollin) {
         return Err(Error::invalid("--max-rollin", a.max_rollin, "expected the longest roll-in as a share of the task's step limit, 0 to 1"));
     }
@@ -282,12 +290,7 @@ pub struct RolloutArgs {
 fn rollouts(a: &RolloutArgs) -> Result<()> {
     let dir = fresh_dataset_dir(&a.out)?;
     let suites = vla_lab::tasks::parse_suites(a.suite.as_deref().unwrap_or("all"))?;
-    if !(1..=vla_lab::tasks::DEMO_STATES).contains(&a.per_task) {
-        return Err(Error::invalid("--per-task", a.per_task, format!("expected 1 to {} (the demonstration initial states)", vla_lab::tasks::DEMO_STATES)));
-    }
-    if a.first_state + a.per_task > vla_lab::tasks::DEMO_STATES {
-        return Err(Error::invalid("--first-state", a.first_state, format!("with --per-task {} it runs past the {} demonstration initial states", a.per_task, vla_lab::tasks::DEMO_STATES)));
-    }
+    demonstration_states(a.per_task, a.first_state)?;
     let threads = threads(a.threads)?;
     let choice = a.policy.choice(Some("hybrid"))?;
     let data = &a.data;
