@@ -543,8 +543,8 @@ pub fn train_value(run: &Run<'_>, encoder: &Weights, on_epoch: &mut dyn FnMut(us
         return Err(Error::Data { file: data.join("dataset.json").display().to_string(), reason: format!("no successful episode to learn from (--episodes {})", r.episodes.name()) });
     }
     // Only every stride-th agent image is read, so only those are kept (the rest, and the wrist
-    // images, are dropped as each episode is read: training on 2000 policy episodes went from
-    // 14.6 GB to 4.3 GB, the file bit for bit the same).
+    // images, are dropped as each episode is read: on 2000 policy episodes the peak was 14.6 GB
+    // before, 4.3 GB after, and the value file the old code wrote is the same bit for bit).
     let stride = r.stride.max(1);
     let read = |_: &mut (), i: usize| -> Result<Strided> {
         let ep = ds.episode(chosen[i])?;
