@@ -42,19 +42,14 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Confi
     let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
     let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
     let mut rng = Rng::new(0);
-    let bins = &policy.weights().config.action_bins;
     let (mut policy_ms, mut search_ms, mut sims, mut world_ms, mut value_ms) = (0.0, 0.0, 0u64, 0.0, 0.0);
     let (mut distance, mut spread) = (0.0f64, 0.0f64);
     for i in 0..=n {
         let (scene, instr, task) = &scenes[i % scenes.len()];
         reasoner.set_task(*task)?;
         let t0 = crate::clock::now_ms();
-        let img = renderer.render(scene);
-        let w = wrist.render(scene);
         let ids = policy.weights().config.instr_vocab.encode(instr);
-        let d = policy.decide(&Inputs { image: &img.rgb, wrist: policy.wrist_input(&w.rgb), instr: &ids, proprio: Proprio::of(scene).to_array() }, CotMode::Full, 0.0, &mut rng, &mut |_| {})?;
-        let proposal: Vec<f32> = d.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
-        let dist = crate::eval::policy::ActionDistribution::of(bins, d.probs.clone());
+        let (proposal, dist) = propose(policy, (&mut renderer, &mut wrist), scene, &ids, &mut rng)?;
         let t1 = crate::clock::now_ms();
         reasoner.decide(scene, instr, &proposal, Some(&dist), &mut rng)?;
         let t2 = crate::clock::now_ms();
@@ -134,6 +129,16 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Confi
     ])
 }
 
+/// The greedy Full-CoT decision of `policy` in `scene` (its two views rendered with `cameras`):
+/// the proposal, one chunk flattened, and the distribution it was decoded from.
+fn propose(policy: &Engine, cameras: (&mut Renderer, &mut Renderer), scene: &Scene, ids: &[u32], rng: &mut Rng) -> Result<(Vec<f32>, crate::eval::policy::ActionDistribution)> {
+    let (img, w) = (cameras.0.render(scene), cameras.1.render(scene));
+    let d = policy.decide(&Inputs { image: &img.rgb, wrist: policy.wrist_input(&w.rgb), instr: ids, proprio: Proprio::of(scene).to_array() }, CotMode::Full, 0.0, rng, &mut |_| {})?;
+    let bins = &policy.weights().config.action_bins;
+    let proposal = d.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
+    Ok((proposal, crate::eval::policy::ActionDistribution::of(bins, d.probs)))
+}
+
 /// What `vla-lab bench value` measured: how a learned value ranks the root children of the
 /// policy-samples search (the proposal and k draws of the policy's own distribution, each
 /// simulated by the oracle world), against the oracle value's ranking of the same states (issue
@@ -182,7 +187,6 @@ pub fn ranking(policy: &Engine, parts: &Parts, episodes: &[(crate::tasks::Suite,
     let mut reasoner = Reasoner::new(parts.clone(), settings)?;
     let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
     let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
-    let bins = &policy.weights().config.action_bins;
     let mut out = Ranking::default();
     for (e, &(suite, task, init)) in episodes.iter().enumerate() {
         let inst = crate::tasks::find(suite, task)?.instance(init)?;
@@ -197,11 +201,7 @@ pub fn ranking(policy: &Engine, parts: &Parts, episodes: &[(crate::tasks::Suite,
         oracle.evaluate(&scene, &bodies, &inst.instruction, &[&WorldState::of(&scene, &bodies)])?;
         let mut steps = 0;
         'episode: while steps < inst.max_steps {
-            let img = renderer.render(&scene);
-            let w = wrist.render(&scene);
-            let d = policy.decide(&Inputs { image: &img.rgb, wrist: policy.wrist_input(&w.rgb), instr: &ids, proprio: Proprio::of(&scene).to_array() }, CotMode::Full, 0.0, &mut rng, &mut |_| {})?;
-            let proposal: Vec<f32> = d.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
-            let dist = crate::eval::policy::ActionDistribution::of(bins, d.probs.clone());
+            let (proposal, dist) = propose(policy, (&mut renderer, &mut wrist), &scene, &ids, &mut rng)?;
             reasoner.decide(&scene, &inst.instruction, &proposal, Some(&dist), &mut rng)?;
             let t = &reasoner.tree;
             let kids: Vec<usize> = t.children_of(ROOT).collect();

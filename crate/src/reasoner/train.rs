@@ -298,7 +298,9 @@ fn pick(ds: &Dataset, successes_only: bool, r: &Recipe) -> Vec<usize> {
     chosen
 }
 
-fn episode_bodies(ds: &Dataset, i: usize) -> Result<Bodies> {
+/// Episode `i`'s scene at its initial state and its stored bodies, checked against the names the
+/// dataset stores.
+fn episode_scene(ds: &Dataset, i: usize) -> Result<(Scene, Bodies)> {
     let m = &ds.meta.episodes[i];
     let inst = crate::tasks::find(m.suite, m.task)?.any_instance(m.init)?;
     let scene = Scene::with_layout(inst.layout);
@@ -306,7 +308,8 @@ fn episode_bodies(ds: &Dataset, i: usize) -> Result<Bodies> {
     if names != m.bodies.iter().map(String::as_str).collect::<Vec<_>>() {
         return Err(Error::Data { file: ds.dir.join("dataset.json").display().to_string(), reason: format!("episode `{}` stores bodies {:?}, its scene has {names:?}", m.file, m.bodies) });
     }
-    Ok(Bodies::of(&scene))
+    let bodies = Bodies::of(&scene);
+    Ok((scene, bodies))
 }
 
 fn state_at(ep: &Episode, t: usize) -> WorldState {
@@ -408,7 +411,7 @@ pub fn train_world(run: &Run<'_>, chunk: usize, on_epoch: &mut dyn FnMut(usize, 
     let mut held_hand = Vec::new();
     let mut kde = Vec::new();
     for (k, (ep, &i)) in eps.iter().zip(&chosen).enumerate() {
-        let bodies = episode_bodies(&ds, i)?;
+        let (_, bodies) = episode_scene(&ds, i)?;
         if *classes.get_or_insert(bodies.classes()) != bodies.classes() {
             return Err(Error::Data { file: data.display().to_string(), reason: "episodes with arms of different body counts".into() });
         }
@@ -632,8 +635,7 @@ fn oracle_labels(ds: &Dataset, i: usize, ep: &Episode, frames: &[usize]) -> Resu
     use super::search::Evaluator;
     let m = &ds.meta.episodes[i];
     let inst = crate::tasks::find(m.suite, m.task)?.any_instance(m.init)?;
-    let scene = Scene::with_layout(inst.layout);
-    let bodies = episode_bodies(ds, i)?;
+    let (scene, bodies) = episode_scene(ds, i)?;
     let states: Vec<WorldState> = frames.iter().map(|&t| state_at(ep, t)).collect();
     let mut oracle = super::value::OracleValue::new(inst.goals);
     oracle.evaluate(&scene, &bodies, &m.instruction, &states.iter().collect::<Vec<_>>())

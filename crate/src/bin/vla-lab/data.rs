@@ -190,12 +190,13 @@ fn probe(a: &ProbeArgs) -> Result<()> {
     Ok(())
 }
 
-/// `vla-lab data takeover`.
+/// The flags of a command that adds episodes a policy drives to a dataset (`data takeover`, `data
+/// rollouts`).
 #[derive(Debug, clap::Args)]
-pub struct TakeoverArgs {
+pub struct AddedArgs {
     #[command(flatten)]
     policy: PolicyArgs,
-    /// the dataset the takeover episodes are added to
+    /// the dataset the episodes are added to
     #[arg(long, value_name = "DIR", required = true)]
     data: String,
     /// the directory to write the aggregate dataset to
@@ -204,19 +205,13 @@ pub struct TakeoverArgs {
     /// spatial, object, goal, long or all (default), comma-separated
     #[arg(long, value_name = "S")]
     suite: Option<String>,
-    /// takeover episodes per task, on its demonstration initial states
+    /// episodes per task, on its demonstration initial states
     #[arg(long, value_name = "K", default_value_t = 25)]
     per_task: usize,
     /// the first demonstration initial state taken (0: the states the default dataset records;
     /// 50 with --per-task 50: fifty layouts per task that it does not)
     #[arg(long, value_name = "K", default_value_t = 0)]
     first_state: usize,
-    /// the longest roll-in, as a share of the task's step limit (0: plain demonstrations, the control)
-    #[arg(long, value_name = "F", default_value_t = 0.5, value_parser = crate::args::finite)]
-    max_rollin: f32,
-    /// σ of the noise added to the expert's executed actions (DART)
-    #[arg(long, value_name = "σ", value_parser = crate::args::finite)]
-    noise: Option<f32>,
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
     /// worker threads (default: every core); the dataset does not depend on it
@@ -224,22 +219,60 @@ pub struct TakeoverArgs {
     threads: Option<usize>,
 }
 
-fn takeover(a: &TakeoverArgs) -> Result<()> {
-    let dir = fresh_dataset_dir(&a.out)?;
-    let suites = vla_lab::tasks::parse_suites(a.suite.as_deref().unwrap_or("all"))?;
-    demonstration_states(a.per_task, a.first_state)?;
-    if !(0.0..=1.0).contains(&a.max_rollin) {
-        return Err(Error::invalid("--max-rollin", a.max_rollin, "expected the longest roll-in as a share of the task's step limit, 0 to 1"));
+/// What [`AddedArgs`] resolve to, checked, before any episode runs.
+struct Added<'a> {
+    dir: &'a std::path::Path,
+    suites: Vec<vla_lab::tasks::Suite>,
+    threads: usize,
+    choice: vla_lab::policy::vla::PolicyChoice,
+    base: vla_lab::dataset::Dataset,
+    generator: String,
+}
+
+impl AddedArgs {
+    fn open(&self) -> Result<Added<'_>> {
+        let dir = fresh_dataset_dir(&self.out)?;
+        let suites = vla_lab::tasks::parse_suites(self.suite.as_deref().unwrap_or("all"))?;
+        demonstration_states(self.per_task, self.first_state)?;
+        let threads = threads(self.threads)?;
+        let choice = self.policy.choice(Some("hybrid"))?;
+        let base = vla_lab::dataset::Dataset::open(std::path::Path::new(&self.data))?;
+        let generator = format!("{} ({}); the episodes of {} first", command_line(), env!("CARGO_PKG_VERSION"), self.data);
+        Ok(Added { dir, suites, threads, choice, base, generator })
     }
-    let noise = noise(a.noise)?;
-    let threads = threads(a.threads)?;
-    let choice = a.policy.choice(Some("hybrid"))?;
+}
+
+/// Errors of the episodes `new` on stderr, one line each.
+fn report_errors(new: &[vla_lab::dataset::EpisodeMeta]) {
+    for e in new.iter().filter(|e| e.error.is_some()) {
+        eprintln!("episode {} ({} task {} init {}): {}", e.file, e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
+    }
+}
+
+/// `vla-lab data takeover`.
+#[derive(Debug, clap::Args)]
+pub struct TakeoverArgs {
+    #[command(flatten)]
+    added: AddedArgs,
+    /// the longest roll-in, as a share of the task's step limit (0: plain demonstrations, the control)
+    #[arg(long, value_name = "F", default_value_t = 0.5, value_parser = crate::args::finite)]
+    max_rollin: f32,
+    /// σ of the noise added to the expert's executed actions (DART)
+    #[arg(long, value_name = "σ", value_parser = crate::args::finite)]
+    noise: Option<f32>,
+}
+
+fn takeover(t: &TakeoverArgs) -> Result<()> {
+    let a = &t.added;
+    if !(0.0..=1.0).contains(&t.max_rollin) {
+        return Err(Error::invalid("--max-rollin", t.max_rollin, "expected the longest roll-in as a share of the task's step limit, 0 to 1"));
+    }
+    let noise = noise(t.noise)?;
+    let Added { dir, suites, threads, choice, base, generator } = a.open()?;
     let data = &a.data;
-    let base = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
-    let jobs = vla_lab::dataset::takeover_plan(&suites, (a.first_state, a.per_task), a.seed, noise, a.max_rollin)?;
+    let jobs = vla_lab::dataset::takeover_plan(&suites, (a.first_state, a.per_task), a.seed, noise, t.max_rollin)?;
     let bar = Progress::new("takeover", jobs.len());
     let t0 = std::time::Instant::now();
-    let generator = format!("{} ({}); the episodes of {data} first", command_line(), env!("CARGO_PKG_VERSION"));
     let meta = vla_lab::dataset::write_takeover(dir, &base, &jobs, &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
     bar.finish();
     let new = &meta.episodes[base.meta.episodes.len()..];
@@ -252,9 +285,7 @@ fn takeover(a: &TakeoverArgs) -> Result<()> {
         new.len(),
         t0.elapsed().as_secs_f64()
     );
-    for e in new.iter().filter(|e| e.error.is_some()) {
-        eprintln!("episode {} ({} task {} init {}): {}", e.file, e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
-    }
+    report_errors(new);
     let what = if rollin == 0 { "plain demonstrations (no roll-in: the control)" } else { "takeovers" };
     println!("dataset: {} ({} episodes: {} from {data}, {} {what})", a.out, meta.episodes.len(), base.meta.episodes.len(), new.len());
     Ok(())
@@ -264,50 +295,23 @@ fn takeover(a: &TakeoverArgs) -> Result<()> {
 #[derive(Debug, clap::Args)]
 pub struct RolloutArgs {
     #[command(flatten)]
-    policy: PolicyArgs,
-    /// the dataset the policy episodes are added to
-    #[arg(long, value_name = "DIR", required = true)]
-    data: String,
-    /// the directory to write the aggregate dataset to
-    #[arg(long, value_name = "DIR", required = true)]
-    out: String,
-    /// spatial, object, goal, long or all (default), comma-separated
-    #[arg(long, value_name = "S")]
-    suite: Option<String>,
-    /// policy episodes per task, on its demonstration initial states
-    #[arg(long, value_name = "K", default_value_t = 25)]
-    per_task: usize,
-    /// the first demonstration initial state taken
-    #[arg(long, value_name = "K", default_value_t = 0)]
-    first_state: usize,
-    #[arg(long, value_name = "S", default_value_t = 0)]
-    seed: u64,
-    /// worker threads (default: every core); the dataset does not depend on it
-    #[arg(long, value_name = "N")]
-    threads: Option<usize>,
+    added: AddedArgs,
 }
 
-fn rollouts(a: &RolloutArgs) -> Result<()> {
-    let dir = fresh_dataset_dir(&a.out)?;
-    let suites = vla_lab::tasks::parse_suites(a.suite.as_deref().unwrap_or("all"))?;
-    demonstration_states(a.per_task, a.first_state)?;
-    let threads = threads(a.threads)?;
-    let choice = a.policy.choice(Some("hybrid"))?;
+fn rollouts(r: &RolloutArgs) -> Result<()> {
+    let a = &r.added;
+    let Added { dir, suites, threads, choice, base, generator } = a.open()?;
     let data = &a.data;
-    let base = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
     let jobs = vla_lab::dataset::rollout_plan(&suites, (a.first_state, a.per_task), a.seed);
     let bar = Progress::new("rollouts", jobs.len());
     let t0 = std::time::Instant::now();
-    let generator = format!("{} ({}); the episodes of {data} first", command_line(), env!("CARGO_PKG_VERSION"));
     let meta = vla_lab::dataset::write_rollouts(dir, &base, &jobs, &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
     bar.finish();
     let new = &meta.episodes[base.meta.episodes.len()..];
     let ok = new.iter().filter(|e| e.success).count();
     let ticks: usize = new.iter().map(|e| e.ticks).sum();
     println!("rollouts: {} policy episodes ({ok} succeeded), {ticks} frames recorded, {:.0} s", new.len(), t0.elapsed().as_secs_f64());
-    for e in new.iter().filter(|e| e.error.is_some()) {
-        eprintln!("episode {} ({} task {} init {}): {}", e.file, e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
-    }
+    report_errors(new);
     println!("dataset: {} ({} episodes: {} from {data}, {} policy episodes)", a.out, meta.episodes.len(), base.meta.episodes.len(), new.len());
     Ok(())
 }

@@ -138,9 +138,11 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     }
     let mut report = run_eval(&plan, reasoner.as_ref(), "eval")?;
     // The reasoner's part files, where not the committed ones, so a report says what it searched with.
-    for (key, file) in [("world_weights", &a.search.world_weights), ("value_weights", &a.search.value_weights), ("kde_file", &a.search.kde)] {
-        if let (true, Some(f)) = (on, file) {
-            report.settings.extra.insert(key.into(), serde_json::Value::String(f.clone()));
+    if on {
+        for (key, file) in [("world_weights", &a.search.world_weights), ("value_weights", &a.search.value_weights), ("kde_file", &a.search.kde)] {
+            if let Some(f) = file {
+                report.settings.extra.insert(key.into(), serde_json::Value::String(f.clone()));
+            }
         }
     }
     if let Some(dir) = &a.video {
