@@ -105,6 +105,7 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--per-task", "50", "--first-state", "951"][..], "invalid --first-state `951`"),
         (&["data", "takeover", "--data", "/tmp/x", "--out", "/tmp/y", "--rollin", "3"][..], "unexpected argument '--rollin'"),
         (&["train", "sft", "--epochs", "0"][..], "invalid --epochs `0`"),
+        (&["train", "sft", "--episodes", "demos"][..], "invalid --episodes `demos`"),
         (&["train", "grpo", "--out", "/tmp/g"][..], "required arguments were not provided:\n  --init"),
         (&["train", "grpo", "--init", "w.bin"][..], "required arguments were not provided:\n  --out"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--preset", "huge"][..], "invalid --preset `huge`"),

@@ -606,10 +606,78 @@ fn policy_episodes_record_what_the_policy_did_tick_by_tick() {
     let c = ds.check().unwrap();
     assert_eq!((c.episodes, c.policy_episodes, c.failure_rollouts), (base.episodes.len() + 2, 2, 1), "the policy episodes are counted apart from the failure rollout");
     assert!(dataset::demonstrations(&ds.meta, 0).iter().all(|&i| i < base.episodes.len()), "policy episodes are not demonstrations");
+    // `train sft --episodes`: all adds the policy episodes (failures too: their labels are the
+    // expert's) to the demonstrations, policy takes them alone.
+    let demos = dataset::demonstrations(&ds.meta, 0);
+    let policy: Vec<usize> = (base.episodes.len()..base.episodes.len() + 2).collect();
+    assert_eq!(dataset::learned(&ds.meta, dataset::EpisodeSet::Expert, 0), demos);
+    assert_eq!(dataset::learned(&ds.meta, dataset::EpisodeSet::Policy, 0), policy);
+    assert_eq!(dataset::learned(&ds.meta, dataset::EpisodeSet::All, 0), [demos, policy].concat());
     let again = temp_dir("rollouts-again");
     dataset::write_rollouts(&again, &Dataset::open(&base_dir).unwrap(), jobs, &|| eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
     assert_eq!(std::fs::read(dir.join("dataset.json")).unwrap(), std::fs::read(again.join("dataset.json")).unwrap(), "the thread count does not matter");
     for d in [base_dir, dir, again] {
         let _ = std::fs::remove_dir_all(&d);
     }
+}
+
+/// DAgger's labeller: on a demonstration's own states a fresh expert resuming at every tick
+/// ([`vla_lab::expert::Expert::resume`]) labels them as the demonstrating expert did (the same
+/// subtask, the same gripper command, nearly the same motion) in pick-and-places, pushes, drawer
+/// pulls and button presses; one that only takes over sends every lowering hand back up.
+#[test]
+fn a_resuming_expert_labels_a_demonstrations_states_as_the_demonstrator_did() {
+    use vla_lab::expert::Expert;
+    let push = Suite::ALL
+        .iter()
+        .flat_map(|&s| (0..tasks::TASKS_PER_SUITE).map(move |t| (s, t)))
+        .find(|&(s, t)| tasks::find(s, t).unwrap().instance(0).unwrap().goals.iter().any(|g| matches!(g, Goal::PushedFront { .. })))
+        .expect("a task pushes a cube");
+    let mut kinds_seen = std::collections::BTreeSet::new();
+    for (suite, task) in [(Suite::Spatial, 0), (Suite::Goal, 0), (Suite::Goal, 1), (Suite::Goal, 2), (Suite::Goal, 3), (Suite::Long, 0), push] {
+        let inst = tasks::find(suite, task).unwrap().demo_instance(1).unwrap();
+        let mut scene = Scene::with_layout(inst.layout.clone());
+        let mut demo = Expert::new(&inst, Mode::Nominal, vla_lab::rng::Rng::new(5)).with_noise(0.0);
+        let (mut ticks, mut same_subtask, mut same_grip, mut motion, mut taken_motion) = (0usize, 0usize, 0usize, 0f32, 0f32);
+        for _ in 0..inst.max_steps {
+            if demo.done() {
+                break;
+            }
+            let mut fresh = Expert::new(&inst, Mode::Nominal, vla_lab::rng::Rng::new(6)).with_noise(0.0);
+            fresh.resume(&scene);
+            let label = fresh.act(&scene);
+            let mut taken = Expert::new(&inst, Mode::Nominal, vla_lab::rng::Rng::new(6)).with_noise(0.0);
+            taken.take_over(&scene);
+            let taken_label = taken.act(&scene);
+            let a = demo.act(&scene);
+            // Once a skill's goal holds, the resuming expert lets go and goes on to the next
+            // skill (or stands still at the end) where the demonstrator first finishes its
+            // waypoint, lets go and backs away.
+            let drawer_open = inst.goals.iter().any(|g| matches!(g, Goal::DrawerOpen) && g.holds(&scene));
+            if demo.subtask().starts_with("release") || demo.subtask() == "move the gripper away" || (demo.subtask() == "pull the drawer open" && drawer_open) {
+                scene.step(&a).unwrap();
+                continue;
+            }
+            ticks += 1;
+            same_subtask += usize::from(fresh.subtask() == demo.subtask());
+            if std::env::var("SHOW").is_ok() && (fresh.subtask() != demo.subtask() || (label[6] > 0.0) != (a[6] > 0.0)) {
+                eprintln!("{ticks} demo {} {:?} fresh {} {:?} tcp {:?}", demo.subtask(), a, fresh.subtask(), label, scene.tcp_pose().translation);
+            }
+            same_grip += usize::from((label[6] > 0.0) == (a[6] > 0.0));
+            let dist = |l: &[f32; 7]| (0..3).map(|i| (l[i] - a[i]).abs()).sum::<f32>() / 3.0;
+            motion += dist(&label);
+            taken_motion += dist(&taken_label);
+            scene.step(&a).unwrap();
+        }
+        assert!(demo.done(), "{suite:?} {task}: the demonstration finishes");
+        let n = ticks as f32;
+        let (subtask, grip, motion, taken_motion) = (same_subtask as f32 / n, same_grip as f32 / n, motion / n, taken_motion / n);
+        eprintln!("{suite:?} {task}: {ticks} ticks, same subtask {subtask:.3}, same gripper {grip:.3}, |Δxyz| {motion:.3} (taking over: {taken_motion:.3})");
+        assert!(subtask >= 0.85 && grip >= 0.95, "{suite:?} {task}: subtask {subtask:.3}, gripper {grip:.3}");
+        assert!(motion < 0.1 && motion < 0.5 * taken_motion, "{suite:?} {task}: |Δxyz| {motion:.3} against {taken_motion:.3} taking over");
+        for g in &inst.goals {
+            kinds_seen.insert(format!("{g:?}").split([' ', '{']).next().unwrap_or("").to_string());
+        }
+    }
+    assert_eq!(kinds_seen.into_iter().collect::<Vec<_>>(), ["ButtonPressed", "DrawerOpen", "In", "On", "PushedFront"], "every skill is covered");
 }

@@ -485,9 +485,9 @@ fn record_with(job: &EpisodeJob, rollin: Option<(u32, &mut dyn crate::eval::Poli
 /// failures, which is what the reasoner's value and world model must judge and predict (the
 /// demonstrations and the scripted failure modes never reach most of them). The executed action
 /// is the policy's; the label and the chain of thought are the expert's for the same state, a
-/// fresh expert taking over at every tick ([`Expert::take_over`]: DAgger's labelling, Ross et al.
-/// 2011; where the policy is mid-way through a skill other than a held carry, that label is the
-/// skill's first phase, so a drawer grasp is labelled as its reach). The policy's episode is the
+/// fresh expert resuming at every tick at the phase the scene is in ([`Expert::resume`]: DAgger's
+/// labelling, Ross et al. 2011: a lowering hand is labelled lowering, a held carry carrying, so
+/// the labels agree with the demonstrations' in the states they share). The policy's episode is the
 /// evaluation's engine ([`crate::eval::Episode`]) with the roll-in's seed stream.
 pub fn record_policy(job: &EpisodeJob, policy: &mut dyn crate::eval::Policy) -> Result<(Episode, EpisodeMeta)> {
     let task = tasks::find(job.suite, job.task)?;
@@ -496,7 +496,7 @@ pub fn record_policy(job: &EpisodeJob, policy: &mut dyn crate::eval::Policy) -> 
     let mut rec = Recorder::new(run.scene());
     while !run.done() {
         let mut expert = Expert::new(&instance, Mode::Nominal, Rng::new(job.seed).split(crate::eval::POLICY_STREAM)).with_noise(0.0);
-        expert.take_over(run.scene());
+        expert.resume(run.scene());
         expert.act(run.scene());
         let cot = expert.cot(run.scene());
         let frame = rec.before(run.scene(), expert.subtask(), &cot)?;
@@ -659,11 +659,70 @@ pub fn plan(suites: &[Suite], per_task: usize, failures: usize, seed: u64, noise
     out
 }
 
+/// Which of a dataset's episodes a model learns from (`--episodes` of `train world-model`,
+/// `train value` and `train sft`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeSet {
+    /// Every episode: demonstrations, failure rollouts, takeovers and policy episodes.
+    #[default]
+    All,
+    /// Only the episodes a learned policy drove (`vla-lab data rollouts`): the value then
+    /// estimates that policy's own chance of success from a state, V^π, on the states it visits.
+    Policy,
+    /// Only the expert's episodes (demonstrations, failure rollouts, takeovers).
+    Expert,
+}
+
+impl EpisodeSet {
+    /// Parses `all`, `policy` or `expert`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "all" => Ok(Self::All),
+            "policy" => Ok(Self::Policy),
+            "expert" => Ok(Self::Expert),
+            _ => Err(Error::invalid("--episodes", s, "expected all, policy (the episodes of `data rollouts`) or expert")),
+        }
+    }
+
+    /// The flag's value.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::All => "all",
+            Self::Policy => "policy",
+            Self::Expert => "expert",
+        }
+    }
+
+    /// Whether an episode recorded in `mode` is in the set (the world model and the value).
+    pub fn takes(self, mode: Mode) -> bool {
+        match self {
+            Self::All => true,
+            Self::Policy => mode == Mode::Policy,
+            Self::Expert => mode != Mode::Policy,
+        }
+    }
+}
+
 /// The indices of `meta`'s successful nominal demonstrations (what the policy learns from;
 /// failure-mode rollouts, even those that happened to succeed, are for the world model), at most
 /// `max` of them (0: all) spread evenly over the dataset, so every suite and task keeps a share.
 pub fn demonstrations(meta: &Meta, max: usize) -> Vec<usize> {
-    let all: Vec<usize> = (0..meta.episodes.len()).filter(|&i| meta.episodes[i].success && meta.episodes[i].mode == crate::expert::Mode::Nominal).collect();
+    learned(meta, EpisodeSet::Expert, max)
+}
+
+/// The indices of the episodes of `meta` a policy learns from under `set`, at most `max` (0: all)
+/// spread evenly over the dataset: the successful nominal demonstrations (`expert`), the episodes
+/// a learned policy drove, successes and failures alike, whose labels are the expert's for the
+/// states that policy reached (`policy`: DAgger's aggregate, [`record_policy`]; one that ended in
+/// a physics error is left out), or both (`all`).
+pub fn learned(meta: &Meta, set: EpisodeSet, max: usize) -> Vec<usize> {
+    let takes = |e: &EpisodeMeta| match e.mode {
+        Mode::Nominal => e.success && set.takes(Mode::Nominal),
+        Mode::Policy => e.error.is_none() && set.takes(Mode::Policy),
+        _ => false,
+    };
+    let all: Vec<usize> = (0..meta.episodes.len()).filter(|&i| takes(&meta.episodes[i])).collect();
     if max == 0 || all.len() <= max {
         return all;
     }

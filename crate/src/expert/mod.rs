@@ -143,6 +143,9 @@ pub struct Expert {
     /// σ of the Gaussian noise added to the executed xyz commands (action units); `None`: the
     /// mode's default ([`Mode::default_noise`]).
     noise: Option<f32>,
+    /// Waypoints without the grasp jitter (a labeller's, [`Expert::resume`]): the label then
+    /// points at the object itself, not at one demonstration's draw around it.
+    exact: bool,
     /// The noiseless command of the last [`Expert::act`] (DART's label).
     label: [f32; ACTION_DIM],
 }
@@ -292,6 +295,7 @@ impl Expert {
             pressed: 0.0,
             done: false,
             noise: None,
+            exact: false,
             label: [0.0; ACTION_DIM],
         }
     }
@@ -322,6 +326,102 @@ impl Expert {
             self.yaw = yaw_of(scene.tcp_pose().rotation);
             self.phase_index = 3;
         }
+    }
+
+    /// Starts this (fresh) demonstrator mid-skill where the scene already is, for labelling a
+    /// state another policy reached (DAgger's expert, who labels and does not drive): what
+    /// [`Expert::take_over`] does, then the current skill entered at the phase the hand is in
+    /// (an open hand over the object and below the reach height is lowering around it, a hand
+    /// closed at the grasp point before both fingers touch is closing, a held
+    /// object over its destination is being lowered onto it, a closed hand on the drawer
+    /// handle is pulling, a hand over the button is pressing, a hand low behind a cube is
+    /// pushing, a hand still closed on a drawer that is open lets go), then on past every
+    /// waypoint the hand already stands at (a hand at the grasp
+    /// point is closing, a lifted object is being carried). Without this a fresh expert labels
+    /// every such state with its skill's first waypoint: a lowering hand is sent back up, a hand
+    /// closed on the handle is told to open, a carry is told to stand still.
+    pub fn resume(&mut self, scene: &Scene) {
+        self.take_over(scene);
+        // A drawer just pulled open is still in the closed hand: let go of it first.
+        if scene.gripper_closed()
+            && scene.any_finger_touches("drawer")
+            && let Some(k) = self.skills.iter().position(|s| matches!(s, Skill::OpenDrawer))
+            && k < self.skill
+        {
+            self.skill = k;
+            self.phase_index = 4;
+            self.phase = None;
+            return;
+        }
+        let Some(skill) = self.skills.get(self.skill).cloned() else { return };
+        let tcp = scene.tcp_pose().translation;
+        let over = |p: Vector, r: f32| crate::mathx::hypot(tcp.x - p.x, tcp.y - p.y) < r;
+        self.exact = true;
+        // Held also when the fingers are closed around a lifted object that neither pad quite
+        // touches this tick (a cube tilted in the grip): the carry goes on.
+        if let Skill::PickPlace { obj, .. } = &skill
+            && self.phase_index == 0
+            && scene.gripper_closed()
+            && let Some(p) = scene.body(obj).map(|b| b.translation())
+        {
+            let half = if scene.kind(obj) == Some(ObjectKind::Can) { CAN_HALF_HEIGHT } else { CUBE_HALF };
+            if (p - tcp).length() < 0.025 && p.z > half + 0.01 {
+                self.yaw = yaw_of(scene.tcp_pose().rotation);
+                self.phase_index = 3;
+            }
+        }
+        let open = !scene.gripper_closed();
+        let held = self.phase_index == 3;
+        // The reach waypoint (phase 0) also sets the grasp's yaw that the phases after it use;
+        // a held object keeps the hand's yaw that `take_over` took.
+        let reach = if held { None } else { self.plan(scene, 0) };
+        // Over the reach waypoint as the demonstrator ends its reach (within its tolerance of a
+        // waypoint that carries its own jitter) and lower.
+        let below_reach = |r: &Option<Phase>, radius: f32| r.as_ref().is_some_and(|r| over(r.goal, radius) && tcp.z < r.goal.z - r.tol);
+        let entry = match &skill {
+            Skill::PickPlace { obj, dest, .. } if held => {
+                self.held = Some(obj.clone());
+                // Within 2.5 cm of the drop spot: the lowering centres it on the way down.
+                if self.drop_spot(scene, obj, dest).is_some_and(|s| over(s, 0.025)) { 5 } else { 3 }
+            }
+            Skill::OpenDrawer if !open && scene.fingers_touch("drawer") => 3,
+            // A hand closing at the grasp point, before both fingers touch, goes on closing.
+            Skill::PickPlace { .. } | Skill::OpenDrawer if !open => {
+                let at_grasp = self.plan(scene, 1).is_some_and(|g| (g.goal - tcp).length() < 2.0 * g.tol);
+                if at_grasp { 2 } else { 0 }
+            }
+            // Within 2.5 cm of the object: the demonstrator's reach ends within its tolerance
+            // of a waypoint jittered by up to 1.1 cm.
+            Skill::PickPlace { obj, .. } => {
+                let near = scene.body(obj).is_some_and(|b| over(b.translation(), 0.025));
+                usize::from(near && reach.as_ref().is_some_and(|r| tcp.z < r.goal.z - r.tol))
+            }
+            Skill::OpenDrawer => usize::from(below_reach(&reach, 0.015)),
+            Skill::PressButton => usize::from(below_reach(&reach, 0.015)),
+            Skill::Push { obj, .. } => {
+                // Low behind the cube with the fingers (1.25 cm either side of the TCP) still on its
+                // back face: at or past the spot behind it and down at the pushing height, pushing.
+                let stage = self.plan(scene, 1);
+                match (scene.body(obj).map(|b| b.translation()), stage) {
+                    (Some(p), Some(s)) if !open && (tcp.y - p.y).abs() < CUBE_HALF + 0.0125 && tcp.z < 0.06 && tcp.x < p.x => {
+                        if tcp.x > s.goal.x - s.tol && tcp.z < s.goal.z + 0.01 { 2 } else { 1 }
+                    }
+                    _ => 0,
+                }
+            }
+        };
+        let mut index = entry;
+        // On past the move waypoints already reached, never past the skill's last phase, nor
+        // past a pull, whose waypoint moves with the hand (the next phase is probed on a copy:
+        // planning a phase sets what is held).
+        while !(matches!(skill, Skill::OpenDrawer) && index == 3) {
+            match self.plan(scene, index) {
+                Some(ph) if matches!(ph.action, Action::Move) && (ph.goal - tcp).length() < ph.tol && self.clone().plan(scene, index + 1).is_some() => index += 1,
+                _ => break,
+            }
+        }
+        self.phase_index = index;
+        self.phase = None;
     }
 
     /// The noiseless command the last [`Expert::act`] computed, before the executed action's
@@ -368,6 +468,9 @@ impl Expert {
 
     /// Grasp noise: xy offset of precise waypoints, metres.
     fn jitter(&mut self, precise: bool) -> Vector {
+        if self.exact {
+            return Vector::ZERO;
+        }
         let r = match (self.mode, precise) {
             (Mode::Perturbed, _) => 0.02,
             (_, true) => 0.002,

@@ -83,6 +83,11 @@ pub struct Preset {
     pub gripper_oversample: usize,
     /// At most this many episodes (0: all).
     pub max_episodes: usize,
+    /// Which episodes are learned from (`train sft --episodes`): the demonstrations (`expert`,
+    /// the default), or with them the episodes of `vla-lab data rollouts` (`all`), the policy's
+    /// own states labelled by the expert (DAgger).
+    #[serde(default = "expert_episodes")]
+    pub episodes: crate::dataset::EpisodeSet,
     /// Peak learning rate.
     pub lr: f64,
     /// Warm-up steps.
@@ -91,6 +96,10 @@ pub struct Preset {
     pub weight_decay: f32,
     /// Probability that a sample's CoT is dropped (empty).
     pub cot_dropout: f32,
+}
+
+fn expert_episodes() -> crate::dataset::EpisodeSet {
+    crate::dataset::EpisodeSet::Expert
 }
 
 impl Preset {
@@ -118,6 +127,7 @@ impl Preset {
                 gripper_window: 3,
                 gripper_oversample: 1,
                 max_episodes: 4,
+                episodes: crate::dataset::EpisodeSet::Expert,
                 lr: 1e-2,
                 warmup: 10,
                 weight_decay: 0.0,
@@ -149,6 +159,7 @@ impl Preset {
                 gripper_window: 3,
                 gripper_oversample: 1,
                 max_episodes: 0,
+                episodes: crate::dataset::EpisodeSet::Expert,
                 lr: 2e-3,
                 warmup: 100,
                 weight_decay: 0.01,
@@ -265,9 +276,13 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
     if preset.wrist_patch > 0 && meta.wrist % preset.wrist_patch != 0 {
         return Err(Error::Data { file: json, reason: format!("wrist image {} px is not a multiple of the wrist patch {}", meta.wrist, preset.wrist_patch) });
     }
-    let chosen = crate::dataset::demonstrations(meta, preset.max_episodes);
+    let chosen = crate::dataset::learned(meta, preset.episodes, preset.max_episodes);
     if chosen.is_empty() {
-        return Err(Error::Data { file: json, reason: "no successful nominal demonstration to learn from".into() });
+        let what = match preset.episodes {
+            crate::dataset::EpisodeSet::Policy => "no episode of `vla-lab data rollouts` (policy_episodes=0 in `data check`) to learn from",
+            _ => "no successful nominal demonstration to learn from",
+        };
+        return Err(Error::Data { file: json, reason: what.into() });
     }
     let episodes = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode(chosen[i]), &|_| {})?;
 

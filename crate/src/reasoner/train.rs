@@ -62,49 +62,7 @@ pub struct Recipe {
     pub episodes: EpisodeSet,
 }
 
-/// Which of a dataset's episodes the world model or the value learns from (`train world-model
-/// --episodes`, `train value --episodes`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EpisodeSet {
-    /// Every episode: demonstrations, failure rollouts, takeovers and policy episodes.
-    #[default]
-    All,
-    /// Only the episodes a learned policy drove (`vla-lab data rollouts`): the value then
-    /// estimates that policy's own chance of success from a state, V^π, on the states it visits.
-    Policy,
-    /// Only the expert's episodes (demonstrations, failure rollouts, takeovers).
-    Expert,
-}
-
-impl EpisodeSet {
-    /// Parses `all`, `policy` or `expert`.
-    pub fn parse(s: &str) -> Result<Self> {
-        match s {
-            "all" => Ok(Self::All),
-            "policy" => Ok(Self::Policy),
-            "expert" => Ok(Self::Expert),
-            _ => Err(Error::invalid("--episodes", s, "expected all, policy (the episodes of `data rollouts`) or expert")),
-        }
-    }
-
-    /// The flag's value.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::All => "all",
-            Self::Policy => "policy",
-            Self::Expert => "expert",
-        }
-    }
-
-    fn takes(self, mode: crate::expert::Mode) -> bool {
-        match self {
-            Self::All => true,
-            Self::Policy => mode == crate::expert::Mode::Policy,
-            Self::Expert => mode != crate::expert::Mode::Policy,
-        }
-    }
-}
+pub use crate::dataset::EpisodeSet;
 
 /// What the value is trained to predict (`train value --value-labels`, issue 13 part 4).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

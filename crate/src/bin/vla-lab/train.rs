@@ -87,6 +87,10 @@ pub struct SftArgs {
     /// a checkpoint every STEPS steps inside an epoch too (0: per epoch only)
     #[arg(long, value_name = "STEPS", default_value_t = 500)]
     checkpoint_every: usize,
+    /// the episodes learned from: expert (the demonstrations, default), all (with the
+    /// episodes of `data rollouts`, labelled by the expert: DAgger) or policy (those alone)
+    #[arg(long, value_name = "SET")]
+    episodes: Option<String>,
 }
 
 fn sft(a: &SftArgs) -> Result<()> {
@@ -98,6 +102,9 @@ fn sft(a: &SftArgs) -> Result<()> {
             return Err(Error::invalid("--epochs", epochs, "expected 1 to 1000 passes over the samples"));
         }
         preset.epochs = epochs;
+    }
+    if let Some(e) = a.episodes.as_deref() {
+        preset.episodes = vla_lab::dataset::EpisodeSet::parse(e)?;
     }
     let threads = threads(a.threads)?;
     let (data, out) = a.dirs.checked(None)?;
