@@ -660,9 +660,6 @@ fn a_resuming_expert_labels_a_demonstrations_states_as_the_demonstrator_did() {
             }
             ticks += 1;
             same_subtask += usize::from(fresh.subtask() == demo.subtask());
-            if std::env::var("SHOW").is_ok() && (fresh.subtask() != demo.subtask() || (label[6] > 0.0) != (a[6] > 0.0)) {
-                eprintln!("{ticks} demo {} {:?} fresh {} {:?} tcp {:?}", demo.subtask(), a, fresh.subtask(), label, scene.tcp_pose().translation);
-            }
             same_grip += usize::from((label[6] > 0.0) == (a[6] > 0.0));
             let dist = |l: &[f32; 7]| (0..3).map(|i| (l[i] - a[i]).abs()).sum::<f32>() / 3.0;
             motion += dist(&label);

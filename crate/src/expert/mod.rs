@@ -160,6 +160,11 @@ pub fn yaw_of(r: Rotation) -> f32 {
     atan2(2.0 * (r.w * r.z + r.x * r.y), 1.0 - 2.0 * (r.y * r.y + r.z * r.z))
 }
 
+/// Half the height of a pickable object of `kind` (a can's, else a cube's), metres.
+fn half_height(kind: Option<ObjectKind>) -> f32 {
+    if kind == Some(ObjectKind::Can) { CAN_HALF_HEIGHT } else { CUBE_HALF }
+}
+
 /// Half length of the palm along the finger axis, metres, plus a margin.
 const PALM_REACH: f32 = crate::scene::arm::PALM_HALF_LENGTH + 0.005;
 /// Half width of the palm across the finger axis, metres, plus a margin.
@@ -332,12 +337,11 @@ impl Expert {
     /// state another policy reached (DAgger's expert, who labels and does not drive): what
     /// [`Expert::take_over`] does, then the current skill entered at the phase the hand is in
     /// (an open hand over the object and below the reach height is lowering around it, a hand
-    /// closed at the grasp point before both fingers touch is closing, a held
-    /// object over its destination is being lowered onto it, a closed hand on the drawer
-    /// handle is pulling, a hand over the button is pressing, a hand low behind a cube is
-    /// pushing, a hand still closed on a drawer that is open lets go), then on past every
-    /// waypoint the hand already stands at (a hand at the grasp
-    /// point is closing, a lifted object is being carried). Without this a fresh expert labels
+    /// closed at the grasp point before both fingers touch is closing, a held object over its
+    /// destination is being lowered onto it, a closed hand on the drawer handle is pulling, a
+    /// hand over the button is pressing, a hand low behind a cube is pushing, a hand still
+    /// closed on a drawer that is open lets go), then on past every waypoint the hand already
+    /// stands at (a hand at the grasp point is closing, a lifted object is being carried). Without this a fresh expert labels
     /// every such state with its skill's first waypoint: a lowering hand is sent back up, a hand
     /// closed on the handle is told to open, a carry is told to stand still.
     pub fn resume(&mut self, scene: &Scene) {
@@ -363,20 +367,18 @@ impl Expert {
             && self.phase_index == 0
             && scene.gripper_closed()
             && let Some(p) = scene.body(obj).map(|b| b.translation())
+            && (p - tcp).length() < 0.025
+            && p.z > half_height(scene.kind(obj)) + 0.01
         {
-            let half = if scene.kind(obj) == Some(ObjectKind::Can) { CAN_HALF_HEIGHT } else { CUBE_HALF };
-            if (p - tcp).length() < 0.025 && p.z > half + 0.01 {
-                self.yaw = yaw_of(scene.tcp_pose().rotation);
-                self.phase_index = 3;
-            }
+            self.yaw = yaw_of(scene.tcp_pose().rotation);
+            self.phase_index = 3;
         }
         let open = !scene.gripper_closed();
         let held = self.phase_index == 3;
         // The reach waypoint (phase 0) also sets the grasp's yaw that the phases after it use;
         // a held object keeps the hand's yaw that `take_over` took.
         let reach = if held { None } else { self.plan(scene, 0) };
-        // Over the reach waypoint as the demonstrator ends its reach (within its tolerance of a
-        // waypoint that carries its own jitter) and lower.
+        // Within `radius` of the (exact) reach waypoint and lower than it.
         let below_reach = |r: &Option<Phase>, radius: f32| r.as_ref().is_some_and(|r| over(r.goal, radius) && tcp.z < r.goal.z - r.tol);
         let entry = match &skill {
             Skill::PickPlace { obj, dest, .. } if held => {
@@ -390,12 +392,9 @@ impl Expert {
                 let at_grasp = self.plan(scene, 1).is_some_and(|g| (g.goal - tcp).length() < 2.0 * g.tol);
                 if at_grasp { 2 } else { 0 }
             }
-            // Within 2.5 cm of the object: the demonstrator's reach ends within its tolerance
-            // of a waypoint jittered by up to 1.1 cm.
-            Skill::PickPlace { obj, .. } => {
-                let near = scene.body(obj).is_some_and(|b| over(b.translation(), 0.025));
-                usize::from(near && reach.as_ref().is_some_and(|r| tcp.z < r.goal.z - r.tol))
-            }
+            // Within 2.5 cm of the object (the exact reach waypoint is over it): the
+            // demonstrator's reach ends within its tolerance of a waypoint jittered by up to 1.1 cm.
+            Skill::PickPlace { .. } => usize::from(below_reach(&reach, 0.025)),
             Skill::OpenDrawer => usize::from(below_reach(&reach, 0.015)),
             Skill::PressButton => usize::from(below_reach(&reach, 0.015)),
             Skill::Push { obj, .. } => {
@@ -509,7 +508,7 @@ impl Expert {
             Skill::PickPlace { obj, dest, into } => {
                 let o = scene.body(&obj)?;
                 let kind = scene.kind(&obj);
-                let half = if kind == Some(ObjectKind::Can) { CAN_HALF_HEIGHT } else { CUBE_HALF };
+                let half = half_height(kind);
                 // TCP above the object's centre by this much at the grasp: a cube just above its
                 // middle (the pads' tips then clear the table by 3 mm), a can 1.2 cm above.
                 let grasp_dz = if kind == Some(ObjectKind::Can) { 0.012 } else { 0.003 };
