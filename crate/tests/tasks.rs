@@ -571,7 +571,7 @@ fn policy_episodes_record_what_the_policy_did_tick_by_tick() {
     assert_eq!(later[0], jobs[2], "a later first state keeps its episode's seed");
 
     let job = jobs[1]; // goal task 0, state 51
-    let (ep, meta) = dataset::record_policy(&job, eval::make_policy("random").unwrap().as_mut()).unwrap();
+    let (ep, meta) = dataset::record_policy(&job, 0, eval::make_policy("random").unwrap().as_mut()).unwrap();
     let inst = tasks::find(job.suite, job.task).unwrap().any_instance(job.init).unwrap();
     let mut random = eval::make_policy("random").unwrap();
     let mut run = eval::Episode::new(&inst, Perturbation::default(), job.seed, eval::episode::ROLLIN_STREAM, random.as_mut());
@@ -584,11 +584,11 @@ fn policy_episodes_record_what_the_policy_did_tick_by_tick() {
     assert_eq!(ep.proprio[..8], vla_lab::observe::Proprio::of(&Scene::with_layout(inst.layout.clone())).to_array()[..], "from the initial state");
     assert_ne!(ep.labels, ep.actions, "the labels are the expert's, not the random actions");
     assert!((0..ep.ticks).all(|t| ep.cot_text(t).contains("reach") || ep.cot_text(t).contains("grasp")), "{}", ep.cot_text(0));
-    let again = dataset::record_policy(&job, eval::make_policy("random").unwrap().as_mut()).unwrap();
+    let again = dataset::record_policy(&job, 0, eval::make_policy("random").unwrap().as_mut()).unwrap();
     assert_eq!(again.0, ep, "a policy episode is deterministic");
 
     // The expert as the policy succeeds: the last frame holds the goals, and nothing after it.
-    let (ep, meta) = dataset::record_policy(&jobs[4], eval::make_policy("expert").unwrap().as_mut()).unwrap();
+    let (ep, meta) = dataset::record_policy(&jobs[4], 0, eval::make_policy("expert").unwrap().as_mut()).unwrap();
     let max = tasks::find(jobs[4].suite, jobs[4].task).unwrap().any_instance(jobs[4].init).unwrap().max_steps;
     assert!(meta.success && ep.ticks < max as usize, "{meta:?}");
     assert_eq!(ep.flags[ep.ticks - 1] & dataset::FLAG_SUCCESS, dataset::FLAG_SUCCESS);
@@ -599,7 +599,7 @@ fn policy_episodes_record_what_the_policy_did_tick_by_tick() {
     let base = small_dataset(&base_dir);
     let dir = temp_dir("rollouts");
     let jobs = &jobs[..2];
-    let meta = dataset::write_rollouts(&dir, &Dataset::open(&base_dir).unwrap(), jobs, &|| eval::make_policy("random"), 2, "test", &|_| {}).unwrap();
+    let meta = dataset::write_rollouts(&dir, &Dataset::open(&base_dir).unwrap(), jobs, 0, &|| eval::make_policy("random"), 2, "test", &|_| {}).unwrap();
     assert_eq!(meta.episodes[..base.episodes.len()], base.episodes[..], "the base's episodes first, as they were");
     assert_eq!(meta.action_stats, base.action_stats);
     let ds = Dataset::open(&dir).unwrap();
@@ -614,11 +614,67 @@ fn policy_episodes_record_what_the_policy_did_tick_by_tick() {
     assert_eq!(dataset::learned(&ds.meta, dataset::EpisodeSet::Policy, 0), policy);
     assert_eq!(dataset::learned(&ds.meta, dataset::EpisodeSet::All, 0), [demos, policy].concat());
     let again = temp_dir("rollouts-again");
-    dataset::write_rollouts(&again, &Dataset::open(&base_dir).unwrap(), jobs, &|| eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
+    dataset::write_rollouts(&again, &Dataset::open(&base_dir).unwrap(), jobs, 0, &|| eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
     assert_eq!(std::fs::read(dir.join("dataset.json")).unwrap(), std::fs::read(again.join("dataset.json")).unwrap(), "the thread count does not matter");
     for d in [base_dir, dir, again] {
         let _ = std::fs::remove_dir_all(&d);
     }
+}
+
+/// A policy episode with plans (`data rollouts --plan 8`): the episode itself is the one recorded
+/// without them, and each tick's plan is the expert resumed at that tick's state and driven from
+/// there, here rebuilt independently by replaying the episode's actions up to the tick on a fresh
+/// scene (no snapshot, no copy); where the expert itself drives, its plans stay close to the
+/// labels the episode went on to record.
+#[test]
+fn a_policy_episodes_plans_are_the_expert_driven_from_each_state() {
+    use vla_lab::expert::Expert;
+    use vla_lab::rng::Rng;
+    let job = dataset::rollout_plan(&[Suite::Spatial], (0, 1), 0)[0]; // a pick-and-place
+    let inst = tasks::find(job.suite, job.task).unwrap().any_instance(job.init).unwrap();
+    let plan = 8;
+    let mut near = Vec::new();
+    for name in ["random", "expert"] {
+        let (bare, bare_meta) = dataset::record_policy(&job, 0, eval::make_policy(name).unwrap().as_mut()).unwrap();
+        let (ep, meta) = dataset::record_policy(&job, plan, eval::make_policy(name).unwrap().as_mut()).unwrap();
+        assert_eq!((bare.plan_len, bare.plans.len()), (0, 0));
+        assert_eq!((ep.actions.clone(), ep.labels.clone(), meta.hash.clone()), (bare.actions, bare.labels, bare_meta.hash), "{name}: plans leave the episode as it was");
+        assert_eq!((ep.plan_len, ep.plans.len()), (plan, ep.ticks * plan * 7));
+        let row = |t: usize, k: usize| &ep.plans[(t * plan + k) * 7..(t * plan + k + 1) * 7];
+        assert!((0..ep.ticks).all(|t| row(t, 0) == &ep.labels[t * 7..(t + 1) * 7]), "{name}: a plan starts with its tick's label");
+        assert_eq!(Episode::from_bytes(&ep.to_bytes(), "planned").unwrap(), ep, "{name}: the plans survive the file");
+        // The plan rebuilt: replay the executed actions up to t, resume a fresh expert there, and
+        // drive it `plan` ticks.
+        for t in [0, 9, 40, ep.ticks / 2, ep.ticks - 1] {
+            let mut scene = Scene::with_layout(inst.layout.clone());
+            for u in 0..t {
+                scene.step(&ep.actions[u * 7..(u + 1) * 7]).unwrap();
+            }
+            assert_eq!(vla_lab::observe::Proprio::of(&scene).to_array()[..], ep.proprio[t * 8..(t + 1) * 8], "{name}: the replay reaches tick {t}'s state");
+            let mut expert = Expert::new(&inst, Mode::Nominal, Rng::new(job.seed).split(eval::episode::POLICY_STREAM)).with_noise(0.0);
+            expert.resume(&scene);
+            for k in 0..plan {
+                if k > 0 {
+                    scene.step(&expert.label()).unwrap();
+                }
+                expert.act(&scene);
+                assert_eq!(expert.label()[..], row(t, k)[..], "{name}: tick {t}'s plan, step {k}");
+            }
+        }
+        // Mean |Δxyz| between plan step k from s_t and the label the episode recorded at t + k.
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for t in 0..ep.ticks.saturating_sub(plan) {
+            for k in 1..plan {
+                for c in 0..3 {
+                    sum += f64::from((row(t, k)[c] - ep.labels[(t + k) * 7 + c]).abs());
+                    n += 1;
+                }
+            }
+        }
+        near.push(sum / n as f64);
+    }
+    println!("plan vs the labels along the path, mean |Δxyz|: random {:.3}, expert {:.3}", near[0], near[1]);
+    assert!(near[1] < 0.1, "{near:?}");
 }
 
 /// DAgger's labeller: on a demonstration's own states a fresh expert resuming at every tick

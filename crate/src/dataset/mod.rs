@@ -205,6 +205,14 @@ pub struct Episode {
     pub wrist_size: usize,
     /// Wrist images, `[T][S][S][3]` flattened.
     pub wrist: Vec<u8>,
+    /// Ticks per plan in `plans` (0: none stored; demonstrations store none).
+    pub plan_len: usize,
+    /// Per tick, the expert's plan from that tick's state: its labels for this tick and the
+    /// `plan_len − 1` after it had it driven from there, simulated on a copy of the scene,
+    /// `[T][plan_len][7]` flattened. A policy episode's labels after `t` are the expert's at the
+    /// states the policy reached; the plan is what it would have done from `s_t`, and what an
+    /// action chunk of the policy learns from ([`record_policy`]).
+    pub plans: Vec<f32>,
 }
 
 impl Episode {
@@ -239,7 +247,7 @@ impl Episode {
             payload.extend_from_slice(&i.to_le_bytes());
         }
         payload.extend_from_slice(&self.flags);
-        for v in self.progress.iter().chain(&self.poses) {
+        for v in self.progress.iter().chain(&self.poses).chain(&self.plans) {
             payload.extend_from_slice(&v.to_le_bytes());
         }
         let images = miniz_oxide::deflate::compress_to_vec_zlib(&self.images, 6);
@@ -254,7 +262,7 @@ impl Episode {
         out.extend_from_slice(&MAGIC);
         out.extend_from_slice(&VERSION.to_le_bytes());
         out.extend_from_slice(&(self.ticks as u32).to_le_bytes());
-        for v in [self.size[0], self.size[1], PROPRIO_DIM, ACTION_DIM, self.n_bodies, self.cot_table.len(), self.wrist_size, 0] {
+        for v in [self.size[0], self.size[1], PROPRIO_DIM, ACTION_DIM, self.n_bodies, self.cot_table.len(), self.wrist_size, self.plan_len] {
             out.extend_from_slice(&(v as u16).to_le_bytes());
         }
         out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
@@ -293,7 +301,7 @@ impl Episode {
             return Err(bad(format!("format version {version}, this build reads version {VERSION}; regenerate the dataset with `vla-lab demos`")));
         }
         let ticks = u32_at(12) as usize;
-        let (w, hgt, pd, ad, nb, nc, ws) = (u16_at(16), u16_at(18), u16_at(20), u16_at(22), u16_at(24), u16_at(26), u16_at(28));
+        let (w, hgt, pd, ad, nb, nc, ws, pl) = (u16_at(16), u16_at(18), u16_at(20), u16_at(22), u16_at(24), u16_at(26), u16_at(28), u16_at(30));
         if pd != PROPRIO_DIM || ad != ACTION_DIM {
             return Err(bad(format!("proprio/action dims {pd}/{ad}, expected {PROPRIO_DIM}/{ACTION_DIM}")));
         }
@@ -336,6 +344,7 @@ impl Episode {
         let flags = r.take(ticks)?.to_vec();
         let progress = r.f32s(ticks)?;
         let poses = r.f32s(ticks * nb * 7)?;
+        let plans = r.f32s(ticks * pl * ACTION_DIM)?;
         let block = r.take(image_len)?;
         let wrist_block = r.take(wrist_len)?;
         if r.o != payload.len() {
@@ -347,7 +356,7 @@ impl Episode {
             _ => return Err(bad(format!("the header's image sizes ({ticks} ticks of {w}×{hgt} and {ws}×{ws}) overflow"))),
         };
         if !with_images {
-            return Ok(Self { ticks, size: [w, hgt], proprio, actions, labels, cot_table, cot, flags, progress, poses, n_bodies: nb, images: Vec::new(), wrist_size: ws, wrist: Vec::new() });
+            return Ok(Self { ticks, size: [w, hgt], proprio, actions, labels, cot_table, cot, flags, progress, poses, n_bodies: nb, images: Vec::new(), wrist_size: ws, wrist: Vec::new(), plan_len: pl, plans });
         }
         let images = miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(block, image_bytes).map_err(|e| bad(format!("the image block does not inflate to {ticks}×{w}×{hgt}×3 bytes: {e:?}")))?;
         if images.len() != image_bytes {
@@ -357,7 +366,7 @@ impl Episode {
         if wrist.len() != wrist_bytes {
             return Err(bad(format!("wrist image block holds {} bytes, expected {ticks}×{ws}×{ws}×3", wrist.len())));
         }
-        Ok(Self { ticks, size: [w, hgt], proprio, actions, labels, cot_table, cot, flags, progress, poses, n_bodies: nb, images, wrist_size: ws, wrist })
+        Ok(Self { ticks, size: [w, hgt], proprio, actions, labels, cot_table, cot, flags, progress, poses, n_bodies: nb, images, wrist_size: ws, wrist, plan_len: pl, plans })
     }
 }
 
@@ -489,17 +498,27 @@ fn record_with(job: &EpisodeJob, rollin: Option<(u32, &mut dyn crate::eval::Poli
 /// labelling, Ross et al. 2011: a lowering hand is labelled lowering, a held carry carrying, so
 /// the labels agree with the demonstrations' in the states they share). The policy's episode is the
 /// evaluation's engine ([`crate::eval::Episode`]) with the roll-in's seed stream.
-pub fn record_policy(job: &EpisodeJob, policy: &mut dyn crate::eval::Policy) -> Result<(Episode, EpisodeMeta)> {
+///
+/// With `plan` > 0 every tick also stores the expert's plan from its state ([`Episode::plans`]):
+/// the resumed expert driven `plan` ticks on a copy of the scene, its label at each. The episode
+/// itself (actions, trajectory, hash) is the same with or without plans.
+pub fn record_policy(job: &EpisodeJob, plan: usize, policy: &mut dyn crate::eval::Policy) -> Result<(Episode, EpisodeMeta)> {
     let task = tasks::find(job.suite, job.task)?;
     let instance = task.any_instance(job.init)?;
+    let plan = u16::try_from(plan).map_err(|_| Error::invalid("plan", plan, "expected at most 65535 ticks"))? as usize;
     let mut run = crate::eval::Episode::new(&instance, crate::scene::Perturbation::default(), job.seed, crate::eval::episode::ROLLIN_STREAM, policy);
     let mut rec = Recorder::new(run.scene());
+    rec.ep.plan_len = plan;
+    let mut shadow = (plan > 0).then(|| Scene::with_layout(instance.layout.clone()));
     while !run.done() {
         let mut expert = Expert::new(&instance, Mode::Nominal, Rng::new(job.seed).split(crate::eval::POLICY_STREAM)).with_noise(0.0);
         expert.resume(run.scene());
         expert.act(run.scene());
         let cot = expert.cot(run.scene());
-        let frame = rec.before(run.scene(), expert.subtask(), &cot)?;
+        let mut frame = rec.before(run.scene(), expert.subtask(), &cot)?;
+        if let Some(shadow) = shadow.as_mut() {
+            frame.plan = expert_plan(shadow, run.scene(), &expert, plan);
+        }
         match run.tick(policy) {
             Some(t) => rec.after(frame, &t.action, &expert.label(), cot, t.success)?,
             None => rec.abort(),
@@ -507,6 +526,31 @@ pub fn record_policy(job: &EpisodeJob, policy: &mut dyn crate::eval::Policy) -> 
     }
     let outcome = Outcome { mode: Mode::Policy, success: run.success(), hash: run.scene().trajectory_hash(), error: run.error().map(str::to_string), rollin: 0 };
     Ok(rec.finish(job, &instance, outcome))
+}
+
+/// The expert's plan of `len` ticks from `scene`'s state, flattened `[len][7]`: `expert` (which
+/// has acted on `scene` this tick, without noise) copied and driven on `shadow`, put back to
+/// `scene`'s state first; its label at each tick. Where the copy's physics fails the last label
+/// stands for the rest.
+fn expert_plan(shadow: &mut Scene, scene: &Scene, expert: &Expert, len: usize) -> Vec<f32> {
+    shadow.restore(&scene.snapshot());
+    let mut e = expert.clone();
+    let mut out = Vec::with_capacity(len * ACTION_DIM);
+    let mut label = e.label();
+    for k in 0..len {
+        if k > 0 {
+            e.act(shadow);
+            label = e.label();
+        }
+        out.extend_from_slice(&label);
+        if k + 1 < len && shadow.step(&label).is_err() {
+            while out.len() < len * ACTION_DIM {
+                out.extend_from_slice(&label);
+            }
+            break;
+        }
+    }
+    out
 }
 
 /// An episode being recorded, tick by tick: the two cameras, the stored bodies, the frames so far.
@@ -526,6 +570,8 @@ struct Frame {
     image: crate::observe::Image,
     wrist: crate::observe::Image,
     proprio: Proprio,
+    /// The expert's plan from this state (empty where the episode stores none).
+    plan: Vec<f32>,
 }
 
 impl Recorder {
@@ -548,6 +594,8 @@ impl Recorder {
             images: Vec::new(),
             wrist_size: WRIST_SIZE as usize,
             wrist: Vec::new(),
+            plan_len: 0,
+            plans: Vec::new(),
         };
         Self { renderer: Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), wrist: Renderer::wrist(WRIST_SIZE), bodies, handles, ep, subtasks: Vec::new(), keyframes: Vec::new(), last_grip: None }
     }
@@ -555,7 +603,7 @@ impl Recorder {
     /// The tick's views and proprio, and the bodies' poses, before its step; checks the chain of
     /// thought and notes the subtask.
     fn before(&mut self, scene: &Scene, subtask: &str, cot: &str) -> Result<Frame> {
-        let frame = Frame { image: self.renderer.render(scene), wrist: self.wrist.render(scene), proprio: Proprio::of(scene) };
+        let frame = Frame { image: self.renderer.render(scene), wrist: self.wrist.render(scene), proprio: Proprio::of(scene), plan: Vec::new() };
         crate::expert::cot::check(cot).map_err(|e| Error::invalid("chain of thought", cot, e))?;
         if self.subtasks.last().map(String::as_str) != Some(subtask) {
             self.subtasks.push(subtask.to_string());
@@ -585,6 +633,10 @@ impl Recorder {
         ep.proprio.extend_from_slice(&frame.proprio.to_array());
         ep.actions.extend_from_slice(action);
         ep.labels.extend_from_slice(label);
+        if frame.plan.len() != ep.plan_len * ACTION_DIM {
+            return Err(Error::invalid("plan", frame.plan.len(), format!("expected {} values ({} ticks of {ACTION_DIM})", ep.plan_len * ACTION_DIM, ep.plan_len)));
+        }
+        ep.plans.extend_from_slice(&frame.plan);
         let idx = match ep.cot_table.iter().position(|c| *c == cot) {
             Some(i) => i,
             None => {
@@ -900,12 +952,13 @@ pub fn write_rollouts(
     dir: &Path,
     base: &Dataset,
     jobs: &[EpisodeJob],
+    plan: usize,
     make: &(dyn Fn() -> Result<Box<dyn crate::eval::Policy>> + Sync),
     threads: usize,
     generator: &str,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Meta> {
-    let record = |policy: &mut Box<dyn crate::eval::Policy>, i: usize| record_policy(&jobs[i], policy.as_mut());
+    let record = |policy: &mut Box<dyn crate::eval::Policy>, i: usize| record_policy(&jobs[i], plan, policy.as_mut());
     write_aggregate(dir, base, jobs.len(), make, &record, (threads, generator, progress))
 }
 

@@ -4,7 +4,8 @@
 //!   state: the dataset is refused otherwise), every `frame_stride`-th from an offset drawn per
 //!   epoch and episode, plus extra copies of the frames near a gripper change; the target is the
 //!   next `chunk` labels (the expert's clean commands; the last repeated past the episode's end)
-//!   and the frame's CoT.
+//!   and the frame's CoT; in a policy episode that stores the expert's plans (`data rollouts
+//!   --plan`), the plan from the frame's state.
 //! - Loss: token-level cross-entropy over CoT tokens (causal) and action tokens (hybrid:
 //!   bidirectional) in one forward under the decoder's mask.
 //! - CoT dropout: with probability `cot_dropout` a sample's CoT is the empty `<think></think>` and
@@ -202,6 +203,10 @@ struct Demo {
     cot_ids: Vec<Vec<u32>>,
     /// The label's bin per tick and dimension, `[T][7]`.
     bins: Vec<u32>,
+    /// The bins of the expert's plan from each tick, `[T][chunk][7]`, where the episode stores
+    /// plans ([`crate::dataset::Episode::plans`]: the policy's own episodes); empty otherwise,
+    /// and the chunk is then the labels of the ticks that follow.
+    plan_bins: Vec<u32>,
     /// The auxiliary targets, `[T][aux][3]`: each of the instruction's objects relative to the
     /// TCP, decimetres (empty without the auxiliary head).
     aux: Vec<f32>,
@@ -324,8 +329,22 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
             }
         }
         let (aux, aux_mask) = aux_targets(&ep, &meta.episodes[i], preset.aux).map_err(|reason| Error::Data { file: json.clone(), reason })?;
+        let mut plan_bins = Vec::new();
+        if ep.plan_len > 0 {
+            if ep.plan_len < preset.chunk {
+                let reason = format!("episode {} stores plans of {} ticks, shorter than the chunk of {}", meta.episodes[i].file, ep.plan_len, preset.chunk);
+                return Err(Error::Data { file: json, reason });
+            }
+            plan_bins.reserve(ep.ticks * preset.chunk * ACTION_DIM);
+            for t in 0..ep.ticks {
+                let plan = &ep.plans[t * ep.plan_len * ACTION_DIM..];
+                for k in 0..preset.chunk {
+                    plan_bins.extend(bins.encode(&plan[k * ACTION_DIM..(k + 1) * ACTION_DIM]));
+                }
+            }
+        }
         frames += ep.ticks;
-        demos.push(Demo { ep, instr, cot_ids, bins: b, aux, aux_mask });
+        demos.push(Demo { ep, instr, cot_ids, bins: b, plan_bins, aux, aux_mask });
     }
     let mean_cot_len = (cot_sum as f64 / frames.max(1) as f64).round() as usize;
     let wrist = if preset.wrist_patch > 0 { meta.wrist } else { 0 };
@@ -424,11 +443,16 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
             b.cot_target.push(target.map_or(0, |&v| i64::from(v)));
             b.cot_weight.push(if target.is_some() { 1.0 } else { 0.0 });
         }
-        // The next `chunk` labels (the last one repeated past the episode's end).
+        // The expert's plan from this tick where the episode stores one, else the next `chunk`
+        // labels (the last one repeated past the episode's end).
         let mut bins = Vec::with_capacity(n_act);
-        for k in 0..a.chunk {
-            let tt = (t + k).min(d.ep.ticks - 1);
-            bins.extend_from_slice(&d.bins[tt * ACTION_DIM..(tt + 1) * ACTION_DIM]);
+        if d.plan_bins.is_empty() {
+            for k in 0..a.chunk {
+                let tt = (t + k).min(d.ep.ticks - 1);
+                bins.extend_from_slice(&d.bins[tt * ACTION_DIM..(tt + 1) * ACTION_DIM]);
+            }
+        } else {
+            bins.extend_from_slice(&d.plan_bins[t * n_act..(t + 1) * n_act]);
         }
         b.act_target.extend(bins.iter().map(|&v| i64::from(v)));
         b.act_in.push(a.bins as i64);
@@ -831,6 +855,48 @@ mod tests {
     use crate::expert::Mode;
     use crate::scene::Scene;
     use crate::tasks::Suite;
+
+    /// A demonstration's chunk target is the labels of the ticks that follow; a policy episode's,
+    /// where it stores plans, is the expert's plan from the sample's own state; plans shorter
+    /// than the chunk are refused by name.
+    #[test]
+    fn a_policy_episodes_chunk_target_is_the_experts_plan_from_its_state() {
+        let base = std::env::temp_dir().join(format!("vla-lab-plan-base-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        let job = EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE };
+        crate::dataset::write(&base, &[job], 1, "test", &|_| {}).unwrap();
+        let jobs = &crate::dataset::rollout_plan(&[Suite::Goal], (0, 1), 0)[1..2];
+        let preset = Preset { episodes: crate::dataset::EpisodeSet::All, ..Preset::named("tiny").unwrap() };
+        let (n, chunk) = (preset.chunk * ACTION_DIM, preset.chunk);
+        for plan in [chunk + 2, chunk - 1] {
+            let data = std::env::temp_dir().join(format!("vla-lab-plan-{plan}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&data);
+            crate::dataset::write_rollouts(&data, &Dataset::open(&base).unwrap(), jobs, plan, &|| crate::eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
+            let loaded = load_samples(&data, Decoder::Hybrid, &preset, 1);
+            let _ = std::fs::remove_dir_all(&data);
+            if plan < chunk {
+                let e = loaded.unwrap_err().to_string();
+                assert!(e.contains(&format!("plans of {plan} ticks, shorter than the chunk of {chunk}")), "{e}");
+                continue;
+            }
+            let s = loaded.unwrap();
+            assert_eq!(s.demos.len(), 2);
+            let (demo, policy) = (&s.demos[0], &s.demos[1]);
+            assert!(demo.plan_bins.is_empty() && policy.plan_bins.len() == policy.ep.ticks * n);
+            let t = 5;
+            let b = batch(&s, &[(0, t as u32), (1, t as u32)], &[false, false]);
+            let target = |i: usize| b.act_target[i * n..(i + 1) * n].iter().map(|&v| v as u32).collect::<Vec<_>>();
+            assert_eq!(target(0), demo.bins[t * ACTION_DIM..(t + chunk) * ACTION_DIM], "a demonstration: the labels that follow");
+            let bins = &s.config.action_bins;
+            let plan_rows = &policy.ep.plans[t * plan * ACTION_DIM..(t * plan + chunk) * ACTION_DIM];
+            let want: Vec<u32> = plan_rows.chunks(ACTION_DIM).flat_map(|a| bins.encode(a)).collect();
+            assert_eq!(target(1), want, "a policy episode: the plan from its state");
+            assert_ne!(target(1), policy.bins[t * ACTION_DIM..(t + chunk) * ACTION_DIM], "which is not the labels along the random policy's path");
+            assert_eq!(b.act_in[n..n + 1], [s.config.arch.bins as i64], "the second sample's decoder input starts at the start token");
+            assert_eq!(b.act_in[n + 1..2 * n].iter().map(|&v| v as u32).collect::<Vec<_>>(), want[..n - 1], "and is the plan shifted by one");
+        }
+        let _ = std::fs::remove_dir_all(&base);
+    }
 
     #[test]
     fn the_auxiliary_targets_are_the_instructions_objects_relative_to_the_hand() {

@@ -296,6 +296,11 @@ fn takeover(t: &TakeoverArgs) -> Result<()> {
 pub struct RolloutArgs {
     #[command(flatten)]
     added: AddedArgs,
+    /// ticks of the expert's plan stored per frame (the resumed expert driven on a copy of the
+    /// scene from the frame's state; a chunk of the policy learns from it); 0 stores none, and
+    /// a chunk then learns from the labels along the policy's own path
+    #[arg(long, default_value_t = 8, value_name = "TICKS")]
+    plan: usize,
 }
 
 fn rollouts(r: &RolloutArgs) -> Result<()> {
@@ -305,7 +310,7 @@ fn rollouts(r: &RolloutArgs) -> Result<()> {
     let jobs = vla_lab::dataset::rollout_plan(&suites, (a.first_state, a.per_task), a.seed);
     let bar = Progress::new("rollouts", jobs.len());
     let t0 = std::time::Instant::now();
-    let meta = vla_lab::dataset::write_rollouts(dir, &base, &jobs, &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
+    let meta = vla_lab::dataset::write_rollouts(dir, &base, &jobs, r.plan, &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
     bar.finish();
     let new = &meta.episodes[base.meta.episodes.len()..];
     let ok = new.iter().filter(|e| e.success).count();
