@@ -599,7 +599,7 @@ fn policy_episodes_record_what_the_policy_did_tick_by_tick() {
     let base = small_dataset(&base_dir);
     let dir = temp_dir("rollouts");
     let jobs = &jobs[..2];
-    let meta = dataset::write_rollouts(&dir, &Dataset::open(&base_dir).unwrap(), jobs, 0, &|| eval::make_policy("random"), 2, "test", &|_| {}).unwrap();
+    let meta = dataset::write_rollouts(&dir, &Dataset::open(&base_dir).unwrap(), (jobs, 0), &|| eval::make_policy("random"), 2, "test", &|_| {}).unwrap();
     assert_eq!(meta.episodes[..base.episodes.len()], base.episodes[..], "the base's episodes first, as they were");
     assert_eq!(meta.action_stats, base.action_stats);
     let ds = Dataset::open(&dir).unwrap();
@@ -614,7 +614,7 @@ fn policy_episodes_record_what_the_policy_did_tick_by_tick() {
     assert_eq!(dataset::learned(&ds.meta, dataset::EpisodeSet::Policy, 0), policy);
     assert_eq!(dataset::learned(&ds.meta, dataset::EpisodeSet::All, 0), [demos, policy].concat());
     let again = temp_dir("rollouts-again");
-    dataset::write_rollouts(&again, &Dataset::open(&base_dir).unwrap(), jobs, 0, &|| eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
+    dataset::write_rollouts(&again, &Dataset::open(&base_dir).unwrap(), (jobs, 0), &|| eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
     assert_eq!(std::fs::read(dir.join("dataset.json")).unwrap(), std::fs::read(again.join("dataset.json")).unwrap(), "the thread count does not matter");
     for d in [base_dir, dir, again] {
         let _ = std::fs::remove_dir_all(&d);

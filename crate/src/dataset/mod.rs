@@ -946,13 +946,12 @@ pub fn rollout_plan(suites: &[Suite], (first, per_task): (usize, usize), seed: u
 }
 
 /// Writes a dataset of `base`'s episodes followed by the policy episodes of `jobs`
-/// ([`record_policy`]), each worker driving with a policy from `make`; as [`write_takeover`]
-/// does, it keeps `base`'s statistics.
+/// ([`record_policy`], each with the expert's plans of `plan` ticks), each worker driving with
+/// a policy from `make`; as [`write_takeover`] does, it keeps `base`'s statistics.
 pub fn write_rollouts(
     dir: &Path,
     base: &Dataset,
-    jobs: &[EpisodeJob],
-    plan: usize,
+    (jobs, plan): (&[EpisodeJob], usize),
     make: &(dyn Fn() -> Result<Box<dyn crate::eval::Policy>> + Sync),
     threads: usize,
     generator: &str,

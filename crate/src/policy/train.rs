@@ -871,7 +871,7 @@ mod tests {
         for plan in [chunk + 2, chunk - 1] {
             let data = std::env::temp_dir().join(format!("vla-lab-plan-{plan}-{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&data);
-            crate::dataset::write_rollouts(&data, &Dataset::open(&base).unwrap(), jobs, plan, &|| crate::eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
+            crate::dataset::write_rollouts(&data, &Dataset::open(&base).unwrap(), (jobs, plan), &|| crate::eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
             let loaded = load_samples(&data, Decoder::Hybrid, &preset, 1);
             let _ = std::fs::remove_dir_all(&data);
             if plan < chunk {

@@ -310,7 +310,7 @@ fn rollouts(r: &RolloutArgs) -> Result<()> {
     let jobs = vla_lab::dataset::rollout_plan(&suites, (a.first_state, a.per_task), a.seed);
     let bar = Progress::new("rollouts", jobs.len());
     let t0 = std::time::Instant::now();
-    let meta = vla_lab::dataset::write_rollouts(dir, &base, &jobs, r.plan, &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
+    let meta = vla_lab::dataset::write_rollouts(dir, &base, (&jobs, r.plan), &|| choice.make(), threads, &generator, &|n| bar.set(n))?;
     bar.finish();
     let new = &meta.episodes[base.meta.episodes.len()..];
     let ok = new.iter().filter(|e| e.success).count();
