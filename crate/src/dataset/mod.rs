@@ -530,25 +530,22 @@ pub fn record_policy(job: &EpisodeJob, plan: usize, policy: &mut dyn crate::eval
 
 /// The expert's plan of `len` ticks from `scene`'s state, flattened `[len][7]`: `expert` (which
 /// has acted on `scene` this tick, without noise) copied and driven on `shadow`, put back to
-/// `scene`'s state first; its label at each tick. Where the copy's physics fails the last label
+/// `scene`'s state first; its label at each tick (`len` ≥ 1). Where the copy's physics fails the last label
 /// stands for the rest.
 fn expert_plan(shadow: &mut Scene, scene: &Scene, expert: &Expert, len: usize) -> Vec<f32> {
-    shadow.restore(&scene.snapshot());
+    shadow.restore_owned(scene.snapshot());
     let mut e = expert.clone();
-    let mut out = Vec::with_capacity(len * ACTION_DIM);
     let mut label = e.label();
-    for k in 0..len {
-        if k > 0 {
+    let mut out = Vec::with_capacity(len * ACTION_DIM);
+    out.extend_from_slice(&label);
+    let mut stepping = true;
+    for _ in 1..len {
+        stepping = stepping && shadow.step(&label).is_ok();
+        if stepping {
             e.act(shadow);
             label = e.label();
         }
         out.extend_from_slice(&label);
-        if k + 1 < len && shadow.step(&label).is_err() {
-            while out.len() < len * ACTION_DIM {
-                out.extend_from_slice(&label);
-            }
-            break;
-        }
     }
     out
 }

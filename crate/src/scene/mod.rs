@@ -359,7 +359,12 @@ impl Scene {
     /// Puts the world back to `snap`: the following steps give the same trajectory, bit for bit, as
     /// the ones that followed the snapshot.
     pub fn restore(&mut self, snap: &Snapshot) {
-        let s = snap.clone();
+        self.restore_owned(snap.clone());
+    }
+
+    /// [`Scene::restore`] from a snapshot taken for this once (`shadow.restore_owned(scene.snapshot())`:
+    /// a copy of another scene's state without cloning it twice).
+    pub fn restore_owned(&mut self, s: Snapshot) {
         self.bodies = s.bodies;
         self.colliders = s.colliders;
         self.impulse_joints = s.impulse_joints;
