@@ -734,3 +734,51 @@ fn a_resuming_expert_labels_a_demonstrations_states_as_the_demonstrator_did() {
     }
     assert_eq!(kinds_seen.into_iter().collect::<Vec<_>>(), ["ButtonPressed", "DrawerOpen", "In", "On", "PushedFront"], "every skill is covered");
 }
+
+/// DAgger's labeller after a drawer pull: once the hand has let go of the handle it backs away
+/// clear of the post before the next skill, as the demonstrator does. Without the retreat the
+/// reach for the next skill starts with the fingers still around the post and drags the drawer
+/// back in (long 0, followed as below: from 12.4 to 9.9 cm, under the goal's 10, before the
+/// drawer is pulled again). An expert resumed afresh at every tick from the first open-handed state and
+/// followed (what a policy that copied the labels exactly would do) finishes the task with the
+/// drawer kept open.
+#[test]
+fn a_resuming_expert_backs_away_from_the_drawer_handle_it_let_go_of() {
+    use vla_lab::expert::Expert;
+    use vla_lab::rng::Rng;
+    use vla_lab::tasks::predicate::{DRAWER_OPEN_MIN, drawer_extension};
+    for task in [0, 5] {
+        let inst = tasks::find(Suite::Long, task).unwrap().demo_instance(1).unwrap();
+        assert!(matches!(inst.goals[0], Goal::DrawerOpen) && inst.goals.len() == 2, "{task}: opens the drawer, then more");
+        let mut scene = Scene::with_layout(inst.layout.clone());
+        let mut demo = Expert::new(&inst, Mode::Nominal, Rng::new(5)).with_noise(0.0);
+        // The demonstration up to its first state with the hand opened on the handle.
+        while !(demo.subtask() == "release the drawer handle" && !scene.gripper_closed()) {
+            assert!(!demo.done(), "{task}: the demonstration lets go of the handle");
+            let a = demo.act(&scene);
+            scene.step(&a).unwrap();
+        }
+        let mut fresh = Expert::new(&inst, Mode::Nominal, Rng::new(6)).with_noise(0.0);
+        fresh.resume(&scene);
+        let label = fresh.act(&scene);
+        assert_eq!(fresh.subtask(), "move the gripper away", "{task}: tick {}", scene.tick());
+        assert!(label[6] < 0.0 && label[2] > 0.0 && label[0] <= 0.0, "{task}: the open hand rises and backs off: {label:?}");
+        let opened = drawer_extension(&scene);
+        assert!(opened >= DRAWER_OPEN_MIN, "{task}: {opened}");
+        let mut lowest = opened;
+        let mut monitor = Monitor::new(inst.goals.clone());
+        for _ in scene.tick()..u64::from(inst.max_steps) {
+            let mut e = Expert::new(&inst, Mode::Nominal, Rng::new(7)).with_noise(0.0);
+            e.resume(&scene);
+            let a = e.act(&scene);
+            scene.step(&a).unwrap();
+            lowest = lowest.min(drawer_extension(&scene));
+            if monitor.update(&scene) {
+                break;
+            }
+        }
+        eprintln!("long {task}: drawer out {opened:.3} at the release, lowest after {lowest:.3}, success {}", monitor.success());
+        assert!(lowest >= DRAWER_OPEN_MIN, "{task}: the drawer was dragged back to {lowest:.3} from {opened:.3}");
+        assert!(monitor.success(), "{task}: the relabelled path finishes the task");
+    }
+}

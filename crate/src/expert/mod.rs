@@ -340,7 +340,8 @@ impl Expert {
     /// closed at the grasp point before both fingers touch is closing, a held object over its
     /// destination is being lowered onto it, a closed hand on the drawer handle is pulling, a
     /// hand over the button is pressing, a hand low behind a cube is pushing, a hand still
-    /// closed on a drawer that is open lets go), then on past every waypoint the hand already
+    /// closed on a drawer that is open lets go, an open one still at its handle backs away
+    /// from it), then on past every waypoint the hand already
     /// stands at (a hand at the grasp point is closing, a lifted object is being carried). Without this a fresh expert labels
     /// every such state with its skill's first waypoint: a lowering hand is sent back up, a hand
     /// closed on the handle is told to open, a carry is told to stand still.
@@ -354,6 +355,19 @@ impl Expert {
         {
             self.skill = k;
             self.phase_index = 4;
+            self.phase = None;
+            return;
+        }
+        // A hand let go of the drawer it pulled open and still straddles the handle: back away
+        // clear of it first (the skill's own retreat), or the reach for the next skill drags the
+        // drawer shut on its way.
+        if let Some(k) = self.skills.iter().position(|s| matches!(s, Skill::OpenDrawer))
+            && k + 1 == self.skill
+            && !scene.gripper_closed()
+            && self.straddles_handle(scene)
+        {
+            self.skill = k;
+            self.phase_index = 5;
             self.phase = None;
             return;
         }
@@ -421,6 +435,17 @@ impl Expert {
         }
         self.phase_index = index;
         self.phase = None;
+    }
+
+    /// Whether the hand stands within 5 cm of the drawer handle's post, sideways, and lower than
+    /// 5 cm above its top: 1 cm into the tolerance of the retreat's height (6 cm above the top),
+    /// about where the demonstrator's retreat ends, its fingertips (2.2 cm below the TCP) 2.8 cm
+    /// clear of the post. Lower, the reach that follows catches the post and pushes the drawer in.
+    fn straddles_handle(&self, scene: &Scene) -> bool {
+        let Some(drawer) = scene.body("drawer") else { return false };
+        let h = drawer.position().transform_point(Vector::from_array(HANDLE_AT));
+        let tcp = scene.tcp_pose().translation;
+        crate::mathx::hypot(tcp.x - h.x, tcp.y - h.y) < 0.05 && tcp.z < h.z + HANDLE_HALF[2] + 0.05
     }
 
     /// The noiseless command the last [`Expert::act`] computed, before the executed action's
