@@ -753,7 +753,7 @@ fn a_resuming_expert_backs_away_from_the_drawer_handle_it_let_go_of() {
         let mut scene = Scene::with_layout(inst.layout.clone());
         let mut demo = Expert::new(&inst, Mode::Nominal, Rng::new(5)).with_noise(0.0);
         // The demonstration up to its first state with the hand opened on the handle.
-        while !(demo.subtask() == "release the drawer handle" && !scene.gripper_closed()) {
+        while demo.subtask() != "release the drawer handle" || scene.gripper_closed() {
             assert!(!demo.done(), "{task}: the demonstration lets go of the handle");
             let a = demo.act(&scene);
             scene.step(&a).unwrap();
