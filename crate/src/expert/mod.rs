@@ -165,6 +165,23 @@ fn half_height(kind: Option<ObjectKind>) -> f32 {
     if kind == Some(ObjectKind::Can) { CAN_HALF_HEIGHT } else { CUBE_HALF }
 }
 
+/// The drawer handle's centre in the world and the height of its top, metres (`None` without a
+/// drawer).
+fn handle_point(scene: &Scene) -> Option<(Vector, f32)> {
+    let h = scene.body("drawer")?.position().transform_point(Vector::from_array(HANDLE_AT));
+    Some((h, h.z + HANDLE_HALF[2]))
+}
+
+/// Whether the hand stands within 5 cm of the drawer handle's post, sideways, and lower than
+/// 5 cm above its top: 1 cm into the tolerance of the retreat's height (6 cm above the top),
+/// about where the demonstrator's retreat ends, its fingertips (2.2 cm below the TCP) 2.8 cm
+/// clear of the post. Lower, the reach that follows catches the post and pushes the drawer in.
+fn straddles_handle(scene: &Scene) -> bool {
+    let Some((h, top)) = handle_point(scene) else { return false };
+    let tcp = scene.tcp_pose().translation;
+    crate::mathx::hypot(tcp.x - h.x, tcp.y - h.y) < 0.05 && tcp.z < top + 0.05
+}
+
 /// Half length of the palm along the finger axis, metres, plus a margin.
 const PALM_REACH: f32 = crate::scene::arm::PALM_HALF_LENGTH + 0.005;
 /// Half width of the palm across the finger axis, metres, plus a margin.
@@ -347,29 +364,24 @@ impl Expert {
     /// closed on the handle is told to open, a carry is told to stand still.
     pub fn resume(&mut self, scene: &Scene) {
         self.take_over(scene);
-        // A drawer just pulled open is still in the closed hand: let go of it first.
-        if scene.gripper_closed()
-            && scene.any_finger_touches("drawer")
-            && let Some(k) = self.skills.iter().position(|s| matches!(s, Skill::OpenDrawer))
-            && k < self.skill
-        {
-            self.skill = k;
-            self.phase_index = 4;
-            self.phase = None;
-            return;
-        }
-        // A hand let go of the drawer it pulled open and still straddles the handle: back away
-        // clear of it first (the skill's own retreat), or the reach for the next skill drags the
-        // drawer shut on its way.
-        if let Some(k) = self.skills.iter().position(|s| matches!(s, Skill::OpenDrawer))
-            && k + 1 == self.skill
-            && !scene.gripper_closed()
-            && self.straddles_handle(scene)
-        {
-            self.skill = k;
-            self.phase_index = 5;
-            self.phase = None;
-            return;
+        // The drawer skill is done and the hand is still at the drawer: a closed hand on it lets
+        // go first (the release), an open one that still straddles the handle backs away clear
+        // of it (the retreat), or the reach for the next skill drags the drawer shut on its way.
+        if let Some(k) = self.skills.iter().position(|s| matches!(s, Skill::OpenDrawer)) {
+            let closed = scene.gripper_closed();
+            let unfinished = if closed && scene.any_finger_touches("drawer") && k < self.skill {
+                Some(4)
+            } else if !closed && k + 1 == self.skill && straddles_handle(scene) {
+                Some(5)
+            } else {
+                None
+            };
+            if let Some(phase) = unfinished {
+                self.skill = k;
+                self.phase_index = phase;
+                self.phase = None;
+                return;
+            }
         }
         let Some(skill) = self.skills.get(self.skill).cloned() else { return };
         let tcp = scene.tcp_pose().translation;
@@ -435,17 +447,6 @@ impl Expert {
         }
         self.phase_index = index;
         self.phase = None;
-    }
-
-    /// Whether the hand stands within 5 cm of the drawer handle's post, sideways, and lower than
-    /// 5 cm above its top: 1 cm into the tolerance of the retreat's height (6 cm above the top),
-    /// about where the demonstrator's retreat ends, its fingertips (2.2 cm below the TCP) 2.8 cm
-    /// clear of the post. Lower, the reach that follows catches the post and pushes the drawer in.
-    fn straddles_handle(&self, scene: &Scene) -> bool {
-        let Some(drawer) = scene.body("drawer") else { return false };
-        let h = drawer.position().transform_point(Vector::from_array(HANDLE_AT));
-        let tcp = scene.tcp_pose().translation;
-        crate::mathx::hypot(tcp.x - h.x, tcp.y - h.y) < 0.05 && tcp.z < h.z + HANDLE_HALF[2] + 0.05
     }
 
     /// The noiseless command the last [`Expert::act`] computed, before the executed action's
@@ -625,9 +626,7 @@ impl Expert {
                 }
             }
             Skill::OpenDrawer => {
-                let drawer = *scene.body("drawer")?.position();
-                let h = drawer.transform_point(Vector::from_array(HANDLE_AT));
-                let top = h.z + HANDLE_HALF[2];
+                let (h, top) = handle_point(scene)?;
                 match index {
                     0 => {
                         self.held = None;
