@@ -290,10 +290,10 @@ test('a link carries the policy stack and the reasoner controls: the page applie
 });
 
 test('temporal ensembling in the page plays the episode vla-lab plays with --execute 2 --ensemble 0, hash for hash', async () => {
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '4', '--seed', '0', '--execute', '2', '--ensemble', '0'], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '0', '--seed', '0', '--execute', '2', '--ensemble', '0'], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, `the ensembled demo episode no longer succeeds natively: ${line}`);
-  const { page, problems, close } = await openPage('?suite=goal&task=2&init=4&execute=2&ensemble=0&kernels=cpu&play=policy');
+  const { page, problems, close } = await openPage('?suite=goal&task=2&init=0&execute=2&ensemble=0&kernels=cpu&play=policy');
   try {
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
     const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
@@ -309,14 +309,14 @@ test('temporal ensembling in the page plays the episode vla-lab plays with --exe
 test('the RL-aligned weights: from the link and switched live, the page plays vla-lab\'s episode with --weights, hash for hash, and its evaluation records the file', async () => {
   const RL = 'assets/policy/hybrid-rl/weights.bin';
   const episode = (extra) => {
-    const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...extra, '--suite', 'goal', '--task', '2', '--init', '4', '--seed', '0'], { encoding: 'utf8', cwd: ROOT });
+    const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...extra, '--suite', 'goal', '--task', '2', '--init', '0', '--seed', '0'], { encoding: 'utf8', cwd: ROOT });
     const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
     assert.ok(m, `the demo episode no longer succeeds natively with ${extra.join(' ') || 'the SFT weights'}: ${line}`);
     return [Number(m[1]), m[2]];
   };
   const [rl, sft] = [episode(['--weights', RL]), episode([])];
   assert.notDeepEqual(rl, sft, 'the two weight files play the demo identically: the test would not tell them apart');
-  const { page, problems, close, url } = await openPage('?suite=goal&task=2&init=4&weights=rl&kernels=cpu&play=policy');
+  const { page, problems, close, url } = await openPage('?suite=goal&task=2&init=0&weights=rl&kernels=cpu&play=policy');
   const played = async () => {
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
     const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
@@ -332,7 +332,7 @@ test('the RL-aligned weights: from the link and switched live, the page plays vl
     await page.selectOption('#weights', 'sft');
     await page.waitForFunction(() => performance.getEntriesByType('resource').some((e) => e.name.endsWith('/policy/hybrid/weights.bin')), null, { timeout: LIMIT });
     await page.waitForFunction(() => !new URL(location.href).searchParams.has('weights'), null, { timeout: LIMIT });
-    await page.goto(`${url}?suite=goal&task=2&init=4&kernels=cpu&play=policy`);
+    await page.goto(`${url}?suite=goal&task=2&init=0&kernels=cpu&play=policy`);
     await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: LIMIT });
     assert.deepEqual(await played(), sft, 'the SFT episode after the switch is not the CLI\'s');
     // The weights select applies to the hybrid only.
@@ -616,7 +616,7 @@ test('the first download is the module and its shell (at most 2 MB gzipped); the
 
 test('a first visit shows the lab working: the committed policy solves the demo task as vla-lab does, framed at laptop and desktop sizes', async () => {
   // The demo episode natively: its success tick and hash.
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '4', '--seed', '0'], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '0', '--seed', '0'], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, `the demo episode no longer succeeds natively (pick another in web/params.js DEMO): ${line}`);
   for (const [width, height] of [[1366, 768], [1920, 1080]]) {
@@ -625,7 +625,7 @@ test('a first visit shows the lab working: the committed policy solves the demo 
       await page.setViewportSize({ width, height });
       await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
       const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
-      assert.equal(ts.task, 'goal 2 init 4');
+      assert.equal(ts.task, 'goal 2 init 0');
       assert.deepEqual([ts.success_at, ts.success_hash], [Number(m[1]), m[2]], 'the page\'s episode is not the CLI\'s');
       assert.match(await page.textContent('#verdict'), /success at tick/);
       // The view, the instruction, the chain of thought and the play controls fit the window.
@@ -736,10 +736,10 @@ test('Record writes the view with the instruction and the chain of thought to a 
 });
 
 test('WebGPU device loss mid-episode: the page says so, goes on on the CPU engine, and the episode ends as the CLI\'s does', async () => {
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '4', '--seed', '0'], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '0', '--seed', '0'], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, line);
-  const { page, problems, close } = await openPage('?suite=goal&task=2&init=4&play=policy&kernels=webgpu', [WEBGPU]);
+  const { page, problems, close } = await openPage('?suite=goal&task=2&init=0&play=policy&kernels=webgpu', [WEBGPU]);
   try {
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decisions >= 2, null, { timeout: LIMIT });
     const ps = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));

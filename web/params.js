@@ -22,10 +22,10 @@ export const DEFAULTS = Object.freeze({
 
 /**
  * What a first visit (a link with no parameters) shows: the committed hybrid policy putting the
- * red cube in the bowl (goal task 2, initial state 4: a success in its 400-episode evaluation,
+ * red cube in the bowl (goal task 2, initial state 0: a success in its 400-episode evaluation,
  * README "Results"). Pinned to the committed weights: the e2e test fails if it stops succeeding.
  */
-export const DEMO = Object.freeze({ suite: 'goal', task: 2, init: 4, play: 'policy' });
+export const DEMO = Object.freeze({ suite: 'goal', task: 2, init: 0, play: 'policy' });
 
 /** Choices of the policy stack's and the reasoner's named settings. */
 export const CHOICES = Object.freeze({

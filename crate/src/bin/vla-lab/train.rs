@@ -76,6 +76,10 @@ pub struct SftArgs {
     /// passes over the samples, 1 to 1000 (default: the preset's)
     #[arg(long, value_name = "E")]
     epochs: Option<usize>,
+    /// AdamW's peak learning rate, after the warm-up and before the cosine decay to a tenth of it
+    /// (default: the preset's; a lower one for a last epoch from --init anneals instead of restarting)
+    #[arg(long, value_name = "LR", value_parser = crate::args::finite)]
+    lr: Option<f32>,
     /// weights to start from instead of a fresh initialisation
     #[arg(long, value_name = "WEIGHTS")]
     init: Option<String>,
@@ -102,6 +106,12 @@ fn sft(a: &SftArgs) -> Result<()> {
             return Err(Error::invalid("--epochs", epochs, "expected 1 to 1000 passes over the samples"));
         }
         preset.epochs = epochs;
+    }
+    if let Some(lr) = a.lr {
+        if !(lr > 0.0 && lr <= 1.0) {
+            return Err(Error::invalid("--lr", lr, "expected a peak learning rate above 0 and at most 1"));
+        }
+        preset.lr = f64::from(lr);
     }
     if let Some(e) = a.episodes.as_deref() {
         preset.episodes = vla_lab::dataset::EpisodeSet::parse(e)?;
