@@ -12,6 +12,12 @@ import { fileURLToPath } from 'node:url';
 import { gzipSync } from 'node:zlib';
 import { chromium } from 'playwright-core';
 import { serveDir, CSP } from './static-server.mjs';
+import { DEMO } from '../web/params.js';
+
+// The first visit's demo episode (web/params.js DEMO): the CLI's flags and the page's query for it,
+// so that the tests which play it follow DEMO when the committed policy moves it.
+const DEMO_EPISODE = ['--suite', DEMO.suite, '--task', String(DEMO.task), '--init', String(DEMO.init), '--seed', '0'];
+const DEMO_QUERY = `?suite=${DEMO.suite}&task=${DEMO.task}&init=${DEMO.init}`;
 
 const DIST = fileURLToPath(new URL('../dist/', import.meta.url));
 // The repository root: the CLI's --weights paths are relative to it, as the page's reports name them.
@@ -290,10 +296,10 @@ test('a link carries the policy stack and the reasoner controls: the page applie
 });
 
 test('temporal ensembling in the page plays the episode vla-lab plays with --execute 2 --ensemble 0, hash for hash', async () => {
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '0', '--seed', '0', '--execute', '2', '--ensemble', '0'], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE, '--execute', '2', '--ensemble', '0'], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, `the ensembled demo episode no longer succeeds natively: ${line}`);
-  const { page, problems, close } = await openPage('?suite=goal&task=2&init=0&execute=2&ensemble=0&kernels=cpu&play=policy');
+  const { page, problems, close } = await openPage(`${DEMO_QUERY}&execute=2&ensemble=0&kernels=cpu&play=policy`);
   try {
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
     const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
@@ -309,14 +315,14 @@ test('temporal ensembling in the page plays the episode vla-lab plays with --exe
 test('the RL-aligned weights: from the link and switched live, the page plays vla-lab\'s episode with --weights, hash for hash, and its evaluation records the file', async () => {
   const RL = 'assets/policy/hybrid-rl/weights.bin';
   const episode = (extra) => {
-    const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...extra, '--suite', 'goal', '--task', '2', '--init', '0', '--seed', '0'], { encoding: 'utf8', cwd: ROOT });
+    const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...extra, ...DEMO_EPISODE], { encoding: 'utf8', cwd: ROOT });
     const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
     assert.ok(m, `the demo episode no longer succeeds natively with ${extra.join(' ') || 'the SFT weights'}: ${line}`);
     return [Number(m[1]), m[2]];
   };
   const [rl, sft] = [episode(['--weights', RL]), episode([])];
   assert.notDeepEqual(rl, sft, 'the two weight files play the demo identically: the test would not tell them apart');
-  const { page, problems, close, url } = await openPage('?suite=goal&task=2&init=0&weights=rl&kernels=cpu&play=policy');
+  const { page, problems, close, url } = await openPage(`${DEMO_QUERY}&weights=rl&kernels=cpu&play=policy`);
   const played = async () => {
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
     const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
@@ -332,7 +338,7 @@ test('the RL-aligned weights: from the link and switched live, the page plays vl
     await page.selectOption('#weights', 'sft');
     await page.waitForFunction(() => performance.getEntriesByType('resource').some((e) => e.name.endsWith('/policy/hybrid/weights.bin')), null, { timeout: LIMIT });
     await page.waitForFunction(() => !new URL(location.href).searchParams.has('weights'), null, { timeout: LIMIT });
-    await page.goto(`${url}?suite=goal&task=2&init=0&kernels=cpu&play=policy`);
+    await page.goto(`${url}${DEMO_QUERY}&kernels=cpu&play=policy`);
     await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: LIMIT });
     assert.deepEqual(await played(), sft, 'the SFT episode after the switch is not the CLI\'s');
     // The weights select applies to the hybrid only.
@@ -616,7 +622,7 @@ test('the first download is the module and its shell (at most 2 MB gzipped); the
 
 test('a first visit shows the lab working: the committed policy solves the demo task as vla-lab does, framed at laptop and desktop sizes', async () => {
   // The demo episode natively: its success tick and hash.
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '0', '--seed', '0'], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, `the demo episode no longer succeeds natively (pick another in web/params.js DEMO): ${line}`);
   for (const [width, height] of [[1366, 768], [1920, 1080]]) {
@@ -625,7 +631,7 @@ test('a first visit shows the lab working: the committed policy solves the demo 
       await page.setViewportSize({ width, height });
       await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
       const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
-      assert.equal(ts.task, 'goal 2 init 0');
+      assert.equal(ts.task, `${DEMO.suite} ${DEMO.task} init ${DEMO.init}`);
       assert.deepEqual([ts.success_at, ts.success_hash], [Number(m[1]), m[2]], 'the page\'s episode is not the CLI\'s');
       assert.match(await page.textContent('#verdict'), /success at tick/);
       // The view, the instruction, the chain of thought and the play controls fit the window.
@@ -736,10 +742,10 @@ test('Record writes the view with the instruction and the chain of thought to a 
 });
 
 test('WebGPU device loss mid-episode: the page says so, goes on on the CPU engine, and the episode ends as the CLI\'s does', async () => {
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', '--suite', 'goal', '--task', '2', '--init', '0', '--seed', '0'], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, line);
-  const { page, problems, close } = await openPage('?suite=goal&task=2&init=0&play=policy&kernels=webgpu', [WEBGPU]);
+  const { page, problems, close } = await openPage(`${DEMO_QUERY}&play=policy&kernels=webgpu`, [WEBGPU]);
   try {
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.policyState()).decisions >= 2, null, { timeout: LIMIT });
     const ps = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
