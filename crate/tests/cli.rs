@@ -82,6 +82,30 @@ fn eval_writes_the_report_and_prints_the_table() {
 }
 
 #[test]
+fn episode_on_a_demonstration_state_replays_the_episode_eval_plays_there() {
+    let out = std::env::temp_dir().join(format!("vla-lab-cli-demo-state-{}.json", std::process::id()));
+    let out_s = out.to_str().unwrap();
+    let (code, _, stderr) = run(&[
+        "eval", "--policy", "expert", "--suite", "goal", "--task", "1", "--episodes-per-task", "1", "--seed", "2", "--initial-states", "demonstration", "--json", out_s,
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let e = &v["per_episode"][0];
+    let index = e["init"].as_u64().unwrap();
+    assert!(index >= 50, "a demonstration state's index follows the 50 evaluation ones: {index}");
+    let j = (index - 50).to_string();
+    let (code, stdout, stderr) = run(&["episode", "--policy", "expert", "--suite", "goal", "--task", "1", "--init", &j, "--seed", "2", "--initial-states", "demonstration"]);
+    assert_eq!(code, 0, "{stderr}");
+    let last = stdout.lines().last().unwrap_or_default();
+    assert_eq!(last, format!("success={} steps={} hash={}", e["success"], e["steps"], e["hash"].as_str().unwrap()));
+    assert!(stdout.starts_with(&format!("goal / task 1 / init {index}:")), "{stdout}");
+    // The held-out state of the same number is another episode.
+    let (_, held_out, _) = run(&["episode", "--policy", "expert", "--suite", "goal", "--task", "1", "--init", &j, "--seed", "2"]);
+    assert_ne!(held_out.lines().last().unwrap_or_default(), last);
+    let _ = std::fs::remove_file(&out);
+}
+
+#[test]
 fn eval_demos_and_data_refuse_bad_input_by_name() {
     for (args, needle) in [
         (&["eval"][..], "invalid --policy"),
@@ -109,6 +133,11 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["train", "sft", "--lr", "0"][..], "invalid --lr `0`"),
         (&["train", "sft", "--lr", "2"][..], "above 0 and at most 1"),
         (&["train", "sft", "--lr", "nan"][..], "invalid value 'nan' for '--lr"),
+        (&["train", "sft", "--tag-weight", "0.5"][..], "invalid --tag-weight `0.5`"),
+        (&["train", "sft", "--tag-weight", "101"][..], "from 1 to 100"),
+        (&["train", "sft", "--initial-oversample", "51"][..], "invalid --initial-oversample `51`"),
+        (&["episode", "--policy", "expert", "--suite", "goal", "--initial-states", "training"][..], "invalid --initial-states `training`"),
+        (&["episode", "--policy", "expert", "--suite", "goal", "--initial-states", "demonstration", "--init", "1000"][..], "invalid demonstration state `1000`"),
         (&["train", "grpo", "--out", "/tmp/g"][..], "required arguments were not provided:\n  --init"),
         (&["train", "grpo", "--init", "w.bin"][..], "required arguments were not provided:\n  --out"),
         (&["train", "grpo", "--init", "w.bin", "--out", "/tmp/g", "--preset", "huge"][..], "invalid --preset `huge`"),

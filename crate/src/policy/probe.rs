@@ -27,20 +27,54 @@ pub struct PhaseFit {
     pub abs_err: [f64; 3],
     /// Frames where the gripper command had the label's sign.
     pub gripper_agrees: usize,
+    /// Frames whose label CoT tags objects with their locations (`red cube (left-front)`).
+    pub tagged: usize,
+    /// Of those, frames whose generated CoT wrote the same tags (every bracketed location, in
+    /// order): where the chain of thought grounds the named objects in the image.
+    pub tags_agree: usize,
+}
+
+/// The bracketed location tags of a chain of thought, in order (`red cube (left-front), basket
+/// (right)` → `["left-front", "right"]`), spaces dropped (the decoder writes `left - front`).
+pub fn tags(cot: &str) -> Vec<String> {
+    cot.split('(').skip(1).filter_map(|s| s.split_once(')').map(|(t, _)| t.split_whitespace().collect())).collect()
 }
 
 /// A label component counts for the sign agreement when larger than this (action units: the
 /// expert moves at its speed limit of 1 far from its target).
 pub const SIGN_MIN: f32 = 0.3;
 
+/// The tick ranges of [`TagFit`]: the first chunk (the hand has not moved toward anything yet),
+/// the approach, and the rest.
+pub const TAG_TICKS: [(usize, usize); 3] = [(0, 8), (8, 40), (40, usize::MAX)];
+
+/// How often the generated CoT's location tags equal the label's, for one suite, in each of
+/// [`TAG_TICKS`]: `(agree, tagged frames)`.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct TagFit {
+    /// The suite's name.
+    pub suite: String,
+    /// Per tick range.
+    pub by_ticks: [(usize, usize); 3],
+}
+
+/// What [`open_loop`] measures.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Probe {
+    /// By phase in first-seen order, then the total.
+    pub phases: Vec<PhaseFit>,
+    /// By suite in first-seen order.
+    pub tags: Vec<TagFit>,
+}
+
 /// Probes `engine` (Full CoT, greedy) on every `stride`-th frame of up to `episodes` successful
-/// nominal demonstrations of `ds` spread over its tasks. Rows by phase in first-seen order,
-/// then the total.
-pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) -> Result<Vec<PhaseFit>> {
+/// nominal demonstrations of `ds` spread over its tasks.
+pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) -> Result<Probe> {
     let cfg = &engine.weights().config;
     let picked = crate::dataset::demonstrations(&ds.meta, episodes.max(1));
     let mut rows: Vec<PhaseFit> = Vec::new();
     let mut total = PhaseFit { phase: "all".into(), ..PhaseFit::default() };
+    let mut by_suite: Vec<TagFit> = Vec::new();
     for i in picked {
         let m = &ds.meta.episodes[i];
         let ep = ds.episode(i)?;
@@ -52,6 +86,21 @@ pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) 
             p.copy_from_slice(&ep.proprio[t * PROPRIO_DIM..(t + 1) * PROPRIO_DIM]);
             let x = Inputs { image: ep.image(t), wrist: engine.wrist_input(ep.wrist(t)), instr: &instr, proprio: p };
             let d = engine.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {})?;
+            let (label_cot, said) = (ep.cot_text(t), cfg.cot_vocab.decode_cot(&d.cot));
+            let label_tags = tags(label_cot);
+            if !label_tags.is_empty() {
+                let suite = m.suite.name();
+                let k = match by_suite.iter().position(|r| r.suite == suite) {
+                    Some(k) => k,
+                    None => {
+                        by_suite.push(TagFit { suite: suite.into(), ..TagFit::default() });
+                        by_suite.len() - 1
+                    }
+                };
+                let r = TAG_TICKS.iter().position(|&(a, b)| (a..b).contains(&t)).expect("the ranges cover every tick");
+                by_suite[k].by_ticks[r].0 += usize::from(tags(&said) == label_tags);
+                by_suite[k].by_ticks[r].1 += 1;
+            }
             let a = cfg.action_bins.decode(&d.bins[..ACTION_DIM]);
             let label = &ep.labels[t * ACTION_DIM..(t + 1) * ACTION_DIM];
             let k = match rows.iter().position(|r| r.phase == phase) {
@@ -71,6 +120,10 @@ pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) 
                     }
                 }
                 r.gripper_agrees += usize::from((a[ACTION_DIM - 1] >= 0.0) == (label[ACTION_DIM - 1] >= 0.0));
+                if !label_tags.is_empty() {
+                    r.tagged += 1;
+                    r.tags_agree += usize::from(tags(&said) == label_tags);
+                }
             }
         }
     }
@@ -80,14 +133,23 @@ pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) 
             *e /= r.frames.max(1) as f64;
         }
     }
-    Ok(rows)
+    Ok(Probe { phases: rows, tags: by_suite })
+}
+
+fn pct(a: usize, b: usize) -> String {
+    if b == 0 { "   -".to_string() } else { format!("{:3.0}%", 100.0 * a as f64 / b as f64) }
+}
+
+/// One suite's tag agreement as the command prints it.
+pub fn tag_line(r: &TagFit) -> String {
+    let cells: Vec<String> = r.by_ticks.iter().map(|&(a, n)| format!("{} of {n:<4}", pct(a, n))).collect();
+    format!("{:<10} {}", r.suite, cells.join("  "))
 }
 
 /// One row as the command prints it.
 pub fn line(r: &PhaseFit) -> String {
-    let pct = |a: usize, b: usize| if b == 0 { "   -".to_string() } else { format!("{:3.0}%", 100.0 * a as f64 / b as f64) };
     format!(
-        "{:<10} {:>6}  sign x {} y {} z {}  |err| x {:.3} y {:.3} z {:.3}  gripper {}",
+        "{:<10} {:>6}  sign x {} y {} z {}  |err| x {:.3} y {:.3} z {:.3}  gripper {}  tags {}",
         r.phase,
         r.frames,
         pct(r.sign_agrees[0], r.big[0]),
@@ -96,6 +158,22 @@ pub fn line(r: &PhaseFit) -> String {
         r.abs_err[0],
         r.abs_err[1],
         r.abs_err[2],
-        pct(r.gripper_agrees, r.frames)
+        pct(r.gripper_agrees, r.frames),
+        pct(r.tags_agree, r.tagged)
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tags_are_the_bracketed_locations_in_order_with_spaces_dropped() {
+        let label = "<think>initial frame. red cube (left-front), basket (right). the red cube stands free.</think><subtask>reach the red cube</subtask>";
+        assert_eq!(tags(label), ["left-front", "right"]);
+        // The decoder's spelling of the same tags compares equal; another location does not.
+        assert_eq!(tags("<think>initial frame . red cube ( left - front ) , basket ( right ) .</think>"), tags(label));
+        assert_ne!(tags("red cube (left-back), basket (right)"), tags(label));
+        assert!(tags("<think>the gripper is open.</think><subtask>finish</subtask>").is_empty());
+    }
 }

@@ -82,6 +82,11 @@ pub struct Preset {
     /// Extra copies per epoch of each frame near a gripper change (0: none): the closing and the
     /// opening are a few frames of each episode and decide the grasp.
     pub gripper_oversample: usize,
+    /// Extra copies per epoch of each demonstration's first frame (0: none): the one frame
+    /// where only the instruction and the image say which object is meant (from the next on,
+    /// where the hand is heading says it too), and the one the policy's first decision sees.
+    #[serde(default)]
+    pub initial_oversample: usize,
     /// At most this many episodes (0: all).
     pub max_episodes: usize,
     /// Which episodes are learned from (`train sft --episodes`): the demonstrations (`expert`,
@@ -97,6 +102,15 @@ pub struct Preset {
     pub weight_decay: f32,
     /// Probability that a sample's CoT is dropped (empty).
     pub cot_dropout: f32,
+    /// Weight of the location tags' tokens in the CoT loss (`red cube (left - front )`: the
+    /// words after `(` up to and including `)`), the others 1: the tag is where the chain of
+    /// thought grounds the named object in the image, and the action pass follows it.
+    #[serde(default = "unit_weight")]
+    pub tag_weight: f32,
+}
+
+fn unit_weight() -> f32 {
+    1.0
 }
 
 fn expert_episodes() -> crate::dataset::EpisodeSet {
@@ -127,12 +141,14 @@ impl Preset {
                 frame_stride: 16,
                 gripper_window: 3,
                 gripper_oversample: 1,
+                initial_oversample: 0,
                 max_episodes: 4,
                 episodes: crate::dataset::EpisodeSet::Expert,
                 lr: 1e-2,
                 warmup: 10,
                 weight_decay: 0.0,
                 cot_dropout: 0.3,
+                tag_weight: 1.0,
             }),
             // The committed weights (README: the measured cost on this machine).
             "default" => Ok(Self {
@@ -159,12 +175,14 @@ impl Preset {
                 frame_stride: 8,
                 gripper_window: 3,
                 gripper_oversample: 1,
+                initial_oversample: 0,
                 max_episodes: 0,
                 episodes: crate::dataset::EpisodeSet::Expert,
                 lr: 2e-3,
                 warmup: 100,
                 weight_decay: 0.01,
                 cot_dropout: 0.3,
+                tag_weight: 1.0,
             }),
             // The default network trained twice as long (6 epochs, each frame seen about
             // 0.75 times): the default run is still underfitting when its schedule ends. About
@@ -244,7 +262,8 @@ impl Samples {
     /// Epoch `epoch`'s samples, in training order: from each demonstration the frames `o, o + s,
     /// o + 2s, …` for stride `s` and an offset `o` drawn per epoch and demonstration (every frame
     /// is seen over `s` epochs, none at fixed offsets), plus `gripper_oversample` strided extra
-    /// copies of the frames near a gripper change; shuffled, and cut or cycled to [`Samples::len`] so every
+    /// copies of the frames near a gripper change and `initial_oversample` extra copies of each
+    /// first frame; shuffled, and cut or cycled to [`Samples::len`] so every
     /// epoch has the same number of steps.
     fn epoch(&self, preset: &Preset, rng: &mut Rng) -> Vec<(u32, u32)> {
         let s = preset.frame_stride.max(1);
@@ -258,6 +277,9 @@ impl Samples {
         for _ in 0..preset.gripper_oversample {
             let o = rng.below(s as u64) as usize;
             v.extend(self.near_gripper.iter().skip(o).step_by(s).copied());
+        }
+        for _ in 0..preset.initial_oversample {
+            v.extend((0..self.demos.len() as u32).map(|i| (i, 0)));
         }
         for i in (1..v.len()).rev() {
             v.swap(i, rng.below(i as u64 + 1) as usize);
@@ -376,7 +398,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         mean_cot_len,
         training: serde_json::Value::Null,
     };
-    let per_epoch = (frames + near_gripper.len() * preset.gripper_oversample) / preset.frame_stride.max(1);
+    let per_epoch = (frames + near_gripper.len() * preset.gripper_oversample) / preset.frame_stride.max(1) + demos.len() * preset.initial_oversample;
     Ok(Samples { episodes: demos.len(), demos, near_gripper, config, frames, per_epoch })
 }
 
@@ -410,8 +432,9 @@ fn aux_targets(ep: &crate::dataset::Episode, meta: &crate::dataset::EpisodeMeta,
 
 /// Builds the batch of `idx` (CoT dropped where `drop` says), its CoT slots trimmed to the
 /// longest chain of thought in it.
-fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
+fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool], tag_weight: f32) -> Batch {
     let c = &samples.config;
+    let (open, close) = (c.cot_vocab.id("("), c.cot_vocab.id(")"));
     let a = &c.arch;
     let n_act = a.action_tokens();
     let think = c.cot_vocab.tag(COT_TAGS[0]);
@@ -437,11 +460,20 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool]) -> Batch {
         let d = &samples.demos[e as usize];
         let t = t as usize;
         let n_instr = push_prefix(&mut b, c, d.ep.image(t), d.ep.wrist(t), &d.instr, &d.ep.proprio[t * PROPRIO_DIM..(t + 1) * PROPRIO_DIM]);
+        let mut in_tag = false;
         for k in 0..nc {
             b.cot.push(cot.get(k).map_or(0, |&v| i64::from(v)));
             let target = if dropped { None } else { cot.get(k + 1) };
             b.cot_target.push(target.map_or(0, |&v| i64::from(v)));
-            b.cot_weight.push(if target.is_some() { 1.0 } else { 0.0 });
+            in_tag |= cot.get(k) == Some(&open);
+            b.cot_weight.push(match target {
+                None => 0.0,
+                Some(_) if in_tag => tag_weight,
+                Some(_) => 1.0,
+            });
+            if target == Some(&close) {
+                in_tag = false;
+            }
         }
         // The expert's plan from this tick where the episode stores one, else the next `chunk`
         // labels (the last one repeated past the episode's end).
@@ -671,7 +703,7 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         let mut sum = if done > 0 { ckpt.epoch_sum } else { 0.0f64 };
         for (k, (idx, dr)) in order.chunks(preset.batch).zip(drop.chunks(preset.batch)).enumerate().skip(done) {
             let step = epoch * steps_per_epoch + k;
-            let b = batch(&samples, idx, dr);
+            let b = batch(&samples, idx, dr, preset.tag_weight);
             let (loss, cot, act) = model.loss(&b, preset.aux_weight, &device);
             let value = super::model::scalar(&loss);
             if !value.is_finite() {
@@ -884,7 +916,7 @@ mod tests {
             let (demo, policy) = (&s.demos[0], &s.demos[1]);
             assert!(demo.plan_bins.is_empty() && policy.plan_bins.len() == policy.ep.ticks * n);
             let t = 5;
-            let b = batch(&s, &[(0, t as u32), (1, t as u32)], &[false, false]);
+            let b = batch(&s, &[(0, t as u32), (1, t as u32)], &[false, false], 1.0);
             let target = |i: usize| b.act_target[i * n..(i + 1) * n].iter().map(|&v| v as u32).collect::<Vec<_>>();
             assert_eq!(target(0), demo.bins[t * ACTION_DIM..(t + chunk) * ACTION_DIM], "a demonstration: the labels that follow");
             let bins = &s.config.action_bins;
@@ -896,6 +928,36 @@ mod tests {
             assert_eq!(b.act_in[n + 1..2 * n].iter().map(|&v| v as u32).collect::<Vec<_>>(), want[..n - 1], "and is the plan shifted by one");
         }
         let _ = std::fs::remove_dir_all(&base);
+    }
+
+    #[test]
+    fn initial_oversample_adds_each_first_frame_k_times_per_epoch() {
+        let data = std::env::temp_dir().join(format!("vla-lab-initial-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&data);
+        let jobs = [(Suite::Object, 3), (Suite::Goal, 1)].map(|(suite, task)| EpisodeJob { suite, task, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE });
+        crate::dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
+        let plain = Preset::named("tiny").unwrap();
+        let more = Preset { initial_oversample: 3, ..plain.clone() };
+        let (a, b) = (load_samples(&data, Decoder::Hybrid, &plain, 2).unwrap(), load_samples(&data, Decoder::Hybrid, &more, 2).unwrap());
+        assert_eq!(b.len(), a.len() + 3 * a.demos.len(), "each demonstration's first frame three more times");
+        let (mut without, mut with) = (0, 0);
+        for seed in 0..8 {
+            let firsts = |s: &Samples, p: &Preset| {
+                let order = s.epoch(p, &mut Rng::new(seed));
+                (0..s.demos.len() as u32).map(|i| order.iter().filter(|&&x| x == (i, 0)).count()).collect::<Vec<_>>()
+            };
+            let (fa, fb) = (firsts(&a, &plain), firsts(&b, &more));
+            // The strided pass gives a first frame at most once; the epoch's cut to its length may
+            // drop a few samples, its cycling repeat a few.
+            for (x, y) in fa.iter().zip(&fb) {
+                assert!(*x <= 2 && (1..=5).contains(y), "seed {seed}: first frames {fa:?} without, {fb:?} with");
+            }
+            without += fa.iter().sum::<usize>();
+            with += fb.iter().sum::<usize>();
+        }
+        let n = 8 * a.demos.len();
+        assert!(without <= n && with >= without + 5 * n / 2, "over 8 epochs: {without} first frames without, {with} with, of {n} demonstrations");
+        let _ = std::fs::remove_dir_all(&data);
     }
 
     #[test]
@@ -931,7 +993,7 @@ mod tests {
             assert_eq!(d.aux.len(), d.ep.ticks * AUX_OBJECTS * 3);
         }
         // A batch carries each sample's targets and masks, three values per slot.
-        let b = batch(&s, &[(0, 3), (1, 0)], &[false, true]);
+        let b = batch(&s, &[(0, 3), (1, 0)], &[false, true], 1.0);
         assert_eq!(b.aux_target.len(), 2 * AUX_OBJECTS * 3);
         assert_eq!(b.aux_target[..AUX_OBJECTS * 3], s.demos[0].aux[3 * AUX_OBJECTS * 3..4 * AUX_OBJECTS * 3]);
         assert_eq!(b.aux_mask[AUX_OBJECTS * 3..], s.demos[1].aux_mask.iter().flat_map(|&m| [m; 3]).collect::<Vec<_>>()[..]);
@@ -944,6 +1006,26 @@ mod tests {
         let (l2, ..) = m.loss(&b, 2.0, &device);
         let got = super::super::model::scalar(&l2) - super::super::model::scalar(&l0);
         assert!((got - 2.0 * sq / count).abs() < 1e-3 * got.abs().max(1.0), "{got} vs {}", 2.0 * sq / count);
+
+        // `tag_weight` weighs exactly the targets inside a location tag's brackets, `)` included.
+        let (plain, tagged) = (batch(&s, &[(0, 0)], &[false], 1.0), batch(&s, &[(0, 0)], &[false], 7.0));
+        let vocab = &s.config.cot_vocab;
+        let label = s.demos[0].ep.cot_text(0);
+        let n_tags: usize = crate::policy::probe::tags(label).iter().map(|t| vocab.encode(t).len() + 1).sum();
+        assert!(n_tags >= 4, "a long-suite CoT tags its objects: {label}");
+        let mut inside = false;
+        for k in 0..plain.cot_len {
+            let (w1, w7) = (plain.cot_weight[k], tagged.cot_weight[k]);
+            if plain.cot[k] == i64::from(vocab.id("(")) {
+                inside = true;
+            }
+            let want = if w1 == 0.0 { 0.0 } else if inside { 7.0 } else { 1.0 };
+            assert_eq!(w7, want, "slot {k}: target {}", vocab.decode(&[plain.cot_target[k] as u32]));
+            if plain.cot_target[k] == i64::from(vocab.id(")")) {
+                inside = false;
+            }
+        }
+        assert_eq!(tagged.cot_weight.iter().filter(|&&w| w == 7.0).count(), n_tags, "{label}");
         let _ = std::fs::remove_dir_all(&data);
     }
 }

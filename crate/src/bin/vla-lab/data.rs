@@ -182,10 +182,14 @@ fn probe(a: &ProbeArgs) -> Result<()> {
     let w = vla_lab::policy::vla::load_weights(decoder, a.weights.as_deref())?;
     let ds = vla_lab::dataset::Dataset::open(std::path::Path::new(&a.data))?;
     let engine = vla_lab::policy::infer::Engine::new(w);
-    let rows = vla_lab::policy::probe::open_loop(&engine, &ds, episodes, stride)?;
+    let probe = vla_lab::policy::probe::open_loop(&engine, &ds, episodes, stride)?;
     println!("open loop on {}: {episodes} demonstrations, every {stride}th frame; first action vs the clean label (sign where |label| > {})", a.data, vla_lab::policy::probe::SIGN_MIN);
-    for r in &rows {
+    for r in &probe.phases {
         println!("{}", vla_lab::policy::probe::line(r));
+    }
+    println!("location tags (the generated CoT's against the label's), by suite and tick: 0–7 (the first chunk), 8–39, 40 and later");
+    for r in &probe.tags {
+        println!("{}", vla_lab::policy::probe::tag_line(r));
     }
     Ok(())
 }

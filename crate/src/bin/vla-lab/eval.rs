@@ -50,12 +50,7 @@ impl RunArgs {
         let threads = threads(self.threads)?;
         let perturbation = self.perturb.perturbation()?;
         let mut plan = vla_lab::eval::plan(&suites, task_filter.as_deref(), k, self.seed);
-        let on_demos = match self.initial_states.as_deref().unwrap_or("evaluation") {
-            "evaluation" => false,
-            "demonstration" => true,
-            other => return Err(Error::invalid("--initial-states", other, "expected evaluation (the 50 held-out states, the default) or demonstration (the states the default dataset records)")),
-        };
-        if on_demos {
+        if on_demonstration_states(self.initial_states.as_deref())? {
             plan = vla_lab::eval::on_demonstration_states(&plan, self.seed);
         }
         let shard = shard.map(vla_lab::eval::report::Shard::parse).transpose()?;
@@ -66,6 +61,15 @@ impl RunArgs {
             check_writable(out, "--json")?;
         }
         Ok(vla_lab::run::Run { choice, execute, ensemble, suites, plan, k, seed: self.seed, threads, perturbation, shard })
+    }
+}
+
+/// `--initial-states`: whether it asks for the demonstration states instead of the held-out ones.
+fn on_demonstration_states(v: Option<&str>) -> Result<bool> {
+    match v.unwrap_or("evaluation") {
+        "evaluation" => Ok(false),
+        "demonstration" => Ok(true),
+        other => Err(Error::invalid("--initial-states", other, "expected evaluation (the 50 held-out states, the default) or demonstration (the states the default dataset records)")),
     }
 }
 
@@ -328,13 +332,18 @@ pub struct EpisodeArgs {
     /// the task's index in its suite, 0–9
     #[arg(long, value_name = "I", default_value_t = 0)]
     task: usize,
-    /// the held-out initial state, 0–49
+    /// the held-out initial state, 0–49 (with --initial-states demonstration: demonstration
+    /// state J, the index 50 + J that `eval --initial-states demonstration` plays)
     #[arg(long, value_name = "J", default_value_t = 0)]
     init: usize,
+    /// evaluation (the held-out states, the default) or demonstration (the states the default
+    /// dataset records)
+    #[arg(long, value_name = "WHICH")]
+    initial_states: Option<String>,
     /// the evaluation seed (the episode's own seed is derived from it as `eval` derives it)
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
-    /// print every tick: command, hand, action, gripper, contacts, objects, goals, subtask
+    /// print every tick: command, hand, action, gripper, contacts, objects, goals, subtask (and the think part at each decision)
     #[arg(long)]
     trace: bool,
 }
@@ -352,11 +361,22 @@ pub fn episode(a: &EpisodeArgs) -> Result<()> {
     }
     let suite = vla_lab::tasks::Suite::parse(&a.suite)?;
     let task = vla_lab::tasks::find(suite, a.task)?;
-    let instance = task.instance(a.init)?;
-    let seed = eval::episode_seed(a.seed, suite, task.index, a.init);
-    println!("{} / task {} / init {}: {}", suite.name(), task.index, a.init, instance.instruction);
+    let (instance, index) = match on_demonstration_states(a.initial_states.as_deref())? {
+        false => (task.instance(a.init)?, a.init),
+        true => (task.demo_instance(a.init)?, vla_lab::tasks::INIT_STATES + a.init),
+    };
+    let seed = eval::episode_seed(a.seed, suite, task.index, index);
+    println!("{} / task {} / init {}: {}", suite.name(), task.index, index, instance.instruction);
+    let mut last_think = String::new();
     let r = eval::run_episode(&instance, p.as_mut(), Default::default(), seed, &mut |v| {
         if a.trace {
+            // The think part only when it changes (once per decision), before its tick's line.
+            if let Some(think) = v.cot.and_then(|c| c.split("</think>").next()) {
+                if think != last_think {
+                    println!("     think: {}", think.trim_start_matches("<think>"));
+                    last_think = think.to_string();
+                }
+            }
             trace(v, &instance);
         }
     });

@@ -80,6 +80,14 @@ pub struct SftArgs {
     /// (default: the preset's; a lower one for a last epoch from --init anneals instead of restarting)
     #[arg(long, value_name = "LR", value_parser = crate::args::finite)]
     lr: Option<f32>,
+    /// weight of the chain of thought's location tags (`red cube (left-front)`: the words in
+    /// the brackets) in its loss, the other words 1; 1 to 100 (default 1)
+    #[arg(long, value_name = "W", value_parser = crate::args::finite)]
+    tag_weight: Option<f32>,
+    /// extra copies per epoch of each demonstration's first frame, 0 to 50 (default 0): the frame
+    /// where only the instruction and the image say which object is meant
+    #[arg(long, value_name = "K")]
+    initial_oversample: Option<usize>,
     /// weights to start from instead of a fresh initialisation
     #[arg(long, value_name = "WEIGHTS")]
     init: Option<String>,
@@ -112,6 +120,18 @@ fn sft(a: &SftArgs) -> Result<()> {
             return Err(Error::invalid("--lr", lr, "expected a peak learning rate above 0 and at most 1"));
         }
         preset.lr = f64::from(lr);
+    }
+    if let Some(w) = a.tag_weight {
+        if !(1.0..=100.0).contains(&w) {
+            return Err(Error::invalid("--tag-weight", w, "expected a weight from 1 to 100 for the location tags' words (1: as every other word)"));
+        }
+        preset.tag_weight = w;
+    }
+    if let Some(k) = a.initial_oversample {
+        if k > 50 {
+            return Err(Error::invalid("--initial-oversample", k, "expected 0 to 50 extra copies of each first frame per epoch"));
+        }
+        preset.initial_oversample = k;
     }
     if let Some(e) = a.episodes.as_deref() {
         preset.episodes = vla_lab::dataset::EpisodeSet::parse(e)?;
