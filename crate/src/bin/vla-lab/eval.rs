@@ -371,11 +371,11 @@ pub fn episode(a: &EpisodeArgs) -> Result<()> {
     let r = eval::run_episode(&instance, p.as_mut(), Default::default(), seed, &mut |v| {
         if a.trace {
             // The think part only when it changes (once per decision), before its tick's line.
-            if let Some(think) = v.cot.and_then(|c| c.split("</think>").next()) {
-                if think != last_think {
-                    println!("     think: {}", think.trim_start_matches("<think>"));
-                    last_think = think.to_string();
-                }
+            if let Some(think) = v.cot.and_then(|c| c.split("</think>").next())
+                && think != last_think
+            {
+                println!("     think: {}", think.trim_start_matches("<think>"));
+                last_think = think.to_string();
             }
             trace(v, &instance);
         }
