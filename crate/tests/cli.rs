@@ -106,6 +106,17 @@ fn episode_on_a_demonstration_state_replays_the_episode_eval_plays_there() {
 }
 
 #[test]
+fn the_first_frame_probe_counts_every_task_of_every_suite() {
+    let (code, stdout, stderr) = run(&["data", "probe", "--first-frames", "demonstration", "--states", "1"]);
+    assert_eq!(code, 0, "{stderr}");
+    let rows: Vec<&str> = stdout.lines().skip(1).collect();
+    assert_eq!(rows.len(), 4, "{stdout}");
+    for (row, suite) in rows.iter().zip(["spatial", "object", "goal", "long"]) {
+        assert!(row.starts_with(suite) && row.matches(" of 10").count() == 2, "10 tasks × 1 state: {row}");
+    }
+}
+
+#[test]
 fn eval_demos_and_data_refuse_bad_input_by_name() {
     for (args, needle) in [
         (&["eval"][..], "invalid --policy"),
@@ -136,6 +147,9 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["train", "sft", "--tag-weight", "0.5"][..], "invalid --tag-weight `0.5`"),
         (&["train", "sft", "--tag-weight", "101"][..], "from 1 to 100"),
         (&["train", "sft", "--initial-oversample", "51"][..], "invalid --initial-oversample `51`"),
+        (&["data", "probe"][..], "required arguments were not provided:\n  --data"),
+        (&["data", "probe", "--first-frames", "training"][..], "invalid --first-frames `training`"),
+        (&["data", "probe", "--first-frames", "evaluation", "--states", "51"][..], "invalid --states `51`"),
         (&["episode", "--policy", "expert", "--suite", "goal", "--initial-states", "training"][..], "invalid --initial-states `training`"),
         (&["episode", "--policy", "expert", "--suite", "goal", "--initial-states", "demonstration", "--init", "1000"][..], "invalid demonstration state `1000`"),
         (&["train", "grpo", "--out", "/tmp/g"][..], "required arguments were not provided:\n  --init"),

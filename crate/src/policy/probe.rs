@@ -136,6 +136,57 @@ pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) 
     Ok(Probe { phases: rows, tags: by_suite })
 }
 
+/// The first decision's location tags on the initial scenes themselves, against the expert's
+/// chain of thought there, for one suite: `(agree, scenes)` for the first tag (the object the
+/// task acts on first) and for every tag.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct FirstFrames {
+    /// The suite's name.
+    pub suite: String,
+    /// The first tag.
+    pub first: (usize, usize),
+    /// Every tag, in order.
+    pub all: (usize, usize),
+}
+
+/// Runs `engine`'s first decision (Full CoT, greedy) on the initial scene of `states` initial
+/// states of every task of `suites`: the evaluation's 0…states−1, or with `demonstration` the
+/// demonstration states 0…states−1 (the layouts the default dataset records). This is the
+/// frame the closed loop's first decision reads, where only the instruction and the image say
+/// which object is meant.
+pub fn first_frames(engine: &Engine, suites: &[crate::tasks::Suite], states: usize, demonstration: bool) -> Result<Vec<FirstFrames>> {
+    use crate::observe::{DEFAULT_SIZE, Proprio, Renderer, WRIST_SIZE};
+    let cfg = &engine.weights().config;
+    let (mut agent, mut wrist) = (Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), Renderer::wrist(WRIST_SIZE));
+    let mut out = Vec::new();
+    for &suite in suites {
+        let mut row = FirstFrames { suite: suite.name().into(), ..FirstFrames::default() };
+        for task in crate::tasks::suite_tasks(suite) {
+            for k in 0..states {
+                let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
+                let scene = crate::scene::Scene::with_layout(inst.layout.clone());
+                let want: Vec<String> = crate::expert::cot::relevant(&inst.goals).iter().map(|n| crate::expert::cot::location(&scene, n).to_string()).collect();
+                let (image, w) = (agent.render(&scene), wrist.render(&scene));
+                let instr = cfg.instr_vocab.encode(&inst.instruction);
+                let x = Inputs { image: &image.rgb, wrist: engine.wrist_input(&w.rgb), instr: &instr, proprio: Proprio::of(&scene).to_array() };
+                let d = engine.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {})?;
+                let said = tags(&cfg.cot_vocab.decode_cot(&d.cot));
+                row.first.0 += usize::from(said.first() == want.first());
+                row.first.1 += 1;
+                row.all.0 += usize::from(said == want);
+                row.all.1 += 1;
+            }
+        }
+        out.push(row);
+    }
+    Ok(out)
+}
+
+/// One suite's first-frame tags as the command prints it.
+pub fn first_line(r: &FirstFrames) -> String {
+    format!("{:<10} first tag {} of {:<4}  every tag {} of {}", r.suite, pct(r.first.0, r.first.1), r.first.1, pct(r.all.0, r.all.1), r.all.1)
+}
+
 fn pct(a: usize, b: usize) -> String {
     if b == 0 { "   -".to_string() } else { format!("{:3.0}%", 100.0 * a as f64 / b as f64) }
 }

@@ -165,8 +165,16 @@ pub struct ProbeArgs {
     #[arg(long, value_name = "FILE")]
     weights: Option<String>,
     /// the dataset directory
-    #[arg(long, value_name = "DIR", required = true)]
-    data: String,
+    #[arg(long, value_name = "DIR", required_unless_present = "first_frames")]
+    data: Option<String>,
+    /// instead of a dataset's frames: the first decision's location tags on the initial scenes of
+    /// the evaluation's states or the demonstration states (`--states` of every task), against
+    /// the expert's
+    #[arg(long, value_name = "WHICH")]
+    first_frames: Option<String>,
+    /// initial states per task for --first-frames, 1 to 50
+    #[arg(long, value_name = "K", default_value_t = 10)]
+    states: usize,
     /// demonstrations probed
     #[arg(long, value_name = "N", default_value_t = 40)]
     episodes: usize,
@@ -179,11 +187,30 @@ fn probe(a: &ProbeArgs) -> Result<()> {
     use vla_lab::policy::layout::Decoder;
     let decoder = Decoder::parse(&a.policy).ok_or_else(|| Error::invalid("--policy", &a.policy, "expected a trained decoder: hybrid, ar or ar-cot"))?;
     let (episodes, stride) = (at_least_one("--episodes", a.episodes)?, at_least_one("--stride", a.stride)?);
+    let first_frames = match a.first_frames.as_deref() {
+        None => None,
+        Some("evaluation") => Some(false),
+        Some("demonstration") => Some(true),
+        Some(other) => return Err(Error::invalid("--first-frames", other, "expected evaluation (the held-out states) or demonstration (the states the default dataset records)")),
+    };
+    if !(1..=vla_lab::tasks::INIT_STATES).contains(&a.states) {
+        return Err(Error::invalid("--states", a.states, format!("expected 1–{} initial states per task", vla_lab::tasks::INIT_STATES)));
+    }
     let w = vla_lab::policy::vla::load_weights(decoder, a.weights.as_deref())?;
-    let ds = vla_lab::dataset::Dataset::open(std::path::Path::new(&a.data))?;
     let engine = vla_lab::policy::infer::Engine::new(w);
+    if let Some(demonstration) = first_frames {
+        let which = if demonstration { "demonstration" } else { "evaluation" };
+        let rows = vla_lab::policy::probe::first_frames(&engine, &vla_lab::tasks::Suite::ALL, a.states, demonstration)?;
+        println!("first decisions on the initial scenes of {which} states 0–{} of every task: the generated CoT's location tags against the expert's", a.states - 1);
+        for r in &rows {
+            println!("{}", vla_lab::policy::probe::first_line(r));
+        }
+        return Ok(());
+    }
+    let data = a.data.as_deref().unwrap_or_default();
+    let ds = vla_lab::dataset::Dataset::open(std::path::Path::new(data))?;
     let probe = vla_lab::policy::probe::open_loop(&engine, &ds, episodes, stride)?;
-    println!("open loop on {}: {episodes} demonstrations, every {stride}th frame; first action vs the clean label (sign where |label| > {})", a.data, vla_lab::policy::probe::SIGN_MIN);
+    println!("open loop on {data}: {episodes} demonstrations, every {stride}th frame; first action vs the clean label (sign where |label| > {})", vla_lab::policy::probe::SIGN_MIN);
     for r in &probe.phases {
         println!("{}", vla_lab::policy::probe::line(r));
     }
