@@ -109,11 +109,17 @@ fn episode_on_a_demonstration_state_replays_the_episode_eval_plays_there() {
 fn the_first_frame_probe_counts_every_task_of_every_suite() {
     let (code, stdout, stderr) = run(&["data", "probe", "--first-frames", "demonstration", "--states", "1"]);
     assert_eq!(code, 0, "{stderr}");
-    let rows: Vec<&str> = stdout.lines().skip(1).collect();
-    assert_eq!(rows.len(), 4, "{stdout}");
+    let rows: Vec<&str> = stdout.lines().skip(1).take(4).collect();
+    assert_eq!(stdout.lines().count(), 6, "{stdout}");
     for (row, suite) in rows.iter().zip(["spatial", "object", "goal", "long"]) {
         assert!(row.starts_with(suite) && row.matches(" of 10").count() == 2, "10 tasks × 1 state: {row}");
     }
+    // The swap asks each of the object suite's 10 scenes with 5 instructions; its counts of
+    // scenes by distinct zones add up to the 10 scenes.
+    let swap = stdout.lines().last().unwrap_or_default();
+    assert!(swap.starts_with("instruction swap") && swap.ends_with(" of 50"), "{swap}");
+    let counts: Vec<usize> = swap.split(';').take(2).map(|part| part.split(", ").filter_map(|c| c.rsplit(": ").next()?.trim().parse::<usize>().ok()).sum()).collect();
+    assert_eq!(counts, [10, 10], "{swap}");
 }
 
 #[test]

@@ -182,6 +182,82 @@ pub fn first_frames(engine: &Engine, suites: &[crate::tasks::Suite], states: usi
     Ok(out)
 }
 
+/// The object suite's first frames with the instruction swapped: each initial scene given the
+/// instructions of the five tasks that share its destination (pick up the red cube, the green
+/// cube, … and place it in the basket). A policy that reads the object's name off the
+/// instruction writes five different zones where the five objects lie in five zones.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Swap {
+    /// Scenes by how many distinct first tags the five instructions got (index 0: one zone for
+    /// all five, … index 4: five zones).
+    pub distinct: [usize; 5],
+    /// How many distinct zones the five named objects really lie in, over the same scenes.
+    pub distinct_truth: [usize; 5],
+    /// First tags equal to the named object's zone.
+    pub right: usize,
+    /// Decisions in all (five per scene).
+    pub asked: usize,
+}
+
+/// [`Swap`] over `states` initial states of every object-suite task (the evaluation's, or with
+/// `demonstration` the demonstration states).
+pub fn instruction_swap(engine: &Engine, states: usize, demonstration: bool) -> Result<Swap> {
+    use crate::observe::{DEFAULT_SIZE, Proprio, Renderer, WRIST_SIZE};
+    use crate::tasks::Suite;
+    let cfg = &engine.weights().config;
+    let (mut agent, mut wrist) = (Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), Renderer::wrist(WRIST_SIZE));
+    let tasks = crate::tasks::suite_tasks(Suite::Object);
+    // Each task's instruction and the object it names (the first its goals name), by destination.
+    let named: Vec<(String, String, String)> = tasks
+        .iter()
+        .map(|t| {
+            let inst = t.instance(0)?;
+            let objs = crate::expert::cot::relevant(&inst.goals);
+            Ok((inst.instruction.clone(), objs[0].clone(), objs.get(1).cloned().unwrap_or_default()))
+        })
+        .collect::<Result<_>>()?;
+    let mut out = Swap::default();
+    for (task, (_, _, destination)) in tasks.iter().zip(&named) {
+        for k in 0..states {
+            let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
+            let scene = crate::scene::Scene::with_layout(inst.layout.clone());
+            let (image, w) = (agent.render(&scene), wrist.render(&scene));
+            let proprio = Proprio::of(&scene).to_array();
+            let (mut said, mut truth) = (Vec::new(), Vec::new());
+            for (instruction, object, _) in named.iter().filter(|n| &n.2 == destination) {
+                let instr = cfg.instr_vocab.encode(instruction);
+                let x = Inputs { image: &image.rgb, wrist: engine.wrist_input(&w.rgb), instr: &instr, proprio };
+                let d = engine.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {})?;
+                let first = tags(&cfg.cot_vocab.decode_cot(&d.cot)).into_iter().next().unwrap_or_default();
+                let zone = crate::expert::cot::location(&scene, object).to_string();
+                out.right += usize::from(first == zone);
+                out.asked += 1;
+                said.push(first);
+                truth.push(zone);
+            }
+            for (v, counts) in [(said, &mut out.distinct), (truth, &mut out.distinct_truth)] {
+                let mut v = v;
+                v.sort();
+                v.dedup();
+                counts[v.len().clamp(1, 5) - 1] += 1;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The swap's line as the command prints it.
+pub fn swap_line(r: &Swap) -> String {
+    let counts = |c: &[usize; 5]| c.iter().enumerate().map(|(i, n)| format!("{}: {n}", i + 1)).collect::<Vec<_>>().join(", ");
+    format!(
+        "instruction swap, object suite (each scene with the five instructions of its destination): scenes by distinct first tags {}; the named objects' own zones {}; first tag right {} of {}",
+        counts(&r.distinct),
+        counts(&r.distinct_truth),
+        r.right,
+        r.asked
+    )
+}
+
 /// One suite's first-frame tags as the command prints it.
 pub fn first_line(r: &FirstFrames) -> String {
     format!("{:<10} first tag {} of {:<4}  every tag {} of {}", r.suite, pct(r.first.0, r.first.1), r.first.1, pct(r.all.0, r.all.1), r.all.1)

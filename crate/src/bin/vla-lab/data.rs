@@ -205,6 +205,7 @@ fn probe(a: &ProbeArgs) -> Result<()> {
         for r in &rows {
             println!("{}", vla_lab::policy::probe::first_line(r));
         }
+        println!("{}", vla_lab::policy::probe::swap_line(&vla_lab::policy::probe::instruction_swap(&engine, a.states, demonstration)?));
         return Ok(());
     }
     let data = a.data.as_deref().unwrap_or_default();
