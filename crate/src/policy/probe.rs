@@ -88,29 +88,18 @@ pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) 
             let d = engine.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {})?;
             let (label_cot, said) = (ep.cot_text(t), cfg.cot_vocab.decode_cot(&d.cot));
             let label_tags = tags(label_cot);
+            let tags_agree = !label_tags.is_empty() && tags(&said) == label_tags;
             if !label_tags.is_empty() {
                 let suite = m.suite.name();
-                let k = match by_suite.iter().position(|r| r.suite == suite) {
-                    Some(k) => k,
-                    None => {
-                        by_suite.push(TagFit { suite: suite.into(), ..TagFit::default() });
-                        by_suite.len() - 1
-                    }
-                };
+                let row = row_of(&mut by_suite, |r| r.suite == suite, || TagFit { suite: suite.into(), ..TagFit::default() });
                 let r = TAG_TICKS.iter().position(|&(a, b)| (a..b).contains(&t)).expect("the ranges cover every tick");
-                by_suite[k].by_ticks[r].0 += usize::from(tags(&said) == label_tags);
-                by_suite[k].by_ticks[r].1 += 1;
+                row.by_ticks[r].0 += usize::from(tags_agree);
+                row.by_ticks[r].1 += 1;
             }
             let a = cfg.action_bins.decode(&d.bins[..ACTION_DIM]);
             let label = &ep.labels[t * ACTION_DIM..(t + 1) * ACTION_DIM];
-            let k = match rows.iter().position(|r| r.phase == phase) {
-                Some(k) => k,
-                None => {
-                    rows.push(PhaseFit { phase, ..PhaseFit::default() });
-                    rows.len() - 1
-                }
-            };
-            for r in [&mut rows[k], &mut total] {
+            let row = row_of(&mut rows, |r| r.phase == phase, || PhaseFit { phase: phase.clone(), ..PhaseFit::default() });
+            for r in [row, &mut total] {
                 r.frames += 1;
                 for ax in 0..3 {
                     r.abs_err[ax] += f64::from((a[ax] - label[ax]).abs());
@@ -122,7 +111,7 @@ pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) 
                 r.gripper_agrees += usize::from((a[ACTION_DIM - 1] >= 0.0) == (label[ACTION_DIM - 1] >= 0.0));
                 if !label_tags.is_empty() {
                     r.tagged += 1;
-                    r.tags_agree += usize::from(tags(&said) == label_tags);
+                    r.tags_agree += usize::from(tags_agree);
                 }
             }
         }
@@ -134,6 +123,52 @@ pub fn open_loop(engine: &Engine, ds: &Dataset, episodes: usize, stride: usize) 
         }
     }
     Ok(Probe { phases: rows, tags: by_suite })
+}
+
+/// The row of `rows` that `is` picks, pushed from `make` when there is none yet (rows stay in
+/// first-seen order).
+fn row_of<T>(rows: &mut Vec<T>, is: impl Fn(&T) -> bool, make: impl FnOnce() -> T) -> &mut T {
+    let k = match rows.iter().position(is) {
+        Some(k) => k,
+        None => {
+            rows.push(make());
+            rows.len() - 1
+        }
+    };
+    &mut rows[k]
+}
+
+/// One initial scene as the first decision sees it: both views rendered once, for any number of
+/// instructions.
+struct FirstFrame {
+    scene: crate::scene::Scene,
+    image: crate::observe::Image,
+    wrist: crate::observe::Image,
+}
+
+impl FirstFrame {
+    fn new(inst: &crate::tasks::Instance) -> Self {
+        use crate::observe::{DEFAULT_SIZE, Renderer, WRIST_SIZE};
+        let scene = crate::scene::Scene::with_layout(inst.layout.clone());
+        let image = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE).render(&scene);
+        let wrist = Renderer::wrist(WRIST_SIZE).render(&scene);
+        Self { scene, image, wrist }
+    }
+
+    /// The location tags of `engine`'s first decision (Full CoT, greedy) under `instruction`.
+    fn tags(&self, engine: &Engine, instruction: &str) -> Result<Vec<String>> {
+        let cfg = &engine.weights().config;
+        let instr = cfg.instr_vocab.encode(instruction);
+        let proprio = crate::observe::Proprio::of(&self.scene).to_array();
+        let x = Inputs { image: &self.image.rgb, wrist: engine.wrist_input(&self.wrist.rgb), instr: &instr, proprio };
+        let d = engine.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {})?;
+        Ok(tags(&cfg.cot_vocab.decode_cot(&d.cot)))
+    }
+
+    /// The zone the expert's chain of thought gives `object` here.
+    fn zone(&self, object: &str) -> String {
+        crate::expert::cot::location(&self.scene, object).to_string()
+    }
 }
 
 /// The first decision's location tags on the initial scenes themselves, against the expert's
@@ -155,22 +190,15 @@ pub struct FirstFrames {
 /// frame the closed loop's first decision reads, where only the instruction and the image say
 /// which object is meant.
 pub fn first_frames(engine: &Engine, suites: &[crate::tasks::Suite], states: usize, demonstration: bool) -> Result<Vec<FirstFrames>> {
-    use crate::observe::{DEFAULT_SIZE, Proprio, Renderer, WRIST_SIZE};
-    let cfg = &engine.weights().config;
-    let (mut agent, mut wrist) = (Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), Renderer::wrist(WRIST_SIZE));
     let mut out = Vec::new();
     for &suite in suites {
         let mut row = FirstFrames { suite: suite.name().into(), ..FirstFrames::default() };
         for task in crate::tasks::suite_tasks(suite) {
             for k in 0..states {
                 let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
-                let scene = crate::scene::Scene::with_layout(inst.layout.clone());
-                let want: Vec<String> = crate::expert::cot::relevant(&inst.goals).iter().map(|n| crate::expert::cot::location(&scene, n).to_string()).collect();
-                let (image, w) = (agent.render(&scene), wrist.render(&scene));
-                let instr = cfg.instr_vocab.encode(&inst.instruction);
-                let x = Inputs { image: &image.rgb, wrist: engine.wrist_input(&w.rgb), instr: &instr, proprio: Proprio::of(&scene).to_array() };
-                let d = engine.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {})?;
-                let said = tags(&cfg.cot_vocab.decode_cot(&d.cot));
+                let frame = FirstFrame::new(&inst);
+                let want: Vec<String> = crate::expert::cot::relevant(&inst.goals).iter().map(|n| frame.zone(n)).collect();
+                let said = frame.tags(engine, &inst.instruction)?;
                 row.first.0 += usize::from(said.first() == want.first());
                 row.first.1 += 1;
                 row.all.0 += usize::from(said == want);
@@ -202,10 +230,7 @@ pub struct Swap {
 /// [`Swap`] over `states` initial states of every object-suite task (the evaluation's, or with
 /// `demonstration` the demonstration states).
 pub fn instruction_swap(engine: &Engine, states: usize, demonstration: bool) -> Result<Swap> {
-    use crate::observe::{DEFAULT_SIZE, Proprio, Renderer, WRIST_SIZE};
     use crate::tasks::Suite;
-    let cfg = &engine.weights().config;
-    let (mut agent, mut wrist) = (Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), Renderer::wrist(WRIST_SIZE));
     let tasks = crate::tasks::suite_tasks(Suite::Object);
     // Each task's instruction and the object it names (the first its goals name), by destination.
     let named: Vec<(String, String, String)> = tasks
@@ -220,23 +245,17 @@ pub fn instruction_swap(engine: &Engine, states: usize, demonstration: bool) -> 
     for (task, (_, _, destination)) in tasks.iter().zip(&named) {
         for k in 0..states {
             let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
-            let scene = crate::scene::Scene::with_layout(inst.layout.clone());
-            let (image, w) = (agent.render(&scene), wrist.render(&scene));
-            let proprio = Proprio::of(&scene).to_array();
+            let frame = FirstFrame::new(&inst);
             let (mut said, mut truth) = (Vec::new(), Vec::new());
             for (instruction, object, _) in named.iter().filter(|n| &n.2 == destination) {
-                let instr = cfg.instr_vocab.encode(instruction);
-                let x = Inputs { image: &image.rgb, wrist: engine.wrist_input(&w.rgb), instr: &instr, proprio };
-                let d = engine.decide(&x, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {})?;
-                let first = tags(&cfg.cot_vocab.decode_cot(&d.cot)).into_iter().next().unwrap_or_default();
-                let zone = crate::expert::cot::location(&scene, object).to_string();
+                let first = frame.tags(engine, instruction)?.into_iter().next().unwrap_or_default();
+                let zone = frame.zone(object);
                 out.right += usize::from(first == zone);
                 out.asked += 1;
                 said.push(first);
                 truth.push(zone);
             }
-            for (v, counts) in [(said, &mut out.distinct), (truth, &mut out.distinct_truth)] {
-                let mut v = v;
+            for (mut v, counts) in [(said, &mut out.distinct), (truth, &mut out.distinct_truth)] {
                 v.sort();
                 v.dedup();
                 counts[v.len().clamp(1, 5) - 1] += 1;

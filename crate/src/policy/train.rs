@@ -930,12 +930,19 @@ mod tests {
         let _ = std::fs::remove_dir_all(&base);
     }
 
+    /// A fresh dataset under the temporary directory: one nominal demonstration of each task, on
+    /// demonstration state 0 (index 50).
+    fn nominal_dataset(name: &str, tasks: [(Suite, usize); 2]) -> std::path::PathBuf {
+        let data = std::env::temp_dir().join(format!("vla-lab-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&data);
+        let jobs = tasks.map(|(suite, task)| EpisodeJob { suite, task, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE });
+        crate::dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
+        data
+    }
+
     #[test]
     fn initial_oversample_adds_each_first_frame_k_times_per_epoch() {
-        let data = std::env::temp_dir().join(format!("vla-lab-initial-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&data);
-        let jobs = [(Suite::Object, 3), (Suite::Goal, 1)].map(|(suite, task)| EpisodeJob { suite, task, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE });
-        crate::dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
+        let data = nominal_dataset("initial", [(Suite::Object, 3), (Suite::Goal, 1)]);
         let plain = Preset::named("tiny").unwrap();
         let more = Preset { initial_oversample: 3, ..plain.clone() };
         let (a, b) = (load_samples(&data, Decoder::Hybrid, &plain, 2).unwrap(), load_samples(&data, Decoder::Hybrid, &more, 2).unwrap());
@@ -962,11 +969,8 @@ mod tests {
 
     #[test]
     fn the_auxiliary_targets_are_the_instructions_objects_relative_to_the_hand() {
-        let data = std::env::temp_dir().join(format!("vla-lab-aux-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&data);
         // A long-suite task names four objects (two placements); the goal suite's drawer one.
-        let jobs = [(Suite::Long, 9), (Suite::Goal, 1)].map(|(suite, task)| EpisodeJob { suite, task, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE });
-        crate::dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
+        let data = nominal_dataset("aux", [(Suite::Long, 9), (Suite::Goal, 1)]);
         let preset = Preset { aux: AUX_OBJECTS, aux_weight: 1.0, ..Preset::named("tiny").unwrap() };
         let s = load_samples(&data, Decoder::Hybrid, &preset, 2).unwrap();
         assert_eq!(s.config.arch.aux, AUX_OBJECTS);
