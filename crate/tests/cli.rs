@@ -106,6 +106,20 @@ fn episode_on_a_demonstration_state_replays_the_episode_eval_plays_there() {
 }
 
 #[test]
+fn the_keypoint_probe_names_an_object_for_every_agent_view_keypoint() {
+    let (code, stdout, stderr) = run(&["data", "probe", "--first-frames", "evaluation", "--states", "1", "--keypoints"]);
+    assert_eq!(code, 0, "{stderr}");
+    let rows: Vec<&str> = stdout.lines().skip(1).collect();
+    assert_eq!(rows.len(), 16, "the default's 16 agent-view keypoints: {stdout}");
+    for (c, row) in rows.iter().enumerate() {
+        assert!(row.starts_with(&format!("keypoint {c:>2}  nearest ")) && row.contains(" of 10 "), "10 object-suite scenes: {row}");
+    }
+    let (code, _, stderr) = run(&["data", "probe", "--keypoints"]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("--first-frames"), "{stderr}");
+}
+
+#[test]
 fn the_first_frame_probe_counts_every_task_of_every_suite() {
     let (code, stdout, stderr) = run(&["data", "probe", "--first-frames", "demonstration", "--states", "1"]);
     assert_eq!(code, 0, "{stderr}");
@@ -153,9 +167,13 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["train", "sft", "--tag-weight", "0.5"][..], "invalid --tag-weight `0.5`"),
         (&["train", "sft", "--tag-weight", "101"][..], "from 1 to 100"),
         (&["train", "sft", "--initial-oversample", "51"][..], "invalid --initial-oversample `51`"),
+        (&["train", "sft", "--keypoint-weight", "101"][..], "invalid --keypoint-weight `101`"),
+        (&["train", "sft", "--keypoint-weight", "5", "--preset", "tiny"][..], "preset `tiny` has 4 keypoints per view, fewer than the 8"),
         (&["data", "probe"][..], "required arguments were not provided:\n  --data"),
         (&["data", "probe", "--first-frames", "training"][..], "invalid --first-frames `training`"),
         (&["data", "probe", "--first-frames", "evaluation", "--states", "51"][..], "invalid --states `51`"),
+        (&["data", "probe", "--first-frames", "evaluation", "--first-state", "45"][..], "states 45–54 are past the last of the 50 evaluation states"),
+        (&["data", "probe", "--first-frames", "demonstration", "--first-state", "995"][..], "invalid --first-state `995`"),
         (&["episode", "--policy", "expert", "--suite", "goal", "--initial-states", "training"][..], "invalid --initial-states `training`"),
         (&["episode", "--policy", "expert", "--suite", "goal", "--initial-states", "demonstration", "--init", "1000"][..], "invalid demonstration state `1000`"),
         (&["train", "grpo", "--out", "/tmp/g"][..], "required arguments were not provided:\n  --init"),

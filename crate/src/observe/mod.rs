@@ -92,6 +92,14 @@ impl Camera {
         );
         proj * view
     }
+
+    /// Where the world point `p` falls in an image of aspect `aspect`: (x, y) in (−1, 1) from
+    /// left to right and top to bottom (the convention of the policy's keypoints); `None` behind
+    /// the camera.
+    pub fn image_xy(&self, p: Vec3, aspect: f32) -> Option<[f32; 2]> {
+        let c = self.view_proj(aspect) * p.extend(1.0);
+        (c.w > 0.0).then(|| [c.x / c.w, -c.y / c.w])
+    }
 }
 
 /// Direction toward the key light (unit), and the ambient share of the shading.
@@ -300,6 +308,33 @@ impl Proprio {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_objects_image_position_is_where_it_is_drawn() {
+        // Each movable object of object-suite scenes: the pixel at its projected centre changes
+        // when the object is taken out of the layout (so x runs left to right, y top to bottom).
+        // A cube behind the basket's wall is hidden there, so most, not all, must change; a
+        // flipped or shifted projection lands on the table and changes almost none.
+        let render = |l: &crate::scene::layout::Layout| Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE).render(&crate::scene::Scene::with_layout(l.clone()));
+        let movable = |o: &crate::scene::layout::ObjectSpec| matches!(o.kind, crate::scene::layout::ObjectKind::Cube | crate::scene::layout::ObjectKind::Can);
+        let (mut seen, mut all) = (0, 0);
+        for init in 0..4 {
+            let layout = crate::tasks::find(crate::tasks::Suite::Object, 0).unwrap().instance(init).unwrap().layout;
+            let full = render(&layout);
+            for (i, o) in layout.objects.iter().enumerate().filter(|(_, o)| movable(o)) {
+                let [x, y] = Camera::agent_view().image_xy(Vec3::from(o.position), 1.0).unwrap();
+                let side = DEFAULT_SIZE as f32;
+                let (col, row) = (((x + 1.0) * side / 2.0) as usize, ((y + 1.0) * side / 2.0) as usize);
+                let mut without = layout.clone();
+                without.objects.remove(i);
+                let px = |img: &Image| img.rgb[(row * DEFAULT_SIZE as usize + col) * 3..][..3].to_vec();
+                seen += usize::from(px(&full) != px(&render(&without)));
+                all += 1;
+            }
+        }
+        assert_eq!(all, 20, "five small objects in each of four scenes");
+        assert!(seen >= 17, "only {seen} of {all} objects are drawn at their projected centre");
+    }
 
     #[test]
     fn clipping_keeps_front_triangles_and_drops_back_ones() {

@@ -271,11 +271,9 @@ impl Engine {
             add_rows(&mut we, self.w.get("wrist.pos"));
             e.extend(we);
         }
-        for (v, (side, rgb)) in a.keypoint_sides().into_iter().zip([x.image, x.wrist]).enumerate() {
+        for (v, rgb) in [x.image, x.wrist].into_iter().enumerate().take(a.keypoint_views()) {
             let name = |t: &str| format!("{}.{t}", kp_prefix(v));
-            let stem = [name("c1.w"), name("c1.b"), name("c2.w"), name("c2.b")].map(|n| self.w.get(&n));
-            let film = a.film.then(|| self.film(&name("film"), x.instr));
-            let pts = keypoints(&chw(rgb, side), side, stem, film.as_deref(), a.keypoints);
+            let pts = self.view_keypoints(v, rgb, x.instr);
             let (wx, wy, pos) = (self.w.get(&name("wx")), self.w.get(&name("wy")), self.w.get(&name("pos")));
             for (k, [px, py]) in pts.into_iter().enumerate() {
                 e.extend((0..d).map(|j| px * wx[k * d + j] + py * wy[k * d + j] + pos[k * d + j]));
@@ -291,6 +289,18 @@ impl Engine {
         e.extend(matmul(&p, 1, PROPRIO_DIM, self.w.get("proprio.w"), d, Some(self.w.get("proprio.b"))));
         let n = a.image_tokens() + x.instr.len().min(a.instr_len) + 1;
         Ok((e, vec![Role::Prefix; n]))
+    }
+
+    /// The keypoints of view `view` (0: the agent view, 1: the wrist view), `rgb` its image, under
+    /// instruction `instr` (read only with FiLM): each map's expected (x, y), in (−1, 1) from left
+    /// to right and top to bottom ([`keypoints`]).
+    pub fn view_keypoints(&self, view: usize, rgb: &[u8], instr: &[u32]) -> Vec<[f32; 2]> {
+        let a = &self.w.config.arch;
+        let side = a.keypoint_sides()[view];
+        let name = |t: &str| format!("{}.{t}", kp_prefix(view));
+        let stem = [name("c1.w"), name("c1.b"), name("c2.w"), name("c2.b")].map(|n| self.w.get(&n));
+        let film = a.film.then(|| self.film(&name("film"), instr));
+        keypoints(&chw(rgb, side), side, stem, film.as_deref(), a.keypoints)
     }
 
     /// The FiLM scales and shifts of tensor `name` for instruction `instr`: the mean of its

@@ -52,6 +52,11 @@ pub struct Batch {
     pub aux_target: Vec<f32>,
     /// 1 where an auxiliary target is an object's, `[b][aux × 3]`.
     pub aux_mask: Vec<f32>,
+    /// The agent-view keypoint targets, `[b][KEYPOINT_OBJECTS.len() × 2]`: where each tracked
+    /// object's centre is in the image (empty without the keypoint loss).
+    pub kp_target: Vec<f32>,
+    /// 1 where a keypoint target is an object's, `[b][KEYPOINT_OBJECTS.len() × 2]`.
+    pub kp_mask: Vec<f32>,
 }
 
 /// Logits of one forward.
@@ -63,6 +68,8 @@ pub struct Logits {
     pub act: Tensor<2>,
     /// The auxiliary head's output, `[b, aux × 3]` (absent without it).
     pub aux: Option<Tensor<2>>,
+    /// The agent view's keypoints, `[b, keypoints, 2]` (absent without keypoints).
+    pub kp: Option<Tensor<3>>,
 }
 
 /// The model: its tensors and what they mean.
@@ -138,8 +145,11 @@ impl Model {
             let wrist = Tensor::<2>::from_data(TensorData::new(batch.wrist.clone(), [b * nw, a.wrist_patch_dim()]), device);
             parts.push(self.linear(wrist, "wrist.w", "wrist.b").reshape([b, nw, d]) + self.p("wrist.pos").unsqueeze::<3>()); // [b, nw, d]
         }
+        let mut kp = None;
         if nk > 0 {
-            parts.push(self.keypoint_tokens(batch, device));
+            let (tokens, xy) = self.keypoint_tokens(batch, device);
+            parts.push(tokens);
+            kp = Some(xy);
         }
         let ie = self.p("instr.emb").select(0, ids(&batch.instr, device)).reshape([b, ni, d]) + self.p("instr.pos").unsqueeze::<3>();
         let proprio = Tensor::<2>::from_data(TensorData::new(batch.proprio.clone(), [b, PROPRIO_DIM]), device);
@@ -192,12 +202,13 @@ impl Model {
             self.linear(h, "aux.head.w", "aux.head.b")
         });
         let h = x.slice([0..b, pre + nc..t_len, 0..d]).reshape([b * na, d]);
-        Logits { cot, act: self.linear(h, "act.head.w", "act.head.b"), aux }
+        Logits { cot, act: self.linear(h, "act.head.w", "act.head.b"), aux, kp }
     }
 
     /// The keypoint tokens of every view, `[b, views × keypoints, d]`: the stem of
-    /// [`super::infer::keypoints`] on the batch's planes.
-    fn keypoint_tokens(&self, batch: &Batch, device: &Device) -> Tensor<3> {
+    /// [`super::infer::keypoints`] on the batch's planes; and the agent view's keypoints
+    /// themselves, `[b, keypoints, 2]`.
+    fn keypoint_tokens(&self, batch: &Batch, device: &Device) -> (Tensor<3>, Tensor<3>) {
         use super::weights::{KP_HIDDEN, KP_KERNEL, kp_prefix, kp_stride};
         use burn::tensor::module::conv2d;
         use burn::tensor::ops::ConvOptions;
@@ -215,6 +226,7 @@ impl Model {
             (present, Tensor::<2>::from_data(TensorData::new(n_words, [b, 1]), device))
         });
         let mut out = Vec::new();
+        let mut agent = None;
         let mut at = 0;
         for (v, &side) in sides.iter().enumerate() {
             let p = |t: &str| self.p(&format!("{}.{t}", kp_prefix(v)));
@@ -242,17 +254,22 @@ impl Model {
             let grid: Vec<f32> = (0..m * m).flat_map(|i| [coord(i % m), coord(i / m)]).collect();
             let grid = Tensor::<2>::from_data(TensorData::new(grid, [m * m, 2]), device);
             let xy = probs.matmul(grid).reshape([b, k, 2]);
+            if v == 0 {
+                agent = Some(xy.clone());
+            }
             let px = xy.clone().slice([0..b, 0..k, 0..1]);
             let py = xy.slice([0..b, 0..k, 1..2]);
             out.push(px * p("wx").unsqueeze::<3>() + py * p("wy").unsqueeze::<3>() + p("pos").unsqueeze::<3>());
         }
-        Tensor::cat(out, 1)
+        (Tensor::cat(out, 1), agent.expect("the agent view has keypoints"))
     }
 
     /// Token-level cross-entropy: the mean over CoT targets plus the mean over action tokens,
-    /// plus `aux_weight` × the auxiliary head's mean squared error over its objects. Returns
+    /// plus `aux_weight` × the auxiliary head's mean squared error over its objects, plus
+    /// `kp_weight` × the mean squared error of the first agent-view keypoints from the tracked
+    /// objects' image positions (`Batch::kp_target`, image units: 1 is half the image). Returns
     /// (total, CoT part, action part); the parts are for logging.
-    pub fn loss(&self, batch: &Batch, aux_weight: f32, device: &Device) -> (Tensor<1>, f32, f32) {
+    pub fn loss(&self, batch: &Batch, aux_weight: f32, kp_weight: f32, device: &Device) -> (Tensor<1>, f32, f32) {
         let logits = self.forward(batch, device);
         let na = batch.act_target.len();
         let act_t = Tensor::<2, Int>::from_data(TensorData::new(batch.act_target.clone(), [na, 1]), device);
@@ -278,6 +295,14 @@ impl Model {
             let count = batch.aux_mask.iter().sum::<f32>().max(1.0);
             let err = (pred - target) * mask;
             total = total + (err.clone() * err).sum().mul_scalar(aux_weight / count);
+        }
+        if let Some(xy) = logits.kp.filter(|_| kp_weight > 0.0 && !batch.kp_target.is_empty()) {
+            let n = batch.kp_target.len() / batch.b.max(1) / 2;
+            let target = Tensor::<3>::from_data(TensorData::new(batch.kp_target.clone(), [batch.b, n, 2]), device);
+            let mask = Tensor::<3>::from_data(TensorData::new(batch.kp_mask.clone(), [batch.b, n, 2]), device);
+            let count = batch.kp_mask.iter().sum::<f32>().max(1.0);
+            let err = (xy.slice([0..batch.b, 0..n, 0..2]) - target) * mask;
+            total = total + (err.clone() * err).sum().mul_scalar(kp_weight / count);
         }
         let act_part = scalar(&act);
         (total, cot_part, act_part)
@@ -327,6 +352,8 @@ mod tests {
             act_target: bins.iter().map(|&b| i64::from(b)).collect(),
             aux_target: vec![0.5; 3 * a.aux],
             aux_mask: vec![1.0; 3 * a.aux],
+            kp_target: Vec::new(),
+            kp_mask: Vec::new(),
         }
     }
 

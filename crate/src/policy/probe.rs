@@ -185,16 +185,17 @@ pub struct FirstFrames {
 }
 
 /// Runs `engine`'s first decision (Full CoT, greedy) on the initial scene of `states` initial
-/// states of every task of `suites`: the evaluation's 0…states−1, or with `demonstration` the
-/// demonstration states 0…states−1 (the layouts the default dataset records). This is the
+/// states of every task of `suites` from state `first` on: the evaluation's, or with
+/// `demonstration` the demonstration states (0…: the layouts the default dataset records;
+/// [`crate::tasks::SHARED_FROM`]…: the layouts a suite's tasks share). This is the
 /// frame the closed loop's first decision reads, where only the instruction and the image say
 /// which object is meant.
-pub fn first_frames(engine: &Engine, suites: &[crate::tasks::Suite], states: usize, demonstration: bool) -> Result<Vec<FirstFrames>> {
+pub fn first_frames(engine: &Engine, suites: &[crate::tasks::Suite], first: usize, states: usize, demonstration: bool) -> Result<Vec<FirstFrames>> {
     let mut out = Vec::new();
     for &suite in suites {
         let mut row = FirstFrames { suite: suite.name().into(), ..FirstFrames::default() };
         for task in crate::tasks::suite_tasks(suite) {
-            for k in 0..states {
+            for k in first..first + states {
                 let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
                 let frame = FirstFrame::new(&inst);
                 let want: Vec<String> = crate::expert::cot::relevant(&inst.goals).iter().map(|n| frame.zone(n)).collect();
@@ -227,9 +228,11 @@ pub struct Swap {
     pub asked: usize,
 }
 
-/// [`Swap`] over `states` initial states of every object-suite task (the evaluation's, or with
-/// `demonstration` the demonstration states).
-pub fn instruction_swap(engine: &Engine, states: usize, demonstration: bool) -> Result<Swap> {
+/// [`Swap`] over `states` initial states of every object-suite task from state `first` on (the
+/// evaluation's, or with `demonstration` the demonstration states). On the shared layouts
+/// ([`crate::tasks::SHARED_FROM`]) the five tasks of a destination hold one scene, so each scene
+/// is counted five times.
+pub fn instruction_swap(engine: &Engine, first: usize, states: usize, demonstration: bool) -> Result<Swap> {
     use crate::tasks::Suite;
     let tasks = crate::tasks::suite_tasks(Suite::Object);
     // Each task's instruction and the object it names (the first its goals name), by destination.
@@ -243,7 +246,7 @@ pub fn instruction_swap(engine: &Engine, states: usize, demonstration: bool) -> 
         .collect::<Result<_>>()?;
     let mut out = Swap::default();
     for (task, (_, _, destination)) in tasks.iter().zip(&named) {
-        for k in 0..states {
+        for k in first..first + states {
             let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
             let frame = FirstFrame::new(&inst);
             let (mut said, mut truth) = (Vec::new(), Vec::new());
@@ -263,6 +266,83 @@ pub fn instruction_swap(engine: &Engine, states: usize, demonstration: bool) -> 
         }
     }
     Ok(out)
+}
+
+/// A keypoint counts as on an object within this many pixels of the object's centre in the
+/// 64-pixel agent view (a 4.5 cm cube is 3–5 pixels across there).
+pub const TRACK_PX: f32 = 4.0;
+
+/// One agent-view keypoint over the object suite's initial scenes: the object it lies nearest to
+/// on average, and how often it is on it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct KeypointTrack {
+    /// The stem's output map.
+    pub channel: usize,
+    /// The object (layout name) whose centre it is nearest to on average.
+    pub object: String,
+    /// Its mean distance from that object's centre, pixels.
+    pub mean_px: f32,
+    /// Scenes in which it lies within [`TRACK_PX`] of that object's centre.
+    pub within: usize,
+    /// Scenes with that object.
+    pub scenes: usize,
+    /// The keypoint's own RMS distance from its mean position, pixels: near 0 for a map that
+    /// stays put (a fixture, the table), larger for one that follows what moves.
+    pub spread_px: f32,
+}
+
+/// For every agent-view keypoint of `engine`, over the initial scenes of `states` states of every
+/// object-suite task from state `first` (as [`first_frames`]), the object it tracks best: whether
+/// the encoder sees each object apart before anything asks which one is meant (the keypoints do
+/// not read the instruction without FiLM).
+pub fn keypoint_tracking(engine: &Engine, first: usize, states: usize, demonstration: bool) -> Result<Vec<KeypointTrack>> {
+    use crate::observe::{Camera, DEFAULT_SIZE};
+    use std::collections::BTreeMap;
+    let camera = Camera::agent_view();
+    let half = DEFAULT_SIZE as f32 / 2.0;
+    // Per scene: the keypoints and every object's image position.
+    type Scene = (Vec<[f32; 2]>, BTreeMap<String, [f32; 2]>);
+    let mut scenes: Vec<Scene> = Vec::new();
+    for task in crate::tasks::suite_tasks(crate::tasks::Suite::Object) {
+        for k in first..first + states {
+            let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
+            let frame = FirstFrame::new(&inst);
+            let instr = engine.weights().config.instr_vocab.encode(&inst.instruction);
+            let kps = engine.view_keypoints(0, &frame.image.rgb, &instr);
+            let objects = inst
+                .layout
+                .objects
+                .iter()
+                .filter_map(|o| Some((o.name.clone(), camera.image_xy(glam::Vec3::from(o.position), 1.0)?)))
+                .collect();
+            scenes.push((kps, objects));
+        }
+    }
+    let px = |a: [f32; 2], b: [f32; 2]| half * ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    let names: std::collections::BTreeSet<&String> = scenes.iter().flat_map(|(_, o)| o.keys()).collect();
+    let channels = scenes.first().map_or(0, |(k, _)| k.len());
+    let mut out = Vec::new();
+    for c in 0..channels {
+        let n = scenes.len() as f32;
+        let mean = scenes.iter().fold([0.0, 0.0], |m, (k, _)| [m[0] + k[c][0] / n, m[1] + k[c][1] / n]);
+        let spread_px = (scenes.iter().map(|(k, _)| px(k[c], mean).powi(2)).sum::<f32>() / n).sqrt();
+        let mut best: Option<KeypointTrack> = None;
+        for &name in &names {
+            let d: Vec<f32> = scenes.iter().filter_map(|(k, o)| Some(px(k[c], *o.get(name)?))).collect();
+            let mean_px = d.iter().sum::<f32>() / d.len() as f32;
+            if best.as_ref().is_none_or(|b| mean_px < b.mean_px) {
+                let within = d.iter().filter(|&&v| v <= TRACK_PX).count();
+                best = Some(KeypointTrack { channel: c, object: name.clone(), mean_px, within, scenes: d.len(), spread_px });
+            }
+        }
+        out.extend(best);
+    }
+    Ok(out)
+}
+
+/// One keypoint's row as the command prints it.
+pub fn keypoint_line(r: &KeypointTrack) -> String {
+    format!("keypoint {:>2}  nearest {:<14} mean {:5.1} px  within {TRACK_PX} px in {} of {:<4}  spread {:5.1} px", r.channel, r.object, r.mean_px, pct(r.within, r.scenes), r.scenes, r.spread_px)
 }
 
 /// The swap's line as the command prints it.

@@ -36,6 +36,13 @@ use std::path::Path;
 /// slots of the auxiliary localisation head.
 pub const AUX_OBJECTS: usize = 4;
 
+/// The objects whose image positions the first agent-view keypoints are trained onto with
+/// `--keypoint-weight` (keypoint `i` onto object `i`, where the scene holds it): every movable
+/// object a colour names alone (the spatial suite's two red cubes do not), then the containers.
+/// The probe found no keypoint on any cube or can before (README, "The encoder does not see the
+/// small objects").
+pub const KEYPOINT_OBJECTS: [&str; 8] = ["red_cube", "green_cube", "blue_cube", "yellow_can", "white_can", "bowl", "plate", "basket"];
+
 /// A training recipe: the network's size and the optimisation.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Preset {
@@ -107,6 +114,10 @@ pub struct Preset {
     /// thought grounds the named object in the image, and the action pass follows it.
     #[serde(default = "unit_weight")]
     pub tag_weight: f32,
+    /// Weight of the keypoint loss: the first agent-view keypoints' squared distance from the
+    /// image positions of [`KEYPOINT_OBJECTS`] (0: none; older configs have none).
+    #[serde(default)]
+    pub keypoint_weight: f32,
 }
 
 fn unit_weight() -> f32 {
@@ -149,6 +160,7 @@ impl Preset {
                 weight_decay: 0.0,
                 cot_dropout: 0.3,
                 tag_weight: 1.0,
+                keypoint_weight: 0.0,
             }),
             // The committed weights (README: the measured cost on this machine).
             "default" => Ok(Self {
@@ -183,6 +195,7 @@ impl Preset {
                 weight_decay: 0.01,
                 cot_dropout: 0.3,
                 tag_weight: 1.0,
+                keypoint_weight: 0.0,
             }),
             // The default network trained twice as long (6 epochs, each frame seen about
             // 0.75 times): the default run is still underfitting when its schedule ends. About
@@ -230,6 +243,11 @@ struct Demo {
     aux: Vec<f32>,
     /// Which of the `aux` slots hold an object, `[aux]`.
     aux_mask: Vec<f32>,
+    /// The keypoint targets, `[T][KEYPOINT_OBJECTS][2]`: each object's centre in the agent view,
+    /// (x, y) in (−1, 1) from left to right and top to bottom (empty without the keypoint loss).
+    kp: Vec<f32>,
+    /// Which of [`KEYPOINT_OBJECTS`] the episode's scene holds, `[KEYPOINT_OBJECTS]`.
+    kp_mask: Vec<f32>,
 }
 
 /// The samples of a dataset and the vocabularies and statistics built from it. A sample is one
@@ -351,6 +369,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
             }
         }
         let (aux, aux_mask) = aux_targets(&ep, &meta.episodes[i], preset.aux).map_err(|reason| Error::Data { file: json.clone(), reason })?;
+        let (kp, kp_mask) = if preset.keypoint_weight > 0.0 { keypoint_targets(&ep, &meta.episodes[i]) } else { Default::default() };
         let mut plan_bins = Vec::new();
         if ep.plan_len > 0 {
             if ep.plan_len < preset.chunk {
@@ -366,7 +385,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
             }
         }
         frames += ep.ticks;
-        demos.push(Demo { ep, instr, cot_ids, bins: b, plan_bins, aux, aux_mask });
+        demos.push(Demo { ep, instr, cot_ids, bins: b, plan_bins, aux, aux_mask, kp, kp_mask });
     }
     let mean_cot_len = (cot_sum as f64 / frames.max(1) as f64).round() as usize;
     let wrist = if preset.wrist_patch > 0 { meta.wrist } else { 0 };
@@ -428,6 +447,24 @@ fn aux_targets(ep: &crate::dataset::Episode, meta: &crate::dataset::EpisodeMeta,
     }
     let mask = (0..slots).map(|s| if s < index.len() { 1.0 } else { 0.0 }).collect();
     Ok((aux, mask))
+}
+
+/// The keypoint targets of one episode (see [`Demo::kp`]): the stored body poses of
+/// [`KEYPOINT_OBJECTS`] projected into the agent view.
+fn keypoint_targets(ep: &crate::dataset::Episode, meta: &crate::dataset::EpisodeMeta) -> (Vec<f32>, Vec<f32>) {
+    let camera = crate::observe::Camera::agent_view();
+    let index: Vec<Option<usize>> = KEYPOINT_OBJECTS.iter().map(|n| meta.bodies.iter().position(|b| b == n)).collect();
+    let mut kp = Vec::with_capacity(ep.ticks * KEYPOINT_OBJECTS.len() * 2);
+    for t in 0..ep.ticks {
+        for k in &index {
+            let xy = k.and_then(|k| {
+                let p = &ep.poses[(t * ep.n_bodies + k) * 7..][..3];
+                camera.image_xy(glam::Vec3::new(p[0], p[1], p[2]), 1.0)
+            });
+            kp.extend(xy.unwrap_or_default());
+        }
+    }
+    (kp, index.iter().map(|k| if k.is_some() { 1.0 } else { 0.0 }).collect())
 }
 
 /// Builds the batch of `idx` (CoT dropped where `drop` says), its CoT slots trimmed to the
@@ -492,6 +529,11 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool], tag_weight: f32) 
         if a.aux > 0 {
             b.aux_target.extend_from_slice(&d.aux[t * a.aux * 3..(t + 1) * a.aux * 3]);
             b.aux_mask.extend(d.aux_mask.iter().flat_map(|&m| [m; 3]));
+        }
+        if !d.kp.is_empty() {
+            let n = KEYPOINT_OBJECTS.len() * 2;
+            b.kp_target.extend_from_slice(&d.kp[t * n..(t + 1) * n]);
+            b.kp_mask.extend(d.kp_mask.iter().flat_map(|&m| [m; 2]));
         }
         let pad: Vec<bool> = (0..a.prefix_len()).map(|k| k >= a.image_tokens() + n_instr && k < a.image_tokens() + a.instr_len).collect();
         b.roles.push(roles(a.prefix_len(), &pad, cot.len(), nc - cot.len(), n_act));
@@ -704,7 +746,7 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         for (k, (idx, dr)) in order.chunks(preset.batch).zip(drop.chunks(preset.batch)).enumerate().skip(done) {
             let step = epoch * steps_per_epoch + k;
             let b = batch(&samples, idx, dr, preset.tag_weight);
-            let (loss, cot, act) = model.loss(&b, preset.aux_weight, &device);
+            let (loss, cot, act) = model.loss(&b, preset.aux_weight, preset.keypoint_weight, &device);
             let value = super::model::scalar(&loss);
             if !value.is_finite() {
                 return Err(Error::Data { file: data_name.clone(), reason: format!("the loss became {value} at step {step}; lower the learning rate") });
@@ -835,7 +877,7 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<
     let mut optim = AdamWConfig::new().with_weight_decay(preset.weight_decay).with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init();
     let batches: Vec<Batch> = (0..4).map(|_| make_batch(&mut rng)).collect();
     let mut step = |model: Model, x: &Batch| {
-        let (loss, _, _) = model.loss(x, preset.aux_weight, &device);
+        let (loss, _, _) = model.loss(x, preset.aux_weight, preset.keypoint_weight, &device);
         let grads = GradientsParams::from_grads(loss.backward(), &model.net);
         model.map_net(|net| optim.step(1e-4, net, grads))
     };
@@ -968,6 +1010,56 @@ mod tests {
     }
 
     #[test]
+    fn the_keypoint_targets_are_the_objects_image_positions_and_the_loss_weighs_them() {
+        let data = nominal_dataset("kp", [(Suite::Object, 3), (Suite::Spatial, 0)]);
+        let preset = Preset { keypoint_weight: 1.0, keypoints: KEYPOINT_OBJECTS.len(), ..Preset::named("tiny").unwrap() };
+        let s = load_samples(&data, Decoder::Hybrid, &preset, 2).unwrap();
+        let metas = Dataset::open(&data).unwrap().meta.episodes;
+        let camera = crate::observe::Camera::agent_view();
+        for (d, meta) in s.demos.iter().zip(&metas) {
+            let inst = crate::tasks::find(meta.suite, meta.task).unwrap().any_instance(meta.init).unwrap();
+            assert_eq!(d.kp.len(), d.ep.ticks * KEYPOINT_OBJECTS.len() * 2);
+            // Tick 0 against the initial layout itself: each object the scene holds is where the
+            // camera sees its centre; the others are masked out and zero.
+            for (k, name) in KEYPOINT_OBJECTS.iter().enumerate() {
+                let scene = Scene::with_layout(inst.layout.clone());
+                match scene.body(name) {
+                    Some(body) => {
+                        let p = body.translation();
+                        let want = camera.image_xy(glam::Vec3::new(p.x, p.y, p.z), 1.0).unwrap();
+                        assert_eq!(d.kp_mask[k], 1.0, "{name}");
+                        assert!((d.kp[2 * k] - want[0]).abs() < 1e-4 && (d.kp[2 * k + 1] - want[1]).abs() < 1e-4, "{name}: {:?} vs {want:?}", &d.kp[2 * k..2 * k + 2]);
+                    }
+                    None => assert!(d.kp_mask[k] == 0.0 && d.kp[2 * k] == 0.0 && d.kp[2 * k + 1] == 0.0, "{name} is not in {:?}", meta.suite),
+                }
+            }
+        }
+        // The object suite's scene holds its five small objects, the plate and the basket; the
+        // spatial suite's none of the named cubes (its two red cubes are `red_cube_a`, `_b`).
+        assert_eq!(s.demos[0].kp_mask, [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 1.0]);
+        assert_eq!(s.demos[1].kp_mask[..5], [0.0; 5]);
+        // The loss adds the weighted masked mean squared error of the first keypoints.
+        let b = batch(&s, &[(0, 5), (1, 0)], &[false, false], 1.0);
+        assert_eq!(b.kp_target[..KEYPOINT_OBJECTS.len() * 2], s.demos[0].kp[5 * 16..6 * 16]);
+        let device = burn::tensor::Device::flex();
+        let m = Model::from_weights(&Weights::init(s.config.clone(), &mut Rng::new(3)).unwrap(), &device);
+        let xy = m.forward(&b, &device).kp.unwrap().into_data().as_slice::<f32>().unwrap().to_vec();
+        let k = s.config.arch.keypoints;
+        let (mut count, mut sq) = (0.0f32, 0.0f32);
+        for i in 0..2 {
+            for j in 0..KEYPOINT_OBJECTS.len() * 2 {
+                let (p, t, w) = (xy[i * k * 2 + j], b.kp_target[i * 16 + j], b.kp_mask[i * 16 + j]);
+                count += w;
+                sq += w * (p - t) * (p - t);
+            }
+        }
+        let (l0, ..) = m.loss(&b, 0.0, 0.0, &device);
+        let (l3, ..) = m.loss(&b, 0.0, 3.0, &device);
+        let got = super::super::model::scalar(&l3) - super::super::model::scalar(&l0);
+        assert!(got > 0.0 && (got - 3.0 * sq / count).abs() < 1e-3 * got.max(1.0), "{got} vs {}", 3.0 * sq / count);
+    }
+
+    #[test]
     fn the_auxiliary_targets_are_the_instructions_objects_relative_to_the_hand() {
         // A long-suite task names four objects (two placements); the goal suite's drawer one.
         let data = nominal_dataset("aux", [(Suite::Long, 9), (Suite::Goal, 1)]);
@@ -1006,8 +1098,8 @@ mod tests {
         let m = Model::from_weights(&Weights::init(s.config.clone(), &mut Rng::new(3)).unwrap(), &device);
         let pred = m.forward(&b, &device).aux.unwrap().into_data().as_slice::<f32>().unwrap().to_vec();
         let (count, sq) = pred.iter().zip(&b.aux_target).zip(&b.aux_mask).fold((0.0f32, 0.0f32), |(n, e), ((p, t), m)| (n + m, e + m * (p - t) * (p - t)));
-        let (l0, ..) = m.loss(&b, 0.0, &device);
-        let (l2, ..) = m.loss(&b, 2.0, &device);
+        let (l0, ..) = m.loss(&b, 0.0, 0.0, &device);
+        let (l2, ..) = m.loss(&b, 2.0, 0.0, &device);
         let got = super::super::model::scalar(&l2) - super::super::model::scalar(&l0);
         assert!((got - 2.0 * sq / count).abs() < 1e-3 * got.abs().max(1.0), "{got} vs {}", 2.0 * sq / count);
 

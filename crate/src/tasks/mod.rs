@@ -34,6 +34,16 @@ pub const INIT_STATES: usize = 50;
 /// seed hash, other indices), never one of them, so an evaluation measures generalisation to new
 /// layouts, as LIBERO keeps its demonstrations apart from its evaluation states.
 pub const DEMO_STATES: usize = 1000;
+/// Demonstration states from this one on (`k ≥ SHARED_FROM`, index `INIT_STATES + k`) have
+/// layouts shared by the tasks of a suite: state k's scene is the same under each of the suite's
+/// instructions (where a spatial relation rejects the first draw, that task redraws its own).
+/// `vla-lab data takeover --max-rollin 0 --first-state 500` records them as plain
+/// demonstrations, so one image appears with several instructions and several answers: the
+/// instruction must be read to fit them, which the per-task layouts never require at the first
+/// frame (README, "Where the choice goes wrong").
+pub const SHARED_FROM: usize = 500;
+/// The task index the shared layouts' seeds hash in place of the task's own (no task has it).
+const SHARED_TASK: u32 = 0x5EA7;
 /// Tasks per suite.
 pub const TASKS_PER_SUITE: usize = 10;
 /// Tasks in all suites.
@@ -397,10 +407,12 @@ pub fn find(suite: Suite, index: usize) -> Result<Task> {
 }
 
 impl Task {
-    /// The layout seed of initial state `init` (before any spatial redraw).
+    /// The layout seed of initial state `init` (before any spatial redraw): the task's own, or
+    /// on the shared demonstration states ([`SHARED_FROM`]) the suite's.
     fn init_seed(&self, init: usize, attempt: u64) -> u64 {
         let mut h = TrajectoryHash::new();
-        for v in [0x7A5C_u32, self.suite.index() as u32, self.index as u32, init as u32, attempt as u32] {
+        let task = if init >= INIT_STATES + SHARED_FROM { SHARED_TASK } else { self.index as u32 };
+        for v in [0x7A5C_u32, self.suite.index() as u32, task, init as u32, attempt as u32] {
             h.add_u32(v);
         }
         h.value()
@@ -556,6 +568,18 @@ mod tests {
             assert!(q[1] - p[1] >= RELATION_MARGIN[0], "init {init}: the target should be the left cube by a margin");
         }
         assert!(t.instance(INIT_STATES).is_err());
+    }
+
+    #[test]
+    fn shared_demonstration_states_share_the_suite_layout_and_the_others_do_not() {
+        let layout = |task: usize, k: usize| format!("{:?}", find(Suite::Object, task).unwrap().demo_instance(k).unwrap().layout.objects);
+        let k = SHARED_FROM + 3;
+        assert_eq!(layout(0, k), layout(7, k), "object tasks 0 and 7 should share demonstration state {k}'s scene");
+        assert_ne!(layout(0, k), layout(0, k + 1));
+        assert_ne!(layout(0, 3), layout(7, 3), "below SHARED_FROM each task draws its own layout");
+        // The shared scene answers differently per instruction: the tasks name different objects.
+        let (a, b) = (find(Suite::Object, 0).unwrap().demo_instance(k).unwrap(), find(Suite::Object, 1).unwrap().demo_instance(k).unwrap());
+        assert_ne!(format!("{:?}", a.goals), format!("{:?}", b.goals));
     }
 
     #[test]

@@ -175,6 +175,14 @@ pub struct ProbeArgs {
     /// initial states per task for --first-frames, 1 to 50
     #[arg(long, value_name = "K", default_value_t = 10)]
     states: usize,
+    /// the first initial state for --first-frames (demonstration states 500 and up: the layouts a
+    /// suite's tasks share, which `data takeover --first-state 500` records)
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    first_state: usize,
+    /// with --first-frames: instead of the tags, which object each agent-view keypoint lies on
+    /// over the object suite's initial scenes (does the encoder see the objects apart?)
+    #[arg(long, requires = "first_frames")]
+    keypoints: bool,
     /// demonstrations probed
     #[arg(long, value_name = "N", default_value_t = 40)]
     episodes: usize,
@@ -196,16 +204,28 @@ fn probe(a: &ProbeArgs) -> Result<()> {
     if !(1..=vla_lab::tasks::INIT_STATES).contains(&a.states) {
         return Err(Error::invalid("--states", a.states, format!("expected 1–{} initial states per task", vla_lab::tasks::INIT_STATES)));
     }
+    let limit = if first_frames == Some(true) { vla_lab::tasks::DEMO_STATES } else { vla_lab::tasks::INIT_STATES };
+    if a.first_state + a.states > limit {
+        return Err(Error::invalid("--first-state", a.first_state, format!("states {}–{} are past the last of the {limit} {} states", a.first_state, a.first_state + a.states - 1, if first_frames == Some(true) { "demonstration" } else { "evaluation" })));
+    }
     let w = vla_lab::policy::vla::load_weights(decoder, a.weights.as_deref())?;
     let engine = vla_lab::policy::infer::Engine::new(w);
     if let Some(demonstration) = first_frames {
         let which = if demonstration { "demonstration" } else { "evaluation" };
-        let rows = vla_lab::policy::probe::first_frames(&engine, &vla_lab::tasks::Suite::ALL, a.states, demonstration)?;
-        println!("first decisions on the initial scenes of {which} states 0–{} of every task: the generated CoT's location tags against the expert's", a.states - 1);
+        let (first, last) = (a.first_state, a.first_state + a.states - 1);
+        if a.keypoints {
+            println!("agent-view keypoints on the initial scenes of the object suite's {which} states {first}–{last}: the object each lies nearest to on average");
+            for r in vla_lab::policy::probe::keypoint_tracking(&engine, first, a.states, demonstration)? {
+                println!("{}", vla_lab::policy::probe::keypoint_line(&r));
+            }
+            return Ok(());
+        }
+        let rows = vla_lab::policy::probe::first_frames(&engine, &vla_lab::tasks::Suite::ALL, first, a.states, demonstration)?;
+        println!("first decisions on the initial scenes of {which} states {first}–{last} of every task: the generated CoT's location tags against the expert's");
         for r in &rows {
             println!("{}", vla_lab::policy::probe::first_line(r));
         }
-        println!("{}", vla_lab::policy::probe::swap_line(&vla_lab::policy::probe::instruction_swap(&engine, a.states, demonstration)?));
+        println!("{}", vla_lab::policy::probe::swap_line(&vla_lab::policy::probe::instruction_swap(&engine, first, a.states, demonstration)?));
         return Ok(());
     }
     let data = a.data.as_deref().unwrap_or_default();
@@ -241,7 +261,8 @@ pub struct AddedArgs {
     #[arg(long, value_name = "K", default_value_t = 25)]
     per_task: usize,
     /// the first demonstration initial state taken (0: the states the default dataset records;
-    /// 50 with --per-task 50: fifty layouts per task that it does not)
+    /// 50 with --per-task 50: fifty layouts per task that it does not; 500 and up: layouts shared
+    /// by a suite's tasks, one scene under each of its instructions)
     #[arg(long, value_name = "K", default_value_t = 0)]
     first_state: usize,
     #[arg(long, value_name = "S", default_value_t = 0)]

@@ -84,6 +84,11 @@ pub struct SftArgs {
     /// the brackets) in its loss, the other words 1; 1 to 100 (default 1)
     #[arg(long, value_name = "W", value_parser = crate::args::finite)]
     tag_weight: Option<f32>,
+    /// weight of the keypoint loss, 0 to 100 (default 0): the first agent-view keypoints pulled
+    /// onto the image positions of the red, green and blue cubes, the yellow and white cans, the
+    /// bowl, the plate and the basket
+    #[arg(long, value_name = "W", value_parser = crate::args::finite)]
+    keypoint_weight: Option<f32>,
     /// extra copies per epoch of each demonstration's first frame, 0 to 50 (default 0): the frame
     /// where only the instruction and the image say which object is meant
     #[arg(long, value_name = "K")]
@@ -126,6 +131,16 @@ fn sft(a: &SftArgs) -> Result<()> {
             return Err(Error::invalid("--tag-weight", w, "expected a weight from 1 to 100 for the location tags' words (1: as every other word)"));
         }
         preset.tag_weight = w;
+    }
+    if let Some(w) = a.keypoint_weight {
+        if !(0.0..=100.0).contains(&w) {
+            return Err(Error::invalid("--keypoint-weight", w, "expected a weight from 0 to 100 for the keypoint loss (0: none)"));
+        }
+        let tracked = vla_lab::policy::train::KEYPOINT_OBJECTS.len();
+        if w > 0.0 && preset.keypoints < tracked {
+            return Err(Error::invalid("--keypoint-weight", w, format!("preset `{}` has {} keypoints per view, fewer than the {tracked} objects the loss tracks", preset.name, preset.keypoints)));
+        }
+        preset.keypoint_weight = w;
     }
     if let Some(k) = a.initial_oversample {
         if k > 50 {
