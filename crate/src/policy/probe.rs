@@ -171,6 +171,12 @@ impl FirstFrame {
     }
 }
 
+/// Initial states `first..first + states` of `task`: the evaluation's, or with `demonstration` the
+/// demonstration states.
+fn initial_instances(task: &crate::tasks::Task, first: usize, states: usize, demonstration: bool) -> Result<Vec<crate::tasks::Instance>> {
+    (first..first + states).map(|k| if demonstration { task.demo_instance(k) } else { task.instance(k) }).collect()
+}
+
 /// The first decision's location tags on the initial scenes themselves, against the expert's
 /// chain of thought there, for one suite: `(agree, scenes)` for the first tag (the object the
 /// task acts on first) and for every tag.
@@ -195,8 +201,7 @@ pub fn first_frames(engine: &Engine, suites: &[crate::tasks::Suite], first: usiz
     for &suite in suites {
         let mut row = FirstFrames { suite: suite.name().into(), ..FirstFrames::default() };
         for task in crate::tasks::suite_tasks(suite) {
-            for k in first..first + states {
-                let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
+            for inst in initial_instances(&task, first, states, demonstration)? {
                 let frame = FirstFrame::new(&inst);
                 let want: Vec<String> = crate::expert::cot::relevant(&inst.goals).iter().map(|n| frame.zone(n)).collect();
                 let said = frame.tags(engine, &inst.instruction)?;
@@ -246,8 +251,7 @@ pub fn instruction_swap(engine: &Engine, first: usize, states: usize, demonstrat
         .collect::<Result<_>>()?;
     let mut out = Swap::default();
     for (task, (_, _, destination)) in tasks.iter().zip(&named) {
-        for k in first..first + states {
-            let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
+        for inst in initial_instances(task, first, states, demonstration)? {
             let frame = FirstFrame::new(&inst);
             let (mut said, mut truth) = (Vec::new(), Vec::new());
             for (instruction, object, _) in named.iter().filter(|n| &n.2 == destination) {
@@ -296,7 +300,7 @@ pub struct KeypointTrack {
 /// the encoder sees each object apart before anything asks which one is meant (the keypoints do
 /// not read the instruction without FiLM).
 pub fn keypoint_tracking(engine: &Engine, first: usize, states: usize, demonstration: bool) -> Result<Vec<KeypointTrack>> {
-    use crate::observe::{Camera, DEFAULT_SIZE};
+    use crate::observe::{Camera, DEFAULT_SIZE, Renderer};
     use std::collections::BTreeMap;
     let camera = Camera::agent_view();
     let half = DEFAULT_SIZE as f32 / 2.0;
@@ -304,11 +308,11 @@ pub fn keypoint_tracking(engine: &Engine, first: usize, states: usize, demonstra
     type Scene = (Vec<[f32; 2]>, BTreeMap<String, [f32; 2]>);
     let mut scenes: Vec<Scene> = Vec::new();
     for task in crate::tasks::suite_tasks(crate::tasks::Suite::Object) {
-        for k in first..first + states {
-            let inst = if demonstration { task.demo_instance(k)? } else { task.instance(k)? };
-            let frame = FirstFrame::new(&inst);
+        for inst in initial_instances(&task, first, states, demonstration)? {
+            // The agent view alone: the keypoints read no wrist view.
+            let image = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE).render(&crate::scene::Scene::with_layout(inst.layout.clone()));
             let instr = engine.weights().config.instr_vocab.encode(&inst.instruction);
-            let kps = engine.view_keypoints(0, &frame.image.rgb, &instr);
+            let kps = engine.view_keypoints(0, &image.rgb, &instr);
             let objects = inst
                 .layout
                 .objects

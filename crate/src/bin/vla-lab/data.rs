@@ -204,15 +204,14 @@ fn probe(a: &ProbeArgs) -> Result<()> {
     if !(1..=vla_lab::tasks::INIT_STATES).contains(&a.states) {
         return Err(Error::invalid("--states", a.states, format!("expected 1–{} initial states per task", vla_lab::tasks::INIT_STATES)));
     }
-    let limit = if first_frames == Some(true) { vla_lab::tasks::DEMO_STATES } else { vla_lab::tasks::INIT_STATES };
-    if a.first_state + a.states > limit {
-        return Err(Error::invalid("--first-state", a.first_state, format!("states {}–{} are past the last of the {limit} {} states", a.first_state, a.first_state + a.states - 1, if first_frames == Some(true) { "demonstration" } else { "evaluation" })));
+    let (which, limit) = if first_frames == Some(true) { ("demonstration", vla_lab::tasks::DEMO_STATES) } else { ("evaluation", vla_lab::tasks::INIT_STATES) };
+    let (first, last) = (a.first_state, a.first_state + a.states - 1);
+    if last >= limit {
+        return Err(Error::invalid("--first-state", first, format!("states {first}–{last} are past the last of the {limit} {which} states")));
     }
     let w = vla_lab::policy::vla::load_weights(decoder, a.weights.as_deref())?;
     let engine = vla_lab::policy::infer::Engine::new(w);
     if let Some(demonstration) = first_frames {
-        let which = if demonstration { "demonstration" } else { "evaluation" };
-        let (first, last) = (a.first_state, a.first_state + a.states - 1);
         if a.keypoints {
             println!("agent-view keypoints on the initial scenes of the object suite's {which} states {first}–{last}: the object each lies nearest to on average");
             for r in vla_lab::policy::probe::keypoint_tracking(&engine, first, a.states, demonstration)? {
