@@ -73,8 +73,16 @@ fn eval_writes_the_report_and_prints_the_table() {
     assert_eq!(v["settings"]["seed"], 4);
     // The same seed chooses the same initial states.
     let inits: Vec<_> = v["per_episode"].as_array().unwrap().iter().map(|e| e["init"].clone()).collect();
+    // --failures: the same report, and how the two held-still episodes failed (task 1 presses
+    // the button, a fixture goal).
+    let (code, stdout, stderr) = run(&["eval", "--policy", "noop", "--suite", "goal", "--task", "1", "--episodes-per-task", "2", "--seed", "4", "--json", out_s, "--failures"]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("failures goal     2 of 2: wrong object grasped 0, object never reached 0, reached, not grasped 0, grasped, not lifted 0, lifted, not placed 0, placed then undone 0, drawer/button/push not done 2, error 0; at a later goal 0"), "{stdout}");
+    let with_failures = std::fs::read_to_string(&out).unwrap();
     run(&["eval", "--policy", "noop", "--suite", "goal", "--task", "1", "--episodes-per-task", "2", "--seed", "4", "--json", out_s]);
     let w: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let v2: serde_json::Value = serde_json::from_str(&with_failures).unwrap();
+    assert_eq!(v2["per_episode"].as_array().unwrap().iter().map(|e| e["hash"].clone()).collect::<Vec<_>>(), w["per_episode"].as_array().unwrap().iter().map(|e| e["hash"].clone()).collect::<Vec<_>>());
     let inits_noop: Vec<_> = w["per_episode"].as_array().unwrap().iter().map(|e| e["init"].clone()).collect();
     assert_eq!(inits, inits_noop);
     assert_eq!(w["aggregated"]["pc_success"], 0.0);

@@ -7,6 +7,7 @@
 //! fixed order.
 
 pub mod episode;
+pub mod failure;
 pub mod live;
 pub mod policy;
 pub mod report;

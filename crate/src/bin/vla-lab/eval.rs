@@ -92,22 +92,44 @@ pub struct EvalArgs {
     /// run only shard I of N (counted from 0) of the episode list, for sharded runs
     #[arg(long, value_name = "I/N")]
     shard: Option<String>,
+    /// also say how each failed episode failed, by suite (wrong object grasped, object never
+    /// reached, reached not grasped, …); the episodes and the report are the same
+    #[arg(long)]
+    failures: bool,
 }
 
 /// Runs `run` on its threads with a progress bar labelled `label`; episodes that stopped early
 /// are listed on stderr.
 fn run_eval(run: &vla_lab::run::Run, reasoner: Option<&vla_lab::run::ReasonerStack>, label: &'static str) -> Result<vla_lab::eval::Report> {
+    Ok(run_eval_diagnosed(run, reasoner, label, false)?.0)
+}
+
+/// [`run_eval`], and with `diagnose` each failure's class counted by suite
+/// ([`vla_lab::eval::failure`]).
+fn run_eval_diagnosed(
+    run: &vla_lab::run::Run,
+    reasoner: Option<&vla_lab::run::ReasonerStack>,
+    label: &'static str,
+    diagnose: bool,
+) -> Result<(vla_lab::eval::Report, Vec<vla_lab::eval::failure::SuiteFailures>)> {
     use vla_lab::eval;
     let probe = run.make(reasoner)?;
     let bar = Progress::new(label, run.plan.len());
     let t0 = std::time::Instant::now();
-    let results = eval::run_all(&run.plan, &|| run.make(reasoner), run.perturbation, run.threads, &|n| bar.set(n))?;
+    let make = || run.make(reasoner);
+    let (results, failures) = if diagnose {
+        let d = eval::failure::run_all_diagnosed(&run.plan, &make, run.perturbation, run.threads, &|n| bar.set(n))?;
+        let rows = eval::failure::by_suite(&d);
+        (d.into_iter().map(|(r, _)| r).collect(), rows)
+    } else {
+        (eval::run_all(&run.plan, &make, run.perturbation, run.threads, &|n| bar.set(n))?, Vec::new())
+    };
     bar.finish();
     let report = eval::Report::new(results, run.settings(probe.as_ref(), reasoner.map(|(s, _)| s)), t0.elapsed().as_secs_f64());
     for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
         eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
     }
-    Ok(report)
+    Ok((report, failures))
 }
 
 /// The report as JSON in the file `--json` names, and the line saying so.
@@ -140,7 +162,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if video_episodes == 0 {
         return Err(Error::invalid("--video-episodes", 0, "must be at least 1"));
     }
-    let mut report = run_eval(&plan, reasoner.as_ref(), "eval")?;
+    let (mut report, failures) = run_eval_diagnosed(&plan, reasoner.as_ref(), "eval", a.failures)?;
     // The reasoner's part files, where not the committed ones, so a report says what it searched with.
     if on {
         for (key, file) in [("world_weights", &a.search.world_weights), ("value_weights", &a.search.value_weights), ("kde_file", &a.search.kde)] {
@@ -154,6 +176,9 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         eprintln!("video: {n} episodes as PNG frames under {dir}");
     }
     print!("{}", report.table());
+    for row in &failures {
+        println!("{}", vla_lab::eval::failure::line(row));
+    }
     if let Some(out) = &a.run.json {
         write_report(&report, out)?;
     }

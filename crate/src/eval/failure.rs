@@ -1,0 +1,285 @@
+//! How a failed episode failed: the first of its goals that does not hold at the end, and how far
+//! the hand got with that goal's object (reached it, grasped it, lifted it), from the scene seen
+//! tick by tick. `vla-lab eval --failures` prints the counts by suite beside the usual table:
+//! the same episodes, outcomes and hashes as without it (tested), so a count pairs with the
+//! report it came with.
+
+use super::policy::Policy;
+use super::report::EpisodeResult;
+use super::{EpisodeSpec, run_episode};
+use crate::Result;
+use crate::scene::layout::ObjectKind;
+use crate::scene::{Perturbation, Scene};
+use crate::tasks::{Goal, Instance};
+
+/// The hand has reached an object when the TCP comes this close to the object's centre, metres
+/// (the open fingers leave ±1.75 cm of slack around a 4.5 cm cube).
+pub const REACH_M: f32 = 0.04;
+/// An object is lifted once its centre rises this far above where it started, metres.
+pub const LIFT_M: f32 = 0.03;
+
+/// The way an episode failed, by the first goal that does not hold at its end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Failure {
+    /// It ended with an error (a physics divergence, an empty chunk).
+    Error,
+    /// The goal held at some tick and not at the end (placed, then knocked or carried off).
+    Undone,
+    /// The goal's object was never grasped, and an object no goal names was.
+    WrongObject,
+    /// The hand never came within [`REACH_M`] of the goal's object.
+    NotReached,
+    /// Reached, never grasped by both fingers.
+    NotGrasped,
+    /// Grasped, never lifted [`LIFT_M`].
+    NotLifted,
+    /// Lifted, the goal never held (carried off, dropped, released beside the target).
+    NotPlaced,
+    /// A drawer, button or push goal that never held, nothing wrong grasped.
+    FixtureNotDone,
+}
+
+impl Failure {
+    /// Every class, in the order the command prints them.
+    pub const ALL: [Failure; 8] =
+        [Failure::WrongObject, Failure::NotReached, Failure::NotGrasped, Failure::NotLifted, Failure::NotPlaced, Failure::Undone, Failure::FixtureNotDone, Failure::Error];
+
+    /// The class as the command prints it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Failure::Error => "error",
+            Failure::Undone => "placed then undone",
+            Failure::WrongObject => "wrong object grasped",
+            Failure::NotReached => "object never reached",
+            Failure::NotGrasped => "reached, not grasped",
+            Failure::NotLifted => "grasped, not lifted",
+            Failure::NotPlaced => "lifted, not placed",
+            Failure::FixtureNotDone => "drawer/button/push not done",
+        }
+    }
+}
+
+/// What the hand did with one object over an episode.
+#[derive(Debug, Clone)]
+struct Handled {
+    name: String,
+    z0: f32,
+    nearest: f32,
+    grasped: bool,
+    lifted: bool,
+}
+
+/// Follows one episode's scene tick by tick: every graspable object's nearest approach, grasp and
+/// lift, and which goals ever held.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    goals: Vec<Goal>,
+    named: Vec<String>,
+    objects: Vec<Handled>,
+    ever: Vec<bool>,
+    last: Vec<bool>,
+}
+
+impl Tracker {
+    /// A tracker for `instance`'s episode, before its first tick.
+    pub fn new(instance: &Instance) -> Self {
+        let objects = instance
+            .layout
+            .objects
+            .iter()
+            .filter(|o| matches!(o.kind, ObjectKind::Cube | ObjectKind::Can))
+            .map(|o| Handled { name: o.name.clone(), z0: o.position[2], nearest: f32::INFINITY, grasped: false, lifted: false })
+            .collect();
+        let n = instance.goals.len();
+        Self { goals: instance.goals.clone(), named: crate::expert::cot::relevant(&instance.goals), objects, ever: vec![false; n], last: vec![false; n] }
+    }
+
+    /// Takes in the scene after a tick.
+    pub fn observe(&mut self, scene: &Scene) {
+        let tcp = scene.tcp_pose().translation;
+        for o in &mut self.objects {
+            let Some(body) = scene.body(&o.name) else { continue };
+            let p = body.translation();
+            o.nearest = o.nearest.min((p - tcp).length());
+            o.grasped |= scene.fingers_touch(&o.name);
+            o.lifted |= o.grasped && p.z >= o.z0 + LIFT_M;
+        }
+        for (i, g) in self.goals.iter().enumerate() {
+            // The button latches, as the goal monitor latches it.
+            let now = g.holds(scene) || (*g == Goal::ButtonPressed && self.ever[i]);
+            self.ever[i] |= now;
+            self.last[i] = now;
+        }
+    }
+
+    /// How the episode failed (`None` where every goal held at the last tick observed), and the
+    /// index of the goal it failed at.
+    pub fn failure(&self, error: bool) -> Option<(Failure, usize)> {
+        if error {
+            let g = self.last.iter().position(|&h| !h).unwrap_or(0);
+            return Some((Failure::Error, g));
+        }
+        let g = self.last.iter().position(|&h| !h)?;
+        if self.ever[g] {
+            return Some((Failure::Undone, g));
+        }
+        let target = match &self.goals[g] {
+            Goal::On { obj, .. } | Goal::In { obj, .. } => Some(obj),
+            _ => None,
+        };
+        let handled = |n: &str| self.objects.iter().find(|o| o.name == n);
+        let wrong = self.objects.iter().any(|o| o.grasped && !self.named.contains(&o.name));
+        let class = match target.and_then(|t| handled(t)) {
+            Some(t) if !t.grasped && wrong => Failure::WrongObject,
+            Some(t) if t.nearest > REACH_M => Failure::NotReached,
+            Some(t) if !t.grasped => Failure::NotGrasped,
+            Some(t) if !t.lifted => Failure::NotLifted,
+            Some(_) => Failure::NotPlaced,
+            None if wrong => Failure::WrongObject,
+            None => Failure::FixtureNotDone,
+        };
+        Some((class, g))
+    }
+}
+
+/// One episode's result, and for a failure its class and the index of the goal it failed at.
+pub type Diagnosed = (EpisodeResult, Option<(Failure, usize)>);
+
+/// [`super::run_all`]'s episodes, each followed by a [`Tracker`]: the same results (outcomes,
+/// steps, hashes), and for each failure its class and goal.
+pub fn run_all_diagnosed(
+    episodes: &[EpisodeSpec],
+    make: &(dyn Fn() -> Result<Box<dyn Policy>> + Sync),
+    perturbation: Perturbation,
+    threads: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<Diagnosed>> {
+    let instances: Vec<Instance> = episodes.iter().map(|e| crate::tasks::find(e.suite, e.task)?.any_instance(e.init)).collect::<Result<_>>()?;
+    crate::par::map_indexed(
+        episodes.len(),
+        threads,
+        make,
+        &|policy, i| {
+            let mut tracker = Tracker::new(&instances[i]);
+            let r = run_episode(&instances[i], policy.as_mut(), perturbation, episodes[i].seed, &mut |v| tracker.observe(v.scene));
+            let f = if r.success { None } else { tracker.failure(r.error.is_some()) };
+            Ok((r, f))
+        },
+        progress,
+    )
+}
+
+/// The failures of one suite by class, and how many of them came at a goal after the first.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct SuiteFailures {
+    /// The suite's name.
+    pub suite: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Failures by class, in [`Failure::ALL`]'s order.
+    pub counts: [usize; 8],
+    /// Failures at the second goal or later.
+    pub later_goal: usize,
+}
+
+/// Counts `diagnosed` by suite, in the order the suites first appear.
+pub fn by_suite(diagnosed: &[Diagnosed]) -> Vec<SuiteFailures> {
+    let mut out: Vec<SuiteFailures> = Vec::new();
+    for (r, f) in diagnosed {
+        let name = r.suite.name();
+        let row = match out.iter().position(|s| s.suite == name) {
+            Some(k) => &mut out[k],
+            None => {
+                out.push(SuiteFailures { suite: name.into(), ..SuiteFailures::default() });
+                out.last_mut().expect("just pushed")
+            }
+        };
+        row.episodes += 1;
+        if let Some((class, goal)) = f {
+            let k = Failure::ALL.iter().position(|c| c == class).expect("every class is in ALL");
+            row.counts[k] += 1;
+            row.later_goal += usize::from(*goal > 0);
+        }
+    }
+    out
+}
+
+/// One suite's line as `eval --failures` prints it.
+pub fn line(s: &SuiteFailures) -> String {
+    let failed: usize = s.counts.iter().sum();
+    let classes: Vec<String> = Failure::ALL.iter().zip(&s.counts).map(|(c, n)| format!("{} {n}", c.label())).collect();
+    format!("failures {:<8} {failed} of {}: {}; at a later goal {}", s.suite, s.episodes, classes.join(", "), s.later_goal)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::policy::{ExpertPolicy, NoopPolicy};
+    use crate::expert::Mode;
+    use crate::tasks::{Suite, find};
+
+    fn expert(mode: Mode) -> ExpertPolicy {
+        let mut p = ExpertPolicy::default();
+        p.mode = Some(mode);
+        p
+    }
+
+    fn diagnose(policy: &mut dyn Policy, suite: Suite, task: usize, init: usize) -> Diagnosed {
+        let inst = find(suite, task).unwrap().instance(init).unwrap();
+        let seed = crate::eval::episode_seed(0, suite, task, init);
+        let mut tracker = Tracker::new(&inst);
+        let r = run_episode(&inst, policy, Perturbation::default(), seed, &mut |v| tracker.observe(v.scene));
+        let f = if r.success { None } else { tracker.failure(r.error.is_some()) };
+        (r, f)
+    }
+
+    #[test]
+    fn the_classes_name_what_the_scripted_failures_do() {
+        // Object suite, task 0: pick one cube, place it in the basket.
+        // The nominal expert succeeds: no failure.
+        let (r, f) = diagnose(&mut ExpertPolicy::default(), Suite::Object, 0, 0);
+        assert!(r.success && f.is_none(), "{r:?} {f:?}");
+        // Holding still never reaches the object.
+        assert_eq!(diagnose(&mut NoopPolicy, Suite::Object, 0, 0).1, Some((Failure::NotReached, 0)));
+        // The expert moving another object than the instruction names: a wrong object, on
+        // every state tried.
+        for init in 0..4 {
+            let mut wrong = expert(Mode::WrongTarget);
+            let (r, f) = diagnose(&mut wrong, Suite::Object, 0, init);
+            assert!(!r.success);
+            assert_eq!(f, Some((Failure::WrongObject, 0)), "state {init}");
+        }
+        // Opening the gripper 2–7 ticks into the first carry: reached, and lifted then not
+        // placed, or (the fingers opened before they had closed on it) not grasped.
+        let mut placed_not = 0;
+        for init in 0..6 {
+            let (r, f) = diagnose(&mut expert(Mode::EarlyRelease), Suite::Object, 0, init);
+            assert!(!r.success);
+            assert!(matches!(f, Some((Failure::NotPlaced | Failure::NotGrasped, 0))), "state {init}: {f:?}");
+            placed_not += usize::from(f == Some((Failure::NotPlaced, 0)));
+        }
+        assert!(placed_not >= 3, "only {placed_not} of 6 early releases were lifted");
+        // A drawer task held still: a fixture goal not done.
+        let drawer = (0..crate::tasks::TASKS_PER_SUITE).find(|&t| find(Suite::Goal, t).unwrap().instance(0).unwrap().goals == vec![Goal::DrawerOpen]).expect("a drawer task");
+        assert_eq!(diagnose(&mut NoopPolicy, Suite::Goal, drawer, 0).1, Some((Failure::FixtureNotDone, 0)));
+    }
+
+    #[test]
+    fn diagnosed_runs_give_run_alls_results_and_count_them_by_suite() {
+        let plan = crate::eval::plan(&[Suite::Object, Suite::Goal], Some(&[0]), 2, 0);
+        let make = || -> Result<Box<dyn Policy>> { Ok(Box::new(expert(Mode::WrongTarget))) };
+        let plain = crate::eval::run_all(&plan, &make, Perturbation::default(), 2, &|_| {}).unwrap();
+        let diagnosed = run_all_diagnosed(&plan, &make, Perturbation::default(), 2, &|_| {}).unwrap();
+        let same = |a: &EpisodeResult, b: &EpisodeResult| (a.success, a.steps, &a.hash) == (b.success, b.steps, &b.hash);
+        assert!(plain.iter().zip(&diagnosed).all(|(a, (b, _))| same(a, b)));
+        let rows = by_suite(&diagnosed);
+        assert_eq!(rows.iter().map(|r| (r.suite.as_str(), r.episodes)).collect::<Vec<_>>(), [("object", 2), ("goal", 2)]);
+        for (row, suite) in rows.iter().zip([Suite::Object, Suite::Goal]) {
+            let failed = diagnosed.iter().filter(|(r, f)| r.suite == suite && f.is_some()).count();
+            assert_eq!(row.counts.iter().sum::<usize>(), failed);
+        }
+        assert_eq!(rows[0].counts[0], 2, "both object episodes grasp the wrong object: {rows:?}");
+        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, object never reached 0"), "{}", line(&rows[0]));
+    }
+}
