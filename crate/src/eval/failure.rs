@@ -28,7 +28,10 @@ pub enum Failure {
     Undone,
     /// The goal's object was never grasped, and an object no goal names was.
     WrongObject,
-    /// The hand never came within [`REACH_M`] of the goal's object.
+    /// The hand never came within [`REACH_M`] of the goal's object, and came that close to a
+    /// cube or can no goal names (without grasping it).
+    OtherReached,
+    /// The hand never came within [`REACH_M`] of the goal's object, nor of any other cube or can.
     NotReached,
     /// Reached, never grasped by both fingers.
     NotGrasped,
@@ -42,8 +45,8 @@ pub enum Failure {
 
 impl Failure {
     /// Every class, in the order the command prints them.
-    pub const ALL: [Failure; 8] =
-        [Failure::WrongObject, Failure::NotReached, Failure::NotGrasped, Failure::NotLifted, Failure::NotPlaced, Failure::Undone, Failure::FixtureNotDone, Failure::Error];
+    pub const ALL: [Failure; 9] =
+        [Failure::WrongObject, Failure::OtherReached, Failure::NotReached, Failure::NotGrasped, Failure::NotLifted, Failure::NotPlaced, Failure::Undone, Failure::FixtureNotDone, Failure::Error];
 
     /// The class as the command prints it.
     pub fn label(self) -> &'static str {
@@ -51,7 +54,8 @@ impl Failure {
             Failure::Error => "error",
             Failure::Undone => "placed then undone",
             Failure::WrongObject => "wrong object grasped",
-            Failure::NotReached => "object never reached",
+            Failure::OtherReached => "another object reached",
+            Failure::NotReached => "no object reached",
             Failure::NotGrasped => "reached, not grasped",
             Failure::NotLifted => "grasped, not lifted",
             Failure::NotPlaced => "lifted, not placed",
@@ -129,9 +133,11 @@ impl Tracker {
             _ => None,
         };
         let handled = |n: &str| self.objects.iter().find(|o| o.name == n);
-        let wrong = self.objects.iter().any(|o| o.grasped && !self.named.contains(&o.name));
+        let others = || self.objects.iter().filter(|o| !self.named.contains(&o.name));
+        let wrong = others().any(|o| o.grasped);
         let class = match target.and_then(|t| handled(t)) {
             Some(t) if !t.grasped && wrong => Failure::WrongObject,
+            Some(t) if t.nearest > REACH_M && others().any(|o| o.nearest <= REACH_M) => Failure::OtherReached,
             Some(t) if t.nearest > REACH_M => Failure::NotReached,
             Some(t) if !t.grasped => Failure::NotGrasped,
             Some(t) if !t.lifted => Failure::NotLifted,
@@ -178,7 +184,7 @@ pub struct SuiteFailures {
     /// Episodes run.
     pub episodes: usize,
     /// Failures by class, in [`Failure::ALL`]'s order.
-    pub counts: [usize; 8],
+    pub counts: [usize; 9],
     /// Failures at the second goal or later.
     pub later_goal: usize,
 }
@@ -266,6 +272,42 @@ mod tests {
     }
 
     #[test]
+    fn an_unreached_object_is_told_apart_by_where_the_hand_went_instead() {
+        // Object suite task 0 (the red cube into the basket), its tracker's records set by hand.
+        let inst = find(Suite::Object, 0).unwrap().instance(0).unwrap();
+        let mut t = Tracker::new(&inst);
+        t.ever = vec![false];
+        t.last = vec![false];
+        let set = |t: &mut Tracker, name: &str, nearest: f32, grasped: bool, lifted: bool| {
+            let o = t.objects.iter_mut().find(|o| o.name == name).unwrap();
+            (o.nearest, o.grasped, o.lifted) = (nearest, grasped, lifted);
+        };
+        for o in &mut t.objects {
+            o.nearest = 0.2;
+        }
+        assert_eq!(t.failure(false), Some((Failure::NotReached, 0)));
+        set(&mut t, "green_cube", REACH_M + 0.005, false, false);
+        assert_eq!(t.failure(false), Some((Failure::NotReached, 0)), "just outside the reach of another");
+        set(&mut t, "green_cube", REACH_M - 0.005, false, false);
+        assert_eq!(t.failure(false), Some((Failure::OtherReached, 0)));
+        set(&mut t, "green_cube", 0.0, true, false);
+        assert_eq!(t.failure(false), Some((Failure::WrongObject, 0)));
+        set(&mut t, "red_cube", 0.01, false, false);
+        assert_eq!(t.failure(false), Some((Failure::WrongObject, 0)), "its own object reached, another grasped");
+        set(&mut t, "green_cube", 0.2, false, false);
+        assert_eq!(t.failure(false), Some((Failure::NotGrasped, 0)));
+        set(&mut t, "red_cube", 0.0, true, false);
+        assert_eq!(t.failure(false), Some((Failure::NotLifted, 0)));
+        set(&mut t, "red_cube", 0.0, true, true);
+        assert_eq!(t.failure(false), Some((Failure::NotPlaced, 0)));
+        t.ever = vec![true];
+        assert_eq!(t.failure(false), Some((Failure::Undone, 0)));
+        assert_eq!(t.failure(true), Some((Failure::Error, 0)));
+        t.last = vec![true];
+        assert_eq!(t.failure(false), None, "every goal holds");
+    }
+
+    #[test]
     fn diagnosed_runs_give_run_alls_results_and_count_them_by_suite() {
         let plan = crate::eval::plan(&[Suite::Object, Suite::Goal], Some(&[0]), 2, 0);
         let make = || -> Result<Box<dyn Policy>> { Ok(Box::new(expert(Mode::WrongTarget))) };
@@ -280,6 +322,6 @@ mod tests {
             assert_eq!(row.counts.iter().sum::<usize>(), failed);
         }
         assert_eq!(rows[0].counts[0], 2, "both object episodes grasp the wrong object: {rows:?}");
-        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, object never reached 0"), "{}", line(&rows[0]));
+        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, another object reached 0, no object reached 0"), "{}", line(&rows[0]));
     }
 }
