@@ -31,7 +31,13 @@ pub enum Failure {
     /// The hand never came within [`REACH_M`] of the goal's object, and came that close to a
     /// cube or can no goal names (without grasping it).
     OtherReached,
-    /// The hand never came within [`REACH_M`] of the goal's object, nor of any other cube or can.
+    /// The hand never came within [`REACH_M`] of any cube or can, but was above its object
+    /// (within [`REACH_M`] of it horizontally): it did not come down.
+    AboveTarget,
+    /// The hand never came within [`REACH_M`] of any cube or can, nor above its object, but above
+    /// another.
+    AboveOther,
+    /// The hand came within [`REACH_M`] of no cube or can, nor above one.
     NotReached,
     /// Reached, never grasped by both fingers.
     NotGrasped,
@@ -45,8 +51,16 @@ pub enum Failure {
 
 impl Failure {
     /// Every class, in the order the command prints them.
-    pub const ALL: [Failure; 9] =
-        [Failure::WrongObject, Failure::OtherReached, Failure::NotReached, Failure::NotGrasped, Failure::NotLifted, Failure::NotPlaced, Failure::Undone, Failure::FixtureNotDone, Failure::Error];
+    pub const ALL: [Failure; 11] = [
+        Failure::WrongObject,
+        Failure::OtherReached,
+        Failure::AboveTarget,
+        Failure::AboveOther,
+        Failure::NotReached, Failure::NotGrasped, Failure::NotLifted,         Failure::NotPlaced,
+        Failure::Undone,
+        Failure::FixtureNotDone,
+        Failure::Error,
+    ];
 
     /// The class as the command prints it.
     pub fn label(self) -> &'static str {
@@ -55,6 +69,8 @@ impl Failure {
             Failure::Undone => "placed then undone",
             Failure::WrongObject => "wrong object grasped",
             Failure::OtherReached => "another object reached",
+            Failure::AboveTarget => "above its object, not lowered",
+            Failure::AboveOther => "above another object",
             Failure::NotReached => "no object reached",
             Failure::NotGrasped => "reached, not grasped",
             Failure::NotLifted => "grasped, not lifted",
@@ -70,6 +86,8 @@ struct Handled {
     name: String,
     z0: f32,
     nearest: f32,
+    /// The nearest horizontally (the hand above it).
+    nearest_xy: f32,
     grasped: bool,
     lifted: bool,
 }
@@ -93,7 +111,7 @@ impl Tracker {
             .objects
             .iter()
             .filter(|o| matches!(o.kind, ObjectKind::Cube | ObjectKind::Can))
-            .map(|o| Handled { name: o.name.clone(), z0: o.position[2], nearest: f32::INFINITY, grasped: false, lifted: false })
+            .map(|o| Handled { name: o.name.clone(), z0: o.position[2], nearest: f32::INFINITY, nearest_xy: f32::INFINITY, grasped: false, lifted: false })
             .collect();
         let n = instance.goals.len();
         Self { goals: instance.goals.clone(), named: crate::expert::cot::relevant(&instance.goals), objects, ever: vec![false; n], last: vec![false; n] }
@@ -106,6 +124,7 @@ impl Tracker {
             let Some(body) = scene.body(&o.name) else { continue };
             let p = body.translation();
             o.nearest = o.nearest.min((p - tcp).length());
+            o.nearest_xy = o.nearest_xy.min((p - tcp).truncate().length());
             o.grasped |= scene.fingers_touch(&o.name);
             o.lifted |= o.grasped && p.z >= o.z0 + LIFT_M;
         }
@@ -138,6 +157,8 @@ impl Tracker {
         let class = match target.and_then(|t| handled(t)) {
             Some(t) if !t.grasped && wrong => Failure::WrongObject,
             Some(t) if t.nearest > REACH_M && others().any(|o| o.nearest <= REACH_M) => Failure::OtherReached,
+            Some(t) if t.nearest > REACH_M && t.nearest_xy <= REACH_M => Failure::AboveTarget,
+            Some(t) if t.nearest > REACH_M && others().any(|o| o.nearest_xy <= REACH_M) => Failure::AboveOther,
             Some(t) if t.nearest > REACH_M => Failure::NotReached,
             Some(t) if !t.grasped => Failure::NotGrasped,
             Some(t) if !t.lifted => Failure::NotLifted,
@@ -184,7 +205,7 @@ pub struct SuiteFailures {
     /// Episodes run.
     pub episodes: usize,
     /// Failures by class, in [`Failure::ALL`]'s order.
-    pub counts: [usize; 9],
+    pub counts: [usize; 11],
     /// Failures at the second goal or later.
     pub later_goal: usize,
 }
@@ -280,14 +301,23 @@ mod tests {
         t.last = vec![false];
         let set = |t: &mut Tracker, name: &str, nearest: f32, grasped: bool, lifted: bool| {
             let o = t.objects.iter_mut().find(|o| o.name == name).unwrap();
-            (o.nearest, o.grasped, o.lifted) = (nearest, grasped, lifted);
+            (o.nearest, o.nearest_xy, o.grasped, o.lifted) = (nearest, nearest.min(o.nearest_xy), grasped, lifted);
         };
         for o in &mut t.objects {
-            o.nearest = 0.2;
+            (o.nearest, o.nearest_xy) = (0.2, 0.2);
         }
         assert_eq!(t.failure(false), Some((Failure::NotReached, 0)));
+        // Hovering 10 cm above an object: above another, then above its own.
+        let above = |t: &mut Tracker, name: &str, xy: f32| t.objects.iter_mut().find(|o| o.name == name).unwrap().nearest_xy = xy;
+        above(&mut t, "blue_cube", REACH_M + 0.005);
+        assert_eq!(t.failure(false), Some((Failure::NotReached, 0)), "just outside above another");
+        above(&mut t, "blue_cube", REACH_M - 0.005);
+        assert_eq!(t.failure(false), Some((Failure::AboveOther, 0)));
+        above(&mut t, "red_cube", 0.01);
+        assert_eq!(t.failure(false), Some((Failure::AboveTarget, 0)), "above its own object outranks above another");
+        above(&mut t, "red_cube", 0.2);
         set(&mut t, "green_cube", REACH_M + 0.005, false, false);
-        assert_eq!(t.failure(false), Some((Failure::NotReached, 0)), "just outside the reach of another");
+        assert_eq!(t.failure(false), Some((Failure::AboveOther, 0)), "just outside the reach of another, above it");
         set(&mut t, "green_cube", REACH_M - 0.005, false, false);
         assert_eq!(t.failure(false), Some((Failure::OtherReached, 0)));
         set(&mut t, "green_cube", 0.0, true, false);
@@ -295,6 +325,7 @@ mod tests {
         set(&mut t, "red_cube", 0.01, false, false);
         assert_eq!(t.failure(false), Some((Failure::WrongObject, 0)), "its own object reached, another grasped");
         set(&mut t, "green_cube", 0.2, false, false);
+        above(&mut t, "green_cube", 0.2);
         assert_eq!(t.failure(false), Some((Failure::NotGrasped, 0)));
         set(&mut t, "red_cube", 0.0, true, false);
         assert_eq!(t.failure(false), Some((Failure::NotLifted, 0)));
@@ -322,6 +353,6 @@ mod tests {
             assert_eq!(row.counts.iter().sum::<usize>(), failed);
         }
         assert_eq!(rows[0].counts[0], 2, "both object episodes grasp the wrong object: {rows:?}");
-        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, another object reached 0, no object reached 0"), "{}", line(&rows[0]));
+        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, another object reached 0, above its object, not lowered 0, above another object 0, no object reached 0"), "{}", line(&rows[0]));
     }
 }
