@@ -17,6 +17,9 @@ use crate::tasks::{Goal, Instance};
 pub const REACH_M: f32 = 0.04;
 /// An object is lifted once its centre rises this far above where it started, metres.
 pub const LIFT_M: f32 = 0.03;
+/// A lifted object that ends within this far of its destination's centre, horizontally, was
+/// released at its target, metres (the basket's inner half-width is about 7 cm).
+pub const AT_TARGET_M: f32 = 0.08;
 
 /// The way an episode failed, by the first goal that does not hold at its end.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
@@ -43,20 +46,30 @@ pub enum Failure {
     NotGrasped,
     /// Grasped, never lifted [`LIFT_M`].
     NotLifted,
-    /// Lifted, the goal never held (carried off, dropped, released beside the target).
-    NotPlaced,
+    /// Lifted, the goal never held, and still in both fingers at the end.
+    StillHeld,
+    /// Lifted, the goal never held, released more than [`AT_TARGET_M`] from its destination.
+    Dropped,
+    /// Lifted, the goal never held, released within [`AT_TARGET_M`] of its destination (on the
+    /// rim, beside the plate, off-centre).
+    Beside,
     /// A drawer, button or push goal that never held, nothing wrong grasped.
     FixtureNotDone,
 }
 
 impl Failure {
     /// Every class, in the order the command prints them.
-    pub const ALL: [Failure; 11] = [
+    pub const ALL: [Failure; 13] = [
         Failure::WrongObject,
         Failure::OtherReached,
         Failure::AboveTarget,
         Failure::AboveOther,
-        Failure::NotReached, Failure::NotGrasped, Failure::NotLifted,         Failure::NotPlaced,
+        Failure::NotReached,
+        Failure::NotGrasped,
+        Failure::NotLifted,
+        Failure::StillHeld,
+        Failure::Dropped,
+        Failure::Beside,
         Failure::Undone,
         Failure::FixtureNotDone,
         Failure::Error,
@@ -74,7 +87,9 @@ impl Failure {
             Failure::NotReached => "no object reached",
             Failure::NotGrasped => "reached, not grasped",
             Failure::NotLifted => "grasped, not lifted",
-            Failure::NotPlaced => "lifted, not placed",
+            Failure::StillHeld => "lifted, still held at the end",
+            Failure::Dropped => "lifted, dropped away from its target",
+            Failure::Beside => "lifted, released at its target, not placed",
             Failure::FixtureNotDone => "drawer/button/push not done",
         }
     }
@@ -90,6 +105,9 @@ struct Handled {
     nearest_xy: f32,
     grasped: bool,
     lifted: bool,
+    /// Where it was and whether both fingers held it, at the last tick.
+    last_xy: [f32; 2],
+    held: bool,
 }
 
 /// Follows one episode's scene tick by tick: every graspable object's nearest approach, grasp and
@@ -98,6 +116,8 @@ struct Handled {
 pub struct Tracker {
     goals: Vec<Goal>,
     named: Vec<String>,
+    /// The named bodies' horizontal positions at the last tick (the destinations among them).
+    named_xy: Vec<Option<[f32; 2]>>,
     objects: Vec<Handled>,
     ever: Vec<bool>,
     last: Vec<bool>,
@@ -111,10 +131,11 @@ impl Tracker {
             .objects
             .iter()
             .filter(|o| matches!(o.kind, ObjectKind::Cube | ObjectKind::Can))
-            .map(|o| Handled { name: o.name.clone(), z0: o.position[2], nearest: f32::INFINITY, nearest_xy: f32::INFINITY, grasped: false, lifted: false })
+            .map(|o| Handled { name: o.name.clone(), z0: o.position[2], nearest: f32::INFINITY, nearest_xy: f32::INFINITY, grasped: false, lifted: false, last_xy: [o.position[0], o.position[1]], held: false })
             .collect();
         let n = instance.goals.len();
-        Self { goals: instance.goals.clone(), named: crate::expert::cot::relevant(&instance.goals), objects, ever: vec![false; n], last: vec![false; n] }
+        let named = crate::expert::cot::relevant(&instance.goals);
+        Self { goals: instance.goals.clone(), named_xy: vec![None; named.len()], named, objects, ever: vec![false; n], last: vec![false; n] }
     }
 
     /// Takes in the scene after a tick.
@@ -125,8 +146,13 @@ impl Tracker {
             let p = body.translation();
             o.nearest = o.nearest.min((p - tcp).length());
             o.nearest_xy = o.nearest_xy.min((p - tcp).truncate().length());
-            o.grasped |= scene.fingers_touch(&o.name);
+            o.held = scene.fingers_touch(&o.name);
+            o.grasped |= o.held;
             o.lifted |= o.grasped && p.z >= o.z0 + LIFT_M;
+            o.last_xy = [p.x, p.y];
+        }
+        for (name, xy) in self.named.iter().zip(&mut self.named_xy) {
+            *xy = scene.body(name).map(|b| [b.translation().x, b.translation().y]);
         }
         for (i, g) in self.goals.iter().enumerate() {
             // The button latches, as the goal monitor latches it.
@@ -147,10 +173,12 @@ impl Tracker {
         if self.ever[g] {
             return Some((Failure::Undone, g));
         }
-        let target = match &self.goals[g] {
-            Goal::On { obj, .. } | Goal::In { obj, .. } => Some(obj),
-            _ => None,
+        let (target, destination) = match &self.goals[g] {
+            Goal::On { obj, support: d } | Goal::In { obj, container: d } => (Some(obj), Some(d)),
+            _ => (None, None),
         };
+        let destination_xy = destination.and_then(|d| self.named.iter().position(|n| n == d)).and_then(|k| self.named_xy[k]);
+        let at_target = |o: &Handled| destination_xy.is_some_and(|d| ((o.last_xy[0] - d[0]).powi(2) + (o.last_xy[1] - d[1]).powi(2)).sqrt() <= AT_TARGET_M);
         let handled = |n: &str| self.objects.iter().find(|o| o.name == n);
         let others = || self.objects.iter().filter(|o| !self.named.contains(&o.name));
         let wrong = others().any(|o| o.grasped);
@@ -162,7 +190,9 @@ impl Tracker {
             Some(t) if t.nearest > REACH_M => Failure::NotReached,
             Some(t) if !t.grasped => Failure::NotGrasped,
             Some(t) if !t.lifted => Failure::NotLifted,
-            Some(_) => Failure::NotPlaced,
+            Some(t) if t.held => Failure::StillHeld,
+            Some(t) if at_target(t) => Failure::Beside,
+            Some(_) => Failure::Dropped,
             None if wrong => Failure::WrongObject,
             None => Failure::FixtureNotDone,
         };
@@ -205,7 +235,7 @@ pub struct SuiteFailures {
     /// Episodes run.
     pub episodes: usize,
     /// Failures by class, in [`Failure::ALL`]'s order.
-    pub counts: [usize; 11],
+    pub counts: [usize; 13],
     /// Failures at the second goal or later.
     pub later_goal: usize,
 }
@@ -283,8 +313,8 @@ mod tests {
         for init in 0..6 {
             let (r, f) = diagnose(&mut expert(Mode::EarlyRelease), Suite::Object, 0, init);
             assert!(!r.success);
-            assert!(matches!(f, Some((Failure::NotPlaced | Failure::NotGrasped, 0))), "state {init}: {f:?}");
-            placed_not += usize::from(f == Some((Failure::NotPlaced, 0)));
+            assert!(matches!(f, Some((Failure::Dropped | Failure::NotGrasped, 0))), "state {init}: {f:?}");
+            placed_not += usize::from(f == Some((Failure::Dropped, 0)));
         }
         assert!(placed_not >= 3, "only {placed_not} of 6 early releases were lifted");
         // A drawer task held still: a fixture goal not done.
@@ -330,7 +360,16 @@ mod tests {
         set(&mut t, "red_cube", 0.0, true, false);
         assert_eq!(t.failure(false), Some((Failure::NotLifted, 0)));
         set(&mut t, "red_cube", 0.0, true, true);
-        assert_eq!(t.failure(false), Some((Failure::NotPlaced, 0)));
+        // Lifted: still held at the end, else dropped away from the basket, else released at it.
+        t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap().held = true;
+        assert_eq!(t.failure(false), Some((Failure::StillHeld, 0)));
+        let basket = t.named.iter().position(|n| n == "basket").expect("the goal's container is named");
+        t.named_xy[basket] = Some([0.5, 0.2]);
+        let red = t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap();
+        (red.held, red.last_xy) = (false, [0.5, 0.2 - AT_TARGET_M - 0.01]);
+        assert_eq!(t.failure(false), Some((Failure::Dropped, 0)));
+        t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap().last_xy = [0.5, 0.2 - AT_TARGET_M + 0.01];
+        assert_eq!(t.failure(false), Some((Failure::Beside, 0)));
         t.ever = vec![true];
         assert_eq!(t.failure(false), Some((Failure::Undone, 0)));
         assert_eq!(t.failure(true), Some((Failure::Error, 0)));
@@ -353,6 +392,6 @@ mod tests {
             assert_eq!(row.counts.iter().sum::<usize>(), failed);
         }
         assert_eq!(rows[0].counts[0], 2, "both object episodes grasp the wrong object: {rows:?}");
-        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, another object reached 0, above its object, not lowered 0, above another object 0, no object reached 0"), "{}", line(&rows[0]));
+        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, another object reached 0, above its object, not lowered 0, above another object 0, no object reached 0, reached, not grasped 0, grasped, not lifted 0, lifted, still held at the end 0, lifted, dropped away from its target 0, lifted, released at its target, not placed 0, placed then undone 0"), "{}", line(&rows[0]));
     }
 }
