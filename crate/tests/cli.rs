@@ -77,7 +77,7 @@ fn eval_writes_the_report_and_prints_the_table() {
     // the button, a fixture goal).
     let (code, stdout, stderr) = run(&["eval", "--policy", "noop", "--suite", "goal", "--task", "1", "--episodes-per-task", "2", "--seed", "4", "--json", out_s, "--failures"]);
     assert_eq!(code, 0, "{stderr}");
-    assert!(stdout.contains("failures goal     2 of 2: wrong object grasped 0, another object reached 0, above its object, not lowered 0, above another object 0, no object reached 0, reached, not grasped 0, grasped, not lifted 0, lifted, still held at the end 0, lifted, dropped away from its target 0, lifted, released at its target, not placed 0, placed then undone 0, drawer/button/push not done 2, error 0; at a later goal 0"), "{stdout}");
+    assert!(stdout.contains("failures goal     2 of 2: wrong object grasped 0, another object reached 0, above its object, not lowered 0, above another object 0, no object reached 0, reached, not grasped 0, grasped, not lifted 0, lifted, still held at the end 0, lifted, released at another destination 0, lifted, dropped away from any destination 0, lifted, released at its target, not placed 0, placed then undone 0, drawer/button/push not done 2, error 0; at a later goal 0"), "{stdout}");
     let with_failures = std::fs::read_to_string(&out).unwrap();
     run(&["eval", "--policy", "noop", "--suite", "goal", "--task", "1", "--episodes-per-task", "2", "--seed", "4", "--json", out_s]);
     let w: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();

@@ -48,7 +48,11 @@ pub enum Failure {
     NotLifted,
     /// Lifted, the goal never held, and still in both fingers at the end.
     StillHeld,
-    /// Lifted, the goal never held, released more than [`AT_TARGET_M`] from its destination.
+    /// Lifted, the goal never held, released within [`AT_TARGET_M`] of another bowl, plate,
+    /// basket or drawer than its destination (the instruction's second object not followed).
+    OtherDestination,
+    /// Lifted, the goal never held, released more than [`AT_TARGET_M`] from its destination and
+    /// from every other.
     Dropped,
     /// Lifted, the goal never held, released within [`AT_TARGET_M`] of its destination (on the
     /// rim, beside the plate, off-centre).
@@ -59,7 +63,7 @@ pub enum Failure {
 
 impl Failure {
     /// Every class, in the order the command prints them.
-    pub const ALL: [Failure; 13] = [
+    pub const ALL: [Failure; 14] = [
         Failure::WrongObject,
         Failure::OtherReached,
         Failure::AboveTarget,
@@ -68,6 +72,7 @@ impl Failure {
         Failure::NotGrasped,
         Failure::NotLifted,
         Failure::StillHeld,
+        Failure::OtherDestination,
         Failure::Dropped,
         Failure::Beside,
         Failure::Undone,
@@ -88,7 +93,8 @@ impl Failure {
             Failure::NotGrasped => "reached, not grasped",
             Failure::NotLifted => "grasped, not lifted",
             Failure::StillHeld => "lifted, still held at the end",
-            Failure::Dropped => "lifted, dropped away from its target",
+            Failure::OtherDestination => "lifted, released at another destination",
+            Failure::Dropped => "lifted, dropped away from any destination",
             Failure::Beside => "lifted, released at its target, not placed",
             Failure::FixtureNotDone => "drawer/button/push not done",
         }
@@ -118,6 +124,9 @@ pub struct Tracker {
     named: Vec<String>,
     /// The named bodies' horizontal positions at the last tick (the destinations among them).
     named_xy: Vec<Option<[f32; 2]>>,
+    /// Every bowl, plate, basket and drawer of the layout, and its horizontal position at the
+    /// last tick.
+    receptacles: Vec<(String, [f32; 2])>,
     objects: Vec<Handled>,
     ever: Vec<bool>,
     last: Vec<bool>,
@@ -135,7 +144,14 @@ impl Tracker {
             .collect();
         let n = instance.goals.len();
         let named = crate::expert::cot::relevant(&instance.goals);
-        Self { goals: instance.goals.clone(), named_xy: vec![None; named.len()], named, objects, ever: vec![false; n], last: vec![false; n] }
+        let receptacles = instance
+            .layout
+            .objects
+            .iter()
+            .filter(|o| matches!(o.kind, ObjectKind::Bowl | ObjectKind::Plate | ObjectKind::Basket | ObjectKind::Drawer))
+            .map(|o| (o.name.clone(), [o.position[0], o.position[1]]))
+            .collect();
+        Self { goals: instance.goals.clone(), named_xy: vec![None; named.len()], named, receptacles, objects, ever: vec![false; n], last: vec![false; n] }
     }
 
     /// Takes in the scene after a tick.
@@ -153,6 +169,11 @@ impl Tracker {
         }
         for (name, xy) in self.named.iter().zip(&mut self.named_xy) {
             *xy = scene.body(name).map(|b| [b.translation().x, b.translation().y]);
+        }
+        for (name, xy) in &mut self.receptacles {
+            if let Some(b) = scene.body(name) {
+                *xy = [b.translation().x, b.translation().y];
+            }
         }
         for (i, g) in self.goals.iter().enumerate() {
             // The button latches, as the goal monitor latches it.
@@ -178,7 +199,9 @@ impl Tracker {
             _ => (None, None),
         };
         let destination_xy = destination.and_then(|d| self.named.iter().position(|n| n == d)).and_then(|k| self.named_xy[k]);
-        let at_target = |o: &Handled| destination_xy.is_some_and(|d| ((o.last_xy[0] - d[0]).powi(2) + (o.last_xy[1] - d[1]).powi(2)).sqrt() <= AT_TARGET_M);
+        let near = |o: &Handled, d: [f32; 2]| ((o.last_xy[0] - d[0]).powi(2) + (o.last_xy[1] - d[1]).powi(2)).sqrt() <= AT_TARGET_M;
+        let at_target = |o: &Handled| destination_xy.is_some_and(|d| near(o, d));
+        let at_other = |o: &Handled| self.receptacles.iter().any(|(n, xy)| Some(n) != destination && near(o, *xy));
         let handled = |n: &str| self.objects.iter().find(|o| o.name == n);
         let others = || self.objects.iter().filter(|o| !self.named.contains(&o.name));
         let wrong = others().any(|o| o.grasped);
@@ -192,6 +215,7 @@ impl Tracker {
             Some(t) if !t.lifted => Failure::NotLifted,
             Some(t) if t.held => Failure::StillHeld,
             Some(t) if at_target(t) => Failure::Beside,
+            Some(t) if at_other(t) => Failure::OtherDestination,
             Some(_) => Failure::Dropped,
             None if wrong => Failure::WrongObject,
             None => Failure::FixtureNotDone,
@@ -235,7 +259,7 @@ pub struct SuiteFailures {
     /// Episodes run.
     pub episodes: usize,
     /// Failures by class, in [`Failure::ALL`]'s order.
-    pub counts: [usize; 13],
+    pub counts: [usize; 14],
     /// Failures at the second goal or later.
     pub later_goal: usize,
 }
@@ -313,8 +337,8 @@ mod tests {
         for init in 0..6 {
             let (r, f) = diagnose(&mut expert(Mode::EarlyRelease), Suite::Object, 0, init);
             assert!(!r.success);
-            assert!(matches!(f, Some((Failure::Dropped | Failure::NotGrasped, 0))), "state {init}: {f:?}");
-            placed_not += usize::from(f == Some((Failure::Dropped, 0)));
+            assert!(matches!(f, Some((Failure::Dropped | Failure::OtherDestination | Failure::NotGrasped, 0))), "state {init}: {f:?}");
+            placed_not += usize::from(matches!(f, Some((Failure::Dropped | Failure::OtherDestination, 0))));
         }
         assert!(placed_not >= 3, "only {placed_not} of 6 early releases were lifted");
         // A drawer task held still: a fixture goal not done.
@@ -363,11 +387,17 @@ mod tests {
         // Lifted: still held at the end, else dropped away from the basket, else released at it.
         t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap().held = true;
         assert_eq!(t.failure(false), Some((Failure::StillHeld, 0)));
+        for r in &mut t.receptacles {
+            r.1 = [-1.0, -1.0];
+        }
         let basket = t.named.iter().position(|n| n == "basket").expect("the goal's container is named");
         t.named_xy[basket] = Some([0.5, 0.2]);
         let red = t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap();
         (red.held, red.last_xy) = (false, [0.5, 0.2 - AT_TARGET_M - 0.01]);
         assert_eq!(t.failure(false), Some((Failure::Dropped, 0)));
+        let plate = t.receptacles.iter().position(|(n, _)| n == "plate").expect("the scene has a plate");
+        t.receptacles[plate].1 = [0.5, 0.2 - AT_TARGET_M - 0.03];
+        assert_eq!(t.failure(false), Some((Failure::OtherDestination, 0)), "released 2 cm from the plate");
         t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap().last_xy = [0.5, 0.2 - AT_TARGET_M + 0.01];
         assert_eq!(t.failure(false), Some((Failure::Beside, 0)));
         t.ever = vec![true];
@@ -392,6 +422,6 @@ mod tests {
             assert_eq!(row.counts.iter().sum::<usize>(), failed);
         }
         assert_eq!(rows[0].counts[0], 2, "both object episodes grasp the wrong object: {rows:?}");
-        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, another object reached 0, above its object, not lowered 0, above another object 0, no object reached 0, reached, not grasped 0, grasped, not lifted 0, lifted, still held at the end 0, lifted, dropped away from its target 0, lifted, released at its target, not placed 0, placed then undone 0"), "{}", line(&rows[0]));
+        assert!(line(&rows[0]).starts_with("failures object   2 of 2: wrong object grasped 2, another object reached 0, above its object, not lowered 0, above another object 0, no object reached 0, reached, not grasped 0, grasped, not lifted 0, lifted, still held at the end 0, lifted, released at another destination 0, lifted, dropped away from any destination 0, lifted, released at its target, not placed 0, placed then undone 0"), "{}", line(&rows[0]));
     }
 }
