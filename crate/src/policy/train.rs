@@ -94,6 +94,14 @@ pub struct Preset {
     /// where the hand is heading says it too), and the one the policy's first decision sees.
     #[serde(default)]
     pub initial_oversample: usize,
+    /// Which episodes' first frames `initial_oversample` copies: every learned episode's first
+    /// recorded frame (`Recorded`, the default and the recipe of the models committed before
+    /// 2026-12-22's tenth session), or only those of episodes recorded from the task's initial
+    /// scene (`Scene`). A takeover episode's first frame is wherever the roll-in left the arm, and
+    /// one whose roll-in already succeeded is a single *finish* frame: 58 of them on the pressed
+    /// button and 50 on the open drawer in `/tmp/ds_ct4`.
+    #[serde(default)]
+    pub initial_frames: InitialFrames,
     /// At most this many episodes (0: all).
     pub max_episodes: usize,
     /// Which episodes are learned from (`train sft --episodes`): the demonstrations (`expert`,
@@ -118,6 +126,28 @@ pub struct Preset {
     /// image positions of [`KEYPOINT_OBJECTS`] (0: none; older configs have none).
     #[serde(default)]
     pub keypoint_weight: f32,
+}
+
+/// Whose first frames [`Preset::initial_oversample`] copies (`train sft --initial-frames`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialFrames {
+    /// Every learned episode's first recorded frame, a takeover's too.
+    #[default]
+    Recorded,
+    /// Only the first frames of episodes recorded from the task's initial scene (roll-in 0).
+    Scene,
+}
+
+impl InitialFrames {
+    /// Parses the CLI's spelling.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "recorded" => Some(Self::Recorded),
+            "scene" => Some(Self::Scene),
+            _ => None,
+        }
+    }
 }
 
 fn unit_weight() -> f32 {
@@ -153,6 +183,7 @@ impl Preset {
                 gripper_window: 3,
                 gripper_oversample: 1,
                 initial_oversample: 0,
+                initial_frames: InitialFrames::Recorded,
                 max_episodes: 4,
                 episodes: crate::dataset::EpisodeSet::Expert,
                 lr: 1e-2,
@@ -188,6 +219,7 @@ impl Preset {
                 gripper_window: 3,
                 gripper_oversample: 1,
                 initial_oversample: 0,
+                initial_frames: InitialFrames::Recorded,
                 max_episodes: 0,
                 episodes: crate::dataset::EpisodeSet::Expert,
                 lr: 2e-3,
@@ -257,6 +289,9 @@ pub struct Samples {
     demos: Vec<Demo>,
     /// Frames within [`Preset::gripper_window`] ticks of a gripper change, `(demo, tick)`.
     near_gripper: Vec<(u32, u32)>,
+    /// The demonstrations whose first frame [`Preset::initial_oversample`] copies
+    /// ([`Preset::initial_frames`]).
+    initial: Vec<u32>,
     /// The model configuration the data implies (vocabularies, bins, normalisation, slots).
     pub config: ModelConfig,
     /// Episodes used.
@@ -297,7 +332,7 @@ impl Samples {
             v.extend(self.near_gripper.iter().skip(o).step_by(s).copied());
         }
         for _ in 0..preset.initial_oversample {
-            v.extend((0..self.demos.len() as u32).map(|i| (i, 0)));
+            v.extend(self.initial.iter().map(|&i| (i, 0)));
         }
         for i in (1..v.len()).rev() {
             v.swap(i, rng.below(i as u64 + 1) as usize);
@@ -347,6 +382,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
     let (mut cot_max, mut cot_sum, mut frames) = (2usize, 0usize, 0usize);
     let mut demos = Vec::with_capacity(episodes.len());
     let mut near_gripper = Vec::new();
+    let mut initial = Vec::new();
     for (ep, &i) in episodes.into_iter().zip(&chosen) {
         let instr = instr_vocab.encode(&meta.episodes[i].instruction);
         let cot_ids: Vec<Vec<u32>> = ep.cot_table.iter().map(|c| cot_vocab.encode_cot(c)).collect::<Result<_>>()?;
@@ -385,6 +421,9 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
             }
         }
         frames += ep.ticks;
+        if preset.initial_frames == InitialFrames::Recorded || meta.episodes[i].rollin == 0 {
+            initial.push(demos.len() as u32);
+        }
         demos.push(Demo { ep, instr, cot_ids, bins: b, plan_bins, aux, aux_mask, kp, kp_mask });
     }
     let mean_cot_len = (cot_sum as f64 / frames.max(1) as f64).round() as usize;
@@ -417,8 +456,8 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         mean_cot_len,
         training: serde_json::Value::Null,
     };
-    let per_epoch = (frames + near_gripper.len() * preset.gripper_oversample) / preset.frame_stride.max(1) + demos.len() * preset.initial_oversample;
-    Ok(Samples { episodes: demos.len(), demos, near_gripper, config, frames, per_epoch })
+    let per_epoch = (frames + near_gripper.len() * preset.gripper_oversample) / preset.frame_stride.max(1) + initial.len() * preset.initial_oversample;
+    Ok(Samples { episodes: demos.len(), demos, near_gripper, initial, config, frames, per_epoch })
 }
 
 /// The auxiliary targets of one episode for `slots` objects (see [`Demo::aux`]): the objects its
@@ -980,6 +1019,40 @@ mod tests {
         let jobs = tasks.map(|(suite, task)| EpisodeJob { suite, task, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE });
         crate::dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
         data
+    }
+
+    #[test]
+    fn initial_frames_scene_skips_the_takeovers_first_frames() {
+        // Two demonstrations and a takeover of the first one's task whose expert roll-in already
+        // pressed the button: that episode's first frame is the pressed button, not the scene.
+        let base = nominal_dataset("initial-scene-base", [(Suite::Goal, 1), (Suite::Object, 3)]);
+        let data = base.with_extension("tk");
+        let _ = std::fs::remove_dir_all(&data);
+        let job = EpisodeJob { suite: Suite::Goal, task: 1, init: 51, mode: Mode::Nominal, seed: 2, noise: crate::dataset::DEFAULT_NOISE };
+        let jobs = [crate::dataset::TakeoverJob { job, rollin: 60 }];
+        let ds = Dataset::open(&base).unwrap();
+        crate::dataset::write_takeover(&data, &ds, &jobs, &|| crate::eval::make_policy("expert"), 1, "test", &|_| {}).unwrap();
+        let meta = Dataset::open(&data).unwrap().meta;
+        assert_eq!(meta.episodes.iter().map(|e| e.rollin > 0).collect::<Vec<_>>(), [false, false, true], "the takeover is the third episode");
+        let recorded = Preset { initial_oversample: 4, ..Preset::named("tiny").unwrap() };
+        let scene = Preset { initial_frames: InitialFrames::Scene, ..recorded.clone() };
+        let (a, b) = (load_samples(&data, Decoder::Hybrid, &recorded, 1).unwrap(), load_samples(&data, Decoder::Hybrid, &scene, 1).unwrap());
+        assert_eq!((a.demos.len(), b.demos.len()), (3, 3), "both learn from all three episodes");
+        assert_eq!((a.initial.clone(), b.initial.clone()), (vec![0, 1, 2], vec![0, 1]));
+        assert_eq!(a.len() - b.len(), 4, "four fewer copies of the takeover's first frame per epoch");
+        let order = b.epoch(&scene, &mut Rng::new(3));
+        let firsts = |i: u32| order.iter().filter(|&&x| x == (i, 0)).count();
+        assert!(firsts(0) >= 3 && firsts(1) >= 3 && firsts(2) <= 1, "first frames per episode: {} {} {}", firsts(0), firsts(1), firsts(2));
+        assert_eq!(InitialFrames::parse("scene"), Some(InitialFrames::Scene));
+        assert_eq!(InitialFrames::parse("first"), None);
+        let old: Preset = serde_json::from_value({
+            let mut v = serde_json::to_value(&recorded).unwrap();
+            v.as_object_mut().unwrap().remove("initial_frames");
+            v
+        })
+        .unwrap();
+        assert_eq!(old.initial_frames, InitialFrames::Recorded, "a config written before the field reads as the committed recipe");
+        let _ = (std::fs::remove_dir_all(&base), std::fs::remove_dir_all(&data));
     }
 
     #[test]

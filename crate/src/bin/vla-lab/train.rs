@@ -93,6 +93,11 @@ pub struct SftArgs {
     /// where only the instruction and the image say which object is meant
     #[arg(long, value_name = "K")]
     initial_oversample: Option<usize>,
+    /// whose first frames --initial-oversample copies: recorded (every episode's first
+    /// recorded frame, a takeover's too, which is wherever its roll-in left the arm; the
+    /// default) or scene (only episodes recorded from the task's initial scene)
+    #[arg(long, value_name = "WHICH")]
+    initial_frames: Option<String>,
     /// weights to start from instead of a fresh initialisation
     #[arg(long, value_name = "WEIGHTS")]
     init: Option<String>,
@@ -147,6 +152,9 @@ fn sft(a: &SftArgs) -> Result<()> {
             return Err(Error::invalid("--initial-oversample", k, "expected 0 to 50 extra copies of each first frame per epoch"));
         }
         preset.initial_oversample = k;
+    }
+    if let Some(w) = a.initial_frames.as_deref() {
+        preset.initial_frames = train::InitialFrames::parse(w).ok_or_else(|| Error::invalid("--initial-frames", w, "expected recorded (every episode's first recorded frame) or scene (only episodes recorded from the task's initial scene)"))?;
     }
     if let Some(e) = a.episodes.as_deref() {
         preset.episodes = vla_lab::dataset::EpisodeSet::parse(e)?;
