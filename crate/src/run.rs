@@ -153,7 +153,7 @@ impl Run {
 
     /// The task instances of the plan, resolved before any episode runs (a bad task fails first).
     pub fn instances(&self) -> Result<Vec<Instance>> {
-        self.plan.iter().map(|e| tasks::find(e.suite, e.task)?.any_instance(e.init)).collect()
+        self.plan.iter().map(EpisodeSpec::instance).collect()
     }
 }
 

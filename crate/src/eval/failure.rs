@@ -4,12 +4,9 @@
 //! the same episodes, outcomes and hashes as without it (tested), so a count pairs with the
 //! report it came with.
 
-use super::policy::Policy;
 use super::report::EpisodeResult;
-use super::{EpisodeSpec, run_episode};
-use crate::Result;
+use super::{Observer, TickView};
 use crate::scene::layout::ObjectKind;
-use crate::scene::{Perturbation, Scene};
 use crate::tasks::{Goal, Instance};
 
 /// The hand has reached an object when the TCP comes this close to the object's centre, metres
@@ -116,17 +113,26 @@ struct Handled {
     held: bool,
 }
 
+/// A body a goal names, or a bowl, plate, basket or drawer of the layout: where it was at the
+/// last tick.
+#[derive(Debug, Clone)]
+struct Place {
+    name: String,
+    /// Horizontal position (`None` for a named body the scene does not hold).
+    xy: Option<[f32; 2]>,
+    /// Whether it is a bowl, plate, basket or drawer (a destination something can be released at).
+    receptacle: bool,
+}
+
 /// Follows one episode's scene tick by tick: every graspable object's nearest approach, grasp and
-/// lift, and which goals ever held.
+/// lift, and which goals ever held. As an [`Observer`] of [`super::run_all_observed`] it
+/// concludes with the episode's [`Diagnosed`].
 #[derive(Debug, Clone)]
 pub struct Tracker {
     goals: Vec<Goal>,
     named: Vec<String>,
-    /// The named bodies' horizontal positions at the last tick (the destinations among them).
-    named_xy: Vec<Option<[f32; 2]>>,
-    /// Every bowl, plate, basket and drawer of the layout, and its horizontal position at the
-    /// last tick.
-    receptacles: Vec<(String, [f32; 2])>,
+    /// The named bodies and the layout's receptacles, each once.
+    places: Vec<Place>,
     objects: Vec<Handled>,
     ever: Vec<bool>,
     last: Vec<bool>,
@@ -144,18 +150,25 @@ impl Tracker {
             .collect();
         let n = instance.goals.len();
         let named = crate::expert::cot::relevant(&instance.goals);
-        let receptacles = instance
+        let receptacle = |k: ObjectKind| matches!(k, ObjectKind::Bowl | ObjectKind::Plate | ObjectKind::Basket | ObjectKind::Drawer);
+        let mut places: Vec<Place> = instance
             .layout
             .objects
             .iter()
-            .filter(|o| matches!(o.kind, ObjectKind::Bowl | ObjectKind::Plate | ObjectKind::Basket | ObjectKind::Drawer))
-            .map(|o| (o.name.clone(), [o.position[0], o.position[1]]))
+            .filter(|o| receptacle(o.kind))
+            .map(|o| Place { name: o.name.clone(), xy: Some([o.position[0], o.position[1]]), receptacle: true })
             .collect();
-        Self { goals: instance.goals.clone(), named_xy: vec![None; named.len()], named, receptacles, objects, ever: vec![false; n], last: vec![false; n] }
+        for name in &named {
+            if !places.iter().any(|p| &p.name == name) {
+                places.push(Place { name: name.clone(), xy: None, receptacle: false });
+            }
+        }
+        Self { goals: instance.goals.clone(), named, places, objects, ever: vec![false; n], last: vec![false; n] }
     }
 
-    /// Takes in the scene after a tick.
-    pub fn observe(&mut self, scene: &Scene) {
+    /// Takes in the scene and the goal monitor after a tick.
+    pub fn observe(&mut self, view: &TickView<'_>) {
+        let scene = view.scene;
         let tcp = scene.tcp_pose().translation;
         for o in &mut self.objects {
             let Some(body) = scene.body(&o.name) else { continue };
@@ -167,17 +180,13 @@ impl Tracker {
             o.lifted |= o.grasped && p.z >= o.z0 + LIFT_M;
             o.last_xy = [p.x, p.y];
         }
-        for (name, xy) in self.named.iter().zip(&mut self.named_xy) {
-            *xy = scene.body(name).map(|b| [b.translation().x, b.translation().y]);
-        }
-        for (name, xy) in &mut self.receptacles {
-            if let Some(b) = scene.body(name) {
-                *xy = [b.translation().x, b.translation().y];
+        for p in &mut self.places {
+            if let Some(b) = scene.body(&p.name) {
+                p.xy = Some([b.translation().x, b.translation().y]);
             }
         }
-        for (i, g) in self.goals.iter().enumerate() {
-            // The button latches, as the goal monitor latches it.
-            let now = g.holds(scene) || (*g == Goal::ButtonPressed && self.ever[i]);
+        // The monitor's state: the goals as the episode's success sees them (the button latched).
+        for (i, (_, now)) in view.monitor.state().enumerate() {
             self.ever[i] |= now;
             self.last[i] = now;
         }
@@ -198,10 +207,10 @@ impl Tracker {
             Goal::On { obj, support: d } | Goal::In { obj, container: d } => (Some(obj), Some(d)),
             _ => (None, None),
         };
-        let destination_xy = destination.and_then(|d| self.named.iter().position(|n| n == d)).and_then(|k| self.named_xy[k]);
+        let destination_xy = destination.and_then(|d| self.places.iter().find(|p| &p.name == d)).and_then(|p| p.xy);
         let near = |o: &Handled, d: [f32; 2]| ((o.last_xy[0] - d[0]).powi(2) + (o.last_xy[1] - d[1]).powi(2)).sqrt() <= AT_TARGET_M;
         let at_target = |o: &Handled| destination_xy.is_some_and(|d| near(o, d));
-        let at_other = |o: &Handled| self.receptacles.iter().any(|(n, xy)| Some(n) != destination && near(o, *xy));
+        let at_other = |o: &Handled| self.places.iter().any(|p| p.receptacle && Some(&p.name) != destination && p.xy.is_some_and(|xy| near(o, xy)));
         let handled = |n: &str| self.objects.iter().find(|o| o.name == n);
         let others = || self.objects.iter().filter(|o| !self.named.contains(&o.name));
         let wrong = others().any(|o| o.grasped);
@@ -227,28 +236,15 @@ impl Tracker {
 /// One episode's result, and for a failure its class and the index of the goal it failed at.
 pub type Diagnosed = (EpisodeResult, Option<(Failure, usize)>);
 
-/// [`super::run_all`]'s episodes, each followed by a [`Tracker`]: the same results (outcomes,
-/// steps, hashes), and for each failure its class and goal.
-pub fn run_all_diagnosed(
-    episodes: &[EpisodeSpec],
-    make: &(dyn Fn() -> Result<Box<dyn Policy>> + Sync),
-    perturbation: Perturbation,
-    threads: usize,
-    progress: &(dyn Fn(usize) + Sync),
-) -> Result<Vec<Diagnosed>> {
-    let instances: Vec<Instance> = episodes.iter().map(|e| crate::tasks::find(e.suite, e.task)?.any_instance(e.init)).collect::<Result<_>>()?;
-    crate::par::map_indexed(
-        episodes.len(),
-        threads,
-        make,
-        &|policy, i| {
-            let mut tracker = Tracker::new(&instances[i]);
-            let r = run_episode(&instances[i], policy.as_mut(), perturbation, episodes[i].seed, &mut |v| tracker.observe(v.scene));
-            let f = if r.success { None } else { tracker.failure(r.error.is_some()) };
-            Ok((r, f))
-        },
-        progress,
-    )
+impl Observer for Tracker {
+    type Out = Option<(Failure, usize)>;
+    fn tick(&mut self, view: &TickView<'_>) {
+        self.observe(view);
+    }
+    /// `None` for a success; for a failure its class and goal.
+    fn finish(self, result: &EpisodeResult) -> Option<(Failure, usize)> {
+        if result.success { None } else { self.failure(result.error.is_some()) }
+    }
 }
 
 /// The failures of one suite by class, and how many of them came at a goal after the first.
@@ -297,6 +293,9 @@ pub fn line(s: &SuiteFailures) -> String {
 mod tests {
     use super::*;
     use crate::eval::policy::{ExpertPolicy, NoopPolicy};
+    use crate::eval::{Policy, run_all_observed, run_episode};
+    use crate::scene::Perturbation;
+    use crate::Result;
     use crate::expert::Mode;
     use crate::tasks::{Suite, find};
 
@@ -310,8 +309,8 @@ mod tests {
         let inst = find(suite, task).unwrap().instance(init).unwrap();
         let seed = crate::eval::episode_seed(0, suite, task, init);
         let mut tracker = Tracker::new(&inst);
-        let r = run_episode(&inst, policy, Perturbation::default(), seed, &mut |v| tracker.observe(v.scene));
-        let f = if r.success { None } else { tracker.failure(r.error.is_some()) };
+        let r = run_episode(&inst, policy, Perturbation::default(), seed, &mut |v| tracker.observe(v));
+        let f = tracker.finish(&r);
         (r, f)
     }
 
@@ -387,16 +386,17 @@ mod tests {
         // Lifted: still held at the end, else dropped away from the basket, else released at it.
         t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap().held = true;
         assert_eq!(t.failure(false), Some((Failure::StillHeld, 0)));
-        for r in &mut t.receptacles {
-            r.1 = [-1.0, -1.0];
+        let place = |t: &mut Tracker, name: &str, xy: [f32; 2]| t.places.iter_mut().find(|p| p.name == name).unwrap_or_else(|| panic!("no place {name}")).xy = Some(xy);
+        for p in &mut t.places {
+            p.xy = Some([-1.0, -1.0]);
         }
-        let basket = t.named.iter().position(|n| n == "basket").expect("the goal's container is named");
-        t.named_xy[basket] = Some([0.5, 0.2]);
+        assert!(t.named.iter().any(|n| n == "basket"), "the goal's container is named");
+        place(&mut t, "basket", [0.5, 0.2]);
         let red = t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap();
         (red.held, red.last_xy) = (false, [0.5, 0.2 - AT_TARGET_M - 0.01]);
         assert_eq!(t.failure(false), Some((Failure::Dropped, 0)));
-        let plate = t.receptacles.iter().position(|(n, _)| n == "plate").expect("the scene has a plate");
-        t.receptacles[plate].1 = [0.5, 0.2 - AT_TARGET_M - 0.03];
+        assert!(t.places.iter().any(|p| p.name == "plate" && p.receptacle), "the scene has a plate");
+        place(&mut t, "plate", [0.5, 0.2 - AT_TARGET_M - 0.03]);
         assert_eq!(t.failure(false), Some((Failure::OtherDestination, 0)), "released 2 cm from the plate");
         t.objects.iter_mut().find(|o| o.name == "red_cube").unwrap().last_xy = [0.5, 0.2 - AT_TARGET_M + 0.01];
         assert_eq!(t.failure(false), Some((Failure::Beside, 0)));
@@ -412,9 +412,11 @@ mod tests {
         let plan = crate::eval::plan(&[Suite::Object, Suite::Goal], Some(&[0]), 2, 0);
         let make = || -> Result<Box<dyn Policy>> { Ok(Box::new(expert(Mode::WrongTarget))) };
         let plain = crate::eval::run_all(&plan, &make, Perturbation::default(), 2, &|_| {}).unwrap();
-        let diagnosed = run_all_diagnosed(&plan, &make, Perturbation::default(), 2, &|_| {}).unwrap();
+        let diagnosed = run_all_observed(&plan, &make, Perturbation::default(), 2, &|_| {}, &Tracker::new).unwrap();
         let same = |a: &EpisodeResult, b: &EpisodeResult| (a.success, a.steps, &a.hash) == (b.success, b.steps, &b.hash);
         assert!(plain.iter().zip(&diagnosed).all(|(a, (b, _))| same(a, b)));
+        let unwatched = run_all_observed(&plan, &make, Perturbation::default(), 1, &|_| {}, &|_| None::<Tracker>).unwrap();
+        assert!(plain.iter().zip(&unwatched).all(|(a, (b, f))| same(a, b) && f.is_none()), "no tracker: the same episodes, no diagnosis");
         let rows = by_suite(&diagnosed);
         assert_eq!(rows.iter().map(|r| (r.suite.as_str(), r.episodes)).collect::<Vec<_>>(), [("object", 2), ("goal", 2)]);
         for (row, suite) in rows.iter().zip([Suite::Object, Suite::Goal]) {

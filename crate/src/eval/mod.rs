@@ -35,6 +35,14 @@ pub struct EpisodeSpec {
     pub seed: u64,
 }
 
+impl EpisodeSpec {
+    /// The task instance the episode runs (its suite, task and initial state; an unknown one is
+    /// an error naming it).
+    pub fn instance(&self) -> Result<Instance> {
+        tasks::find(self.suite, self.task)?.any_instance(self.init)
+    }
+}
+
 /// The seed of one episode, from the evaluation seed and where the episode is.
 pub fn episode_seed(seed: u64, suite: Suite, task: usize, init: usize) -> u64 {
     let mut h = TrajectoryHash::new();
@@ -98,6 +106,8 @@ pub struct TickView<'a> {
     pub cot: Option<&'a str>,
     /// Whether the task's goals all hold.
     pub success: bool,
+    /// The goal monitor after the tick: which goals hold (the button latched).
+    pub monitor: &'a crate::tasks::Monitor,
 }
 
 /// Runs one episode of `policy` on `instance` under `perturbation` ([`Episode`], seeded with
@@ -113,7 +123,7 @@ pub fn run_episode(
     let mut ep = Episode::new(instance, perturbation, seed, POLICY_STREAM, policy);
     while let Some(t) = ep.tick(policy) {
         let cot = policy.cot();
-        on_tick(&TickView { scene: ep.scene(), action: t.action, cot: cot.as_deref(), success: t.success });
+        on_tick(&TickView { scene: ep.scene(), action: t.action, cot: cot.as_deref(), success: t.success, monitor: ep.monitor() });
     }
     ep.result()
 }
@@ -128,13 +138,62 @@ pub fn run_all(
     threads: usize,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Vec<EpisodeResult>> {
+    Ok(run_all_observed(episodes, make, perturbation, threads, progress, &|_| ())?.into_iter().map(|(r, ())| r).collect())
+}
+
+/// What watches one episode of [`run_all_observed`] tick by tick, and what it makes of it.
+pub trait Observer {
+    /// What it concludes.
+    type Out: Send;
+    /// Takes in one tick.
+    fn tick(&mut self, view: &TickView<'_>);
+    /// The conclusion, once the episode has ended with `result`.
+    fn finish(self, result: &EpisodeResult) -> Self::Out;
+}
+
+/// Watches nothing.
+impl Observer for () {
+    type Out = ();
+    fn tick(&mut self, _: &TickView<'_>) {}
+    fn finish(self, _: &EpisodeResult) {}
+}
+
+/// An observer or none (`None` watches nothing and concludes `None`).
+impl<O: Observer> Observer for Option<O> {
+    type Out = Option<O::Out>;
+    fn tick(&mut self, view: &TickView<'_>) {
+        if let Some(o) = self {
+            o.tick(view);
+        }
+    }
+    fn finish(self, result: &EpisodeResult) -> Option<O::Out> {
+        self.map(|o| o.finish(result))
+    }
+}
+
+/// [`run_all`] with an observer from `observe` on each episode (given its instance, before the
+/// first tick): the same episodes and results, each with what its observer concludes. Observing
+/// changes nothing in an episode (its trajectory hash included).
+pub fn run_all_observed<O: Observer>(
+    episodes: &[EpisodeSpec],
+    make: &(dyn Fn() -> Result<Box<dyn Policy>> + Sync),
+    perturbation: Perturbation,
+    threads: usize,
+    progress: &(dyn Fn(usize) + Sync),
+    observe: &(dyn Fn(&Instance) -> O + Sync),
+) -> Result<Vec<(EpisodeResult, O::Out)>> {
     // Resolve every instance first, so a bad task fails before any work.
-    let instances: Vec<Instance> = episodes.iter().map(|e| tasks::find(e.suite, e.task)?.any_instance(e.init)).collect::<Result<_>>()?;
+    let instances: Vec<Instance> = episodes.iter().map(EpisodeSpec::instance).collect::<Result<_>>()?;
     crate::par::map_indexed(
         episodes.len(),
         threads,
         make,
-        &|policy, i| Ok(run_episode(&instances[i], policy.as_mut(), perturbation, episodes[i].seed, &mut |_| {})),
+        &|policy, i| {
+            let mut o = observe(&instances[i]);
+            let r = run_episode(&instances[i], policy.as_mut(), perturbation, episodes[i].seed, &mut |v| o.tick(v));
+            let out = o.finish(&r);
+            Ok((r, out))
+        },
         progress,
     )
 }

@@ -105,26 +105,23 @@ fn run_eval(run: &vla_lab::run::Run, reasoner: Option<&vla_lab::run::ReasonerSta
 }
 
 /// [`run_eval`], and with `diagnose` each failure's class counted by suite
-/// ([`vla_lab::eval::failure`]).
+/// ([`vla_lab::eval::failure`]; the tracker watches without changing an episode).
 fn run_eval_diagnosed(
     run: &vla_lab::run::Run,
     reasoner: Option<&vla_lab::run::ReasonerStack>,
     label: &'static str,
     diagnose: bool,
 ) -> Result<(vla_lab::eval::Report, Vec<vla_lab::eval::failure::SuiteFailures>)> {
-    use vla_lab::eval;
+    use vla_lab::eval::{self, failure};
     let probe = run.make(reasoner)?;
     let bar = Progress::new(label, run.plan.len());
     let t0 = std::time::Instant::now();
     let make = || run.make(reasoner);
-    let (results, failures) = if diagnose {
-        let d = eval::failure::run_all_diagnosed(&run.plan, &make, run.perturbation, run.threads, &|n| bar.set(n))?;
-        let rows = eval::failure::by_suite(&d);
-        (d.into_iter().map(|(r, _)| r).collect(), rows)
-    } else {
-        (eval::run_all(&run.plan, &make, run.perturbation, run.threads, &|n| bar.set(n))?, Vec::new())
-    };
+    let observed = eval::run_all_observed(&run.plan, &make, run.perturbation, run.threads, &|n| bar.set(n), &|i| diagnose.then(|| failure::Tracker::new(i)))?;
     bar.finish();
+    let diagnosed: Vec<failure::Diagnosed> = observed.into_iter().map(|(r, f)| (r, f.flatten())).collect();
+    let failures = if diagnose { failure::by_suite(&diagnosed) } else { Vec::new() };
+    let results = diagnosed.into_iter().map(|(r, _)| r).collect();
     let report = eval::Report::new(results, run.settings(probe.as_ref(), reasoner.map(|(s, _)| s)), t0.elapsed().as_secs_f64());
     for e in report.per_episode.iter().filter(|e| e.error.is_some()) {
         eprintln!("episode {} task {} init {}: {}", e.suite.name(), e.task, e.init, e.error.as_deref().unwrap_or(""));
