@@ -294,7 +294,24 @@ fn weights_convert_writes_an_int8_copy_that_loads_and_refuses_bad_input() {
     let (a, b) = (vla_lab::policy::weights::Weights::load(std::path::Path::new(input)).unwrap(), vla_lab::policy::weights::Weights::load(&out).unwrap());
     assert_eq!(a.config, b.config, "the copy keeps the config");
     assert_ne!(a.tensors, b.tensors, "int8 rounds the values");
+    // --keep-f16: the named tensors as the f16 file holds them, the rest as the int8 copy.
+    let mixed = dir.join("mixed.bin");
+    let (code, stdout, stderr) = run(&["weights", "convert", input, "--out", mixed.to_str().unwrap(), "--dtype", "i8", "--keep-f16", "patch.,l0.ff"]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("kept in f16: 7 tensors"), "patch.w, .b, .pos and l0's four ff tensors:\n{stdout}");
+    let m = vla_lab::policy::weights::Weights::load(&mixed).unwrap();
+    let i8_size = std::fs::metadata(&out).unwrap().len();
+    assert!(std::fs::metadata(&mixed).unwrap().len() > i8_size, "the kept tensors cost bytes");
+    for name in ["patch.w", "l0.ff1.w", "l0.ff2.b"] {
+        assert_eq!(m.get(name), a.get(name), "{name} is kept as the f16 file's");
+    }
+    for name in ["l0.qkv.w", "l1.ff1.w", "act.head.w"] {
+        assert_eq!(m.get(name), b.get(name), "{name} is the int8 copy's");
+    }
     for (args, needle) in [
+        (vec!["weights", "convert", input, "--out", mixed.to_str().unwrap(), "--dtype", "i8", "--keep-f16", "patch.,kq"], "invalid --keep-f16 `patch.,kq`: no tensor's name starts with `kq`"),
+        (vec!["weights", "convert", input, "--out", mixed.to_str().unwrap(), "--dtype", "f16", "--keep-f16", "patch."], "invalid --keep-f16 `patch.`: only applies with --dtype i8"),
+        (vec!["weights", "convert", input, "--out", mixed.to_str().unwrap(), "--dtype", "i8", "--keep-f16", "patch.,"], "no tensor's name starts with ``"),
         (vec!["weights", "convert", input, "--out", out.to_str().unwrap(), "--dtype", "f8"], "invalid --dtype `f8`: expected f32, f16 or i8"),
         (vec!["weights", "convert", input, "--out", input, "--dtype", "i8"], "is the input file"),
         (vec!["weights", "convert", input, "--dtype", "i8"], "required arguments were not provided:\n  --out"),

@@ -1,10 +1,11 @@
 //! The policy's configuration and its weight file, shared by training (burn), the CPU engine and
 //! the page's kernels.
 //!
-//! Format v1 (little-endian):
+//! Format v2 (little-endian):
 //! ```text
-//! magic "VLAWGT\0\0" | version u32 | dtype u32 (0 f32, 1 f16, 2 int8) | config length u32 | config JSON
-//! tensor count u32 | per tensor: name length u16, name, rows u32, cols u32, values[rows × cols]
+//! magic "VLAWGT\0\0" | version u32 | dtype u32 (0 f32, 1 f16, 2 int8, 3 per tensor) | config length u32
+//! config JSON | tensor count u32 | per tensor: name length u16, name, rows u32, cols u32,
+//! [dtype u8, only when the header's is 3], values[rows × cols]
 //! (int8: per row an f32 scale then the row's signed bytes; a one-row tensor as f16)
 //! FNV-1a 64 of every byte before it
 //! ```
@@ -28,6 +29,9 @@ pub const MAGIC: [u8; 8] = *b"VLAWGT\0\0";
 /// The format version this build reads and writes. Version 2 added the wrist camera's tokens
 /// (`wrist.*` tensors, [`Arch::wrist`]); a version 1 file is refused by its version.
 pub const VERSION: u32 = 2;
+/// The header's value type when each tensor carries its own (a byte before its values, one of
+/// [`Dtype`]'s codes): an int8 file that keeps a few tensors in f16.
+pub const MIXED: u32 = 3;
 /// Proprio inputs: TCP position (3), quaternion (4), gripper width (1).
 pub const PROPRIO_DIM: usize = 8;
 
@@ -397,11 +401,28 @@ impl Weights {
 
     /// The file's bytes, values as `dtype`.
     pub fn to_bytes_as(&self, dtype: Dtype) -> Vec<u8> {
+        self.encode(dtype as u32, |_| dtype)
+    }
+
+    /// The file's bytes with a value type per tensor ([`MIXED`]): `dtype_of` gets each tensor's
+    /// name (int8 for most, f16 for the few whose rounding costs success, say).
+    pub fn to_bytes_mixed(&self, dtype_of: impl Fn(&str) -> Dtype) -> Vec<u8> {
+        self.encode(MIXED, dtype_of)
+    }
+
+    /// Rounds every value in place to what [`Self::to_bytes_mixed`] stores (and loads back).
+    pub fn round_mixed(&mut self, dtype_of: impl Fn(&str) -> Dtype) {
+        for (s, t) in self.names.iter().zip(&mut self.tensors) {
+            dtype_of(&s.name).round(s.shape, t);
+        }
+    }
+
+    fn encode(&self, code: u32, dtype_of: impl Fn(&str) -> Dtype) -> Vec<u8> {
         let json = serde_json::to_vec(&self.config).expect("a config serialises");
         let mut b = Vec::with_capacity(self.parameters() * 4 + json.len() + 1024);
         b.extend_from_slice(&MAGIC);
         b.extend_from_slice(&VERSION.to_le_bytes());
-        b.extend_from_slice(&(dtype as u32).to_le_bytes());
+        b.extend_from_slice(&code.to_le_bytes());
         b.extend_from_slice(&(json.len() as u32).to_le_bytes());
         b.extend_from_slice(&json);
         b.extend_from_slice(&(self.tensors.len() as u32).to_le_bytes());
@@ -410,6 +431,10 @@ impl Weights {
             b.extend_from_slice(s.name.as_bytes());
             b.extend_from_slice(&(s.shape[0] as u32).to_le_bytes());
             b.extend_from_slice(&(s.shape[1] as u32).to_le_bytes());
+            let dtype = dtype_of(&s.name);
+            if code == MIXED {
+                b.push(dtype as u8);
+            }
             dtype.encode(s.shape, t, &mut b);
         }
         seal(&mut b);
@@ -422,7 +447,11 @@ impl Weights {
         let body = unseal(bytes, &MAGIC, VERSION, 8 + 4 + 4 + 4 + 8, "weight file", file)?;
         let mut r = Reader { b: body, at: 12 };
         let code = r.u32();
-        let dtype = code.and_then(Dtype::from_code).ok_or_else(|| bad(format!("unknown value type {code:?} ({})", Dtype::CODES)))?;
+        let mixed = code == Some(MIXED);
+        let file_dtype = code.and_then(Dtype::from_code);
+        if !mixed && file_dtype.is_none() {
+            return Err(bad(format!("unknown value type {code:?} ({}, {MIXED} is a type per tensor)", Dtype::CODES)));
+        }
         let json_len = r.u32().ok_or_else(|| bad("truncated config".into()))? as usize;
         let json = r.take(json_len).ok_or_else(|| bad("truncated config".into()))?;
         let config: ModelConfig = serde_json::from_slice(json).map_err(|e| bad(format!("config: {e}")))?;
@@ -443,6 +472,13 @@ impl Weights {
             if shape != s.shape {
                 return Err(bad(format!("tensor `{name}`: expected shape {:?}, found {shape:?}", s.shape)));
             }
+            let dtype = match file_dtype {
+                Some(d) => d,
+                None => {
+                    let c = r.take(1).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?[0];
+                    Dtype::from_code(u32::from(c)).ok_or_else(|| bad(format!("tensor `{name}`: unknown value type {c} ({})", Dtype::CODES)))?
+                }
+            };
             let raw = dtype.stored_len(shape).and_then(|n| r.take(n)).ok_or_else(|| bad(format!("tensor `{name}` is truncated")))?;
             tensors.push(dtype.decode(shape, raw));
         }
@@ -560,6 +596,29 @@ pub(crate) mod tests {
                 }
             }
         }
+        // A type per tensor: int8 but the patch embedding in f16, loaded as each tensor rounded by
+        // its own type, and written again, the same bytes.
+        let pick = |n: &str| if n.starts_with("patch.") { Dtype::F16 } else { Dtype::I8 };
+        let mb = w.to_bytes_mixed(pick);
+        let mut mixed = w.clone();
+        mixed.round_mixed(pick);
+        let m = Weights::from_bytes(&mb, "m.bin").unwrap();
+        assert_eq!(m, mixed, "a mixed file loads as each tensor rounded by its own type");
+        assert_eq!(m.get("patch.w"), half.get("patch.w"), "the kept tensor is the f16's");
+        assert_eq!(m.get("l0.qkv.w"), quarter.get("l0.qkv.w"), "the others are the int8's");
+        assert_eq!(m.to_bytes_mixed(pick), mb, "mixed rounding is idempotent");
+        assert!(mb.len() > qb.len() && mb.len() < hb.len(), "between int8 and f16: {} vs {} and {}", mb.len(), qb.len(), hb.len());
+        // A tensor's type byte out of range names the tensor (re-sealed so the check is reached).
+        let at = 8 + 4 + 4 + 4 + serde_json::to_vec(&w.config).unwrap().len() + 4 + 2 + "patch.w".len() + 8;
+        let mut bad_code = mb.clone();
+        assert_eq!(bad_code[at], Dtype::F16 as u8);
+        bad_code[at] = 9;
+        let n = bad_code.len() - 8;
+        let mut h = crate::scene::hash::TrajectoryHash::new();
+        h.add_bytes(&bad_code[..n]);
+        bad_code[n..].copy_from_slice(&h.value().to_le_bytes());
+        let e = Weights::from_bytes(&bad_code, "m.bin").unwrap_err().to_string();
+        assert!(e.contains("m.bin") && e.contains("tensor `patch.w`: unknown value type 9"), "{e}");
         let mut code = qb.clone();
         code[12] = 7;
         let n = code.len() - 8;

@@ -23,6 +23,11 @@ pub struct ConvertArgs {
     /// the value type to write: f32, f16 or i8
     #[arg(long, value_name = "TYPE", required = true)]
     dtype: String,
+    /// with --dtype i8: keep the tensors whose names start with one of these comma-separated
+    /// prefixes in f16 (`kp` for the keypoint stems, `patch.,wrist.` for the patch embeddings);
+    /// the file then stores a value type per tensor
+    #[arg(long, value_name = "PREFIXES")]
+    keep_f16: Option<String>,
 }
 
 pub fn run(w: &WeightsCmd) -> Result<()> {
@@ -38,8 +43,19 @@ fn convert(a: &ConvertArgs) -> Result<()> {
         return Err(Error::invalid("--out", &a.out, "is the input file; write the copy elsewhere"));
     }
     let w = Weights::load(from)?;
+    let keep: Vec<&str> = match &a.keep_f16 {
+        None => Vec::new(),
+        Some(_) if dtype != Dtype::I8 => return Err(Error::invalid("--keep-f16", a.keep_f16.as_deref().unwrap_or(""), "only applies with --dtype i8")),
+        Some(list) => list.split(',').map(str::trim).collect(),
+    };
+    let names: Vec<String> = w.specs().iter().map(|s| s.name.clone()).collect();
+    if let Some(p) = keep.iter().find(|p| p.is_empty() || !names.iter().any(|n| n.starts_with(**p))) {
+        let e = format!("no tensor's name starts with `{p}` (the tensors: {})", names.join(", "));
+        return Err(Error::invalid("--keep-f16", a.keep_f16.as_deref().unwrap_or(""), e));
+    }
+    let kept = |n: &str| keep.iter().any(|p| n.starts_with(p));
     // One encoding: the bytes written are the ones read back to measure the change.
-    let bytes = w.to_bytes_as(dtype);
+    let bytes = if keep.is_empty() { w.to_bytes_as(dtype) } else { w.to_bytes_mixed(|n| if kept(n) { Dtype::F16 } else { dtype }) };
     let back = Weights::from_bytes(&bytes, &a.out)?;
     std::fs::write(to, &bytes).map_err(|e| Error::Data { file: a.out.clone(), reason: e.to_string() })?;
     let size = std::fs::metadata(from).map_or(0, |m| m.len());
@@ -53,6 +69,10 @@ fn convert(a: &ConvertArgs) -> Result<()> {
         })
         .fold((0.0f32, String::new()), |a, b| if b.0 > a.0 { b } else { a });
     println!("{}: {size} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, a.out, bytes.len(), 100.0 * bytes.len() as f64 / size.max(1) as f64, w.parameters());
+    if !keep.is_empty() {
+        let (n, p) = w.specs().iter().zip(&w.tensors).filter(|(s, _)| kept(&s.name)).fold((0, 0), |(n, p), (_, t)| (n + 1, p + t.len()));
+        println!("kept in f16: {n} tensors, {p} parameters ({:.1} %)", 100.0 * p as f64 / w.parameters().max(1) as f64);
+    }
     println!("largest change {:.4} of a tensor's largest value (tensor `{}`)", worst.0, worst.1);
     Ok(())
 }
