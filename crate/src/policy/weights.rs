@@ -557,6 +557,12 @@ pub(crate) mod tests {
         }
     }
 
+    /// Replaces a forged file's checksum with its bytes' own, so that the check after it is reached.
+    fn reseal(b: &mut Vec<u8>) {
+        b.truncate(b.len() - 8);
+        crate::numeric::seal(b);
+    }
+
     #[test]
     fn weights_round_trip_and_bad_files_name_what_is_wrong() {
         let w = Weights::init(test_config(Decoder::Hybrid), &mut Rng::new(1)).unwrap();
@@ -613,18 +619,12 @@ pub(crate) mod tests {
         let mut bad_code = mb.clone();
         assert_eq!(bad_code[at], Dtype::F16 as u8);
         bad_code[at] = 9;
-        let n = bad_code.len() - 8;
-        let mut h = crate::scene::hash::TrajectoryHash::new();
-        h.add_bytes(&bad_code[..n]);
-        bad_code[n..].copy_from_slice(&h.value().to_le_bytes());
+        reseal(&mut bad_code);
         let e = Weights::from_bytes(&bad_code, "m.bin").unwrap_err().to_string();
         assert!(e.contains("m.bin") && e.contains("tensor `patch.w`: unknown value type 9"), "{e}");
         let mut code = qb.clone();
         code[12] = 7;
-        let n = code.len() - 8;
-        let mut h = crate::scene::hash::TrajectoryHash::new();
-        h.add_bytes(&code[..n]);
-        code[n..].copy_from_slice(&h.value().to_le_bytes());
+        reseal(&mut code);
         let e = Weights::from_bytes(&code, "c.bin").unwrap_err().to_string();
         assert!(e.contains("c.bin") && e.contains("unknown value type Some(7)") && e.contains("2 is int8"), "{e}");
         // A version 1 file (before the wrist camera) is refused by its version.
@@ -641,10 +641,7 @@ pub(crate) mod tests {
         let small = Weights::init(other, &mut Rng::new(1)).unwrap();
         let mut forged = Weights { config: w.config.clone(), tensors: small.tensors.clone(), names: small.names.clone() }.to_bytes();
         // Re-seal: to_bytes wrote `small`'s shapes under `w`'s config.
-        let n = forged.len() - 8;
-        let mut h = crate::scene::hash::TrajectoryHash::new();
-        h.add_bytes(&forged[..n]);
-        forged[n..].copy_from_slice(&h.value().to_le_bytes());
+        reseal(&mut forged);
         let e = Weights::from_bytes(&forged, "forged.bin").unwrap_err().to_string();
         assert!(e.contains("forged.bin") && e.contains("expected shape [192, 16], found [192, 8]"), "{e}");
         assert!(Weights::from_tensors(w.config.clone(), vec![vec![0.0; 3]]).is_err());
