@@ -53,10 +53,9 @@ fn convert(a: &ConvertArgs) -> Result<()> {
         let e = format!("no tensor's name starts with `{p}` (the tensors: {})", names.join(", "));
         return Err(Error::invalid("--keep-f16", a.keep_f16.as_deref().unwrap_or(""), e));
     }
-    // Decided once per tensor: the kept names, for the encoding and the count below.
-    let kept: std::collections::HashSet<&str> = names.iter().map(String::as_str).filter(|n| keep.iter().any(|p| n.starts_with(p))).collect();
+    let kept = |n: &str| keep.iter().any(|p| n.starts_with(p));
     // One encoding: the bytes written are the ones read back to measure the change.
-    let bytes = if keep.is_empty() { w.to_bytes_as(dtype) } else { w.to_bytes_mixed(|n| if kept.contains(n) { Dtype::F16 } else { dtype }) };
+    let bytes = if keep.is_empty() { w.to_bytes_as(dtype) } else { w.to_bytes_mixed(|n| if kept(n) { Dtype::F16 } else { dtype }) };
     let back = Weights::from_bytes(&bytes, &a.out)?;
     std::fs::write(to, &bytes).map_err(|e| Error::Data { file: a.out.clone(), reason: e.to_string() })?;
     let size = std::fs::metadata(from).map_or(0, |m| m.len());
@@ -71,7 +70,7 @@ fn convert(a: &ConvertArgs) -> Result<()> {
         .fold((0.0f32, String::new()), |a, b| if b.0 > a.0 { b } else { a });
     println!("{}: {size} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, a.out, bytes.len(), 100.0 * bytes.len() as f64 / size.max(1) as f64, w.parameters());
     if !keep.is_empty() {
-        let (n, p) = w.specs().iter().zip(&w.tensors).filter(|(s, _)| kept.contains(s.name.as_str())).fold((0, 0), |(n, p), (_, t)| (n + 1, p + t.len()));
+        let (n, p) = w.specs().iter().zip(&w.tensors).filter(|(s, _)| kept(&s.name)).fold((0, 0), |(n, p), (_, t)| (n + 1, p + t.len()));
         println!("kept in f16: {n} tensors, {p} parameters ({:.1} %)", 100.0 * p as f64 / w.parameters().max(1) as f64);
     }
     println!("largest change {:.4} of a tensor's largest value (tensor `{}`)", worst.0, worst.1);
