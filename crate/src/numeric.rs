@@ -50,13 +50,20 @@ impl Dtype {
     }
 
     /// Appends a `[rows, cols]` tensor's values (row-major) as this dtype.
-    pub fn encode(self, [rows, cols]: [usize; 2], values: &[f32], out: &mut Vec<u8>) {
+    pub fn encode(self, shape: [usize; 2], values: &[f32], out: &mut Vec<u8>) {
+        self.encode_drawn(shape, values, out, &mut || 1.0);
+    }
+
+    /// [`Self::encode`], each int8 row's scale multiplied by `factor()` (called once per row, in
+    /// order): a factor a little above 1 keeps every code within ±127 and moves which values
+    /// round up and which down, another draw of the same rounding error. Other dtypes ignore it.
+    pub fn encode_drawn(self, [rows, cols]: [usize; 2], values: &[f32], out: &mut Vec<u8>, factor: &mut dyn FnMut() -> f32) {
         debug_assert_eq!(values.len(), rows * cols);
         match self {
             Self::F32 => values.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes())),
             Self::I8 if rows > 1 => {
                 for row in (0..rows).map(|r| &values[r * cols..(r + 1) * cols]) {
-                    let scale = i8_scale(row);
+                    let scale = i8_scale(row) * factor();
                     out.extend_from_slice(&scale.to_le_bytes());
                     out.extend(row.iter().map(|&v| i8_code(v, scale) as u8));
                 }

@@ -417,7 +417,24 @@ impl Weights {
         }
     }
 
+    /// [`Self::to_bytes_as`] `dtype`, or with `f16_kept` [`Self::to_bytes_mixed`] with the tensors it
+    /// names in f16, and another draw of the int8 rounding: each int8 row's scale times a factor
+    /// uniform in [1, 1.02) from `Rng::new(draw)`, one per row in file order (`vla-lab weights
+    /// convert --draw`; README, *The spatial loss is the rounding's draw*). `draw` 0 draws no
+    /// factor and gives the plain conversion's bytes.
+    pub fn to_bytes_drawn(&self, dtype: Dtype, f16_kept: Option<&dyn Fn(&str) -> bool>, draw: u64) -> Vec<u8> {
+        let code = if f16_kept.is_some() { MIXED } else { dtype as u32 };
+        let dtype_of = |n: &str| if f16_kept.is_some_and(|k| k(n)) { Dtype::F16 } else { dtype };
+        let mut rng = crate::rng::Rng::new(draw);
+        let mut factor = || if draw == 0 { 1.0 } else { rng.range(1.0, 1.02) };
+        self.encode_drawn(code, dtype_of, &mut factor)
+    }
+
     fn encode(&self, code: u32, dtype_of: impl Fn(&str) -> Dtype) -> Vec<u8> {
+        self.encode_drawn(code, dtype_of, &mut || 1.0)
+    }
+
+    fn encode_drawn(&self, code: u32, dtype_of: impl Fn(&str) -> Dtype, factor: &mut dyn FnMut() -> f32) -> Vec<u8> {
         let json = serde_json::to_vec(&self.config).expect("a config serialises");
         let mut b = Vec::with_capacity(self.parameters() * 4 + json.len() + 1024);
         b.extend_from_slice(&MAGIC);
@@ -435,7 +452,7 @@ impl Weights {
             if code == MIXED {
                 b.push(dtype as u8);
             }
-            dtype.encode(s.shape, t, &mut b);
+            dtype.encode_drawn(s.shape, t, &mut b, factor);
         }
         seal(&mut b);
         b
@@ -555,6 +572,35 @@ pub(crate) mod tests {
             mean_cot_len: 6,
             training: serde_json::Value::Null,
         }
+    }
+
+    #[test]
+    fn int8_draws_are_seeded_other_roundings_and_draw_zero_is_the_plain_conversion() {
+        let w = Weights::init(test_config(Decoder::Hybrid), &mut Rng::new(1)).unwrap();
+        let plain = w.to_bytes_as(Dtype::I8);
+        assert_eq!(w.to_bytes_drawn(Dtype::I8, None, 0), plain, "draw 0 is the plain conversion");
+        let patch = |n: &str| n.starts_with("patch.");
+        let mixed = w.to_bytes_mixed(|n| if patch(n) { Dtype::F16 } else { Dtype::I8 });
+        assert_eq!(w.to_bytes_drawn(Dtype::I8, Some(&patch), 0), mixed, "and with kept tensors, the mixed conversion");
+        let d1 = w.to_bytes_drawn(Dtype::I8, None, 1);
+        assert_eq!(w.to_bytes_drawn(Dtype::I8, None, 1), d1, "a draw is its seed's");
+        assert_ne!(w.to_bytes_drawn(Dtype::I8, None, 2), d1, "another seed, another draw");
+        assert_eq!(d1.len(), plain.len(), "the same layout");
+        let (q, d) = (Weights::from_bytes(&plain, "q.bin").unwrap(), Weights::from_bytes(&d1, "d.bin").unwrap());
+        let (mut moved, mut values) = (0, 0);
+        for (s, (a, (p, x))) in w.names.iter().zip(w.tensors.iter().zip(q.tensors.iter().zip(&d.tensors))) {
+            if s.shape[0] == 1 {
+                assert_eq!(p, x, "tensor {}: a one-row tensor is f16 in every draw", s.name);
+                continue;
+            }
+            for (ra, rx) in a.chunks_exact(s.shape[1]).zip(x.chunks_exact(s.shape[1])) {
+                let step = ra.iter().fold(0.0f32, |m, v| m.max(v.abs())) / 127.0 * 1.02;
+                assert!(ra.iter().zip(rx).all(|(v, y)| (v - y).abs() <= step * 0.5001), "tensor {}: a value moved more than half a drawn step", s.name);
+            }
+            moved += p.iter().zip(x).filter(|(u, v)| u != v).count();
+            values += a.len();
+        }
+        assert!(moved * 2 > values, "a draw moves most values' rounding: {moved} of {values}");
     }
 
     /// Replaces a forged file's checksum with its bytes' own, so that the check after it is reached.

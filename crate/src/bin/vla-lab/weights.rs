@@ -28,6 +28,11 @@ pub struct ConvertArgs {
     /// the file then stores a value type per tensor
     #[arg(long, value_name = "PREFIXES")]
     keep_f16: Option<String>,
+    /// with --dtype i8: another draw of the rounding, seeded: each row's scale times a factor
+    /// uniform in [1, 1.02), so other values round up and others down (README, *The spatial loss
+    /// is the rounding's draw*); 0 draws none, the plain conversion
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
+    draw: u64,
 }
 
 pub fn run(w: &WeightsCmd) -> Result<()> {
@@ -48,6 +53,9 @@ fn convert(a: &ConvertArgs) -> Result<()> {
         Some(_) if dtype != Dtype::I8 => return Err(Error::invalid("--keep-f16", a.keep_f16.as_deref().unwrap_or(""), "only applies with --dtype i8")),
         Some(list) => list.split(',').map(str::trim).collect(),
     };
+    if a.draw != 0 && dtype != Dtype::I8 {
+        return Err(Error::invalid("--draw", a.draw.to_string(), "only applies with --dtype i8"));
+    }
     let names: Vec<String> = w.specs().iter().map(|s| s.name.clone()).collect();
     if let Some(p) = keep.iter().find(|p| p.is_empty() || !names.iter().any(|n| n.starts_with(**p))) {
         let e = format!("no tensor's name starts with `{p}` (the tensors: {})", names.join(", "));
@@ -55,7 +63,7 @@ fn convert(a: &ConvertArgs) -> Result<()> {
     }
     let kept = |n: &str| keep.iter().any(|p| n.starts_with(p));
     // One encoding: the bytes written are the ones read back to measure the change.
-    let bytes = if keep.is_empty() { w.to_bytes_as(dtype) } else { w.to_bytes_mixed(|n| if kept(n) { Dtype::F16 } else { dtype }) };
+    let bytes = w.to_bytes_drawn(dtype, (!keep.is_empty()).then_some(&kept as &dyn Fn(&str) -> bool), a.draw);
     let back = Weights::from_bytes(&bytes, &a.out)?;
     std::fs::write(to, &bytes).map_err(|e| Error::Data { file: a.out.clone(), reason: e.to_string() })?;
     let size = std::fs::metadata(from).map_or(0, |m| m.len());
