@@ -340,10 +340,39 @@ fn weights_convert_writes_an_int8_copy_that_loads_and_refuses_bad_input() {
 }
 
 #[test]
+fn compare_pairs_committed_reports_and_refuses_other_episodes() {
+    let r = |f: &str| format!("{}/../results/{f}", env!("CARGO_MANIFEST_DIR"));
+    let (sft, rl, sft_jl, rl_jl, expert_jl) = (r("eval_hybrid-wide-16ep-ct4-i8_full.json"), r("page/eval_hybrid-rl_full.json"), r("eval_hybrid-wide-16ep-ct4-i8_full_jl07.json"), r("eval_hybrid-wide-16ep-ct4-grpo-i8_full_jl07.json"), r("eval_expert_jl07.json"));
+    // The README's RL-over-SFT figure on the 400: 44.2 against 38.2, +6.0 (+0.8…+11.2), 68 won.
+    let (code, stdout, stderr) = run(&["compare", &sft, &rl]);
+    assert_eq!(code, 0, "{stderr}");
+    assert_eq!(stdout.lines().last(), Some("delta=+6.0 lo=+0.8 hi=+11.2 n=400"), "{stdout}");
+    assert!(stdout.lines().any(|l| l.starts_with("all") && l.contains(" all ") && l.contains("38.2") && l.contains("44.2") && l.ends_with("68 / 44")), "{stdout}");
+    // Table 3's difference in differences (RL's drop minus SFT's, −0.5 (−4.3…+3.3)), and split by
+    // the expert's outcome under the same joint limits: 301 episodes it still solves.
+    let (code, stdout, stderr) = run(&["compare", &rl, &rl_jl, "--minus", &sft, &sft_jl, "--split", &expert_jl]);
+    assert_eq!(code, 0, "{stderr}");
+    assert_eq!(stdout.lines().last(), Some("delta=-0.5 lo=-4.3 hi=+3.3 n=400"), "{stdout}");
+    let row = |group: &str| stdout.lines().find(|l| l.starts_with(group) && l.contains(" all ")).unwrap_or_default().to_string();
+    assert!(row("where").contains(" 301 ") && row("where").contains("+0.3 (-3.4…+4.1)"), "{stdout}");
+    // Reports of other episodes (the 500 spatial ones against the 400) are refused by name.
+    let (code, _, stderr) = run(&["compare", &sft, &r("eval_hybrid-wide-16ep-ct4-i8-draw1_spatial.json")]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("draw1_spatial.json") && stderr.contains("lacks the episode object task 0"), "{stderr}");
+    for (args, needle) in [(vec!["compare", sft.as_str(), rl.as_str(), "--minus", sft.as_str()], "--minus <BASE2> <OTHER2>"), (vec!["compare", sft.as_str()], "<OTHER>")] {
+        let (code, _, stderr) = run(&args);
+        assert_eq!(code, 2, "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: `{needle}` not in {stderr}");
+    }
+    let (code, _, stderr) = run(&["compare", &sft, "/no/such/report.json"]);
+    assert!(code == 1 && stderr.contains("/no/such/report.json") && stderr.contains("cannot read"), "{stderr}");
+}
+
+#[test]
 fn every_command_has_help_and_flags_parse_as_documented() {
     // Every command and command group answers --help with its usage (exit 0).
     for path in [
-        &["scene"][..], &["golden"], &["tasks"], &["episode"], &["eval"], &["merge"], &["demos"],
+        &["scene"][..], &["golden"], &["tasks"], &["episode"], &["eval"], &["merge"], &["compare"], &["demos"],
         &["bench", "physics"], &["bench", "expert"], &["bench", "decode"], &["bench", "reasoner"], &["bench", "train"], &["bench", "soak"],
         &["sweep", "alpha"], &["sweep", "ablation"], &["data", "check"], &["data", "probe"], &["data", "takeover"],
         &["train", "sft"], &["train", "grpo"], &["train", "world-model"], &["train", "value"], &["train", "kde"],

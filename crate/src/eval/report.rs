@@ -168,15 +168,62 @@ pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
 /// The paired difference `b − a` of two success lists over the same episodes, percentage points,
 /// with a 95 % normal-approximation interval of the mean of the per-episode differences.
 pub fn paired_diff95(a: &[bool], b: &[bool]) -> (f64, [f64; 2]) {
-    let n = a.len().min(b.len());
+    let d: Vec<f64> = a.iter().zip(b).map(|(&x, &y)| f64::from(u8::from(y)) - f64::from(u8::from(x))).collect();
+    mean95(&d)
+}
+
+/// The mean of per-episode differences of outcomes (each a success's 1 minus another's, or a
+/// difference of two such differences), percentage points, with a 95 % normal-approximation
+/// interval; no episodes give 0 within ±100.
+pub fn mean95(d: &[f64]) -> (f64, [f64; 2]) {
+    let n = d.len();
     if n == 0 {
         return (0.0, [-100.0, 100.0]);
     }
-    let d: Vec<f64> = a.iter().zip(b).map(|(&x, &y)| f64::from(u8::from(y)) - f64::from(u8::from(x))).collect();
     let mean = d.iter().sum::<f64>() / n as f64;
     let var = if n > 1 { d.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
     let half = 1.959_964 * (var / n as f64).sqrt();
     (100.0 * mean, [100.0 * (mean - half), 100.0 * (mean + half)])
+}
+
+/// An episode's identity across reports: suite, task, initial state and episode seed.
+pub type EpisodeKey = (Suite, usize, usize, u64);
+
+impl EpisodeResult {
+    /// The episode's identity across reports.
+    pub fn key(&self) -> EpisodeKey {
+        (self.suite, self.task, self.init, self.seed)
+    }
+}
+
+/// The reports' outcomes episode by episode, in the first report's order (`vla-lab compare`):
+/// every report must hold the same episodes, each once; otherwise the error names the report
+/// (`names[i]` names `reports[i]`) and the first episode it lacks, holds twice or holds extra.
+pub fn paired_outcomes(reports: &[&Report], names: &[String]) -> crate::Result<Vec<(EpisodeKey, Vec<bool>)>> {
+    let name = |i: usize| names.get(i).cloned().unwrap_or_else(|| format!("report {i}"));
+    let show = |k: &EpisodeKey| format!("{} task {} initial state {} seed {}", k.0.name(), k.1, k.2, k.3);
+    let mut maps = Vec::with_capacity(reports.len());
+    for (i, r) in reports.iter().enumerate() {
+        let mut m = std::collections::HashMap::with_capacity(r.per_episode.len());
+        for e in &r.per_episode {
+            if m.insert(e.key(), e.success).is_some() {
+                return Err(crate::Error::Data { file: name(i), reason: format!("holds the episode {} twice", show(&e.key())) });
+            }
+        }
+        maps.push(m);
+    }
+    let first = reports.first().ok_or_else(|| crate::Error::invalid("compare", "", "no report given"))?;
+    let mut out = Vec::with_capacity(first.per_episode.len());
+    for e in &first.per_episode {
+        let k = e.key();
+        let row = maps.iter().enumerate().map(|(i, m)| m.get(&k).copied().ok_or_else(|| crate::Error::Data { file: name(i), reason: format!("lacks the episode {} that {} holds: the reports are not of the same episodes", show(&k), name(0)) })).collect::<crate::Result<Vec<bool>>>()?;
+        out.push((k, row));
+    }
+    if let Some((i, m)) = maps.iter().enumerate().find(|(_, m)| m.len() != out.len()) {
+        let extra = reports[i].per_episode.iter().map(EpisodeResult::key).find(|k| !maps[0].contains_key(k)).map_or_else(String::new, |k| show(&k));
+        return Err(crate::Error::Data { file: name(i), reason: format!("holds {} episodes, {} holds {} (first extra: {extra})", m.len(), name(0), out.len()) });
+    }
+    Ok(out)
 }
 
 fn pc(k: usize, n: usize) -> f64 {
@@ -304,5 +351,41 @@ mod tests {
         let (d, ci) = paired_diff95(&a, &b);
         assert!((d - 20.0).abs() < 1e-9 && (ci[0] - (20.0 - 39.2)).abs() < 0.1 && (ci[1] - 59.2).abs() < 0.1, "{d} {ci:?}");
         assert_eq!(paired_diff95(&a, &a).0, 0.0);
+        // A difference in differences: (1, 0, −1, 0) has mean 0 and sd √(2/3), half-width
+        // 1.96 · 0.8165 / 2 = 0.800.
+        let (m, [lo, hi]) = mean95(&[1.0, 0.0, -1.0, 0.0]);
+        assert!(m == 0.0 && (lo + 80.0).abs() < 0.05 && (hi - 80.0).abs() < 0.05, "{m} {lo} {hi}");
+        assert_eq!(mean95(&[]), (0.0, [-100.0, 100.0]));
+    }
+
+    fn report(episodes: &[(Suite, usize, usize, u64, bool)]) -> Report {
+        let per_episode = episodes
+            .iter()
+            .map(|&(suite, task, init, seed, success)| EpisodeResult { suite, task, init, seed, success, steps: 1, seconds: 0.0, hash: String::new(), error: None })
+            .collect();
+        let settings = Settings { policy: "test".into(), privileged: false, suites: vec![Suite::Spatial, Suite::Goal], episodes_per_task: 1, seed: 0, perturbation: Perturbation::default(), threads: 1, version: String::new(), extra: Default::default(), shard: None };
+        Report::new(per_episode, settings, 1.0)
+    }
+
+    #[test]
+    fn reports_pair_episode_by_episode_and_other_episodes_are_named() {
+        use Suite::{Goal, Spatial};
+        let a = report(&[(Spatial, 0, 0, 7, true), (Spatial, 0, 1, 8, false), (Goal, 2, 0, 9, false)]);
+        // The same episodes in another order pair by identity, not by position.
+        let b = report(&[(Goal, 2, 0, 9, true), (Spatial, 0, 1, 8, true), (Spatial, 0, 0, 7, false)]);
+        let names = ["a.json".to_string(), "b.json".to_string()];
+        let rows = paired_outcomes(&[&a, &b], &names).unwrap();
+        assert_eq!(rows, vec![((Spatial, 0, 0, 7), vec![true, false]), ((Spatial, 0, 1, 8), vec![false, true]), ((Goal, 2, 0, 9), vec![false, true])]);
+        // Another seed is another episode; a missing, a repeated and an extra episode are refused
+        // by the report's name and the episode.
+        let other_seed = report(&[(Goal, 2, 0, 9, true), (Spatial, 0, 1, 8, true), (Spatial, 0, 0, 6, false)]);
+        let e = paired_outcomes(&[&a, &other_seed], &names).unwrap_err().to_string();
+        assert!(e.contains("b.json") && e.contains("lacks the episode spatial task 0 initial state 0 seed 7"), "{e}");
+        let twice = report(&[(Goal, 2, 0, 9, true), (Goal, 2, 0, 9, true), (Spatial, 0, 1, 8, true), (Spatial, 0, 0, 7, false)]);
+        let e = paired_outcomes(&[&a, &twice], &names).unwrap_err().to_string();
+        assert!(e.contains("b.json") && e.contains("holds the episode goal task 2 initial state 0 seed 9 twice"), "{e}");
+        let extra = report(&[(Goal, 2, 0, 9, true), (Spatial, 0, 1, 8, true), (Spatial, 0, 0, 7, false), (Goal, 3, 0, 1, true)]);
+        let e = paired_outcomes(&[&a, &extra], &names).unwrap_err().to_string();
+        assert!(e.contains("b.json") && e.contains("holds 4 episodes") && e.contains("first extra: goal task 3 initial state 0 seed 1"), "{e}");
     }
 }

@@ -197,19 +197,95 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
     if let Some(o) = &a.json {
         check_writable(o, "--json")?;
     }
-    let reports = a
-        .files
-        .iter()
-        .map(|f| {
-            let text = std::fs::read_to_string(f).map_err(|e| Error::Data { file: f.clone(), reason: format!("cannot read: {e}") })?;
-            serde_json::from_str::<vla_lab::eval::Report>(&text).map_err(|e| Error::Data { file: f.clone(), reason: format!("not an evaluation report: {e}") })
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let reports = a.files.iter().map(|f| read_report(f)).collect::<Result<Vec<_>>>()?;
     let report = vla_lab::eval::Report::merge(&reports, &a.files)?;
     print!("{}", report.table());
     if let Some(o) = &a.json {
         write_report(&report, o)?;
     }
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// the baseline report
+    #[arg(value_name = "BASE")]
+    base: String,
+    /// the report compared with it, over the same episodes (suite, task, initial state and seed)
+    #[arg(value_name = "OTHER")]
+    other: String,
+    /// a difference in differences: subtract this pair's paired difference (its OTHER2 − BASE2)
+    /// episode by episode; RL's drop under a perturbation minus SFT's is `compare RL RL_PERTURBED
+    /// --minus SFT SFT_PERTURBED`
+    #[arg(long, num_args = 2, value_names = ["BASE2", "OTHER2"])]
+    minus: Vec<String>,
+    /// also compare within the episodes this report succeeded in and within those it failed (the
+    /// scripted expert's report under the same perturbation: the episodes that stay feasible)
+    #[arg(long, value_name = "REPORT")]
+    split: Option<String>,
+}
+
+fn read_report(f: &str) -> Result<vla_lab::eval::Report> {
+    let text = std::fs::read_to_string(f).map_err(|e| Error::Data { file: f.to_string(), reason: format!("cannot read: {e}") })?;
+    serde_json::from_str(&text).map_err(|e| Error::Data { file: f.to_string(), reason: format!("not an evaluation report: {e}") })
+}
+
+/// `vla-lab compare`: the paired difference of reports over the same episodes, by suite and over
+/// all, each report's rate with its Wilson interval, and the episodes won and lost.
+pub fn compare(a: &CompareArgs) -> Result<()> {
+    use vla_lab::eval::report::{mean95, paired_outcomes, wilson95};
+    let mut names = vec![a.base.clone(), a.other.clone()];
+    names.extend(a.minus.iter().cloned());
+    names.extend(a.split.iter().cloned());
+    let reports = names.iter().map(|f| read_report(f)).collect::<Result<Vec<_>>>()?;
+    let rows = paired_outcomes(&reports.iter().collect::<Vec<_>>(), &names)?;
+    let minus = !a.minus.is_empty();
+    let split = a.split.as_ref().map(|_| names.len() - 1);
+    let one = |b: bool| f64::from(u8::from(b));
+    let delta = |o: &[bool]| one(o[1]) - one(o[0]);
+    let diff = |o: &[bool]| if minus { delta(o) - (one(o[3]) - one(o[2])) } else { delta(o) };
+    println!("{} − {}{}, paired over {} episodes (suite, task, initial state, seed)", a.other, a.base, if minus { format!(", minus {} − {}", a.minus[1], a.minus[0]) } else { String::new() }, rows.len());
+    let rate = |sel: &[&Vec<bool>], i: usize| {
+        let k = sel.iter().filter(|o| o[i]).count();
+        let [lo, hi] = wilson95(k, sel.len());
+        format!("{:5.1} ({lo:4.1}–{hi:5.1})", 100.0 * k as f64 / sel.len().max(1) as f64)
+    };
+    let ci = |(m, [lo, hi]): (f64, [f64; 2])| format!("{m:+5.1} ({lo:+.1}…{hi:+.1})");
+    let groups: Vec<(String, Option<bool>)> = match &a.split {
+        Some(f) => vec![("all".into(), None), (format!("where {f} succeeded"), Some(true)), (format!("where {f} failed"), Some(false))],
+        None => vec![("all".into(), None)],
+    };
+    let w = groups.iter().map(|g| g.0.chars().count()).max().unwrap_or(0).max("episodes".len());
+    println!("{:<w$} {:<8} {:>4}  {:<19} {:<19} {:<21}{}", "episodes", "suite", "n", "base (95 % CI)", "other (95 % CI)", "Δ paired (95 % CI)", if minus { format!(" {:<21} {:<21}", "Δ2 (BASE2 → OTHER2)", "Δ − Δ2 (95 % CI)") } else { String::new() } + " won / lost (OTHER against BASE)");
+    let mut last = (0.0, [0.0, 0.0], 0);
+    for (label, keep) in &groups {
+        let in_group: Vec<&(vla_lab::eval::report::EpisodeKey, Vec<bool>)> = rows.iter().filter(|(_, o)| keep.is_none_or(|k| split.is_some_and(|i| o[i] == k))).collect();
+        let mut suites: Vec<vla_lab::tasks::Suite> = in_group.iter().map(|(k, _)| k.0).collect();
+        suites.sort();
+        suites.dedup();
+        let all: Vec<Option<vla_lab::tasks::Suite>> = suites.iter().copied().map(Some).chain(std::iter::once(None)).collect();
+        for suite in all {
+            let sel: Vec<&Vec<bool>> = in_group.iter().filter(|(k, _)| suite.is_none_or(|s| k.0 == s)).map(|(_, o)| o).collect();
+            if sel.is_empty() {
+                continue;
+            }
+            let d: Vec<f64> = sel.iter().map(|o| diff(o)).collect();
+            let (won, lost) = (sel.iter().filter(|o| o[1] && !o[0]).count(), sel.iter().filter(|o| o[0] && !o[1]).count());
+            let extra = if minus {
+                let d1: Vec<f64> = sel.iter().map(|o| delta(o)).collect();
+                let d2: Vec<f64> = sel.iter().map(|o| one(o[3]) - one(o[2])).collect();
+                format!("{:<21} {:<21} {:<21} ", ci(mean95(&d1)), ci(mean95(&d2)), ci(mean95(&d)))
+            } else {
+                format!("{:<21} ", ci(mean95(&d)))
+            };
+            println!("{label:<w$} {:<8} {:>4}  {} {} {extra}{won} / {lost}", suite.map_or("all", |s| s.name()), sel.len(), rate(&sel, 0), rate(&sel, 1));
+            if keep.is_none() && suite.is_none() {
+                let (m, b) = mean95(&d);
+                last = (m, b, sel.len());
+            }
+        }
+    }
+    println!("delta={:+.1} lo={:+.1} hi={:+.1} n={}", last.0, last.1[0], last.1[1], last.2);
     Ok(())
 }
 

@@ -69,6 +69,12 @@ enum Command {
     /// join the reports of every shard of one evaluation into the report the unsharded run writes
     /// (refuses shards of other settings, a shard twice or a missing one); prints its table
     Merge(eval::MergeArgs),
+    /// the paired difference of evaluation reports over the same episodes, by suite and over all
+    /// (each report's rate with its Wilson interval, won and lost); --minus subtracts another
+    /// pair's (a difference in differences), --split also compares within the episodes a third
+    /// report succeeded in and within those it failed; the last line is
+    /// `delta=<pp> lo=<pp> hi=<pp> n=<episodes>`
+    Compare(eval::CompareArgs),
     /// write the demonstration dataset (expert episodes with both views, CoT, clean labels; failure
     /// rollouts) on the demonstration initial states, never the evaluation's; --noise is the σ
     /// added to the executed actions (DART)
@@ -106,6 +112,7 @@ fn run(command: &Command) -> Result<()> {
         Command::Eval(a) => eval::eval(a),
         Command::Sweep(s) => eval::sweep(s),
         Command::Merge(a) => eval::merge(a),
+        Command::Compare(a) => eval::compare(a),
         Command::Demos(a) => data::demos(a),
         Command::Data(d) => data::run(d),
         Command::Train(t) => train::run(t),
