@@ -359,6 +359,11 @@ fn compare_pairs_committed_reports_and_refuses_other_episodes() {
     let (code, _, stderr) = run(&["compare", &sft, &r("eval_hybrid-wide-16ep-ct4-i8-draw1_spatial.json")]);
     assert_eq!(code, 1, "{stderr}");
     assert!(stderr.contains("draw1_spatial.json") && stderr.contains("lacks the episode object task 0"), "{stderr}");
+    // --shared pairs on the episodes both hold: the 100 spatial ones of the 400 with the 500.
+    let (code, stdout, stderr) = run(&["compare", &sft, &r("eval_hybrid-wide-16ep-ct4-i8-draw1_spatial.json"), "--shared"]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.lines().next().is_some_and(|l| l.starts_with("shared episodes: 100; left out 300 of") && l.contains("400 of")), "{stdout}");
+    assert!(stdout.lines().last().is_some_and(|l| l.ends_with(" n=100")), "{stdout}");
     for (args, needle) in [(vec!["compare", sft.as_str(), rl.as_str(), "--minus", sft.as_str()], "--minus <BASE2> <OTHER2>"), (vec!["compare", sft.as_str()], "<OTHER>")] {
         let (code, _, stderr) = run(&args);
         assert_eq!(code, 2, "{args:?}: {stderr}");

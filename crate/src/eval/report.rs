@@ -199,7 +199,9 @@ impl EpisodeResult {
 /// The reports' outcomes episode by episode, in the first report's order (`vla-lab compare`):
 /// every report must hold the same episodes, each once; otherwise the error names the report
 /// (`names[i]` names `reports[i]`) and the first episode it lacks, holds twice or holds extra.
-pub fn paired_outcomes(reports: &[&Report], names: &[String]) -> crate::Result<Vec<(EpisodeKey, Vec<bool>)>> {
+/// With `shared`, the episodes every report holds (the 500 spatial ones of an all-suite run, say);
+/// none shared is refused.
+pub fn paired_outcomes(reports: &[&Report], names: &[String], shared: bool) -> crate::Result<Vec<(EpisodeKey, Vec<bool>)>> {
     let name = |i: usize| names.get(i).cloned().unwrap_or_else(|| format!("report {i}"));
     let show = |k: &EpisodeKey| format!("{} task {} initial state {} seed {}", k.0.name(), k.1, k.2, k.3);
     let mut maps = Vec::with_capacity(reports.len());
@@ -216,10 +218,16 @@ pub fn paired_outcomes(reports: &[&Report], names: &[String]) -> crate::Result<V
     let mut out = Vec::with_capacity(first.per_episode.len());
     for e in &first.per_episode {
         let k = e.key();
+        if shared && !maps.iter().all(|m| m.contains_key(&k)) {
+            continue;
+        }
         let row = maps.iter().enumerate().map(|(i, m)| m.get(&k).copied().ok_or_else(|| crate::Error::Data { file: name(i), reason: format!("lacks the episode {} that {} holds: the reports are not of the same episodes", show(&k), name(0)) })).collect::<crate::Result<Vec<bool>>>()?;
         out.push((k, row));
     }
-    if let Some((i, m)) = maps.iter().enumerate().find(|(_, m)| m.len() != out.len()) {
+    if shared && out.is_empty() {
+        return Err(crate::Error::invalid("compare", names.join(" "), "the reports share no episode"));
+    }
+    if let Some((i, m)) = maps.iter().enumerate().find(|(_, m)| !shared && m.len() != out.len()) {
         let extra = reports[i].per_episode.iter().map(EpisodeResult::key).find(|k| !maps[0].contains_key(k)).map_or_else(String::new, |k| show(&k));
         return Err(crate::Error::Data { file: name(i), reason: format!("holds {} episodes, {} holds {} (first extra: {extra})", m.len(), name(0), out.len()) });
     }
@@ -374,18 +382,24 @@ mod tests {
         // The same episodes in another order pair by identity, not by position.
         let b = report(&[(Goal, 2, 0, 9, true), (Spatial, 0, 1, 8, true), (Spatial, 0, 0, 7, false)]);
         let names = ["a.json".to_string(), "b.json".to_string()];
-        let rows = paired_outcomes(&[&a, &b], &names).unwrap();
+        let rows = paired_outcomes(&[&a, &b], &names, false).unwrap();
         assert_eq!(rows, vec![((Spatial, 0, 0, 7), vec![true, false]), ((Spatial, 0, 1, 8), vec![false, true]), ((Goal, 2, 0, 9), vec![false, true])]);
         // Another seed is another episode; a missing, a repeated and an extra episode are refused
         // by the report's name and the episode.
         let other_seed = report(&[(Goal, 2, 0, 9, true), (Spatial, 0, 1, 8, true), (Spatial, 0, 0, 6, false)]);
-        let e = paired_outcomes(&[&a, &other_seed], &names).unwrap_err().to_string();
+        let e = paired_outcomes(&[&a, &other_seed], &names, false).unwrap_err().to_string();
         assert!(e.contains("b.json") && e.contains("lacks the episode spatial task 0 initial state 0 seed 7"), "{e}");
         let twice = report(&[(Goal, 2, 0, 9, true), (Goal, 2, 0, 9, true), (Spatial, 0, 1, 8, true), (Spatial, 0, 0, 7, false)]);
-        let e = paired_outcomes(&[&a, &twice], &names).unwrap_err().to_string();
+        let e = paired_outcomes(&[&a, &twice], &names, false).unwrap_err().to_string();
         assert!(e.contains("b.json") && e.contains("holds the episode goal task 2 initial state 0 seed 9 twice"), "{e}");
         let extra = report(&[(Goal, 2, 0, 9, true), (Spatial, 0, 1, 8, true), (Spatial, 0, 0, 7, false), (Goal, 3, 0, 1, true)]);
-        let e = paired_outcomes(&[&a, &extra], &names).unwrap_err().to_string();
+        let e = paired_outcomes(&[&a, &extra], &names, false).unwrap_err().to_string();
         assert!(e.contains("b.json") && e.contains("holds 4 episodes") && e.contains("first extra: goal task 3 initial state 0 seed 1"), "{e}");
+        // Shared: the episodes both hold, in the first report's order; none shared is refused.
+        let rows = paired_outcomes(&[&extra, &other_seed], &names, true).unwrap();
+        assert_eq!(rows, vec![((Goal, 2, 0, 9), vec![true, true]), ((Spatial, 0, 1, 8), vec![true, true])]);
+        let apart = report(&[(Goal, 5, 0, 9, true)]);
+        let e = paired_outcomes(&[&a, &apart], &names, true).unwrap_err().to_string();
+        assert!(e.contains("share no episode"), "{e}");
     }
 }

@@ -223,6 +223,10 @@ pub struct CompareArgs {
     /// scripted expert's report under the same perturbation: the episodes that stay feasible)
     #[arg(long, value_name = "REPORT")]
     split: Option<String>,
+    /// pair on the episodes every report holds (the 500 spatial episodes of an all-suite report
+    /// against a spatial-only one); without it, reports of other episodes are refused
+    #[arg(long)]
+    shared: bool,
 }
 
 fn read_report(f: &str) -> Result<vla_lab::eval::Report> {
@@ -238,12 +242,16 @@ pub fn compare(a: &CompareArgs) -> Result<()> {
     names.extend(a.minus.iter().cloned());
     names.extend(a.split.iter().cloned());
     let reports = names.iter().map(|f| read_report(f)).collect::<Result<Vec<_>>>()?;
-    let rows = paired_outcomes(&reports.iter().collect::<Vec<_>>(), &names)?;
+    let rows = paired_outcomes(&reports.iter().collect::<Vec<_>>(), &names, a.shared)?;
     let minus = !a.minus.is_empty();
     let split = a.split.as_ref().map(|_| names.len() - 1);
     let one = |b: bool| f64::from(u8::from(b));
     let delta = |o: &[bool]| one(o[1]) - one(o[0]);
     let diff = |o: &[bool]| if minus { delta(o) - (one(o[3]) - one(o[2])) } else { delta(o) };
+    if a.shared {
+        let left: Vec<String> = names.iter().zip(&reports).map(|(f, r)| format!("{} of {f}'s {}", r.per_episode.len() - rows.len(), r.per_episode.len())).collect();
+        println!("shared episodes: {}; left out {}", rows.len(), left.join(", "));
+    }
     println!("{} − {}{}, paired over {} episodes (suite, task, initial state, seed)", a.other, a.base, if minus { format!(", minus {} − {}", a.minus[1], a.minus[0]) } else { String::new() }, rows.len());
     let rate = |sel: &[&Vec<bool>], i: usize| {
         let k = sel.iter().filter(|o| o[i]).count();
