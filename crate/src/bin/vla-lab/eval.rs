@@ -244,10 +244,10 @@ pub fn compare(a: &CompareArgs) -> Result<()> {
     let reports = names.iter().map(|f| read_report(f)).collect::<Result<Vec<_>>>()?;
     let rows = paired_outcomes(&reports.iter().collect::<Vec<_>>(), &names, a.shared)?;
     let minus = !a.minus.is_empty();
-    let split = a.split.as_ref().map(|_| names.len() - 1);
     let one = |b: bool| f64::from(u8::from(b));
     let delta = |o: &[bool]| one(o[1]) - one(o[0]);
-    let diff = |o: &[bool]| if minus { delta(o) - (one(o[3]) - one(o[2])) } else { delta(o) };
+    let delta2 = |o: &[bool]| one(o[3]) - one(o[2]);
+    let diff = |o: &[bool]| if minus { delta(o) - delta2(o) } else { delta(o) };
     if a.shared {
         let left: Vec<String> = names.iter().zip(&reports).map(|(f, r)| format!("{} of {f}'s {}", r.per_episode.len() - rows.len(), r.per_episode.len())).collect();
         println!("shared episodes: {}; left out {}", rows.len(), left.join(", "));
@@ -265,9 +265,9 @@ pub fn compare(a: &CompareArgs) -> Result<()> {
     };
     let w = groups.iter().map(|g| g.0.chars().count()).max().unwrap_or(0).max("episodes".len());
     println!("{:<w$} {:<8} {:>4}  {:<19} {:<19} {:<21}{}", "episodes", "suite", "n", "base (95 % CI)", "other (95 % CI)", "Δ paired (95 % CI)", if minus { format!(" {:<21} {:<21}", "Δ2 (BASE2 → OTHER2)", "Δ − Δ2 (95 % CI)") } else { String::new() } + " won / lost (OTHER against BASE)");
-    let mut last = (0.0, [0.0, 0.0], 0);
+    // The split report, when given, is the last of the paired outcomes.
     for (label, keep) in &groups {
-        let in_group: Vec<&(vla_lab::eval::report::EpisodeKey, Vec<bool>)> = rows.iter().filter(|(_, o)| keep.is_none_or(|k| split.is_some_and(|i| o[i] == k))).collect();
+        let in_group: Vec<&(vla_lab::eval::report::EpisodeKey, Vec<bool>)> = rows.iter().filter(|(_, o)| keep.is_none_or(|k| o[names.len() - 1] == k)).collect();
         let mut suites: Vec<vla_lab::tasks::Suite> = in_group.iter().map(|(k, _)| k.0).collect();
         suites.sort();
         suites.dedup();
@@ -277,23 +277,14 @@ pub fn compare(a: &CompareArgs) -> Result<()> {
             if sel.is_empty() {
                 continue;
             }
-            let d: Vec<f64> = sel.iter().map(|o| diff(o)).collect();
+            let mean_of = |f: &dyn Fn(&[bool]) -> f64| ci(mean95(&sel.iter().map(|o| f(o)).collect::<Vec<_>>()));
             let (won, lost) = (sel.iter().filter(|o| o[1] && !o[0]).count(), sel.iter().filter(|o| o[0] && !o[1]).count());
-            let extra = if minus {
-                let d1: Vec<f64> = sel.iter().map(|o| delta(o)).collect();
-                let d2: Vec<f64> = sel.iter().map(|o| one(o[3]) - one(o[2])).collect();
-                format!("{:<21} {:<21} {:<21} ", ci(mean95(&d1)), ci(mean95(&d2)), ci(mean95(&d)))
-            } else {
-                format!("{:<21} ", ci(mean95(&d)))
-            };
+            let extra = if minus { format!("{:<21} {:<21} {:<21} ", mean_of(&delta), mean_of(&delta2), mean_of(&diff)) } else { format!("{:<21} ", mean_of(&diff)) };
             println!("{label:<w$} {:<8} {:>4}  {} {} {extra}{won} / {lost}", suite.map_or("all", |s| s.name()), sel.len(), rate(&sel, 0), rate(&sel, 1));
-            if keep.is_none() && suite.is_none() {
-                let (m, b) = mean95(&d);
-                last = (m, b, sel.len());
-            }
         }
     }
-    println!("delta={:+.1} lo={:+.1} hi={:+.1} n={}", last.0, last.1[0], last.1[1], last.2);
+    let (m, [lo, hi]) = mean95(&rows.iter().map(|(_, o)| diff(o)).collect::<Vec<_>>());
+    println!("delta={m:+.1} lo={lo:+.1} hi={hi:+.1} n={}", rows.len());
     Ok(())
 }
 
