@@ -218,29 +218,34 @@ test('the reasoner searches around the playing policy live: tree, ghost, latency
     await page.click('#play-policy');
     await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).searches >= 2, null, { timeout: LIMIT });
     let st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
-    assert.equal(st.tree.parent.length, 1 + 2 * 4, 'depth 2, k 4: the root and 8 children');
-    assert.ok(st.tree.chosen >= 1 && st.tree.chosen <= 4, 'the chosen child is a child of the root');
+    // The defaults (the search measured to help): depth 1, 4 samples of the policy's own
+    // distribution and its proposal as the root's children, the gate at 0.
+    assert.deepEqual([st.settings.search.expansion, st.settings.search.depth, st.settings.search.n], ['policy', 1, 4]);
+    assert.equal(st.tree.parent.length, 1 + 4 + 1, 'depth 1, k 4 and the gate: the root, 4 samples and the proposal');
+    assert.ok(st.tree.proposal_child != null && st.tree.chosen >= 1 && st.tree.chosen <= 5, 'the chosen child is a child of the root');
     assert.match(await page.textContent('#reasoner-info'), /policy [\d.]+ \+ world [\d.]+ \+ value [\d.]+ \+ search [\d.]+ ms/);
-    assert.equal(await page.locator('#tree circle').count(), 9);
+    assert.equal(await page.locator('#tree circle').count(), 6);
     assert.equal(await page.locator('#tree circle.chosen').count(), 1);
+    // The gate: the proposal's node is marked in the tree and the verdict shown.
+    await page.waitForFunction(() => document.querySelectorAll('#tree circle.proposal').length === 1 && /gate 0: the (blend ran|proposal kept)/.test(document.getElementById('reasoner-info').textContent), null, { timeout: LIMIT });
     // Clicking a node shows its imagined future.
     // (Dispatched in the page: the tree is redrawn after every search, so a located circle can be
     // replaced between locating and clicking it.)
-    await page.evaluate(() => document.querySelectorAll('#tree circle')[5].dispatchEvent(new MouseEvent('click')));
-    await page.waitForFunction(() => /node \d+ \(depth 2\)/.test(document.getElementById('ghost-caption').textContent), null, { timeout: LIMIT });
-    // Live: α and depth change mid-episode, the oracle world model too.
+    await page.evaluate(() => document.querySelectorAll('#tree circle')[3].dispatchEvent(new MouseEvent('click')));
+    await page.waitForFunction(() => /node \d+ \(depth 1\)/.test(document.getElementById('ghost-caption').textContent), null, { timeout: LIMIT });
+    // Live: depth changes mid-episode, the oracle world model too (below the root, where the
+    // policy was never asked, residuals around the chosen child).
     await page.fill('#r-depth', '3');
     await page.dispatchEvent('#r-depth', 'change');
     await page.selectOption('#r-world', 'oracle');
     const n0 = st.searches;
-    await page.waitForFunction((n) => { const s = JSON.parse(window.vlaLab.lab.reasonerState()); return s.searches > n + 1 && s.tree.parent.length === 13; }, n0, { timeout: LIMIT });
+    await page.waitForFunction((n) => { const s = JSON.parse(window.vlaLab.lab.reasonerState()); return s.searches > n + 1 && s.tree.parent.length === 1 + 3 * 4 + 1; }, n0, { timeout: LIMIT });
     st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
     assert.equal(st.settings.world, 'oracle');
     assert.equal(st.error, null);
-    // The gate, live: the proposal's node is marked in the tree and the verdict shown.
-    await page.selectOption('#r-gate', '0');
-    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.reasonerState()).tree.proposal_child != null, null, { timeout: LIMIT });
-    await page.waitForFunction(() => document.querySelectorAll('#tree circle.proposal').length === 1 && /gate 0: the (blend ran|proposal kept)/.test(document.getElementById('reasoner-info').textContent), null, { timeout: LIMIT });
+    // The gate off, live: Algorithm 1's pass, the root's children candidates only.
+    await page.selectOption('#r-gate', 'off');
+    await page.waitForFunction(() => { const t = JSON.parse(window.vlaLab.lab.reasonerState()).tree; return t.proposal_child == null && t.parent.length === 1 + 3 * 4; }, null, { timeout: LIMIT });
     // The iterated search, live: 8 simulations, each through the root; the tree view draws every
     // node, and the link carries the setting.
     await page.selectOption('#r-sims', '8');
@@ -281,7 +286,7 @@ test('a link carries the policy stack and the reasoner controls: the page applie
     const rs = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
     assert.equal(rs.settings.world, 'oracle');
     assert.equal(rs.settings.search.k, 3);
-    assert.equal(rs.tree.parent.length, 1 + 3 * 3, 'depth 3, k 3: the root and k children at each of 3 levels');
+    assert.equal(rs.tree.parent.length, 1 + 3 * 3 + 1, 'depth 3, k 3 and the gate at 0 (the default): the root, k children at each of 3 levels and the proposal');
     // The URL still holds every setting (the page rewrites it from its controls).
     const search = new URLSearchParams(await page.evaluate(() => location.search));
     for (const [k, v] of new URLSearchParams(query)) assert.equal(search.get(k), v, `URL parameter ${k}`);

@@ -101,7 +101,7 @@ test('the reasoner in wasm: benchReasoner prints the native line format; the Lab
   assert.deepEqual([lab.tick, lab.hash()], [tick, hash]);
   const after = JSON.parse(lab.reasonerState());
   assert.ok(after.searches >= 1, JSON.stringify(after));
-  assert.equal(after.tree.parent.length, 1 + 1 * 3);
+  assert.equal(after.tree.parent.length, 1 + 1 * 3 + 1, 'depth 1, k 3 and the default gate\'s proposal child');
   assert.equal(lab.reasonerGhost(2).length, 64 * 64 * 4);
   assert.throws(() => lab.reasonerGhost(9), /invalid node `9`/);
   lab.free();

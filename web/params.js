@@ -8,7 +8,7 @@ export const DEFAULTS = Object.freeze({
   // `weights`: the hybrid's SFT weights (the committed default) or its RL-aligned ones (GRPO).
   decoder: 'hybrid', weights: 'sft', cot: 'full', execute: 0, ensemble: 'off', kernels: null, play: null,
   // The reasoner's controls (VLA-Reasoner; the CLI's defaults).
-  reasoner: false, alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, world: 'learned', expansion: 'residual', scope: 'task', gate: 'off', sims: 'off', value: 'image',
+  reasoner: false, alpha: 0.6, depth: 1, k: 4, n: 4, every: 8, world: 'learned', expansion: 'policy', scope: 'task', gate: '0', sims: 'off', value: 'image',
   // An evaluation (the Evaluate panel): `eval` starts it once the weights load; its suite
   // (`all` or one), tasks (null: all ten), episodes per task and seed.
   eval: false, esuite: 'all', etasks: null, ek: 3, eseed: 0,

@@ -13,6 +13,7 @@
 
 use crate::Result;
 use crate::policy::infer::{CotMode, Engine, Inputs};
+use crate::reasoner::search::Config;
 use crate::reasoner::{Parts, Reasoner, Settings, WorldKind};
 use crate::rng::Rng;
 use crate::scene::hash::TrajectoryHash;
@@ -89,9 +90,11 @@ pub fn pick_file() -> Result<String> {
     Ok(out)
 }
 
-/// One search with `parts` and default settings, learned and oracle world models, on task 1 of
-/// the goal suite (initial state 0, four ticks in) around a fixed proposal: `learned=<tree
-/// digest> oracle=<tree digest> action=<hash of the executed chunk>`.
+/// One search with `parts` and the residual search's settings ([`Config::RESIDUAL`]: the KDE,
+/// two levels of the world model and the value; the default's policy samples need a policy's
+/// distribution, which the page-against-CLI episodes cover), learned and oracle world models, on
+/// task 1 of the goal suite (initial state 0, four ticks in) around a fixed proposal:
+/// `learned=<tree digest> oracle=<tree digest> action=<hash of the executed chunk>`.
 pub fn reasoner_line(parts: &Parts) -> Result<String> {
     let inst = find(Suite::Goal, 1)?.instance(0)?;
     let mut scene = Scene::with_layout(inst.layout.clone());
@@ -102,7 +105,7 @@ pub fn reasoner_line(parts: &Parts) -> Result<String> {
     let mut out = Vec::new();
     let mut action = TrajectoryHash::new();
     for world in [WorldKind::Learned, WorldKind::Oracle] {
-        let mut r = Reasoner::new(parts.clone(), Settings { world, ..Settings::default() })?;
+        let mut r = Reasoner::new(parts.clone(), Settings { world, search: Config::RESIDUAL, ..Settings::default() })?;
         r.set_task(inst.suite.task_id(inst.task))?;
         let a = r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(11))?;
         for v in a {

@@ -320,6 +320,23 @@ fn weights_convert_writes_an_int8_copy_that_loads_and_refuses_bad_input() {
     assert!(d0 == std::fs::read(page_default).unwrap(), "draw 0 of hybrid-wide-16ep-ct4 is the committed hybrid/weights.bin");
     assert!(d1 != d0 && d1.len() == d0.len(), "draw 1 is another rounding, as large");
     vla_lab::policy::weights::Weights::load(&drawn1).unwrap();
+    // A reasoner part: the page's value and world model are the int8 copies of the files trained
+    // on the default policy's rollouts, byte for byte; the copy keeps the kind and the header.
+    let parts = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/");
+    for (name, kind) in [("value", "value"), ("world_model", "world-model")] {
+        let (from, page) = (format!("{parts}reasoner-rollouts-ct4/{name}.bin"), format!("{parts}reasoner/{name}.bin"));
+        let copy = dir.join(format!("{name}.bin"));
+        let (code, stdout, stderr) = run(&["weights", "convert", &from, "--out", copy.to_str().unwrap(), "--dtype", "i8"]);
+        assert_eq!(code, 0, "{stderr}");
+        assert!(stdout.contains(&format!("({kind} file)")) && stdout.contains("largest change 0.00"), "{stdout}");
+        let bytes = std::fs::read(&copy).unwrap();
+        assert!(bytes == std::fs::read(&page).unwrap(), "the int8 copy of {from} is the committed {page}");
+        let (a, b) = (vla_lab::reasoner::file::TensorFile::load(from.as_ref(), kind).unwrap(), vla_lab::reasoner::file::TensorFile::load(&copy, kind).unwrap());
+        assert_eq!((a.meta, a.tensors.len()), (b.meta, b.tensors.len()), "the copy keeps the header and every tensor");
+        let (code, _, stderr) = run(&["weights", "convert", &from, "--out", copy.to_str().unwrap(), "--dtype", "i8", "--draw", "1"]);
+        assert_eq!(code, 2, "{stderr}");
+        assert!(stderr.contains("invalid --draw `1`: applies to a decoder's weight file"), "{stderr}");
+    }
     for (args, needle) in [
         (vec!["weights", "convert", input, "--out", out.to_str().unwrap(), "--dtype", "f16", "--draw", "2"], "invalid --draw `2`: only applies with --dtype i8"),
         (vec!["weights", "convert", input, "--out", mixed.to_str().unwrap(), "--dtype", "i8", "--keep-f16", "patch.,kq"], "invalid --keep-f16 `patch.,kq`: no tensor's name starts with `kq`"),

@@ -6,11 +6,18 @@ use vla_lab::dataset::{self, EpisodeJob};
 use vla_lab::eval::{Chunk, Observation, Policy, run_episode};
 use vla_lab::expert::Mode;
 use vla_lab::policy::layout::Decoder;
+use vla_lab::reasoner::search::Config;
 use vla_lab::reasoner::train::{Recipe, Run, train_value, train_world};
 use vla_lab::reasoner::{Parts, ReasonerPolicy, Settings, WorldKind};
 use vla_lab::rng::Rng;
 use vla_lab::scene::{ACTION_DIM, Scene};
 use vla_lab::tasks::{Instance, Suite, find};
+
+/// The residual search ([`Config::RESIDUAL`], the default before 2026-12-24): the tests' fake
+/// proposers give no action distribution for the default's policy samples.
+fn residual() -> Settings {
+    Settings { search: Config::RESIDUAL, ..Settings::default() }
+}
 
 fn temp_dir(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("vla-lab-reasoner-{name}-{}", std::process::id()));
@@ -105,7 +112,7 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     // α = 1: the executed actions are the policy's, bit for bit, though the search runs.
     let inst = find(Suite::Object, 0).unwrap().instance(4).unwrap();
     let base: Box<dyn Policy> = Box::new(Proposer { rng: Rng::new(0) });
-    let mut s = Settings::default();
+    let mut s = residual();
     s.search.alpha = 1.0;
     let mut with = ReasonerPolicy::new(base, parts.clone(), s).unwrap();
     let b = run_episode(&inst, &mut with, Default::default(), 9, &mut |_| {});
@@ -119,7 +126,7 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
 
     // --gate inf at the default α: the search runs with the proposal as a child, and never
     // injects: the policy's trajectory again, hash for hash.
-    let mut s = Settings::default();
+    let mut s = residual();
     s.search.gate = Some(f32::INFINITY);
     let mut gated = ReasonerPolicy::new(Box::new(Proposer { rng: Rng::new(0) }), parts.clone(), s).unwrap();
     let g = run_episode(&inst, &mut gated, Default::default(), 9, &mut |_| {});
@@ -130,7 +137,7 @@ fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     assert_eq!(g.hash, c.hash, "--gate inf must execute exactly the policy's actions");
 
     // α = 0.2 with the oracle: a different trajectory.
-    let mut s2 = Settings { world: WorldKind::Oracle, ..Settings::default() };
+    let mut s2 = Settings { world: WorldKind::Oracle, ..residual() };
     s2.search.alpha = 0.2;
     let mut other = ReasonerPolicy::new(Box::new(Proposer { rng: Rng::new(0) }), parts.clone(), s2).unwrap();
     let d = run_episode(&inst, &mut other, Default::default(), 9, &mut |_| {});
@@ -184,7 +191,7 @@ fn with_the_gate_the_proposal_child_under_the_oracle_is_the_policys_own_outcome(
     }
     let proposal: Vec<f32> = (0..parts.chunk * ACTION_DIM).map(|i| if i % ACTION_DIM == ACTION_DIM - 1 { 1.0 } else { ((i * 13 % 11) as f32 - 5.0) / 8.0 }).collect();
     for gate in [0.0, 0.05, f32::INFINITY] {
-        let mut s = Settings { world: WorldKind::Oracle, ..Settings::default() };
+        let mut s = Settings { world: WorldKind::Oracle, ..residual() };
         s.search.gate = Some(gate);
         let mut r = Reasoner::new(parts.clone(), s).unwrap();
         r.set_task(inst.suite.task_id(inst.task)).unwrap();
@@ -329,7 +336,7 @@ fn the_task_scoped_kde_never_proposes_a_chunk_of_another_task() {
     // task's prior (task a) offers only a's.
     let proposal = vec![-0.4f32; dim];
     for (scope, near) in [(KdeScope::Task, 0.5f32), (KdeScope::All, -0.5)] {
-        let mut s = Settings::default();
+        let mut s = residual();
         s.search.scope = scope;
         s.search.expansion = Expansion::Kde;
         let mut r = Reasoner::new(parts.clone(), s).unwrap();
@@ -348,16 +355,16 @@ fn the_task_scoped_kde_never_proposes_a_chunk_of_another_task() {
     }
     // A task the file has no chunks of, and a file without task ids, are named; the pooled
     // scope still works with the latter.
-    let mut r = Reasoner::new(parts.clone(), Settings::default()).unwrap();
+    let mut r = Reasoner::new(parts.clone(), residual()).unwrap();
     let e = r.set_task(Suite::Long.task_id(3)).unwrap_err().to_string();
     assert!(e.contains("0 chunks of task 33"), "{e}");
     parts.kde_tasks = None;
-    let mut r = Reasoner::new(parts.clone(), Settings::default()).unwrap();
+    let mut r = Reasoner::new(parts.clone(), residual()).unwrap();
     let e = r.set_task(a).unwrap_err().to_string();
     assert!(e.contains("no task ids") && e.contains("vla-lab train kde"), "{e}");
     let e = r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(0)).unwrap_err().to_string();
     assert!(e.contains("no task ids"), "{e}");
-    let mut s = Settings::default();
+    let mut s = residual();
     s.search.scope = KdeScope::All;
     let mut r = Reasoner::new(parts, s).unwrap();
     r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(0)).unwrap();
@@ -371,7 +378,7 @@ fn residual_candidates_are_the_proposal_moved_by_one_offset_per_chunk() {
     let inst = find(Suite::Spatial, 4).unwrap().instance(1).unwrap();
     let scene = Scene::with_layout(inst.layout.clone());
     let proposal: Vec<f32> = (0..parts.chunk * ACTION_DIM).map(|i| ((i % ACTION_DIM) as f32 - 3.0) / 10.0).collect();
-    let mut s = Settings::default();
+    let mut s = residual();
     s.search.expansion = Expansion::Residual;
     s.search.bandwidth = 0.3;
     let mut r = Reasoner::new(parts, s).unwrap();

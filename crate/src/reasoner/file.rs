@@ -81,15 +81,25 @@ impl TensorFile {
 
     /// Reads a file's bytes, which must be of `kind`; `file` names it in errors.
     pub fn from_bytes(bytes: &[u8], kind: &str, file: &str) -> Result<Self> {
+        Self::read(bytes, Some(kind), file)
+    }
+
+    /// Reads a reasoner file of any kind (`weights convert`); `file` names it in errors.
+    pub fn from_bytes_any(bytes: &[u8], file: &str) -> Result<Self> {
+        Self::read(bytes, None, file)
+    }
+
+    fn read(bytes: &[u8], kind: Option<&str>, file: &str) -> Result<Self> {
         let bad = |reason: String| Error::Data { file: file.to_string(), reason };
-        let body = unseal(bytes, &MAGIC, VERSION, 8 + 4 + 4 + 2 + 4 + 4 + 8, &format!("reasoner file; expected a {kind} file"), file)?;
+        let what = kind.map_or_else(|| "reasoner file".to_string(), |k| format!("reasoner file; expected a {k} file"));
+        let body = unseal(bytes, &MAGIC, VERSION, 8 + 4 + 4 + 2 + 4 + 4 + 8, &what, file)?;
         let mut r = Reader { b: body, at: 12 };
         let short = || bad("truncated".into());
         let code = r.u32();
         let dtype = code.and_then(Dtype::from_code).ok_or_else(|| bad(format!("unknown value type {code:?} ({})", Dtype::CODES)))?;
         let n = r.u16().ok_or_else(short)? as usize;
         let found = r.take(n).and_then(|s| std::str::from_utf8(s).ok()).ok_or_else(short)?.to_string();
-        if found != kind {
+        if let Some(kind) = kind.filter(|k| *k != found) {
             return Err(bad(format!("a {found} file where a {kind} file was expected")));
         }
         let n = r.u32().ok_or_else(short)? as usize;
@@ -239,6 +249,7 @@ mod tests {
         let f = sample();
         let bytes = f.to_bytes(Dtype::F32);
         assert_eq!(TensorFile::from_bytes(&bytes, "value", "v.bin").unwrap(), f);
+        assert_eq!(TensorFile::from_bytes_any(&bytes, "v.bin").unwrap(), f);
         let err = |b: &[u8], kind: &str| TensorFile::from_bytes(b, kind, "v.bin").unwrap_err().to_string();
         assert!(err(&bytes, "world-model").contains("a value file where a world-model file was expected"), "{}", err(&bytes, "world-model"));
         let mut corrupt = bytes.clone();

@@ -154,20 +154,24 @@ pub struct Config {
     /// Eq. 1's injection strength: 1 executes the policy's action, 0 the reasoner's. Default 0.6,
     /// the paper's best in Fig. 5.
     pub alpha: f32,
-    /// Maximum depth (Algorithm 1's `MaxDepth`), in chunks. Default 2: two chunks (16 ticks, 0.8 s)
+    /// Maximum depth (Algorithm 1's `MaxDepth`), in chunks. Default 1 (measured: README, *Around
+    /// the all-suite contrast default*); [`Config::RESIDUAL`]'s 2: two chunks (16 ticks, 0.8 s)
     /// ahead, as far as a one-step-trained world model stays useful.
     pub depth: usize,
     /// Children per expansion (Eq. 2's k). Default 4.
     pub k: usize,
-    /// Samples per expansion (Eq. 2's N). Default 64: k is "relatively small compared to N".
+    /// Samples per expansion (Eq. 2's N). Default 4, every sample of the policy kept;
+    /// [`Config::RESIDUAL`]'s 64: k is "relatively small compared to N".
     pub n: usize,
     /// Search every this many control ticks (sparse, as the paper runs it); between searches the
     /// policy's chunks run alone. Default 8: once per policy chunk.
     pub every: u32,
     /// Eq. 5's exploration constant. Default 1/√2 (the paper's example).
     pub c: f32,
-    /// How children are proposed. Default `residual` (the measured best: README, "Results:
-    /// task-aware candidates"); `kde` is the paper's.
+    /// How children are proposed. Default `policy` (the measured best around the default policy:
+    /// README, *Around the all-suite contrast default*, +19.2 paired over `residual` there);
+    /// [`Config::RESIDUAL`]'s `residual` was the best before (README, "Results: task-aware
+    /// candidates"); `kde` is the paper's.
     pub expansion: Expansion,
     /// Which chunks the KDE is fitted on. Default `task`.
     pub scope: KdeScope,
@@ -181,7 +185,7 @@ pub struct Config {
     /// a child of the root like any candidate, every root child is simulated as what would
     /// execute (Eq. 1's blend of the proposal and its action), and the blend is executed only
     /// when the best child's Q beats the proposal child's by more than D; D = ∞ is the policy
-    /// alone.
+    /// alone. Default `Some(0)`; [`Config::RESIDUAL`]'s `None`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gate: Option<f32>,
     /// `--sims S` (issue 13, part 5): `None` is Algorithm 1's one pass (`depth` expansions down
@@ -195,12 +199,23 @@ pub struct Config {
 }
 
 impl Default for Config {
+    /// [`Config::POLICY_SAMPLES`].
     fn default() -> Self {
-        Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Residual, scope: KdeScope::Task, bandwidth: 0.3, gripper: Gripper::Vote, gate: None, sims: None }
+        Self::POLICY_SAMPLES
     }
 }
 
 impl Config {
+    /// The default since 2026-12-24, the search measured to help around the default policy
+    /// (README, *Around the all-suite contrast default*): k = 4 of N = 4 samples of the policy's
+    /// own action distribution, one chunk deep, the proposal scored beside them and the blend
+    /// injected only when a sample beats it (the gate at 0), α 0.6 (Eq. 1, the paper's).
+    pub const POLICY_SAMPLES: Self = Self { depth: 1, n: 4, expansion: Expansion::Policy, gate: Some(0.0), ..Self::RESIDUAL };
+    /// The default before (2026-12-17 to 12-23; the README's commands of that time that leave
+    /// these flags out ran it): residuals ×0.3 of the task's KDE bandwidth around the proposal,
+    /// depth 2, k 4 of N 64, no gate, α 0.6.
+    pub const RESIDUAL: Self = Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Residual, scope: KdeScope::Task, bandwidth: 0.3, gripper: Gripper::Vote, gate: None, sims: None };
+
     /// Checks every field, naming the one at fault.
     pub fn check(&self) -> Result<()> {
         if !(self.alpha.is_finite() && (0.0..=1.0).contains(&self.alpha)) {
@@ -786,14 +801,15 @@ pub mod fake {
         tree
     }
 
-    /// The golden tree's Q per node, 4 decimals, space-separated (seed 7, default settings).
+    /// The golden tree's Q per node, 4 decimals, space-separated (seed 7, the residual search's
+    /// settings, [`Config::RESIDUAL`]: the fakes give no policy distribution to sample).
     pub fn golden_q() -> String {
-        run(7, &Config::default()).q.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(" ")
+        run(7, &Config::RESIDUAL).q.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(" ")
     }
 
     /// The iterated search's settings in its golden tree: 10 simulations, depth 3, with the gate.
     pub fn iterated_config() -> Config {
-        Config { sims: Some(10), depth: 3, gate: Some(0.0), ..Config::default() }
+        Config { sims: Some(10), depth: 3, gate: Some(0.0), ..Config::RESIDUAL }
     }
 
     /// The iterated golden tree (seed 7, [`iterated_config`]): each node's Q (4 decimals) and
@@ -842,7 +858,7 @@ pub(crate) mod tests {
         let scene = Scene::with_layout(inst.layout.clone());
         let bodies = Bodies::of(&scene);
         let proposal = vec![0.25f32; dim];
-        let cfg = Config { expansion: Expansion::Policy, ..Config::default() };
+        let cfg = Config { expansion: Expansion::Policy, ..Config::RESIDUAL };
         let mut tree = Tree::with_capacity(cfg.nodes(), 8);
         let now = Present { scene: &scene, bodies: &bodies, instruction: &inst.instruction, proposal: &proposal, dist: Some(&dist) };
         search(&cfg, &small_kde(), &mut FakeWorld, &mut FakeValue, &now, &mut Rng::new(7), &mut tree).unwrap();
@@ -895,16 +911,16 @@ pub(crate) mod tests {
         assert_eq!(a[6], -0.3, "α = 0.6 > 0.5: the policy's gripper command");
         assert_eq!(inject(0.4, &p1, &r1)[6], 0.9, "α = 0.4: the reasoner's");
         // `--gripper policy`: the policy's command whatever α, the other dimensions blended.
-        let keep = Config { alpha: 0.0, gripper: Gripper::Policy, ..Config::default() };
+        let keep = Config { alpha: 0.0, gripper: Gripper::Policy, ..Config::RESIDUAL };
         let k = keep.inject(&p1, &r1);
         assert_eq!((k[0], k[6]), (0.6, -0.3));
-        assert_eq!(Config { alpha: 0.4, ..Config::default() }.inject(&p1, &r1), inject(0.4, &p1, &r1), "vote: Eq. 1 as it was");
+        assert_eq!(Config { alpha: 0.4, ..Config::RESIDUAL }.inject(&p1, &r1), inject(0.4, &p1, &r1), "vote: Eq. 1 as it was");
         assert!(Gripper::parse("sometimes").unwrap_err().to_string().contains("vote or policy"));
     }
 
     #[test]
     fn the_same_seed_gives_the_same_tree_node_for_node() {
-        let cfg = Config::default();
+        let cfg = Config::RESIDUAL;
         let a = run(7, &cfg);
         assert_eq!(a, run(7, &cfg));
         assert_ne!(a.action, run(8, &cfg).action);
@@ -970,14 +986,14 @@ pub(crate) mod tests {
         assert_eq!(t.q[t.chosen.unwrap()], best);
         // One simulation is the root's expansion alone; the one-pass tree is unchanged by the
         // new field, and its digest by the empty counts.
-        let one = run(7, &Config { sims: Some(1), ..Config::default() });
-        assert_eq!((one.len(), one.sims[ROOT]), (1 + Config::default().k, 1));
-        assert!(run(7, &Config::default()).sims.is_empty());
+        let one = run(7, &Config { sims: Some(1), ..Config::RESIDUAL });
+        assert_eq!((one.len(), one.sims[ROOT]), (1 + Config::RESIDUAL.k, 1));
+        assert!(run(7, &Config::RESIDUAL).sims.is_empty());
         // Golden q/sims per node; the wasm tests check the same figures.
         assert_eq!(super::fake::golden_iterated(), GOLDEN_ITERATED);
-        let e = Config { sims: Some(0), ..Config::default() }.check().unwrap_err().to_string();
+        let e = Config { sims: Some(0), ..Config::RESIDUAL }.check().unwrap_err().to_string();
         assert!(e.contains("invalid sims `0`"), "{e}");
-        assert!(Config { sims: Some(MAX_SIMS + 1), ..Config::default() }.check().is_err());
+        assert!(Config { sims: Some(MAX_SIMS + 1), ..Config::RESIDUAL }.check().is_err());
     }
 
     /// `fake::golden_iterated()` as committed (regenerate by printing it, if the search changes on purpose).
@@ -985,14 +1001,14 @@ pub(crate) mod tests {
 
     #[test]
     fn noise_expansion_stays_near_the_proposal_and_bad_settings_are_named() {
-        let cfg = Config { expansion: Expansion::Noise, ..Config::default() };
+        let cfg = Config { expansion: Expansion::Noise, ..Config::RESIDUAL };
         let t = run(3, &cfg);
-        let kde_t = run(3, &Config { expansion: Expansion::Kde, bandwidth: 1.0, ..Config::default() });
+        let kde_t = run(3, &Config { expansion: Expansion::Kde, bandwidth: 1.0, ..Config::RESIDUAL });
         let dist = |tr: &Tree, c: usize| tr.action_of(c).iter().zip(tr.action_of(ROOT)).map(|(a, b)| (a - b).powi(2)).sum::<f32>();
         let noise_d: f32 = t.children_of(ROOT).map(|c| dist(&t, c)).sum();
         let kde_d: f32 = kde_t.children_of(ROOT).map(|c| dist(&kde_t, c)).sum();
         assert!(noise_d < kde_d, "noise children {noise_d} vs KDE children {kde_d}");
-        for (bad, name) in [(Config { alpha: 1.5, ..Config::default() }, "alpha"), (Config { n: 2, ..Config::default() }, "n"), (Config { depth: 0, ..Config::default() }, "depth")] {
+        for (bad, name) in [(Config { alpha: 1.5, ..Config::RESIDUAL }, "alpha"), (Config { n: 2, ..Config::RESIDUAL }, "n"), (Config { depth: 0, ..Config::RESIDUAL }, "depth")] {
             let e = bad.check().unwrap_err().to_string();
             assert!(e.contains(&format!("invalid {name}")), "{e}");
         }

@@ -105,13 +105,13 @@ pub struct SearchArgs {
     /// the injection a = α·a_vla + (1−α)·a_reasoner (default 0.6)
     #[arg(long, value_name = "A", value_parser = finite)]
     pub alpha: Option<f32>,
-    /// tree depth, chunks imagined ahead (default 2)
+    /// tree depth, chunks imagined ahead (default 1)
     #[arg(long, value_name = "D")]
     pub depth: Option<usize>,
     /// children kept per expansion (default 4)
     #[arg(long, value_name = "K")]
     pub k: Option<usize>,
-    /// candidates sampled per expansion (default 64)
+    /// candidates sampled per expansion (default 4)
     #[arg(long, value_name = "N")]
     pub n: Option<usize>,
     /// a search every M ticks (default 8: once per chunk)
@@ -123,15 +123,16 @@ pub struct SearchArgs {
     /// the candidates' kernel width, a multiple of the KDE's bandwidth (default 0.3)
     #[arg(long, value_name = "B", value_parser = finite)]
     pub bandwidth: Option<f32>,
-    /// inject only when the best child beats the proposal by D: off (default), inf or D ≥ 0
+    /// inject only when the best child beats the proposal by D: off (Algorithm 1: always), inf
+    /// or D ≥ 0 (default 0)
     #[arg(long, value_name = "D")]
     pub gate: Option<String>,
     /// simulations per search: off (Algorithm 1's one pass, the default) or 1 to 64, each a
     /// selection from the root, an expansion and a backup
     #[arg(long, value_name = "S")]
     pub sims: Option<String>,
-    /// candidates: kde (samples of the prior), residual (the proposal plus kernel offsets, the
-    /// default), noise, or policy (at the root, samples of the policy's own action distribution)
+    /// candidates: kde (samples of the prior), residual (the proposal plus kernel offsets), noise,
+    /// or policy (at the root, samples of the policy's own action distribution, the default)
     #[arg(long, value_name = "E")]
     pub expansion: Option<String>,
     /// the KDE over the current task's chunks (task, the default) or all tasks' (all)

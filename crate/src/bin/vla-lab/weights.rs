@@ -1,14 +1,16 @@
-//! `vla-lab weights convert`: a decoder's weight file in another value type (the page's int8
-//! copy of a trained model; the training run's f16 file stays beside it).
+//! `vla-lab weights convert`: a decoder's or a reasoner part's weight file in another value type
+//! (the page's int8 copy of a trained model; the training run's f16 file stays beside it).
 
 use vla_lab::numeric::Dtype;
 use vla_lab::policy::weights::Weights;
+use vla_lab::reasoner::file::{MAGIC as REASONER_MAGIC, TensorFile};
 use vla_lab::{Error, Result};
 
 #[derive(Debug, clap::Subcommand)]
 pub enum WeightsCmd {
-    /// write FILE's weights as --dtype (f32, f16, or i8: a scale per row, a quarter of f32) to
-    /// --out; prints both sizes and the largest change per tensor, relative to its largest value
+    /// write FILE's weights (a decoder's, or a reasoner part's: world model, value, KDE) as
+    /// --dtype (f32, f16, or i8: a scale per row, a quarter of f32) to --out; prints both sizes
+    /// and the largest change per tensor, relative to its largest value
     Convert(ConvertArgs),
 }
 
@@ -47,6 +49,10 @@ fn convert(a: &ConvertArgs) -> Result<()> {
     if from.canonicalize().ok().is_some_and(|f| to.canonicalize().ok() == Some(f)) {
         return Err(Error::invalid("--out", &a.out, "is the input file; write the copy elsewhere"));
     }
+    let raw = std::fs::read(from).map_err(|e| Error::Data { file: a.input.clone(), reason: e.to_string() })?;
+    if raw.starts_with(&REASONER_MAGIC) {
+        return convert_reasoner(a, dtype, &raw);
+    }
     let w = Weights::load(from)?;
     let keep: Vec<&str> = match &a.keep_f16 {
         None => Vec::new(),
@@ -81,6 +87,31 @@ fn convert(a: &ConvertArgs) -> Result<()> {
         let (n, p) = w.specs().iter().zip(&w.tensors).filter(|(s, _)| kept(&s.name)).fold((0, 0), |(n, p), (_, t)| (n + 1, p + t.len()));
         println!("kept in f16: {n} tensors, {p} parameters ({:.1} %)", 100.0 * p as f64 / w.parameters().max(1) as f64);
     }
+    println!("largest change {:.4} of a tensor's largest value (tensor `{}`)", worst.0, worst.1);
+    Ok(())
+}
+
+/// A reasoner file (world model, value, KDE): every tensor in `dtype`, the kind and header kept.
+fn convert_reasoner(a: &ConvertArgs, dtype: Dtype, raw: &[u8]) -> Result<()> {
+    for (flag, set, value) in [("--keep-f16", a.keep_f16.is_some(), a.keep_f16.clone().unwrap_or_default()), ("--draw", a.draw != 0, a.draw.to_string())] {
+        if set {
+            return Err(Error::invalid(flag, value, format!("applies to a decoder's weight file; {} is a reasoner file", a.input)));
+        }
+    }
+    let f = TensorFile::from_bytes_any(raw, &a.input)?;
+    let bytes = f.to_bytes(dtype);
+    let back = TensorFile::from_bytes(&bytes, &f.kind, &a.out)?;
+    std::fs::write(&a.out, &bytes).map_err(|e| Error::Data { file: a.out.clone(), reason: e.to_string() })?;
+    let worst = f
+        .tensors
+        .iter()
+        .zip(&back.tensors)
+        .map(|(x, y)| {
+            let top = x.data.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(f32::MIN_POSITIVE);
+            (x.data.iter().zip(&y.data).fold(0.0f32, |m, (p, q)| m.max((p - q).abs())) / top, x.name.clone())
+        })
+        .fold((0.0f32, String::new()), |a, b| if b.0 > a.0 { b } else { a });
+    println!("{} ({} file): {} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, f.kind, raw.len(), a.out, bytes.len(), 100.0 * bytes.len() as f64 / raw.len().max(1) as f64, f.parameters());
     println!("largest change {:.4} of a tensor's largest value (tensor `{}`)", worst.0, worst.1);
     Ok(())
 }
