@@ -73,15 +73,7 @@ fn convert(a: &ConvertArgs) -> Result<()> {
     let back = Weights::from_bytes(&bytes, &a.out)?;
     std::fs::write(to, &bytes).map_err(|e| Error::Data { file: a.out.clone(), reason: e.to_string() })?;
     let size = std::fs::metadata(from).map_or(0, |m| m.len());
-    let worst = w
-        .specs()
-        .iter()
-        .zip(w.tensors.iter().zip(&back.tensors))
-        .map(|(s, (x, y))| {
-            let top = x.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(f32::MIN_POSITIVE);
-            (x.iter().zip(y).fold(0.0f32, |m, (p, q)| m.max((p - q).abs())) / top, s.name.clone())
-        })
-        .fold((0.0f32, String::new()), |a, b| if b.0 > a.0 { b } else { a });
+    let worst = largest_change(w.specs().iter().zip(w.tensors.iter().zip(&back.tensors)).map(|(s, (x, y))| (s.name.as_str(), &x[..], &y[..])));
     println!("{}: {size} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, a.out, bytes.len(), 100.0 * bytes.len() as f64 / size.max(1) as f64, w.parameters());
     if !keep.is_empty() {
         let (n, p) = w.specs().iter().zip(&w.tensors).filter(|(s, _)| kept(&s.name)).fold((0, 0), |(n, p), (_, t)| (n + 1, p + t.len()));
@@ -102,16 +94,19 @@ fn convert_reasoner(a: &ConvertArgs, dtype: Dtype, raw: &[u8]) -> Result<()> {
     let bytes = f.to_bytes(dtype);
     let back = TensorFile::from_bytes(&bytes, &f.kind, &a.out)?;
     std::fs::write(&a.out, &bytes).map_err(|e| Error::Data { file: a.out.clone(), reason: e.to_string() })?;
-    let worst = f
-        .tensors
-        .iter()
-        .zip(&back.tensors)
-        .map(|(x, y)| {
-            let top = x.data.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(f32::MIN_POSITIVE);
-            (x.data.iter().zip(&y.data).fold(0.0f32, |m, (p, q)| m.max((p - q).abs())) / top, x.name.clone())
-        })
-        .fold((0.0f32, String::new()), |a, b| if b.0 > a.0 { b } else { a });
+    let worst = largest_change(f.tensors.iter().zip(&back.tensors).map(|(x, y)| (x.name.as_str(), &x.data[..], &y.data[..])));
     println!("{} ({} file): {} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, f.kind, raw.len(), a.out, bytes.len(), 100.0 * bytes.len() as f64 / raw.len().max(1) as f64, f.parameters());
     println!("largest change {:.4} of a tensor's largest value (tensor `{}`)", worst.0, worst.1);
     Ok(())
+}
+
+/// The largest change of any value over its tensor's largest magnitude, and that tensor's name,
+/// over `(name, before, after)` triples.
+fn largest_change<'a>(tensors: impl Iterator<Item = (&'a str, &'a [f32], &'a [f32])>) -> (f32, String) {
+    tensors
+        .map(|(name, x, y)| {
+            let top = x.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(f32::MIN_POSITIVE);
+            (x.iter().zip(y).fold(0.0f32, |m, (p, q)| m.max((p - q).abs())) / top, name)
+        })
+        .fold((0.0f32, String::new()), |a, (d, name)| if d > a.0 { (d, name.to_string()) } else { a })
 }
