@@ -13,8 +13,9 @@ use vla_lab::rng::Rng;
 use vla_lab::scene::{ACTION_DIM, Scene};
 use vla_lab::tasks::{Instance, Suite, find};
 
-/// The residual search ([`Config::RESIDUAL`], the default before 2026-12-24): the tests' fake
-/// proposers give no action distribution for the default's policy samples.
+/// The residual search ([`Config::RESIDUAL`], the default before the thirteenth session of
+/// 2026-12-23): the tests' fake proposers give no action distribution for the default's policy
+/// samples.
 fn residual() -> Settings {
     Settings { search: Config::RESIDUAL, ..Settings::default() }
 }

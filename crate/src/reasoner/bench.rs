@@ -1,8 +1,9 @@
 //! The reasoner's benchmark (`vla-lab bench reasoner`, and the same in wasm), one thread:
 //!
 //! 1. decision latency with the reasoner (depth 2, k 4, the search's N and expansion: by default
-//!    4 of the policy's own samples, 64 residuals before 2026-12-24; learned world model, image
-//!    value) as a multiple of the policy's decision alone, on the same observations (target ≤ 3×);
+//!    4 of the policy's own samples, 64 residuals before the thirteenth session of 2026-12-23;
+//!    learned world model, image value) as a multiple of the policy's decision alone, on the same
+//!    observations (target ≤ 3×);
 //! 2. leaf evaluation batched vs one at a time: a node's k children through the world model and
 //!    the value heads in one call each, vs k calls each (target ≥ 4×). The states' rendering and
 //!    encoding are the same work either way and are timed apart, as `render_ms`;

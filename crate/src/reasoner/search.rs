@@ -206,14 +206,14 @@ impl Default for Config {
 }
 
 impl Config {
-    /// The default since 2026-12-24, the search measured to help around the default policy
+    /// The default since the thirteenth session (2026-12-23), the search measured to help around the default policy
     /// (README, *Around the all-suite contrast default*): k = 4 of N = 4 samples of the policy's
     /// own action distribution, one chunk deep, the proposal scored beside them and the blend
     /// injected only when a sample beats it (the gate at 0), α 0.6 (Eq. 1, the paper's).
     pub const POLICY_SAMPLES: Self = Self { depth: 1, n: 4, expansion: Expansion::Policy, gate: Some(0.0), ..Self::RESIDUAL };
-    /// The default before (2026-12-17 to 12-23; the README's commands of that time that leave
-    /// these flags out ran it): residuals ×0.3 of the task's KDE bandwidth around the proposal,
-    /// depth 2, k 4 of N 64, no gate, α 0.6.
+    /// The default before (2026-12-17 to the twelfth session of 12-23; the README's commands of
+    /// that time that leave these flags out ran it): residuals ×0.3 of the task's KDE bandwidth
+    /// around the proposal, depth 2, k 4 of N 64, no gate, α 0.6.
     pub const RESIDUAL: Self = Self { alpha: 0.6, depth: 2, k: 4, n: 64, every: 8, c: std::f32::consts::FRAC_1_SQRT_2, expansion: Expansion::Residual, scope: KdeScope::Task, bandwidth: 0.3, gripper: Gripper::Vote, gate: None, sims: None };
 
     /// Checks every field, naming the one at fault.

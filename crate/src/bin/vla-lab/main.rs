@@ -61,8 +61,8 @@ enum Command {
     /// on the first demonstration states (training fit); prints the per-task table, writes the
     /// JSON report. --reasoner on wraps a trained decoder in VLA-Reasoner's search (defaults: α
     /// 0.6, depth 1, k 4 of N 4 samples of the policy's own distribution, the gate at 0, every 8
-    /// ticks, c 1/√2, learned world model, image value; before 2026-12-24: depth 2, N 64,
-    /// residual expansion ×0.3 of the task's KDE bandwidth, no gate)
+    /// ticks, c 1/√2, learned world model, image value; before the thirteenth session of
+    /// 2026-12-23: depth 2, N 64, residual expansion ×0.3 of the task's KDE bandwidth, no gate)
     Eval(eval::EvalArgs),
     /// the policy alone and reasoner variants on the same episodes (paired): Fig. 5 and Fig. 6
     #[command(subcommand)]
