@@ -425,6 +425,13 @@ fn merged_shards_equal_the_whole_evaluation() {
     assert!(e.contains("shard2.json") && e.contains("other settings"), "{e}");
     let e = err(vec![whole.clone()], vec!["whole.json".into()]);
     assert!(e.contains("whole.json") && e.contains("not a shard"), "{e}");
+    // A shard out of its range, as an edited or damaged file has it (the fuzzer's find).
+    for (index, count) in [(1, 0), (3, 3)] {
+        let mut odd = shards[0].clone();
+        odd.settings.shard = Some(Shard { index, count });
+        let e = err(vec![odd, shards[1].clone(), shards[2].clone()], names.clone());
+        assert!(e.contains("shard0.json") && e.contains(&format!("{index}/{count}")) && e.contains("0 ≤ i < n"), "{e}");
+    }
     assert!(Shard::parse("3/3").is_err() && Shard::parse("1-3").is_err() && Shard::parse("0/0").is_err());
     assert_eq!(Shard::parse("1/3").unwrap(), Shard { index: 1, count: 3 });
 }

@@ -288,7 +288,12 @@ impl Report {
         let name = |i: usize| names.get(i).cloned().unwrap_or_else(|| format!("report {i}"));
         let bad = |i: usize, why: String| crate::Error::Data { file: name(i), reason: why };
         let first = parts.first().ok_or_else(|| crate::Error::invalid("merge", "", "no report given"))?;
-        let shard_of = |i: usize, r: &Report| r.settings.shard.ok_or_else(|| bad(i, "is not a shard (its settings have no `shard`)".into()));
+        // A shard read from a file is held to what `Shard::parse` holds the flag to.
+        let shard_of = |i: usize, r: &Report| match r.settings.shard {
+            None => Err(bad(i, "is not a shard (its settings have no `shard`)".into())),
+            Some(s) if s.count == 0 || s.index >= s.count => Err(bad(i, format!("has shard {}/{}: expected 0 ≤ i < n", s.index, s.count))),
+            Some(s) => Ok(s),
+        };
         let count = shard_of(0, first)?.count;
         let common = |r: &Report| Settings { shard: None, threads: 0, ..r.settings.clone() };
         let mut by_index: Vec<Option<usize>> = vec![None; count];
