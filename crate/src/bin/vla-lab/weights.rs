@@ -53,7 +53,7 @@ fn convert(a: &ConvertArgs) -> Result<()> {
     if raw.starts_with(&REASONER_MAGIC) {
         return convert_reasoner(a, dtype, &raw);
     }
-    let w = Weights::load(from)?;
+    let w = Weights::from_bytes(&raw, &a.input)?;
     let keep: Vec<&str> = match &a.keep_f16 {
         None => Vec::new(),
         Some(_) if dtype != Dtype::I8 => return Err(Error::invalid("--keep-f16", a.keep_f16.as_deref().unwrap_or(""), "only applies with --dtype i8")),
@@ -72,7 +72,7 @@ fn convert(a: &ConvertArgs) -> Result<()> {
     let bytes = w.to_bytes_drawn(dtype, (!keep.is_empty()).then_some(&kept as &dyn Fn(&str) -> bool), a.draw);
     let back = Weights::from_bytes(&bytes, &a.out)?;
     std::fs::write(to, &bytes).map_err(|e| Error::Data { file: a.out.clone(), reason: e.to_string() })?;
-    let size = std::fs::metadata(from).map_or(0, |m| m.len());
+    let size = raw.len();
     let worst = largest_change(w.specs().iter().zip(w.tensors.iter().zip(&back.tensors)).map(|(s, (x, y))| (s.name.as_str(), &x[..], &y[..])));
     println!("{}: {size} bytes → {}: {} bytes ({:.0} %), {} parameters", a.input, a.out, bytes.len(), 100.0 * bytes.len() as f64 / size.max(1) as f64, w.parameters());
     if !keep.is_empty() {
