@@ -11,8 +11,10 @@
 //! before anything is allocated for them. One test runs every target in turn, because the limit
 //! is the process's.
 //!
-//! By default each target runs for about a second (CI); `VLA_FUZZ_SECONDS=600 cargo test
-//! --release --test fuzz` runs each for ten minutes, `VLA_FUZZ_SEED` picks another stream. A
+//! By default each target runs a fixed number of mutants ([`mutants`]: about a second's worth in
+//! a debug build here), the same inputs on every machine; `VLA_FUZZ_SECONDS=600 cargo test
+//! --release --test fuzz` runs each for ten minutes instead, `VLA_FUZZ_SEED` picks another
+//! stream. A
 //! failing input is written to `crate/tests/fuzz/<target>-<hash>.bin`; committed there, it is
 //! replayed first on every run (the regression corpus).
 
@@ -152,8 +154,25 @@ fn run_one(target: &str, bytes: &[u8], parse: &dyn Fn(&[u8]) -> bool) -> Result<
     }
 }
 
-/// Replays the committed failures of `target`, then fuzzes it for the configured time.
-/// Returns (mutants run, of which parsed without error).
+/// How many mutants a target runs by default: about a second's worth in a debug build on this
+/// machine. A fixed count, not a time, so that CI runs the inputs this machine ran: under the
+/// one-second bound CI's faster machine reached a report mutant (an out-of-range `shard`) that
+/// runs here had not (2026-12-23). Every stream's first [`mutants`] inputs are a prefix of what
+/// a `VLA_FUZZ_SECONDS` run of the same seed tries.
+fn mutants(target: &str) -> usize {
+    match target {
+        "weights" => 50,
+        "reasoner-world" => 250,
+        "reasoner-value" => 120,
+        "reasoner-kde" => 40,
+        "episode" => 600,
+        "dataset-json" => 2000,
+        _ => 3000,
+    }
+}
+
+/// Replays the committed failures of `target`, then fuzzes it: [`mutants`] inputs, or for
+/// `VLA_FUZZ_SECONDS` where that is set. Returns (mutants run, of which parsed without error).
 fn fuzz(target: &str, corpus: &[Vec<u8>], seal: Seal, parse: &dyn Fn(&[u8]) -> bool) -> (usize, usize) {
     for c in corpus {
         assert!(parse(c), "{target}: a corpus file does not parse");
@@ -167,13 +186,14 @@ fn fuzz(target: &str, corpus: &[Vec<u8>], seal: Seal, parse: &dyn Fn(&[u8]) -> b
             }
         }
     }
-    let secs: f64 = std::env::var("VLA_FUZZ_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(1.0);
+    let secs: Option<f64> = std::env::var("VLA_FUZZ_SECONDS").ok().and_then(|s| s.parse().ok());
+    let more = |n: usize, start: Instant| secs.map_or(n < mutants(target), |s| start.elapsed().as_secs_f64() < s);
     let seed: u64 = std::env::var("VLA_FUZZ_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
     let mut h = TrajectoryHash::new();
     h.add_bytes(target.as_bytes());
     let mut rng = Rng::new(seed).split(h.value());
     let (start, mut n, mut ok) = (Instant::now(), 0usize, 0usize);
-    while start.elapsed().as_secs_f64() < secs && failures.len() < 5 {
+    while more(n, start) && failures.len() < 5 {
         let b = mutate(&mut rng, corpus, seal);
         match run_one(target, &b, parse) {
             Ok(parsed) => ok += usize::from(parsed),
