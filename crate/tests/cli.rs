@@ -359,7 +359,7 @@ fn weights_convert_writes_an_int8_copy_that_loads_and_refuses_bad_input() {
 #[test]
 fn compare_pairs_committed_reports_and_refuses_other_episodes() {
     let r = |f: &str| format!("{}/../results/{f}", env!("CARGO_MANIFEST_DIR"));
-    let (sft, rl, sft_jl, rl_jl, expert_jl) = (r("eval_hybrid-wide-16ep-ct4-i8_full.json"), r("page/eval_hybrid-rl_full.json"), r("eval_hybrid-wide-16ep-ct4-i8_full_jl07.json"), r("eval_hybrid-wide-16ep-ct4-grpo-i8_full_jl07.json"), r("eval_expert_jl07.json"));
+    let (sft, rl, sft_jl, rl_jl, expert_jl) = (r("eval_hybrid-wide-16ep-ct4-i8_full.json"), r("page/eval_hybrid-wide-16ep-ct4-grpo-i8_full.json"), r("eval_hybrid-wide-16ep-ct4-i8_full_jl07.json"), r("eval_hybrid-wide-16ep-ct4-grpo-i8_full_jl07.json"), r("eval_expert_jl07.json"));
     // The README's RL-over-SFT figure on the 400: 44.2 against 38.2, +6.0 (+0.8…+11.2), 68 won.
     let (code, stdout, stderr) = run(&["compare", &sft, &rl]);
     assert_eq!(code, 0, "{stderr}");
