@@ -14,9 +14,8 @@
 //! By default each target runs a fixed number of mutants ([`mutants`]: about a second's worth in
 //! a debug build here), the same inputs on every machine; `VLA_FUZZ_SECONDS=600 cargo test
 //! --release --test fuzz` runs each for ten minutes instead, `VLA_FUZZ_SEED` picks another
-//! stream. A
-//! failing input is written to `crate/tests/fuzz/<target>-<hash>.bin`; committed there, it is
-//! replayed first on every run (the regression corpus).
+//! stream. A failing input is written to `crate/tests/fuzz/<target>-<hash>.bin`; committed there,
+//! it is replayed first on every run (the regression corpus).
 
 use cap::Cap;
 use std::alloc::System;

@@ -73,10 +73,16 @@ impl Shard {
         let bad = |why: &str| crate::Error::invalid("--shard", v, why);
         let (i, n) = v.split_once('/').ok_or_else(|| bad("expected i/n, e.g. 0/4 (shard i of n, counted from 0)"))?;
         let (index, count) = (i.trim().parse::<usize>().map_err(|_| bad("i is not a whole number"))?, n.trim().parse::<usize>().map_err(|_| bad("n is not a whole number"))?);
-        if count == 0 || index >= count {
+        let s = Self { index, count };
+        if !s.in_range() {
             return Err(bad("expected 0 ≤ i < n"));
         }
-        Ok(Self { index, count })
+        Ok(s)
+    }
+
+    /// Whether 0 ≤ index < count: what `--shard` and a shard read from a report are held to.
+    pub fn in_range(&self) -> bool {
+        self.index < self.count
     }
 
     /// This shard's episodes of `plan`.
@@ -288,10 +294,9 @@ impl Report {
         let name = |i: usize| names.get(i).cloned().unwrap_or_else(|| format!("report {i}"));
         let bad = |i: usize, why: String| crate::Error::Data { file: name(i), reason: why };
         let first = parts.first().ok_or_else(|| crate::Error::invalid("merge", "", "no report given"))?;
-        // A shard read from a file is held to what `Shard::parse` holds the flag to.
         let shard_of = |i: usize, r: &Report| match r.settings.shard {
             None => Err(bad(i, "is not a shard (its settings have no `shard`)".into())),
-            Some(s) if s.count == 0 || s.index >= s.count => Err(bad(i, format!("has shard {}/{}: expected 0 ≤ i < n", s.index, s.count))),
+            Some(s) if !s.in_range() => Err(bad(i, format!("has shard {}/{}: expected 0 ≤ i < n", s.index, s.count))),
             Some(s) => Ok(s),
         };
         let count = shard_of(0, first)?.count;
