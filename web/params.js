@@ -30,7 +30,7 @@ export const DEMO = Object.freeze({ suite: 'goal', task: 2, init: 0, play: 'poli
 /** Choices of the policy stack's and the reasoner's named settings. */
 export const CHOICES = Object.freeze({
   decoder: ['hybrid', 'ar', 'ar-cot'], weights: ['sft', 'rl'], cot: ['full', 'mask', 'random'], ensemble: ['off', '0', '0.5', '1'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
-  world: ['learned', 'oracle'], expansion: ['kde', 'residual', 'noise', 'policy'], scope: ['task', 'all'], gate: ['off', '0', '0.02', '0.05', 'inf'], sims: ['off', '4', '8', '16', '32'], value: ['image', 'token', 'oracle'],
+  world: ['learned', 'oracle'], expansion: ['kde', 'residual', 'noise', 'policy'], scope: ['task', 'all'], gate: ['off', '0', '0.02', '0.05', 'inf'], sims: ['off', '4', '8', '16', '32'], value: ['image', 'token', 'oracle', 'random'],
 });
 
 /**

@@ -171,7 +171,7 @@ pub fn settings_file(chunk: usize) -> String {
                 "expansion": names(&Expansion::ALL.map(Expansion::name)),
                 "scope": names(&KdeScope::ALL.map(KdeScope::name)),
                 "gripper": names(&Gripper::ALL.map(Gripper::name)),
-                "value": names(&[ValueHead::ALL.map(ValueHead::name).as_slice(), &["oracle"]].concat()),
+                "value": names(&[ValueHead::ALL.map(ValueHead::name).as_slice(), &["oracle", "random"]].concat()),
             },
         },
         "policy": {

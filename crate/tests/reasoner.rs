@@ -235,6 +235,35 @@ fn with_the_gate_the_proposal_child_under_the_oracle_is_the_policys_own_outcome(
 }
 
 #[test]
+fn the_random_judge_scores_each_imagined_state_by_its_hash_and_is_named_in_the_report() {
+    use vla_lab::reasoner::value::RandomValue;
+    use vla_lab::reasoner::{Changes, Judge, Reasoner};
+    let parts = Parts::load(None, None, None).unwrap();
+    let inst = find(Suite::Spatial, 1).unwrap().instance(2).unwrap();
+    let scene = Scene::with_layout(inst.layout.clone());
+    let proposal: Vec<f32> = (0..parts.chunk * ACTION_DIM).map(|i| if i % ACTION_DIM == ACTION_DIM - 1 { 1.0 } else { ((i * 7 % 9) as f32 - 4.0) / 6.0 }).collect();
+    let base = Settings { world: WorldKind::Oracle, ..residual() };
+    let s = base.with(&Changes { value: Some("random".into()), ..Changes::default() }).unwrap();
+    assert_eq!(s.judge, Judge::Random);
+    assert!(s.report().contains(&("value".into(), "random".into())));
+    // Back to a learned head: the judge follows.
+    assert_eq!(s.with(&Changes { value: Some("token".into()), ..Changes::default() }).unwrap().judge, Judge::Learned);
+    let e = base.with(&Changes { value: Some("coin".into()), ..Changes::default() }).unwrap_err().to_string();
+    assert!(e.contains("value") && e.contains("coin") && e.contains("random"), "{e}");
+    let run = || {
+        let mut r = Reasoner::new(parts.clone(), s).unwrap();
+        r.set_task(inst.suite.task_id(inst.task)).unwrap();
+        let executed = r.decide(&scene, &inst.instruction, &proposal, None, &mut Rng::new(9)).unwrap();
+        (executed, r.tree)
+    };
+    let (executed, t) = run();
+    for c in t.children_of(0) {
+        assert_eq!(t.value[c], RandomValue::of(&t.state[c]), "child {c}: its hash");
+    }
+    assert_eq!(run().0, executed, "the same seed, the same chunk");
+}
+
+#[test]
 fn a_search_with_the_committed_files_matches_the_golden_file() {
     let got = vla_lab::golden::reasoner_line(&Parts::load(None, None, None).unwrap()).unwrap();
     let want = include_str!("golden/reasoner.txt");

@@ -185,7 +185,7 @@ impl Ranking {
 pub fn ranking(policy: &Engine, parts: &Parts, episodes: &[(crate::tasks::Suite, usize, usize)], head: ValueHead, k: usize, seed: u64) -> Result<Ranking> {
     use super::search::{Evaluator, Expansion, ROOT};
     let search = Config { alpha: 0.0, depth: 1, k, n: k, expansion: Expansion::Policy, gate: Some(0.0), ..Config::default() };
-    let settings = Settings { search, world: super::WorldKind::Oracle, value: head, oracle_value: false };
+    let settings = Settings { search, world: super::WorldKind::Oracle, value: head, judge: super::Judge::Learned };
     let mut reasoner = Reasoner::new(parts.clone(), settings)?;
     let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
     let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);

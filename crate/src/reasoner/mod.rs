@@ -84,16 +84,41 @@ pub struct Settings {
     pub search: Config,
     /// The world model.
     pub world: WorldKind,
-    /// The value head.
+    /// The learned value's head (read when [`Settings::judge`] is [`Judge::Learned`]).
     pub value: ValueHead,
-    /// `--value oracle`: the privileged value from the task's goals ([`value::OracleValue`])
-    /// instead of the learned one (issue 13's ceiling).
-    pub oracle_value: bool,
+    /// What scores a leaf.
+    pub judge: Judge,
+}
+
+/// What scores a leaf of the search (`--value`: a learned head's name, `oracle` or `random`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Judge {
+    /// The learned value ([`ImageValue`], its head [`Settings::value`]).
+    Learned,
+    /// `--value oracle`: the privileged value from the task's goals ([`value::OracleValue`];
+    /// issue 13's ceiling).
+    Oracle,
+    /// `--value random`: a value that knows nothing ([`value::RandomValue`], a hash of the
+    /// imagined state): the ablation that separates what a value judges from what the rest of
+    /// the search (the proposal scored beside its samples, the blend) does.
+    Random,
 }
 
 impl Default for Settings {
     fn default() -> Self {
-        Self { search: Config::default(), world: WorldKind::Learned, value: ValueHead::Image, oracle_value: false }
+        Self { search: Config::default(), world: WorldKind::Learned, value: ValueHead::Image, judge: Judge::Learned }
+    }
+}
+
+impl Settings {
+    /// `--value`'s name of these settings' leaf score: the learned head's, `oracle` or `random`.
+    pub fn value_name(&self) -> &'static str {
+        match self.judge {
+            Judge::Learned => self.value.name(),
+            Judge::Oracle => "oracle",
+            Judge::Random => "random",
+        }
     }
 }
 
@@ -115,7 +140,7 @@ impl Settings {
             ("gripper".into(), s.gripper.name().into()),
             ("gate".into(), s.gate_name()),
             ("world_model".into(), self.world.name().into()),
-            ("value".into(), if self.oracle_value { "oracle".into() } else { self.value.name().into() }),
+            ("value".into(), self.value_name().into()),
             ("root_state".into(), "simulator (no state estimator)".into()),
         ];
         if s.sims.is_some() {
@@ -156,7 +181,7 @@ pub struct Changes {
     pub kde_scope: Option<String>,
     /// `vote` or `policy`.
     pub gripper: Option<String>,
-    /// `image`, `token` or `oracle`.
+    /// `image`, `token`, `oracle` or `random`.
     pub value: Option<String>,
     /// KDE bandwidth multiplier.
     pub bandwidth: Option<f32>,
@@ -221,10 +246,14 @@ impl Settings {
             s.search.scope = search::KdeScope::parse(v).map_err(|e| e.renamed(|_| "kde_scope".into()))?;
         }
         if let Some(v) = &c.value {
-            s.oracle_value = v == "oracle";
-            if !s.oracle_value {
-                s.value = ValueHead::parse(v).map_err(|_| Error::invalid("value", v, "expected image, token or oracle"))?;
-            }
+            s.judge = match v.as_str() {
+                "oracle" => Judge::Oracle,
+                "random" => Judge::Random,
+                _ => {
+                    s.value = ValueHead::parse(v).map_err(|_| Error::invalid("value", v, "expected image, token, oracle or random"))?;
+                    Judge::Learned
+                }
+            };
         }
         s.search.check()?;
         Ok(s)
@@ -333,6 +362,7 @@ pub struct Reasoner {
     world: Box<dyn WorldModel>,
     value: ImageValue,
     oracle: value::OracleValue,
+    random: value::RandomValue,
     /// The last search's tree.
     pub tree: Tree,
     /// The last search's timings.
@@ -352,7 +382,7 @@ impl Reasoner {
         let kde = fit_kde(&parts, None, settings.search.bandwidth)?;
         let world = make_world(&parts, settings.world);
         let value = ImageValue::new(parts.value.clone(), settings.value);
-        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, task_kde: None, world, value, oracle: value::OracleValue::default(), timing: Timing::default() })
+        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, task_kde: None, world, value, oracle: value::OracleValue::default(), random: value::RandomValue, timing: Timing::default() })
     }
 
     /// The episode's task (its [`crate::tasks::Suite::task_id`]): `--kde-scope task` fits the
@@ -420,7 +450,11 @@ impl Reasoner {
             (search::KdeScope::Task, None, _) => return Err(Error::invalid("kde scope", "task", "no task set for this search (Reasoner::set_task)")),
             (search::KdeScope::Task, Some((_, k)), _) => k,
         };
-        let value: &mut dyn search::Evaluator = if self.settings.oracle_value { &mut self.oracle } else { &mut self.value };
+        let value: &mut dyn search::Evaluator = match self.settings.judge {
+            Judge::Learned => &mut self.value,
+            Judge::Oracle => &mut self.oracle,
+            Judge::Random => &mut self.random,
+        };
         self.timing = search::search(&self.settings.search, kde, self.world.as_mut(), value, &now, rng, &mut self.tree)?;
         let chosen = self.tree.chosen.ok_or_else(|| Error::invalid("search", "tree", "no child of the root was expanded"))?;
         if let (Some(gate), Some(p)) = (self.settings.search.gate, self.tree.proposal_child) {

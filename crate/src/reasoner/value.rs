@@ -211,6 +211,19 @@ mod tests {
         assert_eq!(bucket_of(7.0), 4);
         assert_eq!(bucket_value(bucket_of(0.5)), 0.5);
     }
+
+    #[test]
+    fn the_random_value_is_a_function_of_the_state_spread_over_the_unit_interval() {
+        let state = |x: f32| super::super::state::WorldState { poses: vec![[x, 0.1, 0.2, 0.0, 0.0, 0.0, 1.0], [0.3, -0.2, 0.05, 0.0, 0.0, 0.0, 1.0]] };
+        assert_eq!(RandomValue::of(&state(0.5)), RandomValue::of(&state(0.5)), "the same state, the same value");
+        let vs: Vec<f32> = (0..2000).map(|i| RandomValue::of(&state(0.4 + i as f32 * 1e-5))).collect();
+        assert!(vs.iter().all(|v| (0.0..1.0).contains(v)), "in [0, 1)");
+        // A centimetre's difference between siblings reorders them as a coin would: about half of
+        // the neighbouring pairs rise, and the mean is about a half.
+        let rises = vs.windows(2).filter(|w| w[1] > w[0]).count() as f32 / (vs.len() - 1) as f32;
+        let mean = vs.iter().sum::<f32>() / vs.len() as f32;
+        assert!((rises - 0.5).abs() < 0.05 && (mean - 0.5).abs() < 0.03, "rises {rises}, mean {mean}");
+    }
 }
 
 /// The privileged value of issue 13's ceiling (`--value oracle`): progress read from the task's
@@ -307,5 +320,31 @@ impl super::search::Evaluator for OracleValue {
                 Ok(v / t.len() as f32)
             })
             .collect()
+    }
+}
+
+/// `--value random`: a value that knows nothing, the ablation of the judge. A state's value is a
+/// hash of its poses' bits mapped to [0, 1): the same state scores the same (natively and in
+/// wasm, as the search is deterministic), and siblings are ordered as by a coin.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RandomValue;
+
+impl RandomValue {
+    /// The value of `state`: the poses' bits through SplitMix64's finaliser, the top 24 bits.
+    pub fn of(state: &super::state::WorldState) -> f32 {
+        let mut h: u64 = 0x9E37_79B9_7F4A_7C15;
+        for v in state.poses.iter().flatten() {
+            h = (h ^ u64::from(v.to_bits())).wrapping_add(0x9E37_79B9_7F4A_7C15);
+            h = (h ^ (h >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            h = (h ^ (h >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            h ^= h >> 31;
+        }
+        (h >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+impl super::search::Evaluator for RandomValue {
+    fn evaluate(&mut self, _scene: &crate::scene::Scene, _bodies: &super::state::Bodies, _instruction: &str, states: &[&super::state::WorldState]) -> Result<Vec<f32>> {
+        Ok(states.iter().map(|s| Self::of(s)).collect())
     }
 }

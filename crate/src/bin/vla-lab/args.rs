@@ -179,7 +179,7 @@ pub struct ReasonerArgs {
     /// the world model the search imagines with: learned (default) or oracle (the simulator)
     #[arg(long, value_name = "W")]
     pub world_model: Option<String>,
-    /// the value of a leaf: image (default), token or oracle (the task's predicate)
+    /// the value of a leaf: image (default), token, oracle (the task's predicate) or random (a hash of the imagined state: the ablation of the judge)
     #[arg(long, value_name = "V")]
     pub value: Option<String>,
     /// the world model's file (default assets/reasoner/world_model.bin)
