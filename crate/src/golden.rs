@@ -153,7 +153,7 @@ pub fn decisions_file(e: &Engine) -> Result<String> {
 /// `ensemble`'s.
 pub fn settings_file(chunk: usize) -> String {
     use crate::reasoner::search::{self, Expansion, Gripper, KdeScope};
-    use crate::reasoner::value::ValueHead;
+    use crate::reasoner::Judge;
     let d = Settings::default();
     let s = &d.search;
     let names = |v: &[&str]| v.iter().map(|n| serde_json::Value::from(*n)).collect::<Vec<_>>();
@@ -163,7 +163,7 @@ pub fn settings_file(chunk: usize) -> String {
             "defaults": {
                 "alpha": s.alpha.to_string().parse::<f64>().expect("a number"), "depth": s.depth, "k": s.k, "n": s.n, "every": s.every,
                 "world": d.world.name(), "expansion": s.expansion.name(), "scope": s.scope.name(),
-                "gripper": s.gripper.name(), "gate": s.gate_name(), "sims": s.sims_name(), "value": d.value.name(),
+                "gripper": s.gripper.name(), "gate": s.gate_name(), "sims": s.sims_name(), "value": d.value_name(),
             },
             "limits": { "alpha": [0.0, 1.0], "depth": search::DEPTH, "k": search::K, "n": search::N, "every": search::EVERY, "sims": [1, search::MAX_SIMS] },
             "choices": {
@@ -171,7 +171,7 @@ pub fn settings_file(chunk: usize) -> String {
                 "expansion": names(&Expansion::ALL.map(Expansion::name)),
                 "scope": names(&KdeScope::ALL.map(KdeScope::name)),
                 "gripper": names(&Gripper::ALL.map(Gripper::name)),
-                "value": names(&[ValueHead::ALL.map(ValueHead::name).as_slice(), &["oracle", "random"]].concat()),
+                "value": names(&Judge::names()),
             },
         },
         "policy": {

@@ -4,6 +4,21 @@
 //! SplitMix64 (Steele, Lea, Flood 2014): tiny, fast, statistically sound for simulation noise, and
 //! bit-identical on every target because it is integer arithmetic only.
 
+/// SplitMix64's increment, the golden ratio's 64 bits.
+pub const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's finaliser: the generator's output function, and a 64-bit hash of `z`'s bits.
+pub fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The top 24 bits of `bits` as a value in `[0, 1)` (exactly representable in `f32`).
+pub fn unit_of(bits: u64) -> f32 {
+    (bits >> 40) as f32 / (1u64 << 24) as f32
+}
+
 /// A SplitMix64 generator.
 #[derive(Debug, Clone)]
 pub struct Rng {
@@ -19,23 +34,20 @@ impl Rng {
     /// An independent stream for one stage (layout, noise, ...), derived from this generator's seed
     /// and a stage label; does not advance `self`.
     pub fn split(&self, stream: u64) -> Self {
-        let mut r = Self { state: self.state ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15) };
+        let mut r = Self { state: self.state ^ stream.wrapping_mul(GAMMA) };
         r.next_u64();
         r
     }
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.state = self.state.wrapping_add(GAMMA);
+        mix(self.state)
     }
 
     /// Uniform in `[0, 1)`, 24 bits of precision (exactly representable in `f32`).
     pub fn unit(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+        unit_of(self.next_u64())
     }
 
     /// Uniform in `[lo, hi)`.

@@ -105,6 +105,34 @@ pub enum Judge {
     Random,
 }
 
+impl Judge {
+    /// The judges that are not a learned head, which `--value` names directly.
+    pub const FIXED: [Self; 2] = [Self::Oracle, Self::Random];
+    /// `oracle` or `random`; `None` for [`Judge::Learned`], which its head names.
+    pub fn name(self) -> Option<&'static str> {
+        match self {
+            Self::Learned => None,
+            Self::Oracle => Some("oracle"),
+            Self::Random => Some("random"),
+        }
+    }
+    /// Every name `--value` takes: the learned heads', then the fixed judges'.
+    pub fn names() -> Vec<&'static str> {
+        ValueHead::ALL.map(ValueHead::name).into_iter().chain(Self::FIXED.into_iter().filter_map(Self::name)).collect()
+    }
+    /// Parses `--value`: a fixed judge, or [`Judge::Learned`] with the head named.
+    pub fn parse(s: &str) -> Result<(Self, Option<ValueHead>)> {
+        if let Some(j) = Self::FIXED.into_iter().find(|j| j.name() == Some(s)) {
+            return Ok((j, None));
+        }
+        ValueHead::parse(s).map(|h| (Self::Learned, Some(h))).map_err(|_| {
+            let names = Self::names();
+            let (last, rest) = names.split_last().expect("there are judges");
+            Error::invalid("value", s, format!("expected {} or {last}", rest.join(", ")))
+        })
+    }
+}
+
 impl Default for Settings {
     fn default() -> Self {
         Self { search: Config::default(), world: WorldKind::Learned, value: ValueHead::Image, judge: Judge::Learned }
@@ -114,11 +142,7 @@ impl Default for Settings {
 impl Settings {
     /// `--value`'s name of these settings' leaf score: the learned head's, `oracle` or `random`.
     pub fn value_name(&self) -> &'static str {
-        match self.judge {
-            Judge::Learned => self.value.name(),
-            Judge::Oracle => "oracle",
-            Judge::Random => "random",
-        }
+        self.judge.name().unwrap_or(self.value.name())
     }
 }
 
@@ -246,14 +270,9 @@ impl Settings {
             s.search.scope = search::KdeScope::parse(v).map_err(|e| e.renamed(|_| "kde_scope".into()))?;
         }
         if let Some(v) = &c.value {
-            s.judge = match v.as_str() {
-                "oracle" => Judge::Oracle,
-                "random" => Judge::Random,
-                _ => {
-                    s.value = ValueHead::parse(v).map_err(|_| Error::invalid("value", v, "expected image, token, oracle or random"))?;
-                    Judge::Learned
-                }
-            };
+            let (judge, head) = Judge::parse(v)?;
+            s.judge = judge;
+            s.value = head.unwrap_or(s.value);
         }
         s.search.check()?;
         Ok(s)
@@ -362,7 +381,6 @@ pub struct Reasoner {
     world: Box<dyn WorldModel>,
     value: ImageValue,
     oracle: value::OracleValue,
-    random: value::RandomValue,
     /// The last search's tree.
     pub tree: Tree,
     /// The last search's timings.
@@ -382,7 +400,7 @@ impl Reasoner {
         let kde = fit_kde(&parts, None, settings.search.bandwidth)?;
         let world = make_world(&parts, settings.world);
         let value = ImageValue::new(parts.value.clone(), settings.value);
-        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, task_kde: None, world, value, oracle: value::OracleValue::default(), random: value::RandomValue, timing: Timing::default() })
+        Ok(Self { tree: Tree::with_capacity(settings.search.nodes(), parts.chunk), parts, settings, kde, task_kde: None, world, value, oracle: value::OracleValue::default(), timing: Timing::default() })
     }
 
     /// The episode's task (its [`crate::tasks::Suite::task_id`]): `--kde-scope task` fits the
@@ -450,10 +468,11 @@ impl Reasoner {
             (search::KdeScope::Task, None, _) => return Err(Error::invalid("kde scope", "task", "no task set for this search (Reasoner::set_task)")),
             (search::KdeScope::Task, Some((_, k)), _) => k,
         };
+        let mut random = value::RandomValue;
         let value: &mut dyn search::Evaluator = match self.settings.judge {
             Judge::Learned => &mut self.value,
             Judge::Oracle => &mut self.oracle,
-            Judge::Random => &mut self.random,
+            Judge::Random => &mut random,
         };
         self.timing = search::search(&self.settings.search, kde, self.world.as_mut(), value, &now, rng, &mut self.tree)?;
         let chosen = self.tree.chosen.ok_or_else(|| Error::invalid("search", "tree", "no child of the root was expanded"))?;

@@ -332,14 +332,8 @@ pub struct RandomValue;
 impl RandomValue {
     /// The value of `state`: the poses' bits through SplitMix64's finaliser, the top 24 bits.
     pub fn of(state: &super::state::WorldState) -> f32 {
-        let mut h: u64 = 0x9E37_79B9_7F4A_7C15;
-        for v in state.poses.iter().flatten() {
-            h = (h ^ u64::from(v.to_bits())).wrapping_add(0x9E37_79B9_7F4A_7C15);
-            h = (h ^ (h >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            h = (h ^ (h >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            h ^= h >> 31;
-        }
-        (h >> 40) as f32 / (1u64 << 24) as f32
+        use crate::rng::{GAMMA, mix, unit_of};
+        unit_of(state.poses.iter().flatten().fold(GAMMA, |h, v| mix((h ^ u64::from(v.to_bits())).wrapping_add(GAMMA))))
     }
 }
 
