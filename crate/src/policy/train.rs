@@ -280,6 +280,104 @@ struct Demo {
     kp: Vec<f32>,
     /// Which of [`KEYPOINT_OBJECTS`] the episode's scene holds, `[KEYPOINT_OBJECTS]`.
     kp_mask: Vec<f32>,
+    /// Where [`Keep::Epochs`] compacted the images: per tick, the slot of its agent-view and wrist
+    /// images in `ep.images` and `ep.wrist`, [`DROPPED`] for a frame no epoch of the run samples;
+    /// empty when every frame is kept (`ep`'s images are then indexed by tick).
+    slots: Vec<u32>,
+}
+
+/// A tick whose images [`Keep::Epochs`] did not keep.
+const DROPPED: u32 = u32::MAX;
+
+impl Demo {
+    /// Tick `t`'s slot in the (possibly compacted) images.
+    fn slot(&self, t: usize) -> usize {
+        match self.slots.get(t) {
+            None => t,
+            Some(&DROPPED) => panic!("tick {t}'s images were not kept: no epoch of this run samples it"),
+            Some(&s) => s as usize,
+        }
+    }
+    /// The agent-view image of tick `t`.
+    fn image(&self, t: usize) -> &[u8] {
+        self.ep.image(self.slot(t))
+    }
+    /// The wrist image of tick `t`.
+    fn wrist(&self, t: usize) -> &[u8] {
+        self.ep.wrist(self.slot(t))
+    }
+}
+
+/// Which frames' images [`load_samples`] keeps in memory. The images are nearly all of a
+/// dataset's memory (15.4 of about 16 KB a frame), and an epoch samples one frame in
+/// [`Preset::frame_stride`] (from an offset drawn per epoch and demonstration) besides the
+/// oversampled ones, so a run of fewer epochs than the stride needs a fraction of them.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Keep {
+    /// Every frame's.
+    All,
+    /// Only the frames that epochs `epochs` of a run with `seed` can sample ([`Samples::epoch`]'s
+    /// offsets for each, every first frame and every frame near a gripper change); every frame's
+    /// when the epochs cover every offset.
+    Epochs {
+        /// The run's seed (`train sft --seed`).
+        seed: u64,
+        /// The epochs the run trains (from a checkpoint's on).
+        epochs: std::ops::Range<usize>,
+    },
+}
+
+/// The per-epoch offset of each of `demos` demonstrations for the epochs of `keep` (as
+/// [`Samples::epoch`] draws them: the first `demos` draws of the epoch's generator), or `None`
+/// where every frame is kept.
+fn kept_offsets(keep: &Keep, demos: usize, stride: usize) -> Option<Vec<Vec<usize>>> {
+    match keep {
+        Keep::Epochs { seed, epochs } if epochs.len() < stride => Some(
+            epochs
+                .clone()
+                .map(|e| {
+                    let mut rng = epoch_rng(*seed, e);
+                    (0..demos).map(|_| rng.below(stride as u64) as usize).collect()
+                })
+                .collect(),
+        ),
+        _ => None,
+    }
+}
+
+/// The generator of epoch `epoch` of a run with `seed`: its sample order, then its CoT dropout.
+fn epoch_rng(seed: u64, epoch: usize) -> Rng {
+    Rng::new(seed).split(1 + epoch as u64)
+}
+
+/// Whether tick `t` of `ep` lies within `w` ticks of a gripper change (a keyframe after the first
+/// tick).
+fn near_gripper_change(ep: &crate::dataset::Episode, w: usize, t: usize) -> bool {
+    (t.saturating_sub(w)..(t + w + 1).min(ep.ticks)).any(|u| u > 0 && ep.flags[u] & crate::dataset::FLAG_KEYFRAME != 0)
+}
+
+/// Drops the images of the ticks `keep` (per tick) rules out from `ep`, and returns each tick's
+/// slot in the compacted images ([`Demo::slots`]).
+fn compact_images(ep: &mut crate::dataset::Episode, keep: &[bool]) -> Vec<u32> {
+    let (n, nw) = (ep.size[0] * ep.size[1] * 3, ep.wrist_size * ep.wrist_size * 3);
+    let (mut images, mut wrist) = (Vec::new(), Vec::new());
+    let mut next = 0u32;
+    let slots = keep
+        .iter()
+        .enumerate()
+        .map(|(t, &k)| {
+            if !k {
+                return DROPPED;
+            }
+            images.extend_from_slice(&ep.images[t * n..(t + 1) * n]);
+            wrist.extend_from_slice(&ep.wrist[t * nw..(t + 1) * nw]);
+            next += 1;
+            next - 1
+        })
+        .collect();
+    ep.images = images;
+    ep.wrist = wrist;
+    slots
 }
 
 /// The samples of a dataset and the vocabularies and statistics built from it. A sample is one
@@ -344,8 +442,9 @@ impl Samples {
 
 /// Reads `data`'s successful nominal demonstrations into samples for `decoder` under `preset`
 /// (failure-mode rollouts are for the world model, even those that happened to succeed).
-/// Refuses a dataset that holds an evaluation initial state.
-pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usize) -> Result<Samples> {
+/// Refuses a dataset that holds an evaluation initial state. `keep` says which frames' images
+/// stay in memory.
+pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usize, keep: &Keep) -> Result<Samples> {
     let ds = Dataset::open(data)?;
     let meta = &ds.meta;
     let json = data.join("dataset.json").display().to_string();
@@ -364,11 +463,28 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         };
         return Err(Error::Data { file: json, reason: what.into() });
     }
-    let episodes = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &|_, i| ds.episode(chosen[i]), &|_| {})?;
+    let stride = preset.frame_stride.max(1);
+    let offsets = kept_offsets(keep, chosen.len(), stride);
+    // Each episode's images are compacted as it is read, so the whole dataset's never are in
+    // memory at once.
+    let read = |_: &mut (), i: usize| -> Result<(crate::dataset::Episode, Vec<u32>)> {
+        let mut ep = ds.episode(chosen[i])?;
+        let Some(offsets) = &offsets else { return Ok((ep, Vec::new())) };
+        let keep: Vec<bool> = (0..ep.ticks)
+            .map(|t| {
+                offsets.iter().any(|o| t % stride == o[i])
+                    || (t == 0 && preset.initial_oversample > 0)
+                    || (preset.gripper_oversample > 0 && near_gripper_change(&ep, preset.gripper_window, t))
+            })
+            .collect();
+        let slots = compact_images(&mut ep, &keep);
+        Ok((ep, slots))
+    };
+    let episodes = crate::par::map_indexed(chosen.len(), threads, &|| Ok(()), &read, &|_| {})?;
 
     let instr_vocab = Vocab::instructions();
     let mut texts: Vec<String> = Vec::new();
-    for ep in &episodes {
+    for (ep, _) in &episodes {
         for c in &ep.cot_table {
             let (t, s) = crate::expert::cot::check(c).map_err(|r| Error::Data { file: data.display().to_string(), reason: format!("a CoT fails the schema ({r}): {c}") })?;
             texts.push(t.to_string());
@@ -383,7 +499,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
     let mut demos = Vec::with_capacity(episodes.len());
     let mut near_gripper = Vec::new();
     let mut initial = Vec::new();
-    for (ep, &i) in episodes.into_iter().zip(&chosen) {
+    for ((ep, slots), &i) in episodes.into_iter().zip(&chosen) {
         let instr = instr_vocab.encode(&meta.episodes[i].instruction);
         let cot_ids: Vec<Vec<u32>> = ep.cot_table.iter().map(|c| cot_vocab.encode_cot(c)).collect::<Result<_>>()?;
         for t in 0..ep.ticks {
@@ -399,7 +515,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         if preset.gripper_oversample > 0 {
             let w = preset.gripper_window;
             for t in 0..ep.ticks {
-                if (t.saturating_sub(w)..(t + w + 1).min(ep.ticks)).any(|u| u > 0 && ep.flags[u] & crate::dataset::FLAG_KEYFRAME != 0) {
+                if near_gripper_change(&ep, w, t) {
                     near_gripper.push((demos.len() as u32, t as u32));
                 }
             }
@@ -424,7 +540,7 @@ pub fn load_samples(data: &Path, decoder: Decoder, preset: &Preset, threads: usi
         if preset.initial_frames == InitialFrames::Recorded || meta.episodes[i].rollin == 0 {
             initial.push(demos.len() as u32);
         }
-        demos.push(Demo { ep, instr, cot_ids, bins: b, plan_bins, aux, aux_mask, kp, kp_mask });
+        demos.push(Demo { ep, instr, cot_ids, bins: b, plan_bins, aux, aux_mask, kp, kp_mask, slots });
     }
     let mean_cot_len = (cot_sum as f64 / frames.max(1) as f64).round() as usize;
     let wrist = if preset.wrist_patch > 0 { meta.wrist } else { 0 };
@@ -535,7 +651,7 @@ fn batch(samples: &Samples, idx: &[(u32, u32)], drop: &[bool], tag_weight: f32) 
     for ((&(e, t), &dropped), cot) in idx.iter().zip(drop).zip(&cots) {
         let d = &samples.demos[e as usize];
         let t = t as usize;
-        let n_instr = push_prefix(&mut b, c, d.ep.image(t), d.ep.wrist(t), &d.instr, &d.ep.proprio[t * PROPRIO_DIM..(t + 1) * PROPRIO_DIM]);
+        let n_instr = push_prefix(&mut b, c, d.image(t), d.wrist(t), &d.instr, &d.ep.proprio[t * PROPRIO_DIM..(t + 1) * PROPRIO_DIM]);
         let mut in_tag = false;
         for k in 0..nc {
             b.cot.push(cot.get(k).map_or(0, |&v| i64::from(v)));
@@ -720,7 +836,8 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         eprintln!("{} holds a finished run; writing its final weights", ckpt_dir.display());
         return finish(w, done, command, out, 0);
     }
-    let samples = load_samples(data, decoder, preset, threads)?;
+    let keep = Keep::Epochs { seed, epochs: resumed.as_ref().map_or(0, |c| c.epoch)..preset.epochs };
+    let samples = load_samples(data, decoder, preset, threads, &keep)?;
     let device = Device::flex().autodiff();
     device.seed(seed);
     let n = samples.len();
@@ -776,7 +893,7 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         std::fs::write(&log_path, prev).map_err(|e| io(&log_path, e))
     };
     for epoch in ckpt.epoch..preset.epochs {
-        let mut rng = Rng::new(seed).split(1 + epoch as u64);
+        let mut rng = epoch_rng(seed, epoch);
         let order = samples.epoch(preset, &mut rng);
         let drop: Vec<bool> = (0..n).map(|_| decoder.has_cot() && rng.unit() < preset.cot_dropout).collect();
         // Resumed mid-epoch: the batches this epoch already took are skipped.
@@ -985,7 +1102,7 @@ mod tests {
             let data = std::env::temp_dir().join(format!("vla-lab-plan-{plan}-{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&data);
             crate::dataset::write_rollouts(&data, &Dataset::open(&base).unwrap(), (jobs, plan), &|| crate::eval::make_policy("random"), 1, "test", &|_| {}).unwrap();
-            let loaded = load_samples(&data, Decoder::Hybrid, &preset, 1);
+            let loaded = load_samples(&data, Decoder::Hybrid, &preset, 1, &Keep::All);
             let _ = std::fs::remove_dir_all(&data);
             if plan < chunk {
                 let e = loaded.unwrap_err().to_string();
@@ -1036,7 +1153,7 @@ mod tests {
         assert_eq!(meta.episodes.iter().map(|e| e.rollin > 0).collect::<Vec<_>>(), [false, false, true], "the takeover is the third episode");
         let recorded = Preset { initial_oversample: 4, ..Preset::named("tiny").unwrap() };
         let scene = Preset { initial_frames: InitialFrames::Scene, ..recorded.clone() };
-        let (a, b) = (load_samples(&data, Decoder::Hybrid, &recorded, 1).unwrap(), load_samples(&data, Decoder::Hybrid, &scene, 1).unwrap());
+        let (a, b) = (load_samples(&data, Decoder::Hybrid, &recorded, 1, &Keep::All).unwrap(), load_samples(&data, Decoder::Hybrid, &scene, 1, &Keep::All).unwrap());
         assert_eq!((a.demos.len(), b.demos.len()), (3, 3), "both learn from all three episodes");
         assert_eq!((a.initial.clone(), b.initial.clone()), (vec![0, 1, 2], vec![0, 1]));
         assert_eq!(a.len() - b.len(), 4, "four fewer copies of the takeover's first frame per epoch");
@@ -1056,11 +1173,49 @@ mod tests {
     }
 
     #[test]
+    fn a_run_keeps_only_the_images_its_epochs_sample_and_batches_them_as_from_the_whole_dataset() {
+        let data = nominal_dataset("keep", [(Suite::Object, 3), (Suite::Goal, 1)]);
+        let preset = Preset { initial_oversample: 2, ..Preset::named("tiny").unwrap() };
+        assert!(preset.frame_stride >= 8 && preset.gripper_oversample > 0);
+        let all = load_samples(&data, Decoder::Hybrid, &preset, 2, &Keep::All).unwrap();
+        let (seed, epochs) = (5, 1..3);
+        let some = load_samples(&data, Decoder::Hybrid, &preset, 2, &Keep::Epochs { seed, epochs: epochs.clone() }).unwrap();
+        assert_eq!((some.len(), some.frames, &some.near_gripper, &some.initial), (all.len(), all.frames, &all.near_gripper, &all.initial));
+        let images = |s: &Samples| s.demos.iter().map(|d| d.ep.images.len() + d.ep.wrist.len()).sum::<usize>();
+        // Two offsets of sixteen, the first frames and the gripper windows (7 ticks at each of two
+        // changes) of about 120-tick episodes: well under half.
+        assert!(images(&some) * 2 < images(&all), "kept {} of {} image bytes", images(&some), images(&all));
+        for d in &some.demos {
+            let kept = d.slots.iter().filter(|&&s| s != DROPPED).count();
+            assert_eq!(d.ep.images.len(), kept * d.ep.size[0] * d.ep.size[1] * 3);
+            assert_eq!(d.ep.wrist.len(), kept * d.ep.wrist_size * d.ep.wrist_size * 3);
+        }
+        for e in epochs {
+            let order = all.epoch(&preset, &mut epoch_rng(seed, e));
+            assert_eq!(order, some.epoch(&preset, &mut epoch_rng(seed, e)), "epoch {e}: the same samples");
+            for &(i, t) in &order {
+                let (a, b) = (&all.demos[i as usize], &some.demos[i as usize]);
+                assert!(a.image(t as usize) == b.image(t as usize) && a.wrist(t as usize) == b.wrist(t as usize), "epoch {e}: demo {i} tick {t}");
+            }
+            let drop = vec![false; order.len()];
+            let (ba, bb) = (batch(&all, &order, &drop, 1.0), batch(&some, &order, &drop, 1.0));
+            assert!(ba.patches == bb.patches && ba.wrist == bb.wrist && ba.planes == bb.planes && ba.act_target == bb.act_target, "epoch {e}: the same batch");
+        }
+        // An epoch outside the run samples frames it dropped; epochs that cover every offset keep
+        // every frame, uncompacted.
+        let other = all.epoch(&preset, &mut epoch_rng(seed, 7));
+        assert!(other.iter().any(|&(i, t)| some.demos[i as usize].slots[t as usize] == DROPPED));
+        let every = load_samples(&data, Decoder::Hybrid, &preset, 2, &Keep::Epochs { seed, epochs: 0..preset.frame_stride }).unwrap();
+        assert!(every.demos.iter().all(|d| d.slots.is_empty()) && images(&every) == images(&all));
+        let _ = std::fs::remove_dir_all(&data);
+    }
+
+    #[test]
     fn initial_oversample_adds_each_first_frame_k_times_per_epoch() {
         let data = nominal_dataset("initial", [(Suite::Object, 3), (Suite::Goal, 1)]);
         let plain = Preset::named("tiny").unwrap();
         let more = Preset { initial_oversample: 3, ..plain.clone() };
-        let (a, b) = (load_samples(&data, Decoder::Hybrid, &plain, 2).unwrap(), load_samples(&data, Decoder::Hybrid, &more, 2).unwrap());
+        let (a, b) = (load_samples(&data, Decoder::Hybrid, &plain, 2, &Keep::All).unwrap(), load_samples(&data, Decoder::Hybrid, &more, 2, &Keep::All).unwrap());
         assert_eq!(b.len(), a.len() + 3 * a.demos.len(), "each demonstration's first frame three more times");
         let (mut without, mut with) = (0, 0);
         for seed in 0..8 {
@@ -1086,7 +1241,7 @@ mod tests {
     fn the_keypoint_targets_are_the_objects_image_positions_and_the_loss_weighs_them() {
         let data = nominal_dataset("kp", [(Suite::Object, 3), (Suite::Spatial, 0)]);
         let preset = Preset { keypoint_weight: 1.0, keypoints: KEYPOINT_OBJECTS.len(), ..Preset::named("tiny").unwrap() };
-        let s = load_samples(&data, Decoder::Hybrid, &preset, 2).unwrap();
+        let s = load_samples(&data, Decoder::Hybrid, &preset, 2, &Keep::All).unwrap();
         let metas = Dataset::open(&data).unwrap().meta.episodes;
         let camera = crate::observe::Camera::agent_view();
         for (d, meta) in s.demos.iter().zip(&metas) {
@@ -1137,7 +1292,7 @@ mod tests {
         // A long-suite task names four objects (two placements); the goal suite's drawer one.
         let data = nominal_dataset("aux", [(Suite::Long, 9), (Suite::Goal, 1)]);
         let preset = Preset { aux: AUX_OBJECTS, aux_weight: 1.0, ..Preset::named("tiny").unwrap() };
-        let s = load_samples(&data, Decoder::Hybrid, &preset, 2).unwrap();
+        let s = load_samples(&data, Decoder::Hybrid, &preset, 2, &Keep::All).unwrap();
         assert_eq!(s.config.arch.aux, AUX_OBJECTS);
         let metas = Dataset::open(&data).unwrap().meta.episodes;
         assert!(metas.iter().all(|m| m.success) && s.demos.len() == metas.len());
