@@ -856,7 +856,7 @@ struct EvalSpec {
     /// the CLI records it when `--weights` is not given).
     #[serde(default)]
     weights: Option<String>,
-    /// `--action-decode`: argmax, mean.
+    /// `--action-decode`: argmax, mean, local.
     #[serde(default)]
     action_decode: Option<String>,
     /// `--execute`: actions per decision (default: the whole chunk).

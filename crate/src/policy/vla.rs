@@ -48,7 +48,14 @@ pub enum ActionDecode {
     /// The mean of each token's distribution over the bin centres (temperature 1): where the
     /// distribution has two modes, a hedge between them rather than the extreme one.
     Mean,
+    /// The mean over the bins within [`LOCAL_WINDOW`] of the decoded bin: the distribution's
+    /// mode kept (no hedge between two objects' places), its spread around the mode averaged.
+    Local,
 }
+
+/// Bins on either side of the decoded one that [`ActionDecode::Local`] averages over (of 256 a
+/// dimension in the committed policies: about a sixteenth of a dimension's range).
+pub const LOCAL_WINDOW: u32 = 16;
 
 impl ActionDecode {
     /// `argmax` or `mean`.
@@ -56,6 +63,7 @@ impl ActionDecode {
         match self {
             Self::Argmax => "argmax",
             Self::Mean => "mean",
+            Self::Local => "local",
         }
     }
     /// Parses `--action-decode`.
@@ -63,7 +71,8 @@ impl ActionDecode {
         match s {
             "argmax" => Ok(Self::Argmax),
             "mean" => Ok(Self::Mean),
-            _ => Err(Error::invalid("--action-decode", s, "expected argmax or mean")),
+            "local" => Ok(Self::Local),
+            _ => Err(Error::invalid("--action-decode", s, "expected argmax, mean or local")),
         }
     }
 }
@@ -77,6 +86,24 @@ pub fn mean_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32>
         .map(|(i, p)| {
             let total: f32 = p.iter().sum();
             p.iter().enumerate().map(|(b, &q)| q * bins.value(i % ACTION_DIM, b as u32)).sum::<f32>() / total.max(f32::MIN_POSITIVE)
+        })
+        .collect()
+}
+
+/// The mean of each action token's distribution `probs` (`[tokens][bins]`) over the bins within
+/// `window` of its decoded bin `chosen[i]`, `[tokens]` (token `i` is dimension `i % 7`).
+pub fn local_mean_actions(bins: &super::tokens::ActionBins, probs: &[f32], chosen: &[u32], window: u32) -> Vec<f32> {
+    probs
+        .chunks_exact(bins.bins)
+        .zip(chosen)
+        .enumerate()
+        .map(|(i, (p, &c))| {
+            let (lo, hi) = (c.saturating_sub(window) as usize, ((c + window) as usize).min(p.len() - 1));
+            let total: f32 = p[lo..=hi].iter().sum();
+            if total <= 0.0 {
+                return bins.value(i % ACTION_DIM, c);
+            }
+            (lo..=hi).map(|b| p[b] * bins.value(i % ACTION_DIM, b as u32)).sum::<f32>() / total
         })
         .collect()
 }
@@ -184,6 +211,7 @@ impl Policy for VlaPolicy {
         let values: Vec<f32> = match self.decode {
             ActionDecode::Argmax => dec.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect(),
             ActionDecode::Mean => mean_actions(bins, &dec.probs),
+            ActionDecode::Local => local_mean_actions(bins, &dec.probs, &dec.bins, LOCAL_WINDOW),
         };
         let actions = values
             .chunks_exact(ACTION_DIM)
@@ -334,5 +362,32 @@ mod tests {
         assert_eq!(bins.decode(&[0, 2, 1, 3, 3, 3, 3])[1], 0.25);
         assert_eq!(ActionDecode::parse("mean").unwrap(), ActionDecode::Mean);
         assert!(ActionDecode::parse("median").unwrap_err().to_string().contains("--action-decode"));
+    }
+
+    #[test]
+    fn local_decoding_keeps_the_mode_and_averages_only_around_it() {
+        let bins = super::super::tokens::ActionBins::new(vec![-1.0; ACTION_DIM], vec![1.0; ACTION_DIM], 8).unwrap();
+        // Centres −0.875, −0.625, …, 0.875 (0.25 apart). Token 0: two modes, 0.4 on bin 0 and
+        // 0.6 split over bins 6 and 7, decoded at bin 7; token 1: all on bin 3.
+        let mut probs = vec![0.0f32; ACTION_DIM * 8];
+        probs[0] = 0.4;
+        probs[6] = 0.2;
+        probs[7] = 0.4;
+        probs[8 + 3] = 1.0;
+        for t in 2..ACTION_DIM {
+            probs[t * 8] = 1.0;
+        }
+        let chosen = [7, 3, 0, 0, 0, 0, 0];
+        let local = local_mean_actions(&bins, &probs, &chosen, 1);
+        // Within one bin of bin 7: (0.2 · 0.625 + 0.4 · 0.875) / 0.6; the other mode is left out.
+        assert!((local[0] - (0.2 * 0.625 + 0.4 * 0.875) / 0.6).abs() < 1e-6, "{local:?}");
+        assert!((local[1] - bins.value(1, 3)).abs() < 1e-6 && (local[2] - bins.value(2, 0)).abs() < 1e-6);
+        // The plain mean hedges towards the other mode; a window as wide as the bins is the mean.
+        let mean = mean_actions(&bins, &probs);
+        assert!(mean[0] < local[0] - 0.5, "mean {} local {}", mean[0], local[0]);
+        let wide = local_mean_actions(&bins, &probs, &chosen, 8);
+        assert!(wide.iter().zip(&mean).all(|(a, b)| (a - b).abs() < 1e-6));
+        assert_eq!(ActionDecode::parse("local").unwrap(), ActionDecode::Local);
+        assert_eq!(ActionDecode::Local.name(), "local");
     }
 }

@@ -43,7 +43,7 @@ pub struct DecodeArgs {
     /// with weight exp(-K·i), K from 0 to 10 (needs --execute below the chunk; default off)
     #[arg(long, value_name = "K")]
     pub ensemble: Option<f32>,
-    /// how an action token becomes a value: argmax (default) or mean
+    /// how an action token becomes a value: argmax (default), mean (of its distribution) or local (the mean within 16 bins of the argmax)
     #[arg(long, value_name = "D")]
     pub action_decode: Option<String>,
 }
