@@ -205,6 +205,8 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["eval", "--policy", "hybrid", "--execute", "8", "--ensemble", "0.5"][..], "with 8 of 8 actions executed per decision none overlap"),
         (&["eval", "--policy", "hybrid", "--execute", "1", "--ensemble", "-1"][..], "invalid --ensemble `-1`"),
         (&["episode", "--policy", "expert", "--suite", "goal", "--ensemble", "0"][..], "invalid --ensemble `0`"),
+        (&["eval", "--policy", "hybrid", "--action-decode", "median"][..], "expected argmax, mean or local"),
+        (&["eval", "--policy", "expert", "--action-decode", "local"][..], "invalid --action-decode `local`"),
         (&["data"][..], "'vla-lab data' requires a subcommand"),
         (&["data", "check"][..], "required arguments were not provided:\n  <DIR>"),
     ] {
