@@ -328,21 +328,23 @@ pub enum Keep {
 }
 
 /// The per-epoch offset of each of `demos` demonstrations for the epochs of `keep` (as
-/// [`Samples::epoch`] draws them: the first `demos` draws of the epoch's generator), or `None`
-/// where every frame is kept.
+/// [`Samples::epoch`] draws them, [`demo_offsets`]), or `None` where every frame is kept.
 fn kept_offsets(keep: &Keep, demos: usize, stride: usize) -> Option<Vec<Vec<usize>>> {
     match keep {
         Keep::Epochs { seed, epochs } if epochs.len() < stride => Some(
             epochs
                 .clone()
-                .map(|e| {
-                    let mut rng = epoch_rng(*seed, e);
-                    (0..demos).map(|_| rng.below(stride as u64) as usize).collect()
-                })
+                .map(|e| demo_offsets(&mut epoch_rng(*seed, e), demos, stride))
                 .collect(),
         ),
         _ => None,
     }
+}
+
+/// Each of `demos` demonstrations' offset in `0..stride` for one epoch: the first draws of the
+/// epoch's generator, [`Samples::epoch`]'s and [`kept_offsets`]' alike.
+fn demo_offsets(rng: &mut Rng, demos: usize, stride: usize) -> Vec<usize> {
+    (0..demos).map(|_| rng.below(stride as u64) as usize).collect()
 }
 
 /// The generator of epoch `epoch` of a run with `seed`: its sample order, then its CoT dropout.
@@ -419,8 +421,7 @@ impl Samples {
     fn epoch(&self, preset: &Preset, rng: &mut Rng) -> Vec<(u32, u32)> {
         let s = preset.frame_stride.max(1);
         let mut v: Vec<(u32, u32)> = Vec::with_capacity(self.per_epoch);
-        for (i, d) in self.demos.iter().enumerate() {
-            let o = rng.below(s as u64) as usize;
+        for (i, (d, o)) in self.demos.iter().zip(demo_offsets(rng, self.demos.len(), s)).enumerate() {
             v.extend((o..d.ep.ticks).step_by(s).map(|t| (i as u32, t as u32)));
         }
         // Each extra copy of the gripper windows is strided too, from its own offset, so that

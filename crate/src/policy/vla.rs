@@ -58,7 +58,7 @@ pub enum ActionDecode {
 pub const LOCAL_WINDOW: u32 = 16;
 
 impl ActionDecode {
-    /// `argmax` or `mean`.
+    /// `argmax`, `mean` or `local`.
     pub fn name(self) -> &'static str {
         match self {
             Self::Argmax => "argmax",
@@ -84,8 +84,8 @@ pub fn mean_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32>
         .chunks_exact(bins.bins)
         .enumerate()
         .map(|(i, p)| {
-            let total: f32 = p.iter().sum();
-            p.iter().enumerate().map(|(b, &q)| q * bins.value(i % ACTION_DIM, b as u32)).sum::<f32>() / total.max(f32::MIN_POSITIVE)
+            let (sum, total) = weighted_sum(bins, i % ACTION_DIM, p, 0, p.len() - 1);
+            sum / total.max(f32::MIN_POSITIVE)
         })
         .collect()
 }
@@ -99,13 +99,19 @@ pub fn local_mean_actions(bins: &super::tokens::ActionBins, probs: &[f32], chose
         .enumerate()
         .map(|(i, (p, &c))| {
             let (lo, hi) = (c.saturating_sub(window) as usize, ((c + window) as usize).min(p.len() - 1));
-            let total: f32 = p[lo..=hi].iter().sum();
-            if total <= 0.0 {
-                return bins.value(i % ACTION_DIM, c);
+            match weighted_sum(bins, i % ACTION_DIM, p, lo, hi) {
+                (_, total) if total <= 0.0 => bins.value(i % ACTION_DIM, c),
+                (sum, total) => sum / total,
             }
-            (lo..=hi).map(|b| p[b] * bins.value(i % ACTION_DIM, b as u32)).sum::<f32>() / total
         })
         .collect()
+}
+
+/// Over bins `lo..=hi` of dimension `d`'s distribution `p`: the probability-weighted sum of the
+/// bin centres, and the probabilities' sum.
+fn weighted_sum(bins: &super::tokens::ActionBins, d: usize, p: &[f32], lo: usize, hi: usize) -> (f32, f32) {
+    let total: f32 = p[lo..=hi].iter().sum();
+    ((lo..=hi).map(|b| p[b] * bins.value(d, b as u32)).sum(), total)
 }
 
 /// What a decision of `engine` reads from `obs` (`None` without an image), `instr` the encoded
