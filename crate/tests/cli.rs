@@ -175,6 +175,8 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["train", "sft", "--tag-weight", "0.5"][..], "invalid --tag-weight `0.5`"),
         (&["train", "sft", "--tag-weight", "101"][..], "from 1 to 100"),
         (&["train", "sft", "--initial-oversample", "51"][..], "invalid --initial-oversample `51`"),
+        (&["train", "sft", "--backend", "cuda"][..], "invalid --backend `cuda`: expected cpu or wgpu"),
+        (&["bench", "train", "--steps", "1", "--backend", "metal"][..], "invalid --backend `metal`: expected cpu or wgpu"),
         (&["train", "sft", "--keypoint-weight", "101"][..], "invalid --keypoint-weight `101`"),
         (&["train", "sft", "--keypoint-weight", "5", "--preset", "tiny"][..], "preset `tiny` has 4 keypoints per view, fewer than the 8"),
         (&["data", "probe"][..], "required arguments were not provided:\n  --data"),

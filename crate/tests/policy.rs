@@ -6,7 +6,7 @@ use vla_lab::dataset::{self, Dataset, EpisodeJob};
 use vla_lab::expert::Mode;
 use vla_lab::policy::infer::{CotMode, Engine, Inputs};
 use vla_lab::policy::layout::Decoder;
-use vla_lab::policy::train::{Job, Preset, train};
+use vla_lab::policy::train::{Backend, Job, Preset, train};
 use vla_lab::policy::vla::PolicyChoice;
 use vla_lab::policy::weights::Weights;
 use vla_lab::rng::Rng;
@@ -30,7 +30,7 @@ fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");
     let preset = Preset::named("tiny").unwrap();
-    let job = Job { data: &data, out: &out, decoder: Decoder::Hybrid, preset: &preset, seed: 0, threads: 2, command: "test", init: None, checkpoint_every: 0 };
+    let job = Job { data: &data, out: &out, decoder: Decoder::Hybrid, preset: &preset, seed: 0, threads: 2, command: "test", init: None, checkpoint_every: 0, backend: Backend::Cpu };
     let t = train(&job, &mut |_| {}).unwrap();
     assert!(t.last_epoch_loss < 0.5 * t.first_epoch_loss, "loss {} -> {}", t.first_epoch_loss, t.last_epoch_loss);
     assert!(out.join("weights.bin").exists() && out.join("config.json").exists() && out.join("train_log.csv").exists());
@@ -188,4 +188,45 @@ fn the_committed_weights_load_and_decide() {
     let sft = vla_lab::policy::vla::load_weights(Decoder::Hybrid, Some(vla_lab::policy::vla::asset_path("assets/policy/hybrid-12ep/weights.bin").to_str().unwrap())).unwrap();
     assert_eq!(rl.config.arch, sft.config.arch);
     assert_ne!(rl.tensors, sft.tensors);
+}
+
+/// `train sft --backend wgpu`: burn's wgpu backend (here Mesa's lavapipe, a CPU Vulkan device,
+/// which `.ci/setup` installs) trains the tiny preset as the CPU backend does: from the same
+/// initial weights and batches every step's loss is the CPU run's within a thousandth (measured
+/// on lavapipe: within 1e-6, the kernels' summation order), the loss falls, and the weights it
+/// writes load and decide.
+#[test]
+fn the_wgpu_backend_trains_the_tiny_preset_as_the_cpu_backend_does() {
+    let data = temp_dir("wgpu-data");
+    let jobs = [
+        EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 1, noise: vla_lab::dataset::DEFAULT_NOISE },
+        EpisodeJob { suite: Suite::Object, task: 0, init: 50, mode: Mode::Nominal, seed: 2, noise: vla_lab::dataset::DEFAULT_NOISE },
+    ];
+    dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
+    let preset = Preset { epochs: 4, ..Preset::named("tiny").unwrap() };
+    let losses = |backend: Backend| {
+        let out = temp_dir(&format!("wgpu-out-{}", backend.name()));
+        let job = Job { data: &data, out: &out, decoder: Decoder::Hybrid, preset: &preset, seed: 0, threads: 2, command: "test", init: None, checkpoint_every: 0, backend };
+        let mut steps = Vec::new();
+        let t = train(&job, &mut |s| steps.push(s.loss)).unwrap_or_else(|e| panic!("{}: {e}", backend.name()));
+        let w = Weights::load(&out.join("weights.bin")).unwrap();
+        let _ = std::fs::remove_dir_all(&out);
+        (steps, t, w)
+    };
+    let (cpu, cpu_run, _) = losses(Backend::Cpu);
+    let (gpu, gpu_run, w) = losses(Backend::Wgpu);
+    assert_eq!(cpu.len(), gpu.len());
+    assert!(cpu.len() >= 8, "the test needs a few steps, has {}", cpu.len());
+    for (k, (c, g)) in cpu.iter().zip(&gpu).enumerate() {
+        assert!((c - g).abs() <= 1e-3 * c, "step {k}: cpu {c} wgpu {g} (cpu {cpu:?}, wgpu {gpu:?})");
+    }
+    assert!(gpu_run.last_epoch_loss < 0.8 * gpu_run.first_epoch_loss, "wgpu: loss {} -> {}", gpu_run.first_epoch_loss, gpu_run.last_epoch_loss);
+    eprintln!("cpu {:?}\nwgpu {:?}\nepoch loss cpu {} -> {}, wgpu {} -> {}", cpu, gpu, cpu_run.first_epoch_loss, cpu_run.last_epoch_loss, gpu_run.first_epoch_loss, gpu_run.last_epoch_loss);
+    let e = Engine::new(w);
+    let a = &e.weights().config.arch;
+    let (img, wrist) = (vec![128u8; a.image * a.image * 3], vec![128u8; a.wrist * a.wrist * 3]);
+    let instr = e.weights().config.instr_vocab.encode("press the button");
+    let d = e.decide(&Inputs { image: &img, wrist: &wrist, instr: &instr, proprio: [0.5, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0, 0.08] }, CotMode::Full, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+    assert_eq!(d.bins.len(), a.chunk * ACTION_DIM);
+    let _ = std::fs::remove_dir_all(&data);
 }

@@ -785,6 +785,58 @@ fn io(p: &Path, e: std::io::Error) -> Error {
     Error::Data { file: p.display().to_string(), reason: e.to_string() }
 }
 
+/// The burn backend a training run computes on (`--backend`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// burn's flex CPU backend (pure Rust, gemm, rayon): the default, and what every committed
+    /// model was trained on.
+    Cpu,
+    /// burn's wgpu backend (cubecl's kernels) on the adapter wgpu picks: a GPU through Vulkan,
+    /// Metal or DX12, or Mesa's lavapipe (a CPU Vulkan device) where there is none.
+    Wgpu,
+}
+
+impl Backend {
+    /// Every backend, as the flag spells it.
+    pub const NAMES: &'static str = "cpu or wgpu";
+
+    /// `cpu` or `wgpu`.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "cpu" => Some(Self::Cpu),
+            "wgpu" => Some(Self::Wgpu),
+            _ => None,
+        }
+    }
+
+    /// The flag's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cpu => "cpu",
+            Self::Wgpu => "wgpu",
+        }
+    }
+
+    /// The device tensors are made on (without autodiff). wgpu's is initialised here, so a
+    /// machine with no adapter is told so by name before any data is read.
+    pub fn device(self) -> Result<Device> {
+        match self {
+            Self::Cpu => Ok(Device::flex()),
+            Self::Wgpu => Device::wgpu_options().init().map_err(|e| {
+                Error::invalid("--backend", "wgpu", format!("no wgpu adapter to train on ({e}); on a machine without a GPU, Mesa's lavapipe is one: apt-get install mesa-vulkan-drivers libvulkan1"))
+            }),
+        }
+    }
+
+    /// A short description of the device `device()` gives, for logs and the bench.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Cpu => "burn flex CPU backend",
+            Self::Wgpu => "burn wgpu backend",
+        }
+    }
+}
+
 /// One training run's settings.
 #[derive(Debug, Clone, Copy)]
 pub struct Job<'a> {
@@ -808,12 +860,16 @@ pub struct Job<'a> {
     /// Also checkpoint every this many steps within an epoch (0: at the epoch's end only), so a
     /// run on a shared machine keeps its progress across sessions.
     pub checkpoint_every: usize,
+    /// The backend the steps run on.
+    pub backend: Backend,
 }
 
 /// Trains `job.decoder` with `job.preset` on `job.data`, writing to `job.out`. Resumes from
 /// `out/checkpoint/` when it holds a run of the same settings.
 pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Trained> {
-    let Job { data, out, decoder, preset, seed, threads, command, init, checkpoint_every } = *job;
+    let Job { data, out, decoder, preset, seed, threads, command, init, checkpoint_every, backend } = *job;
+    // The device first: a backend that cannot start is refused before the dataset is read.
+    let device = backend.device()?.autodiff();
     let init_name = init.map(|p| p.display().to_string());
     let ckpt_dir = out.join("checkpoint");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| io(&ckpt_dir, e))?;
@@ -839,7 +895,6 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
     }
     let keep = Keep::Epochs { seed, epochs: resumed.as_ref().map_or(0, |c| c.epoch)..preset.epochs };
     let samples = load_samples(data, decoder, preset, threads, &keep)?;
-    let device = Device::flex().autodiff();
     device.seed(seed);
     let n = samples.len();
     let steps_per_epoch = n.div_ceil(preset.batch);
@@ -996,7 +1051,7 @@ pub fn forward_flops(config: &ModelConfig, cot: usize) -> u64 {
 /// of the mean length, 30 % of samples dropped to `<think></think>` as in training), and in the
 /// same run a plain f32 1024×1024×1024 matmul on the same backend and threads, the machine's
 /// practical peak. The last line is `samples_per_s=<x> fraction_of_matmul_peak=<f>`.
-pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<String>> {
+pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backend) -> Result<Vec<String>> {
     use burn::tensor::{Tensor, TensorData};
     let a = &config.arch;
     let b = preset.batch;
@@ -1027,7 +1082,8 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<
         }
         x
     };
-    let device = Device::flex().autodiff();
+    let plain = backend.device()?;
+    let device = plain.clone().autodiff();
     device.seed(7);
     let weights = Weights::init(config.clone(), &mut rng)?;
     let mut model = Model::from_weights(&weights, &device);
@@ -1051,7 +1107,6 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<
     let flops = 3 * forward_flops(config, nc);
     let train_gflops = samples_per_s * flops as f64 / 1e9;
 
-    let plain = Device::flex();
     let n = 1024;
     let m1: Vec<f32> = (0..n * n).map(|_| rng.normal()).collect();
     let m2: Vec<f32> = (0..n * n).map(|_| rng.normal()).collect();
@@ -1066,7 +1121,8 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize) -> Result<Vec<
     let peak_gflops = 2.0 * (n * n * n) as f64 / best / 1e9;
     Ok(vec![
         format!(
-            "bench train (native, burn flex CPU backend): preset {}, {} decoder, batch {b}, {steps} steps; {} tokens per sample ({} CoT slots), {:.1} MFLOP per training sample (3× forward)",
+            "bench train (native, {}): preset {}, {} decoder, batch {b}, {steps} steps; {} tokens per sample ({} CoT slots), {:.1} MFLOP per training sample (3× forward)",
+            backend.describe(),
             preset.name,
             a.decoder.name(),
             a.prefix_len() + nc + n_act,

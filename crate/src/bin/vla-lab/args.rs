@@ -240,6 +240,12 @@ pub fn threads(n: Option<usize>) -> Result<usize> {
     Ok(n)
 }
 
+/// `--backend B`: the burn backend a training command computes on.
+pub fn backend(name: &str) -> Result<vla_lab::policy::train::Backend> {
+    use vla_lab::policy::train::Backend;
+    Backend::parse(name).ok_or_else(|| Error::invalid("--backend", name, format!("expected {}", Backend::NAMES)))
+}
+
 /// `--task I,J`: task indices within each suite, or `None` for all.
 pub fn task_filter(v: Option<&str>) -> Result<Option<Vec<usize>>> {
     let Some(v) = v else { return Ok(None) };

@@ -86,6 +86,10 @@ pub enum Bench {
         /// samples per step (default: the default preset's)
         #[arg(long, value_name = "B")]
         batch: Option<usize>,
+        /// cpu (burn's flex backend, default) or wgpu (burn's wgpu backend); the matmul runs on
+        /// the same one
+        #[arg(long, value_name = "B", default_value = "cpu")]
+        backend: String,
     },
     /// many episodes in one process on one policy stack (as the page's worker runs them): per
     /// tenth episodes/s, ticks/s and resident memory; last line `rss_growth=<g> slowdown=<s>
@@ -106,7 +110,7 @@ pub fn run(b: &Bench) -> Result<()> {
         Bench::Decode { decisions, hybrid, ar, ar_cot } => decode(*decisions, [hybrid.as_deref(), ar.as_deref(), ar_cot.as_deref()]),
         Bench::Reasoner { decisions, search } => reasoner(*decisions, search),
         Bench::Value { value_weights, head, states, k, seed } => value(value_weights.as_deref(), head, *states, *k, *seed),
-        Bench::Train { steps, decoder, batch } => train(*steps, decoder, *batch),
+        Bench::Train { steps, decoder, batch, backend } => train(*steps, decoder, *batch, backend),
         Bench::Soak { episodes, policy } => soak(*episodes, policy),
     }
 }
@@ -208,14 +212,15 @@ fn value(file: Option<&str>, head: &str, states: usize, k: usize, seed: u64) -> 
 }
 
 /// The training loop's speed against the machine's matmul peak, on the committed model's shapes.
-fn train(steps: usize, decoder: &str, batch: Option<usize>) -> Result<()> {
+fn train(steps: usize, decoder: &str, batch: Option<usize>, backend: &str) -> Result<()> {
     use vla_lab::policy::{layout::Decoder, train, vla};
     let steps = at_least_one("--steps", steps)?;
     let decoder = Decoder::parse(decoder).ok_or_else(|| Error::invalid("--decoder", decoder, "expected hybrid, ar or ar-cot"))?;
     let config = vla::load_weights(decoder, None)?.config;
     let mut preset = train::Preset::named("default")?;
     preset.batch = at_least_one("--batch", batch.unwrap_or(preset.batch))?;
-    for line in train::bench(&config, &preset, steps)? {
+    let backend = crate::args::backend(backend)?;
+    for line in train::bench(&config, &preset, steps, backend)? {
         println!("{line}");
     }
     Ok(())

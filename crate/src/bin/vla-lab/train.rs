@@ -2,7 +2,7 @@
 //! reasoner's world model, value and KDE prior. Each writes its files and the command that made
 //! them; a rerun of the same command resumes from its checkpoint.
 
-use crate::args::{Progress, command_line, task_filter, threads};
+use crate::args::{Progress, backend, command_line, task_filter, threads};
 use vla_lab::{Error, Result};
 
 #[derive(Debug, clap::Subcommand)]
@@ -113,6 +113,10 @@ pub struct SftArgs {
     /// episodes of `data rollouts`, labelled by the expert: DAgger) or policy (those alone)
     #[arg(long, value_name = "SET")]
     episodes: Option<String>,
+    /// cpu (burn's flex backend, default) or wgpu (burn's wgpu backend on the adapter wgpu picks:
+    /// a GPU through Vulkan, Metal or DX12; Mesa's lavapipe on a machine without one)
+    #[arg(long, value_name = "B", default_value = "cpu")]
+    backend: String,
 }
 
 fn sft(a: &SftArgs) -> Result<()> {
@@ -160,6 +164,7 @@ fn sft(a: &SftArgs) -> Result<()> {
         preset.episodes = vla_lab::dataset::EpisodeSet::parse(e)?;
     }
     let threads = threads(a.threads)?;
+    let backend = backend(&a.backend)?;
     let (data, out) = a.dirs.checked(None)?;
     let command = command_line();
     let t0 = std::time::Instant::now();
@@ -177,6 +182,7 @@ fn sft(a: &SftArgs) -> Result<()> {
         command: &command,
         init: a.init.as_deref().map(std::path::Path::new),
         checkpoint_every: a.checkpoint_every,
+        backend,
     };
     let trained = train::train(&job, &mut |s| {
         let b = bar.get_or_insert_with(|| Progress::new("train", s.total));
