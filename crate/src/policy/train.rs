@@ -1089,8 +1089,11 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backe
     let mut model = Model::from_weights(&weights, &device);
     let mut optim = AdamWConfig::new().with_weight_decay(preset.weight_decay).with_grad_clipping(Some(GradientClippingConfig::Norm(1.0))).init();
     let batches: Vec<Batch> = (0..4).map(|_| make_batch(&mut rng)).collect();
+    // Each step reads its loss back, as `train` does (on the wgpu backend that waits for the
+    // step's kernels: its reads are where the queue is flushed).
     let mut step = |model: Model, x: &Batch| {
         let (loss, _, _) = model.loss(x, preset.aux_weight, preset.keypoint_weight, &device);
+        let _ = super::model::scalar(&loss);
         let grads = GradientsParams::from_grads(loss.backward(), &model.net);
         model.map_net(|net| optim.step(1e-4, net, grads))
     };
@@ -1114,8 +1117,10 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backe
     let mut best = f64::INFINITY;
     for _ in 0..5 {
         let t0 = crate::clock::now_ms();
+        // The values read back (`try_to_vec`): on the wgpu backend `into_data` alone returns before
+        // the kernel has run (0.5 ms for 2 GFLOP on lavapipe).
         let z = x.clone().matmul(y.clone());
-        let _ = z.into_data();
+        let _ = z.into_data().try_to_vec::<f32>();
         best = best.min((crate::clock::now_ms() - t0) / 1000.0);
     }
     let peak_gflops = 2.0 * (n * n * n) as f64 / best / 1e9;
