@@ -3,7 +3,6 @@
 //! are refused by name.
 
 use vla_lab::dataset::{self, Dataset, EpisodeJob};
-use vla_lab::expert::Mode;
 use vla_lab::policy::infer::{CotMode, Engine, Inputs};
 use vla_lab::policy::layout::Decoder;
 use vla_lab::policy::train::{Backend, Job, Preset, train};
@@ -23,9 +22,9 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 fn a_tiny_sft_run_lowers_the_loss_overfits_resumes_and_drives_an_episode() {
     let data = temp_dir("data");
     let jobs = [
-        EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 1, noise: vla_lab::dataset::DEFAULT_NOISE },
-        EpisodeJob { suite: Suite::Object, task: 0, init: 50, mode: Mode::Nominal, seed: 2, noise: vla_lab::dataset::DEFAULT_NOISE },
-        EpisodeJob { suite: Suite::Spatial, task: 0, init: 50, mode: Mode::Nominal, seed: 3, noise: vla_lab::dataset::DEFAULT_NOISE },
+        EpisodeJob::nominal(Suite::Goal, 1, 50, 1),
+        EpisodeJob::nominal(Suite::Object, 0, 50, 2),
+        EpisodeJob::nominal(Suite::Spatial, 0, 50, 3),
     ];
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");
@@ -199,8 +198,8 @@ fn the_committed_weights_load_and_decide() {
 fn the_wgpu_backend_trains_the_tiny_preset_as_the_cpu_backend_does() {
     let data = temp_dir("wgpu-data");
     let jobs = [
-        EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 1, noise: vla_lab::dataset::DEFAULT_NOISE },
-        EpisodeJob { suite: Suite::Object, task: 0, init: 50, mode: Mode::Nominal, seed: 2, noise: vla_lab::dataset::DEFAULT_NOISE },
+        EpisodeJob::nominal(Suite::Goal, 1, 50, 1),
+        EpisodeJob::nominal(Suite::Object, 0, 50, 2),
     ];
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let preset = Preset { epochs: 4, ..Preset::named("tiny").unwrap() };

@@ -4,7 +4,6 @@
 
 use vla_lab::dataset::{self, EpisodeJob};
 use vla_lab::eval::{Chunk, Observation, Policy, run_episode};
-use vla_lab::expert::Mode;
 use vla_lab::policy::layout::Decoder;
 use vla_lab::reasoner::search::Config;
 use vla_lab::reasoner::train::{Recipe, Run, train_value, train_world};
@@ -63,9 +62,9 @@ impl Policy for Proposer {
 fn tiny_training_lowers_losses_and_alpha_one_is_the_policys_trajectory() {
     let data = temp_dir("data");
     let jobs = [
-        EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 1, noise: vla_lab::dataset::DEFAULT_NOISE },
-        EpisodeJob { suite: Suite::Object, task: 0, init: 50, mode: Mode::Nominal, seed: 2, noise: vla_lab::dataset::DEFAULT_NOISE },
-        EpisodeJob { suite: Suite::Spatial, task: 0, init: 50, mode: Mode::Nominal, seed: 3, noise: vla_lab::dataset::DEFAULT_NOISE },
+        EpisodeJob::nominal(Suite::Goal, 1, 50, 1),
+        EpisodeJob::nominal(Suite::Object, 0, 50, 2),
+        EpisodeJob::nominal(Suite::Spatial, 0, 50, 3),
     ];
     dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
     let out = temp_dir("out");

@@ -223,7 +223,7 @@ fn perturbations_change_the_run_and_bad_values_are_refused() {
 
 fn small_dataset(dir: &std::path::Path) -> dataset::Meta {
     let jobs = [
-        EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 5, noise: dataset::DEFAULT_NOISE },
+        EpisodeJob::nominal(Suite::Goal, 1, 50, 5),
         EpisodeJob { suite: Suite::Spatial, task: 0, init: 51, mode: Mode::EarlyRelease, seed: 6, noise: dataset::DEFAULT_NOISE },
     ];
     dataset::write(dir, &jobs, 2, "test", &|_| {}).unwrap()
@@ -364,7 +364,7 @@ fn demonstrations_never_start_from_an_evaluation_state_and_a_dataset_that_does_i
     }
     assert!(vla_lab::tasks::find(Suite::Goal, 0).unwrap().demo_instance(vla_lab::tasks::DEMO_STATES).is_err());
     let dir = temp_dir("overlap");
-    let leaky = [EpisodeJob { suite: Suite::Goal, task: 1, init: 7, mode: Mode::Nominal, seed: 5, noise: dataset::DEFAULT_NOISE }];
+    let leaky = [EpisodeJob::nominal(Suite::Goal, 1, 7, 5)];
     dataset::write(&dir, &leaky, 1, "test", &|_| {}).unwrap();
     let e = Dataset::open(&dir).unwrap().check().unwrap_err().to_string();
     assert!(e.contains("dataset.json") && e.contains("evaluation initial states") && e.contains("init 7"), "{e}");
@@ -504,7 +504,7 @@ fn an_expert_taking_over_mid_episode_skips_what_is_done_and_keeps_what_is_held()
 /// statistics and passes `data check`.
 #[test]
 fn takeover_episodes_record_the_expert_from_where_the_policy_left_it() {
-    let job = EpisodeJob { suite: Suite::Goal, task: 1, init: 53, mode: Mode::Nominal, seed: 11, noise: dataset::DEFAULT_NOISE };
+    let job = EpisodeJob::nominal(Suite::Goal, 1, 53, 11);
     let (plain, _) = dataset::record(&job).unwrap();
     let mut random = eval::make_policy("random").unwrap();
     let (ep, meta) = dataset::record_takeover(&job, 40, random.as_mut()).unwrap();

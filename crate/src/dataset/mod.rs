@@ -429,6 +429,14 @@ pub struct EpisodeJob {
 /// --noise`), action units: the expert's own 0.03 (README: what other values measured).
 pub const DEFAULT_NOISE: f32 = 0.03;
 
+impl EpisodeJob {
+    /// A nominal demonstration of `suite`'s task `task` from initial state `init`, its noise
+    /// seeded by `seed`, at the default σ ([`DEFAULT_NOISE`]).
+    pub fn nominal(suite: Suite, task: usize, init: usize, seed: u64) -> Self {
+        Self { suite, task, init, mode: Mode::Nominal, seed, noise: DEFAULT_NOISE }
+    }
+}
+
 /// Records one expert episode: the executed action carries the noise, the label does not.
 pub fn record(job: &EpisodeJob) -> Result<(Episode, EpisodeMeta)> {
     record_with(job, None)

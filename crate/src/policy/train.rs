@@ -868,8 +868,6 @@ pub struct Job<'a> {
 /// `out/checkpoint/` when it holds a run of the same settings.
 pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Trained> {
     let Job { data, out, decoder, preset, seed, threads, command, init, checkpoint_every, backend } = *job;
-    // The device first: a backend that cannot start is refused before the dataset is read.
-    let device = backend.device()?.autodiff();
     let init_name = init.map(|p| p.display().to_string());
     let ckpt_dir = out.join("checkpoint");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| io(&ckpt_dir, e))?;
@@ -893,6 +891,9 @@ pub fn train(job: &Job<'_>, on_step: &mut dyn FnMut(&StepInfo)) -> Result<Traine
         eprintln!("{} holds a finished run; writing its final weights", ckpt_dir.display());
         return finish(w, done, command, out, 0);
     }
+    // The device before the dataset: a backend that cannot start is refused before the data is
+    // read (a finished run, above, needs no device).
+    let device = backend.device()?.autodiff();
     let keep = Keep::Epochs { seed, epochs: resumed.as_ref().map_or(0, |c| c.epoch)..preset.epochs };
     let samples = load_samples(data, decoder, preset, threads, &keep)?;
     device.seed(seed);
@@ -1144,7 +1145,6 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backe
 mod tests {
     use super::*;
     use crate::dataset::EpisodeJob;
-    use crate::expert::Mode;
     use crate::scene::Scene;
     use crate::tasks::Suite;
 
@@ -1155,7 +1155,7 @@ mod tests {
     fn a_policy_episodes_chunk_target_is_the_experts_plan_from_its_state() {
         let base = std::env::temp_dir().join(format!("vla-lab-plan-base-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&base);
-        let job = EpisodeJob { suite: Suite::Goal, task: 1, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE };
+        let job = EpisodeJob::nominal(Suite::Goal, 1, 50, 1);
         crate::dataset::write(&base, &[job], 1, "test", &|_| {}).unwrap();
         let jobs = &crate::dataset::rollout_plan(&[Suite::Goal], (0, 1), 0)[1..2];
         let preset = Preset { episodes: crate::dataset::EpisodeSet::All, ..Preset::named("tiny").unwrap() };
@@ -1195,7 +1195,7 @@ mod tests {
     fn nominal_dataset(name: &str, tasks: [(Suite, usize); 2]) -> std::path::PathBuf {
         let data = std::env::temp_dir().join(format!("vla-lab-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&data);
-        let jobs = tasks.map(|(suite, task)| EpisodeJob { suite, task, init: 50, mode: Mode::Nominal, seed: 1, noise: crate::dataset::DEFAULT_NOISE });
+        let jobs = tasks.map(|(suite, task)| EpisodeJob::nominal(suite, task, 50, 1));
         crate::dataset::write(&data, &jobs, 2, "test", &|_| {}).unwrap();
         data
     }
@@ -1207,7 +1207,7 @@ mod tests {
         let base = nominal_dataset("initial-scene-base", [(Suite::Goal, 1), (Suite::Object, 3)]);
         let data = base.with_extension("tk");
         let _ = std::fs::remove_dir_all(&data);
-        let job = EpisodeJob { suite: Suite::Goal, task: 1, init: 51, mode: Mode::Nominal, seed: 2, noise: crate::dataset::DEFAULT_NOISE };
+        let job = EpisodeJob::nominal(Suite::Goal, 1, 51, 2);
         let jobs = [crate::dataset::TakeoverJob { job, rollin: 60 }];
         let ds = Dataset::open(&base).unwrap();
         crate::dataset::write_takeover(&data, &ds, &jobs, &|| crate::eval::make_policy("expert"), 1, "test", &|_| {}).unwrap();
