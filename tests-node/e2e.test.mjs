@@ -317,6 +317,27 @@ test('temporal ensembling in the page plays the episode vla-lab plays with --exe
   }
 });
 
+test('mean decoding in the page plays the episode vla-lab plays with --action-decode mean, hash for hash, on the CPU engine', async () => {
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE, '--action-decode', 'mean'], { encoding: 'utf8' });
+  const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
+  assert.ok(m, `the mean-decoded demo episode no longer succeeds natively: ${line}`);
+  // No kernels parameter: where the browser has an adapter the Lab still decides on the CPU
+  // engine (a mean of the kernels' logits would not be the CPU's to the bit).
+  const { page, problems, close } = await openPage(`${DEMO_QUERY}&decode=mean&play=policy`);
+  try {
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
+    const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
+    assert.deepEqual([ts.success_at, ts.success_hash], [Number(m[1]), m[2]], 'the page\'s mean-decoded episode is not the CLI\'s');
+    const ps = JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState()));
+    assert.deepEqual([ps.action_decode, ps.backend], ['mean', 'cpu']);
+    assert.match(await page.textContent('#policy-info'), /mean actions/);
+    assert.equal(new URLSearchParams(await page.evaluate(() => location.search)).get('decode'), 'mean');
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
 test('the RL-aligned weights: from the link and switched live, the page plays vla-lab\'s episode with --weights, hash for hash, and its evaluation records the file', async () => {
   const RL = 'assets/policy/hybrid-rl/weights.bin';
   const episode = (extra) => {

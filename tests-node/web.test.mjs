@@ -34,7 +34,7 @@ test('URL parameters round-trip and omit defaults', () => {
 });
 
 test('URL parameters carry the policy stack and every reasoner control, and round-trip', () => {
-  const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', weights: 'rl', cot: 'random', execute: 4, ensemble: '0.5', kernels: 'cpu', play: 'policy',
+  const p = { ...DEFAULTS, suite: 'goal', task: 8, init: 3, decoder: 'ar-cot', weights: 'rl', cot: 'random', decode: 'mean', execute: 4, ensemble: '0.5', kernels: 'cpu', play: 'policy',
     reasoner: true, alpha: 0.35, depth: 3, k: 5, n: 100, every: 16, world: 'oracle', expansion: 'noise', sims: '16', value: 'token', joint_limit_scale: 0.7, camera_shift: -0.05 };
   const q = formatParams(p);
   assert.deepEqual(parseParams(q), { params: p, errors: [] });
@@ -52,12 +52,12 @@ test('URL parameters carry the policy stack and every reasoner control, and roun
 });
 
 test('bad policy and reasoner URL values are each reported by name and replaced by the default', () => {
-  const { params, errors } = parseParams('?joint_limit_scale=0.1&action_noise=lots&decoder=gpt&weights=dpo&cot=some&execute=9&kernels=tpu&play=always&reasoner=maybe&alpha=2&depth=0&k=17&n=x&every=401&world=dream&expansion=wide&value=gut');
-  for (const key of ['joint_limit_scale', 'action_noise', 'decoder', 'weights', 'cot', 'execute', 'kernels', 'play', 'reasoner', 'alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
+  const { params, errors } = parseParams('?joint_limit_scale=0.1&action_noise=lots&decoder=gpt&weights=dpo&cot=some&decode=median&execute=9&kernels=tpu&play=always&reasoner=maybe&alpha=2&depth=0&k=17&n=x&every=401&world=dream&expansion=wide&value=gut');
+  for (const key of ['joint_limit_scale', 'action_noise', 'decoder', 'weights', 'cot', 'decode', 'execute', 'kernels', 'play', 'reasoner', 'alpha', 'depth', 'k', 'n', 'every', 'world', 'expansion', 'value']) {
     assert.equal(params[key], DEFAULTS[key], key);
     assert.ok(errors.some((e) => e.includes(`${key}="`)), `no message names ${key}: ${errors.join(' | ')}`);
   }
-  assert.equal(errors.length, 17);
+  assert.equal(errors.length, 18);
   // N below k: both fall back, with a message saying why.
   const low = parseParams('?k=8&n=4');
   assert.equal(low.params.k, DEFAULTS.k);
@@ -94,6 +94,8 @@ test('the task picker, the chain of thought and the goal list are formatted for 
   const ps = { decoder: 'hybrid', cot_mode: 'mask', playing: true, decisions: 3, decision_ms: 2.25, backend: 'cpu' };
   assert.equal(policyLine(ps, 3), 'hybrid · mask CoT · playing · 2.3 ms per decision (cpu), 3 decisions');
   assert.equal(policyLine({ ...ps, decoder: 'ar', playing: false, decisions: 0 }, 3), 'AR');
+  assert.equal(policyLine({ ...ps, action_decode: 'mean' }, 3), 'hybrid · mask CoT · mean actions · playing · 2.3 ms per decision (cpu), 3 decisions');
+  assert.equal(policyLine({ ...ps, action_decode: 'argmax' }, 3), policyLine(ps, 3));
   assert.equal(policyLine({ ...ps, weights: 'rl', playing: false, decisions: 0 }, 3), 'hybrid (RL-aligned) · mask CoT');
   assert.equal(policyLine(ps, 0), 'no policy weights loaded');
   const state = { task: 'long 0 init 0', max_steps: 520, goals: [{ goal: 'drawer open', holds: true }, { goal: 'button pressed', holds: false }], success: false, success_at: null };
@@ -195,6 +197,12 @@ test('evaluation settings: the form becomes the CLI\'s flags as one object, and 
   assert.match(ens.cli, /--execute 4 --ensemble 0\.5/);
   assert.equal(evalSpec({ ...policy, execute: 8, ensemble: '0.5' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' }).spec.ensemble, undefined);
   assert.equal(evalSpec({ ...policy, ensemble: 'off' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' }).spec.ensemble, undefined);
+  // Mean decoding: the spec's action_decode and the CLI's flag; argmax, the default, neither.
+  const mean = evalSpec({ ...policy, decode: 'mean' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' });
+  assert.equal(mean.spec.action_decode, 'mean');
+  assert.match(mean.cli, /^vla-lab eval --policy hybrid --cot mask --action-decode mean --suite goal /);
+  const argmax = evalSpec({ ...policy, decode: 'argmax' }, { suite: 'goal', tasks: '0', k: '1', seed: '0' });
+  assert.ok(!('action_decode' in argmax.spec) && !argmax.cli.includes('--action-decode'), argmax.cli);
   const { spec, cli } = evalSpec(policy, { suite: 'goal', tasks: '1, 0', k: '3', seed: '7' });
   assert.deepEqual(spec, { policy: 'hybrid', cot: 'mask', episodes_per_task: 3, seed: 7, suite: 'goal', tasks: [0, 1], execute: 4 });
   assert.equal(cli, 'vla-lab eval --policy hybrid --cot mask --suite goal --task 0,1 --episodes-per-task 3 --seed 7 --execute 4 --threads 1 --json report.json');

@@ -81,7 +81,7 @@ async function main() {
   // control, and what the link starts playing (web/params.js validates each value).
   function controls() {
     return {
-      decoder: $('decoder').value, weights: $('weights').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value,
+      decoder: $('decoder').value, weights: $('weights').value, cot: $('cotmode').value, decode: $('decode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value,
       kernels: params.kernels ? $('kernels').value : null, play: params.play,
       eval: params.eval, esuite: $('e-suite').value, etasks: $('e-tasks').value.trim() || null, ek: Number($('e-k').value) || DEFAULTS.ek,
       eseed: Number($('e-seed').value) || 0, embed: params.embed, host: params.host,
@@ -102,6 +102,7 @@ async function main() {
   $('decoder').value = params.decoder;
   $('weights').value = params.weights;
   $('cotmode').value = params.cot;
+  $('decode').value = params.decode;
   $('execute').value = String(params.execute);
   $('ensemble').value = params.ensemble;
   if (params.kernels) $('kernels').value = params.kernels;
@@ -115,7 +116,7 @@ async function main() {
   for (const p of PERTURBATIONS) $(`e-${p.key}`).value = String(params[p.key]);
   // A link's perturbations are shown, not hidden in the closed details.
   if (PERTURBATIONS.some((p) => params[p.key] !== DEFAULTS[p.key])) $('e-perturb').open = true;
-  for (const id of ['decoder', 'weights', 'cotmode', 'execute', 'ensemble', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed', ...PERTURBATIONS.map((p) => `e-${p.key}`)]) $(id).addEventListener('change', () => syncUrl());
+  for (const id of ['decoder', 'weights', 'cotmode', 'decode', 'execute', 'ensemble', 'kernels', 'r-on', 'r-alpha', ...REASONER_FIELDS.map(([i]) => i), 'e-suite', 'e-tasks', 'e-k', 'e-seed', ...PERTURBATIONS.map((p) => `e-${p.key}`)]) $(id).addEventListener('change', () => syncUrl());
 
   function fillTasks(suite, selected) {
     const sel = $('task');
@@ -197,7 +198,7 @@ async function main() {
       const r = reasonerForm();
       const changes = r.error ? {} : { ...r.changes };
       delete changes.on;
-      return { decoder: $('decoder').value, weights: $('weights').value, cot: $('cotmode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value, reasoner: $('r-on').checked, reasonerChanges: changes };
+      return { decoder: $('decoder').value, weights: $('weights').value, cot: $('cotmode').value, decode: $('decode').value, execute: Number($('execute').value) || 0, ensemble: $('ensemble').value, reasoner: $('r-on').checked, reasonerChanges: changes };
     },
     // Before a run: the decoder's weights and, where the run uses it, the reasoner's files.
     prepare: async (spec) => {
@@ -428,7 +429,7 @@ async function main() {
         if (errs.length) throw new Error(errs.join(' '));
         const set = (id, key) => { if (key in s) { $(id).value = String(p[key]); $(id).dispatchEvent(new Event('change')); } };
         if ('reasoner' in s) { $('r-on').checked = p.reasoner; $('r-on').dispatchEvent(new Event('change')); }
-        for (const [id, key] of [['decoder', 'decoder'], ['weights', 'weights'], ['cotmode', 'cot'], ['execute', 'execute'], ['ensemble', 'ensemble'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS, ...PERTURBATIONS.map((p) => [`e-${p.key}`, p.key])]) set(id, key);
+        for (const [id, key] of [['decoder', 'decoder'], ['weights', 'weights'], ['cotmode', 'cot'], ['decode', 'decode'], ['execute', 'execute'], ['ensemble', 'ensemble'], ['kernels', 'kernels'], ['r-alpha', 'alpha'], ...REASONER_FIELDS, ...PERTURBATIONS.map((p) => [`e-${p.key}`, p.key])]) set(id, key);
       },
       play: (m) => {
         must(m.who === 'policy' || m.who === 'expert', `who="${m.who}" is not policy or expert`);

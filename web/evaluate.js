@@ -56,8 +56,9 @@ export function parseTasks(text) {
  * The evaluation's settings (`web::Evaluation`'s JSON spec, `vla-lab eval`'s flags) from the
  * policy controls and the Evaluate form; `{ spec, cli }` (`cli`: the command that reproduces it)
  * or `{ error }`.
- * `policy`: `{ decoder, weights, cot, execute, ensemble, reasoner, reasonerChanges }` (`weights`:
- * 'sft', the default, or 'rl', the hybrid's RL-aligned file; `ensemble`: 'off' or
+ * `policy`: `{ decoder, weights, cot, decode, execute, ensemble, reasoner, reasonerChanges }`
+ * (`weights`: 'sft', the default, or 'rl', the hybrid's RL-aligned file; `decode`: 'argmax', the
+ * default, left out as the CLI leaves its flag out, 'mean' or 'local'; `ensemble`: 'off' or
  * K as text; it goes with an `execute` below the chunk, where chunks overlap, and is left out
  * otherwise, as it changes nothing there); `form`: `{ suite, tasks, k, seed, perturbation }`
  * (`perturbation`: the values typed for `PERTURBATIONS`' keys; missing or default ones are left
@@ -90,6 +91,10 @@ export function evalSpec(policy, form) {
   if (policy.decoder !== 'ar') {
     spec.cot = policy.cot;
     cli.push(`--cot ${policy.cot}`);
+  }
+  if (policy.decode && policy.decode !== 'argmax') {
+    spec.action_decode = policy.decode;
+    cli.push(`--action-decode ${policy.decode}`);
   }
   cli.push(`--suite ${suite}`);
   if (t.tasks) {

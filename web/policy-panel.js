@@ -1,6 +1,7 @@
 // The policy panel: the trained decoders' committed weights (and the hybrid's RL-aligned ones),
 // each fetched once when first needed, their WebGPU kernels where the browser has an adapter, and
-// the live controls (decoder, weights, CoT mode, actions per decision, temporal ensembling).
+// the live controls (decoder, weights, CoT mode, action decoding, actions per decision, temporal
+// ensembling).
 // boot.js drives the tick loop with what this returns.
 import { errorMessage } from './views.js';
 import { weightSource } from './params.js';
@@ -106,6 +107,10 @@ export function setupPolicy({ $, lab, wasm, report }) {
     if (!/^\d+$/.test(v)) { report(`execute "${v}" is not a whole number from 0 to the chunk length`); return; }
     try { lab.setExecute(Number(v)); } catch (e) { report(errorMessage(e)); }
   };
+  $('decode').onchange = () => {
+    // Other than argmax the Lab decides on the CPU engine (policyNeedsDecision stays false).
+    try { lab.setActionDecode($('decode').value); } catch (e) { report(errorMessage(e)); }
+  };
   $('ensemble').onchange = () => {
     try { lab.setEnsemble($('ensemble').value); } catch (e) { report(errorMessage(e)); }
   };
@@ -124,6 +129,7 @@ export function setupPolicy({ $, lab, wasm, report }) {
     document.body.dataset.policy = 'ready';
     if (loaded.has(first)) select(first);
     apply();
+    if (params.decode !== 'argmax') $('decode').onchange();
     if (params.execute) $('execute').onchange();
     if (params.ensemble !== 'off') $('ensemble').onchange();
   }

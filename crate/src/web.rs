@@ -244,10 +244,11 @@ impl PolicyRequest {
 
 impl PolicyDecision {
     /// Hands this decision, made in `ms` on the WebGPU kernels, to the next tick of `ep` on
-    /// `stack`; a stale one (another decoder, another tick, or a decision already waiting) is
-    /// dropped.
+    /// `stack`; a stale one (another decoder, another tick, a decision already waiting, or the
+    /// actions switched to a decoding the CPU engine makes) is dropped.
     fn apply(&self, ep: &Episode, stack: &mut LiveStack, ms: f64) {
-        if self.decoder == stack.decoder() && ep.needs_decision() && ep.steps() == self.tick && !stack.decision_waiting() {
+        let argmax = stack.decode() == crate::policy::vla::ActionDecode::Argmax;
+        if argmax && self.decoder == stack.decoder() && ep.needs_decision() && ep.steps() == self.tick && !stack.decision_waiting() {
             stack.inject(self.decision.clone(), self.rng.clone(), ms, "webgpu");
         }
     }
@@ -516,6 +517,20 @@ impl Lab {
         Ok(())
     }
 
+    /// How the action tokens become actions (`vla-lab eval --action-decode`): `argmax` (the
+    /// most likely bin, the paper's inference and the default), `mean` (each token's
+    /// distribution's mean over the bin centres) or `local` (the mean within 16 bins of the
+    /// argmax); live, from the next decision. A decoding other than argmax decides on the CPU
+    /// engine (the WebGPU kernels' logits agree with the CPU's to rounding, which the argmax
+    /// absorbs and a mean would not: the episode stays the CLI's, hash for hash). Throws on a bad
+    /// name, changing nothing.
+    #[wasm_bindgen(js_name = setActionDecode)]
+    pub fn set_action_decode(&mut self, name: &str) -> Result<(), JsError> {
+        let d = crate::policy::vla::ActionDecode::parse(name).map_err(|e| js(e.renamed(|_| "action decode".into())))?;
+        self.stack.set_decode(d);
+        Ok(())
+    }
+
     /// ACT's temporal ensembling (`vla-lab eval --ensemble K`): `"off"`, or the weight exponent K
     /// from 0 to 10 as text; live, from the next decision, and only where fewer actions than the
     /// chunk are executed per decision (at the whole chunk no two chunks overlap). Throws on a
@@ -684,9 +699,13 @@ impl Lab {
     /// Whether the playing policy needs a new decision before its next action (its chunk is used
     /// up): the page then runs [`PolicyGpu::decide`] on [`Lab::policy_request`] and hands the
     /// result to [`Lab::policy_apply`]; without a GPU, [`Lab::policy_tick`] decides on the CPU.
+    /// Always `false` while actions are decoded other than by argmax ([`Lab::set_action_decode`]):
+    /// those decisions are the CPU engine's.
     #[wasm_bindgen(getter, js_name = policyNeedsDecision)]
     pub fn policy_needs_decision(&self) -> bool {
-        matches!(&self.stage, Stage::Playing(ep) if ep.needs_decision()) && !self.stack.decision_waiting()
+        matches!(&self.stage, Stage::Playing(ep) if ep.needs_decision())
+            && !self.stack.decision_waiting()
+            && self.stack.decode() == crate::policy::vla::ActionDecode::Argmax
     }
 
     /// What the next decision reads (image, proprio, instruction, CoT mode, stream), for the GPU
@@ -709,7 +728,7 @@ impl Lab {
     }
 
     /// The policy's state as JSON: `{"decoder", "cot_mode", "playing", "cot", "decision_ms",
-    /// "decisions", "backend", "execute", "ensemble", "loaded": [names]}`.
+    /// "decisions", "backend", "action_decode", "execute", "ensemble", "loaded": [names]}`.
     #[wasm_bindgen(js_name = policyState)]
     pub fn policy_state(&self) -> String {
         let s = &self.stack;
@@ -721,6 +740,7 @@ impl Lab {
             "decision_ms": s.last_ms,
             "decisions": s.decisions,
             "backend": s.backend,
+            "action_decode": s.decode().name(),
             "execute": s.execute(),
             "ensemble": s.ensemble().map(crate::eval::policy::TemporalEnsemble::k),
             "loaded": s.loaded().map(|d| d.name()).collect::<Vec<_>>(),

@@ -1,5 +1,6 @@
 //! The page's live policy stack: the trained decoders, the one that plays in its CoT mode, the
-//! reasoner (when on) and the execution (`--execute`, `--ensemble`), every one of them changeable
+//! reasoner (when on), how action tokens become actions (`--action-decode`) and the execution
+//! (`--execute`, `--ensemble`), every one of them changeable
 //! between two decisions. It is a [`Policy`] that an [`super::Episode`] ticks, as `vla-lab eval`'s
 //! stack is, and it decides through the same pieces in the same order ([`VlaPolicy`], the
 //! reasoner's [`Schedule::around`], [`execute_prefix`]), so an episode played in the page is the
@@ -10,7 +11,7 @@
 use super::policy::{Chunk, Observation, Policy, TemporalEnsemble, execute_prefix};
 use crate::policy::infer::{CotMode, Decision, Engine, Inputs};
 use crate::policy::layout::Decoder;
-use crate::policy::vla::VlaPolicy;
+use crate::policy::vla::{ActionDecode, VlaPolicy};
 use crate::reasoner::{Latency, Reasoner, Schedule};
 use crate::rng::Rng;
 use crate::scene::Scene;
@@ -46,6 +47,7 @@ pub struct LiveStack {
     instance: Option<Instance>,
     /// The reasoner, once its files are loaded.
     pub reasoner: Option<LiveReasoner>,
+    decode: ActionDecode,
     execute: Option<usize>,
     ensemble: Option<TemporalEnsemble>,
     /// The injected decision's latency and where it ran, for the next act.
@@ -67,6 +69,7 @@ impl Default for LiveStack {
             vla: None,
             instance: None,
             reasoner: None,
+            decode: ActionDecode::Argmax,
             execute: None,
             ensemble: None,
             injected: None,
@@ -118,6 +121,7 @@ impl LiveStack {
         // Before the first episode there is no decoder to swap: `reset` builds the chosen one.
         if let (true, Some(old), Some(inst)) = (self.decoder != d, &self.vla, &self.instance) {
             let mut vla = VlaPolicy::new(engine, mode);
+            vla.decode = self.decode;
             vla.reset(inst, old.rng().clone());
             self.vla = Some(vla);
         }
@@ -133,6 +137,20 @@ impl LiveStack {
             e.clear();
         }
         true
+    }
+
+    /// How the action tokens become actions.
+    pub fn decode(&self) -> ActionDecode {
+        self.decode
+    }
+
+    /// Sets how the action tokens become actions, from the next decision on (the chunk under
+    /// way keeps the actions it was decoded into).
+    pub fn set_decode(&mut self, d: ActionDecode) {
+        self.decode = d;
+        if let Some(v) = self.vla.as_mut() {
+            v.decode = d;
+        }
     }
 
     /// Actions executed per decision (`None`: the whole chunk).
@@ -197,6 +215,7 @@ impl Policy for LiveStack {
         self.instance = Some(instance.clone());
         self.vla = self.engine().map(|e| {
             let mut v = VlaPolicy::new(e.clone(), self.mode);
+            v.decode = self.decode;
             v.reset(instance, rng.clone());
             v
         });
@@ -314,6 +333,55 @@ mod tests {
             assert!(injected > 0 && live2.backend == "webgpu" && live2.last_ms == 1.5);
             assert_eq!((ep.steps(), ep.result().hash), cli, "injected {mode:?}");
         }
+    }
+
+    #[test]
+    fn the_live_stack_decodes_the_mean_as_the_clis_action_decode_mean_and_switches_at_a_decision() {
+        let e = engine();
+        let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
+        let seed = episode_seed(0, Suite::Goal, 2, 21);
+        let ticks = 40;
+        let run = Run {
+            choice: PolicyChoice::parse("hybrid", Some("full"), None).unwrap().with_decode(ActionDecode::Mean).unwrap(),
+            execute: Some(4),
+            ensemble: None,
+            suites: vec![Suite::Goal],
+            plan: Vec::new(),
+            k: 1,
+            seed: 0,
+            threads: 1,
+            perturbation: Perturbation::default(),
+            shard: None,
+        };
+        let cli = play(&inst, seed, run.make(None).unwrap().as_mut(), ticks);
+        let argmax = play(&inst, seed, cli_stack(CotMode::Full, Some(4), None, None).as_mut(), ticks);
+        assert_ne!(cli, argmax, "mean decoding moves the arm elsewhere than argmax does");
+        let mut live = LiveStack::default();
+        live.load(e.clone());
+        live.set_execute(Some(4));
+        live.set_decode(ActionDecode::Mean);
+        assert_eq!(play(&inst, seed, &mut live, ticks), cli);
+        assert_eq!(live.decode(), ActionDecode::Mean);
+
+        // Switched mid-episode: the actions of the chunk under way stand, the next decision is
+        // decoded the new way (so from there the argmax episode's actions, not its state).
+        let mut live = LiveStack::default();
+        live.load(e);
+        live.set_execute(Some(4));
+        let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut live);
+        let first = ep.tick(&mut live).unwrap().action;
+        live.set_decode(ActionDecode::Mean);
+        let mut rest = Vec::new();
+        for _ in 1..5 {
+            rest.push(ep.tick(&mut live).unwrap().action);
+        }
+        let mut plain = LiveStack::default();
+        plain.load(engine());
+        plain.set_execute(Some(4));
+        let mut ep2 = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut plain);
+        let same: Vec<_> = (0..5).map(|_| ep2.tick(&mut plain).unwrap().action).collect();
+        assert_eq!((first, &rest[..3]), (same[0], &same[1..4]), "the chunk under way keeps its argmax actions");
+        assert_ne!(rest[3], same[4], "the next decision is the mean");
     }
 
     #[test]
