@@ -209,6 +209,9 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["episode", "--policy", "expert", "--suite", "goal", "--ensemble", "0"][..], "invalid --ensemble `0`"),
         (&["eval", "--policy", "hybrid", "--action-decode", "median"][..], "expected argmax, mean or local"),
         (&["eval", "--policy", "expert", "--action-decode", "local"][..], "invalid --action-decode `local`"),
+        (&["eval", "--policy", "hybrid", "--temperature", "11"][..], "invalid --temperature `11`"),
+        (&["eval", "--policy", "hybrid", "--temperature", "nan"][..], "invalid value 'nan' for '--temperature"),
+        (&["episode", "--policy", "expert", "--suite", "goal", "--temperature", "1"][..], "applies to a trained decoder, not `expert`"),
         (&["data"][..], "'vla-lab data' requires a subcommand"),
         (&["data", "check"][..], "required arguments were not provided:\n  <DIR>"),
     ] {

@@ -385,6 +385,34 @@ mod tests {
     }
 
     #[test]
+    fn a_sampled_episode_is_reproducible_and_not_the_greedy_one_and_the_live_path_declines_it() {
+        let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
+        let seed = episode_seed(0, Suite::Goal, 2, 21);
+        let run = |t: f32| Run {
+            choice: PolicyChoice::parse("hybrid", Some("full"), None).unwrap().with_temperature(t).unwrap(),
+            execute: None,
+            ensemble: None,
+            suites: vec![Suite::Goal],
+            plan: Vec::new(),
+            k: 1,
+            seed: 0,
+            threads: 1,
+            perturbation: Perturbation::default(),
+            shard: None,
+        };
+        let sampled = play(&inst, seed, run(1.0).make(None).unwrap().as_mut(), 24);
+        assert_eq!(play(&inst, seed, run(1.0).make(None).unwrap().as_mut(), 24), sampled, "the episode's stream seeds the samples");
+        assert_ne!(play(&inst, seed, run(0.0).make(None).unwrap().as_mut(), 24), sampled);
+        assert!(run(1.0).choice.settings().contains(&("temperature".into(), "1".into())));
+        assert!(!run(0.0).choice.settings().iter().any(|(k, _)| k == "temperature"), "greedy reports keep their settings");
+        assert!(run(1.0).live_stack(None).unwrap().is_none(), "the live stack decides greedily");
+        let e = PolicyChoice::parse("hybrid", None, None).unwrap().with_temperature(-1.0).unwrap_err().to_string();
+        assert!(e.contains("--temperature") && e.contains("from 0"), "{e}");
+        let e = PolicyChoice::parse("expert", None, None).unwrap().with_temperature(1.0).unwrap_err().to_string();
+        assert!(e.contains("applies to a trained decoder"), "{e}");
+    }
+
+    #[test]
     fn the_live_stack_with_the_reasoner_on_searches_as_the_clis_reasoner_policy() {
         use crate::reasoner::{Parts, Settings};
         let e = engine();

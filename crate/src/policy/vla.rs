@@ -247,7 +247,11 @@ pub struct PolicyChoice {
     name: String,
     learned: Option<(Arc<Engine>, CotMode, String)>,
     decode: ActionDecode,
+    temperature: f32,
 }
+
+/// The highest sampling temperature [`PolicyChoice::with_temperature`] takes.
+pub const MAX_TEMPERATURE: f32 = 10.0;
 
 impl PolicyChoice {
     /// `policy` is `expert`, `random`, `noop`, `hybrid`, `ar` or `ar-cot`; `cot` (`full`, `mask`,
@@ -273,7 +277,7 @@ impl PolicyChoice {
             if let Some(w) = weights {
                 return Err(Error::invalid("--weights", w, format!("applies to a trained decoder, not `{policy}`")));
             }
-            return Ok(Self { name: policy.to_string(), learned: None, decode: ActionDecode::Argmax });
+            return Ok(Self { name: policy.to_string(), learned: None, decode: ActionDecode::Argmax, temperature: 0.0 });
         };
         let mode = match cot {
             None => CotMode::Full,
@@ -287,7 +291,7 @@ impl PolicyChoice {
         if w.config.arch.decoder != decoder {
             return Err(Error::Data { file: path, reason: format!("holds a `{}` model, not `{}`", w.config.arch.decoder.name(), decoder.name()) });
         }
-        Ok(Self { name: policy.to_string(), learned: Some((Arc::new(Engine::new(w)), mode, path)), decode: ActionDecode::Argmax })
+        Ok(Self { name: policy.to_string(), learned: Some((Arc::new(Engine::new(w)), mode, path)), decode: ActionDecode::Argmax, temperature: 0.0 })
     }
 
     /// This choice decoding actions by `decode` (`--action-decode`; trained decoders only).
@@ -299,6 +303,26 @@ impl PolicyChoice {
         Ok(self)
     }
 
+    /// This choice sampling its chain of thought and action tokens at temperature `t`
+    /// (`--temperature`; 0, the default, is greedy, the paper's inference; GRPO's rollouts
+    /// sample at 1), from the episode's own stream, so a sampled episode is as reproducible as a
+    /// greedy one. Trained decoders only; `t` from 0 to [`MAX_TEMPERATURE`].
+    pub fn with_temperature(mut self, t: f32) -> Result<Self> {
+        if !(0.0..=MAX_TEMPERATURE).contains(&t) {
+            return Err(Error::invalid("--temperature", t, format!("expected a number from 0 (greedy) to {MAX_TEMPERATURE}")));
+        }
+        if self.learned.is_none() && t != 0.0 {
+            return Err(Error::invalid("--temperature", t, format!("applies to a trained decoder, not `{}`", self.name)));
+        }
+        self.temperature = t;
+        Ok(self)
+    }
+
+    /// The sampling temperature (0: greedy).
+    pub fn temperature(&self) -> f32 {
+        self.temperature
+    }
+
     /// A fresh policy (one per evaluation thread).
     pub fn make(&self) -> Result<Box<dyn Policy>> {
         match &self.learned {
@@ -306,22 +330,30 @@ impl PolicyChoice {
             Some((e, mode, _)) => {
                 let mut p = VlaPolicy::new(e.clone(), *mode);
                 p.decode = self.decode;
+                p.temperature = self.temperature;
                 Ok(Box::new(p))
             }
         }
     }
 
-    /// Settings a report records: decoder, CoT mode, weights file, parameter count.
+    /// Settings a report records: decoder, CoT mode, weights file, parameter count, action
+    /// decoding, and the sampling temperature where it is not greedy.
     pub fn settings(&self) -> Vec<(String, String)> {
         match &self.learned {
             None => Vec::new(),
-            Some((e, mode, path)) => vec![
-                ("decoder".into(), e.decoder().name().into()),
-                ("cot".into(), if e.decoder().has_cot() { mode.name().into() } else { "none".into() }),
-                ("weights".into(), path.clone()),
-                ("parameters".into(), e.weights().parameters().to_string()),
-                ("action_decode".into(), self.decode.name().into()),
-            ],
+            Some((e, mode, path)) => {
+                let mut s = vec![
+                    ("decoder".into(), e.decoder().name().into()),
+                    ("cot".into(), if e.decoder().has_cot() { mode.name().into() } else { "none".into() }),
+                    ("weights".into(), path.clone()),
+                    ("parameters".into(), e.weights().parameters().to_string()),
+                    ("action_decode".into(), self.decode.name().into()),
+                ];
+                if self.temperature != 0.0 {
+                    s.push(("temperature".into(), self.temperature.to_string()));
+                }
+                s
+            }
         }
     }
 

@@ -46,6 +46,9 @@ pub struct DecodeArgs {
     /// how an action token becomes a value: argmax (default), mean (of its distribution) or local (the mean within 16 bins of the argmax)
     #[arg(long, value_name = "D")]
     pub action_decode: Option<String>,
+    /// sample the chain of thought and the action tokens at temperature T from the episode's own stream (0, the default: greedy, the paper's inference; GRPO's rollouts sample at 1), 0 to 10
+    #[arg(long, value_name = "T", value_parser = finite)]
+    pub temperature: Option<f32>,
 }
 
 impl DecodeArgs {
@@ -54,7 +57,7 @@ impl DecodeArgs {
     /// and the `--ensemble` (checked against that execution).
     pub fn apply(&self, choice: PolicyChoice) -> Result<(PolicyChoice, Option<usize>, Option<f32>)> {
         let decode = self.action_decode.as_deref().map_or(Ok(ActionDecode::Argmax), ActionDecode::parse)?;
-        let choice = choice.with_decode(decode)?;
+        let choice = choice.with_decode(decode)?.with_temperature(self.temperature.unwrap_or(0.0))?;
         if let (None, Some(m)) = (choice.engine(), self.execute) {
             return Err(Error::invalid("--execute", m, "applies to the trained decoders (hybrid, ar, ar-cot), which predict action chunks"));
         }
