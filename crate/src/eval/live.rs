@@ -269,21 +269,14 @@ mod tests {
         Arc::new(Engine::new(w))
     }
 
+    /// The CLI's run of `choice` with these execution settings, as `vla-lab eval` builds it.
+    fn cli_run(choice: PolicyChoice, execute: Option<usize>, ensemble: Option<f32>) -> Run {
+        Run { choice, execute, ensemble, suites: vec![Suite::Goal], plan: Vec::new(), k: 1, seed: 0, threads: 1, perturbation: Perturbation::default(), shard: None }
+    }
+
     /// The CLI's stack for the same settings, as `vla-lab eval` builds it.
     fn cli_stack(mode: CotMode, execute: Option<usize>, ensemble: Option<f32>, reasoner: Option<&crate::run::ReasonerStack>) -> Box<dyn Policy> {
-        let run = Run {
-            choice: PolicyChoice::parse("hybrid", Some(mode.name()), None).unwrap(),
-            execute,
-            ensemble,
-            suites: vec![Suite::Goal],
-            plan: Vec::new(),
-            k: 1,
-            seed: 0,
-            threads: 1,
-            perturbation: Perturbation::default(),
-            shard: None,
-        };
-        run.make(reasoner).unwrap()
+        cli_run(PolicyChoice::parse("hybrid", Some(mode.name()), None).unwrap(), execute, ensemble).make(reasoner).unwrap()
     }
 
     fn play(inst: &Instance, seed: u64, p: &mut dyn Policy, ticks: u32) -> (u32, String) {
@@ -341,18 +334,7 @@ mod tests {
         let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
         let seed = episode_seed(0, Suite::Goal, 2, 21);
         let ticks = 40;
-        let run = Run {
-            choice: PolicyChoice::parse("hybrid", Some("full"), None).unwrap().with_decode(ActionDecode::Mean).unwrap(),
-            execute: Some(4),
-            ensemble: None,
-            suites: vec![Suite::Goal],
-            plan: Vec::new(),
-            k: 1,
-            seed: 0,
-            threads: 1,
-            perturbation: Perturbation::default(),
-            shard: None,
-        };
+        let run = cli_run(PolicyChoice::parse("hybrid", Some("full"), None).unwrap().with_decode(ActionDecode::Mean).unwrap(), Some(4), None);
         let cli = play(&inst, seed, run.make(None).unwrap().as_mut(), ticks);
         let argmax = play(&inst, seed, cli_stack(CotMode::Full, Some(4), None, None).as_mut(), ticks);
         assert_ne!(cli, argmax, "mean decoding moves the arm elsewhere than argmax does");
@@ -388,18 +370,7 @@ mod tests {
     fn a_sampled_episode_is_reproducible_and_not_the_greedy_one_and_the_live_path_declines_it() {
         let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
         let seed = episode_seed(0, Suite::Goal, 2, 21);
-        let run = |t: f32| Run {
-            choice: PolicyChoice::parse("hybrid", Some("full"), None).unwrap().with_temperature(t).unwrap(),
-            execute: None,
-            ensemble: None,
-            suites: vec![Suite::Goal],
-            plan: Vec::new(),
-            k: 1,
-            seed: 0,
-            threads: 1,
-            perturbation: Perturbation::default(),
-            shard: None,
-        };
+        let run = |t: f32| cli_run(PolicyChoice::parse("hybrid", Some("full"), None).unwrap().with_temperature(t).unwrap(), None, None);
         let sampled = play(&inst, seed, run(1.0).make(None).unwrap().as_mut(), 24);
         assert_eq!(play(&inst, seed, run(1.0).make(None).unwrap().as_mut(), 24), sampled, "the episode's stream seeds the samples");
         assert_ne!(play(&inst, seed, run(0.0).make(None).unwrap().as_mut(), 24), sampled);
