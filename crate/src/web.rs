@@ -245,10 +245,10 @@ impl PolicyRequest {
 impl PolicyDecision {
     /// Hands this decision, made in `ms` on the WebGPU kernels, to the next tick of `ep` on
     /// `stack`; a stale one (another decoder, another tick, a decision already waiting, or the
-    /// actions switched to a decoding the CPU engine makes) is dropped.
+    /// actions switched to a decoding the CPU engine makes: [`LiveStack::inject`] refuses it) is
+    /// dropped.
     fn apply(&self, ep: &Episode, stack: &mut LiveStack, ms: f64) {
-        let argmax = stack.decode() == crate::policy::vla::ActionDecode::Argmax;
-        if argmax && self.decoder == stack.decoder() && ep.needs_decision() && ep.steps() == self.tick && !stack.decision_waiting() {
+        if self.decoder == stack.decoder() && ep.needs_decision() && ep.steps() == self.tick && !stack.decision_waiting() {
             stack.inject(self.decision.clone(), self.rng.clone(), ms, "webgpu");
         }
     }
@@ -703,9 +703,7 @@ impl Lab {
     /// those decisions are the CPU engine's.
     #[wasm_bindgen(getter, js_name = policyNeedsDecision)]
     pub fn policy_needs_decision(&self) -> bool {
-        matches!(&self.stage, Stage::Playing(ep) if ep.needs_decision())
-            && !self.stack.decision_waiting()
-            && self.stack.decode() == crate::policy::vla::ActionDecode::Argmax
+        matches!(&self.stage, Stage::Playing(ep) if ep.needs_decision()) && !self.stack.decision_waiting() && self.stack.takes_decisions()
     }
 
     /// What the next decision reads (image, proprio, instruction, CoT mode, stream), for the GPU

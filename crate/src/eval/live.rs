@@ -191,10 +191,21 @@ impl LiveStack {
         self.injected.is_some()
     }
 
+    /// Whether a decision made elsewhere can be this stack's own: only while actions are decoded
+    /// by argmax, which absorbs the rounding by which the WebGPU kernels' logits differ from the
+    /// CPU engine's (a mean would not: those decisions are the CPU engine's).
+    pub fn takes_decisions(&self) -> bool {
+        self.decode == ActionDecode::Argmax
+    }
+
     /// Hands the next act the decision `d` made elsewhere on [`LiveStack::request`]'s inputs (the
     /// stream left as `rng`), in `ms` milliseconds on `backend`; `false` (nothing changed) when
-    /// no episode is under way.
+    /// no episode is under way or the stack takes no decisions from elsewhere
+    /// ([`LiveStack::takes_decisions`]).
     pub fn inject(&mut self, d: Decision, rng: Rng, ms: f64, backend: &'static str) -> bool {
+        if !self.takes_decisions() {
+            return false;
+        }
         let Some(v) = self.vla.as_mut() else { return false };
         v.inject(d, rng);
         self.injected = Some((ms, backend));
