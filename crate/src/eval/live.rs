@@ -395,6 +395,31 @@ mod tests {
     }
 
     #[test]
+    fn a_model_mixed_with_itself_plays_its_own_episode_another_plays_another_and_the_live_path_declines_it() {
+        use crate::policy::vla::asset_path;
+        let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
+        let seed = episode_seed(0, Suite::Goal, 2, 21);
+        let own = asset_path("assets/policy/hybrid/weights.bin").display().to_string();
+        let other = asset_path("assets/policy/hybrid-wide-16ep-ct4s/weights.bin").display().to_string();
+        let base = || PolicyChoice::parse("hybrid", Some("full"), None).unwrap();
+        let alone = play(&inst, seed, cli_run(base(), None, None).make(None).unwrap().as_mut(), 48);
+        let mixed = |path: &str| cli_run(base().with_mix(path).unwrap(), None, None);
+        // The mean of a distribution with itself is itself: the argmax episode, hash for hash.
+        assert_eq!(play(&inst, seed, mixed(&own).make(None).unwrap().as_mut(), 48), alone);
+        assert_ne!(play(&inst, seed, mixed(&other).make(None).unwrap().as_mut(), 48), alone, "a second training moves the actions");
+        assert!(mixed(&other).choice.settings().contains(&("mix".into(), other.clone())));
+        assert!(mixed(&other).live_stack(None).unwrap().is_none(), "the live stack decides one model's argmax");
+        let e = base().with_mix(&other).unwrap().with_temperature(1.0).unwrap_err().to_string();
+        assert!(e.contains("--temperature") && e.contains("--mix"), "{e}");
+        let e = PolicyChoice::parse("expert", None, None).unwrap().with_mix(&other).unwrap_err().to_string();
+        assert!(e.contains("--mix") && e.contains("trained decoder"), "{e}");
+        let ar = asset_path("assets/policy/ar/weights.bin").display().to_string();
+        let e = base().with_mix(&ar).unwrap_err().to_string();
+        assert!(e.contains("differ from the policy's"), "{e}");
+        assert!(base().with_mix("/nonexistent/w.bin").unwrap_err().to_string().contains("/nonexistent/w.bin"));
+    }
+
+    #[test]
     fn the_live_stack_with_the_reasoner_on_searches_as_the_clis_reasoner_policy() {
         use crate::reasoner::{Parts, Settings};
         let e = engine();

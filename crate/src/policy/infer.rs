@@ -485,6 +485,44 @@ impl Engine {
         }
     }
 
+    /// This model's action-token probabilities (temperature 1, `[chunk][7][bins]`) on inputs `x`
+    /// given the chain of thought `cot` (tags included) that another model wrote on them: the
+    /// prefix, the CoT and the action block, fed as a decision with that CoT feeds them, so a
+    /// model given its own greedy CoT gives its own decision's probabilities (tested). For a
+    /// decoder whose action block is one parallel pass (the hybrid): the AR decoders' tokens
+    /// would depend on bins the other model chose.
+    pub fn action_probs_given(&self, x: &Inputs<'_>, cot: &[u32]) -> Result<Vec<f32>> {
+        let a = &self.w.config.arch;
+        if !a.decoder.parallel_actions() {
+            return Err(Error::invalid("decoder", a.decoder.name(), "a second model's action distributions need a decoder that decodes its chunk in one parallel pass (hybrid)"));
+        }
+        if cot.len() > a.cot_len {
+            return Err(Error::invalid("chain of thought", cot.len(), format!("longer than this model's {} CoT slots", a.cot_len)));
+        }
+        let mut cache = Cache::default();
+        let (emb, roles) = self.embed_prefix(x)?;
+        self.forward(&mut cache, &emb, &roles);
+        if !cot.is_empty() {
+            let mut e = Vec::with_capacity(cot.len() * a.d_model);
+            for (i, &id) in cot.iter().enumerate() {
+                e.extend(self.embed_cot(i, id));
+            }
+            let roles: Vec<Role> = (0..cot.len()).map(|i| Role::Cot(i as u16)).collect();
+            self.forward(&mut cache, &e, &roles);
+        }
+        let n = a.action_tokens();
+        let mut e = Vec::with_capacity(n * a.d_model);
+        for j in 0..n {
+            e.extend(self.embed_action(j, None));
+        }
+        let roles: Vec<Role> = (0..n).map(|j| Role::Action(j as u16)).collect();
+        let mut probs = self.action_logits(&self.forward(&mut cache, &e, &roles));
+        for row in probs.chunks_exact_mut(a.bins) {
+            softmax(row);
+        }
+        Ok(probs)
+    }
+
     /// Multiply–adds of one decision with `cot` CoT tokens (matmuls and attention; embeddings
     /// and norms left out), as FLOPs (2 per multiply–add).
     pub fn flops(&self, cot: usize) -> u64 {
@@ -810,6 +848,31 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_model_given_its_own_cot_gives_its_own_decisions_distributions_and_another_model_others() {
+        let e = engine(Decoder::Hybrid, 21);
+        let (img, instr, p) = inputs(22);
+        let x = Inputs { image: &img, wrist: test_wrist(), instr: &instr, proprio: p };
+        for mode in [CotMode::Full, CotMode::Mask] {
+            let dec = e.decide(&x, mode, 0.0, &mut Rng::new(0), &mut |_| {}).unwrap();
+            let own = e.action_probs_given(&x, &dec.cot).unwrap();
+            assert!(close(&own, &dec.probs, 1e-5), "{mode:?}: the CoT fed at once is not the decision's CoT fed token by token");
+            // A second training (other initial weights) on the same CoT: other distributions, of
+            // the same shape, each row a distribution.
+            let other = engine(Decoder::Hybrid, 23).action_probs_given(&x, &dec.cot).unwrap();
+            assert_eq!(other.len(), own.len());
+            assert!(!close(&other, &own, 1e-3), "{mode:?}: another model's distributions should differ");
+            for row in other.chunks_exact(e.w.config.arch.bins) {
+                assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+            }
+        }
+        // A CoT longer than the model's slots, and an AR decoder, are refused by name.
+        let long = vec![e.tags[0]; e.w.config.arch.cot_len + 1];
+        assert!(e.action_probs_given(&x, &long).unwrap_err().to_string().contains("CoT slots"));
+        let ar = engine(Decoder::ArCot, 24);
+        assert!(ar.action_probs_given(&x, &[]).unwrap_err().to_string().contains("parallel pass"));
     }
 
     #[test]

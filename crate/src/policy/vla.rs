@@ -107,6 +107,17 @@ pub fn local_mean_actions(bins: &super::tokens::ActionBins, probs: &[f32], chose
         .collect()
 }
 
+/// Averages decision `dec`'s action probabilities with `others`' (each the same `[tokens][bins]`,
+/// other trainings' on the same inputs and CoT: an ensemble, `--mix`), with equal weights, and
+/// re-chooses each token's bin as the mean distribution's most likely one.
+pub fn mix_decision(dec: &mut super::infer::Decision, others: &[Vec<f32>], bins: usize) {
+    let n = (others.len() + 1) as f32;
+    for (i, p) in dec.probs.iter_mut().enumerate() {
+        *p = others.iter().fold(*p, |acc, q| acc + q[i]) / n;
+    }
+    dec.bins = dec.probs.chunks_exact(bins).map(|row| crate::numeric::argmax(row) as u32).collect();
+}
+
 /// Over bins `lo..=hi` of dimension `d`'s distribution `p`: the probability-weighted sum of the
 /// bin centres, and the probabilities' sum.
 fn weighted_sum(bins: &super::tokens::ActionBins, d: usize, p: &[f32], lo: usize, hi: usize) -> (f32, f32) {
@@ -134,6 +145,9 @@ pub struct VlaPolicy {
     pub cot_temperature: Option<f32>,
     /// How tokens become actions.
     pub decode: ActionDecode,
+    /// Other trainings of the model whose action distributions, given this model's chain of
+    /// thought, are averaged with this model's before decoding (`--mix`).
+    pub mix: Vec<Arc<Engine>>,
     instr: Vec<u32>,
     rng: Rng,
     cot: Option<String>,
@@ -145,7 +159,7 @@ pub struct VlaPolicy {
 impl VlaPolicy {
     /// A policy over `engine` in `mode`.
     pub fn new(engine: Arc<Engine>, mode: CotMode) -> Self {
-        Self { engine, mode, temperature: 0.0, cot_temperature: None, decode: ActionDecode::Argmax, instr: Vec::new(), rng: Rng::new(0), cot: None, last: None, injected: None }
+        Self { engine, mode, temperature: 0.0, cot_temperature: None, decode: ActionDecode::Argmax, mix: Vec::new(), instr: Vec::new(), rng: Rng::new(0), cot: None, last: None, injected: None }
     }
 
     /// The engine.
@@ -197,7 +211,7 @@ impl Policy for VlaPolicy {
         self.injected = None;
     }
     fn act(&mut self, obs: &Observation<'_>, _scene: Option<&Scene>) -> Chunk {
-        let dec = if let Some((d, rng)) = self.injected.take() {
+        let mut dec = if let Some((d, rng)) = self.injected.take() {
             self.rng = rng;
             d
         } else {
@@ -212,6 +226,17 @@ impl Policy for VlaPolicy {
                 Err(_) => return Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None },
             }
         };
+        if !self.mix.is_empty() {
+            let Some(x) = inputs_of(&self.engine, &self.instr, obs) else {
+                return Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None };
+            };
+            let others: Result<Vec<Vec<f32>>> = self.mix.iter().map(|m| m.action_probs_given(&x, &dec.cot)).collect();
+            match others {
+                Ok(o) => mix_decision(&mut dec, &o, self.engine.weights().config.arch.bins),
+                // As above: [`PolicyChoice::with_mix`] admits only models of the same shapes.
+                Err(_) => return Chunk { actions: vec![[0.0; ACTION_DIM]], dist: None },
+            }
+        }
         let cfg = &self.engine.weights().config;
         let bins = &cfg.action_bins;
         let values: Vec<f32> = match self.decode {
@@ -248,6 +273,8 @@ pub struct PolicyChoice {
     learned: Option<(Arc<Engine>, CotMode, String)>,
     decode: ActionDecode,
     temperature: f32,
+    /// The other trainings of `--mix` and their files' names.
+    mix: Vec<(Arc<Engine>, String)>,
 }
 
 /// The highest sampling temperature [`PolicyChoice::with_temperature`] takes.
@@ -277,7 +304,7 @@ impl PolicyChoice {
             if let Some(w) = weights {
                 return Err(Error::invalid("--weights", w, format!("applies to a trained decoder, not `{policy}`")));
             }
-            return Ok(Self { name: policy.to_string(), learned: None, decode: ActionDecode::Argmax, temperature: 0.0 });
+            return Ok(Self { name: policy.to_string(), learned: None, decode: ActionDecode::Argmax, temperature: 0.0, mix: Vec::new() });
         };
         let mode = match cot {
             None => CotMode::Full,
@@ -291,7 +318,7 @@ impl PolicyChoice {
         if w.config.arch.decoder != decoder {
             return Err(Error::Data { file: path, reason: format!("holds a `{}` model, not `{}`", w.config.arch.decoder.name(), decoder.name()) });
         }
-        Ok(Self { name: policy.to_string(), learned: Some((Arc::new(Engine::new(w)), mode, path)), decode: ActionDecode::Argmax, temperature: 0.0 })
+        Ok(Self { name: policy.to_string(), learned: Some((Arc::new(Engine::new(w)), mode, path)), decode: ActionDecode::Argmax, temperature: 0.0, mix: Vec::new() })
     }
 
     /// This choice decoding actions by `decode` (`--action-decode`; trained decoders only).
@@ -314,8 +341,54 @@ impl PolicyChoice {
         if self.learned.is_none() && t != 0.0 {
             return Err(Error::invalid("--temperature", t, format!("applies to a trained decoder, not `{}`", self.name)));
         }
+        if !self.mix.is_empty() && t != 0.0 {
+            return Err(Error::invalid("--temperature", t, "does not combine with --mix (the mixed distributions are decoded greedily)"));
+        }
         self.temperature = t;
         Ok(self)
+    }
+
+    /// This choice averaging its action distributions with those of the model in file `path`
+    /// (`--mix`, once per file), given this model's chain of thought: an ensemble of trainings.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn with_mix(self, path: &str) -> Result<Self> {
+        let w = Weights::load(std::path::Path::new(path))?;
+        self.with_mix_weights(w, path)
+    }
+
+    /// [`Self::with_mix`] with the second model's weights `w` (read from `path`, as the report
+    /// records it). The two models must agree on everything but their weights: architecture,
+    /// vocabularies and action bins; the hybrid decoder only, greedy only.
+    pub fn with_mix_weights(mut self, w: Weights, path: &str) -> Result<Self> {
+        let Some((e, _, _)) = &self.learned else {
+            return Err(Error::invalid("--mix", path, format!("applies to a trained decoder, not `{}`", self.name)));
+        };
+        let (a, b) = (&e.weights().config, &w.config);
+        if !a.arch.decoder.parallel_actions() {
+            return Err(Error::invalid("--mix", path, format!("applies to the hybrid decoder, whose chunk is one parallel pass, not `{}`", a.arch.decoder.name())));
+        }
+        let differs = if a.arch != b.arch {
+            Some("architecture")
+        } else if a.instr_vocab != b.instr_vocab || a.cot_vocab != b.cot_vocab {
+            Some("vocabularies")
+        } else if a.action_bins != b.action_bins {
+            Some("action bins")
+        } else {
+            None
+        };
+        if let Some(what) = differs {
+            return Err(Error::Data { file: path.to_string(), reason: format!("its {what} differ from the policy's: --mix needs two trainings of one model") });
+        }
+        if self.temperature != 0.0 {
+            return Err(Error::invalid("--mix", path, "does not combine with --temperature (the mixed distributions are decoded greedily)"));
+        }
+        self.mix.push((Arc::new(Engine::new(w)), path.to_string()));
+        Ok(self)
+    }
+
+    /// The other trainings of `--mix` (none without it).
+    pub fn mix(&self) -> impl Iterator<Item = &Arc<Engine>> {
+        self.mix.iter().map(|(e, _)| e)
     }
 
     /// The sampling temperature (0: greedy).
@@ -331,6 +404,7 @@ impl PolicyChoice {
                 let mut p = VlaPolicy::new(e.clone(), *mode);
                 p.decode = self.decode;
                 p.temperature = self.temperature;
+                p.mix = self.mix.iter().map(|(e, _)| e.clone()).collect();
                 Ok(Box::new(p))
             }
         }
@@ -351,6 +425,9 @@ impl PolicyChoice {
                 ];
                 if self.temperature != 0.0 {
                     s.push(("temperature".into(), self.temperature.to_string()));
+                }
+                if !self.mix.is_empty() {
+                    s.push(("mix".into(), self.mix.iter().map(|(_, p)| p.as_str()).collect::<Vec<_>>().join(",")));
                 }
                 s
             }
@@ -400,6 +477,21 @@ mod tests {
         assert_eq!(bins.decode(&[0, 2, 1, 3, 3, 3, 3])[1], 0.25);
         assert_eq!(ActionDecode::parse("mean").unwrap(), ActionDecode::Mean);
         assert!(ActionDecode::parse("median").unwrap_err().to_string().contains("--action-decode"));
+    }
+
+    #[test]
+    fn mixing_averages_the_two_distributions_and_decodes_the_mean_ones_mode() {
+        // Two tokens over 3 bins: each model alone would choose bin 0; their mean chooses 1 and 2.
+        let mut dec = super::super::infer::Decision { cot: vec![], bins: vec![0, 0], probs: vec![0.6, 0.4, 0.0, 0.7, 0.0, 0.3] };
+        let mut three = dec.clone();
+        mix_decision(&mut dec, &[vec![0.0, 0.5, 0.5, 0.1, 0.0, 0.9]], 3);
+        assert_eq!(dec.bins, vec![1, 2]);
+        let want = [0.3, 0.45, 0.25, 0.4, 0.0, 0.6];
+        assert!(dec.probs.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{:?}", dec.probs);
+        // Three models weigh a third each.
+        mix_decision(&mut three, &[vec![0.0, 0.5, 0.5, 0.1, 0.0, 0.9], vec![0.0, 0.0, 1.0, 0.1, 0.9, 0.0]], 3);
+        assert_eq!(three.bins, vec![2, 2]);
+        assert!((three.probs[2] - 0.5).abs() < 1e-6 && (three.probs[4] - 0.3).abs() < 1e-6, "{:?}", three.probs);
     }
 
     #[test]

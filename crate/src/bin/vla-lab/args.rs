@@ -49,6 +49,9 @@ pub struct DecodeArgs {
     /// sample the chain of thought and the action tokens at temperature T from the episode's own stream (0, the default: greedy, the paper's inference; GRPO's rollouts sample at 1), 0 to 10
     #[arg(long, value_name = "T", value_parser = finite)]
     pub temperature: Option<f32>,
+    /// other trainings of the same hybrid model (weights files, comma-separated) whose action distributions, given the policy's chain of thought, are averaged with the policy's before decoding: an ensemble (default: none)
+    #[arg(long, value_name = "FILE[,FILE]", value_delimiter = ',')]
+    pub mix: Vec<String>,
 }
 
 impl DecodeArgs {
@@ -57,7 +60,9 @@ impl DecodeArgs {
     /// and the `--ensemble` (checked against that execution).
     pub fn apply(&self, choice: PolicyChoice) -> Result<(PolicyChoice, Option<usize>, Option<f32>)> {
         let decode = self.action_decode.as_deref().map_or(Ok(ActionDecode::Argmax), ActionDecode::parse)?;
-        let choice = choice.with_decode(decode)?.with_temperature(self.temperature.unwrap_or(0.0))?;
+        let choice = choice.with_decode(decode)?;
+        let choice = self.mix.iter().try_fold(choice, |c, path| c.with_mix(path))?;
+        let choice = choice.with_temperature(self.temperature.unwrap_or(0.0))?;
         if let (None, Some(m)) = (choice.engine(), self.execute) {
             return Err(Error::invalid("--execute", m, "applies to the trained decoders (hybrid, ar, ar-cot), which predict action chunks"));
         }
