@@ -468,9 +468,13 @@ impl Engine {
     /// [`Engine::decide`] with the CoT sampled at `cot_temperature` and the actions at
     /// `temperature` (GRPO's rollouts set the two apart).
     pub fn decide_with(&self, x: &Inputs<'_>, mode: CotMode, cot_temperature: f32, temperature: f32, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Result<Decision> {
+        let (stepper, req) = Stepper::new(self, x, mode, temperature, rng)?;
+        Ok(self.drive(stepper.with_cot_temperature(cot_temperature), req, rng, on_cot))
+    }
+
+    /// Runs `stepper`'s requests on this engine, from `req`, to the finished decision.
+    fn drive(&self, mut stepper: Stepper, mut req: Request, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Decision {
         let mut cache = Cache::default();
-        let (stepper, mut req) = Stepper::new(self, x, mode, temperature, rng)?;
-        let mut stepper = stepper.with_cot_temperature(cot_temperature);
         loop {
             let hidden = self.forward(&mut cache, &req.x, &req.roles);
             let logits = match req.head {
@@ -480,7 +484,7 @@ impl Engine {
             };
             match stepper.feed(self, &logits, rng, on_cot) {
                 Some(next) => req = next,
-                None => return Ok(stepper.finish()),
+                None => return stepper.finish(),
             }
         }
     }
@@ -499,28 +503,10 @@ impl Engine {
         if cot.len() > a.cot_len {
             return Err(Error::invalid("chain of thought", cot.len(), format!("longer than this model's {} CoT slots", a.cot_len)));
         }
-        let mut cache = Cache::default();
-        let (emb, roles) = self.embed_prefix(x)?;
-        self.forward(&mut cache, &emb, &roles);
-        if !cot.is_empty() {
-            let mut e = Vec::with_capacity(cot.len() * a.d_model);
-            for (i, &id) in cot.iter().enumerate() {
-                e.extend(self.embed_cot(i, id));
-            }
-            let roles: Vec<Role> = (0..cot.len()).map(|i| Role::Cot(i as u16)).collect();
-            self.forward(&mut cache, &e, &roles);
-        }
-        let n = a.action_tokens();
-        let mut e = Vec::with_capacity(n * a.d_model);
-        for j in 0..n {
-            e.extend(self.embed_action(j, None));
-        }
-        let roles: Vec<Role> = (0..n).map(|j| Role::Action(j as u16)).collect();
-        let mut probs = self.action_logits(&self.forward(&mut cache, &e, &roles));
-        for row in probs.chunks_exact_mut(a.bins) {
-            softmax(row);
-        }
-        Ok(probs)
+        // Greedy decoding never draws: the generator is there for the stepper's signature only.
+        let mut rng = Rng::new(0);
+        let (stepper, req) = Stepper::given_cot(self, x, cot.to_vec())?;
+        Ok(self.drive(stepper, req, &mut rng, &mut |_| {}).probs)
     }
 
     /// Multiply–adds of one decision with `cot` CoT tokens (matmuls and attention; embeddings
@@ -569,6 +555,8 @@ pub struct Stepper {
     temperature: f32,
     cot_temperature: f32,
     phase: Phase,
+    /// A chain of thought given from outside ([`Stepper::given_cot`]), fed in place of `mode`'s.
+    given: Option<Vec<u32>>,
     cot: Vec<u32>,
     bins: Vec<u32>,
     probs: Vec<f32>,
@@ -587,7 +575,15 @@ impl Stepper {
     /// Starts a decision; returns the prefix pass to run first.
     pub fn new(e: &Engine, x: &Inputs<'_>, mode: CotMode, temperature: f32, _rng: &mut Rng) -> Result<(Self, Request)> {
         let (emb, roles) = e.embed_prefix(x)?;
-        Ok((Self { mode, temperature, cot_temperature: temperature, phase: Phase::Prefix, cot: Vec::new(), bins: Vec::new(), probs: Vec::new() }, Request { x: emb, roles, head: Head::None }))
+        Ok((Self { mode, temperature, cot_temperature: temperature, phase: Phase::Prefix, given: None, cot: Vec::new(), bins: Vec::new(), probs: Vec::new() }, Request { x: emb, roles, head: Head::None }))
+    }
+
+    /// Starts a greedy decision whose action block reads `cot` (tags included), written
+    /// elsewhere, fed in one pass as Mask and Random CoT feed theirs.
+    pub fn given_cot(e: &Engine, x: &Inputs<'_>, cot: Vec<u32>) -> Result<(Self, Request)> {
+        let (mut s, req) = Self::new(e, x, CotMode::Full, 0.0, &mut Rng::new(0))?;
+        s.given = Some(cot);
+        Ok((s, req))
     }
 
     /// This stepper sampling the CoT at `t` (the actions keep the temperature it was made with).
@@ -612,6 +608,22 @@ impl Stepper {
         }
     }
 
+    /// The whole of a chain of thought not generated here, in one pass (the action block next;
+    /// straight to it when `cot` is empty).
+    fn fixed_cot_request(&mut self, e: &Engine, cot: Vec<u32>, on_cot: &mut dyn FnMut(u32)) -> Request {
+        if cot.is_empty() {
+            return self.action_request(e);
+        }
+        self.phase = Phase::FixedCot;
+        let mut x = Vec::with_capacity(cot.len() * e.w.config.arch.d_model);
+        for (i, &id) in cot.iter().enumerate() {
+            on_cot(id);
+            x.extend(e.embed_cot(i, id));
+        }
+        self.cot = cot;
+        Request { x, roles: (0..self.cot.len()).map(|i| Role::Cot(i as u16)).collect(), head: Head::None }
+    }
+
     fn cot_request(&self, e: &Engine) -> Request {
         let i = self.cot.len() - 1;
         Request { x: e.embed_cot(i, self.cot[i]), roles: vec![Role::Cot(i as u16)], head: Head::Cot }
@@ -623,6 +635,10 @@ impl Stepper {
         let a = &e.w.config.arch;
         match self.phase {
             Phase::Prefix if !a.decoder.has_cot() => Some(self.action_request(e)),
+            Phase::Prefix if self.given.is_some() => {
+                let cot = self.given.take().unwrap_or_default();
+                Some(self.fixed_cot_request(e, cot, on_cot))
+            }
             Phase::Prefix => match self.mode {
                 CotMode::Full => {
                     self.phase = Phase::Cot;
@@ -630,15 +646,10 @@ impl Stepper {
                     on_cot(e.tags[0]);
                     Some(self.cot_request(e))
                 }
-                CotMode::Mask | CotMode::Random => {
-                    self.phase = Phase::FixedCot;
-                    self.cot = if self.mode == CotMode::Mask { vec![e.tags[0], e.tags[1]] } else { e.random_cot(rng) };
-                    let mut x = Vec::with_capacity(self.cot.len() * a.d_model);
-                    for (i, &id) in self.cot.iter().enumerate() {
-                        on_cot(id);
-                        x.extend(e.embed_cot(i, id));
-                    }
-                    Some(Request { x, roles: (0..self.cot.len()).map(|i| Role::Cot(i as u16)).collect(), head: Head::None })
+                CotMode::Mask => Some(self.fixed_cot_request(e, vec![e.tags[0], e.tags[1]], on_cot)),
+                CotMode::Random => {
+                    let cot = e.random_cot(rng);
+                    Some(self.fixed_cot_request(e, cot, on_cot))
                 }
             },
             Phase::Cot => {
