@@ -450,7 +450,7 @@ impl GpuEngine {
         // Whatever an earlier, failed decision left recorded is dropped with its cache.
         self.pending = Pending::default();
         let engine = self.cpu.clone();
-        let (mut stepper, mut req) = Stepper::new(&engine, x, mode, temperature, rng)?;
+        let (mut stepper, mut req) = Stepper::new(&engine, x, mode, temperature)?;
         loop {
             if !self.can_defer() {
                 self.submit().await?;

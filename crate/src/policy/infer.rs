@@ -468,7 +468,7 @@ impl Engine {
     /// [`Engine::decide`] with the CoT sampled at `cot_temperature` and the actions at
     /// `temperature` (GRPO's rollouts set the two apart).
     pub fn decide_with(&self, x: &Inputs<'_>, mode: CotMode, cot_temperature: f32, temperature: f32, rng: &mut Rng, on_cot: &mut dyn FnMut(u32)) -> Result<Decision> {
-        let (stepper, req) = Stepper::new(self, x, mode, temperature, rng)?;
+        let (stepper, req) = Stepper::new(self, x, mode, temperature)?;
         Ok(self.drive(stepper.with_cot_temperature(cot_temperature), req, rng, on_cot))
     }
 
@@ -503,10 +503,9 @@ impl Engine {
         if cot.len() > a.cot_len {
             return Err(Error::invalid("chain of thought", cot.len(), format!("longer than this model's {} CoT slots", a.cot_len)));
         }
-        // Greedy decoding never draws: the generator is there for the stepper's signature only.
-        let mut rng = Rng::new(0);
         let (stepper, req) = Stepper::given_cot(self, x, cot.to_vec())?;
-        Ok(self.drive(stepper, req, &mut rng, &mut |_| {}).probs)
+        // Greedy decoding never draws from the generator `drive` passes down.
+        Ok(self.drive(stepper, req, &mut Rng::new(0), &mut |_| {}).probs)
     }
 
     /// Multiply–adds of one decision with `cot` CoT tokens (matmuls and attention; embeddings
@@ -573,7 +572,7 @@ enum Phase {
 
 impl Stepper {
     /// Starts a decision; returns the prefix pass to run first.
-    pub fn new(e: &Engine, x: &Inputs<'_>, mode: CotMode, temperature: f32, _rng: &mut Rng) -> Result<(Self, Request)> {
+    pub fn new(e: &Engine, x: &Inputs<'_>, mode: CotMode, temperature: f32) -> Result<(Self, Request)> {
         let (emb, roles) = e.embed_prefix(x)?;
         Ok((Self { mode, temperature, cot_temperature: temperature, phase: Phase::Prefix, given: None, cot: Vec::new(), bins: Vec::new(), probs: Vec::new() }, Request { x: emb, roles, head: Head::None }))
     }
@@ -581,7 +580,7 @@ impl Stepper {
     /// Starts a greedy decision whose action block reads `cot` (tags included), written
     /// elsewhere, fed in one pass as Mask and Random CoT feed theirs.
     pub fn given_cot(e: &Engine, x: &Inputs<'_>, cot: Vec<u32>) -> Result<(Self, Request)> {
-        let (mut s, req) = Self::new(e, x, CotMode::Full, 0.0, &mut Rng::new(0))?;
+        let (mut s, req) = Self::new(e, x, CotMode::Full, 0.0)?;
         s.given = Some(cot);
         Ok((s, req))
     }
