@@ -317,14 +317,14 @@ fn weights_convert_writes_an_int8_copy_that_loads_and_refuses_bad_input() {
     }
     // --draw: the page's default is the plain conversion (draw 0) of its f16 file, byte for byte;
     // draw 1 is another rounding of the same file, as large.
-    let (f16_default, page_default) = (concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/policy/hybrid-wide-16ep-ct6s/weights.bin"), concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/policy/hybrid/weights.bin"));
+    let (f16_default, page_default) = (concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/policy/hybrid-wide-16ep-ct8s/weights.bin"), concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/policy/hybrid/weights.bin"));
     let (drawn0, drawn1) = (dir.join("draw0.bin"), dir.join("draw1.bin"));
     for (path, seed) in [(&drawn0, "0"), (&drawn1, "1")] {
         let (code, _, stderr) = run(&["weights", "convert", f16_default, "--out", path.to_str().unwrap(), "--dtype", "i8", "--draw", seed]);
         assert_eq!(code, 0, "{stderr}");
     }
     let (d0, d1) = (std::fs::read(&drawn0).unwrap(), std::fs::read(&drawn1).unwrap());
-    assert!(d0 == std::fs::read(page_default).unwrap(), "draw 0 of hybrid-wide-16ep-ct6s is the committed hybrid/weights.bin");
+    assert!(d0 == std::fs::read(page_default).unwrap(), "draw 0 of hybrid-wide-16ep-ct8s is the committed hybrid/weights.bin");
     assert!(d1 != d0 && d1.len() == d0.len(), "draw 1 is another rounding, as large");
     vla_lab::policy::weights::Weights::load(&drawn1).unwrap();
     // A reasoner part: the page's value and world model are the int8 copies of the files trained
