@@ -165,16 +165,14 @@ impl Model {
         parts.push(ae);
         let mut x = Tensor::cat(parts, 1);
 
-        let mut mask = Vec::with_capacity(b * t_len * t_len);
-        for roles in &batch.roles {
-            debug_assert_eq!(roles.len(), t_len);
-            for &q in roles {
-                for &k in roles {
-                    mask.push(if allowed(a.decoder, q, k) { 0.0f32 } else { -1e9 });
-                }
-            }
-        }
-        let mask = Tensor::<3>::from_data(TensorData::new(mask, [b, t_len, t_len]), device).unsqueeze_dim::<4>(1);
+        // Attention in three row blocks, each against the keys it can see: the prefix attends only
+        // to the prefix, the CoT slots to the prefix and the CoT, the actions to everything
+        // (`layout::allowed`). A third of the full `t_len²` scores are masked for every sample,
+        // and they are never computed; the scores computed are those of the full mask, so the
+        // logits are the same (a masked score's weight is exactly 0 either way).
+        let pre = np + nw + nk + ni + 1;
+        let blocks = attention_blocks(pre, nc, t_len);
+        let masks: Vec<Tensor<4>> = blocks.iter().map(|&(q0, q1, keys)| block_mask(a.decoder, &batch.roles, t_len, q0..q1, keys, device)).collect();
         let heads = a.n_heads;
         let dh = d / heads;
         let scale = 1.0 / (dh as f32).sqrt();
@@ -183,16 +181,25 @@ impl Model {
             let h = self.layer_norm(x.clone(), &n("ln1.g"), &n("ln1.b")).reshape([b * t_len, d]);
             let qkv = self.linear(h, &n("qkv.w"), &n("qkv.b")).reshape([b, t_len, 3 * d]);
             let split = |i: usize| qkv.clone().slice([0..b, 0..t_len, i * d..(i + 1) * d]).reshape([b, t_len, heads, dh]).swap_dims(1, 2);
-            let (q, k, v) = (split(0), split(1), split(2));
-            let scores = q.matmul(k.swap_dims(2, 3)).mul_scalar(scale) + mask.clone();
-            let att = activation::softmax(scores, 3).matmul(v).swap_dims(1, 2).reshape([b * t_len, d]);
+            // The scale on the queries, `[b, heads, t, dh]`, rather than on the scores, `t / dh` times larger.
+            let (q, k, v) = (split(0).mul_scalar(scale), split(1), split(2));
+            let att: Vec<Tensor<4>> = blocks
+                .iter()
+                .zip(&masks)
+                .map(|(&(q0, q1, keys), mask)| {
+                    let qb = q.clone().slice([0..b, 0..heads, q0..q1, 0..dh]);
+                    let (kb, vb) = (k.clone().slice([0..b, 0..heads, 0..keys, 0..dh]), v.clone().slice([0..b, 0..heads, 0..keys, 0..dh]));
+                    let scores = qb.matmul(kb.swap_dims(2, 3)) + mask.clone();
+                    activation::softmax(scores, 3).matmul(vb)
+                })
+                .collect();
+            let att = Tensor::cat(att, 2).swap_dims(1, 2).reshape([b * t_len, d]);
             x = x + self.linear(att, &n("o.w"), &n("o.b")).reshape([b, t_len, d]);
             let h = self.layer_norm(x.clone(), &n("ln2.g"), &n("ln2.b")).reshape([b * t_len, d]);
             let f = activation::silu(self.linear(h, &n("ff1.w"), &n("ff1.b")));
             x = x + self.linear(f, &n("ff2.w"), &n("ff2.b")).reshape([b, t_len, d]);
         }
         let x = self.layer_norm(x, "lnf.g", "lnf.b");
-        let pre = np + nw + nk + ni + 1;
         let cot = (nc > 0).then(|| {
             let h = x.clone().slice([0..b, pre..pre + nc, 0..d]).reshape([b * nc, d]);
             self.linear(h, "cot.head.w", "cot.head.b")
@@ -310,6 +317,31 @@ impl Model {
 }
 
 /// The value of a one-element tensor.
+/// The row blocks of [`Model::forward`]'s attention over `t_len` tokens, a prefix of `prefix` and
+/// `cot` CoT slots: (first row, end row, keys seen), each block against the keys its rows may
+/// attend to under every decoder's mask (the prefix the prefix, the CoT slots the prefix and the
+/// CoT, the actions everything); empty blocks left out.
+pub fn attention_blocks(prefix: usize, cot: usize, t_len: usize) -> Vec<(usize, usize, usize)> {
+    [(0, prefix, prefix), (prefix, prefix + cot, prefix + cot), (prefix + cot, t_len, t_len)].into_iter().filter(|&(q0, q1, _)| q1 > q0).collect()
+}
+
+/// The additive attention mask of the query rows `rows` against the first `keys` keys of every
+/// sample, `[b, 1, rows, keys]`: 0 where [`allowed`], −∞ where not (an exact 0 weight, and
+/// libm's `expf` returns it at once, where −1e9 took its underflow path, 5 % of a training
+/// step). Panics if a row may attend a key past `keys`: the blocks of [`Model::forward`] would
+/// drop it.
+fn block_mask(decoder: super::layout::Decoder, roles: &[Vec<Role>], t_len: usize, rows: std::ops::Range<usize>, keys: usize, device: &Device) -> Tensor<4> {
+    let mut mask = Vec::with_capacity(roles.len() * rows.len() * keys);
+    for r in roles {
+        assert_eq!(r.len(), t_len, "a sample's roles do not cover the batch's tokens");
+        for &q in &r[rows.clone()] {
+            mask.extend(r[..keys].iter().map(|&k| if allowed(decoder, q, k) { 0.0f32 } else { f32::NEG_INFINITY }));
+            assert!(r[keys..].iter().all(|&k| !allowed(decoder, q, k)), "a query of rows {rows:?} attends a key past {keys}");
+        }
+    }
+    Tensor::<3>::from_data(TensorData::new(mask, [roles.len(), rows.len(), keys]), device).unsqueeze_dim::<4>(1)
+}
+
 pub fn scalar(t: &Tensor<1>) -> f32 {
     t.clone().into_data().as_slice::<f32>().expect("f32")[0]
 }
@@ -404,6 +436,35 @@ mod tests {
                 assert!(worst < 1e-4, "{decoder:?}: CoT logits differ by {worst}");
             }
         }
+    }
+
+    #[test]
+    fn the_attention_blocks_cover_every_row_once_and_every_key_a_row_may_attend() {
+        use crate::policy::layout::{Decoder, roles};
+        // A prefix with a padded instruction slot, a CoT with padding, actions: every role pair.
+        let (prefix, cot, cot_pad, actions) = (5, 3, 2, 4);
+        let r = roles(prefix, &[false, false, false, true, false], cot, cot_pad, actions);
+        let t = r.len();
+        let blocks = attention_blocks(prefix, cot + cot_pad, t);
+        assert_eq!(blocks.iter().map(|&(q0, q1, _)| q1 - q0).sum::<usize>(), t);
+        assert!(blocks.windows(2).all(|w| w[0].1 == w[1].0) && blocks[0].0 == 0, "{blocks:?}");
+        let mut dropped = 0;
+        for d in Decoder::ALL {
+            for &(q0, q1, keys) in &blocks {
+                for q in q0..q1 {
+                    for k in 0..t {
+                        if k >= keys {
+                            assert!(!allowed(d, r[q], r[k]), "{d:?}: row {q} may attend key {k}, past its block's {keys}");
+                            dropped += 1;
+                        }
+                    }
+                }
+            }
+        }
+        // The prefix's rows skip the CoT and the actions, the CoT's the actions.
+        let per = prefix * (cot + cot_pad + actions) + (cot + cot_pad) * actions;
+        assert_eq!(dropped, Decoder::ALL.len() * per);
+        assert!(attention_blocks(prefix, 0, prefix + actions).len() == 2, "no CoT block without CoT slots");
     }
 
     #[test]

@@ -1026,13 +1026,15 @@ pub(crate) fn write_final(w: &mut Weights, out: &Path) -> Result<()> {
 }
 
 /// Multiply–adds ×2 of one training sample's forward pass under `config`'s shapes with `cot`
-/// CoT slots: the blocks over every token (no causal saving: training computes every score), the
-/// embeddings and the heads. A training step costs about three forward passes (backward ≈ 2×).
+/// CoT slots: the blocks over every token, their attention over the scores the model's forward
+/// computes (the prefix against the prefix, the CoT against the prefix and the CoT, the actions
+/// against everything: [`attention_scores`]), the embeddings and the heads. A training step costs
+/// about three forward passes (backward ≈ 2×).
 pub fn forward_flops(config: &ModelConfig, cot: usize) -> u64 {
     let a = &config.arch;
     let (d, ff) = (a.d_model as u64, a.d_ff as u64);
     let t = (a.prefix_len() + cot + a.action_tokens()) as u64;
-    let blocks = a.n_layers as u64 * (t * (4 * d * d + 2 * d * ff) + 2 * t * t * d);
+    let blocks = a.n_layers as u64 * (t * (4 * d * d + 2 * d * ff) + 2 * attention_scores(config, cot) * d);
     let embed = a.patches() as u64 * a.patch_dim() as u64 * d + a.wrist_patches() as u64 * a.wrist_patch_dim() as u64 * d + PROPRIO_DIM as u64 * d;
     let heads = cot as u64 * d * config.cot_vocab.len() as u64 + a.action_tokens() as u64 * d * a.bins as u64;
     let stem: u64 = a
@@ -1047,11 +1049,31 @@ pub fn forward_flops(config: &ModelConfig, cot: usize) -> u64 {
     2 * (blocks + embed + heads + stem)
 }
 
+/// The median of `v` (the mean of the middle two for an even count); NaN when empty.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
+}
+
+/// Attention scores per head and layer that one training sample's forward computes with `cot` CoT
+/// slots: the row blocks of `Model::forward`, each against the keys it can see (the full
+/// `t²` would count the masked third that is never computed).
+pub fn attention_scores(config: &ModelConfig, cot: usize) -> u64 {
+    let a = &config.arch;
+    let t = a.prefix_len() + cot + a.action_tokens();
+    super::model::attention_blocks(a.prefix_len(), cot, t).iter().map(|&(q0, q1, keys)| ((q1 - q0) * keys) as u64).sum()
+}
+
 /// `vla-lab bench train`: `steps` training steps (forward, backward, AdamW) of `preset` on
 /// synthetic batches shaped as `config` says (the committed model's vocabularies and slots; CoT
 /// of the mean length, 30 % of samples dropped to `<think></think>` as in training), and in the
-/// same run a plain f32 1024×1024×1024 matmul on the same backend and threads, the machine's
-/// practical peak. The last line is `samples_per_s=<x> fraction_of_matmul_peak=<f>`.
+/// same run, one after each step, a plain f32 1024×1024×1024 matmul on the same backend and
+/// threads, the machine's practical peak; each the median of its timings. The last line is
+/// `samples_per_s=<x> fraction_of_matmul_peak=<f>`.
 pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backend) -> Result<Vec<String>> {
     use burn::tensor::{Tensor, TensorData};
     let a = &config.arch;
@@ -1098,45 +1120,54 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backe
         let grads = GradientsParams::from_grads(loss.backward(), &model.net);
         model.map_net(|net| optim.step(1e-4, net, grads))
     };
-    // Two warm-up steps (allocator, caches), then the timed burst.
-    for x in batches.iter().take(2) {
-        model = step(model, x);
-    }
-    let t0 = crate::clock::now_ms();
-    for k in 0..steps {
-        model = step(model, &batches[k % batches.len()]);
-    }
-    let train_s = (crate::clock::now_ms() - t0) / 1000.0;
-    let samples_per_s = (steps * b) as f64 / train_s;
-    let flops = 3 * forward_flops(config, nc);
-    let train_gflops = samples_per_s * flops as f64 / 1e9;
-
     let n = 1024;
     let m1: Vec<f32> = (0..n * n).map(|_| rng.normal()).collect();
     let m2: Vec<f32> = (0..n * n).map(|_| rng.normal()).collect();
     let (x, y) = (Tensor::<2>::from_data(TensorData::new(m1, [n, n]), &plain), Tensor::<2>::from_data(TensorData::new(m2, [n, n]), &plain));
-    let mut best = f64::INFINITY;
-    for _ in 0..5 {
+    let matmul_s = || {
         let t0 = crate::clock::now_ms();
         // The values read back (`try_to_vec`): on the wgpu backend `into_data` alone returns before
         // the kernel has run (0.5 ms for 2 GFLOP on lavapipe).
         let z = x.clone().matmul(y.clone());
         let _ = z.into_data().try_to_vec::<f32>();
-        best = best.min((crate::clock::now_ms() - t0) / 1000.0);
+        (crate::clock::now_ms() - t0) / 1000.0
+    };
+    // Two warm-up steps and one matmul (allocator, caches), then the timed burst: each step timed
+    // alone and a matmul after it, so that both see the same spells of a shared machine's noise,
+    // and the median of each (the mean of the steps against the best of a few matmuls, as this
+    // measured until the twenty-second session, charged every spell to the training alone).
+    for x in batches.iter().take(2) {
+        model = step(model, x);
     }
-    let peak_gflops = 2.0 * (n * n * n) as f64 / best / 1e9;
+    matmul_s();
+    let (mut step_s, mut mm_s) = (Vec::with_capacity(steps), Vec::with_capacity(steps.max(5)));
+    for k in 0..steps {
+        let t0 = crate::clock::now_ms();
+        model = step(model, &batches[k % batches.len()]);
+        step_s.push((crate::clock::now_ms() - t0) / 1000.0);
+        mm_s.push(matmul_s());
+    }
+    while mm_s.len() < 5 {
+        mm_s.push(matmul_s());
+    }
+    let (step_median, mm_median) = (median(&mut step_s), median(&mut mm_s));
+    let samples_per_s = b as f64 / step_median;
+    let flops = 3 * forward_flops(config, nc);
+    let train_gflops = samples_per_s * flops as f64 / 1e9;
+    let peak_gflops = 2.0 * (n * n * n) as f64 / mm_median / 1e9;
+    let t = a.prefix_len() + nc + n_act;
     Ok(vec![
         format!(
-            "bench train (native, {}): preset {}, {} decoder, batch {b}, {steps} steps; {} tokens per sample ({} CoT slots), {:.1} MFLOP per training sample (3× forward)",
+            "bench train (native, {}): preset {}, {} decoder, batch {b}, {steps} steps; {t} tokens per sample ({} CoT slots; {} of the {t}² attention scores per head computed), {:.1} MFLOP per training sample (3× forward)",
             backend.describe(),
             preset.name,
             a.decoder.name(),
-            a.prefix_len() + nc + n_act,
             nc,
+            attention_scores(config, nc),
             flops as f64 / 1e6
         ),
-        format!("training: {samples_per_s:.1} samples/s, {train_gflops:.2} GFLOP/s"),
-        format!("plain f32 matmul 1024x1024x1024: {:.1} ms, {peak_gflops:.2} GFLOP/s", best * 1e3),
+        format!("training: {samples_per_s:.1} samples/s, {train_gflops:.2} GFLOP/s (the median of {steps} steps, {:.0} ms each)", step_median * 1e3),
+        format!("plain f32 matmul 1024x1024x1024: {:.1} ms, {peak_gflops:.2} GFLOP/s (the median of {}, one after each step)", mm_median * 1e3, mm_s.len()),
         format!("samples_per_s={samples_per_s:.1} fraction_of_matmul_peak={:.3}", train_gflops / peak_gflops),
     ])
 }
@@ -1145,6 +1176,24 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backe
 mod tests {
     use super::*;
     use crate::dataset::EpisodeJob;
+
+    #[test]
+    fn the_median_is_the_middle_timing_whatever_the_spells_around_it() {
+        assert_eq!(median(&mut [0.5, 9.0, 0.4]), 0.5);
+        assert_eq!(median(&mut [3.0, 1.0, 2.0, 10.0]), 2.5);
+        assert!(median(&mut []).is_nan());
+    }
+
+    #[test]
+    fn the_counted_attention_scores_are_the_blocks_not_every_pair() {
+        let config = crate::policy::vla::load_weights(crate::policy::layout::Decoder::Hybrid, None).expect("the committed hybrid").config;
+        let a = &config.arch;
+        let (p, c, n) = (a.prefix_len() as u64, 46u64, a.action_tokens() as u64);
+        let t = p + c + n;
+        assert_eq!(attention_scores(&config, 46), p * p + c * (p + c) + n * t);
+        assert!(attention_scores(&config, 46) < t * t * 3 / 4, "{} of {}", attention_scores(&config, 46), t * t);
+        assert_eq!(attention_scores(&config, 0), p * p + n * (p + n));
+    }
     use crate::scene::Scene;
     use crate::tasks::Suite;
 
