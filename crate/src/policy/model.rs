@@ -167,9 +167,9 @@ impl Model {
 
         // Attention in three row blocks, each against the keys it can see: the prefix attends only
         // to the prefix, the CoT slots to the prefix and the CoT, the actions to everything
-        // (`layout::allowed`). A third of the full `t_len²` scores are masked for every sample,
-        // and they are never computed; the scores computed are those of the full mask, so the
-        // logits are the same (a masked score's weight is exactly 0 either way).
+        // (`layout::allowed`). About a third of the `t_len²` scores are masked in every sample;
+        // they are not computed, the others are the same scores, and the logits the same (a
+        // masked score's weight is exactly 0 either way).
         let pre = np + nw + nk + ni + 1;
         let blocks = attention_blocks(pre, nc, t_len);
         let masks: Vec<Tensor<4>> = blocks.iter().map(|&(q0, q1, keys)| block_mask(a.decoder, &batch.roles, t_len, q0..q1, keys, device)).collect();
@@ -316,7 +316,6 @@ impl Model {
     }
 }
 
-/// The value of a one-element tensor.
 /// The row blocks of [`Model::forward`]'s attention over `t_len` tokens, a prefix of `prefix` and
 /// `cot` CoT slots: (first row, end row, keys seen), each block against the keys its rows may
 /// attend to under every decoder's mask (the prefix the prefix, the CoT slots the prefix and the
@@ -342,6 +341,7 @@ fn block_mask(decoder: super::layout::Decoder, roles: &[Vec<Role>], t_len: usize
     Tensor::<3>::from_data(TensorData::new(mask, [roles.len(), rows.len(), keys]), device).unsqueeze_dim::<4>(1)
 }
 
+/// The value of a one-element tensor.
 pub fn scalar(t: &Tensor<1>) -> f32 {
     t.clone().into_data().as_slice::<f32>().expect("f32")[0]
 }
