@@ -5,7 +5,7 @@
 //! (tested), which is how the page's kernels and the evaluation can use the trained weights.
 
 use super::infer::LN_EPS;
-use super::layout::{Role, allowed};
+use super::layout::{self, Role};
 use super::weights::{ModelConfig, PROPRIO_DIM, Weights};
 use crate::Result;
 use burn::module::{Module, Param, ParamId};
@@ -325,17 +325,18 @@ pub fn attention_blocks(prefix: usize, cot: usize, t_len: usize) -> Vec<(usize, 
 }
 
 /// The additive attention mask of the query rows `rows` against the first `keys` keys of every
-/// sample, `[b, 1, rows, keys]`: 0 where [`allowed`], −∞ where not (an exact 0 weight, and
+/// sample, `[b, 1, rows, keys]`: 0 where [`layout::mask`] allows, −∞ where not (an exact 0 weight, and
 /// libm's `expf` returns it at once, where −1e9 took its underflow path, 5 % of a training
 /// step). Panics if a row may attend a key past `keys`: the blocks of [`Model::forward`] would
 /// drop it.
-fn block_mask(decoder: super::layout::Decoder, roles: &[Vec<Role>], t_len: usize, rows: std::ops::Range<usize>, keys: usize, device: &Device) -> Tensor<4> {
+fn block_mask(decoder: layout::Decoder, roles: &[Vec<Role>], t_len: usize, rows: std::ops::Range<usize>, keys: usize, device: &Device) -> Tensor<4> {
     let mut mask = Vec::with_capacity(roles.len() * rows.len() * keys);
     for r in roles {
         assert_eq!(r.len(), t_len, "a sample's roles do not cover the batch's tokens");
-        for &q in &r[rows.clone()] {
-            mask.extend(r[..keys].iter().map(|&k| if allowed(decoder, q, k) { 0.0f32 } else { f32::NEG_INFINITY }));
-            assert!(r[keys..].iter().all(|&k| !allowed(decoder, q, k)), "a query of rows {rows:?} attends a key past {keys}");
+        let allowed = layout::mask(decoder, r);
+        for row in allowed.chunks_exact(t_len).skip(rows.start).take(rows.len()) {
+            mask.extend(row[..keys].iter().map(|&a| if a { 0.0f32 } else { f32::NEG_INFINITY }));
+            assert!(!row[keys..].contains(&true), "a query of rows {rows:?} attends a key past {keys}");
         }
     }
     Tensor::<3>::from_data(TensorData::new(mask, [roles.len(), rows.len(), keys]), device).unsqueeze_dim::<4>(1)
@@ -440,7 +441,7 @@ mod tests {
 
     #[test]
     fn the_attention_blocks_cover_every_row_once_and_every_key_a_row_may_attend() {
-        use crate::policy::layout::{Decoder, roles};
+        use crate::policy::layout::{Decoder, allowed, roles};
         // A prefix with a padded instruction slot, a CoT with padding, actions: every role pair.
         let (prefix, cot, cot_pad, actions) = (5, 3, 2, 4);
         let r = roles(prefix, &[false, false, false, true, false], cot, cot_pad, actions);
