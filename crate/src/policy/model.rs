@@ -79,6 +79,9 @@ pub struct Model {
     pub net: Net,
     /// Its configuration.
     pub config: ModelConfig,
+    /// Softmax, SiLU and layer norm fused (the default) or burn's own (`vla-lab bench train`
+    /// times both).
+    pub kernels: super::fused::Kernels,
     names: Vec<String>,
 }
 
@@ -101,7 +104,7 @@ impl Model {
                 Param::from_mapped_value(ParamId::from(k as u64), value, mapper)
             })
             .collect();
-        Self { net: Net { params }, config: w.config.clone(), names: w.specs().iter().map(|s| s.name.clone()).collect() }
+        Self { net: Net { params }, config: w.config.clone(), kernels: Default::default(), names: w.specs().iter().map(|s| s.name.clone()).collect() }
     }
 
     /// The current tensors as [`Weights`].
@@ -112,7 +115,7 @@ impl Model {
 
     /// This model with its module replaced by `f(module)` (an optimiser step).
     pub fn map_net(self, f: impl FnOnce(Net) -> Net) -> Self {
-        Self { net: f(self.net), config: self.config, names: self.names }
+        Self { net: f(self.net), kernels: self.kernels, config: self.config, names: self.names }
     }
 
     fn p(&self, name: &str) -> Tensor<2> {
@@ -125,9 +128,7 @@ impl Model {
     }
 
     fn layer_norm(&self, x: Tensor<3>, g: &str, b: &str) -> Tensor<3> {
-        let mean = x.clone().mean_dim(2);
-        let var = x.clone().var_bias(2);
-        (x - mean) / var.add_scalar(LN_EPS).sqrt() * self.p(g).unsqueeze::<3>() + self.p(b).unsqueeze::<3>()
+        self.kernels.layer_norm(x, self.p(g), self.p(b), LN_EPS)
     }
 
     /// The forward pass over `batch` (with `net` in place of this model's own module, so the
@@ -190,13 +191,13 @@ impl Model {
                     let qb = q.clone().slice([0..b, 0..heads, q0..q1, 0..dh]);
                     let (kb, vb) = (k.clone().slice([0..b, 0..heads, 0..keys, 0..dh]), v.clone().slice([0..b, 0..heads, 0..keys, 0..dh]));
                     let scores = qb.matmul(kb.swap_dims(2, 3)) + mask.clone();
-                    activation::softmax(scores, 3).matmul(vb)
+                    self.kernels.softmax_last(scores).matmul(vb)
                 })
                 .collect();
             let att = Tensor::cat(att, 2).swap_dims(1, 2).reshape([b * t_len, d]);
             x = x + self.linear(att, &n("o.w"), &n("o.b")).reshape([b, t_len, d]);
             let h = self.layer_norm(x.clone(), &n("ln2.g"), &n("ln2.b")).reshape([b * t_len, d]);
-            let f = activation::silu(self.linear(h, &n("ff1.w"), &n("ff1.b")));
+            let f = self.kernels.silu(self.linear(h, &n("ff1.w"), &n("ff1.b")));
             x = x + self.linear(f, &n("ff2.w"), &n("ff2.b")).reshape([b, t_len, d]);
         }
         let x = self.layer_norm(x, "lnf.g", "lnf.b");
@@ -243,7 +244,7 @@ impl Model {
             let (pad1, m) = (KP_KERNEL / 2, side / s);
             let w1 = p("c1.w").reshape([KP_HIDDEN, 3, KP_KERNEL, KP_KERNEL]);
             let h = conv2d(x, w1, Some(p("c1.b").reshape([KP_HIDDEN])), ConvOptions::new([s, s], [pad1, pad1], [1, 1], 1));
-            let h = activation::silu(h);
+            let h = self.kernels.silu(h);
             let h = if let Some((present, counts)) = &words {
                 // FiLM: the mean over the instruction's words (padding slots excluded) of their rows.
                 let film = p("film").select(0, ids(&batch.instr, device)).reshape([b, a.instr_len, 2 * KP_HIDDEN]);
@@ -256,7 +257,7 @@ impl Model {
             };
             let w2 = p("c2.w").reshape([k, KP_HIDDEN, 3, 3]);
             let logits = conv2d(h, w2, Some(p("c2.b").reshape([k])), ConvOptions::new([1, 1], [1, 1], [1, 1], 1));
-            let probs = activation::softmax(logits.reshape([b * k, m * m]), 1);
+            let probs = self.kernels.softmax_last(logits.reshape([b * k, m * m]));
             let coord = |i: usize| (2 * i + 1) as f32 / m as f32 - 1.0;
             let grid: Vec<f32> = (0..m * m).flat_map(|i| [coord(i % m), coord(i / m)]).collect();
             let grid = Tensor::<2>::from_data(TensorData::new(grid, [m * m, 2]), device);

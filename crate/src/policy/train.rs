@@ -1140,17 +1140,26 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backe
         model = step(model, x);
     }
     matmul_s();
-    let (mut step_s, mut mm_s) = (Vec::with_capacity(steps), Vec::with_capacity(steps.max(5)));
+    //
+    // After each matmul, the same step with burn's own softmax, SiLU and layer norm in place of the
+    // fused ones (`policy::fused`), so their gain is a ratio measured side by side.
+    let (mut step_s, mut mm_s, mut burn_s) = (Vec::with_capacity(steps), Vec::with_capacity(steps.max(5)), Vec::with_capacity(steps));
+    let kernels = model.kernels;
     for k in 0..steps {
         let t0 = crate::clock::now_ms();
         model = step(model, &batches[k % batches.len()]);
         step_s.push((crate::clock::now_ms() - t0) / 1000.0);
         mm_s.push(matmul_s());
+        model.kernels = super::fused::Kernels::Burn;
+        let t0 = crate::clock::now_ms();
+        model = step(model, &batches[(k + 1) % batches.len()]);
+        burn_s.push((crate::clock::now_ms() - t0) / 1000.0);
+        model.kernels = kernels;
     }
     while mm_s.len() < 5 {
         mm_s.push(matmul_s());
     }
-    let (step_median, mm_median) = (median(&mut step_s), median(&mut mm_s));
+    let (step_median, mm_median, burn_median) = (median(&mut step_s), median(&mut mm_s), median(&mut burn_s));
     let samples_per_s = b as f64 / step_median;
     let flops = 3 * forward_flops(config, nc);
     let train_gflops = samples_per_s * flops as f64 / 1e9;
@@ -1168,6 +1177,12 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backe
         ),
         format!("training: {samples_per_s:.1} samples/s, {train_gflops:.2} GFLOP/s (the median of {steps} steps, {:.0} ms each)", step_median * 1e3),
         format!("plain f32 matmul 1024x1024x1024: {:.1} ms, {peak_gflops:.2} GFLOP/s (the median of {}, one after each step)", mm_median * 1e3, mm_s.len()),
+        format!(
+            "with burn's softmax, SiLU and layer norm instead of the fused ones: {:.1} samples/s ({:.0} ms a step, the median of {steps}, one after each matmul); fused over burn's {:.2}x",
+            b as f64 / burn_median,
+            burn_median * 1e3,
+            burn_median / step_median
+        ),
         format!("samples_per_s={samples_per_s:.1} fraction_of_matmul_peak={:.3}", train_gflops / peak_gflops),
     ])
 }
