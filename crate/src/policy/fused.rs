@@ -98,32 +98,32 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     s.iter().sum::<f32>() + tail
 }
 
+/// `Σ a_i` in [`LANES`] partial sums, then in order.
+fn sum(a: &[f32]) -> f32 {
+    let mut s = [0.0f32; LANES];
+    let chunks = a.chunks_exact(LANES);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for c in chunks {
+        for i in 0..LANES {
+            s[i] += c[i];
+        }
+    }
+    s.iter().sum::<f32>() + tail
+}
+
 /// One row's softmax into `y`.
 fn softmax_row(x: &[f32], y: &mut [f32]) {
     let max = row_max(x);
     for (o, &v) in y.iter_mut().zip(x) {
         *o = exp(v - max);
     }
-    let ones = [1.0f32; LANES];
-    let mut s = [0.0f32; LANES];
-    let chunks = y.chunks_exact(LANES);
-    let tail: f32 = chunks.remainder().iter().sum();
-    for c in chunks {
-        for i in 0..LANES {
-            s[i] += c[i] * ones[i];
-        }
-    }
-    let inv = 1.0 / (s.iter().sum::<f32>() + tail);
+    let inv = 1.0 / sum(y);
     for o in y.iter_mut() {
         *o *= inv;
     }
 }
 
-/// A contiguous f32 flex tensor's elements (a copy only where it is a strided view).
-fn contiguous(t: &FlexTensor) -> FlexTensor {
-    t.to_contiguous()
-}
-
+/// A contiguous f32 flex tensor's elements.
 fn values(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().expect("a contiguous f32 tensor")
 }
@@ -137,7 +137,7 @@ fn last_dim(t: &FlexTensor) -> usize {
 }
 
 fn flex_softmax_last(x: FlexTensor) -> FlexTensor {
-    let x = contiguous(&x);
+    let x = x.to_contiguous();
     let n = last_dim(&x);
     let input = values(&x);
     let mut out = vec![0.0f32; input.len()];
@@ -154,7 +154,7 @@ fn flex_softmax_last(x: FlexTensor) -> FlexTensor {
 /// The softmax's input gradient from its output `y` and output gradient `g`: `y ⊙ (g − ⟨g, y⟩)`
 /// per row.
 fn flex_softmax_last_backward(y: FlexTensor, g: FlexTensor) -> FlexTensor {
-    let (y, g) = (contiguous(&y), contiguous(&g));
+    let (y, g) = (y.to_contiguous(), g.to_contiguous());
     let n = last_dim(&y);
     let (yv, gv) = (values(&y), values(&g));
     let mut out = vec![0.0f32; yv.len()];
@@ -172,7 +172,7 @@ fn flex_softmax_last_backward(y: FlexTensor, g: FlexTensor) -> FlexTensor {
 }
 
 fn flex_silu(x: FlexTensor) -> FlexTensor {
-    let x = contiguous(&x);
+    let x = x.to_contiguous();
     let input = values(&x);
     let mut out = vec![0.0f32; input.len()];
     out.par_chunks_mut(ELEMS_PER_TASK).zip(input.par_chunks(ELEMS_PER_TASK)).for_each(|(o, i)| {
@@ -185,7 +185,7 @@ fn flex_silu(x: FlexTensor) -> FlexTensor {
 
 /// SiLU's input gradient from its input `x` and output gradient `g`: `g · σ(x) (1 + x (1 − σ(x)))`.
 fn flex_silu_backward(x: FlexTensor, g: FlexTensor) -> FlexTensor {
-    let (x, g) = (contiguous(&x), contiguous(&g));
+    let (x, g) = (x.to_contiguous(), g.to_contiguous());
     let (xv, gv) = (values(&x), values(&g));
     let mut out = vec![0.0f32; xv.len()];
     out.par_chunks_mut(ELEMS_PER_TASK).zip(xv.par_chunks(ELEMS_PER_TASK).zip(gv.par_chunks(ELEMS_PER_TASK))).for_each(|(o, (x, g))| {
@@ -200,16 +200,7 @@ fn flex_silu_backward(x: FlexTensor, g: FlexTensor) -> FlexTensor {
 /// One row's mean and 1 / √(variance + eps) (the population variance, as [`super::infer`]'s).
 fn moments(x: &[f32], eps: f32) -> (f32, f32) {
     let n = x.len() as f32;
-    let ones = [1.0f32; LANES];
-    let mut s = [0.0f32; LANES];
-    let chunks = x.chunks_exact(LANES);
-    let tail: f32 = chunks.remainder().iter().sum();
-    for c in chunks {
-        for i in 0..LANES {
-            s[i] += c[i] * ones[i];
-        }
-    }
-    let mean = (s.iter().sum::<f32>() + tail) / n;
+    let mean = sum(x) / n;
     let mut v = [0.0f32; LANES];
     let chunks = x.chunks_exact(LANES);
     let tail: f32 = chunks.remainder().iter().map(|&a| (a - mean) * (a - mean)).sum();
@@ -223,7 +214,7 @@ fn moments(x: &[f32], eps: f32) -> (f32, f32) {
 }
 
 fn flex_layer_norm(x: FlexTensor, g: FlexTensor, b: FlexTensor, eps: f32) -> FlexTensor {
-    let (x, g, b) = (contiguous(&x), contiguous(&g), contiguous(&b));
+    let (x, g, b) = (x.to_contiguous(), g.to_contiguous(), b.to_contiguous());
     let n = last_dim(&x);
     let (input, gv, bv) = (values(&x), values(&g), values(&b));
     assert!(gv.len() == n && bv.len() == n, "layer norm: gain and bias of {} and {} for rows of {n}", gv.len(), bv.len());
@@ -246,7 +237,7 @@ fn flex_layer_norm(x: FlexTensor, g: FlexTensor, b: FlexTensor, eps: f32) -> Fle
 /// `dg = Σ_rows dy ⊙ x̂`, `db = Σ_rows dy`. The sums over rows are taken per task and then in task
 /// order, so they do not depend on the thread count.
 fn flex_layer_norm_backward(x: FlexTensor, g: FlexTensor, dy: FlexTensor, eps: f32) -> (FlexTensor, FlexTensor, FlexTensor) {
-    let (x, g, dy) = (contiguous(&x), contiguous(&g), contiguous(&dy));
+    let (x, g, dy) = (x.to_contiguous(), g.to_contiguous(), dy.to_contiguous());
     let n = last_dim(&x);
     let (xv, gv, dyv) = (values(&x), values(&g), values(&dy));
     let mut dx = vec![0.0f32; xv.len()];
@@ -267,7 +258,7 @@ fn flex_layer_norm_backward(x: FlexTensor, g: FlexTensor, dy: FlexTensor, eps: f
                         *dd = dy * g;
                     }
                     let inv_n = 1.0 / n as f32;
-                    let (md, mdx) = (d.iter().sum::<f32>() * inv_n, dot(&d, &xhat) * inv_n);
+                    let (md, mdx) = (sum(&d) * inv_n, dot(&d, &xhat) * inv_n);
                     for (((o, &dd), &h), ((pg, pb), &dy)) in o.iter_mut().zip(&d).zip(&xhat).zip(pg.iter_mut().zip(pb.iter_mut()).zip(dy)) {
                         *o = rstd * (dd - md - h * mdx);
                         *pg += dy * h;
@@ -284,8 +275,7 @@ fn flex_layer_norm_backward(x: FlexTensor, g: FlexTensor, dy: FlexTensor, eps: f
             }
         }
     }
-    let like = |v: Vec<f32>, t: &FlexTensor| from_values(v, t);
-    (like(dx, &x), like(dg, &g), FlexTensor::from_data(TensorData::new(db, g.shape())))
+    (from_values(dx, &x), from_values(dg, &g), from_values(db, &g))
 }
 
 impl FusedOps for Flex {
@@ -310,25 +300,27 @@ impl FusedOps for Flex {
     }
 }
 
+/// The backward step of a one-input fused op: its input gradient from the tensor it kept (its
+/// input or its output) and its output gradient.
+#[derive(Debug)]
+struct Unary(fn(FlexTensor, FlexTensor) -> FlexTensor);
+
+impl Backward<Flex, 1> for Unary {
+    type State = FlexTensor;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [parent] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        if let Some(node) = parent {
+            grads.register::<Flex>(node.id, (self.0)(ops.state, grad));
+        }
+    }
+}
+
 impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
     fn softmax_last(x: FloatTensor<Self>) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct SoftmaxLast;
-
-        impl Backward<Flex, 1> for SoftmaxLast {
-            // The output.
-            type State = FlexTensor;
-
-            fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
-                let [parent] = ops.parents;
-                let grad = grads.consume::<Flex>(&ops.node);
-                if let Some(node) = parent {
-                    grads.register::<Flex>(node.id, flex_softmax_last_backward(ops.state, grad));
-                }
-            }
-        }
-
-        match SoftmaxLast.prepare::<C>([x.node()]).compute_bound().stateful() {
+        // The backward keeps the output.
+        match Unary(flex_softmax_last_backward).prepare::<C>([x.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
                 let y = <Flex as FusedOps>::softmax_last(x.into_primitive());
                 prep.finish(y.clone(), y)
@@ -338,23 +330,8 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
     }
 
     fn silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct Silu;
-
-        impl Backward<Flex, 1> for Silu {
-            // The input.
-            type State = FlexTensor;
-
-            fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
-                let [parent] = ops.parents;
-                let grad = grads.consume::<Flex>(&ops.node);
-                if let Some(node) = parent {
-                    grads.register::<Flex>(node.id, flex_silu_backward(ops.state, grad));
-                }
-            }
-        }
-
-        match Silu.prepare::<C>([x.node()]).compute_bound().stateful() {
+        // The backward keeps the input.
+        match Unary(flex_silu_backward).prepare::<C>([x.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
                 let input = x.primitive().clone();
                 prep.finish(input.clone(), <Flex as FusedOps>::silu(input))
