@@ -1135,14 +1135,13 @@ pub fn bench(config: &ModelConfig, preset: &Preset, steps: usize, backend: Backe
     // Two warm-up steps and one matmul (allocator, caches), then the timed burst: each step timed
     // alone and a matmul after it, so that both see the same spells of a shared machine's noise,
     // and the median of each (the mean of the steps against the best of a few matmuls, as this
-    // measured until the twenty-second session, charged every spell to the training alone).
+    // measured until the twenty-second session, charged every spell to the training alone). After
+    // each matmul, the same step with burn's own softmax, SiLU and layer norm in place of the fused
+    // ones (`policy::fused`), so their gain is a ratio measured side by side.
     for x in batches.iter().take(2) {
         model = step(model, x);
     }
     matmul_s();
-    //
-    // After each matmul, the same step with burn's own softmax, SiLU and layer norm in place of the
-    // fused ones (`policy::fused`), so their gain is a ratio measured side by side.
     let (mut step_s, mut mm_s, mut burn_s) = (Vec::with_capacity(steps), Vec::with_capacity(steps.max(5)), Vec::with_capacity(steps));
     let kernels = model.kernels;
     for k in 0..steps {
