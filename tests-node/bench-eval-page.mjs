@@ -12,6 +12,7 @@ import { join } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
 import { serveDir } from './static-server.mjs';
+import { DEFAULTS } from '../web/params.js';
 
 const [suite = 'goal', task = '2', episodes = '50'] = process.argv.slice(2);
 const DIST = fileURLToPath(new URL('../dist/', import.meta.url));
@@ -31,7 +32,8 @@ try {
   server.close();
 }
 const out = join(mkdtempSync(join(tmpdir(), 'vla-bench-')), 'r.json');
-execFileSync(bin, ['eval', '--policy', 'hybrid', '--suite', suite, '--task', task, '--episodes-per-task', episodes, '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
+// The page decodes by its own default (DEFAULTS.decode), the CLI by argmax unless told.
+execFileSync(bin, ['eval', '--policy', 'hybrid', '--action-decode', DEFAULTS.decode, '--suite', suite, '--task', task, '--episodes-per-task', episodes, '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
 const native = JSON.parse(readFileSync(out, 'utf8'));
 const key = (r) => JSON.stringify(r.per_episode.map((e) => [e.init, e.success, e.steps, e.hash]));
 if (key(web) !== key(native)) throw new Error('the page and the CLI ran different episodes');

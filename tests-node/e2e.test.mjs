@@ -12,12 +12,16 @@ import { fileURLToPath } from 'node:url';
 import { gzipSync } from 'node:zlib';
 import { chromium } from 'playwright-core';
 import { serveDir, CSP } from './static-server.mjs';
-import { DEMO } from '../web/params.js';
+import { DEMO, DEFAULTS } from '../web/params.js';
 
 // The first visit's demo episode (web/params.js DEMO): the CLI's flags and the page's query for it,
 // so that the tests which play it follow DEMO when the committed policy moves it.
 const DEMO_EPISODE = ['--suite', DEMO.suite, '--task', String(DEMO.task), '--init', String(DEMO.init), '--seed', '0'];
 const DEMO_QUERY = `?suite=${DEMO.suite}&task=${DEMO.task}&init=${DEMO.init}`;
+// The page decodes actions by its own default (web/params.js DEFAULTS.decode, mean-bin), the CLI
+// by argmax unless told: the CLI runs that stand for the page's default name it.
+const PAGE_DECODE = ['--action-decode', DEFAULTS.decode];
+const PAGE_DECODE_FLAG = PAGE_DECODE.join(' ');
 
 const DIST = fileURLToPath(new URL('../dist/', import.meta.url));
 // The repository root: the CLI's --weights paths are relative to it, as the page's reports name them.
@@ -301,7 +305,7 @@ test('a link carries the policy stack and the reasoner controls: the page applie
 });
 
 test('temporal ensembling in the page plays the episode vla-lab plays with --execute 2 --ensemble 0, hash for hash', async () => {
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE, '--execute', '2', '--ensemble', '0'], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE, ...PAGE_DECODE, '--execute', '2', '--ensemble', '0'], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, `the ensembled demo episode no longer succeeds natively: ${line}`);
   const { page, problems, close } = await openPage(`${DEMO_QUERY}&execute=2&ensemble=0&kernels=cpu&play=policy`);
@@ -341,7 +345,7 @@ test('mean decoding in the page plays the episode vla-lab plays with --action-de
 test('the RL-aligned weights: from the link and switched live, the page plays vla-lab\'s episode with --weights, hash for hash, and its evaluation records the file', async () => {
   const RL = 'assets/policy/hybrid-rl/weights.bin';
   const episode = (extra) => {
-    const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...extra, ...DEMO_EPISODE], { encoding: 'utf8', cwd: ROOT });
+    const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...extra, ...DEMO_EPISODE, ...PAGE_DECODE], { encoding: 'utf8', cwd: ROOT });
     const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
     assert.ok(m, `the demo episode no longer succeeds natively with ${extra.join(' ') || 'the SFT weights'}: ${line}`);
     return [Number(m[1]), m[2]];
@@ -375,10 +379,10 @@ test('the RL-aligned weights: from the link and switched live, the page plays vl
     await page.goto(`${url}?weights=rl&eval=1&esuite=goal&etasks=2&ek=2&eseed=0&kernels=cpu`);
     await page.waitForFunction(() => document.body.dataset.ready, null, { timeout: LIMIT });
     await page.waitForFunction(() => window.vlaLab.evaluation.lastReport, null, { timeout: LIMIT });
-    assert.match(await page.textContent('#e-cli'), /--policy hybrid --weights assets\/policy\/hybrid-rl\/weights\.bin --cot full --suite goal --task 2 --episodes-per-task 2 --seed 0/);
+    assert.match(await page.textContent('#e-cli'), new RegExp(`--policy hybrid --weights assets/policy/hybrid-rl/weights\\.bin --cot full ${PAGE_DECODE_FLAG} --suite goal --task 2 --episodes-per-task 2 --seed 0`));
     const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
     assert.equal(web.settings.extra.weights, RL);
-    assertCliReport(web, ['--policy', 'hybrid', '--weights', RL, '--cot', 'full', '--suite', 'goal', '--task', '2', '--episodes-per-task', '2', '--seed', '0'], 'RL-aligned');
+    assertCliReport(web, ['--policy', 'hybrid', '--weights', RL, '--cot', 'full', ...PAGE_DECODE, '--suite', 'goal', '--task', '2', '--episodes-per-task', '2', '--seed', '0'], 'RL-aligned');
     assert.deepEqual(problems, []);
   } finally {
     await close();
@@ -451,9 +455,9 @@ test('an evaluation in the worker: progress, a responsive page, cancel, and a re
     assert.equal(await page.locator('#e-table tbody tr').count(), 2 + 1 + 1, 'two task rows, the suite row, the average');
     // The same run natively: the command the panel shows.
     const cmd = await page.textContent('#e-cli');
-    assert.match(cmd, /--policy hybrid --cot full --suite goal --task 0,1 --episodes-per-task 3 --seed 0/);
+    assert.match(cmd, new RegExp(`--policy hybrid --cot full ${PAGE_DECODE_FLAG} --suite goal --task 0,1 --episodes-per-task 3 --seed 0`));
     const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'report.json');
-    execFileSync(cli(), ['eval', '--policy', 'hybrid', '--cot', 'full', '--suite', 'goal', '--task', '0,1', '--episodes-per-task', '3', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
+    execFileSync(cli(), ['eval', '--policy', 'hybrid', '--cot', 'full', ...PAGE_DECODE, '--suite', 'goal', '--task', '0,1', '--episodes-per-task', '3', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
     const native = JSON.parse(readFileSync(out, 'utf8'));
     const strip = (r) => r.per_episode.map(({ seconds, ...rest }) => rest);
     assert.deepEqual(strip(web), strip(native), 'the worker\'s episodes differ from vla-lab eval\'s');
@@ -496,7 +500,7 @@ test('with a WebGPU adapter the evaluation worker decides on the WebGPU kernels,
     assert.equal(await page.inputValue('#kernels'), 'webgpu', 'the page itself has no adapter: the test would not reach the worker\'s GPU path');
     assert.match(await page.textContent('#e-progress-text'), /2 episodes in .* the WebGPU kernels/);
     const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
-    assertCliReport(web, ['--policy', 'hybrid', '--cot', 'mask', '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0'], 'the GPU worker');
+    assertCliReport(web, ['--policy', 'hybrid', '--cot', 'mask', ...PAGE_DECODE, '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0'], 'the GPU worker');
     assert.equal(await page.isHidden('#errors'), true, await page.textContent('#errors'));
     assert.deepEqual(problems, []);
   } finally {
@@ -514,7 +518,7 @@ test('an evaluation under a perturbation from the link: the worker\'s report is 
     assert.match(page.url(), /joint_limit_scale=0\.7/);
     const web = JSON.parse(await page.evaluate(() => window.vlaLab.evaluation.lastReport));
     assert.equal(web.settings.perturbation.joint_limit_scale, 0.7);
-    assertCliReport(web, ['--policy', 'hybrid', '--cot', 'full', '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0', '--joint-limit-scale', '0.7'], 'perturbed');
+    assertCliReport(web, ['--policy', 'hybrid', '--cot', 'full', ...PAGE_DECODE, '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0', '--joint-limit-scale', '0.7'], 'perturbed');
     // A value out of range is named and nothing runs.
     await page.fill('#e-joint_limit_scale', '0.05');
     await page.click('#e-run');
@@ -552,7 +556,7 @@ test('loaded reports are plotted and compared; a malformed or foreign file is re
     await page.selectOption('#e-committed', '0');
     await page.click('#e-committed-load');
     await page.waitForFunction(() => document.querySelectorAll('#e-plot rect').length === 4 + 5, null, { timeout: LIMIT });
-    assert.match(await page.textContent('#e-legend'), /eval_hybrid_full\.json: hybrid-full · full CoT · 400 ep/);
+    assert.match(await page.textContent('#e-legend'), /eval_hybrid_full_mean-bin-decode\.json: hybrid-full · full CoT · mean-bin actions · 400 ep/);
     assert.deepEqual(problems, []);
   } finally {
     await close();
@@ -648,7 +652,7 @@ test('the first download is the module and its shell (at most 2 MB gzipped); the
 
 test('a first visit shows the lab working: the committed policy solves the demo task as vla-lab does, framed at laptop and desktop sizes', async () => {
   // The demo episode natively: its success tick and hash.
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE, ...PAGE_DECODE], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, `the demo episode no longer succeeds natively (pick another in web/params.js DEMO): ${line}`);
   for (const [width, height] of [[1366, 768], [1920, 1080]]) {
@@ -724,7 +728,7 @@ test('an α sweep in the page: the policy alone and the reasoner at α = 1 and 0
 
 test('an ablation sweep in the page (Fig. 6): the runs and hashes of vla-lab sweep ablation, a bar per run', async () => {
   const out = join(mkdtempSync(join(tmpdir(), 'vla-sweep-')), 'sweep.json');
-  execFileSync(cli(), ['sweep', 'ablation', '--policy', 'hybrid', '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
+  execFileSync(cli(), ['sweep', 'ablation', '--policy', 'hybrid', ...PAGE_DECODE, '--suite', 'goal', '--task', '1', '--episodes-per-task', '2', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe' });
   const native = JSON.parse(readFileSync(out, 'utf8'));
   const { page, problems, close } = await openPage('?kernels=cpu&paused=1');
   try {
@@ -768,7 +772,7 @@ test('Record writes the view with the instruction and the chain of thought to a 
 });
 
 test('WebGPU device loss mid-episode: the page says so, goes on on the CPU engine, and the episode ends as the CLI\'s does', async () => {
-  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE], { encoding: 'utf8' });
+  const line = execFileSync(cli(), ['episode', '--policy', 'hybrid', ...DEMO_EPISODE, ...PAGE_DECODE], { encoding: 'utf8' });
   const m = line.match(/success=true steps=(\d+) hash=([0-9a-f]{16})/);
   assert.ok(m, line);
   const { page, problems, close } = await openPage(`${DEMO_QUERY}&play=policy&kernels=webgpu`, [WEBGPU]);

@@ -96,6 +96,7 @@ test('the task picker, the chain of thought and the goal list are formatted for 
   assert.equal(policyLine({ ...ps, decoder: 'ar', playing: false, decisions: 0 }, 3), 'AR');
   assert.equal(policyLine({ ...ps, action_decode: 'mean' }, 3), 'hybrid · mask CoT · mean actions · playing · 2.3 ms per decision (cpu), 3 decisions');
   assert.equal(policyLine({ ...ps, action_decode: 'argmax' }, 3), policyLine(ps, 3));
+  assert.equal(policyLine({ ...ps, action_decode: 'mean-bin', backend: 'webgpu' }, 3), 'hybrid · mask CoT · mean-bin actions · playing · 2.3 ms per decision (webgpu), 3 decisions');
   assert.equal(policyLine({ ...ps, weights: 'rl', playing: false, decisions: 0 }, 3), 'hybrid (RL-aligned) · mask CoT');
   assert.equal(policyLine(ps, 0), 'no policy weights loaded');
   const state = { task: 'long 0 init 0', max_steps: 520, goals: [{ goal: 'drawer open', holds: true }, { goal: 'button pressed', holds: false }], success: false, success_at: null };
@@ -278,6 +279,8 @@ test('report tables: per task, per suite and the average with Wilson intervals; 
   const avg = plot.bars.filter((x) => x.label === 'average');
   assert.ok(avg[1].h > avg[0].h && avg[0].whiskerHigh < avg[0].y && avg[0].whiskerLow > avg[0].y);
   assert.equal(reportLabel({ settings: { policy: 'hybrid-full', extra: { cot: 'full', reasoner: 'on', alpha: '0.6' } }, per_episode: eps }), 'hybrid-full · full CoT · reasoner α 0.6 · 4 ep');
+  assert.equal(reportLabel({ settings: { policy: 'hybrid-full', extra: { cot: 'full', action_decode: 'mean-bin' } }, per_episode: eps }), 'hybrid-full · full CoT · mean-bin actions · 4 ep');
+  assert.equal(reportLabel({ settings: { policy: 'hybrid-full', extra: { cot: 'full', action_decode: 'argmax' } }, per_episode: eps }), 'hybrid-full · full CoT · 4 ep');
 });
 
 test('a loaded report is checked: a foreign or malformed JSON says what is missing', () => {

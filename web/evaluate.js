@@ -198,6 +198,8 @@ export function reportLabel(report) {
   const x = s.extra || {};
   const parts = [s.policy];
   if (x.cot && x.cot !== 'none') parts.push(`${x.cot} CoT`);
+  // Two reports of one policy decoded two ways are told apart (argmax, the CLI's default, unsaid).
+  if (x.action_decode && x.action_decode !== 'argmax') parts.push(`${x.action_decode} actions`);
   if (x.reasoner === 'on' || x.alpha !== undefined) parts.push(`reasoner α ${x.alpha ?? '?'}`);
   parts.push(`${report.per_episode.length} ep`);
   return parts.join(' · ');

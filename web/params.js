@@ -3,10 +3,13 @@
 
 export const DEFAULTS = Object.freeze({
   seed: 0, paused: false, suite: null, task: 0, init: 0,
-  // The policy stack: decoder, CoT mode, how action tokens become actions (`--action-decode`), actions per decision (0: the whole chunk), kernels
+  // The policy stack: decoder, CoT mode, how action tokens become actions (`--action-decode`:
+  // the page's default is the bin of each token's mean, the best decoding measured that the
+  // WebGPU kernels decide as the CPU does; the CLI's is argmax, the paper's), actions per
+  // decision (0: the whole chunk), kernels
   // (null: WebGPU where there is an adapter), and what starts playing once loaded.
   // `weights`: the hybrid's SFT weights (the committed default) or its RL-aligned ones (GRPO).
-  decoder: 'hybrid', weights: 'sft', cot: 'full', decode: 'argmax', execute: 0, ensemble: 'off', kernels: null, play: null,
+  decoder: 'hybrid', weights: 'sft', cot: 'full', decode: 'mean-bin', execute: 0, ensemble: 'off', kernels: null, play: null,
   // The reasoner's controls (VLA-Reasoner; the CLI's defaults).
   reasoner: false, alpha: 0.6, depth: 1, k: 4, n: 4, every: 8, world: 'learned', expansion: 'policy', scope: 'task', gate: '0', sims: 'off', value: 'image',
   // An evaluation (the Evaluate panel): `eval` starts it once the weights load; its suite
@@ -29,7 +32,7 @@ export const DEMO = Object.freeze({ suite: 'goal', task: 2, init: 0, play: 'poli
 
 /** Choices of the policy stack's and the reasoner's named settings. */
 export const CHOICES = Object.freeze({
-  decoder: ['hybrid', 'ar', 'ar-cot'], weights: ['sft', 'rl'], cot: ['full', 'mask', 'random'], decode: ['argmax', 'mean', 'local'], ensemble: ['off', '0', '0.5', '1'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
+  decoder: ['hybrid', 'ar', 'ar-cot'], weights: ['sft', 'rl'], cot: ['full', 'mask', 'random'], decode: ['mean-bin', 'argmax', 'mean', 'local'], ensemble: ['off', '0', '0.5', '1'], kernels: ['webgpu', 'cpu'], play: ['policy', 'expert'],
   world: ['learned', 'oracle'], expansion: ['kde', 'residual', 'noise', 'policy'], scope: ['task', 'all'], gate: ['off', '0', '0.02', '0.05', 'inf'], sims: ['off', '4', '8', '16', '32'], value: ['image', 'token', 'oracle', 'random'],
 });
 

@@ -108,7 +108,8 @@ export function setupPolicy({ $, lab, wasm, report }) {
     try { lab.setExecute(Number(v)); } catch (e) { report(errorMessage(e)); }
   };
   $('decode').onchange = () => {
-    // Other than argmax the Lab decides on the CPU engine (policyNeedsDecision stays false).
+    // Off the bin grid (mean, local mean) the Lab decides on the CPU engine (policyNeedsDecision
+    // stays false); argmax and mean-bin decisions can be the WebGPU kernels'.
     try { lab.setActionDecode($('decode').value); } catch (e) { report(errorMessage(e)); }
   };
   $('ensemble').onchange = () => {
@@ -129,7 +130,7 @@ export function setupPolicy({ $, lab, wasm, report }) {
     document.body.dataset.policy = 'ready';
     if (loaded.has(first)) select(first);
     apply();
-    if (params.decode !== 'argmax') $('decode').onchange();
+    $('decode').onchange();
     if (params.execute) $('execute').onchange();
     if (params.ensemble !== 'off') $('ensemble').onchange();
   }

@@ -85,7 +85,7 @@ export function goalLines(state, tick) {
 // One line about the policy: what runs, on what, and how long a decision took.
 export function policyLine(state, loadedCount) {
   if (!loadedCount) return 'no policy weights loaded';
-  const decode = state.action_decode && state.action_decode !== 'argmax' ? ` · ${state.action_decode === 'local' ? 'local mean' : 'mean'} actions` : '';
+  const decode = state.action_decode && state.action_decode !== 'argmax' ? ` · ${{ local: 'local mean', 'mean-bin': 'mean-bin' }[state.action_decode] || 'mean'} actions` : '';
   const what = (state.decoder === 'ar' ? 'AR' : `${state.decoder}${state.weights === 'rl' ? ' (RL-aligned)' : ''} · ${state.cot_mode} CoT`) + decode;
   const timing = state.decisions ? ` · ${state.decision_ms.toFixed(1)} ms per decision (${state.backend}), ${state.decisions} decisions` : '';
   return `${what}${state.playing ? ' · playing' : ''}${timing}`;

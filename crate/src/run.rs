@@ -131,16 +131,17 @@ impl Run {
     /// This run's policy stack as the page's live stack ([`LiveStack`]: the same pieces in the
     /// same order as [`Self::make`]'s, so the same decisions, tested), whose decisions can be made
     /// elsewhere (on the WebGPU kernels) and injected; `None` where that path does not serve the
-    /// run: a reference policy, actions decoded other than by the most likely bin, a sampling
+    /// run: a reference policy, actions decoded off the bin grid (a continuous mean), a sampling
     /// temperature (the live stack decides greedily), or a second model mixed in (`--mix`).
     pub fn live_stack(&self, reasoner: Option<&ReasonerStack>) -> Result<Option<LiveStack>> {
         let (Some(engine), Some(mode)) = (self.choice.engine(), self.choice.mode()) else { return Ok(None) };
-        if self.choice.decode() != crate::policy::vla::ActionDecode::Argmax || self.choice.temperature() != 0.0 || self.choice.mix().next().is_some() {
+        if !self.choice.decode().on_the_bin_grid() || self.choice.temperature() != 0.0 || self.choice.mix().next().is_some() {
             return Ok(None);
         }
         let mut stack = LiveStack::default();
         stack.load(engine.clone());
         stack.choose(engine.decoder(), mode);
+        stack.set_decode(self.choice.decode());
         stack.set_execute(self.execute);
         stack.set_ensemble(match (self.execute, self.ensemble) {
             (Some(_), Some(k)) => Some(eval::policy::TemporalEnsemble::new(k)?),

@@ -518,12 +518,13 @@ impl Lab {
     }
 
     /// How the action tokens become actions (`vla-lab eval --action-decode`): `argmax` (the
-    /// most likely bin, the paper's inference and the default), `mean` (each token's
-    /// distribution's mean over the bin centres) or `local` (the mean within 16 bins of the
-    /// argmax); live, from the next decision. A decoding other than argmax decides on the CPU
-    /// engine (the WebGPU kernels' logits agree with the CPU's to rounding, which the argmax
-    /// absorbs and a mean would not: the episode stays the CLI's, hash for hash). Throws on a bad
-    /// name, changing nothing.
+    /// most likely bin, the paper's inference and the Lab's and the CLI's default), `mean` (each
+    /// token's distribution's mean over the bin centres), `local` (the mean within 16 bins of
+    /// the argmax) or `mean-bin` (the centre of the bin holding the mean; the page sets it as
+    /// its default); live, from the next decision. `mean` and `local` decide on the CPU engine
+    /// (the WebGPU kernels' logits agree with the CPU's to rounding, which the bin grid of argmax
+    /// and mean-bin absorbs and a continuous mean would not: the episode stays the CLI's, hash
+    /// for hash). Throws on a bad name, changing nothing.
     #[wasm_bindgen(js_name = setActionDecode)]
     pub fn set_action_decode(&mut self, name: &str) -> Result<(), JsError> {
         let d = crate::policy::vla::ActionDecode::parse(name).map_err(|e| js(e.renamed(|_| "action decode".into())))?;
@@ -699,8 +700,8 @@ impl Lab {
     /// Whether the playing policy needs a new decision before its next action (its chunk is used
     /// up): the page then runs [`PolicyGpu::decide`] on [`Lab::policy_request`] and hands the
     /// result to [`Lab::policy_apply`]; without a GPU, [`Lab::policy_tick`] decides on the CPU.
-    /// Always `false` while actions are decoded other than by argmax ([`Lab::set_action_decode`]):
-    /// those decisions are the CPU engine's.
+    /// Always `false` while actions are decoded off the bin grid (`mean`, `local`:
+    /// [`Lab::set_action_decode`]): those decisions are the CPU engine's.
     #[wasm_bindgen(getter, js_name = policyNeedsDecision)]
     pub fn policy_needs_decision(&self) -> bool {
         matches!(&self.stage, Stage::Playing(ep) if ep.needs_decision()) && !self.stack.decision_waiting() && self.stack.takes_decisions()
@@ -874,7 +875,7 @@ struct EvalSpec {
     /// the CLI records it when `--weights` is not given).
     #[serde(default)]
     weights: Option<String>,
-    /// `--action-decode`: argmax, mean, local.
+    /// `--action-decode`: argmax (the default, as the CLI's), mean, local, mean-bin.
     #[serde(default)]
     action_decode: Option<String>,
     /// `--execute`: actions per decision (default: the whole chunk).
@@ -998,7 +999,8 @@ impl Evaluation {
     /// report): [`Evaluation::begin`], then while [`Evaluation::needs_decision`]
     /// [`PolicyGpu::decide`] on [`Evaluation::request`] and [`Evaluation::apply`], and
     /// [`Evaluation::advance`]. `false`, nothing changed, for a run that path does not serve (a
-    /// reference policy, `action_decode: "mean"`): [`Evaluation::step`] runs it on the CPU.
+    /// reference policy, `action_decode: "mean"` or `"local"`): [`Evaluation::step`] runs it on
+    /// the CPU.
     #[wasm_bindgen(js_name = useLive)]
     pub fn use_live(&mut self) -> Result<bool, JsError> {
         self.stepper.go_live().map_err(js)

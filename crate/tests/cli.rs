@@ -207,7 +207,7 @@ fn eval_demos_and_data_refuse_bad_input_by_name() {
         (&["eval", "--policy", "hybrid", "--execute", "8", "--ensemble", "0.5"][..], "with 8 of 8 actions executed per decision none overlap"),
         (&["eval", "--policy", "hybrid", "--execute", "1", "--ensemble", "-1"][..], "invalid --ensemble `-1`"),
         (&["episode", "--policy", "expert", "--suite", "goal", "--ensemble", "0"][..], "invalid --ensemble `0`"),
-        (&["eval", "--policy", "hybrid", "--action-decode", "median"][..], "expected argmax, mean or local"),
+        (&["eval", "--policy", "hybrid", "--action-decode", "median"][..], "expected argmax, mean, local or mean-bin"),
         (&["eval", "--policy", "expert", "--action-decode", "local"][..], "invalid --action-decode `local`"),
         (&["eval", "--policy", "hybrid", "--temperature", "11"][..], "invalid --temperature `11`"),
         (&["eval", "--policy", "hybrid", "--temperature", "nan"][..], "invalid value 'nan' for '--temperature"),

@@ -1,7 +1,7 @@
 //! wasm in headless Chromium with its real WebGPU adapter (SwiftShader): the GPU renderer draws the
 //! policy's view equal to the CPU renderer within a stated tolerance, and the policy's WebGPU
 //! kernels decide as the CPU engine does (same CoT and action tokens, probabilities within
-//! [`PROB_TOLERANCE`]). Runs through chromedriver (`cargo test --test wasm_browser` with the wasm
+//! [`PROB_TOLERANCE`], the same mean-bin actions). Runs through chromedriver (`cargo test --test wasm_browser` with the wasm
 //! flags, see .ci/test); not skipped in CI. It is named on its own rather than put behind a cargo
 //! feature, so the crate is compiled once, with the same features, for the page and every wasm test.
 #![cfg(target_arch = "wasm32")]
@@ -58,6 +58,14 @@ async fn webgpu_policy_kernels_decide_as_the_cpu_engine_does() {
             assert_eq!(g.cot, cpu.cot, "{name} {mode:?}: the GPU wrote another chain of thought");
             assert_eq!(g.bins, cpu.bins, "{name} {mode:?}: the GPU chose other action tokens");
             assert!(worst <= PROB_TOLERANCE, "{name} {mode:?}: probabilities differ by {worst}");
+            // The page's default decoding, the bin of each token's mean, decodes the GPU's
+            // probabilities to the CPU's actions (a mean lies nowhere near as close as `worst`
+            // times the grid's span to a bin edge: the nearest is printed).
+            let bins = &engine.weights().config.action_bins;
+            let (gm, cm) = (vla_lab::policy::vla::mean_bin_actions(bins, &g.probs), vla_lab::policy::vla::mean_bin_actions(bins, &cpu.probs));
+            let edge = vla_lab::policy::vla::mean_actions(bins, &cpu.probs).iter().enumerate().map(|(i, &m)| bins.edge_distance(i % vla_lab::scene::ACTION_DIM, m)).fold(f32::INFINITY, f32::min);
+            console_log!("{name} {mode:?}: the nearest mean lies {edge:.2e} bins from a bin edge");
+            assert_eq!(gm, cm, "{name} {mode:?}: the GPU's mean-bin actions are not the CPU's");
         }
     }
 }

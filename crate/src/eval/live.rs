@@ -192,10 +192,11 @@ impl LiveStack {
     }
 
     /// Whether a decision made elsewhere can be this stack's own: only while actions are decoded
-    /// by argmax, which absorbs the rounding by which the WebGPU kernels' logits differ from the
-    /// CPU engine's (a mean would not: those decisions are the CPU engine's).
+    /// onto the bin grid (argmax, mean-bin), which absorbs the rounding by which the WebGPU
+    /// kernels' logits differ from the CPU engine's (a continuous mean would not: those
+    /// decisions are the CPU engine's).
     pub fn takes_decisions(&self) -> bool {
-        self.decode == ActionDecode::Argmax
+        self.decode.on_the_bin_grid()
     }
 
     /// Hands the next act the decision `d` made elsewhere on [`LiveStack::request`]'s inputs (the
@@ -375,6 +376,52 @@ mod tests {
         let same: Vec<_> = (0..5).map(|_| ep2.tick(&mut plain).unwrap().action).collect();
         assert_eq!((first, &rest[..3]), (same[0], &same[1..4]), "the chunk under way keeps its argmax actions");
         assert_ne!(rest[3], same[4], "the next decision is the mean");
+    }
+
+    #[test]
+    fn mean_bin_decisions_made_elsewhere_play_the_clis_action_decode_mean_bin_episode_and_a_mean_takes_none() {
+        let e = engine();
+        let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
+        let seed = episode_seed(0, Suite::Goal, 2, 21);
+        let ticks = 40;
+        let with = |d| cli_run(PolicyChoice::parse("hybrid", Some("full"), None).unwrap().with_decode(d).unwrap(), Some(4), None);
+        let cli = play(&inst, seed, with(ActionDecode::MeanBin).make(None).unwrap().as_mut(), ticks);
+        for other in [ActionDecode::Argmax, ActionDecode::Mean] {
+            assert_ne!(cli, play(&inst, seed, with(other).make(None).unwrap().as_mut(), ticks), "mean-bin plays {other:?}'s episode");
+        }
+        // The CLI's run serves the live path (the worker's GPU evaluations) with its decoding;
+        // every decision made outside the stack, its probabilities moved in the last bits as
+        // another device's kernels move them, gives the CLI's episode.
+        let mut live = with(ActionDecode::MeanBin).live_stack(None).unwrap().expect("a mean-bin run is the live path's");
+        assert_eq!(live.decode(), ActionDecode::MeanBin);
+        assert!(live.takes_decisions());
+        let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut live);
+        let mut injected = 0;
+        while ep.steps() < ticks {
+            if ep.needs_decision() {
+                let (image, wrist, proprio) = ep.observe();
+                let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
+                let (x, m, rng) = live.request(&obs).unwrap();
+                let mut rng = rng.clone();
+                let mut d = e.decide(&x, m, 0.0, &mut rng, &mut |_| {}).unwrap();
+                for (i, p) in d.probs.iter_mut().enumerate() {
+                    *p *= 1.0 + if i % 2 == 0 { 1e-6 } else { -1e-6 };
+                }
+                assert!(live.inject(d, rng, 1.0, "webgpu"));
+                injected += 1;
+            }
+            ep.tick(&mut live).unwrap();
+        }
+        assert!(injected > 0);
+        assert_eq!((ep.steps(), ep.result().hash), cli);
+        // A continuous mean's decisions are the CPU engine's: none is taken from elsewhere.
+        assert!(with(ActionDecode::Mean).live_stack(None).unwrap().is_none());
+        let mut mean = LiveStack::default();
+        mean.load(e.clone());
+        mean.set_decode(ActionDecode::Mean);
+        assert!(!mean.takes_decisions());
+        let d = crate::policy::infer::Decision { cot: vec![], bins: vec![], probs: vec![] };
+        assert!(!mean.inject(d, Rng::new(0), 1.0, "webgpu"));
     }
 
     #[test]

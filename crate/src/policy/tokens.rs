@@ -220,6 +220,14 @@ impl ActionBins {
         x.clamp(0, self.bins as i64 - 1) as u32
     }
 
+    /// How far value `v` of dimension `d` lies from the nearest edge between two bins, in bins
+    /// (0.5 at a bin's centre; the range's ends are no edges: a value beyond them stays in the
+    /// end bin).
+    pub fn edge_distance(&self, d: usize, v: f32) -> f32 {
+        let x = (v - self.low[d]) / (self.high[d] - self.low[d]) * self.bins as f32;
+        (x - x.round().clamp(1.0, self.bins as f32 - 1.0)).abs()
+    }
+
     /// The centre of bin `b` in dimension `d`.
     pub fn value(&self, d: usize, b: u32) -> f32 {
         let (l, h) = (self.low[d], self.high[d]);

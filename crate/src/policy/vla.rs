@@ -51,6 +51,12 @@ pub enum ActionDecode {
     /// The mean over the bins within [`LOCAL_WINDOW`] of the decoded bin: the distribution's
     /// mode kept (no hedge between two objects' places), its spread around the mode averaged.
     Local,
+    /// The centre of the bin that holds [`ActionDecode::Mean`]'s mean: the mean's hedge, kept
+    /// on the bin grid (at most half a bin, a 512th of a dimension's range, from the mean), so a
+    /// decision made on other kernels whose logits differ in the last bits decodes to the same
+    /// actions unless a mean lies that close to a bin edge, as argmax's choice is unless two
+    /// bins tie.
+    MeanBin,
 }
 
 /// Bins on either side of the decoded one that [`ActionDecode::Local`] averages over (of 256 a
@@ -58,13 +64,20 @@ pub enum ActionDecode {
 pub const LOCAL_WINDOW: u32 = 16;
 
 impl ActionDecode {
-    /// `argmax`, `mean` or `local`.
+    /// `argmax`, `mean`, `local` or `mean-bin`.
     pub fn name(self) -> &'static str {
         match self {
             Self::Argmax => "argmax",
             Self::Mean => "mean",
             Self::Local => "local",
+            Self::MeanBin => "mean-bin",
         }
+    }
+    /// Whether the actions are bin centres chosen from the logits (argmax, mean-bin), so that a
+    /// decision made on kernels whose logits differ from the CPU engine's in the last bits (the
+    /// page's WebGPU path) decodes to the CPU's actions, as a continuous mean would not.
+    pub fn on_the_bin_grid(self) -> bool {
+        matches!(self, Self::Argmax | Self::MeanBin)
     }
     /// Parses `--action-decode`.
     pub fn parse(s: &str) -> Result<Self> {
@@ -72,7 +85,8 @@ impl ActionDecode {
             "argmax" => Ok(Self::Argmax),
             "mean" => Ok(Self::Mean),
             "local" => Ok(Self::Local),
-            _ => Err(Error::invalid("--action-decode", s, "expected argmax, mean or local")),
+            "mean-bin" => Ok(Self::MeanBin),
+            _ => Err(Error::invalid("--action-decode", s, "expected argmax, mean, local or mean-bin")),
         }
     }
 }
@@ -88,6 +102,15 @@ pub fn mean_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32>
             sum / total.max(f32::MIN_POSITIVE)
         })
         .collect()
+}
+
+/// [`mean_actions`] each put on the centre of the bin that holds it.
+pub fn mean_bin_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32> {
+    let mut v = mean_actions(bins, probs);
+    for (i, x) in v.iter_mut().enumerate() {
+        *x = bins.value(i % ACTION_DIM, bins.bin(i % ACTION_DIM, *x));
+    }
+    v
 }
 
 /// The mean of each action token's distribution `probs` (`[tokens][bins]`) over the bins within
@@ -243,6 +266,7 @@ impl Policy for VlaPolicy {
             ActionDecode::Argmax => dec.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect(),
             ActionDecode::Mean => mean_actions(bins, &dec.probs),
             ActionDecode::Local => local_mean_actions(bins, &dec.probs, &dec.bins, LOCAL_WINDOW),
+            ActionDecode::MeanBin => mean_bin_actions(bins, &dec.probs),
         };
         let actions = values
             .chunks_exact(ACTION_DIM)
@@ -519,5 +543,33 @@ mod tests {
         assert!(wide.iter().zip(&mean).all(|(a, b)| (a - b).abs() < 1e-6));
         assert_eq!(ActionDecode::parse("local").unwrap(), ActionDecode::Local);
         assert_eq!(ActionDecode::Local.name(), "local");
+    }
+
+    #[test]
+    fn mean_bin_decoding_puts_each_mean_on_the_centre_of_the_bin_that_holds_it() {
+        let bins = super::super::tokens::ActionBins::new(vec![-1.0; ACTION_DIM], vec![1.0; ACTION_DIM], 4).unwrap();
+        // Centres −0.75, −0.25, 0.25, 0.75, edges at −0.5, 0, 0.5. Token 0: modes at the two
+        // ends, mean 0.3 · 0.75 − 0.7 · 0.75 = −0.3 → bin 1; token 1: mean 0.05 (just above
+        // the middle edge) → bin 2; the rest all on bin 3.
+        let mut probs = vec![0.0f32; ACTION_DIM * 4];
+        probs[0] = 0.7;
+        probs[3] = 0.3;
+        probs[4 + 1] = 0.4;
+        probs[4 + 2] = 0.6;
+        for t in 2..ACTION_DIM {
+            probs[t * 4 + 3] = 1.0;
+        }
+        let m = mean_bin_actions(&bins, &probs);
+        assert_eq!(m[..3], [-0.25, 0.25, 0.75], "{m:?}");
+        // Argmax would take −0.75 and 0.25; the continuous mean −0.3 and 0.05.
+        let mean = mean_actions(&bins, &probs);
+        assert!((mean[0] + 0.3).abs() < 1e-6 && (mean[1] - 0.05).abs() < 1e-6, "{mean:?}");
+        // The mean's distance to the nearest edge, in bins: 0.4 and 0.1; a centre is 0.5 away,
+        // a value beyond the range as far as it is from the end edge.
+        assert!((bins.edge_distance(0, mean[0]) - 0.4).abs() < 1e-5 && (bins.edge_distance(1, mean[1]) - 0.1).abs() < 1e-5);
+        assert!((bins.edge_distance(0, 0.75) - 0.5).abs() < 1e-6 && (bins.edge_distance(0, 2.0) - 3.0).abs() < 1e-6 && (bins.edge_distance(0, -1.0) - 1.0).abs() < 1e-6);
+        assert_eq!(ActionDecode::parse("mean-bin").unwrap(), ActionDecode::MeanBin);
+        assert_eq!(ActionDecode::MeanBin.name(), "mean-bin");
+        assert!(ActionDecode::MeanBin.on_the_bin_grid() && ActionDecode::Argmax.on_the_bin_grid() && !ActionDecode::Mean.on_the_bin_grid() && !ActionDecode::Local.on_the_bin_grid());
     }
 }

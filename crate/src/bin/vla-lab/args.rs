@@ -43,7 +43,7 @@ pub struct DecodeArgs {
     /// with weight exp(-K·i), K from 0 to 10 (needs --execute below the chunk; default off)
     #[arg(long, value_name = "K")]
     pub ensemble: Option<f32>,
-    /// how an action token becomes a value: argmax (default), mean (of its distribution) or local (the mean within 16 bins of the argmax)
+    /// how an action token becomes a value: argmax (default), mean (of its distribution), local (the mean within 16 bins of the argmax) or mean-bin (the centre of the bin holding the mean: the page's default)
     #[arg(long, value_name = "D")]
     pub action_decode: Option<String>,
     /// sample the chain of thought and the action tokens at temperature T from the episode's own stream (0, the default: greedy, the paper's inference; GRPO's rollouts sample at 1), 0 to 10
