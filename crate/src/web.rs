@@ -727,7 +727,9 @@ impl Lab {
     }
 
     /// The policy's state as JSON: `{"decoder", "cot_mode", "playing", "cot", "decision_ms",
-    /// "decisions", "backend", "action_decode", "execute", "ensemble", "loaded": [names]}`.
+    /// "decisions", "redecided" (of them, the WebGPU decisions set aside for the CPU engine's:
+    /// a mean-bin mean near a bin edge), "backend", "action_decode", "execute", "ensemble",
+    /// "loaded": [names]}`.
     #[wasm_bindgen(js_name = policyState)]
     pub fn policy_state(&self) -> String {
         let s = &self.stack;
@@ -738,6 +740,7 @@ impl Lab {
             "cot": s.last_cot(),
             "decision_ms": s.last_ms,
             "decisions": s.decisions,
+            "redecided": s.redecided,
             "backend": s.backend,
             "action_decode": s.decode().name(),
             "execute": s.execute(),

@@ -59,12 +59,15 @@ async fn webgpu_policy_kernels_decide_as_the_cpu_engine_does() {
             assert_eq!(g.bins, cpu.bins, "{name} {mode:?}: the GPU chose other action tokens");
             assert!(worst <= PROB_TOLERANCE, "{name} {mode:?}: probabilities differ by {worst}");
             // The page's default decoding, the bin of each token's mean, decodes the GPU's
-            // probabilities to the CPU's actions (a mean lies nowhere near as close as `worst`
-            // times the grid's span to a bin edge: the nearest is printed).
+            // probabilities to the CPU's actions: how far the GPU moves a mean, and how near
+            // a bin edge the nearest mean lies, both in bins, are printed.
             let bins = &engine.weights().config.action_bins;
             let (gm, cm) = (vla_lab::policy::vla::mean_bin_actions(bins, &g.probs), vla_lab::policy::vla::mean_bin_actions(bins, &cpu.probs));
-            let edge = vla_lab::policy::vla::mean_actions(bins, &cpu.probs).iter().enumerate().map(|(i, &m)| bins.edge_distance(i % vla_lab::scene::ACTION_DIM, m)).fold(f32::INFINITY, f32::min);
-            console_log!("{name} {mode:?}: the nearest mean lies {edge:.2e} bins from a bin edge");
+            let (cpu_mean, gpu_mean) = (vla_lab::policy::vla::mean_actions(bins, &cpu.probs), vla_lab::policy::vla::mean_actions(bins, &g.probs));
+            let dim = |i: usize| i % vla_lab::scene::ACTION_DIM;
+            let edge = cpu_mean.iter().enumerate().map(|(i, &m)| bins.edge_distance(dim(i), m)).fold(f32::INFINITY, f32::min);
+            let moved = cpu_mean.iter().zip(&gpu_mean).enumerate().map(|(i, (&c, &g))| (bins.position(dim(i), c) - bins.position(dim(i), g)).abs()).fold(0.0f32, f32::max);
+            console_log!("{name} {mode:?}: the GPU's means lie within {moved:.2e} bins of the CPU's; the nearest mean lies {edge:.2e} bins from a bin edge");
             assert_eq!(gm, cm, "{name} {mode:?}: the GPU's mean-bin actions are not the CPU's");
         }
     }

@@ -56,6 +56,9 @@ pub struct LiveStack {
     pub last_ms: f64,
     /// Decisions this episode.
     pub decisions: u64,
+    /// Decisions handed over from elsewhere that were set aside and made on the CPU engine
+    /// instead (mean-bin means near a bin edge: [`VlaPolicy::inject`]).
+    pub redecided: u64,
     /// Where the last decision ran: `cpu` or `webgpu`.
     pub backend: &'static str,
 }
@@ -75,6 +78,7 @@ impl Default for LiveStack {
             injected: None,
             last_ms: 0.0,
             decisions: 0,
+            redecided: 0,
             backend: "cpu",
         }
     }
@@ -241,12 +245,17 @@ impl Policy for LiveStack {
         }
         self.injected = None;
         self.decisions = 0;
+        self.redecided = 0;
     }
     fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
         let Some(vla) = self.vla.as_mut() else { return Chunk::default() };
         let t0 = crate::clock::now_ms();
         let mut chunk = vla.act(obs, None);
-        let (ms, backend) = self.injected.take().unwrap_or((crate::clock::now_ms() - t0, "cpu"));
+        // An injected decision the policy set aside (a mean-bin mean near a bin edge) was
+        // decided here, on the CPU engine, in the time just measured.
+        let handed = self.injected.take().filter(|_| !vla.redecided_last());
+        self.redecided += u64::from(vla.redecided_last());
+        let (ms, backend) = handed.unwrap_or((crate::clock::now_ms() - t0, "cpu"));
         self.last_ms = ms;
         self.backend = backend;
         self.decisions += 1;
@@ -379,7 +388,7 @@ mod tests {
     }
 
     #[test]
-    fn mean_bin_decisions_made_elsewhere_play_the_clis_action_decode_mean_bin_episode_and_a_mean_takes_none() {
+    fn mean_bin_decisions_made_elsewhere_play_the_clis_mean_bin_episode_those_near_a_bin_edge_are_redecided_and_a_mean_takes_none() {
         let e = engine();
         let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
         let seed = episode_seed(0, Suite::Goal, 2, 21);
@@ -414,6 +423,35 @@ mod tests {
         }
         assert!(injected > 0);
         assert_eq!((ep.steps(), ep.result().hash), cli);
+        // (Of the 10 decisions here, 1 had a mean within the guard of an edge: decided again.)
+        assert!(live.redecided < injected, "{} of {injected} set aside", live.redecided);
+        // A decision whose every mean lies on a bin edge (each token's probability split evenly
+        // over two neighbouring bins: garbage, but one whose bins the kernels' last bits would
+        // decide) is set aside and made on the CPU engine: the CLI's episode again.
+        let mut live = with(ActionDecode::MeanBin).live_stack(None).unwrap().unwrap();
+        let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut live);
+        let bins = e.weights().config.arch.bins;
+        let mut handed = 0;
+        while ep.steps() < ticks {
+            if ep.needs_decision() {
+                let (image, wrist, proprio) = ep.observe();
+                let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
+                let (x, m, rng) = live.request(&obs).unwrap();
+                let mut d = e.decide(&x, m, 0.0, &mut rng.clone(), &mut |_| {}).unwrap();
+                for t in d.probs.chunks_exact_mut(bins) {
+                    t.fill(0.0);
+                    t[100] = 0.5;
+                    t[101] = 0.5;
+                }
+                assert!(crate::policy::vla::near_bin_edge(&e.weights().config.action_bins, &d.probs, crate::policy::vla::MEAN_BIN_GUARD));
+                assert!(live.inject(d, Rng::new(99), 1.0, "webgpu"));
+                handed += 1;
+            }
+            ep.tick(&mut live).unwrap();
+            assert_eq!(live.backend, "cpu", "a decision set aside is the CPU engine's");
+        }
+        assert_eq!(live.redecided, handed);
+        assert_eq!((ep.steps(), ep.result().hash), cli, "the set-aside decisions are the CPU's own");
         // A continuous mean's decisions are the CPU engine's: none is taken from elsewhere.
         assert!(with(ActionDecode::Mean).live_stack(None).unwrap().is_none());
         let mut mean = LiveStack::default();

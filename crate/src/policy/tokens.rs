@@ -224,8 +224,14 @@ impl ActionBins {
     /// (0.5 at a bin's centre; the range's ends are no edges: a value beyond them stays in the
     /// end bin).
     pub fn edge_distance(&self, d: usize, v: f32) -> f32 {
-        let x = (v - self.low[d]) / (self.high[d] - self.low[d]) * self.bins as f32;
+        let x = self.position(d, v);
         (x - x.round().clamp(1.0, self.bins as f32 - 1.0)).abs()
+    }
+
+    /// Where value `v` of dimension `d` lies on the bin grid, in bins from the range's low end
+    /// (bin `b` spans `b..b + 1`).
+    pub fn position(&self, d: usize, v: f32) -> f32 {
+        (v - self.low[d]) / (self.high[d] - self.low[d]) * self.bins as f32
     }
 
     /// The centre of bin `b` in dimension `d`.

@@ -104,6 +104,18 @@ pub fn mean_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32>
         .collect()
 }
 
+/// How near a bin edge (in bins) a mean of a decision made on other kernels may lie before the
+/// CPU engine decides again ([`VlaPolicy::inject`]): the WebGPU kernels moved no mean by more than
+/// 1.5e-4 bins in the browser test (`wasm_browser`, SwiftShader), so beyond this a mean is in the
+/// CPU's bin; within it (a mean's place in its bin is spread evenly, so one action token in 500,
+/// about one decision of 56 tokens in ten) the CPU engine's own decision is taken.
+pub const MEAN_BIN_GUARD: f32 = 1e-3;
+
+/// Whether any token's mean (`probs`, `[tokens][bins]`) lies within `guard` bins of a bin edge.
+pub fn near_bin_edge(bins: &super::tokens::ActionBins, probs: &[f32], guard: f32) -> bool {
+    mean_actions(bins, probs).iter().enumerate().any(|(i, &m)| bins.edge_distance(i % ACTION_DIM, m) < guard)
+}
+
 /// [`mean_actions`] each put on the centre of the bin that holds it.
 pub fn mean_bin_actions(bins: &super::tokens::ActionBins, probs: &[f32]) -> Vec<f32> {
     let mut v = mean_actions(bins, probs);
@@ -177,12 +189,15 @@ pub struct VlaPolicy {
     last: Option<super::infer::Decision>,
     /// A decision made elsewhere for the next [`Policy::act`], and the stream as it left it.
     injected: Option<(super::infer::Decision, Rng)>,
+    /// Whether the last act set an injected decision aside (a mean near a bin edge: see
+    /// [`VlaPolicy::inject`]) and decided itself.
+    redecided_last: bool,
 }
 
 impl VlaPolicy {
     /// A policy over `engine` in `mode`.
     pub fn new(engine: Arc<Engine>, mode: CotMode) -> Self {
-        Self { engine, mode, temperature: 0.0, cot_temperature: None, decode: ActionDecode::Argmax, mix: Vec::new(), instr: Vec::new(), rng: Rng::new(0), cot: None, last: None, injected: None }
+        Self { engine, mode, temperature: 0.0, cot_temperature: None, decode: ActionDecode::Argmax, mix: Vec::new(), instr: Vec::new(), rng: Rng::new(0), cot: None, last: None, injected: None, redecided_last: false }
     }
 
     /// The engine.
@@ -210,9 +225,17 @@ impl VlaPolicy {
     /// Hands the next [`Policy::act`] a decision `d` made elsewhere on [`VlaPolicy::inputs`]'s
     /// inputs, with `rng` the stream as that decision left it: the act executes it as its own, so
     /// an episode decided on the GPU is the episode decided on the CPU (the kernels and the CPU
-    /// engine decode identically: tested).
+    /// engine decode identically: tested). Decoded by mean-bin, a decision with a mean within
+    /// [`MEAN_BIN_GUARD`] of a bin edge, where the kernels' last bits could choose the
+    /// neighbouring bin, is set aside and the act decides on the CPU engine instead
+    /// ([`VlaPolicy::redecided_last`]).
     pub fn inject(&mut self, d: super::infer::Decision, rng: Rng) {
         self.injected = Some((d, rng));
+    }
+
+    /// Whether the last act set an injected decision aside and decided on the CPU engine.
+    pub fn redecided_last(&self) -> bool {
+        self.redecided_last
     }
 
     /// Drops an injected decision not yet acted on (the settings it was made under changed).
@@ -234,7 +257,10 @@ impl Policy for VlaPolicy {
         self.injected = None;
     }
     fn act(&mut self, obs: &Observation<'_>, _scene: Option<&Scene>) -> Chunk {
-        let mut dec = if let Some((d, rng)) = self.injected.take() {
+        let handed = self.injected.take();
+        let near = handed.as_ref().is_some_and(|(d, _)| self.decode == ActionDecode::MeanBin && near_bin_edge(&self.engine.weights().config.action_bins, &d.probs, MEAN_BIN_GUARD));
+        self.redecided_last = near;
+        let mut dec = if let Some((d, rng)) = handed.filter(|_| !near) {
             self.rng = rng;
             d
         } else {
