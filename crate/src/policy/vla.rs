@@ -54,8 +54,8 @@ pub enum ActionDecode {
     /// The centre of the bin that holds [`ActionDecode::Mean`]'s mean: the mean's hedge, kept
     /// on the bin grid (at most half a bin, a 512th of a dimension's range, from the mean), so a
     /// decision made on other kernels whose logits differ in the last bits decodes to the same
-    /// actions unless a mean lies that close to a bin edge, as argmax's choice is unless two
-    /// bins tie.
+    /// actions unless a mean lies that close to a bin edge (such decisions are made again on
+    /// the CPU engine: [`MEAN_BIN_GUARD`]). The page's default.
     MeanBin,
 }
 
