@@ -306,6 +306,31 @@ mod tests {
         (ep.steps(), ep.result().hash)
     }
 
+    /// Plays `ticks` of `inst` on `live` with every decision made outside the stack, as the GPU
+    /// path makes them (the request's inputs and stream, decided by `e`, injected as `webgpu`'s
+    /// in 1.5 ms), each first passed through `alter`: the steps and hash, and the decisions
+    /// injected.
+    fn play_injected(e: &Engine, live: &mut LiveStack, inst: &Instance, seed: u64, ticks: u32, mut alter: impl FnMut(&mut Decision, &mut Rng)) -> ((u32, String), u64) {
+        let mut ep = Episode::new(inst, Perturbation::default(), seed, POLICY_STREAM, live);
+        let mut injected = 0;
+        while ep.steps() < ticks {
+            if ep.needs_decision() {
+                let (image, wrist, proprio) = ep.observe();
+                let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
+                let (x, m, rng) = live.request(&obs).unwrap();
+                let mut rng = rng.clone();
+                let mut d = e.decide(&x, m, 0.0, &mut rng, &mut |_| {}).unwrap();
+                alter(&mut d, &mut rng);
+                assert!(live.inject(d, rng, 1.5, "webgpu"));
+                assert!(live.decision_waiting());
+                injected += 1;
+            }
+            ep.tick(live).unwrap();
+            assert!(!live.decision_waiting(), "the tick took the injected decision");
+        }
+        ((ep.steps(), ep.result().hash), injected)
+    }
+
     #[test]
     fn the_live_stack_plays_the_clis_episode_and_a_decision_made_elsewhere_changes_nothing() {
         let e = engine();
@@ -328,24 +353,9 @@ mod tests {
             live2.choose(Decoder::Hybrid, mode);
             live2.set_execute(execute);
             live2.set_ensemble(ensemble.map(|k| TemporalEnsemble::new(k).unwrap()));
-            let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut live2);
-            let mut injected = 0;
-            while ep.steps() < ticks {
-                if ep.needs_decision() {
-                    let (image, wrist, proprio) = ep.observe();
-                    let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
-                    let (x, m, rng) = live2.request(&obs).unwrap();
-                    let mut rng = rng.clone();
-                    let d = e.decide(&x, m, 0.0, &mut rng, &mut |_| {}).unwrap();
-                    assert!(live2.inject(d, rng, 1.5, "webgpu"));
-                    assert!(live2.decision_waiting());
-                    injected += 1;
-                }
-                ep.tick(&mut live2).unwrap();
-                assert!(!live2.decision_waiting(), "the tick took the injected decision");
-            }
+            let (played, injected) = play_injected(&e, &mut live2, &inst, seed, ticks, |_, _| {});
             assert!(injected > 0 && live2.backend == "webgpu" && live2.last_ms == 1.5);
-            assert_eq!((ep.steps(), ep.result().hash), cli, "injected {mode:?}");
+            assert_eq!(played, cli, "injected {mode:?}");
         }
     }
 
@@ -404,54 +414,32 @@ mod tests {
         let mut live = with(ActionDecode::MeanBin).live_stack(None).unwrap().expect("a mean-bin run is the live path's");
         assert_eq!(live.decode(), ActionDecode::MeanBin);
         assert!(live.takes_decisions());
-        let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut live);
-        let mut injected = 0;
-        while ep.steps() < ticks {
-            if ep.needs_decision() {
-                let (image, wrist, proprio) = ep.observe();
-                let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
-                let (x, m, rng) = live.request(&obs).unwrap();
-                let mut rng = rng.clone();
-                let mut d = e.decide(&x, m, 0.0, &mut rng, &mut |_| {}).unwrap();
-                for (i, p) in d.probs.iter_mut().enumerate() {
-                    *p *= 1.0 + if i % 2 == 0 { 1e-6 } else { -1e-6 };
-                }
-                assert!(live.inject(d, rng, 1.0, "webgpu"));
-                injected += 1;
+        let (played, injected) = play_injected(&e, &mut live, &inst, seed, ticks, |d, _| {
+            for (i, p) in d.probs.iter_mut().enumerate() {
+                *p *= 1.0 + if i % 2 == 0 { 1e-6 } else { -1e-6 };
             }
-            ep.tick(&mut live).unwrap();
-        }
+        });
         assert!(injected > 0);
-        assert_eq!((ep.steps(), ep.result().hash), cli);
+        assert_eq!(played, cli);
         // (Of the 10 decisions here, 1 had a mean within the guard of an edge: decided again.)
         assert!(live.redecided < injected, "{} of {injected} set aside", live.redecided);
         // A decision whose every mean lies on a bin edge (each token's probability split evenly
         // over two neighbouring bins: garbage, but one whose bins the kernels' last bits would
         // decide) is set aside and made on the CPU engine: the CLI's episode again.
         let mut live = with(ActionDecode::MeanBin).live_stack(None).unwrap().unwrap();
-        let mut ep = Episode::new(&inst, Perturbation::default(), seed, POLICY_STREAM, &mut live);
-        let bins = e.weights().config.arch.bins;
-        let mut handed = 0;
-        while ep.steps() < ticks {
-            if ep.needs_decision() {
-                let (image, wrist, proprio) = ep.observe();
-                let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
-                let (x, m, rng) = live.request(&obs).unwrap();
-                let mut d = e.decide(&x, m, 0.0, &mut rng.clone(), &mut |_| {}).unwrap();
-                for t in d.probs.chunks_exact_mut(bins) {
-                    t.fill(0.0);
-                    t[100] = 0.5;
-                    t[101] = 0.5;
-                }
-                assert!(crate::policy::vla::near_bin_edge(&e.weights().config.action_bins, &d.probs, crate::policy::vla::MEAN_BIN_GUARD));
-                assert!(live.inject(d, Rng::new(99), 1.0, "webgpu"));
-                handed += 1;
+        let cfg = &e.weights().config;
+        let (played, handed) = play_injected(&e, &mut live, &inst, seed, ticks, |d, rng| {
+            for t in d.probs.chunks_exact_mut(cfg.arch.bins) {
+                t.fill(0.0);
+                t[100] = 0.5;
+                t[101] = 0.5;
             }
-            ep.tick(&mut live).unwrap();
-            assert_eq!(live.backend, "cpu", "a decision set aside is the CPU engine's");
-        }
+            assert!(crate::policy::vla::near_bin_edge(&cfg.action_bins, &d.probs, crate::policy::vla::MEAN_BIN_GUARD));
+            *rng = Rng::new(99);
+        });
         assert_eq!(live.redecided, handed);
-        assert_eq!((ep.steps(), ep.result().hash), cli, "the set-aside decisions are the CPU's own");
+        assert_eq!(live.backend, "cpu", "a decision set aside is the CPU engine's");
+        assert_eq!(played, cli, "the set-aside decisions are the CPU's own");
         // A continuous mean's decisions are the CPU engine's: none is taken from elsewhere.
         assert!(with(ActionDecode::Mean).live_stack(None).unwrap().is_none());
         let mut mean = LiveStack::default();
