@@ -97,6 +97,7 @@ test('the task picker, the chain of thought and the goal list are formatted for 
   assert.equal(policyLine({ ...ps, action_decode: 'mean' }, 3), 'hybrid · mask CoT · mean actions · playing · 2.3 ms per decision (cpu), 3 decisions');
   assert.equal(policyLine({ ...ps, action_decode: 'argmax' }, 3), policyLine(ps, 3));
   assert.equal(policyLine({ ...ps, action_decode: 'mean-bin', backend: 'webgpu' }, 3), 'hybrid · mask CoT · mean-bin actions · playing · 2.3 ms per decision (webgpu), 3 decisions');
+  assert.equal(policyLine({ ...ps, action_decode: 'mean-bin', backend: 'webgpu', redecided: 1 }, 3), 'hybrid · mask CoT · mean-bin actions · playing · 2.3 ms per decision (webgpu), 3 decisions (1 made again on the CPU: a mean near a bin edge)');
   assert.equal(policyLine({ ...ps, weights: 'rl', playing: false, decisions: 0 }, 3), 'hybrid (RL-aligned) · mask CoT');
   assert.equal(policyLine(ps, 0), 'no policy weights loaded');
   const state = { task: 'long 0 init 0', max_steps: 520, goals: [{ goal: 'drawer open', holds: true }, { goal: 'button pressed', holds: false }], success: false, success_at: null };

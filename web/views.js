@@ -87,7 +87,10 @@ export function policyLine(state, loadedCount) {
   if (!loadedCount) return 'no policy weights loaded';
   const decode = state.action_decode && state.action_decode !== 'argmax' ? ` · ${{ local: 'local mean', 'mean-bin': 'mean-bin' }[state.action_decode] || 'mean'} actions` : '';
   const what = (state.decoder === 'ar' ? 'AR' : `${state.decoder}${state.weights === 'rl' ? ' (RL-aligned)' : ''} · ${state.cot_mode} CoT`) + decode;
-  const timing = state.decisions ? ` · ${state.decision_ms.toFixed(1)} ms per decision (${state.backend}), ${state.decisions} decisions` : '';
+  // Mean-bin decisions from the WebGPU kernels with a mean near a bin edge are made again on the
+  // CPU engine (so the episode stays the CLI's): how many, where there were any.
+  const redecided = state.redecided ? ` (${state.redecided} made again on the CPU: a mean near a bin edge)` : '';
+  const timing = state.decisions ? ` · ${state.decision_ms.toFixed(1)} ms per decision (${state.backend}), ${state.decisions} decisions${redecided}` : '';
   return `${what}${state.playing ? ' · playing' : ''}${timing}`;
 }
 
