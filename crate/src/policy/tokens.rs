@@ -215,8 +215,7 @@ impl ActionBins {
 
     /// The bin of value `v` in dimension `d`.
     pub fn bin(&self, d: usize, v: f32) -> u32 {
-        let (l, h) = (self.low[d], self.high[d]);
-        let x = ((v.clamp(l, h) - l) / (h - l) * self.bins as f32).floor() as i64;
+        let x = self.position(d, v.clamp(self.low[d], self.high[d])).floor() as i64;
         x.clamp(0, self.bins as i64 - 1) as u32
     }
 
