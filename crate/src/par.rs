@@ -48,6 +48,20 @@ pub fn map_indexed<W, T: Send>(
     Ok(slots.into_iter().map(|m| m.into_inner().expect("no worker should panic holding a slot").expect("every item should have run")).collect())
 }
 
+/// The value of a future that never waits: the CPU's side of code written once for the CPU and
+/// for the page's WebGPU kernels (the reasoner's search, `reasoner::search::search_on`), polled
+/// once.
+///
+/// # Panics
+/// If `f` waits: only futures whose awaits all complete at once may be passed.
+pub fn ready<T>(f: impl std::future::Future<Output = T>) -> T {
+    let mut f = std::pin::pin!(f);
+    match f.as_mut().poll(&mut std::task::Context::from_waker(std::task::Waker::noop())) {
+        std::task::Poll::Ready(v) => v,
+        std::task::Poll::Pending => panic!("par::ready was given a future that waits"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -64,5 +78,17 @@ mod tests {
         }
         let e = map_indexed(5, 2, &|| Ok(()), &|_, i| if i == 3 { Err(crate::Error::invalid("item", i, "bad")) } else { Ok(i) }, &|_| {});
         assert!(e.unwrap_err().to_string().contains("item `3`"));
+    }
+
+    #[test]
+    fn a_future_that_never_waits_gives_its_value_and_one_that_waits_is_refused() {
+        let mut calls = 0;
+        let v = super::ready(async {
+            calls += 1;
+            async { 7 }.await * 6
+        });
+        assert_eq!((v, calls), (42, 1));
+        let refused = std::panic::catch_unwind(|| super::ready(std::future::pending::<u8>()));
+        assert!(refused.is_err(), "a pending future must not pass as ready");
     }
 }

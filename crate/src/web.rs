@@ -109,6 +109,21 @@ pub fn bench_reasoner(hybrid: &[u8], world: &[u8], value: &[u8], kde: &[u8], dec
     crate::reasoner::bench::run(&e, &parts, n, "wasm", crate::reasoner::search::Config::default()).map_err(js)
 }
 
+/// `vla-lab bench reasoner` on the page's WebGPU kernels (`tests-node/bench-reasoner-gpu.mjs`):
+/// the policy's decisions on its kernels, the search's leaf evaluations batched on the reasoner's
+/// ([`crate::reasoner::gpu::bench`]); the lines, joined, the last `reasoner_over_policy=<r>
+/// batched_speedup=<s> sims_per_s=<n>`. Rejects without a WebGPU adapter.
+#[wasm_bindgen(js_name = benchReasonerGpu)]
+pub async fn bench_reasoner_gpu(hybrid: Vec<u8>, world: Vec<u8>, value: Vec<u8>, kde: Vec<u8>, decisions: f64) -> Result<String, JsError> {
+    use crate::policy::{infer::Engine, weights::Weights};
+    let n = whole("decisions", decisions, 10_000.0).map_err(js)?.max(1.0) as usize;
+    let e = Engine::new(Weights::from_bytes(&hybrid, "hybrid weights").map_err(js)?);
+    let parts = crate::reasoner::Parts::from_bytes(&world, &value, &kde, ["world_model.bin", "value.bin", "kde.bin"]).map_err(js)?;
+    let mut policy = crate::policy::gpu::GpuEngine::new(std::sync::Arc::new(e)).await.map_err(js)?;
+    let mut gpu = crate::reasoner::gpu::GpuMlps::new(&parts).await.map_err(js)?;
+    Ok(crate::reasoner::gpu::bench(&mut policy, &mut gpu, &parts, n, crate::reasoner::search::Config::default()).await.map_err(js)?.join("\n"))
+}
+
 #[wasm_bindgen(js_name = tasksJson)]
 pub fn tasks_json() -> String {
     let rows: Vec<serde_json::Value> = crate::tasks::all_tasks()

@@ -1,7 +1,8 @@
 //! wasm in headless Chromium with its real WebGPU adapter (SwiftShader): the GPU renderer draws the
 //! policy's view equal to the CPU renderer within a stated tolerance, and the policy's WebGPU
 //! kernels decide as the CPU engine does (same CoT and action tokens, probabilities within
-//! [`PROB_TOLERANCE`], the same mean-bin actions). Runs through chromedriver (`cargo test --test wasm_browser` with the wasm
+//! [`PROB_TOLERANCE`], the same mean-bin actions), and the reasoner's leaf evaluations on those
+//! kernels search as the CPU's do. Runs through chromedriver (`cargo test --test wasm_browser` with the wasm
 //! flags, see .ci/test); not skipped in CI. It is named on its own rather than put behind a cargo
 //! feature, so the crate is compiled once, with the same features, for the page and every wasm test.
 #![cfg(target_arch = "wasm32")]
@@ -106,5 +107,73 @@ async fn webgpu_render_equals_the_cpu_render_within_tolerance() {
         assert!(share <= MAX_DIFFERING, "seed {seed}: {differing} pixels ({:.1}%) differ; first (x, y, gpu, cpu): {first:?}", share * 100.0);
         let colours: std::collections::BTreeSet<&[u8]> = gpu.chunks_exact(4).collect();
         assert!(colours.len() > 8, "seed {seed}: the GPU image has only {} colours", colours.len());
+    }
+}
+
+/// Largest difference between a GPU and a CPU output of the reasoner's MLPs (the world model's
+/// normalised pose changes, the value heads' logits): the same `matmul` kernel as the policy's,
+/// the same sums in the same order.
+const MLP_TOLERANCE: f32 = 1e-4;
+
+#[wasm_bindgen_test]
+async fn webgpu_reasoner_leaves_search_as_the_cpus_do() {
+    use vla_lab::policy::{infer::{CotMode, Engine, Inputs}, weights::Weights};
+    use vla_lab::reasoner::{Parts, Reasoner, Settings, gpu::GpuMlps, search::Config};
+    let parts = Parts::from_bytes(
+        include_bytes!("../../assets/reasoner/world_model.bin"),
+        include_bytes!("../../assets/reasoner/value.bin"),
+        include_bytes!("../../assets/reasoner/kde.bin"),
+        ["world_model.bin", "value.bin", "kde.bin"],
+    )
+    .unwrap();
+    let mut gpu = GpuMlps::new(&parts).await.expect("headless Chromium with --enable-unsafe-webgpu should offer a WebGPU adapter");
+    // Each net over 37 rows of unit-normal inputs: the kernels' outputs are the CPU's.
+    let before = gpu.counts();
+    let diff = vla_lab::reasoner::gpu::max_differences(&mut gpu, 37, 11).await.unwrap();
+    console_log!("reasoner MLPs on {}: largest differences from the CPU: world {:.2e}, image value {:.2e}, token value {:.2e}", gpu.adapter(), diff[0], diff[1], diff[2]);
+    assert!(diff.iter().all(|&d| d <= MLP_TOLERANCE), "GPU and CPU MLP outputs differ by {diff:?}");
+    assert_eq!(gpu.counts().submissions - before.submissions, 3, "one submission per MLP call");
+    assert_eq!(gpu.counts().read_backs - before.read_backs, 3, "one read-back per MLP call");
+
+    // Searches with the WebGPU leaves choose as the CPU's do: the page's default (one pass, the
+    // gate), and an iterated search two chunks deep whose selections read the Q values.
+    let engine = Engine::new(Weights::from_bytes(include_bytes!("../../assets/policy/hybrid/weights.bin"), "hybrid").unwrap());
+    let bins = &engine.weights().config.action_bins;
+    for config in [Config::default(), Config { depth: 2, sims: Some(8), ..Config::default() }] {
+        let settings = Settings { search: config, ..Settings::default() };
+        let (mut on_gpu, mut on_cpu) = (Reasoner::new(parts.clone(), settings).unwrap(), Reasoner::new(parts.clone(), settings).unwrap());
+        let mut margin = f32::INFINITY;
+        for (i, (scene, instruction, task)) in vla_lab::reasoner::bench::scenes().unwrap().into_iter().enumerate() {
+            let img = Renderer::new(64, 64).render(&scene);
+            let wrist = Renderer::wrist(vla_lab::observe::WRIST_SIZE).render(&scene);
+            let ids = engine.weights().config.instr_vocab.encode(&instruction);
+            let x = Inputs { image: &img.rgb, wrist: engine.wrist_input(&wrist.rgb), instr: &ids, proprio: vla_lab::observe::Proprio::of(&scene).to_array() };
+            let d = engine.decide(&x, CotMode::Full, 0.0, &mut vla_lab::rng::Rng::new(3), &mut |_| {}).unwrap();
+            let proposal: Vec<f32> = d.bins.chunks_exact(vla_lab::scene::ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
+            let dist = vla_lab::eval::policy::ActionDistribution::of(bins, d.probs);
+            on_gpu.set_task(task).unwrap();
+            on_cpu.set_task(task).unwrap();
+            let calls = gpu.counts().submissions;
+            let a = on_gpu.decide_gpu(&mut gpu, &scene, &instruction, &proposal, Some(&dist), &mut vla_lab::rng::Rng::new(i as u64)).await.unwrap();
+            let b = on_cpu.decide(&scene, &instruction, &proposal, Some(&dist), &mut vla_lab::rng::Rng::new(i as u64)).unwrap();
+            let (tg, tc) = (&on_gpu.tree, &on_cpu.tree);
+            // One world-model call and one value call per expansion, as on the CPU.
+            let t = on_gpu.timing;
+            assert_eq!(gpu.counts().submissions - calls, u64::from(t.world_calls + t.value_calls), "{config:?}: one submission per leaf call");
+            assert_eq!((t.world_calls, t.value_calls, t.simulations), (on_cpu.timing.world_calls, on_cpu.timing.value_calls, on_cpu.timing.simulations));
+            assert_eq!(tg.len(), tc.len(), "{config:?}, scene {i}: another tree");
+            let worst = tg.q.iter().zip(&tc.q).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            assert!(worst <= MLP_TOLERANCE, "{config:?}, scene {i}: Q values differ by {worst}");
+            assert_eq!((tg.chosen, tg.injected), (tc.chosen, tc.injected), "{config:?}, scene {i}: another choice");
+            assert_eq!(a, b, "{config:?}, scene {i}: another executed chunk");
+            // How near the choice came to another: the best root child's Q over the next best
+            // of those with another action (a sample equal to the proposal ties with it exactly,
+            // on both paths).
+            if let Some(best) = tc.chosen {
+                let runner_up = tc.children_of(vla_lab::reasoner::search::ROOT).filter(|&c| tc.action_of(c) != tc.action_of(best)).map(|c| tc.q[c]).fold(f32::NEG_INFINITY, f32::max);
+                margin = margin.min(tc.q[best] - runner_up);
+            }
+        }
+        console_log!("search {:?} on the WebGPU leaves: the CPU's choices in 4 scenes; the chosen root child's Q at least {margin:.2e} above any other action's", config.sims);
     }
 }

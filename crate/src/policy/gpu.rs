@@ -15,32 +15,33 @@ use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
 /// Bytes between parameter blocks in the uniform buffer (WebGPU's minimum dynamic-offset alignment).
-const PARAM_STRIDE: u64 = 256;
+pub(crate) const PARAM_STRIDE: u64 = 256;
 /// Forwards one submission may hold: a decision's passes that need no logits (the prefix, a
 /// forced `<think></think>`) are recorded into the submission of the next pass that does.
 const MAX_MERGED: usize = 4;
 /// Tokens the attention kernel's workgroup array holds (`MAX_TOKENS` in kernels.wgsl).
 const MAX_TOKENS: usize = 512;
 
+/// One kernel's uniform block (`Params` in kernels.wgsl).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    n: u32,
-    k: u32,
-    m: u32,
-    flags: u32,
-    x: u32,
-    w: u32,
-    b: u32,
-    out: u32,
-    heads: u32,
-    dh: u32,
-    total: u32,
-    base: u32,
-    parallel: u32,
-    kv: u32,
-    pad0: u32,
-    pad1: u32,
+pub(crate) struct Params {
+    pub(crate) n: u32,
+    pub(crate) k: u32,
+    pub(crate) m: u32,
+    pub(crate) flags: u32,
+    pub(crate) x: u32,
+    pub(crate) w: u32,
+    pub(crate) b: u32,
+    pub(crate) out: u32,
+    pub(crate) heads: u32,
+    pub(crate) dh: u32,
+    pub(crate) total: u32,
+    pub(crate) base: u32,
+    pub(crate) parallel: u32,
+    pub(crate) kv: u32,
+    pub(crate) pad0: u32,
+    pub(crate) pad1: u32,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -65,17 +66,17 @@ struct Regions {
 
 /// The page's one compute device, shared by every loaded decoder. The instance is kept alive with
 /// it (Chromium warns when a device outlives its instance).
-struct Context {
+pub(crate) struct Context {
     _instance: wgpu::Instance,
-    device: wgpu::Device,
-    queue: wgpu::Queue,
-    adapter: String,
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
+    pub(crate) adapter: String,
     /// Why the device was lost (its `lost` promise resolved), once it was.
     lost: Arc<std::sync::Mutex<Option<String>>>,
 }
 
 impl Context {
-    fn lost(&self) -> Option<String> {
+    pub(crate) fn lost(&self) -> Option<String> {
         self.lost.lock().ok().and_then(|l| l.clone())
     }
 }
@@ -86,7 +87,7 @@ thread_local! {
 
 /// The shared device, created on first use. An adapter request can fail transiently while
 /// another one (the 3D view's) is in flight, so it is tried three times.
-async fn context() -> Result<std::rc::Rc<Context>> {
+pub(crate) async fn context() -> Result<std::rc::Rc<Context>> {
     // A lost device is dropped, and a new one requested.
     if let Some(c) = CONTEXT.with(|c| c.borrow().clone()).filter(|c| c.lost().is_none()) {
         return Ok(c);

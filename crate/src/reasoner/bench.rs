@@ -17,7 +17,7 @@
 
 use super::search::Config;
 use super::state::{Bodies, WorldState};
-use super::value::ValueHead;
+use super::value::{ValueHead, ValueModel};
 use super::{Parts, Reasoner, Settings};
 use crate::Result;
 use crate::observe::{DEFAULT_SIZE, Proprio, Renderer};
@@ -29,9 +29,41 @@ use crate::scene::{ACTION_DIM, Scene};
 /// `reasoner_over_policy=<r> batched_speedup=<s> sims_per_s=<n>`.
 /// `search` sets the expansion, the KDE's scope and its bandwidth (depth 2 and k 4 always).
 pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Config) -> Result<Vec<String>> {
-    let settings = Settings { search: Config { depth: 2, k: 4, ..search }, ..Settings::default() };
+    let settings = settings(search);
     let mut reasoner = Reasoner::new(parts.clone(), settings)?;
-    // Observations: the first frame of task 0 of each suite, a few ticks in.
+    let scenes = scenes()?;
+    let mut cameras = cameras();
+    let mut rng = Rng::new(0);
+    let mut m = Means::default();
+    for i in 0..=n {
+        let (scene, instr, task) = &scenes[i % scenes.len()];
+        reasoner.set_task(*task)?;
+        let t0 = crate::clock::now_ms();
+        let ids = policy.weights().config.instr_vocab.encode(instr);
+        let (proposal, dist) = propose(policy, (&mut cameras.0, &mut cameras.1), scene, &ids, &mut rng)?;
+        let t1 = crate::clock::now_ms();
+        reasoner.decide(scene, instr, &proposal, Some(&dist), &mut rng)?;
+        let t2 = crate::clock::now_ms();
+        // The first round warms caches and is not counted.
+        if i > 0 {
+            m.add(t1 - t0, t2 - t1, &reasoner.timing, &reasoner.tree, &proposal);
+        }
+    }
+    let mut cpu = super::search::ModelsOnCpu { world: parts.world.clone(), value: parts.value.clone() };
+    let mut world = parts.world.as_ref().clone();
+    let value = super::ImageValue::new(parts.value.clone(), settings.value);
+    let leaves = crate::par::ready(leaf_times(&mut cpu, &mut world, value, &scenes, &settings.search, n))?;
+    Ok(lines(where_, parts, &settings, n, &m, &leaves))
+}
+
+/// The benchmark's settings: `search` at depth 2 and k 4.
+pub fn settings(search: Config) -> Settings {
+    Settings { search: Config { depth: 2, k: 4, ..search }, ..Settings::default() }
+}
+
+/// The benchmark's observations: the first frame of task 0 of each suite, a few ticks in, with
+/// the instruction and the task id.
+pub fn scenes() -> Result<Vec<(Scene, String, usize)>> {
     let mut scenes = Vec::new();
     for suite in crate::tasks::Suite::ALL {
         let inst = crate::tasks::find(suite, 0)?.instance(0)?;
@@ -41,80 +73,106 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Confi
         }
         scenes.push((scene, inst.instruction.clone(), suite.task_id(0)));
     }
-    let mut renderer = Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE);
-    let mut wrist = Renderer::wrist(crate::observe::WRIST_SIZE);
-    let mut rng = Rng::new(0);
-    let (mut policy_ms, mut search_ms, mut sims, mut world_ms, mut value_ms) = (0.0, 0.0, 0u64, 0.0, 0.0);
-    let (mut distance, mut spread) = (0.0f64, 0.0f64);
-    for i in 0..=n {
-        let (scene, instr, task) = &scenes[i % scenes.len()];
-        reasoner.set_task(*task)?;
-        let t0 = crate::clock::now_ms();
-        let ids = policy.weights().config.instr_vocab.encode(instr);
-        let (proposal, dist) = propose(policy, (&mut renderer, &mut wrist), scene, &ids, &mut rng)?;
-        let t1 = crate::clock::now_ms();
-        reasoner.decide(scene, instr, &proposal, Some(&dist), &mut rng)?;
-        let t2 = crate::clock::now_ms();
-        // The first round warms caches and is not counted.
-        if i > 0 {
-            policy_ms += t1 - t0;
-            search_ms += t2 - t1;
-            sims += u64::from(reasoner.timing.simulations);
-            world_ms += reasoner.timing.world_ms;
-            value_ms += reasoner.timing.value_ms;
-            let t = &reasoner.tree;
-            let kids: Vec<usize> = t.children_of(super::search::ROOT).filter(|&c| Some(c) != t.proposal_child).collect();
-            distance += kids.iter().map(|&c| f64::from(t.action_of(c).iter().zip(&proposal).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt())).sum::<f64>() / kids.len() as f64;
-            let (lo, hi) = kids.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &c| (lo.min(t.prior[c]), hi.max(t.prior[c])));
-            spread += f64::from(hi / lo.max(1e-12));
-        }
-    }
-    let (p, s) = (policy_ms / n as f64, search_ms / n as f64);
+    Ok(scenes)
+}
 
-    // Batched vs one at a time: the k = 4 children of the root of each scene.
-    let k = 4;
-    let (mut batched, mut single, mut render_ms) = (0.0, 0.0, 0.0);
-    let mut world = parts.world.as_ref().clone();
-    let value = parts.value.as_ref();
+/// The policy's two cameras.
+pub fn cameras() -> (Renderer, Renderer) {
+    (Renderer::new(DEFAULT_SIZE, DEFAULT_SIZE), Renderer::wrist(crate::observe::WRIST_SIZE))
+}
+
+/// Sums over the counted decisions.
+#[derive(Debug, Clone, Default)]
+pub struct Means {
+    policy_ms: f64,
+    /// Search wall time, milliseconds, summed.
+    pub search_ms: f64,
+    sims: u64,
+    world_ms: f64,
+    value_ms: f64,
+    distance: f64,
+    spread: f64,
+}
+
+impl Means {
+    /// One decision: the policy's and the search's milliseconds, the search's timings and tree,
+    /// and the proposal it searched around.
+    pub fn add(&mut self, policy_ms: f64, search_ms: f64, timing: &super::search::Timing, t: &super::search::Tree, proposal: &[f32]) {
+        self.policy_ms += policy_ms;
+        self.search_ms += search_ms;
+        self.sims += u64::from(timing.simulations);
+        self.world_ms += timing.world_ms;
+        self.value_ms += timing.value_ms;
+        let kids: Vec<usize> = t.children_of(super::search::ROOT).filter(|&c| Some(c) != t.proposal_child).collect();
+        self.distance += kids.iter().map(|&c| f64::from(t.action_of(c).iter().zip(proposal).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt())).sum::<f64>() / kids.len() as f64;
+        let (lo, hi) = kids.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &c| (lo.min(t.prior[c]), hi.max(t.prior[c])));
+        self.spread += f64::from(hi / lo.max(1e-12));
+    }
+}
+
+/// The leaf evaluation timed batched and one at a time, milliseconds summed over `reps`.
+#[derive(Debug, Clone, Default)]
+pub struct LeafTimes {
+    batched: f64,
+    single: f64,
+    render_ms: f64,
+    reps: usize,
+    children: usize,
+}
+
+/// The leaf evaluation of the root's expansion of the benchmark's search, batched as the search
+/// runs it (one world-model call over the root's children: k candidates, and the proposal where
+/// the gate scores it; one value-head call over those states and the root's) vs one call per
+/// child and per state, on `heads`. The states' rendering and encoding are the same work either
+/// way and timed apart. Both ways must give the same states and values.
+pub async fn leaf_times<H: super::search::Heads>(heads: &mut H, world: &mut super::world::LearnedWorld, mut value: super::ImageValue, scenes: &[(Scene, String, usize)], cfg: &Config, n: usize) -> Result<LeafTimes> {
+    let kids = cfg.k + usize::from(cfg.gate.is_some());
+    let a = world.chunk * ACTION_DIM;
+    let head = value.head;
     let reps = n.max(1) * 4;
+    let mut t = LeafTimes { reps, children: kids, ..LeafTimes::default() };
     for r in 0..reps {
         let (scene, instr, _) = &scenes[r % scenes.len()];
         let bodies = Bodies::of(scene);
         let root = WorldState::of(scene, &bodies);
-        let acts: Vec<f32> = (0..k * parts.chunk * ACTION_DIM).map(|j| ((j * 7919 + r) % 200) as f32 / 100.0 - 1.0).collect();
-        let a = parts.chunk * ACTION_DIM;
+        let acts: Vec<f32> = (0..kids * a).map(|j| ((j * 7919 + r) % 200) as f32 / 100.0 - 1.0).collect();
+        let now = super::search::Present { scene, bodies: &bodies, instruction: instr, proposal: &acts[..a], dist: None };
         let t0 = crate::clock::now_ms();
-        let states = world.predict_states(&bodies, &vec![&root; k], &acts);
+        let states = super::search::predict_on(heads, world, &bodies, &vec![&root; kids], &acts).await?;
         let t1 = crate::clock::now_ms();
-        let mut feats = Vec::new();
-        for st in &states {
-            let img = super::state::render(&mut renderer, scene, &bodies, st);
-            value.features(&img.rgb, instr, &mut feats);
-        }
+        let scored: Vec<&WorldState> = std::iter::once(&root).chain(&states).collect();
+        let x = value.encode(now.scene, now.bodies, now.instruction, &scored);
         let t2 = crate::clock::now_ms();
-        let v = value.score(&feats, k, ValueHead::Image);
+        let v = ValueModel::squash(head, &heads.forward(super::search::Net::Value(head), &x, scored.len()).await?);
         let t3 = crate::clock::now_ms();
         let mut one = Vec::new();
-        for c in 0..k {
-            one.extend(world.predict_states(&bodies, &[&root], &acts[c * a..(c + 1) * a]));
+        for c in 0..kids {
+            one.extend(super::search::predict_on(heads, world, &bodies, &[&root], &acts[c * a..(c + 1) * a]).await?);
         }
         let t4 = crate::clock::now_ms();
-        let fw = value.feature_width();
+        let fw = x.len() / scored.len();
         let mut v1 = Vec::new();
-        for c in 0..k {
-            v1.extend(value.score(&feats[c * fw..(c + 1) * fw], 1, ValueHead::Image));
+        for row in x.chunks_exact(fw) {
+            v1.extend(ValueModel::squash(head, &heads.forward(super::search::Net::Value(head), row, 1).await?));
         }
         let t5 = crate::clock::now_ms();
-        if one != states || v1.iter().zip(&v).any(|(x, y)| (x - y).abs() > 1e-5) {
+        if one != states || v1.len() != v.len() || v1.iter().zip(&v).any(|(x, y)| (x - y).abs() > 1e-5) {
             return Err(crate::Error::invalid("bench", "batched leaf evaluation", "differs from one-at-a-time evaluation"));
         }
-        batched += (t1 - t0) + (t3 - t2);
-        single += (t4 - t3) + (t5 - t4);
-        render_ms += t2 - t1;
+        t.batched += (t1 - t0) + (t3 - t2);
+        t.single += (t4 - t3) + (t5 - t4);
+        t.render_ms += t2 - t1;
     }
-    let speedup = single / batched.max(1e-9);
-    let sims_per_s = sims as f64 / (search_ms / 1e3).max(1e-9);
-    Ok(vec![
+    Ok(t)
+}
+
+/// The printed lines of a run over `n` decisions.
+pub fn lines(where_: &str, parts: &Parts, settings: &Settings, n: usize, m: &Means, leaves: &LeafTimes) -> Vec<String> {
+    let (p, s) = (m.policy_ms / n as f64, m.search_ms / n as f64);
+    let speedup = leaves.single / leaves.batched.max(1e-9);
+    let sims_per_s = m.sims as f64 / (m.search_ms / 1e3).max(1e-9);
+    let (reps, kids) = (leaves.reps as f64, leaves.children);
+    vec![
         format!(
             "bench reasoner ({where_}, one thread): {n} decisions; depth 2, k 4, N {}, learned world model, image value; {} expansion, KDE over {} ({} points in the file), bandwidth ×{}",
             settings.search.n,
@@ -123,12 +181,19 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Confi
             parts.kde_points.len() / (parts.chunk * ACTION_DIM),
             settings.search.bandwidth
         ),
-        format!("root candidates: {:.3} from the proposal (L2 over the chunk, action units), prior spread max/min {:.3}", distance / n as f64, spread / n as f64),
+        format!("root candidates: {:.3} from the proposal (L2 over the chunk, action units), prior spread max/min {:.3}", m.distance / n as f64, m.spread / n as f64),
         format!("policy (hybrid full-cot, with its render): {p:.2} ms/decision"),
-        format!("reasoner search: {s:.2} ms/decision (world model {:.2}, value {:.2} incl. rendering, the rest {:.2})", world_ms / n as f64, value_ms / n as f64, s - (world_ms + value_ms) / n as f64),
-        format!("leaf evaluation of k=4 children: batched {:.4} ms, one at a time {:.4} ms; rendering + encoding the 4 states {:.3} ms either way", batched / reps as f64, single / reps as f64, render_ms / reps as f64),
+        format!("reasoner search: {s:.2} ms/decision (world model {:.2}, value {:.2} incl. rendering, the rest {:.2})", m.world_ms / n as f64, m.value_ms / n as f64, s - (m.world_ms + m.value_ms) / n as f64),
+        format!(
+            "leaf evaluation of the root's {kids} children and {} states: batched {:.4} ms, one at a time {:.4} ms; rendering + encoding the {} states {:.3} ms either way",
+            kids + 1,
+            leaves.batched / reps,
+            leaves.single / reps,
+            kids + 1,
+            leaves.render_ms / reps
+        ),
         format!("reasoner_over_policy={:.3} batched_speedup={speedup:.2} sims_per_s={sims_per_s:.0}", (p + s) / p),
-    ])
+    ]
 }
 
 /// The greedy Full-CoT decision of `policy` in `scene` (its two views rendered with `cameras`):
@@ -136,9 +201,15 @@ pub fn run(policy: &Engine, parts: &Parts, n: usize, where_: &str, search: Confi
 fn propose(policy: &Engine, cameras: (&mut Renderer, &mut Renderer), scene: &Scene, ids: &[u32], rng: &mut Rng) -> Result<(Vec<f32>, crate::eval::policy::ActionDistribution)> {
     let (img, w) = (cameras.0.render(scene), cameras.1.render(scene));
     let d = policy.decide(&Inputs { image: &img.rgb, wrist: policy.wrist_input(&w.rgb), instr: ids, proprio: Proprio::of(scene).to_array() }, CotMode::Full, 0.0, rng, &mut |_| {})?;
+    Ok(proposal_of(policy, d))
+}
+
+/// The greedy decision `d` as the search's proposal: one chunk flattened, and the
+/// distribution it was decoded from.
+pub fn proposal_of(policy: &Engine, d: crate::policy::infer::Decision) -> (Vec<f32>, crate::eval::policy::ActionDistribution) {
     let bins = &policy.weights().config.action_bins;
     let proposal = d.bins.chunks_exact(ACTION_DIM).flat_map(|b| bins.decode(b)).collect();
-    Ok((proposal, crate::eval::policy::ActionDistribution::of(bins, d.probs)))
+    (proposal, crate::eval::policy::ActionDistribution::of(bins, d.probs))
 }
 
 /// What `vla-lab bench value` measured: how a learned value ranks the root children of the

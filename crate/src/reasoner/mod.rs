@@ -15,6 +15,8 @@
 
 pub mod bench;
 pub mod file;
+#[cfg(target_arch = "wasm32")]
+pub mod gpu;
 pub mod kde;
 pub mod search;
 pub mod state;
@@ -357,8 +359,9 @@ impl ImageValue {
     }
 }
 
-impl Evaluator for ImageValue {
-    fn evaluate(&mut self, scene: &Scene, bodies: &Bodies, instruction: &str, states: &[&WorldState]) -> Result<Vec<f32>> {
+impl ImageValue {
+    /// Renders and encodes `states`: the heads' input rows, standardised, one per state.
+    pub fn encode(&mut self, scene: &Scene, bodies: &Bodies, instruction: &str, states: &[&WorldState]) -> Vec<f32> {
         self.features.clear();
         let base = crate::observe::Camera::agent_view().eye.y;
         self.renderer.camera_mut().eye.y = base + scene.perturbation().camera_shift;
@@ -366,7 +369,22 @@ impl Evaluator for ImageValue {
             let img = state::render(&mut self.renderer, scene, bodies, s);
             self.model.features(&img.rgb, instruction, &mut self.features);
         }
-        Ok(self.model.score(&self.features, states.len(), self.head))
+        self.model.normalized(&self.features)
+    }
+
+    /// The model it scores with.
+    pub fn model(&self) -> &Arc<value::ValueModel> {
+        &self.model
+    }
+}
+
+impl Evaluator for ImageValue {
+    fn evaluate(&mut self, scene: &Scene, bodies: &Bodies, instruction: &str, states: &[&WorldState]) -> Result<Vec<f32>> {
+        let x = self.encode(scene, bodies, instruction, states);
+        Ok(value::ValueModel::squash(self.head, &self.model.head(self.head).forward(&x, states.len())))
+    }
+    fn as_image(&mut self) -> Option<&mut ImageValue> {
+        Some(self)
     }
 }
 
@@ -428,6 +446,11 @@ impl Reasoner {
         self.set_task(instance.suite.task_id(instance.task))
     }
 
+    /// The files it searches with.
+    pub fn parts(&self) -> &Parts {
+        &self.parts
+    }
+
     /// The live settings.
     pub fn settings(&self) -> &Settings {
         &self.settings
@@ -460,6 +483,12 @@ impl Reasoner {
     /// one) in `scene` and returns the executed chunk (Eq. 1). The tree and timings stay in
     /// [`Reasoner::tree`] and [`Reasoner::timing`].
     pub fn decide(&mut self, scene: &Scene, instruction: &str, proposal: &[f32], dist: Option<&crate::eval::policy::ActionDistribution>, rng: &mut Rng) -> Result<Vec<f32>> {
+        crate::par::ready(self.decide_on(&mut search::OnCpu, scene, instruction, proposal, dist, rng))
+    }
+
+    /// [`Reasoner::decide`] with the search's leaf evaluations on `leaves` (the page's WebGPU
+    /// kernels: `reasoner::gpu`).
+    pub async fn decide_on<L: search::Leaves>(&mut self, leaves: &mut L, scene: &Scene, instruction: &str, proposal: &[f32], dist: Option<&crate::eval::policy::ActionDistribution>, rng: &mut Rng) -> Result<Vec<f32>> {
         let bodies = Bodies::of(scene);
         let now = Present { scene, bodies: &bodies, instruction, proposal, dist };
         let kde = match (self.settings.search.scope, &self.task_kde, &self.parts.kde_tasks) {
@@ -474,7 +503,7 @@ impl Reasoner {
             Judge::Oracle => &mut self.oracle,
             Judge::Random => &mut random,
         };
-        self.timing = search::search(&self.settings.search, kde, self.world.as_mut(), value, &now, rng, &mut self.tree)?;
+        self.timing = search::search_on(&self.settings.search, kde, self.world.as_mut(), value, leaves, &now, rng, &mut self.tree).await?;
         let chosen = self.tree.chosen.ok_or_else(|| Error::invalid("search", "tree", "no child of the root was expanded"))?;
         if let (Some(gate), Some(p)) = (self.settings.search.gate, self.tree.proposal_child) {
             // The gate: the blend runs only when its child beats the proposal's by the margin.

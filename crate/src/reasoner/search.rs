@@ -314,6 +314,11 @@ impl Config {
 pub trait Evaluator: Send {
     /// Values in [0, 1] of `states` of the scene `scene` for `instruction`, in one call.
     fn evaluate(&mut self, scene: &Scene, bodies: &Bodies, instruction: &str, states: &[&WorldState]) -> Result<Vec<f32>>;
+    /// The learned image value, where this is one: its head can run elsewhere (the page's
+    /// WebGPU kernels, [`Leaves`]) after [`super::ImageValue::encode`].
+    fn as_image(&mut self) -> Option<&mut super::ImageValue> {
+        None
+    }
 }
 
 /// The search tree: parallel arrays, one entry per node.
@@ -554,6 +559,108 @@ pub fn sample_policy(dist: &ActionDistribution, rng: &mut Rng, out: &mut [f32]) 
 /// Eq. 4 (`Q = (v + Σ N(o_j)·Q(o_j)) / (1 + Σ N(o_j))`), so a subtree's Q is the visit-weighted
 /// mean of what was imagined in it.
 pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut dyn Evaluator, now: &Present<'_>, rng: &mut Rng, tree: &mut Tree) -> Result<Timing> {
+    crate::par::ready(search_on(cfg, kde, world, value, &mut OnCpu, now, rng, tree))
+}
+
+/// Where a search's leaf evaluations run: each expansion's one world-model call over its children
+/// and one value call over their states. [`OnCpu`] calls the models; in the page the learned
+/// models' MLPs run batched on the WebGPU kernels (`reasoner::gpu`, issue 13 part 7), which is
+/// why these are `async`: a GPU call awaits its read-back.
+#[allow(async_fn_in_trait)]
+pub trait Leaves {
+    /// [`WorldModel::predict`] of `world`, or its equivalent.
+    async fn predict(&mut self, world: &mut dyn WorldModel, parent: usize, from: &WorldState, children: &[usize], actions: &[f32], out: &mut Vec<WorldState>) -> Result<()>;
+    /// [`Evaluator::evaluate`] of `value`, or its equivalent.
+    async fn evaluate(&mut self, value: &mut dyn Evaluator, now: &Present<'_>, states: &[&WorldState]) -> Result<Vec<f32>>;
+}
+
+/// The models' own calls, on the CPU: [`search`]'s leaves (never waits).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct OnCpu;
+
+impl Leaves for OnCpu {
+    async fn predict(&mut self, world: &mut dyn WorldModel, parent: usize, from: &WorldState, children: &[usize], actions: &[f32], out: &mut Vec<WorldState>) -> Result<()> {
+        world.predict(parent, from, children, actions, out)
+    }
+    async fn evaluate(&mut self, value: &mut dyn Evaluator, now: &Present<'_>, states: &[&WorldState]) -> Result<Vec<f32>> {
+        value.evaluate(now.scene, now.bodies, now.instruction, states)
+    }
+}
+
+/// One of the reasoner's MLPs: the world model's, or a value head.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Net {
+    /// The learned world model's per-body MLP.
+    World,
+    /// A value head.
+    Value(super::value::ValueHead),
+}
+
+/// Where the learned models' MLPs run: [`ModelsOnCpu`], or the page's WebGPU kernels
+/// (`reasoner::gpu::GpuMlps`). Every `Heads` is a search's [`Leaves`]: the learned world model's
+/// rows and the value's rendered, encoded states are made on the CPU, their MLPs run here, one
+/// call per expansion each; an oracle or a random judge runs as it does on the CPU.
+#[allow(async_fn_in_trait)]
+pub trait Heads {
+    /// `net`'s outputs for the `n` rows of `x`.
+    async fn forward(&mut self, net: Net, x: &[f32], n: usize) -> Result<Vec<f32>>;
+}
+
+/// The learned models' MLPs on the CPU (the benchmark's side of the comparison with the GPU's).
+#[derive(Debug, Clone)]
+pub struct ModelsOnCpu {
+    /// The world model.
+    pub world: std::sync::Arc<super::world::LearnedWorld>,
+    /// The value model.
+    pub value: std::sync::Arc<super::value::ValueModel>,
+}
+
+impl Heads for ModelsOnCpu {
+    async fn forward(&mut self, net: Net, x: &[f32], n: usize) -> Result<Vec<f32>> {
+        Ok(match net {
+            Net::World => self.world.mlp.forward(x, n),
+            Net::Value(h) => self.value.head(h).forward(x, n),
+        })
+    }
+}
+
+/// The learned world model's next states of `from`'s pairs with `actions`, its MLP on `heads`.
+pub async fn predict_on<H: Heads>(heads: &mut H, world: &mut super::world::LearnedWorld, bodies: &Bodies, from: &[&WorldState], actions: &[f32]) -> Result<Vec<WorldState>> {
+    let n = world.rows(bodies, from, actions);
+    let y = heads.forward(Net::World, world.input(), n).await?;
+    if y.len() != n * 7 {
+        return Err(Error::invalid("world model", format!("{} outputs", y.len()), format!("{n} rows of 7 pose changes expected")));
+    }
+    Ok(world.states(bodies, from, y))
+}
+
+/// The image value's scores of `states`, rendered and encoded on the CPU, its head on `heads`.
+pub async fn score_on<H: Heads>(heads: &mut H, value: &mut super::ImageValue, now: &Present<'_>, states: &[&WorldState]) -> Result<Vec<f32>> {
+    let x = value.encode(now.scene, now.bodies, now.instruction, states);
+    let head = value.head;
+    let y = heads.forward(Net::Value(head), &x, states.len()).await?;
+    Ok(super::value::ValueModel::squash(head, &y))
+}
+
+impl<H: Heads> Leaves for H {
+    async fn predict(&mut self, world: &mut dyn WorldModel, parent: usize, from: &WorldState, children: &[usize], actions: &[f32], out: &mut Vec<WorldState>) -> Result<()> {
+        let Some(learned) = world.as_learned() else { return world.predict(parent, from, children, actions, out) };
+        let bodies = learned.bodies()?;
+        *out = predict_on(self, learned, &bodies, &vec![from; children.len()], actions).await?;
+        Ok(())
+    }
+    async fn evaluate(&mut self, value: &mut dyn Evaluator, now: &Present<'_>, states: &[&WorldState]) -> Result<Vec<f32>> {
+        match value.as_image() {
+            Some(image) => score_on(self, image, now, states).await,
+            None => value.evaluate(now.scene, now.bodies, now.instruction, states),
+        }
+    }
+}
+
+/// [`search`] with its leaf evaluations on `leaves`: the same tree, node for node, up to the
+/// rounding by which `leaves` differ from the CPU's models.
+#[allow(clippy::too_many_arguments)]
+pub async fn search_on<L: Leaves>(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut dyn Evaluator, leaves: &mut L, now: &Present<'_>, rng: &mut Rng, tree: &mut Tree) -> Result<Timing> {
     cfg.check()?;
     let proposal = now.proposal;
     let dim = kde.dim();
@@ -567,12 +674,12 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
     let root = tree.push(NO_PARENT, 0, proposal, 0.0);
     tree.state[root] = WorldState::of(now.scene, now.bodies);
     tree.path.push(root);
-    let mut x = Expander { cfg, kde, world, value, now, samples: vec![0.0f32; cfg.n * dim], predicted: Vec::new(), timing: &mut timing };
+    let mut x = Expander { cfg, kde, world, value, leaves, now, samples: vec![0.0f32; cfg.n * dim], predicted: Vec::new(), timing: &mut timing };
     match cfg.sims {
         None => {
             let mut node = root;
             for _ in 0..cfg.depth {
-                x.expand(tree, node, rng)?;
+                x.expand(tree, node, rng).await?;
                 // Backpropagation (Eq. 4), from the expanded node up to the root.
                 let mut up = node;
                 while up != NO_PARENT {
@@ -599,7 +706,7 @@ pub fn search(cfg: &Config, kde: &Kde, world: &mut dyn WorldModel, value: &mut d
                     tree.path.push(node);
                 }
                 if (tree.depth[node] as usize) < cfg.depth {
-                    x.expand(tree, node, rng)?;
+                    x.expand(tree, node, rng).await?;
                     tree.sims.resize(tree.len(), 0);
                 }
                 for &i in tree.path.iter().rev() {
@@ -623,22 +730,23 @@ fn select(tree: &Tree, node: usize, parent_visits: f32, c: f32) -> usize {
 }
 
 /// One expansion of a search: candidates, their prior, their simulation and their values.
-struct Expander<'a, 'b> {
+struct Expander<'a, 'b, L> {
     cfg: &'a Config,
     kde: &'a Kde,
     world: &'a mut dyn WorldModel,
     value: &'a mut dyn Evaluator,
+    leaves: &'a mut L,
     now: &'a Present<'b>,
     samples: Vec<f32>,
     predicted: Vec<WorldState>,
     timing: &'a mut Timing,
 }
 
-impl Expander<'_, '_> {
+impl<L: Leaves> Expander<'_, '_, L> {
     /// Expands `node`: k children (and with the gate, at the root, the proposal's), each
     /// simulated and valued (the root valued too, on its first expansion); each child's Q is its
     /// value and its visits its prior.
-    fn expand(&mut self, tree: &mut Tree, node: usize, rng: &mut Rng) -> Result<()> {
+    async fn expand(&mut self, tree: &mut Tree, node: usize, rng: &mut Rng) -> Result<()> {
         let (cfg, kde, proposal) = (self.cfg, self.kde, self.now.proposal);
         let dim = kde.dim();
         let d = tree.depth[node] as usize;
@@ -708,7 +816,7 @@ impl Expander<'_, '_> {
             kids.iter().flat_map(|&c| tree.action_of(c).to_vec()).collect()
         };
         let from = tree.state[node].clone();
-        self.world.predict(node, &from, &kids, &acts, &mut self.predicted)?;
+        self.leaves.predict(&mut *self.world, node, &from, &kids, &acts, &mut self.predicted).await?;
         if self.predicted.len() != kids.len() {
             return Err(Error::invalid("world model", self.world.name(), format!("returned {} states for {} children", self.predicted.len(), kids.len())));
         }
@@ -723,7 +831,7 @@ impl Expander<'_, '_> {
         let t0 = crate::clock::now_ms();
         let scored: Vec<usize> = if node == ROOT { std::iter::once(ROOT).chain(kids.iter().copied()).collect() } else { kids.clone() };
         let states: Vec<&WorldState> = scored.iter().map(|&i| &tree.state[i]).collect();
-        let v = self.value.evaluate(self.now.scene, self.now.bodies, self.now.instruction, &states)?;
+        let v = self.leaves.evaluate(&mut *self.value, self.now, &states).await?;
         if v.len() != scored.len() || v.iter().any(|x| !x.is_finite()) {
             return Err(Error::invalid("value estimate", format!("{v:?}"), format!("expected {} finite values", scored.len())));
         }

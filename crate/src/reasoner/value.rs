@@ -135,6 +135,13 @@ impl ValueModel {
 
     /// Values of `n` feature rows under `head`, in one call.
     pub fn score(&self, features: &[f32], n: usize, head: ValueHead) -> Vec<f32> {
+        let x = self.normalized(features);
+        let logits = self.head(head).forward(&x, n);
+        Self::squash(head, &logits)
+    }
+
+    /// Feature rows standardised for the heads, `(x − mean) / std`.
+    pub fn normalized(&self, features: &[f32]) -> Vec<f32> {
         let mut x = features.to_vec();
         let (mean, std) = &self.norm;
         for row in x.chunks_exact_mut(mean.len().max(1)) {
@@ -142,10 +149,23 @@ impl ValueModel {
                 *v = (*v - m) / s;
             }
         }
-        let features = &x;
+        x
+    }
+
+    /// The MLP of `head`.
+    pub fn head(&self, head: ValueHead) -> &Mlp {
         match head {
-            ValueHead::Image => self.value.forward(features, n).into_iter().map(|z| 1.0 / (1.0 + crate::mathx::exp(-z))).collect(),
-            ValueHead::Token => self.token.forward(features, n).chunks_exact(BUCKETS).map(|l| bucket_value(crate::numeric::argmax(l))).collect(),
+            ValueHead::Image => &self.value,
+            ValueHead::Token => &self.token,
+        }
+    }
+
+    /// Values from `head`'s outputs: the image head's logit through a sigmoid, the token head's
+    /// most likely bucket's preset value.
+    pub fn squash(head: ValueHead, logits: &[f32]) -> Vec<f32> {
+        match head {
+            ValueHead::Image => logits.iter().map(|&z| 1.0 / (1.0 + crate::mathx::exp(-z))).collect(),
+            ValueHead::Token => logits.chunks_exact(BUCKETS).map(|l| bucket_value(crate::numeric::argmax(l))).collect(),
         }
     }
 

@@ -23,6 +23,12 @@ pub trait WorldModel: Send {
     /// The next states of `children` (node indices) of node `parent`, whose state is `from`, one per
     /// action chunk of `actions` (`[children.len()][chunk × 7]`), in one call; written to `out`.
     fn predict(&mut self, parent: usize, from: &WorldState, children: &[usize], actions: &[f32], out: &mut Vec<WorldState>) -> Result<()>;
+    /// The learned model, where this is one: its MLP can run elsewhere (the page's WebGPU
+    /// kernels, [`super::search::Leaves`]) between [`LearnedWorld::rows`] and
+    /// [`LearnedWorld::states`].
+    fn as_learned(&mut self) -> Option<&mut LearnedWorld> {
+        None
+    }
 }
 
 /// Features per body row of the learned model: pose, class one-hot, hand pose, gripper width,
@@ -151,6 +157,14 @@ impl LearnedWorld {
 
     /// The next state of each `(state, chunk)` pair, all in one MLP call.
     pub fn predict_states(&mut self, bodies: &Bodies, from: &[&WorldState], actions: &[f32]) -> Vec<WorldState> {
+        let n = self.rows(bodies, from, actions);
+        let y = self.mlp.forward(&self.rows, n);
+        self.states(bodies, from, y)
+    }
+
+    /// The MLP's normalised input rows for each `(state, chunk)` pair, one per body, kept in
+    /// [`LearnedWorld::input`]; returns how many.
+    pub fn rows(&mut self, bodies: &Bodies, from: &[&WorldState], actions: &[f32]) -> usize {
         let a = self.chunk * ACTION_DIM;
         self.rows.clear();
         for (s, act) in from.iter().zip(actions.chunks_exact(a)) {
@@ -162,8 +176,17 @@ impl LearnedWorld {
                 *v = (*v - m) / s;
             }
         }
-        let n = self.rows.len() / fw;
-        let mut y = self.mlp.forward(&self.rows, n);
+        self.rows.len() / fw
+    }
+
+    /// The rows [`LearnedWorld::rows`] made last.
+    pub fn input(&self) -> &[f32] {
+        &self.rows
+    }
+
+    /// The next states of the pairs [`LearnedWorld::rows`] was given, from the MLP's output `y`
+    /// over its rows (normalised pose changes, 7 per row).
+    pub fn states(&self, bodies: &Bodies, from: &[&WorldState], mut y: Vec<f32>) -> Vec<WorldState> {
         for row in y.chunks_exact_mut(7) {
             for ((v, m), s) in row.iter_mut().zip(&self.out_mean).zip(&self.out_std) {
                 *v = *v * s + m;
@@ -171,6 +194,11 @@ impl LearnedWorld {
         }
         let nb = bodies.handles.len();
         from.iter().enumerate().map(|(c, s)| WorldState { poses: s.poses.iter().enumerate().map(|(i, p)| apply_delta(p, &y[(c * nb + i) * 7..(c * nb + i + 1) * 7])).collect() }).collect()
+    }
+
+    /// The bodies of the search [`WorldModel::begin`] started.
+    pub fn bodies(&self) -> Result<Bodies> {
+        self.bodies.clone().ok_or_else(|| Error::invalid("world model", "predict", "called before begin"))
     }
 }
 
@@ -186,10 +214,13 @@ impl WorldModel for LearnedWorld {
         Ok(())
     }
     fn predict(&mut self, _parent: usize, from: &WorldState, children: &[usize], actions: &[f32], out: &mut Vec<WorldState>) -> Result<()> {
-        let bodies = self.bodies.clone().ok_or_else(|| Error::invalid("world model", "predict", "called before begin"))?;
+        let bodies = self.bodies()?;
         let froms = vec![from; children.len()];
         *out = self.predict_states(&bodies, &froms, actions);
         Ok(())
+    }
+    fn as_learned(&mut self) -> Option<&mut LearnedWorld> {
+        Some(self)
     }
 }
 
