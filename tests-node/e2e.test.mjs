@@ -797,6 +797,33 @@ test('WebGPU device loss mid-episode: the page says so, goes on on the CPU engin
   }
 });
 
+test('the reasoner\'s leaves on the WebGPU kernels: a live episode with the reasoner on is vla-lab eval --reasoner on\'s, hash for hash', async () => {
+  // The demo task's first evaluation episode with the reasoner at its defaults, natively.
+  const out = join(mkdtempSync(join(tmpdir(), 'vla-eval-')), 'report.json');
+  execFileSync(cli(), ['eval', '--policy', 'hybrid', '--cot', 'full', ...PAGE_DECODE, '--reasoner', 'on', '--suite', DEMO.suite, '--task', String(DEMO.task), '--episodes-per-task', '1', '--seed', '0', '--threads', '1', '--json', out], { stdio: 'pipe', cwd: ROOT });
+  const ep = JSON.parse(readFileSync(out, 'utf8')).per_episode[0];
+  assert.ok(ep.success, `the reasoner's demo-task episode no longer succeeds natively: ${JSON.stringify(ep)}`);
+  // Paused at the task's initial state until the weights, the reasoner and its WebGPU leaves are in.
+  const { page, problems, close } = await openPage(`?suite=${DEMO.suite}&task=${DEMO.task}&init=${ep.init}&kernels=webgpu&reasoner=on&paused=1`, [WEBGPU]);
+  try {
+    await page.waitForFunction(() => document.body.dataset.policy === 'ready' && document.body.dataset.reasoner === 'ready', null, { timeout: LIMIT });
+    await page.click('#play-policy');
+    await page.waitForFunction(() => JSON.parse(window.vlaLab.lab.taskState() || 'null')?.success_at != null, null, { timeout: LIMIT });
+    const ts = JSON.parse(await page.evaluate(() => window.vlaLab.lab.taskState()));
+    assert.deepEqual([ts.success_at, ts.success_hash], [ep.steps, ep.hash], 'the page\'s reasoner episode is not the CLI\'s');
+    const st = JSON.parse(await page.evaluate(() => window.vlaLab.lab.reasonerState()));
+    // Every search was handed to the WebGPU leaves: taken, or set aside near a tie and made
+    // again on the CPU; some were taken.
+    assert.equal(st.searches_webgpu + st.searches_researched, st.searches, JSON.stringify(st));
+    assert.ok(st.searches_webgpu >= 1, `no search was taken from the WebGPU leaves: ${JSON.stringify(st)}`);
+    assert.equal(JSON.parse(await page.evaluate(() => window.vlaLab.lab.policyState())).backend, 'webgpu');
+    assert.match(await page.textContent('#reasoner-info'), /searches \(\d+ on the WebGPU leaves/);
+    assert.deepEqual(problems, []);
+  } finally {
+    await close();
+  }
+});
+
 test('bench decode on the page\'s WebGPU kernels: the CLI\'s lines, one submission per Mask-CoT decision, the ratios last', async () => {
   const { page, problems, close } = await openPage('?paused=1', [WEBGPU]);
   try {

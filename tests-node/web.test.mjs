@@ -182,6 +182,9 @@ test('the reasoner line names the settings and splits the latency', () => {
   assert.match(line, /^on · α 0.60 · depth 2 · k 4 · N 64 · every 8 · learned world · kde · KDE over the task · image value/);
   assert.match(line, /policy 4.0 \+ world 0.5 \+ value 3.3 \+ search 1.0 ms/);
   assert.match(reasonerLine({ ...s, searches: 0, error: 'boom' }), /boom$/);
+  assert.doesNotMatch(line, /WebGPU/);
+  assert.match(reasonerLine({ ...s, searches_webgpu: 2, searches_researched: 1 }), /3 searches \(2 on the WebGPU leaves, 1 made again on the CPU near a tie\) · last decision/);
+  assert.match(reasonerLine({ ...s, searches_webgpu: 3, searches_researched: 0 }), /3 searches \(3 on the WebGPU leaves\) · last/);
   // With the gate: the verdict of the last search (an infinite margin arrives as null).
   assert.doesNotMatch(line, /gate/);
   const gated = { ...s, settings: { ...s.settings, search: { ...s.settings.search, gate: 0.02 } }, tree: { injected: false, proposal_child: 1 } };

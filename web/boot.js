@@ -172,7 +172,7 @@ async function main() {
   $('stop-policy').onclick = () => lab.stopPolicy();
 
   // The reasoner panel (web/reasoner-panel.js): its files, its live controls, the tree and ghost.
-  const reasoner = setupReasoner({ $, lab, report, onSettled: () => { reasonerSettled = true; maybeStartEval(); } });
+  const reasoner = setupReasoner({ $, lab, wasm, report, onSettled: () => { reasonerSettled = true; maybeStartEval(); } });
   const reasonerForm = () => reasoner.form();
 
   // The Evaluate panel: the current policy stack, evaluated in a worker on the CLI's episode code.
@@ -257,6 +257,22 @@ async function main() {
             document.body.dataset.gpuFallback = '1';
           })
           .finally(() => { pending = null; streaming = null; });
+        return;
+      }
+      // A search due at this decision runs with its leaves on the WebGPU kernels (the same
+      // kernels choice as the policy's), the scene waiting for it; the next tick takes it (or,
+      // where a choice came within the guard of going otherwise, searches again on the CPU).
+      const rgpu = $('kernels').value === 'webgpu' ? reasoner.gpu : null;
+      const sreq = rgpu && lab.searchRequest();
+      if (sreq) {
+        pending = rgpu.search(sreq)
+          .then((r) => lab.searchApply(r))
+          .catch((e) => {
+            // The search is made on the CPU at the next tick instead: the same search.
+            reasoner.dropGpu(`the WebGPU leaves failed (${errorMessage(e)}): the searches run on the CPU`);
+            report(`The reasoner's WebGPU leaves failed (${errorMessage(e)}); its searches go on on the CPU, the same searches.`);
+          })
+          .finally(() => { pending = null; });
         return;
       }
       // The policy's episode steps the scene itself (web::Lab::policyTick, the CLI's episode

@@ -8,13 +8,16 @@ import { errorMessage, drawImage, reasonerLine, treeLayout, valueColour, reasone
 const CONTROLS = ['r-on', 'r-alpha', 'r-depth', 'r-k', 'r-n', 'r-every', 'r-world', 'r-expansion', 'r-scope', 'r-gate', 'r-sims', 'r-value'];
 
 /**
- * Wires the panel to `lab`. `onSettled()` runs once the files loaded or failed. Returns
- * `{ form(), frame(), ensure(), get files(), get ready() }`: the controls as changes for the Lab
- * (or an error), the per-frame redraw, the files' load (a promise, started once, resolving to
- * whether they loaded), and the files' bytes (for the evaluation worker).
+ * Wires the panel to `lab` (`wasm`: the page's module, for the WebGPU leaves). `onSettled()` runs
+ * once the files loaded or failed. Returns `{ form(), frame(), ensure(), get files(), get ready(),
+ * get gpu(), dropGpu(why), get gpuNote() }`: the controls as changes for the Lab (or an error), the
+ * per-frame redraw, the files' load (a promise, started once, resolving to whether they loaded),
+ * the files' bytes (for the evaluation worker), and the search's leaves on the WebGPU kernels.
  */
-export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
+export function setupReasoner({ $, lab, wasm, report, onSettled = () => {} }) {
   let reasonerReady = false;
+  let gpu = null; // the search's leaves on the WebGPU kernels (wasm.ReasonerGpu), where there is an adapter
+  let gpuNote = '';
   let reasonerFiles = null; // world_model, value, kde bytes, for the evaluation worker
   let selected = null; // the tree node whose imagined future is shown
   let drawnSearches = -1;
@@ -32,6 +35,16 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
       reasonerFiles = files;
       reasonerReady = true;
       applyReasoner();
+      // The leaf evaluations of each search (world model and value heads over all children)
+      // batched on the WebGPU kernels where the browser has an adapter; the CPU's otherwise.
+      if (wasm && navigator.gpu) {
+        try {
+          gpu = await wasm.createReasonerGpu(lab.reasonerFiles());
+        } catch (e) {
+          gpuNote = `no WebGPU adapter for the search's leaves (${errorMessage(e)}): they run on the CPU`;
+          console.warn(`vla-lab: ${gpuNote}`);
+        }
+      }
     } catch (e) {
       report(`The reasoner could not be loaded (${errorMessage(e)}); the policy runs without it.`);
       for (const id of CONTROLS) $(id).disabled = true;
@@ -128,5 +141,12 @@ export function setupReasoner({ $, lab, report, onSettled = () => {} }) {
       showGhost();
     }
   }
-  return { form: reasonerForm, frame, ensure, get files() { return reasonerFiles; }, get ready() { return reasonerReady; } };
+  return {
+    form: reasonerForm, frame, ensure, get files() { return reasonerFiles; }, get ready() { return reasonerReady; },
+    /** The search's leaves on the WebGPU kernels (null without an adapter, or after they failed). */
+    get gpu() { return gpu; },
+    /** Drops the WebGPU leaves after a failure (the searches go on on the CPU, the same searches). */
+    dropGpu(why) { gpu = null; gpuNote = why; },
+    get gpuNote() { return gpuNote; },
+  };
 }

@@ -94,7 +94,7 @@ export function policyLine(state, loadedCount) {
   return `${what}${state.playing ? ' · playing' : ''}${timing}`;
 }
 
-/** One line about the reasoner: on/off, its settings, the per-tick latency split. */
+/** One line about the reasoner: on/off, its settings, where its leaves ran, the per-tick latency split. */
 export function reasonerLine(state) {
   if (!state || !state.loaded) return 'reasoner files not loaded';
   const s = state.settings;
@@ -105,7 +105,12 @@ export function reasonerLine(state) {
   const t = state.tree || {};
   // With the gate (the JSON carries an infinite margin as null), the last search's verdict.
   const gate = t.injected == null ? '' : ` · gate ${s.search.gate ?? 'inf'}: ${t.injected ? 'the blend ran' : 'the proposal kept'}`;
-  return `${what} · ${state.searches} searches · last decision: policy ${ms(l.policy_ms)} + world ${ms(l.world_ms)} + value ${ms(l.value_ms)} + search ${ms(l.search_ms)} ms${gate}${state.error ? ` · ${state.error}` : ''}`;
+  // Searches whose leaves ran on the WebGPU kernels, and those set aside (a choice within the
+  // guard of going otherwise) and made again on the CPU.
+  const handed = state.searches_webgpu || 0;
+  const aside = state.searches_researched || 0;
+  const leaves = handed || aside ? ` (${handed} on the WebGPU leaves${aside ? `, ${aside} made again on the CPU near a tie` : ''})` : '';
+  return `${what} · ${state.searches} searches${leaves} · last decision: policy ${ms(l.policy_ms)} + world ${ms(l.world_ms)} + value ${ms(l.value_ms)} + search ${ms(l.search_ms)} ms${gate}${state.error ? ` · ${state.error}` : ''}`;
 }
 
 /**

@@ -279,6 +279,76 @@ pub struct PolicyDecision {
     tick: u32,
 }
 
+/// The reasoner's files as the Lab loaded them ([`Lab::reasoner_files`]).
+#[wasm_bindgen]
+#[derive(Debug, Clone)]
+pub struct ReasonerFiles {
+    parts: crate::reasoner::Parts,
+}
+
+/// A search copied out of the Lab ([`Lab::search_request`]).
+#[wasm_bindgen]
+#[derive(Debug, Clone)]
+pub struct SearchRequest {
+    inner: crate::reasoner::SearchRequest,
+}
+
+/// A search made on the WebGPU leaves ([`ReasonerGpu::search`]).
+#[wasm_bindgen]
+#[derive(Debug, Clone)]
+pub struct SearchResult {
+    inner: crate::reasoner::SearchResult,
+}
+
+/// The reasoner's world model and value heads on a WebGPU device, with a reasoner of its own over
+/// the same files: the page's searches with their leaf evaluations batched on the kernels.
+#[wasm_bindgen]
+#[derive(Debug, Clone)]
+pub struct ReasonerGpu {
+    inner: std::rc::Rc<std::cell::RefCell<(crate::reasoner::gpu::GpuMlps, crate::reasoner::Reasoner, Option<crate::scene::Scene>)>>,
+    adapter: String,
+}
+
+/// Uploads the reasoner's models (the Lab's files: [`Lab::reasoner_files`]) to a WebGPU device.
+/// Rejects with a message when the browser has no WebGPU adapter.
+#[wasm_bindgen(js_name = createReasonerGpu)]
+pub async fn create_reasoner_gpu(files: ReasonerFiles) -> Result<ReasonerGpu, JsError> {
+    let gpu = crate::reasoner::gpu::GpuMlps::new(&files.parts).await.map_err(js)?;
+    let reasoner = crate::reasoner::Reasoner::new(files.parts, crate::reasoner::Settings::default()).map_err(js)?;
+    let adapter = gpu.adapter().to_string();
+    Ok(ReasonerGpu { inner: std::rc::Rc::new(std::cell::RefCell::new((gpu, reasoner, None))), adapter })
+}
+
+#[wasm_bindgen]
+impl ReasonerGpu {
+    /// The adapter the kernels run on.
+    #[wasm_bindgen(getter)]
+    pub fn adapter(&self) -> String {
+        self.adapter.clone()
+    }
+
+    /// Whether these are the files `files` holds (the Lab's reasoner reloaded: a new one is made).
+    pub fn serves(&self, files: &ReasonerFiles) -> bool {
+        self.inner.try_borrow().is_ok_and(|g| g.0.serves(&files.parts))
+    }
+
+    /// Runs `req` with its leaf evaluations on the kernels: a promise of a [`SearchResult`]. One
+    /// search at a time; a second call while one runs rejects.
+    // The borrow is held across the kernels' awaits on purpose: it is the lock that makes a
+    // second search reject (`try_borrow_mut` below) instead of interleaving.
+    #[allow(clippy::await_holding_refcell_ref)]
+    pub fn search(&self, req: &SearchRequest) -> js_sys::Promise {
+        let inner = self.inner.clone();
+        let req = req.inner.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let mut g = inner.try_borrow_mut().map_err(|_| JsValue::from_str("a GPU search is already running"))?;
+            let (gpu, reasoner, scratch) = &mut *g;
+            let r = crate::reasoner::search_elsewhere(reasoner, scratch, gpu, &req).await.map_err(|e| JsValue::from_str(&e.to_string()))?;
+            Ok(SearchResult { inner: r }.into())
+        })
+    }
+}
+
 /// A decoder's weights on a WebGPU device: the page's GPU path.
 #[wasm_bindgen]
 #[derive(Debug, Clone)]
@@ -625,7 +695,8 @@ impl Lab {
         Ok(())
     }
 
-    /// The reasoner as JSON: `{"loaded", "on", "settings", "searches", "error", "latency":
+    /// The reasoner as JSON: `{"loaded", "on", "settings", "searches", "searches_webgpu",
+    /// "searches_researched", "error", "latency":
     /// {"policy_ms", "world_ms", "value_ms", "search_ms"}, "tree": {"parent", "depth", "value",
     /// "q", "visits", "prior", "path", "chosen", "proposal_child", "injected"}}` (the last search's
     /// tree; with the gate, the policy's proposal's node and whether the blend ran).
@@ -639,6 +710,10 @@ impl Lab {
             "on": r.on,
             "settings": r.reasoner.settings(),
             "searches": r.schedule.searches,
+            // Searches made on the WebGPU leaves and taken, and those set aside (a choice within
+            // the guard of going otherwise) and made again on the CPU.
+            "searches_webgpu": self.stack.searches_handed,
+            "searches_researched": self.stack.researched,
             "error": r.schedule.error,
             "latency": {"policy_ms": l.policy_ms, "world_ms": l.search.world_ms, "value_ms": l.search.value_ms, "search_ms": l.search.search_ms},
             "tree": {
@@ -650,6 +725,41 @@ impl Lab {
             },
         })
         .to_string()
+    }
+
+    /// The reasoner's files, for [`createReasonerGpu`] (its leaves on the WebGPU kernels).
+    /// Throws before they are loaded.
+    #[wasm_bindgen(js_name = reasonerFiles)]
+    pub fn reasoner_files(&self) -> Result<ReasonerFiles, JsError> {
+        let r = self.stack.reasoner.as_ref().ok_or_else(|| js(Error::invalid("reasoner", "", "its files are not loaded")))?;
+        Ok(ReasonerFiles { parts: r.reasoner.parts().clone() })
+    }
+
+    /// The search due at the playing policy's next decision, copied out for
+    /// [`ReasonerGpu::search`]; `undefined` when none is due (the reasoner off, between
+    /// searches, a search already waiting, or settings with no learned leaves: the oracle
+    /// value). The policy's decision is made now (the one handed over by [`Lab::policy_apply`]
+    /// taken: the page asks after the GPU's decision), and the next [`Lab::policy_tick`] runs it with the
+    /// search [`Lab::search_apply`] hands it, or searches on the CPU.
+    #[wasm_bindgen(js_name = searchRequest)]
+    pub fn search_request(&mut self) -> Option<SearchRequest> {
+        let Stage::Playing(ep) = &mut self.stage else { return None };
+        if !ep.needs_decision() {
+            return None;
+        }
+        let (image, wrist, proprio) = ep.observe();
+        let instruction = ep.instance().instruction.clone();
+        let obs = crate::eval::Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &instruction, tick: ep.steps() };
+        self.stack.search_request(&obs, ep.scene()).map(|inner| SearchRequest { inner })
+    }
+
+    /// Hands the next [`Lab::policy_tick`] a search made on the WebGPU leaves for
+    /// [`Lab::search_request`]'s request; a stale one (the episode moved on) is dropped.
+    #[wasm_bindgen(js_name = searchApply)]
+    pub fn search_apply(&mut self, result: &SearchResult) {
+        if matches!(&self.stage, Stage::Playing(ep) if u64::from(ep.steps()) == result.inner.tick) {
+            self.stack.inject_search(result.inner.clone());
+        }
     }
 
     /// The imagined state of node `node` of the last tree drawn over the present scene as a ghost

@@ -177,3 +177,64 @@ async fn webgpu_reasoner_leaves_search_as_the_cpus_do() {
         console_log!("search {:?} on the WebGPU leaves: the CPU's choices in 4 scenes; the chosen root child's Q at least {margin:.2e} above any other action's", config.sims);
     }
 }
+
+#[wasm_bindgen_test]
+async fn a_live_episode_with_the_reasoners_leaves_on_webgpu_is_the_cpus() {
+    use std::sync::Arc;
+    use vla_lab::eval::live::{LiveReasoner, LiveStack};
+    use vla_lab::eval::{Episode, Observation, POLICY_STREAM, episode_seed};
+    use vla_lab::policy::{infer::Engine, vla::ActionDecode, weights::Weights};
+    use vla_lab::reasoner::{Parts, Reasoner, Settings, gpu::GpuMlps, search_elsewhere};
+    use vla_lab::tasks::{Suite, find};
+    let parts = Parts::from_bytes(
+        include_bytes!("../../assets/reasoner/world_model.bin"),
+        include_bytes!("../../assets/reasoner/value.bin"),
+        include_bytes!("../../assets/reasoner/kde.bin"),
+        ["world_model.bin", "value.bin", "kde.bin"],
+    )
+    .unwrap();
+    let engine = Arc::new(Engine::new(Weights::from_bytes(include_bytes!("../../assets/policy/hybrid/weights.bin"), "hybrid").unwrap()));
+    let mut gpu = GpuMlps::new(&parts).await.expect("a WebGPU adapter");
+    let (suite, task, init) = (Suite::Goal, 2, 4);
+    let inst = find(suite, task).unwrap().instance(init).unwrap();
+    let seed = episode_seed(0, suite, task, init);
+    let stack = || {
+        let mut live = LiveStack::default();
+        live.load(engine.clone());
+        live.set_decode(ActionDecode::MeanBin);
+        live.reasoner = Some(LiveReasoner::new(Reasoner::new(parts.clone(), Settings::default()).unwrap(), true));
+        live
+    };
+    let ticks = 104;
+    let mut cpu_live = stack();
+    let mut ep = Episode::new(&inst, vla_lab::scene::Perturbation::default(), seed, POLICY_STREAM, &mut cpu_live);
+    while ep.steps() < ticks && ep.tick(&mut cpu_live).is_some() {}
+    let cpu = (ep.steps(), ep.result().hash);
+
+    let mut live = stack();
+    let (mut on_gpu, mut on_cpu) = (Reasoner::new(parts.clone(), Settings::default()).unwrap(), Reasoner::new(parts.clone(), Settings::default()).unwrap());
+    let (mut s1, mut s2) = (None, None);
+    let mut heads = gpu.on_cpu();
+    let mut ep = Episode::new(&inst, vla_lab::scene::Perturbation::default(), seed, POLICY_STREAM, &mut live);
+    let mut worst = 0.0f32;
+    while ep.steps() < ticks {
+        if ep.needs_decision() {
+            let (image, wrist, proprio) = ep.observe();
+            let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
+            if let Some(req) = live.search_request(&obs, ep.scene()) {
+                let g = search_elsewhere(&mut on_gpu, &mut s1, &mut gpu, &req).await.unwrap();
+                let c = search_elsewhere(&mut on_cpu, &mut s2, &mut heads, &req).await.unwrap();
+                let dq = g.tree.q.iter().zip(&c.tree.q).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+                let ds = g.tree.state.iter().zip(&c.tree.state).flat_map(|(a, b)| a.poses.iter().flatten().zip(b.poses.iter().flatten()).map(|(x, y)| (x - y).abs())).fold(0.0f32, f32::max);
+                worst = worst.max(dq);
+                console_log!("tick {}: GPU margin {:.2e} CPU margin {:.2e}, chosen {:?}/{:?} injected {:?}/{:?}, largest Q difference {dq:.2e}, largest pose difference {ds:.2e}, same action {}", req.tick, g.tree.margin, c.tree.margin, g.tree.chosen, c.tree.chosen, g.tree.injected, c.tree.injected, g.action == c.action);
+                assert!(live.inject_search(g));
+            }
+        }
+        if ep.tick(&mut live).is_none() {
+            break;
+        }
+    }
+    console_log!("live episode with WebGPU leaves: {} taken, {} set aside; largest Q difference {worst:.2e}", live.searches_handed, live.researched);
+    assert_eq!((ep.steps(), ep.result().hash), cpu, "the WebGPU leaves changed the episode");
+}

@@ -61,6 +61,16 @@ pub struct LiveStack {
     pub redecided: u64,
     /// Where the last decision ran: `cpu` or `webgpu`.
     pub backend: &'static str,
+    /// The policy's decision made ahead of its act for a search to run elsewhere
+    /// ([`LiveStack::search_request`]): its tick, chunk, latency and backend.
+    prepared: Option<(u32, Chunk, f64, &'static str)>,
+    /// A search made elsewhere, for the act at its tick ([`LiveStack::inject_search`]).
+    searched: Option<crate::reasoner::SearchResult>,
+    /// Searches this episode made elsewhere and taken.
+    pub searches_handed: u64,
+    /// Searches handed over that were set aside and run on the CPU instead (a choice within
+    /// [`crate::reasoner::SEARCH_GUARD`] of going otherwise).
+    pub researched: u64,
 }
 
 impl Default for LiveStack {
@@ -80,6 +90,10 @@ impl Default for LiveStack {
             decisions: 0,
             redecided: 0,
             backend: "cpu",
+            prepared: None,
+            searched: None,
+            searches_handed: 0,
+            researched: 0,
         }
     }
 }
@@ -137,6 +151,7 @@ impl LiveStack {
             v.discard_injected();
         }
         self.injected = None;
+        self.searched = None;
         if let Some(e) = self.ensemble.as_mut() {
             e.clear();
         }
@@ -189,10 +204,62 @@ impl LiveStack {
         Some((x, self.mode, rng))
     }
 
-    /// Whether a decision handed over by [`LiveStack::inject`] waits for the next act (the
-    /// episode then needs no other).
+    /// The search due at this decision (`obs`, in `scene`), copied out to run elsewhere (the
+    /// page's WebGPU leaves: [`crate::reasoner::search_elsewhere`]); `None` when the reasoner is
+    /// off, no search is due, one already waits, or the settings have no learned leaves. The
+    /// policy's decision is made now (or the injected one taken) and kept for the act at this
+    /// tick, which runs [`LiveStack::inject_search`]'s result, or searches on the CPU.
+    pub fn search_request(&mut self, obs: &Observation<'_>, scene: &Scene) -> Option<crate::reasoner::SearchRequest> {
+        let r = self.reasoner.as_ref().filter(|r| r.on)?;
+        let instance = self.instance.clone()?;
+        if self.searched.is_some() || !r.schedule.due(&r.reasoner, u64::from(obs.tick)) || !r.reasoner.settings().has_learned_leaves() {
+            return None;
+        }
+        if self.prepared.as_ref().is_none_or(|p| p.0 != obs.tick) {
+            let decided = self.decide_policy(obs)?;
+            self.prepared = Some((obs.tick, decided.0, decided.1, decided.2));
+        }
+        let chunk = &self.prepared.as_ref()?.1;
+        let r = self.reasoner.as_ref()?;
+        r.schedule.request(&r.reasoner, scene, &instance, u64::from(obs.tick), chunk)
+    }
+
+    /// Hands the act at its tick a search made elsewhere on [`LiveStack::search_request`]'s
+    /// copy; `false` (nothing changed) when no decision waits for it at that tick or one already
+    /// waits. The act still sets it aside (and searches on the CPU) where it does not fit the
+    /// schedule, or a choice came within [`crate::reasoner::SEARCH_GUARD`] of going otherwise.
+    pub fn inject_search(&mut self, result: crate::reasoner::SearchResult) -> bool {
+        if self.searched.is_some() || self.prepared.as_ref().is_none_or(|p| u64::from(p.0) != result.tick) {
+            return false;
+        }
+        self.searched = Some(result);
+        true
+    }
+
+    /// Whether a search handed over by [`LiveStack::inject_search`] waits for the next act.
+    pub fn search_waiting(&self) -> bool {
+        self.searched.is_some()
+    }
+
+    /// The playing decoder's decision at `obs`: its chunk, the milliseconds it took and where
+    /// it ran (an injected decision's, or the CPU engine's).
+    fn decide_policy(&mut self, obs: &Observation<'_>) -> Option<(Chunk, f64, &'static str)> {
+        let vla = self.vla.as_mut()?;
+        let t0 = crate::clock::now_ms();
+        let chunk = vla.act(obs, None);
+        // An injected decision the policy set aside (a mean-bin mean near a bin edge) was
+        // decided here, on the CPU engine, in the time just measured.
+        let handed = self.injected.take().filter(|_| !vla.redecided_last());
+        self.redecided += u64::from(vla.redecided_last());
+        let (ms, backend) = handed.unwrap_or((crate::clock::now_ms() - t0, "cpu"));
+        self.decisions += 1;
+        Some((chunk, ms, backend))
+    }
+
+    /// Whether a decision waits for the next act, handed over by [`LiveStack::inject`] or made
+    /// ahead for a search by [`LiveStack::search_request`] (the episode then needs no other).
     pub fn decision_waiting(&self) -> bool {
-        self.injected.is_some()
+        self.injected.is_some() || self.prepared.is_some()
     }
 
     /// Whether a decision made elsewhere can be this stack's own: only while actions are decoded
@@ -244,24 +311,34 @@ impl Policy for LiveStack {
             e.clear();
         }
         self.injected = None;
+        self.prepared = None;
+        self.searched = None;
         self.decisions = 0;
         self.redecided = 0;
+        self.searches_handed = 0;
+        self.researched = 0;
     }
     fn act(&mut self, obs: &Observation<'_>, scene: Option<&Scene>) -> Chunk {
-        let Some(vla) = self.vla.as_mut() else { return Chunk::default() };
-        let t0 = crate::clock::now_ms();
-        let mut chunk = vla.act(obs, None);
-        // An injected decision the policy set aside (a mean-bin mean near a bin edge) was
-        // decided here, on the CPU engine, in the time just measured.
-        let handed = self.injected.take().filter(|_| !vla.redecided_last());
-        self.redecided += u64::from(vla.redecided_last());
-        let (ms, backend) = handed.unwrap_or((crate::clock::now_ms() - t0, "cpu"));
+        // The decision made ahead for a search elsewhere, if it is this tick's.
+        let decided = match self.prepared.take().filter(|p| p.0 == obs.tick) {
+            Some((_, chunk, ms, backend)) => Some((chunk, ms, backend)),
+            None => self.decide_policy(obs),
+        };
+        let Some((mut chunk, ms, backend)) = decided else { return Chunk::default() };
         self.last_ms = ms;
         self.backend = backend;
-        self.decisions += 1;
+        let searched = self.searched.take();
         if let Some(r) = self.reasoner.as_mut() {
             if r.on {
-                r.schedule.around(&mut r.reasoner, scene, obs.instruction, u64::from(obs.tick), &mut chunk, ms);
+                let tick = u64::from(obs.tick);
+                let handed = searched.is_some();
+                if searched.is_some_and(|s| r.schedule.take(&mut r.reasoner, s, tick, &mut chunk, ms)) {
+                    self.searches_handed += 1;
+                } else {
+                    // A search set aside is made here, as the CLI makes it.
+                    self.researched += u64::from(handed);
+                    r.schedule.around(&mut r.reasoner, scene, obs.instruction, tick, &mut chunk, ms);
+                }
             } else {
                 r.schedule.latency = Latency { policy_ms: ms, search: Default::default() };
             }
@@ -507,6 +584,113 @@ mod tests {
         let r = live.reasoner.as_ref().unwrap();
         assert!(r.schedule.searches >= 1 && r.schedule.error.is_none(), "{:?}", r.schedule);
         assert_eq!(live.name(), "hybrid-full+reasoner");
+    }
+
+    /// The reasoner's MLPs on the CPU with every output moved by ±`by` of itself, as the WebGPU
+    /// kernels' rounding moves them (about 2e-6: the browser test prints it).
+    struct Nudged {
+        cpu: crate::reasoner::search::ModelsOnCpu,
+        by: f32,
+    }
+    impl crate::reasoner::search::Heads for Nudged {
+        async fn forward(&mut self, net: crate::reasoner::search::Net, x: &[f32], n: usize) -> crate::Result<Vec<f32>> {
+            let mut y = self.cpu.forward(net, x, n).await?;
+            for (i, v) in y.iter_mut().enumerate() {
+                *v *= 1.0 + if i % 2 == 0 { self.by } else { -self.by };
+            }
+            Ok(y)
+        }
+    }
+
+    /// Plays `ticks` of `inst` on `live` with every search made elsewhere: a second reasoner
+    /// over `parts` with its leaves on `heads`, each result passed through `alter` and handed to
+    /// the stack; returns the tick count and hash, and the searches handed over.
+    /// With `decider`, every policy decision is made elsewhere too, first, as the page's GPU
+    /// path makes it.
+    #[allow(clippy::too_many_arguments)]
+    fn play_searched_elsewhere(live: &mut LiveStack, parts: &crate::reasoner::Parts, inst: &Instance, seed: u64, ticks: u32, decider: Option<&Engine>, heads: &mut Nudged, mut alter: impl FnMut(&mut crate::reasoner::SearchResult)) -> ((u32, String), u64) {
+        use crate::reasoner::{Settings, search_elsewhere};
+        let mut other = Reasoner::new(parts.clone(), Settings::default()).unwrap();
+        let mut scratch = None;
+        let mut ep = Episode::new(inst, Perturbation::default(), seed, POLICY_STREAM, live);
+        let mut handed = 0;
+        while ep.steps() < ticks {
+            if ep.needs_decision() {
+                let (image, wrist, proprio) = ep.observe();
+                let obs = Observation { image: Some(&image), wrist: Some(&wrist), proprio, instruction: &inst.instruction, tick: ep.steps() };
+                if let Some(e) = decider {
+                    let (x, m, rng) = live.request(&obs).unwrap();
+                    let mut rng = rng.clone();
+                    let d = e.decide(&x, m, 0.0, &mut rng, &mut |_| {}).unwrap();
+                    assert!(live.inject(d, rng, 1.5, "webgpu"));
+                }
+                if let Some(req) = live.search_request(&obs, ep.scene()) {
+                    // The decision made ahead waits for the act: the page asks the GPU for no other.
+                    assert!(live.decision_waiting());
+                    let mut res = crate::par::ready(search_elsewhere(&mut other, &mut scratch, heads, &req)).unwrap();
+                    alter(&mut res);
+                    assert!(live.inject_search(res));
+                    assert!(live.search_waiting());
+                    handed += 1;
+                }
+            }
+            ep.tick(live).unwrap();
+            assert!(!live.search_waiting(), "the tick took the search handed over");
+        }
+        ((ep.steps(), ep.result().hash), handed)
+    }
+
+    #[test]
+    fn searches_made_elsewhere_play_the_clis_reasoner_episode_and_those_near_a_tie_are_searched_again() {
+        use crate::reasoner::{Parts, SEARCH_GUARD, Settings};
+        let e = engine();
+        let inst = find(Suite::Goal, 2).unwrap().instance(21).unwrap();
+        let seed = episode_seed(0, Suite::Goal, 2, 21);
+        let parts = Parts::load(None, None, None).unwrap();
+        let ticks = 40;
+        let cli = play(&inst, seed, cli_stack(CotMode::Full, None, None, Some(&(Settings::default(), parts.clone()))).as_mut(), ticks);
+        let fresh = || {
+            let mut live = LiveStack::default();
+            live.load(e.clone());
+            live.reasoner = Some(LiveReasoner::new(Reasoner::new(parts.clone(), Settings::default()).unwrap(), true));
+            live
+        };
+        let cpu = || crate::reasoner::search::ModelsOnCpu { world: parts.world.clone(), value: parts.value.clone() };
+
+        // Leaves that round as the kernels do: every search is taken, and the episode is the CLI's.
+        let mut live = fresh();
+        let mut margins = Vec::new();
+        let (got, handed) = play_searched_elsewhere(&mut live, &parts, &inst, seed, ticks, None, &mut Nudged { cpu: cpu(), by: 1e-6 }, |r| margins.push(r.tree.margin));
+        assert_eq!(got, cli);
+        // The policy's decisions made elsewhere too, first (the page's order): the same episode.
+        let mut live2 = fresh();
+        assert_eq!(play_searched_elsewhere(&mut live2, &parts, &inst, seed, ticks, Some(&e), &mut Nudged { cpu: cpu(), by: 1e-6 }, |_| {}), (cli.clone(), handed));
+        assert_eq!(live2.backend, "webgpu");
+        assert_eq!(handed, 5, "a search at each of the 5 decisions of 40 ticks");
+        assert_eq!((live.searches_handed, live.researched), (handed - live.researched, margins.iter().filter(|&&m| m < SEARCH_GUARD).count() as u64), "{margins:?}");
+        // Both happen in this episode: the search's choices among samples of the policy's own
+        // distribution are often close (leads of 2e-6 to 5e-4 here).
+        assert!(live.searches_handed >= 1 && live.researched >= 1, "{margins:?}");
+        let r = live.reasoner.as_ref().unwrap();
+        assert_eq!((r.schedule.searches, r.schedule.error.as_deref()), (5, None));
+
+        // A result whose choice came within the guard of another is set aside, however wrong it
+        // is (here its executed chunk is replaced by zeros): the CPU searches, the CLI's episode.
+        let mut live = fresh();
+        let (got, handed) = play_searched_elsewhere(&mut live, &parts, &inst, seed, ticks, None, &mut Nudged { cpu: cpu(), by: 1e-6 }, |r| {
+            r.tree.margin = SEARCH_GUARD / 2.0;
+            r.action.iter_mut().for_each(|a| *a = 0.0);
+        });
+        assert_eq!(got, cli);
+        assert_eq!((live.searches_handed, live.researched), (0, handed));
+        // Taken, the zeros would have run: the guard is what kept the episode.
+        let mut live = fresh();
+        let (got, _) = play_searched_elsewhere(&mut live, &parts, &inst, seed, ticks, None, &mut Nudged { cpu: cpu(), by: 1e-6 }, |r| {
+            r.tree.margin = f32::INFINITY;
+            r.action.iter_mut().for_each(|a| *a = 0.0);
+        });
+        assert_ne!(got, cli);
+        assert_eq!(live.researched, 0);
     }
 
     #[test]

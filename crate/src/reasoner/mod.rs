@@ -508,6 +508,9 @@ impl Reasoner {
         if let (Some(gate), Some(p)) = (self.settings.search.gate, self.tree.proposal_child) {
             // The gate: the blend runs only when its child beats the proposal's by the margin.
             let inject = chosen != p && self.tree.q[chosen] > self.tree.q[p] + gate;
+            if chosen != p && self.tree.action_of(chosen) != self.tree.action_of(p) {
+                self.tree.margin = self.tree.margin.min((self.tree.q[chosen] - self.tree.q[p] - gate).abs());
+            }
             self.tree.injected = Some(inject);
             if !inject {
                 return Ok(proposal.to_vec());
@@ -628,6 +631,125 @@ impl Schedule {
             }
         }
     }
+}
+
+/// How far apart two choices of a search must be for leaves evaluated elsewhere (the page's
+/// WebGPU kernels) to be trusted with it: a search handed over whose [`Tree::margin`] is smaller
+/// is set aside and run on the CPU, so the episode stays the CLI's. The kernels' MLP outputs
+/// differ from the CPU's by about 2e-6 and their Q values by less (the browser test prints
+/// both); an imagined state the kernels move by rounding is drawn with the same pixels unless an
+/// edge passes within that rounding of a pixel's centre, so the guard is 1e-5: the leads of the
+/// default search are often smaller (the policy's own samples score alike), and those searches
+/// run on the CPU.
+pub const SEARCH_GUARD: f32 = 1e-5;
+
+/// A search due at a tick, copied out to run elsewhere ([`search_elsewhere`]; the page runs it
+/// with its leaves on the WebGPU kernels while the episode waits): everything
+/// [`Schedule::decide`] would search with.
+#[derive(Debug, Clone)]
+pub struct SearchRequest {
+    /// The episode tick it is for.
+    pub tick: u64,
+    layout: crate::scene::layout::Layout,
+    perturbation: crate::scene::Perturbation,
+    snapshot: crate::scene::Snapshot,
+    instruction: String,
+    task: usize,
+    proposal: Vec<f32>,
+    dist: Option<crate::eval::policy::ActionDistribution>,
+    rng: Rng,
+    settings: Settings,
+}
+
+/// A search made elsewhere, for [`Schedule`] to take as its own at its tick.
+#[derive(Debug, Clone)]
+pub struct SearchResult {
+    /// The episode tick it is for.
+    pub tick: u64,
+    /// The executed chunk (Eq. 1's blend, or the proposal where the gate kept it).
+    pub action: Vec<f32>,
+    /// The tree.
+    pub tree: Tree,
+    /// The stage timings.
+    pub timing: Timing,
+    rng: Rng,
+    proposal: Vec<f32>,
+    settings: Settings,
+}
+
+impl Settings {
+    /// Whether a search with these settings has leaves to run elsewhere: a learned world model
+    /// or a learned value. The oracle value never does: its scales are the episode's first
+    /// searched state, which only the live reasoner holds.
+    pub fn has_learned_leaves(&self) -> bool {
+        self.judge != Judge::Oracle && (self.world == WorldKind::Learned || self.judge == Judge::Learned)
+    }
+}
+
+impl Schedule {
+    /// The search [`Schedule::decide`] would run at `tick` around `chunk` in `scene` (the
+    /// episode's `instance`), copied out; `None` when none is due, the chunk is not the
+    /// reasoner's size, or the settings have no learned leaves.
+    pub fn request(&self, reasoner: &Reasoner, scene: &Scene, instance: &Instance, tick: u64, chunk: &Chunk) -> Option<SearchRequest> {
+        let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
+        if !self.due(reasoner, tick) || !reasoner.settings.has_learned_leaves() || proposal.len() != reasoner.chunk() * ACTION_DIM {
+            return None;
+        }
+        Some(SearchRequest {
+            tick,
+            layout: scene.layout().clone(),
+            perturbation: *scene.perturbation(),
+            snapshot: scene.snapshot(),
+            instruction: instance.instruction.clone(),
+            task: instance.suite.task_id(instance.task),
+            proposal,
+            dist: chunk.dist.clone(),
+            rng: self.rng.clone(),
+            settings: reasoner.settings,
+        })
+    }
+
+    /// Takes `result`, a search made elsewhere on [`Schedule::request`]'s copy, as the decision
+    /// at `tick` around `chunk` (decided in `policy_ms`), leaving what [`Schedule::around`] would
+    /// have: the blend over the chunk, the stream, the counts and the tree. `false` (nothing
+    /// changed: the caller searches here) for a result of another tick, proposal or settings,
+    /// or one whose choices came within [`SEARCH_GUARD`] of going otherwise.
+    pub fn take(&mut self, reasoner: &mut Reasoner, result: SearchResult, tick: u64, chunk: &mut Chunk, policy_ms: f64) -> bool {
+        let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
+        if result.tick != tick || result.proposal != proposal || result.settings != reasoner.settings || !self.due(reasoner, tick) || result.tree.margin < SEARCH_GUARD || result.action.len() != proposal.len() {
+            return false;
+        }
+        self.latency = Latency { policy_ms, search: result.timing };
+        self.rng = result.rng;
+        self.last_search = Some(tick);
+        self.searches += 1;
+        self.error = None;
+        for (dst, src) in chunk.actions.iter_mut().zip(result.action.chunks_exact(ACTION_DIM)) {
+            dst.copy_from_slice(src);
+        }
+        reasoner.tree = result.tree;
+        reasoner.timing = result.timing;
+        true
+    }
+}
+
+/// Runs `req` with `reasoner` (built over the live reasoner's files; its settings and task are
+/// set from the request) and the leaves on `heads`; `scratch` keeps the scene rebuilt from the
+/// request's layout between requests, restored to its snapshot each time.
+pub async fn search_elsewhere<H: search::Heads>(reasoner: &mut Reasoner, scratch: &mut Option<Scene>, heads: &mut H, req: &SearchRequest) -> Result<SearchResult> {
+    if *reasoner.settings() != req.settings {
+        reasoner.set(req.settings)?;
+    }
+    reasoner.set_task(req.task)?;
+    let same = scratch.as_ref().is_some_and(|s| s.layout() == &req.layout && *s.perturbation() == req.perturbation);
+    if !same {
+        *scratch = Some(Scene::with_perturbation(req.layout.clone(), req.perturbation));
+    }
+    let scene = scratch.as_mut().expect("just made");
+    scene.restore(&req.snapshot);
+    let mut rng = req.rng.clone();
+    let action = reasoner.decide_on(heads, scene, &req.instruction, &req.proposal, req.dist.as_ref(), &mut rng).await?;
+    Ok(SearchResult { tick: req.tick, action, tree: reasoner.tree.clone(), timing: reasoner.timing, rng, proposal: req.proposal.clone(), settings: req.settings })
 }
 
 /// A policy with the reasoner around it: the policy proposes a chunk; every `every` ticks the

@@ -359,6 +359,13 @@ pub struct Tree {
     /// With the gate, after [`super::Reasoner::decide`]: whether the blend was executed (the
     /// best child beat the proposal by more than the margin) or the proposal.
     pub injected: Option<bool>,
+    /// How near the search came to going otherwise: the smallest lead, over every comparison
+    /// that decided it (each selection by Eq. 5, the choice by Q, the gate), of the winner over
+    /// the best sibling with another action (∞ without one). Leaves evaluated elsewhere with
+    /// rounding of their own (the page's WebGPU kernels) give the CPU's search where this lead
+    /// exceeds their rounding ([`super::SEARCH_GUARD`]).
+    #[serde(skip)]
+    pub margin: f32,
 }
 
 impl Tree {
@@ -433,6 +440,17 @@ impl Tree {
         self.chosen = None;
         self.proposal_child = None;
         self.injected = None;
+        self.margin = f32::INFINITY;
+    }
+
+    /// The child of `node` with the highest `score` (ties to the lower index), its lead over the
+    /// best sibling with another action folded into [`Tree::margin`].
+    fn best_child(&mut self, node: usize, score: impl Fn(&Self, usize) -> f32) -> Option<usize> {
+        let best = self.children_of(node).max_by(|&a, &b| score(self, a).total_cmp(&score(self, b)).then(b.cmp(&a)))?;
+        let top = score(self, best);
+        let rival = self.children_of(node).filter(|&c| self.action_of(c) != self.action_of(best)).map(|c| score(self, c)).fold(f32::NEG_INFINITY, f32::max);
+        self.margin = self.margin.min(top - rival);
+        Some(best)
     }
 
     fn push(&mut self, parent: usize, depth: u32, action: &[f32], prior: f32) -> usize {
@@ -678,7 +696,7 @@ pub async fn search_on<L: Leaves>(cfg: &Config, kde: &Kde, world: &mut dyn World
     match cfg.sims {
         None => {
             let mut node = root;
-            for _ in 0..cfg.depth {
+            for level in 0..cfg.depth {
                 x.expand(tree, node, rng).await?;
                 // Backpropagation (Eq. 4), from the expanded node up to the root.
                 let mut up = node;
@@ -689,8 +707,10 @@ pub async fn search_on<L: Leaves>(cfg: &Config, kde: &Kde, world: &mut dyn World
                     tree.q[up] = backup(tree.visits[up], tree.value[up], &pairs);
                     up = tree.parent[up];
                 }
-                // Selection (Eq. 5).
-                node = select(tree, node, tree.visits[node], cfg.c);
+                // Selection (Eq. 5); after the last expansion it only draws the path (the choice
+                // is by Q), so it decides nothing.
+                let parent_visits = tree.visits[node];
+                node = select(tree, node, parent_visits, cfg.c, level + 1 < cfg.depth);
                 tree.path.push(node);
             }
         }
@@ -702,7 +722,7 @@ pub async fn search_on<L: Leaves>(cfg: &Config, kde: &Kde, world: &mut dyn World
                 let mut node = root;
                 while tree.first_child[node].is_some() {
                     let parent_visits: f32 = tree.children_of(node).map(|c| tree.visits[c]).sum();
-                    node = select(tree, node, parent_visits, cfg.c);
+                    node = select(tree, node, parent_visits, cfg.c, true);
                     tree.path.push(node);
                 }
                 if (tree.depth[node] as usize) < cfg.depth {
@@ -719,14 +739,20 @@ pub async fn search_on<L: Leaves>(cfg: &Config, kde: &Kde, world: &mut dyn World
         }
     }
     // The reasoner's action: the root's child of highest Q (ties to the lower index).
-    tree.chosen = tree.children_of(root).max_by(|&a, &b| tree.q[a].total_cmp(&tree.q[b]).then(b.cmp(&a)));
+    tree.chosen = tree.best_child(root, |t, i| t.q[i]);
     timing.search_ms = (crate::clock::now_ms() - t_start - timing.world_ms - timing.value_ms).max(0.0);
     Ok(timing)
 }
 
-/// Eq. 5: the child of `node` with the highest UCB score (ties to the lower index).
-fn select(tree: &Tree, node: usize, parent_visits: f32, c: f32) -> usize {
-    tree.children_of(node).max_by(|&a, &b| ucb(tree.q[a], tree.visits[a], parent_visits, c).total_cmp(&ucb(tree.q[b], tree.visits[b], parent_visits, c)).then(b.cmp(&a))).expect("an expanded node has k ≥ 1 children")
+/// Eq. 5: the child of `node` with the highest UCB score (ties to the lower index); its lead
+/// counts in [`Tree::margin`] where the selection is `decisive`.
+fn select(tree: &mut Tree, node: usize, parent_visits: f32, c: f32, decisive: bool) -> usize {
+    let margin = tree.margin;
+    let best = tree.best_child(node, |t, i| ucb(t.q[i], t.visits[i], parent_visits, c)).expect("an expanded node has k ≥ 1 children");
+    if !decisive {
+        tree.margin = margin;
+    }
+    best
 }
 
 /// One expansion of a search: candidates, their prior, their simulation and their values.

@@ -43,7 +43,7 @@ pub enum ObjectKind {
 }
 
 /// One object of a layout.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ObjectSpec {
     /// Unique name, e.g. `red_cube`.
     pub name: String,
@@ -58,7 +58,7 @@ pub struct ObjectSpec {
 }
 
 /// A full layout: the seed it came from and the objects.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Layout {
     /// The seed the layout was drawn from.
     pub seed: u64,
