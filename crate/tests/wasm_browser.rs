@@ -115,17 +115,22 @@ async fn webgpu_render_equals_the_cpu_render_within_tolerance() {
 /// the same sums in the same order.
 const MLP_TOLERANCE: f32 = 1e-4;
 
-#[wasm_bindgen_test]
-async fn webgpu_reasoner_leaves_search_as_the_cpus_do() {
-    use vla_lab::policy::{infer::{CotMode, Engine, Inputs}, weights::Weights};
-    use vla_lab::reasoner::{Parts, Reasoner, Settings, gpu::GpuMlps, search::Config};
-    let parts = Parts::from_bytes(
+/// The reasoner's committed files (the page's).
+fn committed_parts() -> vla_lab::reasoner::Parts {
+    vla_lab::reasoner::Parts::from_bytes(
         include_bytes!("../../assets/reasoner/world_model.bin"),
         include_bytes!("../../assets/reasoner/value.bin"),
         include_bytes!("../../assets/reasoner/kde.bin"),
         ["world_model.bin", "value.bin", "kde.bin"],
     )
-    .unwrap();
+    .expect("the committed reasoner files load")
+}
+
+#[wasm_bindgen_test]
+async fn webgpu_reasoner_leaves_search_as_the_cpus_do() {
+    use vla_lab::policy::{infer::{CotMode, Engine, Inputs}, weights::Weights};
+    use vla_lab::reasoner::{Reasoner, Settings, gpu::GpuMlps, search::Config};
+    let parts = committed_parts();
     let mut gpu = GpuMlps::new(&parts).await.expect("headless Chromium with --enable-unsafe-webgpu should offer a WebGPU adapter");
     // Each net over 37 rows of unit-normal inputs: the kernels' outputs are the CPU's.
     let before = gpu.counts();
@@ -174,7 +179,7 @@ async fn webgpu_reasoner_leaves_search_as_the_cpus_do() {
                 margin = margin.min(tc.q[best] - runner_up);
             }
         }
-        console_log!("search {:?} on the WebGPU leaves: the CPU's choices in 4 scenes; the chosen root child's Q at least {margin:.2e} above any other action's", config.sims);
+        console_log!("search {:?} on the WebGPU leaves: the CPU's choices in 4 scenes; the smallest lead of a chosen root child over another action's Q {margin:.2e} (0: two actions valued alike to the bit)", config.sims);
     }
 }
 
@@ -184,15 +189,9 @@ async fn a_live_episode_with_the_reasoners_leaves_on_webgpu_is_the_cpus() {
     use vla_lab::eval::live::{LiveReasoner, LiveStack};
     use vla_lab::eval::{Episode, Observation, POLICY_STREAM, episode_seed};
     use vla_lab::policy::{infer::Engine, vla::ActionDecode, weights::Weights};
-    use vla_lab::reasoner::{Parts, Reasoner, Settings, gpu::GpuMlps, search_elsewhere};
+    use vla_lab::reasoner::{Reasoner, Settings, gpu::GpuMlps, search_elsewhere};
     use vla_lab::tasks::{Suite, find};
-    let parts = Parts::from_bytes(
-        include_bytes!("../../assets/reasoner/world_model.bin"),
-        include_bytes!("../../assets/reasoner/value.bin"),
-        include_bytes!("../../assets/reasoner/kde.bin"),
-        ["world_model.bin", "value.bin", "kde.bin"],
-    )
-    .unwrap();
+    let parts = committed_parts();
     let engine = Arc::new(Engine::new(Weights::from_bytes(include_bytes!("../../assets/policy/hybrid/weights.bin"), "hybrid").unwrap()));
     let mut gpu = GpuMlps::new(&parts).await.expect("a WebGPU adapter");
     let (suite, task, init) = (Suite::Goal, 2, 4);

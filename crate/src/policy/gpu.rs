@@ -128,6 +128,27 @@ pub(crate) async fn context() -> Result<std::rc::Rc<Context>> {
     Ok(c)
 }
 
+/// The kernels' bind group layout: binding 0 the uniform block ([`Params`], at a dynamic
+/// offset), then one storage buffer per entry of `storage`, read-only where it says `true`
+/// (`kernels.wgsl`: the weights, the activations, the KV cache, the roles).
+pub(crate) fn bind_layout(device: &wgpu::Device, label: &str, storage: &[bool]) -> wgpu::BindGroupLayout {
+    let mut entries = vec![wgpu::BindGroupLayoutEntry {
+        binding: 0,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: true, min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<Params>() as u64) },
+        count: None,
+    }];
+    for (i, &read_only) in storage.iter().enumerate() {
+        entries.push(wgpu::BindGroupLayoutEntry {
+            binding: i as u32 + 1,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None },
+            count: None,
+        });
+    }
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: &entries })
+}
+
 /// A model on a WebGPU device, with its KV cache.
 pub struct GpuEngine {
     cpu: Arc<Engine>,
@@ -242,27 +263,7 @@ impl GpuEngine {
         let params = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy params"), size: PARAM_STRIDE * max_dispatches as u64, usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
         let inputs = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy inputs"), size: (t_max * d * 4) as u64, usage: wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
         let readback = device.create_buffer(&wgpu::BufferDescriptor { label: Some("policy readback"), size: (max_new * vocab * 4) as u64, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
-        let storage_entry = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None },
-            count: None,
-        };
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("policy layout"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: true, min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<Params>() as u64) },
-                    count: None,
-                },
-                storage_entry(1, true),
-                storage_entry(2, false),
-                storage_entry(3, false),
-                storage_entry(4, true),
-            ],
-        });
+        let layout = bind_layout(&device, "policy layout", &[true, false, false, true]);
         let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("policy bind group"),
             layout: &layout,

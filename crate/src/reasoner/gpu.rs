@@ -13,7 +13,7 @@ use super::search::{Config, Heads, ModelsOnCpu, Net};
 use super::value::{ValueHead, ValueModel};
 use super::world::LearnedWorld;
 use super::{Parts, Reasoner};
-use crate::policy::gpu::{Context, PARAM_STRIDE, Params, context};
+use crate::policy::gpu::{Context, PARAM_STRIDE, Params, bind_layout, context};
 use crate::viewer::{gfx, read_mapped};
 use crate::{Error, Result};
 use std::sync::Arc;
@@ -96,26 +96,8 @@ impl GpuMlps {
         let nets = [upload(&parts.world.mlp)?, upload(&parts.value.value)?, upload(&parts.value.token)?];
         let wts = device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("reasoner weights"), contents: bytemuck::cast_slice(&flat), usage: wgpu::BufferUsages::STORAGE });
         let params = device.create_buffer(&wgpu::BufferDescriptor { label: Some("reasoner params"), size: PARAM_STRIDE * MAX_LAYERS as u64, usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
-        let storage = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Storage { read_only }, has_dynamic_offset: false, min_binding_size: None },
-            count: None,
-        };
         // `matmul` reads the uniform block, the weights and the activations only (bindings 0–2).
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("reasoner layout"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: true, min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<Params>() as u64) },
-                    count: None,
-                },
-                storage(1, true),
-                storage(2, false),
-            ],
-        });
+        let layout = bind_layout(device, "reasoner layout", &[true, false]);
         let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("kernels.wgsl"), source: wgpu::ShaderSource::Wgsl(include_str!("../policy/kernels.wgsl").into()) });
         let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("reasoner pipeline layout"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor { label: Some("matmul"), layout: Some(&pl), module: &shader, entry_point: Some("matmul"), compilation_options: Default::default(), cache: None });
