@@ -744,7 +744,8 @@ impl Lab {
     #[wasm_bindgen(js_name = searchRequest)]
     pub fn search_request(&mut self) -> Option<SearchRequest> {
         let Stage::Playing(ep) = &mut self.stage else { return None };
-        if !ep.needs_decision() {
+        // Checked before the views are rendered: most decisions have no search.
+        if !ep.needs_decision() || !self.stack.search_due(ep.steps()) {
             return None;
         }
         let (image, wrist, proprio) = ep.observe();

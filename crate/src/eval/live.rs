@@ -210,11 +210,10 @@ impl LiveStack {
     /// policy's decision is made now (or the injected one taken) and kept for the act at this
     /// tick, which runs [`LiveStack::inject_search`]'s result, or searches on the CPU.
     pub fn search_request(&mut self, obs: &Observation<'_>, scene: &Scene) -> Option<crate::reasoner::SearchRequest> {
-        let r = self.reasoner.as_ref().filter(|r| r.on)?;
-        let instance = self.instance.clone()?;
-        if self.searched.is_some() || !r.schedule.due(&r.reasoner, u64::from(obs.tick)) || !r.reasoner.settings().has_learned_leaves() {
+        if !self.search_due(obs.tick) {
             return None;
         }
+        let instance = self.instance.clone()?;
         if self.prepared.as_ref().is_none_or(|p| p.0 != obs.tick) {
             let decided = self.decide_policy(obs)?;
             self.prepared = Some((obs.tick, decided.0, decided.1, decided.2));
@@ -222,6 +221,12 @@ impl LiveStack {
         let chunk = &self.prepared.as_ref()?.1;
         let r = self.reasoner.as_ref()?;
         r.schedule.request(&r.reasoner, scene, &instance, u64::from(obs.tick), chunk)
+    }
+
+    /// Whether a decision at `tick` has a search to run elsewhere ([`LiveStack::search_request`]
+    /// makes it): the reasoner on, a search due, none waiting, settings with learned leaves.
+    pub fn search_due(&self, tick: u32) -> bool {
+        self.reasoner.as_ref().is_some_and(|r| r.on && r.schedule.due(&r.reasoner, u64::from(tick)) && r.reasoner.settings().has_learned_leaves()) && self.searched.is_none()
     }
 
     /// Hands the act at its tick a search made elsewhere on [`LiveStack::search_request`]'s
@@ -624,7 +629,10 @@ mod tests {
                     let d = e.decide(&x, m, 0.0, &mut rng, &mut |_| {}).unwrap();
                     assert!(live.inject(d, rng, 1.5, "webgpu"));
                 }
-                if let Some(req) = live.search_request(&obs, ep.scene()) {
+                let due = live.search_due(obs.tick);
+                let req = live.search_request(&obs, ep.scene());
+                assert_eq!(due, req.is_some(), "search_due says whether search_request makes one");
+                if let Some(req) = req {
                     // The decision made ahead waits for the act: the page asks the GPU for no other.
                     assert!(live.decision_waiting());
                     let mut res = crate::par::ready(search_elsewhere(&mut other, &mut scratch, heads, &req)).unwrap();
