@@ -261,11 +261,11 @@ pub async fn bench(policy: &mut crate::policy::gpu::GpuEngine, gpu: &mut GpuMlps
     let mut world = parts.world.as_ref().clone();
     let value = super::ImageValue::new(parts.value.clone(), settings.value);
     let leaves = super::bench::leaf_times(gpu, &mut world, value, &scenes, &settings.search, n).await?;
-    let before = gpu.counts();
+    let so_far = gpu.counts();
     let mut lines = super::bench::lines(&where_, parts, &settings, n, &m, &leaves);
     let last = lines.len() - 1;
     lines.insert(last, format!("the same searches with the CPU's leaves: {:.2} ms/decision (WebGPU leaves over CPU leaves {:.2})", cpu_ms / n as f64, m.search_ms / cpu_ms.max(1e-9)));
-    lines.insert(last + 1, format!("WebGPU submissions so far {} (each with one read-back)", before.submissions));
+    lines.insert(last + 1, format!("WebGPU submissions so far {} (each with one read-back)", so_far.submissions));
     Ok(lines)
 }
 

@@ -582,6 +582,11 @@ pub struct Schedule {
     pub error: Option<String>,
 }
 
+/// The policy's chunk as the search reads it: its actions, flattened.
+fn flat(chunk: &Chunk) -> Vec<f32> {
+    chunk.actions.iter().flatten().copied().collect()
+}
+
 impl Schedule {
     /// An episode's schedule, its stream split off the episode's policy stream `policy_rng`.
     pub fn new(policy_rng: &Rng) -> Self {
@@ -600,7 +605,7 @@ impl Schedule {
     pub fn decide(&mut self, reasoner: &mut Reasoner, scene: Option<&Scene>, instruction: &str, tick: u64, chunk: &Chunk, policy_ms: f64) -> Option<Vec<f32>> {
         self.latency = Latency { policy_ms, search: Timing::default() };
         let scene = scene.filter(|_| self.due(reasoner, tick))?;
-        let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
+        let proposal = flat(chunk);
         let dist = chunk.dist.as_ref();
         if proposal.len() != reasoner.chunk() * ACTION_DIM {
             self.error = Some(format!("the policy proposed {} actions; the reasoner works on {}-action chunks", proposal.len() / ACTION_DIM, reasoner.chunk()));
@@ -691,7 +696,7 @@ impl Schedule {
     /// episode's `instance`), copied out; `None` when none is due, the chunk is not the
     /// reasoner's size, or the settings have no learned leaves.
     pub fn request(&self, reasoner: &Reasoner, scene: &Scene, instance: &Instance, tick: u64, chunk: &Chunk) -> Option<SearchRequest> {
-        let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
+        let proposal = flat(chunk);
         if !self.due(reasoner, tick) || !reasoner.settings.has_learned_leaves() || proposal.len() != reasoner.chunk() * ACTION_DIM {
             return None;
         }
@@ -715,7 +720,7 @@ impl Schedule {
     /// changed: the caller searches here) for a result of another tick, proposal or settings,
     /// or one whose choices came within [`SEARCH_GUARD`] of going otherwise.
     pub fn take(&mut self, reasoner: &mut Reasoner, result: SearchResult, tick: u64, chunk: &mut Chunk, policy_ms: f64) -> bool {
-        let proposal: Vec<f32> = chunk.actions.iter().flatten().copied().collect();
+        let proposal = flat(chunk);
         if result.tick != tick || result.proposal != proposal || result.settings != reasoner.settings || !self.due(reasoner, tick) || result.tree.margin < SEARCH_GUARD || result.action.len() != proposal.len() {
             return false;
         }
