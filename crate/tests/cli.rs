@@ -398,6 +398,35 @@ fn compare_pairs_committed_reports_and_refuses_other_episodes() {
 }
 
 #[test]
+fn compare_pools_pairs_per_episode_and_across_runs() {
+    let r = |f: &str| format!("{}/../results/eval_hybrid-wide-16ep-{f}_full_2000.json", env!("CARGO_MANIFEST_DIR"));
+    let (sft, s0, s1) = (r("ct4s-i8"), r("ct4s-grpo-i8"), r("ct4s-grpo-s1-i8"));
+    // The README's two GRPO seeds from `ct4s` over the 2000: +0.2 and +1.9, pooled per episode
+    // +1.1 (−0.7…+2.9); across the two runs t(1) = 12.71 times sd 1.20 over √2.
+    let (code, stdout, stderr) = run(&["compare", &sft, &s0, "--and", &sft, &s1]);
+    assert_eq!(code, 0, "{stderr}");
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert!(lines.iter().any(|l| l.starts_with("   1 ") && l.contains("+0.2 (-1.9…+2.4)") && l.contains("240 / 235")), "{stdout}");
+    assert!(lines.iter().any(|l| l.starts_with("   2 ") && l.contains("+1.9 (-0.2…+4.1)") && l.contains("262 / 223")), "{stdout}");
+    assert!(lines.iter().any(|l| l.trim_start().starts_with("long") && l.contains(" 500 ")), "{stdout}");
+    assert_eq!(lines.last(), Some(&"delta=+1.1 lo=-0.7 hi=+2.9 n=2000 pairs=2"), "{stdout}");
+    assert!(lines.contains(&"across=+1.1 lo=-9.7 hi=+11.9 sd=1.2 pairs=2"), "{stdout}");
+    // One report pooled with itself: no difference, no spread.
+    let (code, stdout, stderr) = run(&["compare", &sft, &s0, "--and", &sft, &s0, "--and", &sft, &s0]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("across=+0.2 lo=+0.2 hi=+0.2 sd=0.0 pairs=3"), "{stdout}");
+    // A pair of other episodes is refused by name; --and needs two reports and excludes --minus.
+    let spatial = format!("{}/../results/eval_hybrid-wide-16ep-ct4s-grpo-g8_spatial_500.json", env!("CARGO_MANIFEST_DIR"));
+    let (code, _, stderr) = run(&["compare", &sft, &s0, "--and", &sft, &spatial]);
+    assert!(code == 1 && stderr.contains("g8_spatial_500.json") && stderr.contains("lacks the episode"), "{stderr}");
+    for (args, needle) in [(vec!["compare", &sft, &s0, "--and", &sft], "--and <BASE2> <OTHER2>"), (vec!["compare", &sft, &s0, "--and", &sft, &s1, "--minus", &sft, &s1], "--minus")] {
+        let (code, _, stderr) = run(&args);
+        assert_eq!(code, 2, "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: `{needle}` not in {stderr}");
+    }
+}
+
+#[test]
 fn every_command_has_help_and_flags_parse_as_documented() {
     // Every command and command group answers --help with its usage (exit 0).
     for path in [

@@ -227,6 +227,79 @@ pub struct CompareArgs {
     /// against a spatial-only one); without it, reports of other episodes are refused
     #[arg(long)]
     shared: bool,
+    /// another pair pooled with BASE OTHER, repeatable (`--and BASE2 OTHER2 --and BASE3 OTHER3`):
+    /// each pair's paired difference, then the pairs pooled episode by episode (each episode's
+    /// OTHER − BASE averaged over the pairs) and across them (each pair's difference one draw of
+    /// the recipe run again: Student's t interval over the pairs); every report over the same
+    /// episodes
+    #[arg(long = "and", num_args = 2, value_names = ["BASE2", "OTHER2"], conflicts_with_all = ["minus", "split"])]
+    pairs: Vec<String>,
+}
+
+/// 1 for a success, 0 for a failure.
+fn one(b: bool) -> f64 {
+    f64::from(u8::from(b))
+}
+
+/// The named reports' outcomes episode by episode (`paired_outcomes`), with the `--shared` line.
+fn paired_rows(names: &[String], shared: bool) -> Result<Vec<(vla_lab::eval::report::EpisodeKey, Vec<bool>)>> {
+    let reports = names.iter().map(|f| read_report(f)).collect::<Result<Vec<_>>>()?;
+    let rows = vla_lab::eval::report::paired_outcomes(&reports.iter().collect::<Vec<_>>(), names, shared)?;
+    if shared {
+        let left: Vec<String> = names.iter().zip(&reports).map(|(f, r)| format!("{} of {f}'s {}", r.per_episode.len() - rows.len(), r.per_episode.len())).collect();
+        println!("shared episodes: {}; left out {}", rows.len(), left.join(", "));
+    }
+    Ok(rows)
+}
+
+/// `vla-lab compare BASE OTHER --and BASE2 OTHER2 …`: every pair's paired difference, then the
+/// pairs pooled. Per episode, the mean over the pairs of OTHER − BASE, with the normal interval
+/// over the episodes (these runs, the episodes a draw); across the pairs, each pair's difference
+/// one draw of its recipe, with Student's t interval over the pairs (the run-to-run scatter,
+/// which a single pair's interval does not hold). The two means are the same number.
+fn compare_pooled(a: &CompareArgs) -> Result<()> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    use vla_lab::eval::report::{mean95, wilson95};
+    let mut names = vec![a.base.clone(), a.other.clone()];
+    names.extend(a.pairs.iter().cloned());
+    let rows = paired_rows(&names, a.shared)?;
+    let k = names.len() / 2;
+    let n = rows.len();
+    let ci = |(m, [lo, hi]): (f64, [f64; 2])| format!("{m:+5.1} ({lo:+.1}…{hi:+.1})");
+    let rate = |i: usize| {
+        let s = rows.iter().filter(|(_, o)| o[i]).count();
+        let [lo, hi] = wilson95(s, n);
+        format!("{:5.1} ({lo:4.1}–{hi:5.1})", 100.0 * s as f64 / n.max(1) as f64)
+    };
+    println!("{k} pairs (OTHER − BASE), each paired over the same {n} episodes (suite, task, initial state, seed)");
+    println!("{:>4}  {:<19} {:<19} {:<21} {:<11} pair", "pair", "base (95 % CI)", "other (95 % CI)", "Δ paired (95 % CI)", "won / lost");
+    let mut deltas = Vec::with_capacity(k);
+    for p in 0..k {
+        let d: Vec<f64> = rows.iter().map(|(_, o)| one(o[2 * p + 1]) - one(o[2 * p])).collect();
+        let m = mean95(&d);
+        deltas.push(m.0);
+        let (won, lost) = (d.iter().filter(|&&v| v > 0.0).count(), d.iter().filter(|&&v| v < 0.0).count());
+        println!("{:>4}  {} {} {:<21} {:<11} {} − {}", p + 1, rate(2 * p), rate(2 * p + 1), ci(m), format!("{won} / {lost}"), names[2 * p + 1], names[2 * p]);
+    }
+    let pooled = |o: &[bool]| (0..k).map(|p| one(o[2 * p + 1]) - one(o[2 * p])).sum::<f64>() / k as f64;
+    let mut suites: Vec<vla_lab::tasks::Suite> = rows.iter().map(|(key, _)| key.0).collect();
+    suites.sort();
+    suites.dedup();
+    println!("pooled per episode (the mean over the {k} pairs of each episode's difference):");
+    for suite in suites.iter().copied().map(Some).chain(std::iter::once(None)) {
+        let d: Vec<f64> = rows.iter().filter(|(key, _)| suite.is_none_or(|s| key.0 == s)).map(|(_, o)| pooled(o)).collect();
+        println!("  {:<8} {:>4}  {}", suite.map_or("all", |s| s.name()), d.len(), ci(mean95(&d)));
+    }
+    // k ≥ 2: `--and` gives at least one pair beside BASE OTHER.
+    let mean = deltas.iter().sum::<f64>() / k as f64;
+    let sd = (deltas.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (k - 1) as f64).sqrt();
+    let t = StudentsT::new(0.0, 1.0, (k - 1) as f64).map_err(|e| Error::invalid("--and", k, e.to_string()))?.inverse_cdf(0.975);
+    let half = t * sd / (k as f64).sqrt();
+    println!("across the pairs (each pair's Δ one draw): mean {mean:+.1}, sd {sd:.1}, t({}) interval {:+.1}…{:+.1}", k - 1, mean - half, mean + half);
+    println!("across={mean:+.1} lo={:+.1} hi={:+.1} sd={sd:.1} pairs={k}", mean - half, mean + half);
+    let (m, [lo, hi]) = mean95(&rows.iter().map(|(_, o)| pooled(o)).collect::<Vec<_>>());
+    println!("delta={m:+.1} lo={lo:+.1} hi={hi:+.1} n={n} pairs={k}");
+    Ok(())
 }
 
 fn read_report(f: &str) -> Result<vla_lab::eval::Report> {
@@ -237,21 +310,18 @@ fn read_report(f: &str) -> Result<vla_lab::eval::Report> {
 /// `vla-lab compare`: the paired difference of reports over the same episodes, by suite and over
 /// all, each report's rate with its Wilson interval, and the episodes won and lost.
 pub fn compare(a: &CompareArgs) -> Result<()> {
-    use vla_lab::eval::report::{mean95, paired_outcomes, wilson95};
+    use vla_lab::eval::report::{mean95, wilson95};
+    if !a.pairs.is_empty() {
+        return compare_pooled(a);
+    }
     let mut names = vec![a.base.clone(), a.other.clone()];
     names.extend(a.minus.iter().cloned());
     names.extend(a.split.iter().cloned());
-    let reports = names.iter().map(|f| read_report(f)).collect::<Result<Vec<_>>>()?;
-    let rows = paired_outcomes(&reports.iter().collect::<Vec<_>>(), &names, a.shared)?;
+    let rows = paired_rows(&names, a.shared)?;
     let minus = !a.minus.is_empty();
-    let one = |b: bool| f64::from(u8::from(b));
     let delta = |o: &[bool]| one(o[1]) - one(o[0]);
     let delta2 = |o: &[bool]| one(o[3]) - one(o[2]);
     let diff = |o: &[bool]| if minus { delta(o) - delta2(o) } else { delta(o) };
-    if a.shared {
-        let left: Vec<String> = names.iter().zip(&reports).map(|(f, r)| format!("{} of {f}'s {}", r.per_episode.len() - rows.len(), r.per_episode.len())).collect();
-        println!("shared episodes: {}; left out {}", rows.len(), left.join(", "));
-    }
     println!("{} − {}{}, paired over {} episodes (suite, task, initial state, seed)", a.other, a.base, if minus { format!(", minus {} − {}", a.minus[1], a.minus[0]) } else { String::new() }, rows.len());
     let rate = |sel: &[&Vec<bool>], i: usize| {
         let k = sel.iter().filter(|o| o[i]).count();

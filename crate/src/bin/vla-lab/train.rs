@@ -241,7 +241,7 @@ pub struct GrpoArgs {
     /// trajectories per group
     #[arg(long, value_name = "G")]
     group: Option<usize>,
-    /// decisions trained on per trajectory
+    /// decisions trained on per update, drawn from the kept trajectories (0: every one)
     #[arg(long, value_name = "D")]
     decisions: Option<usize>,
     /// samples per gradient step
