@@ -411,10 +411,12 @@ fn compare_pools_pairs_per_episode_and_across_runs() {
     assert!(lines.iter().any(|l| l.trim_start().starts_with("long") && l.contains(" 500 ")), "{stdout}");
     assert_eq!(lines.last(), Some(&"delta=+1.1 lo=-0.7 hi=+2.9 n=2000 pairs=2"), "{stdout}");
     assert!(lines.contains(&"across=+1.1 lo=-9.7 hi=+11.9 sd=1.2 pairs=2"), "{stdout}");
+    // Q = (1.65 / 1.095)² / 2 on one degree of freedom: the two seeds scatter as their errors allow.
+    assert!(lines.iter().any(|l| l.starts_with("heterogeneity: Cochran's Q 1.2 on 1 degrees of freedom, p 0.272")), "{stdout}");
     // One report pooled with itself: no difference, no spread.
     let (code, stdout, stderr) = run(&["compare", &sft, &s0, "--and", &sft, &s0, "--and", &sft, &s0]);
     assert_eq!(code, 0, "{stderr}");
-    assert!(stdout.contains("across=+0.2 lo=+0.2 hi=+0.2 sd=0.0 pairs=3"), "{stdout}");
+    assert!(stdout.contains("across=+0.2 lo=+0.2 hi=+0.2 sd=0.0 pairs=3") && stdout.contains("Cochran's Q 0.0 on 2 degrees of freedom, p 1.000"), "{stdout}");
     // A pair of other episodes is refused by name; --and needs two reports and excludes --minus.
     let spatial = format!("{}/../results/eval_hybrid-wide-16ep-ct4s-grpo-g8_spatial_500.json", env!("CARGO_MANIFEST_DIR"));
     let (code, _, stderr) = run(&["compare", &sft, &s0, "--and", &sft, &spatial]);

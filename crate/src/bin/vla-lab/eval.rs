@@ -258,7 +258,7 @@ fn paired_rows(names: &[String], shared: bool) -> Result<Vec<(vla_lab::eval::rep
 /// one draw of its recipe, with Student's t interval over the pairs (the run-to-run scatter,
 /// which a single pair's interval does not hold). The two means are the same number.
 fn compare_pooled(a: &CompareArgs) -> Result<()> {
-    use statrs::distribution::{ContinuousCDF, StudentsT};
+    use statrs::distribution::{ChiSquared, ContinuousCDF, StudentsT};
     use vla_lab::eval::report::{mean95, wilson95};
     let mut names = vec![a.base.clone(), a.other.clone()];
     names.extend(a.pairs.iter().cloned());
@@ -273,11 +273,12 @@ fn compare_pooled(a: &CompareArgs) -> Result<()> {
     };
     println!("{k} pairs (OTHER − BASE), each paired over the same {n} episodes (suite, task, initial state, seed)");
     println!("{:>4}  {:<19} {:<19} {:<21} {:<11} pair", "pair", "base (95 % CI)", "other (95 % CI)", "Δ paired (95 % CI)", "won / lost");
-    let mut deltas = Vec::with_capacity(k);
+    let (mut deltas, mut ses) = (Vec::with_capacity(k), Vec::with_capacity(k));
     for p in 0..k {
         let d: Vec<f64> = rows.iter().map(|(_, o)| one(o[2 * p + 1]) - one(o[2 * p])).collect();
         let m = mean95(&d);
         deltas.push(m.0);
+        ses.push((m.1[1] - m.1[0]) / (2.0 * 1.959_964));
         let (won, lost) = (d.iter().filter(|&&v| v > 0.0).count(), d.iter().filter(|&&v| v < 0.0).count());
         println!("{:>4}  {} {} {:<21} {:<11} {} − {}", p + 1, rate(2 * p), rate(2 * p + 1), ci(m), format!("{won} / {lost}"), names[2 * p + 1], names[2 * p]);
     }
@@ -297,6 +298,15 @@ fn compare_pooled(a: &CompareArgs) -> Result<()> {
     let half = t * sd / (k as f64).sqrt();
     println!("across the pairs (each pair's Δ one draw): mean {mean:+.1}, sd {sd:.1}, t({}) interval {:+.1}…{:+.1}", k - 1, mean - half, mean + half);
     println!("across={mean:+.1} lo={:+.1} hi={:+.1} sd={sd:.1} pairs={k}", mean - half, mean + half);
+    // Cochran's Q: do the pairs scatter more than their own standard errors allow? Pairs over the
+    // same episodes are positively correlated, which makes the test conservative.
+    let w: Vec<f64> = ses.iter().map(|s| if *s > 0.0 { 1.0 / (s * s) } else { 0.0 }).collect();
+    if w.iter().all(|&v| v > 0.0) {
+        let fixed = deltas.iter().zip(&w).map(|(d, w)| d * w).sum::<f64>() / w.iter().sum::<f64>();
+        let q = deltas.iter().zip(&w).map(|(d, w)| w * (d - fixed).powi(2)).sum::<f64>();
+        let chi = ChiSquared::new((k - 1) as f64).map_err(|e| Error::invalid("--and", k, e.to_string()))?;
+        println!("heterogeneity: Cochran's Q {q:.1} on {} degrees of freedom, p {:.3} (the pairs' standard errors {:.2}…{:.2})", k - 1, chi.sf(q), ses.iter().copied().fold(f64::INFINITY, f64::min), ses.iter().copied().fold(0.0, f64::max));
+    }
     let (m, [lo, hi]) = mean95(&rows.iter().map(|(_, o)| pooled(o)).collect::<Vec<_>>());
     println!("delta={m:+.1} lo={lo:+.1} hi={hi:+.1} n={n} pairs={k}");
     Ok(())
