@@ -432,7 +432,7 @@ fn compare_pools_pairs_per_episode_and_across_runs() {
 fn every_command_has_help_and_flags_parse_as_documented() {
     // Every command and command group answers --help with its usage (exit 0).
     for path in [
-        &["scene"][..], &["golden"], &["tasks"], &["episode"], &["eval"], &["merge"], &["compare"], &["demos"],
+        &["scene"][..], &["golden"], &["tasks"], &["episode"], &["eval"], &["merge"], &["compare"], &["grpo-trend"], &["demos"],
         &["bench", "physics"], &["bench", "expert"], &["bench", "decode"], &["bench", "reasoner"], &["bench", "train"], &["bench", "soak"],
         &["sweep", "alpha"], &["sweep", "ablation"], &["data", "check"], &["data", "probe"], &["data", "takeover"],
         &["train", "sft"], &["train", "grpo"], &["train", "world-model"], &["train", "value"], &["train", "kde"],
@@ -468,4 +468,45 @@ fn every_command_has_help_and_flags_parse_as_documented() {
         assert_eq!(code, 2, "{args:?} exited {code}: {stderr}");
         assert!(stderr.contains(needle), "{args:?}: `{needle}` not in: {stderr}");
     }
+}
+
+#[test]
+fn grpo_trend_reads_a_runs_log_task_by_task_and_names_a_bad_one() {
+    let dir = std::env::temp_dir().join(format!("vla-lab-trend-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // Two updates, two groups of four on spatial task 0 in each (1 and 0 successes, then 3 and 2),
+    // and object task 1 in the first half only (left out). Rates 0.125 → 0.625: +50.0; each half's
+    // variance (0.125² · 2 / 1) / 2 = 0.015625, the weights equal: ±1.96 · √0.03125 = ±34.6.
+    let g = |suite: &str, task: usize, s: [bool; 4]| format!(r#"{{"suite":"{suite}","task":{task},"success":{s:?},"init":60,"rewards":[]}}"#);
+    let log = format!(
+        "{{\"update\":1,\"groups\":[{},{},{}]}}\n{{\"update\":2,\"groups\":[{},{}]}}\n",
+        g("spatial", 0, [true, false, false, false]),
+        g("spatial", 0, [false; 4]),
+        g("object", 1, [true; 4]),
+        g("spatial", 0, [true, true, true, false]),
+        g("spatial", 0, [true, true, false, false]),
+    );
+    std::fs::write(dir.join("grpo_log.jsonl"), log).unwrap();
+    let (code, stdout, stderr) = run(&["grpo-trend", dir.to_str().unwrap()]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("2 updates, 20 rollouts in 5 groups; their success by quarter of the updates 41.7, –, 62.5, – %"), "{stdout}");
+    assert!(stdout.contains("(1 of 2 tasks drawn in both halves): +50.0 (+15.4…+84.6) points"), "{stdout}");
+    assert_eq!(stdout.lines().last(), Some("trend=+50.0 lo=+15.4 hi=+84.6 tasks=1"), "{stdout}");
+    // A committed run's log: the fifth start's sampled success, task by task, did not rise.
+    let committed = format!("{}/../assets/policy/hybrid-wide-16ep-ct8s-grpo/grpo_log.jsonl", env!("CARGO_MANIFEST_DIR"));
+    let (code, stdout, stderr) = run(&["grpo-trend", &committed]);
+    assert_eq!(code, 0, "{stderr}");
+    assert_eq!(stdout.lines().last(), Some("trend=-5.8 lo=-14.2 hi=+2.6 tasks=29"), "{stdout}");
+    // A malformed line is named with its number; a missing file by its path; one update is refused.
+    std::fs::write(dir.join("bad.jsonl"), "{\"update\":1,\"groups\":[]}\n{\"update\":2}\n").unwrap();
+    let (code, _, stderr) = run(&["grpo-trend", dir.join("bad.jsonl").to_str().unwrap()]);
+    assert!(code == 1 && stderr.contains("bad.jsonl") && stderr.contains("line 2 is not a GRPO log line") && stderr.contains("groups"), "{stderr}");
+    let (code, _, stderr) = run(&["grpo-trend", "/no/such/run"]);
+    assert!(code == 1 && stderr.contains("/no/such/run") && stderr.contains("cannot read"), "{stderr}");
+    std::fs::write(dir.join("one.jsonl"), "{\"update\":1,\"groups\":[]}\n").unwrap();
+    let (code, _, stderr) = run(&["grpo-trend", dir.join("one.jsonl").to_str().unwrap()]);
+    assert!(code == 1 && stderr.contains("a trend needs two"), "{stderr}");
+    let (code, _, stderr) = run(&["grpo-trend"]);
+    assert!(code == 2 && stderr.contains("<RUN>"), "{stderr}");
+    std::fs::remove_dir_all(&dir).ok();
 }

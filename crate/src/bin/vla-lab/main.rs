@@ -73,9 +73,13 @@ enum Command {
     /// the paired difference of evaluation reports over the same episodes, by suite and over all
     /// (each report's rate with its Wilson interval, won and lost); --minus subtracts another
     /// pair's (a difference in differences), --split also compares within the episodes a third
-    /// report succeeded in and within those it failed; the last line is
-    /// `delta=<pp> lo=<pp> hi=<pp> n=<episodes>`
+    /// report succeeded in and within those it failed, --and pools more pairs (per episode and
+    /// across the pairs); the last line is `delta=<pp> lo=<pp> hi=<pp> n=<episodes>`
     Compare(eval::CompareArgs),
+    /// did a GRPO run raise the success of the rollouts it trained on? Its log read back: the
+    /// rollouts' success by quarter of the updates, then task by task the second half against the
+    /// first; the last line of each run is `trend=<pp> lo=<pp> hi=<pp> tasks=<k>`
+    GrpoTrend(train::GrpoTrendArgs),
     /// write the demonstration dataset (expert episodes with both views, CoT, clean labels; failure
     /// rollouts) on the demonstration initial states, never the evaluation's; --noise is the σ
     /// added to the executed actions (DART)
@@ -114,6 +118,7 @@ fn run(command: &Command) -> Result<()> {
         Command::Sweep(s) => eval::sweep(s),
         Command::Merge(a) => eval::merge(a),
         Command::Compare(a) => eval::compare(a),
+        Command::GrpoTrend(a) => train::grpo_trend(a),
         Command::Demos(a) => data::demos(a),
         Command::Data(d) => data::run(d),
         Command::Train(t) => train::run(t),

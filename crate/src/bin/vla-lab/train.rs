@@ -445,3 +445,103 @@ fn kde(a: &KdeArgs) -> Result<()> {
     println!("KDE prior: {points} chunks (at most {} per task, with task ids) from {episodes} demonstrations' clean labels, in {:.0} s: {out}/kde.bin", a.per_task, t0.elapsed().as_secs_f64());
     Ok(())
 }
+
+#[derive(Debug, clap::Args)]
+pub struct GrpoTrendArgs {
+    /// GRPO runs: their output folders (`train grpo --out DIR`) or their `grpo_log.jsonl` files
+    #[arg(value_name = "RUN", required = true)]
+    runs: Vec<String>,
+}
+
+/// One line of `grpo_log.jsonl`, the fields the trend reads.
+#[derive(serde::Deserialize)]
+struct LogLine {
+    update: usize,
+    groups: Vec<LogGroup>,
+}
+
+#[derive(serde::Deserialize)]
+struct LogGroup {
+    suite: String,
+    task: usize,
+    success: Vec<bool>,
+}
+
+/// A task's groups in one half of a run: their success rates and rollouts.
+#[derive(Default)]
+struct Half {
+    rates: Vec<f64>,
+    rollouts: usize,
+}
+
+impl Half {
+    fn rate(&self) -> f64 {
+        self.rates.iter().sum::<f64>() / self.rates.len().max(1) as f64
+    }
+
+    /// The variance of the rate, with the group as the unit (its rollouts share an initial state):
+    /// the groups' sample variance over their count; one group alone, the binomial's.
+    fn variance(&self) -> f64 {
+        let (m, p) = (self.rates.len(), self.rate());
+        if m > 1 {
+            self.rates.iter().map(|r| (r - p).powi(2)).sum::<f64>() / ((m - 1) * m) as f64
+        } else {
+            p * (1.0 - p) / self.rollouts.max(1) as f64
+        }
+    }
+}
+
+/// `vla-lab grpo-trend`: did a GRPO run raise the success of the rollouts it trained on? The
+/// rollouts' success by quarter of the updates mixes the tasks drawn, so the trend is taken task by
+/// task: the second half's success minus the first's on each task drawn in both, weighted by
+/// n₁n₂/(n₁+n₂), with a normal interval whose unit is the group.
+pub fn grpo_trend(a: &GrpoTrendArgs) -> Result<()> {
+    for run in &a.runs {
+        let path = if std::path::Path::new(run).is_dir() { format!("{}/grpo_log.jsonl", run.trim_end_matches('/')) } else { run.clone() };
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::Data { file: path.clone(), reason: format!("cannot read: {e}") })?;
+        let lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()).map(|(i, l)| serde_json::from_str::<LogLine>(l).map_err(|e| Error::Data { file: path.clone(), reason: format!("line {} is not a GRPO log line: {e}", i + 1) })).collect::<Result<Vec<_>>>()?;
+        let updates = lines.iter().map(|l| l.update).max().ok_or_else(|| Error::Data { file: path.clone(), reason: "holds no update".into() })?;
+        if updates < 2 {
+            return Err(Error::Data { file: path, reason: "holds one update: a trend needs two".into() });
+        }
+        let mut quarters = [(0usize, 0usize); 4];
+        let mut tasks: std::collections::BTreeMap<(String, usize), [Half; 2]> = std::collections::BTreeMap::new();
+        let (mut rollouts, mut groups) = (0, 0);
+        for l in &lines {
+            for g in &l.groups {
+                let (k, n) = (g.success.iter().filter(|&&s| s).count(), g.success.len());
+                if n == 0 {
+                    continue;
+                }
+                let q = &mut quarters[((l.update - 1) * 4 / updates).min(3)];
+                (q.0, q.1) = (q.0 + k, q.1 + n);
+                let half = &mut tasks.entry((g.suite.clone(), g.task)).or_default()[usize::from(l.update > updates / 2)];
+                half.rates.push(k as f64 / n as f64);
+                half.rollouts += n;
+                (rollouts, groups) = (rollouts + n, groups + 1);
+            }
+        }
+        let quarter: Vec<String> = quarters.iter().map(|&(k, n)| if n == 0 { "–".into() } else { format!("{:.1}", 100.0 * k as f64 / n as f64) }).collect();
+        println!("{run}: {updates} updates, {rollouts} rollouts in {groups} groups; their success by quarter of the updates {} % (the tasks drawn differ)", quarter.join(", "));
+        let (mut sum_w, mut sum_wd, mut sum_w2v, mut both) = (0.0, 0.0, 0.0, 0);
+        for [h1, h2] in tasks.values() {
+            if h1.rates.is_empty() || h2.rates.is_empty() {
+                continue;
+            }
+            let (n1, n2) = (h1.rollouts as f64, h2.rollouts as f64);
+            let w = n1 * n2 / (n1 + n2);
+            sum_w += w;
+            sum_wd += w * (h2.rate() - h1.rate());
+            sum_w2v += w * w * (h1.variance() + h2.variance());
+            both += 1;
+        }
+        if both == 0 {
+            return Err(Error::Data { file: path, reason: "no task was drawn in both halves of the run".into() });
+        }
+        let d = 100.0 * sum_wd / sum_w;
+        let half = 100.0 * 1.959_964 * sum_w2v.sqrt() / sum_w;
+        println!("  per task, the second half's success minus the first's ({both} of {} tasks drawn in both halves): {d:+.1} ({:+.1}…{:+.1}) points", tasks.len(), d - half, d + half);
+        println!("trend={d:+.1} lo={:+.1} hi={:+.1} tasks={both}", d - half, d + half);
+    }
+    Ok(())
+}
