@@ -501,6 +501,9 @@ fn grpo_trend_reads_a_runs_log_task_by_task_and_names_a_bad_one() {
     std::fs::write(dir.join("bad.jsonl"), "{\"update\":1,\"groups\":[]}\n{\"update\":2}\n").unwrap();
     let (code, _, stderr) = run(&["grpo-trend", dir.join("bad.jsonl").to_str().unwrap()]);
     assert!(code == 1 && stderr.contains("bad.jsonl") && stderr.contains("line 2 is not a GRPO log line") && stderr.contains("groups"), "{stderr}");
+    std::fs::write(dir.join("zero.jsonl"), "{\"update\":0,\"groups\":[]}\n{\"update\":2,\"groups\":[]}\n").unwrap();
+    let (code, _, stderr) = run(&["grpo-trend", dir.join("zero.jsonl").to_str().unwrap()]);
+    assert!(code == 1 && stderr.contains("zero.jsonl") && stderr.contains("line 1 is not a GRPO log line: its update is 0"), "{stderr}");
     let (code, _, stderr) = run(&["grpo-trend", "/no/such/run"]);
     assert!(code == 1 && stderr.contains("/no/such/run") && stderr.contains("cannot read"), "{stderr}");
     std::fs::write(dir.join("one.jsonl"), "{\"update\":1,\"groups\":[]}\n").unwrap();

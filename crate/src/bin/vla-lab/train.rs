@@ -499,7 +499,12 @@ pub fn grpo_trend(a: &GrpoTrendArgs) -> Result<()> {
     for run in &a.runs {
         let path = if std::path::Path::new(run).is_dir() { format!("{}/grpo_log.jsonl", run.trim_end_matches('/')) } else { run.clone() };
         let text = std::fs::read_to_string(&path).map_err(|e| Error::Data { file: path.clone(), reason: format!("cannot read: {e}") })?;
-        let lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()).map(|(i, l)| serde_json::from_str::<LogLine>(l).map_err(|e| Error::Data { file: path.clone(), reason: format!("line {} is not a GRPO log line: {e}", i + 1) })).collect::<Result<Vec<_>>>()?;
+        let read = |(i, l): (usize, &str)| {
+            let bad = |reason: String| Error::Data { file: path.clone(), reason: format!("line {} is not a GRPO log line: {reason}", i + 1) };
+            let line = serde_json::from_str::<LogLine>(l).map_err(|e| bad(e.to_string()))?;
+            if line.update == 0 { Err(bad("its update is 0 (updates count from 1)".into())) } else { Ok(line) }
+        };
+        let lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()).map(read).collect::<Result<Vec<_>>>()?;
         let updates = lines.iter().map(|l| l.update).max().ok_or_else(|| Error::Data { file: path.clone(), reason: "holds no update".into() })?;
         if updates < 2 {
             return Err(Error::Data { file: path, reason: "holds one update: a trend needs two".into() });
