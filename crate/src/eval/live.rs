@@ -210,17 +210,15 @@ impl LiveStack {
     /// policy's decision is made now (or the injected one taken) and kept for the act at this
     /// tick, which runs [`LiveStack::inject_search`]'s result, or searches on the CPU.
     pub fn search_request(&mut self, obs: &Observation<'_>, scene: &Scene) -> Option<crate::reasoner::SearchRequest> {
-        if !self.search_due(obs.tick) {
+        if !self.search_due(obs.tick) || self.instance.is_none() {
             return None;
         }
-        let instance = self.instance.clone()?;
         if self.prepared.as_ref().is_none_or(|p| p.0 != obs.tick) {
             let decided = self.decide_policy(obs)?;
             self.prepared = Some((obs.tick, decided.0, decided.1, decided.2));
         }
-        let chunk = &self.prepared.as_ref()?.1;
-        let r = self.reasoner.as_ref()?;
-        r.schedule.request(&r.reasoner, scene, &instance, u64::from(obs.tick), chunk)
+        let (chunk, instance, r) = (&self.prepared.as_ref()?.1, self.instance.as_ref()?, self.reasoner.as_ref()?);
+        r.schedule.request(&r.reasoner, scene, instance, u64::from(obs.tick), chunk)
     }
 
     /// Whether a decision at `tick` has a search to run elsewhere ([`LiveStack::search_request`]
